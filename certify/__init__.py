@@ -6,8 +6,39 @@ Time-Delay Systems" (``shared/paper.tex``); ``DESIGN.md`` says how certify reads
 
 from __future__ import annotations
 
-from certify.errors import CertifyError, ModelError, ProofFileError, UsageError
-
 __version__ = "0.1.0"
 
-__all__ = ["CertifyError", "ModelError", "ProofFileError", "UsageError", "__version__"]
+from certify.errors import CertifyError, ModelError, ProofFileError, UsageError
+from certify.model import (
+    BarrierSpec,
+    LyapunovSpec,
+    Model,
+    ModelSpec,
+    SlidingSpec,
+    SubsystemSpec,
+    build_model,
+    load_model,
+    loads_model,
+)
+from certify.numeric import History, evaluate_features, evaluator, sample_histories
+
+__all__ = [
+    "BarrierSpec",
+    "CertifyError",
+    "History",
+    "LyapunovSpec",
+    "Model",
+    "ModelError",
+    "ModelSpec",
+    "ProofFileError",
+    "SlidingSpec",
+    "SubsystemSpec",
+    "UsageError",
+    "__version__",
+    "build_model",
+    "evaluate_features",
+    "evaluator",
+    "load_model",
+    "loads_model",
+    "sample_histories",
+]

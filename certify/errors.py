@@ -8,7 +8,7 @@ message on stderr and exit code 2.
 
 from __future__ import annotations
 
-__all__ = ["CertifyError", "ModelError", "UsageError", "ProofFileError"]
+__all__ = ["CertifyError", "ModelError", "ProofFileError", "UsageError"]
 
 
 class CertifyError(Exception):

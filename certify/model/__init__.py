@@ -1,1 +1,32 @@
-"""certify.model."""
+"""Models: features, network, functionals, gains and the loader (DESIGN.md §3)."""
+
+from certify.model.calculus import Derived, derive, dplus
+from certify.model.features import THETA, FeatureTable
+from certify.model.loader import load_model, loads_model, parse_overrides
+from certify.model.system import (
+    BarrierSpec,
+    LyapunovSpec,
+    Model,
+    ModelSpec,
+    SlidingSpec,
+    SubsystemSpec,
+    build_model,
+)
+
+__all__ = [
+    "THETA",
+    "BarrierSpec",
+    "Derived",
+    "FeatureTable",
+    "LyapunovSpec",
+    "Model",
+    "ModelSpec",
+    "SlidingSpec",
+    "SubsystemSpec",
+    "build_model",
+    "derive",
+    "dplus",
+    "load_model",
+    "loads_model",
+    "parse_overrides",
+]

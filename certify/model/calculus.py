@@ -1,0 +1,204 @@
+"""Functional calculus: Lie derivatives, invariant derivatives D⁺ and the derived
+quantities every condition and controller uses (computed once per model).
+
+D⁺ of history terms (DESIGN.md §1, Leibniz rule), for ``I = ∫_a^b q(φ(θ), θ) dθ``:
+
+    D⁺I = q(φ(b), b) − q(φ(a), a) − ∫_a^b ∂q/∂θ (φ(θ), θ) dθ,
+
+which for ``q = w(θ) q̃(φ(θ))`` is the table's ``w(b)q̃(φ(b)) − w(a)q̃(φ(a)) − ∫ w' q̃``;
+for ``∫_{-τ}^0 ∫_s^0 q dθ ds`` it is ``τ q(φ(0)) − ∫_{-τ}^0 q dθ``; a smooth
+``F(I_1, …, I_k)`` follows the chain rule.  ``D⁺V1 = ∂V1/∂x · (f + g u)``.
+
+Corrections of the paper adopted here (DESIGN.md §1): (2) the sum in (5) runs over
+all ``j`` and a ``γ_ii`` is kept in ``a_i`` (the small-gain check folds it into
+``ρ_i``); (5) the QP constraint of (11) uses ``b_k = η(h_k) − Σ_j χ_kj(h_j) −
+L_f B_k1 − D⁺B_k2``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from certify.model.features import (
+    THETA,
+    DelayFeature,
+    DoubleIntegralFeature,
+    FeatureTable,
+    IntegralFeature,
+    StateFeature,
+)
+from certify.model.system import VSYM, Model, S, real_symbol
+
+__all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "dplus"]
+
+
+def dplus(expr: sp.Expr, features: FeatureTable) -> sp.Expr:
+    """Invariant derivative D⁺ of a functional built from integral features (chain rule)."""
+    out = sp.Integer(0)
+    for sym in features.of(expr):
+        feat = features.feature(sym)
+        d = sp.diff(expr, sym)
+        if d == 0:
+            continue
+        out += d * _dplus_feature(feat, features)
+    return out
+
+
+def _at(q: sp.Expr, instant: sp.Expr, features: FeatureTable) -> sp.Expr:
+    """``q(φ(instant), instant)``: state symbols become point features at ``instant``."""
+    subs = {sym: features.point(name, instant) for name, sym in features.states.items()
+            if sym in q.free_symbols}
+    subs[THETA] = instant
+    return q.xreplace(subs)
+
+
+def _dplus_feature(feat, features: FeatureTable) -> sp.Expr:
+    if isinstance(feat, IntegralFeature):
+        q, a, b = feat.integrand, feat.a, feat.b
+        return (_at(q, b, features) - _at(q, a, features)
+                - features.integral(sp.diff(q, THETA), a, b))
+    if isinstance(feat, DoubleIntegralFeature):
+        q, tau = feat.integrand, feat.tau
+        return tau * _at(q, sp.Integer(0), features) - features.integral(q, -tau, sp.Integer(0))
+    kind = "a current state" if isinstance(feat, StateFeature) else "a point value"
+    assert isinstance(feat, StateFeature | DelayFeature)
+    raise ValueError(f"{feat.label()} is {kind}; it has no invariant derivative")
+
+
+def _grad(expr: sp.Expr, syms) -> sp.ImmutableMatrix:
+    return sp.ImmutableMatrix([[sp.diff(expr, s) for s in syms]])
+
+
+@dataclass(frozen=True)
+class LyapunovTerms:
+    """Terms of eq. (5) for subsystem ``i``: ``a_i + b_i u < 0`` is required on ``{b_i = 0}``."""
+
+    subsystem: str
+    V: sp.Expr
+    V1: sp.Expr
+    V2: sp.Expr
+    LfV1: sp.Expr
+    LgV1: sp.ImmutableMatrix  # 1 × m_i  (b_i of Theorem 1)
+    DV2: sp.Expr
+    rho: sp.Expr  # ρ_i(V_i)
+    gamma_sum: sp.Expr  # Σ_j γ_ij(V_j)
+    a: sp.Expr  # 𝔞_i = L_f V1 + D⁺V2 + ρ_i(V_i) − Σ_j γ_ij(V_j)
+
+    @property
+    def b(self) -> sp.ImmutableMatrix:
+        return self.LgV1
+
+    @property
+    def scale(self) -> sp.Expr:
+        """Size of the terms of (5), for the relative tolerance of DESIGN.md §1 item 11."""
+        return sp.Abs(self.LfV1) + sp.Abs(self.DV2) + sp.Abs(self.rho) + sp.Abs(self.gamma_sum)
+
+
+@dataclass(frozen=True)
+class BarrierTerms:
+    """Terms of eq. (8) for barrier ``k`` (input of subsystem ``i``) and the QP row of (11)."""
+
+    name: str
+    subsystem: str
+    h: sp.Expr
+    B: sp.Expr
+    B1: sp.Expr
+    B2: sp.Expr
+    LfB1: sp.Expr  # Σ_j ∂B1/∂x_j f_j
+    LgB1: sp.ImmutableMatrix  # 1 × m_i: A_k of (11)
+    DB2: sp.Expr
+    eta: sp.Expr  # η_k(h_k)
+    chi_sum: sp.Expr  # Σ_j χ_kj(h_j)
+    rhs: sp.Expr  # η_k(h_k) − Σ_j χ_kj(h_j)
+    qp_b: sp.Expr  # b_k of (11), corrected: rhs − L_f B1 − D⁺B2
+
+    @property
+    def scale(self) -> sp.Expr:
+        return sp.Abs(self.LfB1) + sp.Abs(self.DB2) + sp.Abs(self.eta) + sp.Abs(self.chi_sum)
+
+
+@dataclass(frozen=True)
+class SlidingTerms:
+    """Eqs. (12)–(15): ``U_i``, ``H_i``, ``F_i = H_i f_i``, ``G_i = H_i g_i``, ``L_i``."""
+
+    subsystem: str
+    U: sp.Expr
+    H: sp.ImmutableMatrix  # 1 × n_i
+    F: sp.Expr
+    G: sp.ImmutableMatrix  # 1 × m_i
+    L: sp.Expr
+    f: sp.ImmutableMatrix  # n_i × 1
+    g: sp.ImmutableMatrix  # n_i × m_i
+    cross_coupled: tuple[str, ...]  # barriers in U_i whose B1 reads other subsystems' states
+
+
+@dataclass(frozen=True)
+class Derived:
+    lyapunov: dict[str, LyapunovTerms]
+    barriers: dict[str, BarrierTerms]
+    sliding: dict[str, SlidingTerms]
+
+
+def derive(model: Model) -> Derived:
+    """All derived quantities, symbolic in parameters (use ``model.values`` to substitute)."""
+    ft = model.features
+    fvec = {sym: fx for sub in model.subsystems for sym, fx in zip(sub.symbols, sub.f)}
+    lyap: dict[str, LyapunovTerms] = {}
+    Vexpr = {ly.subsystem: ly.V1 + ly.V2 for ly in model.lyapunov}
+    for ly in model.lyapunov:
+        sub = model.subsystem(ly.subsystem)
+        grad = _grad(ly.V1, sub.symbols)
+        LfV1 = sp.expand((grad * sp.ImmutableMatrix(sub.f))[0, 0]) if sub.n else sp.Integer(0)
+        LgV1 = sp.ImmutableMatrix(grad * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
+        DV2 = dplus(ly.V2, ft)
+        V = Vexpr[ly.subsystem]
+        rho = ly.rho.xreplace({S: V})
+        gsum = sp.Integer(0)
+        for j, gam in ly.gamma.items():
+            if j not in Vexpr:
+                raise ValueError(f"gamma refers to {j!r}, which has no Lyapunov functional")
+            gsum += gam.xreplace({S: Vexpr[j]})
+        a = LfV1 + DV2 + rho - gsum
+        lyap[ly.subsystem] = LyapunovTerms(ly.subsystem, V, ly.V1, ly.V2, LfV1, LgV1, DV2, rho,
+                                           gsum, a)
+    bars: dict[str, BarrierTerms] = {}
+    hexpr = {b.name: b.h for b in model.barriers}
+    all_syms = model.state_symbols
+    for bar in model.barriers:
+        sub = model.subsystem(bar.subsystem)
+        grad_all = _grad(bar.B1, all_syms)
+        LfB1 = sum((grad_all[0, j] * fvec[s] for j, s in enumerate(all_syms)), sp.Integer(0))
+        grad_i = _grad(bar.B1, sub.symbols)
+        LgB1 = sp.ImmutableMatrix(grad_i * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
+        DB2 = dplus(bar.B2, ft)
+        eta = bar.eta.xreplace({S: bar.h})
+        csum = sum((c.xreplace({S: hexpr[j]}) for j, c in bar.chi.items()), sp.Integer(0))
+        rhs = eta - csum
+        bars[bar.name] = BarrierTerms(bar.name, bar.subsystem, bar.h, bar.B1 + bar.B2, bar.B1,
+                                      bar.B2, LfB1, LgB1, DB2, eta, csum, rhs, rhs - LfB1 - DB2)
+    slid: dict[str, SlidingTerms] = {}
+    for sl in model.sliding:
+        sub = model.subsystem(sl.subsystem)
+        lt = lyap[sl.subsystem]
+        bsyms = {name: real_symbol(name) for name in sl.barriers}
+        subs = {VSYM: lt.V, **{bsyms[n]: bars[n].B for n in sl.barriers}}
+        U = sl.U.xreplace(subs)
+        dpsi_dV = sp.diff(sl.U, VSYM).xreplace(subs)
+        H = dpsi_dV * _grad(lt.V1, sub.symbols)
+        L = dpsi_dV * lt.DV2
+        cross = []
+        own = set(sub.symbols)
+        for n in sl.barriers:
+            dpsi_dB = sp.diff(sl.U, bsyms[n]).xreplace(subs)
+            H = H + dpsi_dB * _grad(bars[n].B1, sub.symbols)
+            L = L + dpsi_dB * bars[n].DB2
+            if any(s not in own for s in bars[n].B1.free_symbols if s in set(all_syms)):
+                cross.append(n)
+        H = sp.ImmutableMatrix(H)
+        fcol = sp.ImmutableMatrix(sub.f)
+        F = (H * fcol)[0, 0]
+        G = sp.ImmutableMatrix(H * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
+        slid[sl.subsystem] = SlidingTerms(sl.subsystem, U, H, F, G, L, fcol, sub.g, tuple(cross))
+    return Derived(lyap, bars, slid)

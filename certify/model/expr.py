@@ -1,0 +1,343 @@
+"""The expression language of model files, parsed without executing anything.
+
+An expression string is parsed by :func:`ast.parse` (which only builds a tree) and
+the tree is walked against a whitelist straight into sympy: no ``eval``, no
+``sympify`` of raw strings, no attribute access, no keyword arguments.  Anything
+outside the grammar below raises :class:`~certify.errors.ModelError` naming where
+it occurred.
+
+Grammar: numbers; names (parameters, states, ``theta``, ``pi`` and whatever the
+context allows); ``+ - * / **`` and unary ``+ -``; calls of
+``sin cos tan exp log sqrt abs tanh atan2 min max`` and of the history operators
+``delay(x, tau)``, ``integral(q, a, b)``, ``double_integral(q, tau)``.
+
+Decimal literals become exact rationals (``0.1`` is ``1/10``), so proofs work with
+the numbers the user wrote.
+"""
+
+from __future__ import annotations
+
+import ast
+import difflib
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+from certify.errors import ModelError
+from certify.model.features import THETA, FeatureTable
+
+__all__ = ["FUNCTIONS", "ExprContext", "exact_number", "parse_constant", "parse_expr"]
+
+MAX_LENGTH = 20_000
+MAX_DEPTH = 60
+MAX_EXPONENT = 64
+MAX_MAGNITUDE = sp.Integer(10) ** 300
+
+
+def _min(*args: sp.Expr) -> sp.Expr:
+    return sp.Min(*args)
+
+
+def _max(*args: sp.Expr) -> sp.Expr:
+    return sp.Max(*args)
+
+
+#: Elementary functions: name -> (sympy constructor, allowed argument counts).
+FUNCTIONS: dict[str, tuple[Callable[..., sp.Expr], tuple[int, ...]]] = {
+    "sin": (sp.sin, (1,)),
+    "cos": (sp.cos, (1,)),
+    "tan": (sp.tan, (1,)),
+    "exp": (sp.exp, (1,)),
+    "log": (sp.log, (1,)),
+    "sqrt": (sp.sqrt, (1,)),
+    "abs": (sp.Abs, (1,)),
+    "tanh": (sp.tanh, (1,)),
+    "atan2": (sp.atan2, (2,)),
+    "min": (_min, (2, 3, 4, 5, 6, 7, 8)),
+    "max": (_max, (2, 3, 4, 5, 6, 7, 8)),
+}
+HISTORY_OPERATORS = ("delay", "integral", "double_integral")
+RESERVED = frozenset({*FUNCTIONS, *HISTORY_OPERATORS, "theta", "pi", "s", "V", "t"})
+
+
+def exact_number(value: object, where: str) -> sp.Rational:
+    """An exact rational from a TOML/Python number (floats via their shortest repr)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ModelError(f"expected a number, got {value!r}", where)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ModelError(f"{value!r} is not a finite number", where)
+    return sp.Rational(repr(value)) if isinstance(value, float) else sp.Integer(value)
+
+
+@dataclass
+class ExprContext:
+    """What names an expression may use, and where it lives (for error messages).
+
+    ``names`` maps identifiers to sympy expressions (parameter symbols, state
+    symbols, ...).  ``history`` allows ``delay``/``integral``/``double_integral``;
+    ``states`` are the names those operators may take; ``delta`` bounds delays and
+    integral limits; ``constants`` gives parameter values for delay/limit arguments.
+    """
+
+    where: str
+    names: Mapping[str, sp.Expr]
+    features: FeatureTable | None = None
+    history: bool = False
+    delta: sp.Expr | None = None
+    constants: Mapping[sp.Symbol, sp.Expr] = field(default_factory=dict)
+    in_integrand: bool = False
+    hint: str = ""
+
+    def fail(self, message: str) -> ModelError:
+        return ModelError(message, self.where)
+
+
+def _did_you_mean(name: str, options: list[str]) -> str:
+    close = difflib.get_close_matches(name, options, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+class _Parser:
+    def __init__(self, ctx: ExprContext):
+        self.ctx = ctx
+
+    def parse(self, text: object) -> sp.Expr:
+        ctx = self.ctx
+        if isinstance(text, bool) or not isinstance(text, str | int | float):
+            raise ctx.fail(f"expected an expression (a string or a number), got {text!r}")
+        if isinstance(text, int | float):
+            return exact_number(text, ctx.where)
+        if len(text) > MAX_LENGTH:
+            raise ctx.fail(f"expression is {len(text)} characters long; the limit is {MAX_LENGTH}")
+        if not text.strip():
+            raise ctx.fail("expression is empty")
+        try:
+            tree = ast.parse(text.strip(), mode="eval")
+        except SyntaxError as exc:
+            raise ctx.fail(f"cannot parse {text!r}: {exc.msg}") from None
+        except (RecursionError, MemoryError, ValueError):
+            raise ctx.fail(f"cannot parse {text!r}: too deeply nested") from None
+        try:
+            out = self.node(tree.body, 0)
+        except RecursionError:
+            raise ctx.fail("expression is too deeply nested") from None
+        self._check_finite(out)
+        return out
+
+    def _check_finite(self, expr: sp.Expr) -> None:
+        if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+            raise self.ctx.fail("expression is not finite (division by zero or overflow)")
+        if expr.has(sp.I) or (not expr.free_symbols and expr.is_real is False):
+            raise self.ctx.fail("expression is not real (e.g. sqrt or log of a negative number)")
+        for num in expr.atoms(sp.Number):
+            if abs(num) > MAX_MAGNITUDE:
+                raise self.ctx.fail(f"number {sp.sstr(num)[:40]}… is too large (limit 1e300)")
+
+    def node(self, n: ast.AST, depth: int) -> sp.Expr:
+        ctx = self.ctx
+        if depth > MAX_DEPTH:
+            raise ctx.fail(f"expression is nested more than {MAX_DEPTH} levels deep")
+        if isinstance(n, ast.Constant):
+            if isinstance(n.value, bool) or not isinstance(n.value, int | float):
+                raise ctx.fail(f"unsupported literal {n.value!r}; only numbers are allowed")
+            if isinstance(n.value, int) and abs(n.value) > 10**300:
+                raise ctx.fail("integer literal is too large (limit 1e300)")
+            return exact_number(n.value, ctx.where)
+        if isinstance(n, ast.Name):
+            return self.name(n.id)
+        if isinstance(n, ast.UnaryOp):
+            operand = self.node(n.operand, depth + 1)
+            if isinstance(n.op, ast.USub):
+                return -operand
+            if isinstance(n.op, ast.UAdd):
+                return operand
+            raise ctx.fail(f"operator {type(n.op).__name__} is not allowed; use + - * / **")
+        if isinstance(n, ast.BinOp):
+            return self.binop(n, depth)
+        if isinstance(n, ast.Call):
+            return self.call(n, depth)
+        if isinstance(n, ast.Attribute):
+            raise ctx.fail("attribute access ('.') is not allowed in expressions")
+        if isinstance(n, ast.Lambda):
+            raise ctx.fail("lambda is not allowed in expressions")
+        if isinstance(n, ast.ListComp | ast.SetComp | ast.DictComp | ast.GeneratorExp):
+            raise ctx.fail("comprehensions are not allowed in expressions")
+        if isinstance(n, ast.Compare | ast.BoolOp | ast.IfExp):
+            raise ctx.fail("comparisons and conditionals are not allowed; use min/max/abs")
+        raise ctx.fail(f"{type(n).__name__} is not allowed in expressions")
+
+    def name(self, ident: str) -> sp.Expr:
+        ctx = self.ctx
+        if ident in ctx.names:
+            return ctx.names[ident]
+        if ident == "pi":
+            return sp.pi
+        if ident == "theta":
+            if ctx.in_integrand:
+                return THETA
+            raise ctx.fail("'theta' may only be used inside integral(...)")
+        if ident in FUNCTIONS or ident in HISTORY_OPERATORS:
+            raise ctx.fail(f"{ident!r} is a function; call it, e.g. {ident}(...)")
+        options = [*ctx.names, "pi"]
+        raise ctx.fail(f"unknown name {ident!r}{_did_you_mean(ident, options)}{ctx.hint}")
+
+    def binop(self, n: ast.BinOp, depth: int) -> sp.Expr:
+        ctx = self.ctx
+        op = n.op
+        if isinstance(op, ast.BitXor):
+            raise ctx.fail("'^' is not a power here; write x**2")
+        if not isinstance(op, ast.Add | ast.Sub | ast.Mult | ast.Div | ast.Pow):
+            raise ctx.fail(f"operator {type(op).__name__} is not allowed; use + - * / **")
+        left = self.node(n.left, depth + 1)
+        right = self.node(n.right, depth + 1)
+        if isinstance(op, ast.Add):
+            return left + right
+        if isinstance(op, ast.Sub):
+            return left - right
+        if isinstance(op, ast.Mult):
+            return left * right
+        if isinstance(op, ast.Div):
+            if right == 0:
+                raise ctx.fail("division by zero")
+            return left / right
+        # Power: bound constant exponents so `2**10**10` cannot hang the loader.
+        if right.is_Number and abs(right) > MAX_EXPONENT:
+            raise ctx.fail(f"exponent {sp.sstr(right)} is too large (limit {MAX_EXPONENT})")
+        if not right.is_Number and not right.free_symbols:
+            val = float(right.evalf(30))
+            if not math.isfinite(val) or abs(val) > MAX_EXPONENT:
+                raise ctx.fail(f"exponent {sp.sstr(right)} is too large (limit {MAX_EXPONENT})")
+        if left == 0 and right.is_Number and right < 0:
+            raise ctx.fail("division by zero (0 to a negative power)")
+        if left.is_Number and right.is_Number and abs(left) > 10**6 and abs(right) > 8:
+            raise ctx.fail("constant power is too large")
+        return left**right
+
+    def call(self, n: ast.Call, depth: int) -> sp.Expr:
+        ctx = self.ctx
+        if not isinstance(n.func, ast.Name):
+            raise ctx.fail("only calls of named functions are allowed, e.g. sin(x)")
+        fname = n.func.id
+        if n.keywords:
+            raise ctx.fail(f"{fname}(...) takes no keyword arguments")
+        if any(isinstance(a, ast.Starred) for a in n.args):
+            raise ctx.fail(f"{fname}(...) does not take *arguments")
+        if fname in HISTORY_OPERATORS:
+            return self.history_call(fname, n, depth)
+        if fname not in FUNCTIONS:
+            allowed = sorted([*FUNCTIONS, *HISTORY_OPERATORS])
+            raise ctx.fail(
+                f"unknown function {fname!r}{_did_you_mean(fname, allowed)}; "
+                f"allowed: {', '.join(allowed)}"
+            )
+        fn, arities = FUNCTIONS[fname]
+        if len(n.args) not in arities:
+            raise ctx.fail(f"{fname}() takes {arities[0]} argument(s), got {len(n.args)}")
+        args = [self.node(a, depth + 1) for a in n.args]
+        return fn(*args)
+
+    # --- history operators -------------------------------------------------
+    def _constant(self, n: ast.AST, what: str, depth: int) -> sp.Expr:
+        """A delay or an integral limit: an expression in parameters only, evaluated exactly."""
+        ctx = self.ctx
+        sub = _Parser(
+            ExprContext(
+                where=ctx.where,
+                names={k: v for k, v in ctx.names.items() if v in ctx.constants},
+                hint=f" ({what} must be a number or an expression in parameters)",
+            )
+        )
+        expr = sub.node(n, depth + 1).subs(ctx.constants)
+        if expr.free_symbols:
+            raise ctx.fail(f"{what} must be a number or an expression in parameters")
+        expr = sp.nsimplify(expr) if expr.is_Float else expr
+        val = float(expr.evalf(30))
+        if not math.isfinite(val):
+            raise ctx.fail(f"{what} is not finite")
+        return expr
+
+    def history_call(self, fname: str, n: ast.Call, depth: int) -> sp.Expr:
+        ctx = self.ctx
+        if not ctx.history or ctx.features is None:
+            raise ctx.fail(f"{fname}(...) is not allowed here{ctx.hint}")
+        if ctx.in_integrand:
+            raise ctx.fail(f"{fname}(...) may not appear inside an integrand")
+        delta = ctx.delta
+        assert delta is not None
+        states = ctx.features.states
+        if fname == "delay":
+            if len(n.args) != 2:
+                raise ctx.fail(f"delay(x, tau) takes 2 arguments, got {len(n.args)}")
+            target = n.args[0]
+            if not isinstance(target, ast.Name) or target.id not in states:
+                raise ctx.fail(
+                    "the first argument of delay(x, tau) must be a state name"
+                    + (_did_you_mean(target.id, list(states)) if isinstance(target, ast.Name) else "")
+                )
+            if target.id not in ctx.names:
+                raise ctx.fail(f"state {target.id!r} is not available here{ctx.hint}")
+            tau = self._constant(n.args[1], "the delay tau", depth)
+            if not (0 <= tau <= delta):
+                raise ctx.fail(
+                    f"delay {sp.sstr(tau)} is outside [0, delay_bound={sp.sstr(delta)}]"
+                )
+            return ctx.features.delay(target.id, tau)
+        if fname == "integral":
+            if len(n.args) != 3:
+                raise ctx.fail(f"integral(q, a, b) takes 3 arguments, got {len(n.args)}")
+            a = self._constant(n.args[1], "the lower limit a", depth)
+            b = self._constant(n.args[2], "the upper limit b", depth)
+            if not (-delta <= a < b <= 0):
+                raise ctx.fail(
+                    f"integral limits [{sp.sstr(a)}, {sp.sstr(b)}] must satisfy "
+                    f"-delay_bound ({sp.sstr(-delta)}) <= a < b <= 0"
+                )
+            q = self._integrand(n.args[0], depth, allow_theta=True)
+            return ctx.features.integral(q, a, b)
+        # double_integral
+        if len(n.args) != 2:
+            raise ctx.fail(f"double_integral(q, tau) takes 2 arguments, got {len(n.args)}")
+        tau = self._constant(n.args[1], "tau", depth)
+        if not (0 < tau <= delta):
+            raise ctx.fail(f"double_integral tau {sp.sstr(tau)} is outside (0, {sp.sstr(delta)}]")
+        q = self._integrand(n.args[0], depth, allow_theta=False)
+        return ctx.features.double_integral(q, tau)
+
+    def _integrand(self, n: ast.AST, depth: int, allow_theta: bool) -> sp.Expr:
+        ctx = self.ctx
+        sub = ExprContext(
+            where=ctx.where,
+            names=ctx.names,
+            features=ctx.features,
+            history=False,
+            delta=ctx.delta,
+            constants=ctx.constants,
+            in_integrand=allow_theta,
+            hint=" (inside an integrand only states, parameters and theta may be used)",
+        )
+        q = _Parser(sub).node(n, depth + 1)
+        assert ctx.features is not None
+        state_syms = set(ctx.features.states.values())
+        if not (q.free_symbols & state_syms):
+            raise ctx.fail("an integrand must depend on at least one state")
+        return q
+
+
+def parse_expr(text: object, ctx: ExprContext) -> sp.Expr:
+    """Parse one expression of the model language into sympy (see module docstring)."""
+    return _Parser(ctx).parse(text)
+
+
+def parse_constant(
+    text: object, where: str, names: Mapping[str, sp.Expr], values: Mapping[sp.Symbol, sp.Expr]
+) -> sp.Expr:
+    """An expression in parameters only, evaluated exactly with their values."""
+    expr = parse_expr(text, ExprContext(where=where, names=names))
+    expr = expr.subs(values)
+    if expr.free_symbols:
+        raise ModelError("must be a number or an expression in parameters", where)
+    if not math.isfinite(float(expr.evalf(30))):
+        raise ModelError("is not finite", where)
+    return expr

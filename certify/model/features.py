@@ -1,0 +1,195 @@
+"""Features of a history: the quantities every model expression is built from.
+
+A history is ``φ ∈ PC([-Δ, 0], Rⁿ)`` (DESIGN.md §1).  certify never manipulates
+histories symbolically; it manipulates *features* of them:
+
+* :class:`StateFeature` — the current value ``x = φ(0)`` of one state,
+* :class:`DelayFeature` — a point value ``φ_x(-τ)``, written ``delay(x, tau)``,
+* :class:`IntegralFeature` — ``∫_a^b q(φ(θ), θ) dθ``, written ``integral(q, a, b)``,
+* :class:`DoubleIntegralFeature` — ``∫_{-τ}^0 ∫_s^0 q(φ(θ)) dθ ds``.
+
+Each feature is represented in sympy by one real :class:`sympy.Symbol`; the
+:class:`FeatureTable` of a model maps symbols back to their meaning.  Inside an
+integrand, state symbols mean the value at ``t + θ`` and ``theta`` is ``θ``.
+
+For piecewise-continuous histories, point values at distinct instants are
+independent of each other and of the integrals (a PC function can be changed on a
+null set), which the samplers, the search and the provers rely on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+__all__ = [
+    "THETA",
+    "DelayFeature",
+    "DoubleIntegralFeature",
+    "Feature",
+    "FeatureTable",
+    "IntegralFeature",
+    "StateFeature",
+    "real_symbol",
+]
+
+
+def real_symbol(name: str) -> sp.Symbol:
+    """The one way certify makes symbols: real, so abs/sqrt simplify sanely."""
+    return sp.Symbol(name, real=True)
+
+
+#: ``θ ∈ [-Δ, 0]`` inside integrands.
+THETA = real_symbol("theta")
+
+
+def _num_str(v: sp.Expr) -> str:
+    return sp.sstr(sp.nsimplify(v)) if v != 0 else "0"
+
+
+@dataclass(frozen=True)
+class StateFeature:
+    """The current value ``φ(0)`` of state ``state``."""
+
+    state: str
+
+    @property
+    def instant(self) -> sp.Expr:
+        return sp.Integer(0)
+
+    def label(self) -> str:
+        return self.state
+
+
+@dataclass(frozen=True)
+class DelayFeature:
+    """The point value ``φ_state(-tau)``, i.e. ``x(t - τ)`` along a solution; ``0 < τ ≤ Δ``."""
+
+    state: str
+    tau: sp.Expr  # exact, positive
+
+    @property
+    def instant(self) -> sp.Expr:
+        return -self.tau
+
+    def label(self) -> str:
+        return f"{self.state}(t-{_num_str(self.tau)})"
+
+
+@dataclass(frozen=True)
+class IntegralFeature:
+    """``∫_a^b q(φ(θ), θ) dθ`` with ``-Δ ≤ a < b ≤ 0``.
+
+    ``integrand`` is a sympy expression over state symbols (meaning ``x(t+θ)``)
+    and :data:`THETA`.
+    """
+
+    integrand: sp.Expr
+    a: sp.Expr
+    b: sp.Expr
+
+    def label(self) -> str:
+        return f"∫[{_num_str(self.a)},{_num_str(self.b)}]({sp.sstr(self.integrand)})dθ"
+
+
+@dataclass(frozen=True)
+class DoubleIntegralFeature:
+    """``∫_{-τ}^0 ∫_s^0 q(φ(θ)) dθ ds`` (the integrand may not depend on θ)."""
+
+    integrand: sp.Expr
+    tau: sp.Expr
+
+    def label(self) -> str:
+        return f"∫∫[-{_num_str(self.tau)},0]({sp.sstr(self.integrand)})"
+
+
+Feature = StateFeature | DelayFeature | IntegralFeature | DoubleIntegralFeature
+
+
+@dataclass
+class FeatureTable:
+    """Interning table: one symbol per feature, and the way back.
+
+    State symbols are registered first (by the model builder); other features are
+    created on demand by the parser and by the functional calculus (D⁺ introduces
+    new point values and integrals).  Creation order is deterministic, so feature
+    order (and hence evaluation order) is reproducible.
+    """
+
+    states: dict[str, sp.Symbol] = field(default_factory=dict)
+    _by_symbol: dict[sp.Symbol, Feature] = field(default_factory=dict)
+    _by_feature: dict[Feature, sp.Symbol] = field(default_factory=dict)
+
+    def add_state(self, name: str) -> sp.Symbol:
+        sym = real_symbol(name)
+        feat = StateFeature(name)
+        self.states[name] = sym
+        self._by_symbol[sym] = feat
+        self._by_feature[feat] = sym
+        return sym
+
+    def _intern(self, feat: Feature) -> sp.Symbol:
+        sym = self._by_feature.get(feat)
+        if sym is None:
+            sym = real_symbol(feat.label())
+            if sym in self._by_symbol:  # pragma: no cover - labels are canonical
+                raise RuntimeError(f"feature label collision: {feat.label()}")
+            self._by_feature[feat] = sym
+            self._by_symbol[sym] = feat
+        return sym
+
+    def point(self, state: str, instant: sp.Expr) -> sp.Symbol:
+        """Symbol of ``φ_state(instant)`` (instant ≤ 0); ``instant = 0`` is the current state."""
+        instant = sp.nsimplify(instant)
+        if instant == 0:
+            return self.states[state]
+        return self._intern(DelayFeature(state, -instant))
+
+    def delay(self, state: str, tau: sp.Expr) -> sp.Symbol:
+        return self.point(state, -sp.nsimplify(tau))
+
+    def integral(self, integrand: sp.Expr, a: sp.Expr, b: sp.Expr) -> sp.Expr:
+        """Symbol of ``∫_a^b integrand dθ`` (0 when the integrand is identically 0)."""
+        integrand = sp.sympify(integrand)
+        if integrand == 0:
+            return sp.Integer(0)
+        return self._intern(IntegralFeature(integrand, sp.nsimplify(a), sp.nsimplify(b)))
+
+    def double_integral(self, integrand: sp.Expr, tau: sp.Expr) -> sp.Expr:
+        integrand = sp.sympify(integrand)
+        if integrand == 0:
+            return sp.Integer(0)
+        return self._intern(DoubleIntegralFeature(integrand, sp.nsimplify(tau)))
+
+    def feature(self, sym: sp.Symbol) -> Feature:
+        return self._by_symbol[sym]
+
+    def is_feature(self, sym: sp.Basic) -> bool:
+        return sym in self._by_symbol
+
+    def of(self, expr: sp.Expr) -> list[sp.Symbol]:
+        """Feature symbols an expression depends on, in table order."""
+        free = expr.free_symbols
+        return [s for s in self._by_symbol if s in free]
+
+    def symbols(self) -> list[sp.Symbol]:
+        return list(self._by_symbol)
+
+    def closure(self, syms: Iterable[sp.Symbol]) -> list[sp.Symbol]:
+        """Features needed to evaluate ``syms`` (all are leaves: integrands use states at θ)."""
+        wanted = set(syms)
+        return [s for s in self._by_symbol if s in wanted]
+
+    def instants(self) -> list[sp.Expr]:
+        """Every θ at which some feature reads a point value or an integral limit."""
+        out: set[sp.Expr] = {sp.Integer(0)}
+        for f in self._by_symbol.values():
+            if isinstance(f, DelayFeature):
+                out.add(-f.tau)
+            elif isinstance(f, IntegralFeature):
+                out.update((f.a, f.b))
+            elif isinstance(f, DoubleIntegralFeature):
+                out.add(-f.tau)
+        return sorted(out, key=float)

@@ -1,0 +1,170 @@
+"""sympy → numpy compilation: one compiled evaluator per set of quantities.
+
+Every consumer (conditions, search, controllers, simulator, report) evaluates the
+derived quantities of :mod:`certify.model.calculus` through :class:`Evaluator`:
+the expressions are compiled once with :func:`sympy.lambdify` (common
+subexpressions eliminated across all outputs) and evaluated on a whole batch of
+feature vectors in one vectorised call.  lambdify generates Python source from
+the sympy tree — built by certify's whitelisting parser, never from user text —
+so compiling does not execute anything from a model file.
+
+Quantity names (see :func:`quantities`): ``a[i]``, ``b[i]`` (row), ``V[i]``,
+``LfV1[i]``, ``DV2[i]``, ``scale[i]``, ``f[i]`` (column), ``g[i]``; per barrier
+``h[k]``, ``B[k]``, ``LfB1[k]``, ``LgB1[k]``, ``DB2[k]``, ``rhs[k]``, ``qp_b[k]``,
+``bscale[k]``; per sliding functional ``U[i]``, ``H[i]``, ``F[i]``, ``G[i]``, ``L[i]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from certify.model.system import Model
+
+__all__ = ["Evaluator", "compile_quantities", "evaluator", "integrand_function", "quantities"]
+
+
+def quantities(model: Model) -> dict[str, sp.Expr | sp.ImmutableMatrix]:
+    """Every named derived quantity of a model (symbolic, parameters as symbols)."""
+    d = model.derived
+    out: dict[str, sp.Expr | sp.ImmutableMatrix] = {}
+    for sub in model.subsystems:
+        out[f"f[{sub.name}]"] = sp.ImmutableMatrix(sub.f)
+        out[f"g[{sub.name}]"] = sub.g
+    for name, lt in d.lyapunov.items():
+        out[f"a[{name}]"] = lt.a
+        out[f"b[{name}]"] = lt.LgV1
+        out[f"V[{name}]"] = lt.V
+        out[f"V1[{name}]"] = lt.V1
+        out[f"LfV1[{name}]"] = lt.LfV1
+        out[f"DV2[{name}]"] = lt.DV2
+        out[f"rho[{name}]"] = lt.rho
+        out[f"gamma_sum[{name}]"] = lt.gamma_sum
+        out[f"scale[{name}]"] = lt.scale
+    for name, bt in d.barriers.items():
+        out[f"h[{name}]"] = bt.h
+        out[f"B[{name}]"] = bt.B
+        out[f"B1[{name}]"] = bt.B1
+        out[f"LfB1[{name}]"] = bt.LfB1
+        out[f"LgB1[{name}]"] = bt.LgB1
+        out[f"DB2[{name}]"] = bt.DB2
+        out[f"rhs[{name}]"] = bt.rhs
+        out[f"qp_b[{name}]"] = bt.qp_b
+        out[f"bscale[{name}]"] = bt.scale
+    for name, st in d.sliding.items():
+        out[f"U[{name}]"] = st.U
+        out[f"H[{name}]"] = st.H
+        out[f"F[{name}]"] = st.F
+        out[f"G[{name}]"] = st.G
+        out[f"L[{name}]"] = st.L
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluator:
+    """Batched evaluation of named quantities from feature values.
+
+    Call with an array ``F`` of shape ``(len(features), B)`` (rows in the order of
+    :attr:`features`) or a mapping feature symbol → ``(B,)`` array.  Scalars come
+    back with shape ``(B,)``, rows ``1 × m`` as ``(B, m)``, columns ``n × 1`` as
+    ``(B, n)``, other matrices as ``(B, r, c)``.
+    """
+
+    names: tuple[str, ...]
+    features: tuple[sp.Symbol, ...]
+    shapes: tuple[tuple[int, int] | None, ...]
+    _fn: object = field(repr=False)
+
+    def __call__(self, F: np.ndarray | Mapping[sp.Symbol, np.ndarray]) -> dict[str, np.ndarray]:
+        if isinstance(F, Mapping):
+            cols = [np.asarray(F[s], dtype=float) for s in self.features]
+            batch = np.broadcast_shapes(*(c.shape for c in cols)) if cols else (1,)
+        else:
+            F = np.asarray(F, dtype=float)
+            if F.ndim != 2 or F.shape[0] != len(self.features):
+                raise ValueError(
+                    f"expected features of shape ({len(self.features)}, B), got {F.shape}"
+                )
+            cols = list(F)
+            batch = (F.shape[1],)
+        with np.errstate(all="ignore"):  # NaN/inf are reported by the consumers, never passed
+            flat = self._fn(*cols)  # type: ignore[operator]
+        out: dict[str, np.ndarray] = {}
+        pos = 0
+        for name, shape in zip(self.names, self.shapes):
+            if shape is None:
+                out[name] = np.broadcast_to(np.asarray(flat[pos], dtype=float), batch).copy()
+                pos += 1
+                continue
+            r, c = shape
+            vals = [np.broadcast_to(np.asarray(v, dtype=float), batch) for v in flat[pos:pos + r * c]]
+            pos += r * c
+            if r * c == 0:
+                arr = np.zeros((*batch, r if c == 1 else c) if 1 in (r, c) else (*batch, r, c))
+            elif r == 1 or c == 1:
+                arr = np.stack(vals, axis=-1)
+            else:
+                arr = np.stack(vals, axis=-1).reshape(*batch, r, c)
+            out[name] = arr
+        return out
+
+
+def compile_quantities(
+    exprs: Mapping[str, sp.Expr | sp.ImmutableMatrix],
+    values: Mapping[sp.Symbol, sp.Expr],
+    feature_order: Sequence[sp.Symbol],
+) -> Evaluator:
+    """Compile named expressions (parameters substituted) over the features they use."""
+    names, shapes, flat = [], [], []
+    for name, e in exprs.items():
+        names.append(name)
+        if isinstance(e, sp.MatrixBase):
+            shapes.append(tuple(e.shape))
+            flat.extend(sp.sympify(x).xreplace(values) for x in e)
+        else:
+            shapes.append(None)
+            flat.append(sp.sympify(e).xreplace(values))
+    used = set().union(*(x.free_symbols for x in flat)) if flat else set()
+    feats = tuple(s for s in feature_order if s in used)
+    missing = used - set(feats)
+    if missing:
+        raise ValueError(f"unknown symbols in expressions: {sorted(map(str, missing))}")
+    # Rationals → floats once, so lambdify does not emit slow Python fractions.
+    flat = [x.evalf(17) if x.has(sp.Rational) else x for x in flat]
+    fn = sp.lambdify(feats, flat, modules="numpy", cse=True, dummify=True)
+    return Evaluator(tuple(names), feats, tuple(shapes), fn)
+
+
+def evaluator(model: Model, names: Sequence[str] | None = None) -> Evaluator:
+    """The model's compiled evaluator for ``names`` (default: all), cached on the model."""
+    cache: dict = model.__dict__.setdefault("_evaluators", {})
+    key = tuple(names) if names is not None else None
+    if key not in cache:
+        q = quantities(model)
+        if names is not None:
+            unknown = [n for n in names if n not in q]
+            if unknown:
+                raise KeyError(f"unknown quantities {unknown}; known: {sorted(q)}")
+            q = {n: q[n] for n in names}
+        cache[key] = compile_quantities(q, model.values, model.features.symbols())
+    return cache[key]
+
+
+def integrand_function(model: Model, integrand: sp.Expr):
+    """Compile an integrand ``q(x(t+θ), θ)`` to ``fn(states_dict, theta) -> array``."""
+    from certify.model.features import THETA
+
+    q = sp.sympify(integrand).xreplace(model.values)
+    q = q.evalf(17) if q.has(sp.Rational) else q
+    syms = [s for s in model.state_symbols if s in q.free_symbols]
+    fn = sp.lambdify([*syms, THETA], q, modules="numpy", cse=True, dummify=True)
+    names = [str(s) for s in syms]
+
+    def call(values: Mapping[str, np.ndarray], theta: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return fn(*(values[n] for n in names), theta)
+
+    return call

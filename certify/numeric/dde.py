@@ -1,0 +1,849 @@
+"""Reference integrator for interconnected time-delay systems, paper eq. (1).
+
+Solves ``ẋ = f(x_t) + g(x_t) u`` (eq. (1), stacked over the subsystems) from an
+initial history ``ξ ∈ PC([-Δ, 0], Rⁿ)``, for a batch of histories at once.  The
+engine is generic: the right-hand side sees the *features* of the history
+(DESIGN §1) — the current state ``x(t)``, point delays ``x(t − τ)`` and integral
+terms ``∫_a^b q(x(t+θ), θ) dθ`` — so a compiled certify model plugs in directly.
+
+How it keeps its order (why each piece is there):
+
+* Delayed values come from a cubic Hermite interpolant of the stored nodes and
+  their *exact* derivatives (``ẋ`` evaluated at every node), O(h⁴) like RK4
+  itself; linear interpolation would make the method second-order.  For
+  ``t − τ ≤ 0`` the exact history is called.
+* A history that is not itself a solution makes the solution's derivatives jump
+  at ``θ_j + τ, θ_j + 2τ, …`` (method of steps).  Those instants, to
+  ``discontinuity_order`` lags deep, are nodes of the step sequence; at nodes where
+  a delayed *value* jumps (``t − τ`` hits a jump of ξ) both one-sided derivatives
+  are stored and each Hermite piece uses the one from its own side.
+* The step never exceeds the smallest delay, so every delayed value a stage needs
+  is already stored: the scheme is explicit, no iteration.
+* Distributed delays: either Gauss–Legendre quadrature of the dense history on each
+  stored interval (split at the jumps of ξ), or augmented states ``y = ∫_a^b q``
+  integrated with their exact Leibniz derivative ``q(x(t+b)) − q(x(t+a))`` (DESIGN
+  §1 table; only for θ-independent ``q``).
+* Sampled-data control holds ``u`` (zero-order hold) between sample instants, which
+  are nodes; continuous control is re-evaluated at every stage on the live buffer.
+
+Nothing that fails is reported as success: a non-finite or too large state, a
+non-finite input or monitored value ends that batch member with a status that
+says what happened and when; its later samples are NaN.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from itertools import pairwise
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from certify.errors import UsageError
+from certify.numeric._dde_grid import propagated_breakpoints, segment_grid
+
+__all__ = [
+    "DEFAULT_STEP",
+    "DDEProblem",
+    "IntegralSpec",
+    "SolverSettings",
+    "Trajectory",
+    "integrate",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Largest default fixed step; the actual default is ``τ_min / ceil(τ_min / DEFAULT_STEP)``
+#: so that it divides the smallest delay.
+DEFAULT_STEP = 0.02
+
+RhsFn = Callable[[float, FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
+HistoryFn = Callable[[FloatArray], FloatArray]
+QFn = Callable[[FloatArray, FloatArray], FloatArray]
+ControlFn = Callable[[float, FloatArray, FloatArray, FloatArray], tuple[FloatArray, Any]]
+MonitorFn = Callable[
+    [float, FloatArray, FloatArray, FloatArray, FloatArray], Mapping[str, ArrayLike]
+]
+StopFn = Callable[[float, FloatArray, FloatArray, FloatArray, FloatArray], ArrayLike]
+
+
+def _positive_finite(name: str, value: float) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v <= 0:
+        raise UsageError(f"{name}={value!r} must be a positive finite number")
+    return v
+
+
+@dataclass(frozen=True)
+class IntegralSpec:
+    """One distributed-delay feature ``I(t) = ∫_a^b q(x(t+θ), θ) dθ``, ``-Δ ≤ a < b ≤ 0``.
+
+    ``q(xs, theta)`` takes ``xs`` of shape ``(B, n, K)`` and ``theta`` of shape ``(K,)``
+    and returns ``(B, K)``.  Set ``theta_free=True`` when ``q`` does not depend on θ:
+    only then can the value be carried as an augmented state whose derivative is the
+    Leibniz rule ``q(x(t+b)) − q(x(t+a))`` (DESIGN §1).
+    """
+
+    q: QFn
+    a: float
+    b: float
+    name: str = ""
+    theta_free: bool = False
+
+    def __post_init__(self) -> None:
+        if not callable(self.q):
+            raise UsageError(f"IntegralSpec.q={self.q!r} must be callable q(xs, theta)")
+        a, b = float(self.a), float(self.b)
+        if not (math.isfinite(a) and math.isfinite(b) and a < b <= 0.0):
+            raise UsageError(
+                f"IntegralSpec limits a={self.a!r}, b={self.b!r} must satisfy a < b <= 0 "
+                "(θ runs over the past window [-Δ, 0])"
+            )
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
+
+
+@dataclass(frozen=True)
+class DDEProblem:
+    """A batch of initial-value problems for eq. (1) in feature form.
+
+    * ``rhs(t, x, xd, aux, u) -> ẋ``: ``x`` ``(B, n)``, ``xd`` ``(len(delays), B, n)``
+      with ``xd[i] = x(t − delays[i])``, ``aux`` ``(B, len(integrals))``, ``u`` ``(B, m)``.
+    * ``history(theta) -> (B, n, K)`` for ``theta`` ``(K,)`` in ``[-Δ, 0]``: the exact
+      initial histories ξ (the batch size ``B`` is read from it).  ``x(0) = history(0)``.
+    * ``history_jumps``: the θ ≤ 0 where ξ is discontinuous; include ``0.0`` when
+      ``ξ(0⁻) ≠ ξ(0)``.  A jump of ξ that is not declared costs the method its order
+      but is not otherwise detected.
+    * ``control(t, x, xd, aux) -> (u (B, m), status (B,) int)``; status 0 means fine,
+      anything else (e.g. "QP infeasible") is recorded per node.
+    * ``monitor(t, x, xd, aux, u) -> {name: (B,)}``: recorded at every node (``V_i``,
+      ``B_k``, ``h_k``); a non-finite value ends that member.
+    * ``stop(t, x, xd, aux, u) -> (B,) bool``: "safety violated" (e.g. ``min h < 0``);
+      ends that member with status ``unsafe at t=…``.
+    """
+
+    n: int
+    rhs: RhsFn
+    history: HistoryFn
+    delays: tuple[float, ...] = ()
+    history_jumps: tuple[float, ...] = ()
+    integrals: tuple[IntegralSpec, ...] = ()
+    m: int = 0
+    control: ControlFn | None = None
+    monitor: MonitorFn | None = None
+    stop: StopFn | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n, (int, np.integer)) or self.n < 1:
+            raise UsageError(f"n={self.n!r} must be a positive integer (number of states)")
+        if not isinstance(self.m, (int, np.integer)) or self.m < 0:
+            raise UsageError(f"m={self.m!r} must be a non-negative integer (number of inputs)")
+        for name in ("rhs", "history"):
+            if not callable(getattr(self, name)):
+                raise UsageError(f"{name}={getattr(self, name)!r} must be callable")
+        for name in ("control", "monitor", "stop"):
+            v = getattr(self, name)
+            if v is not None and not callable(v):
+                raise UsageError(f"{name}={v!r} must be callable or None")
+        if self.m > 0 and self.control is None:
+            raise UsageError(f"m={self.m} inputs but control=None: pass a controller or set m=0")
+        delays = tuple(_positive_finite("delay", d) for d in self.delays)
+        object.__setattr__(self, "delays", delays)
+        integrals = tuple(self.integrals)
+        for s in integrals:
+            if not isinstance(s, IntegralSpec):
+                raise UsageError(f"integrals must be IntegralSpec instances, got {s!r}")
+        object.__setattr__(self, "integrals", integrals)
+        jumps = tuple(sorted({float(j) for j in self.history_jumps}))
+        lo = -self.max_delay
+        for j in jumps:
+            if not math.isfinite(j) or j > 0 or j < lo - 1e-12:
+                raise UsageError(
+                    f"history_jumps entry {j!r} must lie in [-Δ, 0] = [{lo}, 0]"
+                )
+        object.__setattr__(self, "history_jumps", jumps)
+
+    @property
+    def max_delay(self) -> float:
+        """Δ: the length of the history window the problem looks at."""
+        lags = [*self.delays, *(-s.a for s in self.integrals)]
+        return max(lags, default=0.0)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """How to integrate.
+
+    * ``method``: ``"rk4"`` (fixed step, default) or ``"adaptive"`` (Dormand–Prince
+      5(4) with error control on ``rtol``/``atol``; the step is shared by the batch,
+      chosen by its worst member).
+    * ``h``: fixed step (rk4) or largest step (adaptive).  Default:
+      ``τ_min / ceil(τ_min / DEFAULT_STEP)``, which divides the smallest delay.
+      Must not exceed the smallest delay.
+    * ``sample_period``: zero-order-hold control at this period; ``None`` evaluates
+      the controller at every stage (continuous feedback).
+    * ``max_norm``: a member whose ``‖x‖∞`` exceeds it is stopped as "blow-up".
+    * ``discontinuity_order``: how many lags deep propagated discontinuities are made
+      nodes.
+    * ``quad_nodes``: Gauss–Legendre nodes per stored interval for integral terms.
+    * ``integral_method``: ``"quadrature"`` or ``"augmented"`` (θ-free integrands only).
+    * ``stop_on_unsafe``: end a member when ``stop`` says so (otherwise only record).
+    """
+
+    method: Literal["rk4", "adaptive"] = "rk4"
+    h: float | None = None
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    sample_period: float | None = None
+    max_norm: float = 1e8
+    discontinuity_order: int = 5
+    quad_nodes: int = 3
+    integral_method: Literal["quadrature", "augmented"] = "quadrature"
+    stop_on_unsafe: bool = True
+    max_steps: int = 5_000_000
+
+    def __post_init__(self) -> None:
+        if self.method not in ("rk4", "adaptive"):
+            raise UsageError(f"method={self.method!r} must be 'rk4' or 'adaptive'")
+        if self.integral_method not in ("quadrature", "augmented"):
+            raise UsageError(
+                f"integral_method={self.integral_method!r} must be 'quadrature' or 'augmented'"
+            )
+        if self.h is not None:
+            _positive_finite("h", self.h)
+        if self.sample_period is not None:
+            _positive_finite("sample_period", self.sample_period)
+        _positive_finite("rtol", self.rtol)
+        _positive_finite("atol", self.atol)
+        _positive_finite("max_norm", self.max_norm)
+        for name in ("discontinuity_order", "quad_nodes", "max_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise UsageError(f"{name}={v!r} must be a positive integer")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The result of :func:`integrate`, for a batch of ``B`` histories on ``N`` nodes.
+
+    ``x``/``dxdt`` ``(B, N, n)`` (``dxdt`` is the right derivative at each node),
+    ``u`` ``(B, N, m)`` (the input applied from that node on), ``control_status``
+    ``(B, N)``, ``aux`` ``(B, N, k)`` the integral features, ``monitors`` name →
+    ``(B, N)``.  Samples after a member stopped are NaN (status −1).  ``status[b]`` is
+    ``"ok"`` or says what stopped member ``b`` and when; ``stop_time[b]`` is that time
+    (NaN if ok).  Call :meth:`at` for the dense (Hermite) solution.
+    """
+
+    t: FloatArray
+    x: FloatArray
+    dxdt: FloatArray
+    u: FloatArray
+    control_status: NDArray[np.int64]
+    aux: FloatArray
+    monitors: Mapping[str, FloatArray]
+    status: tuple[str, ...]
+    stop_time: FloatArray
+    n_steps: int
+    n_rejected: int
+    n_rhs_evals: int
+    wall_time: float
+    _left_dxdt: FloatArray = field(repr=False)
+    _history: HistoryFn = field(repr=False)
+
+    @property
+    def ok(self) -> bool:
+        """True when every member ran to the end with no stop."""
+        return all(s == "ok" for s in self.status)
+
+    def at(self, times: ArrayLike) -> FloatArray:
+        """Dense solution ``(B, n, K)`` at ``times`` (history for t < 0, Hermite after)."""
+        tq = np.atleast_1d(np.asarray(times, dtype=float))
+        if tq.ndim != 1:
+            raise UsageError("times must be a scalar or a 1-D array")
+        if np.any(tq > self.t[-1] * (1 + 1e-12) + 1e-300):
+            raise UsageError(f"times beyond the end of the trajectory t={self.t[-1]!r}")
+        B, _, n = self.x.shape
+        out = np.empty((B, n, tq.size))
+        neg = tq < 0
+        if np.any(neg):
+            out[:, :, neg] = np.asarray(self._history(tq[neg]), dtype=float)
+        pos = ~neg
+        if np.any(pos) and self.t.size == 1:
+            out[:, :, pos] = self.x[:, 0, :, None]
+        elif np.any(pos):
+            s = tq[pos]
+            j = np.clip(np.searchsorted(self.t, s, side="right") - 1, 0, self.t.size - 2)
+            out[:, :, pos] = _hermite(
+                self.t, self.x, self.dxdt, self._left_dxdt, j, s
+            ).transpose(0, 2, 1)
+            # a member that stopped has no solution after its stop time
+            late = s[None, :] > self.stop_time[:, None]
+            out[:, :, pos] = np.where(late[:, None, :], np.nan, out[:, :, pos])
+        return out
+
+
+def _hermite(
+    T: FloatArray, X: FloatArray, FR: FloatArray, FL: FloatArray, j: NDArray, s: FloatArray
+) -> FloatArray:
+    """Cubic Hermite on intervals ``[T[j], T[j+1]]`` at times ``s``: ``(B, K, n)``.
+
+    Uses the right derivative at the left end and the left derivative at the right
+    end, so a jump of ẋ at a node never leaks into the neighbouring piece.
+    """
+    dt = T[j + 1] - T[j]
+    r = (s - T[j]) / dt
+    r2 = r * r
+    r3 = r2 * r
+    h00 = (2 * r3 - 3 * r2 + 1)[None, :, None]
+    h10 = ((r3 - 2 * r2 + r) * dt)[None, :, None]
+    h01 = (-2 * r3 + 3 * r2)[None, :, None]
+    h11 = ((r3 - r2) * dt)[None, :, None]
+    return h00 * X[:, j] + h10 * FR[:, j] + h01 * X[:, j + 1] + h11 * FL[:, j + 1]
+
+
+# Butcher tableaus (c, A rows, b, b_hat).  Classical RK4 and Dormand–Prince 5(4).
+_RK4 = (
+    (0.0, 0.5, 0.5, 1.0),
+    ((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
+    (1 / 6, 1 / 3, 1 / 3, 1 / 6),
+    None,
+)
+_DP5 = (
+    (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0),
+    (
+        (),
+        (1 / 5,),
+        (3 / 40, 9 / 40),
+        (44 / 45, -56 / 15, 32 / 9),
+        (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+        (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+        (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+    ),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0),
+    (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40),
+)
+
+_DP5_DENSE = (
+    -12715105075 / 11282082432,
+    0.0,
+    87487479700 / 32700410799,
+    -10690763975 / 1880347072,
+    701980252875 / 199316789632,
+    -1453857185 / 822651844,
+    69997945 / 29380423,
+)
+
+
+class _Run:
+    """Mutable state of one call of :func:`integrate` (buffers, counters, status)."""
+
+    def __init__(self, problem: DDEProblem, t_final: float, settings: SolverSettings):
+        self.p = problem
+        self.s = settings
+        self.t_final = t_final
+        self.tol = 1e-10 * max(1.0, t_final)
+        p = problem
+        self.n, self.m = int(p.n), int(p.m)
+        self.delays = np.asarray(p.delays, dtype=float)
+        self.tau_min = float(self.delays.min()) if self.delays.size else math.inf
+        self.jumps = np.asarray(p.history_jumps, dtype=float)
+        self.augmented = settings.integral_method == "augmented" and bool(p.integrals)
+        if self.augmented:
+            bad = [s.name or i for i, s in enumerate(p.integrals) if not s.theta_free]
+            if bad:
+                raise UsageError(
+                    f"integral_method='augmented' needs θ-free integrands, but integrals {bad} "
+                    "are not marked theta_free=True: use integral_method='quadrature'"
+                )
+        self.k = len(p.integrals)
+        self.nz = self.n + (self.k if self.augmented else 0)
+        gx, gw = np.polynomial.legendre.leggauss(settings.quad_nodes)
+        self.gx, self.gw = gx, gw
+
+        # the step: divides the smallest delay where it can, never exceeds it
+        if settings.h is None:
+            if math.isfinite(self.tau_min):
+                self.h = self.tau_min / math.ceil(self.tau_min / DEFAULT_STEP - 1e-9)
+            else:
+                self.h = DEFAULT_STEP
+        else:
+            self.h = float(settings.h)
+            if self.h > self.tau_min * (1 + 1e-12):
+                raise UsageError(
+                    f"h={self.h!r} exceeds the smallest delay {self.tau_min!r}: the scheme "
+                    "needs every delayed value already computed; pass h <= min(delays)"
+                )
+        self.Ts = settings.sample_period
+
+        # breakpoints: jumps of ξ and θ=0, propagated through the lags
+        lags = [*p.delays, *(-s.a for s in p.integrals), *(-s.b for s in p.integrals)]
+        sources = [*p.history_jumps, 0.0]
+        self.samples: list[float] = []
+        if self.Ts is not None:
+            ns = math.floor(t_final / self.Ts + 1e-9)
+            self.samples = [i * self.Ts for i in range(ns + 1) if i * self.Ts < t_final - self.tol]
+            sources += self.samples
+        self.breaks = np.asarray(
+            propagated_breakpoints(sources, lags, t_final, settings.discontinuity_order)
+            + [s for s in self.samples if s > self.tol],
+            dtype=float,
+        )
+        self.breaks.sort()
+        # nodes where some delayed *value* (not just a derivative) jumps: both
+        # one-sided derivatives are needed there
+        vj = [j + d for j in p.history_jumps for d in p.delays if j + d > self.tol]
+        if self.augmented:
+            vj += [j - s.a for j in p.history_jumps for s in p.integrals if j - s.a > self.tol]
+            vj += [j - s.b for j in p.history_jumps for s in p.integrals if j - s.b > self.tol]
+        self.value_jumps = np.asarray(sorted(vj), dtype=float)
+        self.sample_arr = np.asarray(self.samples, dtype=float)
+
+        self.n_evals = 0
+        self.cap = 0
+        self.N = 0  # number of stored nodes
+
+    # ---------------------------------------------------------------- buffers
+    def _alloc(self, cap: int) -> None:
+        B, nz, m, k = self.B, self.nz, self.m, self.k
+        if self.cap == 0:
+            self.T = np.empty(cap)
+            self.Z = np.empty((B, cap, nz))
+            self.FR = np.empty((B, cap, nz))
+            self.FL = np.empty((B, cap, nz))
+            self.U = np.full((B, cap, m), np.nan)
+            self.CS = np.full((B, cap), -1, dtype=np.int64)
+            self.AUX = np.full((B, cap, k), np.nan)
+            self.MON: dict[str, FloatArray] = {}
+        else:
+            def grow(a: np.ndarray, axis: int, fill: float) -> np.ndarray:
+                shape = list(a.shape)
+                shape[axis] = cap - self.cap
+                return np.concatenate([a, np.full(shape, fill, dtype=a.dtype)], axis=axis)
+
+            self.T = grow(self.T, 0, np.nan)
+            self.Z, self.FR, self.FL = (grow(a, 1, np.nan) for a in (self.Z, self.FR, self.FL))
+            self.U, self.AUX = grow(self.U, 1, np.nan), grow(self.AUX, 1, np.nan)
+            self.CS = grow(self.CS, 1, -1)
+            self.MON = {key: grow(v, 1, np.nan) for key, v in self.MON.items()}
+            self.is_break = np.concatenate([self.is_break, np.zeros(cap - self.cap, dtype=bool)])
+        self.cap = cap
+
+    # ---------------------------------------------------------------- history
+    def _history(self, theta: FloatArray) -> FloatArray:
+        out = np.asarray(self.p.history(np.asarray(theta, dtype=float)), dtype=float)
+        if out.ndim != 3 or out.shape[1] != self.n or out.shape[2] != theta.size:
+            raise UsageError(
+                f"history(theta) returned shape {out.shape}; expected (B, n={self.n}, "
+                f"K={theta.size}) for theta of shape ({theta.size},)"
+            )
+        return out
+
+    def _history_sided(self, s: float, side: str) -> FloatArray:
+        """ξ(s⁻) or ξ(s⁺) at a declared jump, ξ(s) elsewhere: ``(B, n)``."""
+        if self.jumps.size and np.min(np.abs(self.jumps - s)) <= self.tol:
+            j = float(self.jumps[np.argmin(np.abs(self.jumps - s))])
+            if j == 0.0 and side != "left":
+                return self.Z[:, 0, : self.n]
+            s = float(np.nextafter(j, -np.inf if side == "left" else np.inf))
+        return self._history(np.array([s]))[:, :, 0]
+
+    # ---------------------------------------------------------------- point values
+    def _extrap(self, s: FloatArray) -> FloatArray:
+        """x(s) for s beyond the last stored node (inside the current step): (B, K, nz).
+
+        Cubic extrapolation of the last interval is O(h⁴) pointwise; right after a
+        breakpoint (or at t=0) that interval is on the other side of a kink, so the
+        first-order Taylor polynomial with the right derivative is used instead.
+        """
+        n = self.N - 1
+        tn = self.T[n]
+        if n >= 1 and not self.is_break[n]:
+            j = np.full(s.shape, n - 1)
+            return _hermite(self.T, self.Z, self.FR, self.FL, j, s)
+        return self.Z[:, n][:, None, :] + (s - tn)[None, :, None] * self.FR[:, n][:, None, :]
+
+    def _point(self, s: float, side: str, t: float, z: FloatArray) -> FloatArray:
+        """x(s) seen from a stage at time t with state z: (B, n)."""
+        tol = self.tol
+        if s < -tol or (s <= tol and side == "left" and self.jumps.size and self.jumps[-1] == 0):
+            return self._history_sided(min(s, 0.0), side)
+        if s <= tol:
+            return self.Z[:, 0, : self.n]
+        tn = self.T[self.N - 1]
+        if abs(s - t) <= tol:
+            return z[:, : self.n]
+        if s <= tn + tol:
+            N = self.N
+            T = self.T[:N]
+            j = int(np.searchsorted(T, s, side="right")) - 1
+            if abs(s - T[j]) <= tol:
+                return self.Z[:, j, : self.n]
+            if j + 1 < N and abs(s - T[j + 1]) <= tol:
+                return self.Z[:, j + 1, : self.n]
+            j = min(j, N - 2)
+            return _hermite(self.T, self.Z, self.FR, self.FL, np.array([j]), np.array([s]))[
+                :, 0, : self.n
+            ]
+        return self._extrap(np.array([s]))[:, 0, : self.n]
+
+    # ---------------------------------------------------------------- integrals
+    def _gl(self, edges: FloatArray) -> tuple[FloatArray, FloatArray, NDArray]:
+        """Gauss nodes/weights on each piece [edges[i], edges[i+1]] (+ piece index)."""
+        lo, hi = edges[:-1], edges[1:]
+        keep = hi - lo > 0
+        lo, hi = lo[keep], hi[keep]
+        idx = np.nonzero(keep)[0]
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        nodes = (mid[:, None] + half[:, None] * self.gx[None, :]).ravel()
+        weights = (half[:, None] * self.gw[None, :]).ravel()
+        return nodes, weights, np.repeat(idx, self.gx.size)
+
+    def _history_quad_nodes(self, lo: float, hi: float, fine: bool) -> tuple[FloatArray, ...]:
+        inner = self.jumps[(self.jumps > lo) & (self.jumps < hi)]
+        edges = np.concatenate([[lo], inner, [hi]])
+        if fine:
+            # the exact history is smooth between its jumps but otherwise unknown:
+            # sub-pieces no longer than h/4 keep the quadrature far below the step error
+            sub = []
+            for a, b in pairwise(edges):
+                kk = max(1, math.ceil((b - a) / (self.h / 4)))
+                sub.append(a + (b - a) * np.arange(kk) / kk)
+            edges = np.concatenate([*sub, [hi]])
+        nodes, w, _ = self._gl(edges)
+        return nodes, w
+
+    def _quad(self, spec: IntegralSpec, t: float, z: FloatArray, fine: bool = False) -> FloatArray:
+        """∫_a^b q(x(t+θ), θ) dθ by Gauss–Legendre on the dense history: (B,)."""
+        lo, hi = t + spec.a, t + spec.b
+        parts_x, parts_s, parts_w = [], [], []
+        if lo < 0:
+            nodes, w = self._history_quad_nodes(lo, min(hi, 0.0), fine)
+            if nodes.size:
+                parts_x.append(self._history(nodes).transpose(0, 2, 1))
+                parts_s.append(nodes)
+                parts_w.append(w)
+        N = self.N
+        tn = self.T[N - 1]
+        a2, b2 = max(lo, 0.0), min(hi, tn)
+        if b2 > a2 and N >= 2:
+            T = self.T[:N]
+            j0 = int(np.searchsorted(T, a2, side="right")) - 1
+            j1 = int(np.searchsorted(T, b2, side="left"))
+            edges = np.concatenate([[a2], T[j0 + 1 : j1], [b2]])
+            nodes, w, piece = self._gl(edges)
+            j = np.minimum(j0 + piece, N - 2)
+            parts_x.append(_hermite(self.T, self.Z, self.FR, self.FL, j, nodes)[:, :, : self.n])
+            parts_s.append(nodes)
+            parts_w.append(w)
+        a3 = max(lo, tn)
+        if hi > a3 + self.tol:
+            nodes, w, _ = self._gl(np.array([a3, hi]))
+            parts_x.append(self._extrap(nodes)[:, :, : self.n])
+            parts_s.append(nodes)
+            parts_w.append(w)
+        if not parts_x:
+            return np.zeros(self.B)
+        xs = np.concatenate(parts_x, axis=1).transpose(0, 2, 1)  # (B, n, K)
+        s = np.concatenate(parts_s)
+        w = np.concatenate(parts_w)
+        qv = np.asarray(spec.q(xs, s - t), dtype=float)
+        return qv @ w
+
+    # ---------------------------------------------------------------- features & rhs
+    def _features(self, t: float, z: FloatArray, side: str) -> tuple[FloatArray, FloatArray]:
+        xd = np.empty((self.delays.size, self.B, self.n))
+        for i, d in enumerate(self.delays):
+            xd[i] = self._point(t - d, side, t, z)
+        if self.augmented:
+            aux = z[:, self.n :]
+        elif self.k:
+            aux = np.stack([self._quad(spec, t, z) for spec in self.p.integrals], axis=1)
+        else:
+            aux = np.zeros((self.B, 0))
+        return xd, aux
+
+    def _control(self, t: float, x: FloatArray, xd: FloatArray, aux: FloatArray):
+        u, st = self.p.control(t, x, xd, aux)  # type: ignore[misc]
+        u = np.asarray(u, dtype=float).reshape(self.B, self.m)
+        st = np.broadcast_to(np.asarray(st, dtype=np.int64), (self.B,))
+        return u, st
+
+    def _deriv(self, t: float, z: FloatArray, side: str, sample: bool = False):
+        """(ż, u, control status, xd, aux) at a stage or node."""
+        self.n_evals += 1
+        x = z[:, : self.n]
+        xd, aux = self._features(t, z, side)
+        if self.m == 0:
+            u, st = self.u0, self.st0
+        elif self.Ts is None or sample:
+            u, st = self._control(t, x, xd, aux)
+            if sample:
+                self.u_hold, self.st_hold = u, st
+        else:
+            u, st = self.u_hold, self.st_hold
+        dx = np.asarray(self.p.rhs(t, x, xd, aux, u), dtype=float)
+        if dx.shape != x.shape:
+            raise UsageError(f"rhs returned shape {dx.shape}; expected (B, n) = {x.shape}")
+        if self.augmented:
+            dy = np.empty((self.B, self.k))
+            for i, spec in enumerate(self.p.integrals):
+                xb = self._point(t + spec.b, side, t, z)
+                xa = self._point(t + spec.a, side, t, z)
+                th = np.array([spec.b, spec.a])
+                qv = np.asarray(spec.q(np.stack([xb, xa], axis=2), th), dtype=float)
+                dy[:, i] = qv[:, 0] - qv[:, 1]
+            dz = np.concatenate([dx, dy], axis=1)
+        else:
+            dz = dx
+        # stopped members are frozen, so their garbage never spreads warnings or NaN
+        dz = np.where(self.dead[:, None], 0.0, dz)
+        return dz, u, st, xd, aux
+
+    # ---------------------------------------------------------------- nodes
+    def _near(self, arr: FloatArray, t: float) -> bool:
+        return bool(arr.size) and bool(np.min(np.abs(arr - t)) <= self.tol)
+
+    def _kill(self, mask: NDArray[np.bool_], t: float, why: str) -> None:
+        new = mask & ~self.dead
+        for b in np.nonzero(new)[0]:
+            self.status[b] = why
+            self.stop_time[b] = t
+            self.stop_index[b] = self.N - 1
+        self.dead |= new
+
+    def _node(self, z: FloatArray, t: float, f_left: FloatArray | None) -> None:
+        """Store node t with state z; compute its one-sided derivatives and checks."""
+        i = self.N
+        if i >= self.cap:
+            self._alloc(max(16, 2 * self.cap))
+        self.N += 1
+        self.T[i] = t
+        self.Z[:, i] = z
+        self.is_break[i] = (i == 0) or self._near(self.breaks, t)
+        sample = self.Ts is not None and self._near(self.sample_arr, t)
+        jump = i == 0 or sample or self._near(self.value_jumps, t)
+        if f_left is None and jump and i > 0:
+            # evaluated before the right one: a sample node must see the old held input
+            f_left = self._deriv(t, z, "left")[0]
+        fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample)
+        self.FR[:, i] = fr
+        self.FL[:, i] = fr if (i == 0 or not jump) else f_left
+        self.U[:, i] = u
+        self.CS[:, i] = st
+        self.AUX[:, i] = aux
+        x = z[:, : self.n]
+        if self.m:
+            bad_u = ~np.all(np.isfinite(u), axis=1)
+            self._kill(bad_u, t, f"controller returned a non-finite input at t={t:.10g}")
+        if self.p.monitor is not None:
+            mon = self.p.monitor(t, x, xd, aux, u)
+            for name, val in mon.items():
+                v = np.broadcast_to(np.asarray(val, dtype=float), (self.B,))
+                if name not in self.MON:
+                    self.MON[name] = np.full((self.B, self.cap), np.nan)
+                self.MON[name][:, i] = v
+                self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
+        if self.p.stop is not None:
+            viol = np.broadcast_to(np.asarray(self.p.stop(t, x, xd, aux, u), dtype=bool), (self.B,))
+            if self.s.stop_on_unsafe:
+                prev = f" (safe at t={self.T[i - 1]:.10g})" if i > 0 else ""
+                self._kill(viol, t, f"unsafe at t={t:.10g}{prev}")
+            else:
+                for b in np.nonzero(viol & ~self.flagged_unsafe)[0]:
+                    self.notes[b] = f"first unsafe at t={t:.10g}"
+                self.flagged_unsafe |= viol
+
+    def _check_state(self, z_new: FloatArray, z_old: FloatArray, t: float) -> FloatArray:
+        """Stop members whose new state is non-finite or too large; freeze them."""
+        x = z_new[:, : self.n]
+        finite = np.all(np.isfinite(z_new), axis=1)
+        big = np.zeros(self.B, dtype=bool)
+        big[finite] = np.max(np.abs(x[finite]), axis=1, initial=0.0) > self.s.max_norm
+        # record the time *of the new node*, then store the last good state instead
+        self.N += 1
+        self._kill(~finite, t, f"non-finite state at t={t:.10g}")
+        for b in np.nonzero(big & ~self.dead)[0]:
+            self._kill(
+                np.arange(self.B) == b,
+                t,
+                f"blow-up at t={t:.10g} (|x|∞={np.max(np.abs(x[b])):.3g} > "
+                f"max_norm={self.s.max_norm:.3g})",
+            )
+        self.N -= 1
+        return np.where(self.dead[:, None], z_old, z_new)
+
+    # ---------------------------------------------------------------- stepping
+    def _stages(self, tab, t: float, h: float, z: FloatArray, k1: FloatArray):
+        c, A, _, _ = tab
+        ks = [k1]
+        for ci, row in zip(c[1:], A[1:]):
+            zi = z.copy()
+            for aij, kj in zip(row, ks):
+                if aij != 0.0:
+                    zi += (h * aij) * kj
+            side = "left" if ci == 1.0 else "mid"
+            ks.append(self._deriv(t + ci * h, zi, side)[0])
+        return ks
+
+    def run(self) -> Trajectory:
+        t0 = time.perf_counter()
+        x0 = self._history(np.array([0.0]))[:, :, 0]
+        self.B = x0.shape[0]
+        B = self.B
+        self.dead = np.zeros(B, dtype=bool)
+        self.flagged_unsafe = np.zeros(B, dtype=bool)
+        self.status = ["ok"] * B
+        self.notes = [""] * B
+        self.stop_time = np.full(B, np.nan)
+        self.stop_index = np.full(B, -1)
+        self.u0 = np.zeros((B, 0))
+        self.st0 = np.zeros(B, dtype=np.int64)
+        self.u_hold, self.st_hold = np.full((B, self.m), np.nan), self.st0
+
+        if self.s.method == "rk4":
+            grid = segment_grid(self.breaks, self.t_final, self.h)
+            if grid.size - 1 > self.s.max_steps:
+                raise UsageError(
+                    f"{grid.size - 1} steps exceed max_steps={self.s.max_steps}: raise it or h"
+                )
+            self._alloc(grid.size)
+        else:
+            self._alloc(1024)
+        self.is_break = np.zeros(self.cap, dtype=bool)
+
+        z0 = x0
+        if self.augmented:
+            self.N = 1
+            self.T[0] = 0.0
+            self.Z[:, 0, : self.n] = x0
+            y0 = np.stack([self._quad(s, 0.0, x0, fine=True) for s in self.p.integrals], axis=1)
+            self.N = 0
+            z0 = np.concatenate([x0, y0], axis=1)
+        with np.errstate(all="ignore"):
+            self._check_state(z0, z0, 0.0)
+            self._node(z0, 0.0, None)
+            if self.s.method == "rk4":
+                n_rej = self._run_fixed(grid)
+            else:
+                n_rej = self._run_adaptive()
+        return self._result(time.perf_counter() - t0, n_rej)
+
+    def _run_fixed(self, grid: FloatArray) -> int:
+        for i in range(grid.size - 1):
+            if self.dead.all():
+                break
+            t, t1 = grid[i], grid[i + 1]
+            h = t1 - t
+            z = self.Z[:, i]
+            ks = self._stages(_RK4, t, h, z, self.FR[:, i])
+            b = _RK4[2]
+            z1 = z + h * (b[0] * ks[0] + b[1] * ks[1] + b[2] * ks[2] + b[3] * ks[3])
+            z1 = self._check_state(z1, z, t1)
+            self._node(z1, t1, None)
+        return 0
+
+    def _run_adaptive(self) -> int:
+        tab = _DP5
+        s = self.s
+        h_cap = min(self.h if s.h is not None else math.inf, self.tau_min)
+        h = min(h_cap, 1e-2)
+        h_min = 1e-12 * max(1.0, self.t_final)
+        stops = np.concatenate([self.breaks, [self.t_final]])
+        n_rej = 0
+        steps = 0
+        while self.T[self.N - 1] < self.t_final - self.tol and not self.dead.all():
+            i = self.N - 1
+            t = self.T[i]
+            nxt = stops[np.searchsorted(stops, t + self.tol, side="right")]
+            hh = min(h, h_cap, nxt - t)
+            land = nxt - t - hh <= self.tol
+            if land:
+                hh = nxt - t
+            z = self.Z[:, i]
+            ks = self._stages(tab, t, hh, z, self.FR[:, i])
+            z1 = z + hh * sum(bi * ki for bi, ki in zip(tab[2], ks) if bi != 0.0)
+            est = hh * sum((bi - ei) * ki for bi, ei, ki in zip(tab[2], tab[3], ks))
+            scale = s.atol + s.rtol * np.maximum(np.abs(z), np.abs(z1))
+            # The history is read back through the cubic Hermite interpolant, whose error
+            # the step estimate does not see.  Dormand–Prince's quartic dense output
+            # differs from that cubic by θ²(1−θ)²·r5 (Hairer–Nørsett–Wanner, dopri5
+            # `contd5`), largest at θ=½: control it like the step error.
+            r5 = hh * sum(di * ki for di, ki in zip(_DP5_DENSE, ks) if di != 0.0)
+            est = np.maximum(np.abs(est), np.abs(r5) / 16.0)
+            alive = ~self.dead
+            ratio = np.sqrt(np.mean((est / scale) ** 2, axis=1))[alive]
+            finite = np.isfinite(ratio)
+            err = float(np.max(ratio[finite], initial=0.0)) if finite.all() else math.inf
+            if err > 1.0 and hh > h_min:
+                n_rej += 1
+                h = hh * (max(0.2, 0.9 * err ** -0.2) if math.isfinite(err) else 0.2)
+                continue
+            steps += 1
+            if steps > s.max_steps:
+                raise UsageError(f"adaptive integration exceeded max_steps={s.max_steps}")
+            t1 = t + hh
+            z1 = self._check_state(z1, z, t1)
+            # Dormand–Prince is FSAL: its last stage is ẋ(t1⁻) at the new node
+            self._node(z1, t1, ks[-1])
+            fac = 5.0 if err == 0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
+            h = (h if land and hh < h else hh) * fac
+        return n_rej
+
+    def _result(self, wall: float, n_rej: int) -> Trajectory:
+        N = self.N
+        Z = self.Z[:, :N].copy()
+        FR = self.FR[:, :N].copy()
+        FL = self.FL[:, :N].copy()
+        U, CS, AUX = self.U[:, :N].copy(), self.CS[:, :N].copy(), self.AUX[:, :N].copy()
+        MON = {k: v[:, :N].copy() for k, v in self.MON.items()}
+        aux = Z[:, :, self.n :] if self.augmented else AUX
+        for b in np.nonzero(self.dead)[0]:
+            j = self.stop_index[b]
+            # the node where it stopped keeps its (last good) values for inspection of
+            # what led there only if the stop was a safety/monitor verdict
+            cut = j if self.status[b].startswith(("non-finite", "blow-up")) else j + 1
+            for arr in (Z, FR, FL, U, aux):
+                arr[b, cut:] = np.nan
+            CS[b, cut:] = -1
+            for v in MON.values():
+                v[b, cut:] = np.nan
+        status = tuple(
+            s if not note else f"{s}; {note}" for s, note in zip(self.status, self.notes)
+        )
+        return Trajectory(
+            t=self.T[:N].copy(),
+            x=Z[:, :, : self.n],
+            dxdt=FR[:, :, : self.n],
+            u=U,
+            control_status=CS,
+            aux=np.ascontiguousarray(aux),
+            monitors=MON,
+            status=status,
+            stop_time=self.stop_time.copy(),
+            n_steps=N - 1,
+            n_rejected=n_rej,
+            n_rhs_evals=self.n_evals,
+            wall_time=wall,
+            _left_dxdt=FL[:, :, : self.n],
+            _history=self.p.history,
+        )
+
+
+def integrate(
+    problem: DDEProblem, t_final: float, settings: SolverSettings | None = None
+) -> Trajectory:
+    """Integrate eq. (1) in feature form from ``t = 0`` to ``t_final`` for the whole batch.
+
+    See the module docstring for the method; :class:`SolverSettings` for the options.
+    Raises :class:`~certify.errors.UsageError` for malformed problems or callbacks
+    returning wrongly shaped arrays; numerical failure is never raised, it is reported
+    per member in :attr:`Trajectory.status`.
+    """
+    if not isinstance(problem, DDEProblem):
+        raise UsageError(f"problem must be a DDEProblem, got {type(problem).__name__}")
+    t_final = _positive_finite("t_final", t_final)
+    return _Run(problem, t_final, settings or SolverSettings()).run()

@@ -1,0 +1,305 @@
+"""Batches of piecewise-continuous histories, samplers, and feature evaluation.
+
+A :class:`History` batch represents ``B`` functions ``φ ∈ PC([-Δ, 0], Rⁿ)``: linear
+on each piece ``[e_k, e_{k+1}]`` of a common edge grid, with jumps allowed at every
+edge (``left``/``right`` are the one-sided end values of each piece), plus optional
+*point values* at feature instants that override the pieces there.  Point values at
+distinct instants are independent of each other and of the integrals (a PC
+function can be changed on a null set — DESIGN.md §1), so this family reaches every
+combination of feature values the conditions can see.
+
+Features are evaluated exactly as defined in :mod:`certify.model.features`: point
+values by reading (or interpolating) the pieces, integrals by Gauss–Legendre
+quadrature on each piece (exact for polynomial integrands of degree < 2·nodes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from certify.errors import UsageError
+from certify.model.features import (
+    DelayFeature,
+    DoubleIntegralFeature,
+    IntegralFeature,
+    StateFeature,
+)
+from certify.model.system import Model
+from certify.numeric.compile import integrand_function
+
+__all__ = [
+    "FAMILIES",
+    "History",
+    "default_edges",
+    "evaluate_features",
+    "region_box",
+    "sample_histories",
+]
+
+FAMILIES = ("constant", "piecewise-constant", "piecewise-linear", "smooth", "spikes")
+
+
+@dataclass(frozen=True, eq=False)
+class History:
+    """A batch of PC histories on ``[edges[0], 0] = [-Δ, 0]`` (see module docstring).
+
+    ``left``/``right`` have shape ``(B, n, P)`` for ``P = len(edges) - 1`` pieces and
+    the model's ``n`` states in model order; ``points`` maps an instant ``θ ≤ 0`` to
+    ``(B, n)`` point values overriding the pieces at that instant.
+    """
+
+    edges: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    points: Mapping[float, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        e = np.asarray(self.edges, dtype=float)
+        if e.ndim != 1 or e.size < 2 or np.any(np.diff(e) <= 0) or e[-1] != 0.0:
+            raise UsageError("edges must be strictly increasing and end at 0")
+        left = np.asarray(self.left, dtype=float)
+        right = np.asarray(self.right, dtype=float)
+        if left.ndim != 3 or left.shape != right.shape or left.shape[2] != e.size - 1:
+            raise UsageError(
+                f"left/right must have shape (B, n, {e.size - 1}); got {left.shape}, {right.shape}"
+            )
+        pts = {float(k): np.asarray(v, dtype=float) for k, v in dict(self.points).items()}
+        for k, v in pts.items():
+            if not (e[0] <= k <= 0) or v.shape != left.shape[:2]:
+                raise UsageError(f"point values at θ={k} must have shape {left.shape[:2]}")
+        object.__setattr__(self, "edges", e)
+        object.__setattr__(self, "left", left)
+        object.__setattr__(self, "right", right)
+        object.__setattr__(self, "points", pts)
+
+    @property
+    def batch(self) -> int:
+        return self.left.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.left.shape[1]
+
+    def __getitem__(self, idx) -> History:
+        """Sub-batch (keeps the batch axis)."""
+        idx = np.atleast_1d(np.arange(self.batch)[idx])
+        return History(self.edges, self.left[idx], self.right[idx],
+                       {k: v[idx] for k, v in self.points.items()})
+
+    def value_at(self, theta: float) -> np.ndarray:
+        """``φ(θ)`` for every history, ``(B, n)``: point value if set, else right-continuous."""
+        theta = float(theta)
+        for k, v in self.points.items():
+            if abs(k - theta) <= 1e-12 * max(1.0, abs(theta)):
+                return v
+        e = self.edges
+        if theta >= 0.0:
+            return self.right[:, :, -1]
+        k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
+        w = (theta - e[k]) / (e[k + 1] - e[k])
+        return self.left[:, :, k] * (1 - w) + self.right[:, :, k] * w
+
+    def sup_norm(self, center: np.ndarray | None = None) -> np.ndarray:
+        """``‖φ − center‖ = sup_θ |φ(θ) − center|`` (Euclidean in Rⁿ), ``(B,)``."""
+        c = np.zeros(self.n) if center is None else np.asarray(center, dtype=float)
+        ends = [self.left - c[None, :, None], self.right - c[None, :, None]]
+        # Linear pieces: the sup of a convex norm on a segment is at an end.
+        norms = [np.sqrt((x**2).sum(axis=1)).max(axis=1) for x in ends]
+        out = np.maximum(*norms)
+        for v in self.points.values():
+            out = np.maximum(out, np.sqrt(((v - c) ** 2).sum(axis=1)))
+        return out
+
+    def grid(self, per_piece: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """``(theta, values (B, n, K))`` for plotting and reports (jumps as repeated θ)."""
+        thetas, vals = [], []
+        for k in range(self.edges.size - 1):
+            t = np.linspace(self.edges[k], self.edges[k + 1], per_piece)
+            w = (t - self.edges[k]) / (self.edges[k + 1] - self.edges[k])
+            thetas.append(t)
+            vals.append(self.left[:, :, k:k + 1] * (1 - w) + self.right[:, :, k:k + 1] * w)
+        return np.concatenate(thetas), np.concatenate(vals, axis=2)
+
+
+def default_edges(model: Model, pieces: int = 16) -> np.ndarray:
+    """A uniform grid of ``pieces`` pieces on ``[-Δ, 0]`` refined by every feature instant."""
+    delta = float(model.delta)
+    inst = [float(t) for t in model.features.instants()]
+    e = np.union1d(np.linspace(-delta, 0.0, pieces + 1), np.asarray(inst, dtype=float))
+    # Merge near-duplicates so no piece is degenerate.
+    keep = [e[0]]
+    for x in e[1:]:
+        if x - keep[-1] > 1e-9 * max(1.0, delta):
+            keep.append(x)
+        else:
+            keep[-1] = x if x in inst or x == 0.0 else keep[-1]
+    keep[-1] = 0.0
+    return np.asarray(keep)
+
+
+def region_box(model: Model) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of the model's sampling region (every state, model order)."""
+    lo = np.array([float(r[0]) for sub in model.subsystems for r in sub.region])
+    hi = np.array([float(r[1]) for sub in model.subsystems for r in sub.region])
+    return lo, hi
+
+
+def _draw(rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, shape) -> np.ndarray:
+    u = rng.random((*shape[:1], lo.size, *shape[1:]))
+    span = (hi - lo).reshape((1, -1) + (1,) * (len(shape) - 1))
+    return lo.reshape(span.shape) + span * u
+
+
+def sample_histories(
+    model: Model,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    family: str | Sequence[str] = "mixed",
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+    edges: np.ndarray | None = None,
+) -> History:
+    """Draw ``n`` histories with values in ``box`` (default: the model's region).
+
+    ``family`` is one of :data:`FAMILIES` or ``"mixed"`` (an equal share of each).
+    ``spikes`` are piecewise-linear histories whose point values at the feature
+    instants are drawn independently — the thin sets that random continuous
+    histories never reach.
+    """
+    if n < 0:
+        raise UsageError(f"n={n!r} must be non-negative")
+    fams = list(FAMILIES) if family == "mixed" else [family] if isinstance(family, str) else list(family)
+    for f in fams:
+        if f not in FAMILIES:
+            raise UsageError(f"family={f!r} must be one of {', '.join(FAMILIES)} or 'mixed'")
+    lo, hi = region_box(model) if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
+    e = default_edges(model) if edges is None else np.asarray(edges, dtype=float)
+    P = e.size - 1
+    counts = [n // len(fams) + (1 if i < n % len(fams) else 0) for i in range(len(fams))]
+    lefts, rights, pts = [], [], {}
+    inst = [float(t) for t in model.features.instants()]
+    point_blocks: dict[float, list[np.ndarray]] = {t: [] for t in inst}
+    any_points = False
+    for fam, c in zip(fams, counts):
+        if c == 0:
+            continue
+        if fam == "constant":
+            v = _draw(rng, lo, hi, (c, 1))
+            L = R = np.repeat(v, P, axis=2)
+        elif fam == "piecewise-constant":
+            L = R = _draw(rng, lo, hi, (c, P))
+        elif fam in ("piecewise-linear", "spikes"):
+            v = _draw(rng, lo, hi, (c, P + 1))
+            L, R = v[:, :, :-1], v[:, :, 1:]
+        else:  # smooth: a few random Fourier modes, squashed into the box
+            t = (e - e[0]) / (e[-1] - e[0])
+            modes = 3
+            amp = rng.normal(size=(c, lo.size, modes)) / np.arange(1, modes + 1)
+            phase = rng.random((c, lo.size, modes)) * 2 * np.pi
+            off = rng.normal(size=(c, lo.size, 1))
+            s = off + np.einsum("bnm,bnmk->bnk", amp,
+                                np.sin(np.pi * np.arange(1, modes + 1)[None, None, :, None]
+                                       * t[None, None, None, :] + phase[..., None]))
+            u = 0.5 * (1 + np.tanh(s))
+            v = lo[None, :, None] + (hi - lo)[None, :, None] * u
+            L, R = v[:, :, :-1], v[:, :, 1:]
+        lefts.append(L)
+        rights.append(R)
+        for t0 in inst:
+            if fam == "spikes":
+                point_blocks[t0].append(_draw(rng, lo, hi, (c,))[:, :])
+                any_points = True
+            else:
+                point_blocks[t0].append(None)  # type: ignore[arg-type]
+    if not lefts:
+        z = np.zeros((0, lo.size, P))
+        return History(e, z, z)
+    left = np.concatenate(lefts)
+    right = np.concatenate(rights)
+    if any_points:
+        hist = History(e, left, right)
+        for t0, blocks in point_blocks.items():
+            filled, start = [], 0
+            for blk, L in zip(blocks, lefts):
+                cnt = L.shape[0]
+                if blk is None:
+                    filled.append(hist[start:start + cnt].value_at(t0))
+                else:
+                    filled.append(blk)
+                start += cnt
+            pts[t0] = np.concatenate(filled)
+    return History(e, left, right, pts)
+
+
+def _gauss(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.legendre.leggauss(nodes)
+
+
+def evaluate_features(
+    model: Model,
+    hist: History,
+    symbols: Sequence[sp.Symbol],
+    *,
+    nodes: int = 6,
+    subdivide: int = 1,
+) -> np.ndarray:
+    """Values of feature ``symbols`` on every history: ``(len(symbols), B)``.
+
+    Integrals use ``nodes``-point Gauss–Legendre on each piece (each split into
+    ``subdivide`` parts); re-evaluating a counterexample with larger values is the
+    "finer quadrature" check of DESIGN.md §2.
+    """
+    if hist.n != len(model.states):
+        raise UsageError(f"history has {hist.n} states; the model has {len(model.states)}")
+    index = {s: k for k, s in enumerate(model.states)}
+    out = np.empty((len(symbols), hist.batch))
+    cache: dict = {}
+    x, w = _gauss(nodes)
+    for r, sym in enumerate(symbols):
+        feat = model.features.feature(sym)
+        if isinstance(feat, StateFeature):
+            out[r] = hist.value_at(0.0)[:, index[feat.state]]
+        elif isinstance(feat, DelayFeature):
+            out[r] = hist.value_at(-float(feat.tau))[:, index[feat.state]]
+        elif isinstance(feat, IntegralFeature | DoubleIntegralFeature):
+            if isinstance(feat, IntegralFeature):
+                q, a, b = feat.integrand, float(feat.a), float(feat.b)
+            else:
+                from certify.model.features import THETA
+
+                # ∫_{-τ}^0 ∫_s^0 q dθ ds = ∫_{-τ}^0 (θ + τ) q(φ(θ)) dθ  (Fubini)
+                q = (THETA + feat.tau) * feat.integrand
+                a, b = -float(feat.tau), 0.0
+            key = sp.srepr(q)
+            if key not in cache:
+                cache[key] = integrand_function(model, q)
+            out[r] = _quadrature(cache[key], hist, a, b, x, w, subdivide, model.states)
+        else:  # pragma: no cover
+            raise TypeError(feat)
+    return out
+
+
+def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int, states) -> np.ndarray:
+    e = hist.edges
+    lo = np.maximum(e[:-1], a)
+    hi = np.minimum(e[1:], b)
+    live = np.nonzero(hi > lo)[0]
+    total = np.zeros(hist.batch)
+    for part in range(subdivide):
+        plo = lo[live] + (hi[live] - lo[live]) * part / subdivide
+        phi = lo[live] + (hi[live] - lo[live]) * (part + 1) / subdivide
+        half = 0.5 * (phi - plo)
+        theta = 0.5 * (phi + plo)[:, None] + half[:, None] * x[None, :]  # (P', G)
+        ek, ek1 = e[live][:, None], e[live + 1][:, None]
+        frac = (theta - ek) / (ek1 - ek)  # (P', G)
+        L = hist.left[:, :, live][..., None]
+        R = hist.right[:, :, live][..., None]
+        vals = L + (R - L) * frac[None, None]  # (B, n, P', G)
+        q = fn({s: vals[:, j] for j, s in enumerate(states)}, theta[None])
+        q = np.broadcast_to(q, (hist.batch, *theta.shape))
+        total += np.einsum("bpg,p,g->b", q, half, w)
+    return total
