@@ -1,0 +1,681 @@
+"""Rigorous interval branch-and-bound covers for non-polynomial margins (issue 8).
+
+A margin ``m`` (a sympy expression over lifted features, DESIGN §1) must be positive —
+or non-negative — on a box of feature space, possibly minus a ball around the
+equilibrium where margins vanish.  :func:`prove_positive` bisects the box until every
+piece has an enclosure of ``m`` (python-flint ``arb``, see :mod:`._arb_eval`) with lower
+bound > 0 (≥ 0 with ``nonneg``), or is inside the excluded ball, or is small and still
+straddles zero.  The result is an :class:`IntervalProof`: verdict **proved** (a bisection
+tree that :func:`verify_interval` re-checks from scratch), **falsified** (a rational point
+where ``m`` is certainly negative, by an arb evaluation at high precision), or
+**inconclusive** (the boxes left undecided, and why).
+
+What a proof states (DESIGN §2, "the region it covers is stated"):
+
+    for all x in root_box with ‖x − c‖ > r:   m(x) > 0      (m(x) ≥ 0 with nonneg)
+
+where the ball ``‖x − c‖ ≤ r`` (max-norm ``"inf"`` or Euclidean ``"2"``) is the excluded
+region, absent when no ball is given.  This is the "region minus a ball of stated radius"
+option of the issue.  The alternative, a *normalised* margin such as ``m/‖x‖²``, is a
+different expression: the caller builds it, and the proof names the expression it proves
+(``srepr``), so the proof states which one was used.
+
+Decisions use only exact rationals (box edges, split points, the ball test) and arb
+enclosures compared exactly with 0 — no floats.  Floats appear only in the search order
+heuristic of the prover, never in a verdict or in the verifier.
+
+Enclosure methods, per leaf (both rigorous):
+- ``natural``: the interval extension of ``m`` (one pass of interval arithmetic);
+- ``centered``: the mean-value form ``m(c) + Σ_i ∂_i m(X) · (X_i − c_i)`` with ``c`` the
+  box midpoint and the gradient compiled the same way from ``sympy.diff``.  Used only when
+  ``m`` is built from functions analytic on their open domains (no Abs/Min/Max/atan2) and
+  both the natural enclosure and the gradient enclosure are finite on the box, so ``m`` is
+  C¹ on the box and the mean-value theorem applies.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any, Literal
+
+import sympy
+from flint import ctx, fmpq
+
+from certify.errors import ProofFileError, UsageError
+from certify.prove._arb_eval import (
+    Compiled,
+    Interval,
+    arb_evaluator,
+    compile_interval,
+    exact_to_fmpq,
+    hull_ball,
+    point_interval,
+    rational_interval,
+    to_fmpq,
+)
+
+__all__ = [
+    "ExcludedBall",
+    "IntervalProof",
+    "arb_evaluator",
+    "prove_positive",
+    "verify_interval",
+]
+
+PROOF_KIND = "certify.interval-cover"
+PROOF_VERSION = 1
+CEX_PREC = 256  # bits for re-evaluating a candidate counterexample
+
+Verdict = Literal["proved", "falsified", "inconclusive"]
+
+
+def _q_str(q: fmpq) -> str:
+    return str(q.p) if q.q == 1 else f"{q.p}/{q.q}"
+
+
+def _parse_q(s: object, where: str) -> fmpq:
+    if not isinstance(s, (str, int)) or isinstance(s, bool):
+        raise ProofFileError(f"{where}: expected a rational string like '3/4', got {s!r}")
+    try:
+        return to_fmpq(str(s))
+    except (ValueError, ZeroDivisionError) as exc:
+        raise ProofFileError(f"{where}: {s!r} is not a rational: {exc}") from None
+
+
+# --------------------------------------------------------------------------- the ball
+
+
+@dataclass(frozen=True)
+class ExcludedBall:
+    """The closed ball ``{x : ‖x − center‖ ≤ radius}`` left out of the proved region.
+
+    ``center`` maps each symbol (or its name) to an exact rational; ``norm`` is ``"inf"``
+    (max-norm, a cube) or ``"2"`` (Euclidean).  A box is excluded only when it lies
+    entirely inside the ball, which is decided exactly: for the max-norm edge by edge, for
+    the Euclidean norm by its farthest corner.
+    """
+
+    center: Mapping[Any, Any]
+    radius: Any
+    norm: Literal["inf", "2"] = "inf"
+
+    def __post_init__(self) -> None:
+        if self.norm not in ("inf", "2"):
+            raise UsageError(f"norm={self.norm!r} must be 'inf' or '2'")
+        try:
+            r = to_fmpq(self.radius)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"radius={self.radius!r} must be an exact number: {exc}") from None
+        if r < 0:
+            raise UsageError(f"radius={self.radius!r} must be non-negative")
+
+    def resolved(self, symbols: Sequence[sympy.Symbol]) -> tuple[tuple[fmpq, ...], fmpq]:
+        names = {str(k): v for k, v in self.center.items()}
+        unknown = set(names) - {str(s) for s in symbols}
+        if unknown:
+            raise UsageError(f"excluded-ball centre names {sorted(unknown)} are not box "
+                             f"symbols {[str(s) for s in symbols]}")
+        try:
+            c = tuple(to_fmpq(names.get(str(s), 0)) for s in symbols)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"excluded-ball centre {self.center!r}: {exc}") from None
+        return c, to_fmpq(self.radius)
+
+
+def _box_inside_ball(box: Sequence[tuple[fmpq, fmpq]], c: Sequence[fmpq], r: fmpq,
+                     norm: str) -> bool:
+    if norm == "inf":
+        return all(ci - r <= lo and hi <= ci + r for (lo, hi), ci in zip(box, c))
+    total = fmpq(0)
+    for (lo, hi), ci in zip(box, c):
+        d = max(abs(lo - ci), abs(hi - ci))
+        total += d * d
+    return total <= r * r
+
+
+def _point_outside_ball(p: Sequence[fmpq], c: Sequence[fmpq], r: fmpq, norm: str) -> bool:
+    if norm == "inf":
+        return any(abs(pi - ci) > r for pi, ci in zip(p, c))
+    return sum(((pi - ci) * (pi - ci) for pi, ci in zip(p, c)), fmpq(0)) > r * r
+
+
+# --------------------------------------------------------------------------- enclosures
+
+
+class _Encloser:
+    """Natural and centred enclosures of one expression over boxes of rationals."""
+
+    def __init__(self, expr: sympy.Expr, symbols: Sequence[sympy.Symbol], centered: bool):
+        self.symbols = tuple(symbols)
+        self.f: Compiled = compile_interval(expr, self.symbols)
+        self.grad: list[Compiled] | None = None
+        if centered and self.f.smooth:
+            try:
+                grads = [compile_interval(sympy.diff(expr, s), self.symbols)
+                         for s in self.symbols]
+            except UsageError:
+                grads = None  # e.g. a derivative sympy writes with an unsupported head
+            if grads is not None and all(g.smooth for g in grads):
+                self.grad = grads
+
+    def natural(self, box: Sequence[tuple[fmpq, fmpq]]) -> Interval | None:
+        return self.f([rational_interval(lo, hi) for lo, hi in box])
+
+    def gradient(self, box: Sequence[tuple[fmpq, fmpq]]) -> list[Interval] | None:
+        if self.grad is None:
+            return None
+        ivs = [rational_interval(lo, hi) for lo, hi in box]
+        out = []
+        for g in self.grad:
+            v = g(ivs)
+            if v is None:
+                return None
+            out.append(v)
+        return out
+
+    def centered(self, box: Sequence[tuple[fmpq, fmpq]],
+                 grad: list[Interval] | None = None) -> Interval | None:
+        """Mean-value form; call only when the natural enclosure is finite on ``box``."""
+        if grad is None:
+            grad = self.gradient(box)
+        if grad is None:
+            return None
+        mids = [(lo + hi) / 2 for lo, hi in box]
+        acc = self.f([point_interval(m) for m in mids])
+        if acc is None:
+            return None
+        for (lo, hi), m, g in zip(box, mids, grad):
+            d = rational_interval(lo - m, hi - m)
+            ps = (g[0] * d[0], g[0] * d[1], g[1] * d[0], g[1] * d[1])
+            term = (min(p.lower() for p in ps), max(p.upper() for p in ps))
+            acc = ((acc[0] + term[0]).lower(), (acc[1] + term[1]).upper())
+        return acc
+
+    def at_point(self, p: Sequence[fmpq]) -> Interval | None:
+        return self.f([point_interval(x) for x in p])
+
+
+def _certifies(iv: Interval | None, nonneg: bool) -> bool:
+    if iv is None:
+        return False
+    return bool(iv[0] >= 0) if nonneg else bool(iv[0] > 0)
+
+
+def _enc_json(iv: Interval) -> dict[str, str]:
+    lo, hi = exact_to_fmpq(iv[0]), exact_to_fmpq(iv[1])
+    return {"lo": _q_str(lo), "hi": _q_str(hi),
+            "mid": _q_str((lo + hi) / 2), "rad": _q_str((hi - lo) / 2)}
+
+
+# --------------------------------------------------------------------------- the proof
+
+
+@dataclass(frozen=True)
+class IntervalProof:
+    """Outcome of :func:`prove_positive`; :meth:`to_json` is the proof file.
+
+    ``tree`` is the bisection tree: a node is ``{"split": {"dim", "var", "at"},
+    "children": [lower, upper]}`` or a leaf ``{"leaf": kind, ...}`` with kind
+    ``certified`` (plus ``method`` and ``enclosure`` as exact lo/hi/mid/rad), ``excluded``,
+    ``undecided`` or ``open`` (budget ran out).  ``counterexample`` (falsified only) maps
+    symbol names to rational strings, with the high-precision enclosure of ``m`` there.
+    """
+
+    expr: sympy.Expr
+    symbols: tuple[sympy.Symbol, ...]
+    box: tuple[tuple[fmpq, fmpq], ...]
+    verdict: Verdict
+    reason: str
+    tree: dict[str, Any]
+    parameters: dict[str, Any]
+    exclude: dict[str, Any] | None
+    counterexample: dict[str, Any] | None = None
+    undecided: tuple[tuple[tuple[fmpq, fmpq], ...], ...] = ()
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.verdict not in ("proved", "falsified", "inconclusive"):
+            raise ValueError(f"verdict={self.verdict!r} must be proved/falsified/inconclusive")
+        if self.verdict == "falsified" and self.counterexample is None:
+            raise ValueError("a falsified IntervalProof needs a counterexample")
+
+    @property
+    def proved(self) -> bool:
+        return self.verdict == "proved"
+
+    @property
+    def statement(self) -> str:
+        rel = "≥ 0" if self.parameters["nonneg"] else "> 0"
+        box = " × ".join(f"[{_q_str(lo)}, {_q_str(hi)}]" for lo, hi in self.box)
+        names = ", ".join(str(s) for s in self.symbols)
+        s = f"m({names}) {rel} for all ({names}) in {box}"
+        if self.exclude is not None:
+            c = ", ".join(self.exclude["center"])
+            s += (f" with ‖x − ({c})‖_{self.exclude['norm']} > {self.exclude['radius']}")
+        return s + f", where m = {self.expr}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": PROOF_KIND,
+            "version": PROOF_VERSION,
+            "verdict": self.verdict,
+            "reason": self.reason,
+            "statement": self.statement,
+            "expr": sympy.srepr(self.expr),
+            "expr_str": str(self.expr),
+            "symbols": [str(s) for s in self.symbols],
+            "box": [[_q_str(lo), _q_str(hi)] for lo, hi in self.box],
+            "exclude": self.exclude,
+            "parameters": self.parameters,
+            "produced_by": ("certify.prove.interval.prove_positive: best-first bisection at "
+                            "exact midpoints; leaves enclosed with python-flint arb"),
+            "tree": self.tree,
+            "counterexample": self.counterexample,
+            "undecided": [[[_q_str(lo), _q_str(hi)] for lo, hi in b] for b in self.undecided],
+            "stats": self.stats,
+        }
+
+    def to_json(self, indent: int | None = None) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+
+# --------------------------------------------------------------------------- the prover
+
+
+def _normalise_box(box: Mapping[sympy.Symbol, tuple[Any, Any]]
+                   ) -> tuple[tuple[sympy.Symbol, ...], tuple[tuple[fmpq, fmpq], ...]]:
+    if not isinstance(box, Mapping) or not box:
+        raise UsageError(f"box={box!r} must be a non-empty dict symbol -> (lo, hi)")
+    syms, edges = [], []
+    for s, lohi in box.items():
+        if not isinstance(s, sympy.Symbol):
+            raise UsageError(f"box key {s!r} must be a sympy Symbol")
+        try:
+            lo, hi = lohi
+            qlo, qhi = to_fmpq(lo), to_fmpq(hi)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"box[{s}]={lohi!r} must be a pair of exact numbers "
+                             f"(int, Fraction, sympy Rational, 'p/q'): {exc}") from None
+        if not qlo <= qhi:
+            raise UsageError(f"box[{s}]={lohi!r}: lower end exceeds upper end")
+        syms.append(s)
+        edges.append((qlo, qhi))
+    return tuple(syms), tuple(edges)
+
+
+def _to_exclude(exclude_ball: Any) -> ExcludedBall | None:
+    if exclude_ball is None or isinstance(exclude_ball, ExcludedBall):
+        return exclude_ball
+    try:
+        center, radius = exclude_ball
+    except (TypeError, ValueError):
+        raise UsageError(f"exclude_ball={exclude_ball!r} must be (center dict, radius), an "
+                         "ExcludedBall, or None") from None
+    return ExcludedBall(center, radius)
+
+
+def prove_positive(
+    expr: sympy.Expr,
+    box: Mapping[sympy.Symbol, tuple[Any, Any]],
+    *,
+    exclude_ball: ExcludedBall | tuple[Mapping[Any, Any], Any] | None = None,
+    nonneg: bool = False,
+    max_boxes: int = 200_000,
+    min_width: Any = Fraction(1, 2**20),
+    time_limit: float | None = None,
+    centered: bool = True,
+    split: Literal["widest", "smear"] = "widest",
+    prec: int = 53,
+) -> IntervalProof:
+    """Branch-and-bound proof that ``expr > 0`` (``≥ 0`` with ``nonneg``) on ``box``,
+    minus ``exclude_ball`` — the margin conditions of DESIGN §1 (Def. 4–6, eqs. (5), (8))
+    once lifted to feature space, for margins SOS cannot handle (sin, 1/h, sqrt …).
+
+    ``box`` maps each symbol to ``(lo, hi)`` exact rationals (floats are taken exactly).
+    ``min_width`` is *relative*: a box is small when each side is at most ``min_width``
+    times the root box's side (features live on different scales).  ``max_boxes`` bounds
+    the boxes processed; ``time_limit`` (seconds) makes the outcome depend on machine
+    speed, so it is off by default.  ``split="widest"`` bisects the relatively widest side;
+    ``"smear"`` the side with the largest ``|∂m/∂x_i|·width_i`` (falls back to widest when
+    no gradient is available).  ``prec`` is arb's working precision in bits.
+
+    The search is deterministic (no randomness): same arguments ⇒ same proof.
+    """
+    if not isinstance(expr, sympy.Basic):
+        raise UsageError(f"expr={expr!r} must be a sympy expression")
+    symbols, root = _normalise_box(box)
+    extra = expr.free_symbols - set(symbols)
+    if extra:
+        raise UsageError(f"expression has symbols {sorted(map(str, extra))} not in the box "
+                         f"{[str(s) for s in symbols]}; give them a range")
+    if not isinstance(max_boxes, int) or max_boxes < 1:
+        raise UsageError(f"max_boxes={max_boxes!r} must be a positive integer")
+    try:
+        mw = to_fmpq(min_width)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"min_width={min_width!r} must be an exact number: {exc}") from None
+    if not mw > 0:
+        raise UsageError(f"min_width={min_width!r} must be positive")
+    if time_limit is not None and not time_limit > 0:
+        raise UsageError(f"time_limit={time_limit!r} must be positive seconds or None")
+    if split not in ("widest", "smear"):
+        raise UsageError(f"split={split!r} must be 'widest' or 'smear'")
+    if not isinstance(prec, int) or not 16 <= prec <= 100_000:
+        raise UsageError(f"prec={prec!r} must be an integer number of bits in [16, 100000]")
+
+    excl = _to_exclude(exclude_ball)
+    ball = excl.resolved(symbols) if excl is not None else None
+    exclude_json = None
+    if excl is not None and ball is not None:
+        exclude_json = {"center": {str(s): _q_str(c) for s, c in zip(symbols, ball[0])},
+                        "radius": _q_str(ball[1]), "norm": excl.norm}
+    parameters = {"nonneg": bool(nonneg), "prec": prec, "max_boxes": max_boxes,
+                  "min_width": _q_str(mw), "min_width_is_relative": True,
+                  "time_limit": time_limit, "centered": bool(centered), "split": split}
+
+    with ctx.workprec(prec):
+        enc = _Encloser(expr, symbols, centered)
+        return _search(expr, symbols, root, enc, ball, exclude_json, excl, bool(nonneg),
+                       max_boxes, mw, time_limit, split, parameters)
+
+
+def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonneg,
+            max_boxes, mw, time_limit, split, parameters) -> IntervalProof:
+    t0 = time.perf_counter()
+    root_w = [hi - lo for lo, hi in root]
+    min_w = [w * mw for w in root_w]
+    norm = excl.norm if excl is not None else "inf"
+    tree: dict[str, Any] = {}
+    heap: list[tuple[float, int, tuple[tuple[fmpq, fmpq], ...], dict[str, Any]]] = []
+    counter = 0
+    heapq.heappush(heap, (0.0, counter, root, tree))
+    processed = certified = excluded = 0
+    methods = {"natural": 0, "centered": 0}
+    undecided: list[tuple[tuple[fmpq, fmpq], ...]] = []
+    cex: dict[str, Any] | None = None
+    budget_reason = ""
+
+    def finish(verdict: Verdict, reason: str) -> IntervalProof:
+        for _k, _c, _b, node in heap:
+            node.clear()
+            node["leaf"] = "open"
+        stats = {"boxes_processed": processed, "leaves_certified": certified,
+                 "leaves_excluded": excluded, "leaves_undecided": len(undecided),
+                 "leaves_open": len(heap), "by_method": dict(methods),
+                 "seconds": round(time.perf_counter() - t0, 6)}
+        return IntervalProof(expr=expr, symbols=symbols, box=root, verdict=verdict,
+                             reason=reason, tree=tree, parameters=parameters,
+                             exclude=exclude_json, counterexample=cex,
+                             undecided=tuple(undecided), stats=stats)
+
+    while heap:
+        if processed >= max_boxes:
+            budget_reason = f"budget exhausted: max_boxes={max_boxes} boxes processed"
+            break
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            budget_reason = f"budget exhausted: time_limit={time_limit}s"
+            break
+        _key, _c, bx, node = heapq.heappop(heap)
+        processed += 1
+        if ball is not None and _box_inside_ball(bx, ball[0], ball[1], norm):
+            node["leaf"] = "excluded"
+            excluded += 1
+            continue
+        nat = enc.natural(bx)
+        grad = enc.gradient(bx) if nat is not None and (enc.grad is not None) else None
+        if _certifies(nat, nonneg):
+            node.update(leaf="certified", method="natural", enclosure=_enc_json(nat))
+            certified += 1
+            methods["natural"] += 1
+            continue
+        best = nat
+        if nat is not None and grad is not None:
+            cen = enc.centered(bx, grad)
+            if _certifies(cen, nonneg):
+                node.update(leaf="certified", method="centered", enclosure=_enc_json(cen))
+                certified += 1
+                methods["centered"] += 1
+                continue
+            if cen is not None:
+                best = (max(nat[0], cen[0]), min(nat[1], cen[1]))
+        small = all(hi - lo <= w for (lo, hi), w in zip(bx, min_w))
+        if (best is not None and best[1] < 0) or small:
+            found = _find_counterexample(enc, bx, ball, norm)
+            if found is not None:
+                cex = found
+                node["leaf"] = "undecided"
+                undecided.append(bx)
+                return finish("falsified", "margin certainly negative at the "
+                              f"counterexample (arb, {CEX_PREC} bits)")
+        if small:
+            node["leaf"] = "undecided"
+            undecided.append(bx)
+            continue
+        d = _split_dim(bx, root_w, grad if split == "smear" else None)
+        lo, hi = bx[d]
+        at = (lo + hi) / 2
+        left = (*bx[:d], (lo, at), *bx[d + 1:])
+        right = (*bx[:d], (at, hi), *bx[d + 1:])
+        lchild: dict[str, Any] = {}
+        rchild: dict[str, Any] = {}
+        node["split"] = {"dim": d, "var": str(symbols[d]), "at": _q_str(at)}
+        node["children"] = [lchild, rchild]
+        # best-first: the box whose enclosure reaches lowest is examined first, so a
+        # counterexample surfaces early; the float is an ordering heuristic only.
+        key = float(best[0]) if best is not None else float("-inf")
+        for child_box, child in ((left, lchild), (right, rchild)):
+            counter += 1
+            heapq.heappush(heap, (key, counter, child_box, child))
+    if undecided:
+        return finish("inconclusive",
+                      f"{len(undecided)} box(es) below min_width still straddle zero (or "
+                      "the margin may be undefined there) and no point in them violates")
+    if budget_reason:
+        return finish("inconclusive", budget_reason)
+    return finish("proved", "every leaf has a certified enclosure or lies in the excluded "
+                  "ball")
+
+
+def _split_dim(bx, root_w, grad: list[Interval] | None) -> int:
+    if grad is not None:
+        # smear heuristic: largest |∂m/∂x_i| · width_i
+        scores = []
+        for (lo, hi), g in zip(bx, grad):
+            mag = max(abs(float(g[0])), abs(float(g[1])))
+            scores.append(mag * float(hi - lo))
+        if max(scores) > 0:
+            return max(range(len(scores)), key=lambda i: (scores[i], -i))
+    rel = [(hi - lo) / w if w > 0 else fmpq(0) for (lo, hi), w in zip(bx, root_w)]
+    best = 0
+    for i in range(1, len(rel)):
+        if rel[i] > rel[best]:
+            best = i
+    return best
+
+
+def _find_counterexample(enc: _Encloser, bx, ball, norm) -> dict[str, Any] | None:
+    """A rational point of ``bx`` outside the excluded ball where ``m`` is certainly < 0
+    at high precision: the midpoint first, then (for up to 8 dimensions) the corners."""
+    mids = tuple((lo + hi) / 2 for lo, hi in bx)
+    candidates = [mids]
+    if len(bx) <= 8:
+        for mask in range(2 ** len(bx)):
+            candidates.append(tuple(hi if mask >> i & 1 else lo
+                                    for i, (lo, hi) in enumerate(bx)))
+    with ctx.workprec(CEX_PREC):
+        for p in candidates:
+            if ball is not None and not _point_outside_ball(p, ball[0], ball[1], norm):
+                continue
+            v = enc.at_point(p)
+            if v is not None and v[1] < 0:
+                return {"point": {str(s): _q_str(x) for s, x in zip(enc.symbols, p)},
+                        "value": _enc_json(v), "prec": CEX_PREC}
+    return None
+
+
+# --------------------------------------------------------------------------- the verifier
+
+
+def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
+                    symbols: Sequence[sympy.Symbol], *,
+                    nonneg: bool | None = None) -> tuple[bool, str]:
+    """Re-check an interval proof from scratch, with no solver and no float in the decision.
+
+    For a **proved** file: the tree's split points lie strictly inside their boxes (exact
+    rationals), so its leaves tile the root box exactly; each ``excluded`` leaf lies inside
+    the excluded ball (exact test); each ``certified`` leaf's enclosure of ``expr`` is
+    recomputed with arb by its stated method and must have lower bound > 0 (≥ 0 if the
+    file says ``nonneg``).  For a **falsified** file: the point is in the root box, outside
+    the ball, and ``expr`` there is certainly negative (arb at the recorded precision).
+    ``ok`` is True when the file's verdict is confirmed; an inconclusive file confirms
+    nothing and gives ``(False, reason)``.  ``expr`` and ``symbols`` come from the caller
+    (the model), and must match the file's ``srepr`` and symbol names; pass ``nonneg`` to
+    insist on the strict (False) or non-strict (True) claim.  The caller should also
+    compare the file's ``box`` and ``exclude`` with the region it needs proved.
+
+    Raises ``ProofFileError`` if the file is not an interval proof at all; any defect in
+    a well-formed file (a missing leaf, a moved split, another expression) is ``False``.
+    """
+    if isinstance(proof_json, (str, bytes)):
+        try:
+            data = json.loads(proof_json)
+        except json.JSONDecodeError as exc:
+            raise ProofFileError(f"interval proof is not JSON: {exc}") from None
+    else:
+        data = proof_json
+    if not isinstance(data, Mapping) or data.get("kind") != PROOF_KIND:
+        raise ProofFileError(f"not an interval proof: expected kind={PROOF_KIND!r}")
+    if data.get("version") != PROOF_VERSION:
+        raise ProofFileError(f"interval proof version {data.get('version')!r} is not "
+                             f"supported (this certify reads version {PROOF_VERSION})")
+    for key in ("verdict", "expr", "symbols", "box", "parameters", "tree"):
+        if key not in data:
+            raise ProofFileError(f"interval proof lacks the field {key!r}")
+    symbols = tuple(symbols)
+    if [str(s) for s in symbols] != list(data["symbols"]):
+        return False, (f"symbols {[str(s) for s in symbols]} differ from the file's "
+                       f"{data['symbols']}")
+    if sympy.srepr(expr) != data["expr"]:
+        return False, "the expression differs from the one the file proves"
+    box = data["box"]
+    if not isinstance(box, list) or len(box) != len(symbols):
+        return False, "root box has the wrong number of sides"
+    root = tuple((_parse_q(a, "box"), _parse_q(b, "box")) for a, b in box)
+    if any(not lo <= hi for lo, hi in root):
+        return False, "root box has a side with lo > hi"
+    params = data["parameters"]
+    nonneg = params.get("nonneg")
+    prec = params.get("prec")
+    if not isinstance(nonneg, bool) or not isinstance(prec, int) or not 16 <= prec <= 100_000:
+        return False, "parameters.nonneg must be a bool and parameters.prec bits in [16, 1e5]"
+    if nonneg is not None and nonneg != params["nonneg"]:
+        return False, (f"the file proves the {'non-strict' if params['nonneg'] else 'strict'}"
+                       " inequality, not the one asked for")
+    ball = None
+    norm = "inf"
+    ex = data.get("exclude")
+    if ex is not None:
+        try:
+            norm = ex["norm"]
+            center = ex["center"]
+            if norm not in ("inf", "2") or set(center) != {str(s) for s in symbols}:
+                return False, "excluded ball must name every symbol and norm 'inf' or '2'"
+            ball = (tuple(_parse_q(center[str(s)], "exclude.center") for s in symbols),
+                    _parse_q(ex["radius"], "exclude.radius"))
+        except (KeyError, TypeError):
+            return False, "excluded ball is malformed"
+        if ball[1] < 0:
+            return False, "excluded ball has negative radius"
+
+    verdict = data["verdict"]
+    try:
+        with ctx.workprec(prec):
+            if verdict == "proved":
+                return _verify_tree(data["tree"], expr, symbols, root, ball, norm, nonneg)
+            if verdict == "falsified":
+                return _verify_cex(data.get("counterexample"), expr, symbols, root, ball,
+                                   norm)
+    except ProofFileError as exc:
+        return False, f"rejected: {exc}"
+    return False, f"verdict is {verdict!r}: nothing to confirm ({data.get('reason', '')})"
+
+
+def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg) -> tuple[bool, str]:
+    enc = _Encloser(expr, symbols, centered=True)
+    n = len(symbols)
+    stack = [(tree, root, "root")]
+    leaves = excluded = 0
+    while stack:
+        node, bx, path = stack.pop()
+        if not isinstance(node, Mapping):
+            return False, f"node {path} is not an object"
+        if "split" in node:
+            sp, ch = node.get("split"), node.get("children")
+            if not isinstance(sp, Mapping) or not isinstance(ch, list) or len(ch) != 2:
+                return False, f"node {path}: a split needs exactly two children"
+            d = sp.get("dim")
+            if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d < n:
+                return False, f"node {path}: split dimension {d!r} out of range"
+            at = _parse_q(sp.get("at"), f"node {path}")
+            lo, hi = bx[d]
+            if not lo < at < hi:
+                return False, (f"node {path}: split point {_q_str(at)} is not strictly "
+                               f"inside [{_q_str(lo)}, {_q_str(hi)}]")
+            stack.append((ch[1], (*bx[:d], (at, hi), *bx[d + 1:]), path + ".1"))
+            stack.append((ch[0], (*bx[:d], (lo, at), *bx[d + 1:]), path + ".0"))
+            continue
+        kind = node.get("leaf")
+        leaves += 1
+        if kind == "excluded":
+            if ball is None or not _box_inside_ball(bx, ball[0], ball[1], norm):
+                return False, f"leaf {path} is marked excluded but is not inside the ball"
+            excluded += 1
+        elif kind == "certified":
+            method = node.get("method")
+            if method == "natural":
+                iv = enc.natural(bx)
+            elif method == "centered":
+                if enc.grad is None:
+                    return False, (f"leaf {path}: the centred form is not valid for this "
+                                   "expression (non-smooth heads)")
+                # the mean-value form is only valid where m is C¹: require it as the prover does
+                iv = enc.centered(bx) if enc.natural(bx) is not None else None
+            else:
+                return False, f"leaf {path}: unknown enclosure method {method!r}"
+            if not _certifies(iv, nonneg):
+                rel = "≥ 0" if nonneg else "> 0"
+                got = "undefined/non-finite" if iv is None else f"lower bound {iv[0]}"
+                return False, f"leaf {path}: recomputed enclosure is not {rel} ({got})"
+        else:
+            return False, f"leaf {path} is {kind!r}: the cover is incomplete"
+    return True, (f"cover checks: {leaves} leaves tile the root box exactly, "
+                  f"{leaves - excluded} certified by arb, {excluded} inside the excluded "
+                  "ball")
+
+
+def _verify_cex(cex, expr, symbols, root, ball, norm) -> tuple[bool, str]:
+    if not isinstance(cex, Mapping) or not isinstance(cex.get("point"), Mapping):
+        return False, "falsified file has no counterexample point"
+    pt = cex["point"]
+    if set(pt) != {str(s) for s in symbols}:
+        return False, "counterexample must give every symbol"
+    p = tuple(_parse_q(pt[str(s)], "counterexample") for s in symbols)
+    if not all(lo <= x <= hi for x, (lo, hi) in zip(p, root)):
+        return False, "counterexample lies outside the root box"
+    if ball is not None and not _point_outside_ball(p, ball[0], ball[1], norm):
+        return False, "counterexample lies in the excluded ball"
+    cprec = cex.get("prec", CEX_PREC)
+    if not isinstance(cprec, int) or not 16 <= cprec <= 100_000:
+        return False, "counterexample precision must be bits in [16, 1e5]"
+    enc = _Encloser(expr, symbols, centered=False)
+    with ctx.workprec(cprec):
+        v = enc.at_point(p)
+        if v is None or not v[1] < 0:
+            return False, "the margin is not certainly negative at the counterexample"
+        return True, f"counterexample confirmed: m ∈ {hull_ball(v)} < 0 at {dict(pt)}"
+
