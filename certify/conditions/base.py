@@ -1,0 +1,235 @@
+"""What every condition is, and what a check returns (DESIGN.md §1–§2).
+
+A :class:`Condition` is one row of DESIGN.md's table: an id such as
+``mclf.decrease[s1]``, the paper reference, and a margin function on history
+batches (positive or zero = holds, negative = violated, NaN = undefined there).
+Checking a condition produces a :class:`ConditionResult` whose ``status`` means
+exactly DESIGN.md §2:
+
+* ``proved`` — a certificate that ``certify verify`` re-checks exactly,
+* ``passed`` — ``samples`` histories and an adversarial search found no violation,
+* ``falsified`` — a :class:`Counterexample` re-evaluated independently,
+* ``inconclusive`` — anything else, with the reason (NaN is never a pass).
+
+The ``certify-result/1`` JSON document is :meth:`CheckReport.to_json`.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from certify.errors import UsageError
+
+__all__ = [
+    "STATUSES",
+    "CheckReport",
+    "CheckSettings",
+    "Condition",
+    "ConditionResult",
+    "Counterexample",
+    "Status",
+    "combine_exit_code",
+    "relative_violation",
+]
+
+Status = Literal["proved", "passed", "falsified", "inconclusive"]
+STATUSES: tuple[Status, ...] = ("proved", "passed", "falsified", "inconclusive")
+RESULT_FORMAT = "certify-result/1"
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """How hard to look.  Validated at construction (errors echo the bad value).
+
+    ``rel_tol``/``abs_tol``: the non-strict reading of DESIGN.md §1 item 11 — a margin
+    counts as violated only when ``margin < −(abs_tol + rel_tol · scale)``, where
+    ``scale`` is the size of the terms involved (``|L_fV1| + |D⁺V2| + ρ(V) + Σγ(V_j)``
+    and likewise for barriers), so round-off neither passes nor fails a condition.
+    """
+
+    samples: int = 20_000
+    seed: int = 0
+    rel_tol: float = 1e-9
+    abs_tol: float = 1e-12
+    search: bool = True
+    search_starts: int = 16
+    search_iterations: int = 200
+    nodes: int = 6
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.samples, int) or self.samples < 1:
+            raise UsageError(f"samples={self.samples!r} must be a positive integer")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise UsageError(f"seed={self.seed!r} must be a non-negative integer")
+        for name in ("rel_tol", "abs_tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise UsageError(f"{name}={v!r} must be a finite non-negative number")
+        if self.nodes < 2:
+            raise UsageError(f"nodes={self.nodes!r} must be at least 2")
+
+    def rng(self, salt: str) -> np.random.Generator:
+        """A generator for one condition: same seed and id ⇒ same stream, whatever else runs."""
+        digest = sum((i + 1) * ord(c) for i, c in enumerate(salt)) % (2**32)
+        return np.random.default_rng([self.seed, digest])
+
+
+def relative_violation(margin: np.ndarray, scale: np.ndarray, settings: CheckSettings) -> np.ndarray:
+    """``True`` where ``margin`` is violated beyond the tolerance of DESIGN.md §1 item 11."""
+    return margin < -(settings.abs_tol + settings.rel_tol * np.abs(scale))
+
+
+@dataclass(frozen=True)
+class Counterexample:
+    """A concrete history violating a condition, re-evaluated independently.
+
+    ``theta`` and ``states`` describe the history on a grid (jumps as repeated θ);
+    ``points`` are point values at feature instants that differ from the pieces.
+    ``margin`` is the margin as found, ``reevaluated_margin`` the one recomputed with
+    finer quadrature and higher precision; ``features`` the feature values there.
+    """
+
+    theta: Sequence[float]
+    states: Mapping[str, Sequence[float]]
+    margin: float
+    reevaluated_margin: float
+    features: Mapping[str, float]
+    points: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "theta": [float(t) for t in self.theta],
+            "states": {k: [float(v) for v in vs] for k, vs in self.states.items()},
+            "points": {k: {s: float(v) for s, v in d.items()} for k, d in self.points.items()},
+            "margin": float(self.margin),
+            "reevaluated_margin": float(self.reevaluated_margin),
+            "features": {k: float(v) for k, v in self.features.items()},
+            **({"extra": dict(self.extra)} if self.extra else {}),
+        }
+
+
+@dataclass(frozen=True)
+class ConditionResult:
+    """The verdict on one condition, with its evidence."""
+
+    id: str
+    kind: str
+    ref: str
+    subject: str  # subsystem or barrier name ("" for network-wide conditions)
+    status: Status
+    samples: int
+    worst_margin: float | None
+    message: str
+    counterexample: Counterexample | None = None
+    evidence: Mapping[str, Any] = field(default_factory=dict)
+    subject_kind: Literal["subsystem", "barrier", "network"] = "subsystem"
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"status={self.status!r} must be one of {STATUSES}")
+        if self.status == "falsified" and self.counterexample is None and not self.evidence.get(
+            "violation"
+        ):
+            raise ValueError(f"{self.id}: a falsified result needs a counterexample or a violation")
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "id": self.id,
+            "kind": self.kind,
+            "ref": self.ref,
+            self.subject_kind if self.subject_kind != "network" else "subject": self.subject or None,
+            "status": self.status,
+            "samples": int(self.samples),
+            "worst_margin": _finite_or_none(self.worst_margin),
+            "message": self.message,
+            "counterexample": None if self.counterexample is None else self.counterexample.to_json(),
+        }
+        if self.evidence:
+            out["evidence"] = _jsonable(self.evidence)
+        return out
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.floating | float):
+        return _finite_or_none(float(x))
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+class Condition(ABC):
+    """One checkable hypothesis of the paper (a row of DESIGN.md §1's table)."""
+
+    #: e.g. ``"mclf.decrease"``
+    kind: str
+    #: e.g. ``"Def. 4(ii), eq. (5)"``
+    ref: str
+    subject: str
+    subject_kind: Literal["subsystem", "barrier", "network"] = "subsystem"
+
+    @property
+    def id(self) -> str:
+        return f"{self.kind}[{self.subject}]" if self.subject else self.kind
+
+    @abstractmethod
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        """Decide the condition with evidence (see the module docstring for the words)."""
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """All results for one model: the ``certify-result/1`` document."""
+
+    model: str
+    seed: int
+    conditions: tuple[ConditionResult, ...]
+    certify_version: str
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def summary(self) -> dict[str, int]:
+        return {s: sum(1 for c in self.conditions if c.status == s) for s in STATUSES}
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": RESULT_FORMAT,
+            "model": self.model,
+            "seed": self.seed,
+            "certify_version": self.certify_version,
+            "conditions": [c.to_json() for c in self.conditions],
+            "summary": self.summary,
+            **_jsonable(dict(self.extra)),
+        }
+
+    @property
+    def exit_code(self) -> int:
+        return combine_exit_code([c.status for c in self.conditions])
+
+
+def combine_exit_code(statuses: Sequence[str]) -> int:
+    """0: all proved/passed; 1: some falsified; 3: none falsified, some inconclusive."""
+    if any(s == "falsified" for s in statuses):
+        return 1
+    if any(s == "inconclusive" for s in statuses):
+        return 3
+    return 0
