@@ -108,9 +108,7 @@ SAFE_SOLVER_OPTIONS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
         "clarabel": MappingProxyType(
             {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
         ),
-        "osqp": MappingProxyType(
-            {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 200_000}
-        ),
+        "osqp": MappingProxyType({"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 200_000}),
         "scs": MappingProxyType({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 200_000}),
     }
 )
@@ -164,9 +162,7 @@ class QPSettings:
         if not isinstance(self.solver_options, Mapping) or not all(
             isinstance(key, str) for key in self.solver_options
         ):
-            raise UsageError(
-                f"solver_options={self.solver_options!r} must be a mapping with str keys"
-            )
+            raise UsageError(f"solver_options={self.solver_options!r} must be a mapping with str keys")
         object.__setattr__(self, "feas_tol", float(tol))
         object.__setattr__(self, "solver_options", MappingProxyType(dict(self.solver_options)))
 
@@ -184,7 +180,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class QPResult:
     """The outcome of one QP (scalar fields) or of a batch (arrays over the batch).
 
@@ -196,6 +192,9 @@ class QPResult:
     ``(B, k)``; NaN where the status is not optimal (there is no QP solution to have
     multipliers).  ``box_multipliers``: signed ``ν`` of the box, likewise.
     ``iterations``: solver iterations (all stages).  ``solver``: the solver's name.
+
+    The arrays are not copied (a copy would cost as much as the rest of a fast solve);
+    batch results are read-only, single results are fresh arrays owned by the caller.
     """
 
     u: np.ndarray
@@ -208,12 +207,16 @@ class QPResult:
     solver: str
 
     def __post_init__(self) -> None:
+        u = self.u
         # The one invariant a controller relies on blindly: a usable, finite input.
-        if not np.isfinite(self.u).all():
-            raise UsageError(f"QPResult.u={self.u!r} is not finite; this is a bug in certify")
-        if self.multipliers.shape[:-1] != self.u.shape[:-1]:
+        # (math.isfinite over a short list is ~4x cheaper than np.isfinite(u).all().)
+        finite = all(map(math.isfinite, u.tolist())) if u.ndim == 1 else np.isfinite(u).all()
+        if not finite:
+            raise UsageError(f"QPResult.u={u!r} is not finite; this is a bug in certify")
+        if self.multipliers.shape[:-1] != u.shape[:-1] or self.box_multipliers.shape != u.shape:
             raise UsageError(
-                f"multipliers shape {self.multipliers.shape} does not match u {self.u.shape}"
+                f"multiplier shapes {self.multipliers.shape}, {self.box_multipliers.shape} "
+                f"do not match u {u.shape}"
             )
 
     @property
@@ -422,9 +425,7 @@ class _DaqpBackend:
         """(x, λ, ν, flag, iterations); λ, ν for the objective ‖u − u_nom‖² (hence 2×)."""
         bupper = self.bupper
         bupper[self.nb :] = b  # DAQP copies its inputs, so the buffer can be re-used
-        x, _, flag, info = self._solve(
-            self.H, -u_nom, A, bupper, self.blower, self.sense, **self.opts
-        )
+        x, _, flag, info = self._solve(self.H, -u_nom, A, bupper, self.blower, self.sense, **self.opts)
         if flag != 1:
             return None, None, None, (_INFEASIBLE if flag == -1 else _FAILED), info["iterations"]
         lam = info["lam"]
@@ -465,9 +466,7 @@ class _CvxpyBackend:
             box.append(self.u[self.i_lo] >= lo[self.i_lo])
         self.box = box
         self.rows = self.p_A @ self.u <= self.p_b
-        self.qp_problem = cp.Problem(
-            cp.Minimize(cp.sum_squares(self.u - self.p_nom)), [self.rows, *box]
-        )
+        self.qp_problem = cp.Problem(cp.Minimize(cp.sum_squares(self.u - self.p_nom)), [self.rows, *box])
         self.lp_problem = cp.Problem(
             cp.Minimize(self.t), [self.p_A @ self.u - self.t <= self.p_b, self.t >= 0, *box]
         )
@@ -577,11 +576,7 @@ class SafetyFilter:
         self.m, self.k = int(m), int(k)
         self.lower = _readonly(_as_bound(lower, self.m, "lower", -np.inf))
         self.upper = _readonly(_as_bound(upper, self.m, "upper", np.inf))
-        if (
-            np.any(self.lower > self.upper)
-            or np.any(self.lower == np.inf)
-            or np.any(self.upper == -np.inf)
-        ):
+        if np.any(self.lower > self.upper) or np.any(self.lower == np.inf) or np.any(self.upper == -np.inf):
             raise UsageError(
                 f"input box lower={self.lower.tolist()!r}, upper={self.upper.tolist()!r} is "
                 "empty; need lower <= upper, lower < inf and upper > -inf"
@@ -600,7 +595,7 @@ class SafetyFilter:
             self._backend = _CvxpyBackend(self.m, self.k, self.lower, self.upper, settings)
         self._nan_k = _readonly(np.full(self.k, np.nan))
         self._nan_m = _readonly(np.full(self.m, np.nan))
-        self._buf = np.empty(self.m + self.k + self.k * self.m)  # finiteness check
+        self._daqp = self.solver_name == "daqp" and self.k > 0
 
     def __repr__(self) -> str:
         return (
@@ -610,7 +605,8 @@ class SafetyFilter:
 
     # ---------------------------------------------------------------- validation
 
-    def _check(self, u_nom: Any, A: Any, b: Any, u_prev: Any, lead: tuple[int, ...]):
+    def _coerce(self, u_nom: Any, A: Any, b: Any, u_prev: Any, lead: tuple[int, ...]):
+        """Arrays of the right dtype and shape (finiteness is checked separately)."""
         m, k = self.m, self.k
         if not (type(u_nom) is np.ndarray and u_nom.dtype == _F64):
             u_nom = np.asarray(u_nom, dtype=float)
@@ -618,30 +614,11 @@ class SafetyFilter:
             A = np.asarray(A, dtype=float)
         if not (type(b) is np.ndarray and b.dtype == _F64):
             b = np.asarray(b, dtype=float)
-        for name, arr, shape in (
-            ("u_nom", u_nom, (*lead, m)),
-            ("A", A, (*lead, k, m)),
-            ("b", b, (*lead, k)),
-        ):
-            if arr.shape != shape:
-                raise UsageError(f"{name} has shape {arr.shape}, expected {shape}")
-        if lead:
-            finite = np.isfinite(u_nom).all() and np.isfinite(A).all() and np.isfinite(b).all()
-        else:
-            buf = self._buf
-            buf[:m] = u_nom
-            buf[m : m + k] = b
-            buf[m + k :] = A.reshape(-1)
-            finite = np.isfinite(buf).all()
-        if not finite:
-            for name, arr in (("u_nom", u_nom), ("A", A), ("b", b)):
-                if not np.isfinite(arr).all():
-                    bad = _first_bad(arr)
-                    raise UsageError(
-                        f"{name} is not finite at index {bad} (value {arr[bad]!r}): the "
-                        "barrier or nominal controller failed to evaluate upstream, and no "
-                        "safe input can be derived from it; fix or catch it there"
-                    )
+        if u_nom.shape != (*lead, m) or A.shape != (*lead, k, m) or b.shape != (*lead, k):
+            raise UsageError(
+                f"shapes u_nom {u_nom.shape}, A {A.shape}, b {b.shape}; expected "
+                f"{(*lead, m)}, {(*lead, k, m)}, {(*lead, k)} for this filter (m={m}, k={k})"
+            )
         if u_prev is not None:
             u_prev = np.asarray(u_prev, dtype=float)
             if u_prev.shape != (*lead, m):
@@ -649,6 +626,49 @@ class SafetyFilter:
             if not np.isfinite(u_prev).all():
                 raise UsageError(f"u_prev is not finite at index {_first_bad(u_prev)}")
         return u_nom, A, b, u_prev
+
+    @staticmethod
+    def _require_finite(u_nom: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
+        for name, arr in (("u_nom", u_nom), ("A", A), ("b", b)):
+            if not np.isfinite(arr).all():
+                bad = _first_bad(arr)
+                raise UsageError(
+                    f"{name} is not finite at index {bad} (value {arr[bad]!r}): the barrier "
+                    "or nominal controller failed to evaluate upstream, and no safe input "
+                    "can be derived from it; fix or catch it there"
+                )
+
+    def _fast(self, u_nom: np.ndarray, A: np.ndarray, b: np.ndarray):
+        """DAQP solve + verification for the common case, or the iteration count.
+
+        Finiteness of the data is *implied* here instead of checked up front: with
+        ``u`` finite, a non-finite entry in row ``r`` of ``A`` or in ``b_r`` makes
+        ``(A u − b)_r`` NaN or ±inf (``inf·0`` is NaN), and ``u_nom`` enters the sum
+        checked below; anything non-finite falls through to the slow path, which
+        raises.  This saves about a microsecond per call.
+        """
+        be = self._backend
+        bupper = be.bupper
+        bupper[be.nb :] = b
+        x, _, flag, info = be._solve(be.H, -u_nom, A, bupper, be.blower, be.sense, **be.opts)
+        if flag != 1:
+            return info["iterations"]
+        if self._has_box:
+            np.maximum(x, self.lower, out=x)
+            np.minimum(x, self.upper, out=x)
+        r = A @ x
+        r -= b
+        rl = r.tolist()
+        rmax = max(rl)
+        # Python's max ignores NaN, hence the finiteness of the sum (which overflows only
+        # for |r| ~ 1e308; such a problem takes the careful slow path).
+        if rmax <= self._tol and math.isfinite(sum(rl) + sum(u_nom.tolist())):
+            lam = info["lam"]
+            lam *= 2.0  # multipliers of ‖u − u_nom‖², DAQP's are for ½‖u‖² − u_nomᵀu
+            nb = be.nb
+            nu = lam[:nb] if nb else np.zeros(self.m)
+            return x, (rmax if rmax > 0.0 else 0.0), lam[nb:], nu, info["iterations"]
+        return info["iterations"]
 
     # ---------------------------------------------------------------- core, one problem
 
@@ -758,8 +778,21 @@ class SafetyFilter:
         non-finite data.
         """
         t0 = time.perf_counter()
-        u_nom, A, b, u_prev = self._check(u_nom, A, b, u_prev, ())
-        u, st, ap, viol, lam, nu, iters = self._one(u_nom, A, b, u_prev)
+        u_nom, A, b, u_prev = self._coerce(u_nom, A, b, u_prev, ())
+        iters = 0
+        if self._daqp:
+            out = self._fast(u_nom, A, b)
+            if type(out) is tuple:
+                u, viol, lam, nu, iters = out
+                self.log._record_codes(0, 0, viol, time.perf_counter() - t0)
+                return QPResult(u, "optimal", "qp", viol, lam, nu, iters, "daqp")
+            iters = out
+        self._require_finite(u_nom, A, b)
+        if self._daqp:  # the QP was tried: it failed or did not verify
+            res = self._fallback(u_nom, A, b, u_prev, iters)
+        else:
+            res = self._one(u_nom, A, b, u_prev)
+        u, st, ap, viol, lam, nu, iters = res
         self.log._record_codes(st, ap, viol, time.perf_counter() - t0)
         return QPResult(u, STATUSES[st], _APPLIED[ap], viol, lam, nu, iters, self.solver_name)
 
@@ -773,19 +806,60 @@ class SafetyFilter:
         u_nom = np.asarray(u_nom, dtype=float)
         if u_nom.ndim != 2:
             raise UsageError(f"u_nom has shape {u_nom.shape}, expected (B, {self.m})")
-        n = u_nom.shape[0]
-        u_nom, A, b, u_prev = self._check(u_nom, A, b, u_prev, (n,))
-        U = np.empty((n, self.m))
-        lam = np.empty((n, self.k))
-        nu = np.empty((n, self.m))
-        st = np.empty(n, dtype=np.int64)
-        ap = np.empty(n, dtype=np.int64)
+        n, m, k = u_nom.shape[0], self.m, self.k
+        u_nom, A, b, u_prev = self._coerce(u_nom, A, b, u_prev, (n,))
+        self._require_finite(u_nom, A, b)
+        U = np.empty((n, m))
+        lam = np.empty((n, k))
+        nu = np.empty((n, m))
+        st = np.zeros(n, dtype=np.int64)
+        ap = np.zeros(n, dtype=np.int64)
         viol = np.empty(n)
-        iters = np.empty(n, dtype=np.int64)
-        one = self._one
-        for i in range(n):
+        iters = np.zeros(n, dtype=np.int64)
+        todo: list[int] = []
+        if self._daqp:
+            # One DAQP call per problem, everything else vectorised over the batch.
+            be = self._backend
+            nb = be.nb
+            F = -u_nom
+            BU = np.empty((n, nb + k))
+            BU[:, :nb] = self.upper if nb else 0.0
+            BU[:, nb:] = b
+            solve, H, bl, sense, opts = be._solve, be.H, be.blower, be.sense, be.opts
+            ok = np.zeros(n, dtype=bool)
+            LAM = np.zeros((n, nb + k))
+            for i in range(n):
+                x, _, flag, info = solve(H, F[i], A[i], BU[i], bl, sense, **opts)
+                iters[i] = info["iterations"]
+                if flag == 1:
+                    U[i] = x
+                    LAM[i] = info["lam"]
+                    ok[i] = True
+            U[~ok] = 0.0
+            self._clip(U)
+            r = np.einsum("bkm,bm->bk", A, U) - b
+            rmax = r.max(axis=1)
+            good = ok & (rmax <= self._tol)
+            viol[good] = np.maximum(rmax[good], 0.0)
+            LAM *= 2.0
+            lam[good] = LAM[good, nb:]
+            nu[good] = LAM[good, :nb] if nb else 0.0
+            # Rows within the scaled tolerance of _feasible are re-judged one by one.
+            for i in np.flatnonzero(ok & ~good).tolist():
+                feasible, v = self._feasible(A[i], b[i], U[i])
+                if feasible:
+                    good[i], viol[i], lam[i] = True, v, LAM[i, nb:]
+                    nu[i] = LAM[i, :nb] if nb else 0.0
+            todo = np.flatnonzero(~good).tolist()
+        else:
+            todo = list(range(n))
+        for i in todo:
             up = None if u_prev is None else u_prev[i]
-            U[i], st[i], ap[i], viol[i], lam[i], nu[i], iters[i] = one(u_nom[i], A[i], b[i], up)
+            if self._daqp:
+                res = self._fallback(u_nom[i], A[i], b[i], up, int(iters[i]))
+            else:
+                res = self._one(u_nom[i], A[i], b[i], up)
+            U[i], st[i], ap[i], viol[i], lam[i], nu[i], iters[i] = res
         self.log._record_batch(st, ap, viol, (time.perf_counter() - t0) / max(n, 1))
         table_s, table_a = np.array(STATUSES, dtype=object), np.array(_APPLIED, dtype=object)
         return QPResult(
