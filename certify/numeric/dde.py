@@ -59,7 +59,7 @@ FloatArray = NDArray[np.float64]
 
 #: Largest default fixed step; the actual default is ``τ_min / ceil(τ_min / DEFAULT_STEP)``
 #: so that it divides the smallest delay.
-DEFAULT_STEP = 0.02
+DEFAULT_STEP = 0.05
 
 RhsFn = Callable[[float, FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
 HistoryFn = Callable[[FloatArray], FloatArray]
@@ -485,9 +485,19 @@ class _Run:
             if j + 1 < N and abs(s - T[j + 1]) <= tol:
                 return self.Z[:, j + 1, : self.n]
             j = min(j, N - 2)
-            return _hermite(self.T, self.Z, self.FR, self.FL, np.array([j]), np.array([s]))[
-                :, 0, : self.n
-            ]
+            # one point: scalar basis weights, four axpys (the hot path of delayed values)
+            t0, t1 = float(T[j]), float(T[j + 1])
+            dt = t1 - t0
+            r = (s - t0) / dt
+            r2 = r * r
+            r3 = r2 * r
+            n = self.n
+            return (
+                (2 * r3 - 3 * r2 + 1) * self.Z[:, j, :n]
+                + ((r3 - 2 * r2 + r) * dt) * self.FR[:, j, :n]
+                + (-2 * r3 + 3 * r2) * self.Z[:, j + 1, :n]
+                + ((r3 - r2) * dt) * self.FL[:, j + 1, :n]
+            )
         return self._extrap(np.array([s]))[:, 0, : self.n]
 
     # ---------------------------------------------------------------- integrals
@@ -600,12 +610,22 @@ class _Run:
         else:
             dz = dx
         # stopped members are frozen, so their garbage never spreads warnings or NaN
-        dz = np.where(self.dead[:, None], 0.0, dz)
+        if self.any_dead:
+            dz = np.where(self.dead[:, None], 0.0, dz)
         return dz, u, st, xd, aux
 
     # ---------------------------------------------------------------- nodes
     def _near(self, arr: FloatArray, t: float) -> bool:
         return bool(arr.size) and bool(np.min(np.abs(arr - t)) <= self.tol)
+
+    def _near_grid(self, arr: FloatArray, grid: FloatArray) -> NDArray[np.bool_]:
+        if not arr.size:
+            return np.zeros(grid.size, dtype=bool)
+        k = np.clip(np.searchsorted(arr, grid), 1, arr.size - 1) if arr.size > 1 else None
+        if k is None:
+            return np.abs(grid - arr[0]) <= self.tol
+        d = np.minimum(np.abs(grid - arr[k - 1]), np.abs(grid - arr[k]))
+        return d <= self.tol
 
     def _kill(self, mask: NDArray[np.bool_], t: float, why: str) -> None:
         new = mask & ~self.dead
@@ -614,6 +634,7 @@ class _Run:
             self.stop_time[b] = t
             self.stop_index[b] = self.N - 1
         self.dead |= new
+        self.any_dead = bool(self.dead.any())
 
     def _node(self, z: FloatArray, t: float, f_left: FloatArray | None) -> None:
         """Store node t with state z; compute its one-sided derivatives and checks."""
@@ -623,9 +644,14 @@ class _Run:
         self.N += 1
         self.T[i] = t
         self.Z[:, i] = z
-        self.is_break[i] = (i == 0) or self._near(self.breaks, t)
-        sample = self.Ts is not None and self._near(self.sample_arr, t)
-        jump = i == 0 or sample or self._near(self.value_jumps, t)
+        if self.node_flags is not None:
+            brk, sample, jump = self.node_flags[i]
+        else:
+            brk = self._near(self.breaks, t)
+            sample = self.Ts is not None and self._near(self.sample_arr, t)
+            jump = sample or self._near(self.value_jumps, t)
+        self.is_break[i] = brk or i == 0
+        jump = jump or i == 0
         if f_left is None and jump and i > 0:
             # evaluated before the right one: a sample node must see the old held input
             f_left = self._deriv(t, z, "left")[0]
@@ -695,6 +721,7 @@ class _Run:
         self.B = x0.shape[0]
         B = self.B
         self.dead = np.zeros(B, dtype=bool)
+        self.any_dead = False
         self.flagged_unsafe = np.zeros(B, dtype=bool)
         self.status = ["ok"] * B
         self.notes = [""] * B
@@ -711,7 +738,19 @@ class _Run:
                     f"{grid.size - 1} steps exceed max_steps={self.s.max_steps}: raise it or h"
                 )
             self._alloc(grid.size)
+            # classify every node once (vectorised) instead of once per step
+            self.node_flags = list(
+                zip(
+                    self._near_grid(self.breaks, grid).tolist(),
+                    self._near_grid(self.sample_arr, grid).tolist(),
+                    (
+                        self._near_grid(self.sample_arr, grid)
+                        | self._near_grid(self.value_jumps, grid)
+                    ).tolist(),
+                )
+            )
         else:
+            self.node_flags = None
             self._alloc(1024)
         self.is_break = np.zeros(self.cap, dtype=bool)
 
