@@ -134,6 +134,27 @@ class _Parser:
         for num in expr.atoms(sp.Number):
             if abs(num) > MAX_MAGNITUDE:
                 raise self.ctx.fail(f"number {sp.sstr(num)[:40]}… is too large (limit 1e300)")
+        # Constant subexpressions such as exp(10**10) are finite symbolically but
+        # overflow every float evaluation; reject them here rather than let the
+        # compiled evaluator return inf (which a condition would then misread).
+        stack = [expr]
+        while stack:
+            node = stack.pop()
+            if node.is_Number or node.is_Symbol or node is sp.pi:
+                continue
+            if not node.free_symbols:
+                # Float evaluation (math module), not evalf: evalf of exp(exp(exp(100)))
+                # works with ever more bits and hangs; floats overflow at once.
+                try:
+                    val = complex(sp.lambdify((), node, modules="math")())
+                except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+                    val = complex(math.inf)
+                if not (math.isfinite(val.real) and abs(val.real) <= 1e300):
+                    raise self.ctx.fail(
+                        f"constant {sp.sstr(node)[:40]} is not a finite number below 1e300"
+                    )
+                continue
+            stack.extend(node.args)
 
     def node(self, n: ast.AST, depth: int) -> sp.Expr:
         ctx = self.ctx
@@ -204,15 +225,26 @@ class _Parser:
             return left / right
         # Power: bound constant exponents so `2**10**10` cannot hang the loader.
         if right.is_Number and abs(right) > MAX_EXPONENT:
-            raise ctx.fail(f"exponent {sp.sstr(right)} is too large (limit {MAX_EXPONENT})")
+            raise ctx.fail(f"exponent {sp.sstr(right)[:30]} is too large (limit {MAX_EXPONENT})")
         if not right.is_Number and not right.free_symbols:
             val = float(right.evalf(30))
             if not math.isfinite(val) or abs(val) > MAX_EXPONENT:
-                raise ctx.fail(f"exponent {sp.sstr(right)} is too large (limit {MAX_EXPONENT})")
+                raise ctx.fail(f"exponent {sp.sstr(right)[:30]} is too large (limit {MAX_EXPONENT})")
         if left == 0 and right.is_Number and right < 0:
             raise ctx.fail("division by zero (0 to a negative power)")
         if left.is_Number and right.is_Number and abs(left) > 10**6 and abs(right) > 8:
             raise ctx.fail("constant power is too large")
+        # A constant power is computed exactly by sympy; bound the digits *before*
+        # computing it, since nested powers ((10**5)**8)**8... otherwise grow as 8^depth
+        # digits and hang the loader long before the final magnitude check.
+        if left.is_Rational and right.is_Number and left != 0:
+            p, q = sp.fraction(abs(left))
+            digits = max(len(str(p)), len(str(q))) * abs(float(right))
+            if digits > 330:
+                raise ctx.fail(
+                    f"constant power {sp.sstr(left)[:20]}**{sp.sstr(right)[:20]} is too large "
+                    "(limit 1e300)"
+                )
         return left**right
 
     def call(self, n: ast.Call, depth: int) -> sp.Expr:
