@@ -338,6 +338,38 @@ _DP5_DENSE = (
 )
 
 
+def _rk4_dense(t0: float, h: float, z0: FloatArray, ks: list[FloatArray]):
+    """Third-order continuous extension of classical RK4 (Hairer–Nørsett–Wanner II.6)."""
+
+    def dense(s: FloatArray) -> FloatArray:
+        th = ((s - t0) / h)[None, :, None]
+        b1 = th - 1.5 * th**2 + (2 / 3) * th**3
+        b23 = th**2 - (2 / 3) * th**3
+        b4 = -0.5 * th**2 + (2 / 3) * th**3
+        return z0[:, None, :] + h * (
+            b1 * ks[0][:, None, :] + b23 * (ks[1] + ks[2])[:, None, :] + b4 * ks[3][:, None, :]
+        )
+
+    return dense
+
+
+def _dp5_dense(t0: float, h: float, z0: FloatArray, z1: FloatArray, ks, r5: FloatArray):
+    """Quartic dense output of Dormand–Prince 5(4) (dopri5 ``contd5``)."""
+    r2 = z1 - z0
+    r3 = h * ks[0] - r2
+    r4 = r2 - h * ks[-1] - r3
+
+    def dense(s: FloatArray) -> FloatArray:
+        th = ((s - t0) / h)[None, :, None]
+        th1 = 1 - th
+        return z0[:, None, :] + th * (
+            r2[:, None, :]
+            + th1 * (r3[:, None, :] + th * (r4[:, None, :] + th1 * r5[:, None, :]))
+        )
+
+    return dense
+
+
 class _Run:
     """Mutable state of one call of :func:`integrate` (buffers, counters, status)."""
 
@@ -403,6 +435,7 @@ class _Run:
         self.sample_arr = np.asarray(self.samples, dtype=float)
 
         self.n_evals = 0
+        self.dense: Callable[[FloatArray], FloatArray] | None = None
         self.cap = 0
         self.N = 0  # number of stored nodes
 
@@ -461,6 +494,9 @@ class _Run:
         """
         n = self.N - 1
         tn = self.T[n]
+        if self.dense is not None:
+            # at the end of a step its own continuous extension is available: O(h⁴)
+            return self.dense(s)
         if n >= 1 and not self.is_break[n]:
             j = np.full(s.shape, n - 1)
             return _hermite(self.T, self.Z, self.FR, self.FL, j, s)
@@ -473,9 +509,9 @@ class _Run:
             return self._history_sided(min(s, 0.0), side)
         if s <= tol:
             return self.Z[:, 0, : self.n]
-        tn = self.T[self.N - 1]
-        if abs(s - t) <= tol:
+        if abs(s - t) <= tol or self.N == 0:
             return z[:, : self.n]
+        tn = self.T[self.N - 1]
         if s <= tn + tol:
             N = self.N
             T = self.T[:N]
@@ -515,14 +551,15 @@ class _Run:
     def _history_quad_nodes(self, lo: float, hi: float, fine: bool) -> tuple[FloatArray, ...]:
         inner = self.jumps[(self.jumps > lo) & (self.jumps < hi)]
         edges = np.concatenate([[lo], inner, [hi]])
-        if fine:
-            # the exact history is smooth between its jumps but otherwise unknown:
-            # sub-pieces no longer than h/4 keep the quadrature far below the step error
-            sub = []
-            for a, b in pairwise(edges):
-                kk = max(1, math.ceil((b - a) / (self.h / 4)))
-                sub.append(a + (b - a) * np.arange(kk) / kk)
-            edges = np.concatenate([*sub, [hi]])
+        # ξ is smooth between its jumps but otherwise unknown: pieces no longer than the
+        # step (h/4 for the one-off initial value of an augmented state) keep this
+        # quadrature at the accuracy of the one on the computed solution
+        size = self.h / 4 if fine else self.h
+        sub = []
+        for a, b in pairwise(edges):
+            kk = max(1, math.ceil((b - a) / size - 1e-9))
+            sub.append(a + (b - a) * np.arange(kk) / kk)
+        edges = np.concatenate([*sub, [hi]])
         nodes, w, _ = self._gl(edges)
         return nodes, w
 
@@ -537,7 +574,11 @@ class _Run:
                 parts_s.append(nodes)
                 parts_w.append(w)
         N = self.N
-        tn = self.T[N - 1]
+        if N == 0:  # at t = 0 the window lies in the history
+            hi = min(hi, 0.0)
+            N, tn = 1, 0.0
+        else:
+            tn = self.T[N - 1]
         a2, b2 = max(lo, 0.0), min(hi, tn)
         if b2 > a2 and N >= 2:
             T = self.T[:N]
@@ -641,7 +682,10 @@ class _Run:
         i = self.N
         if i >= self.cap:
             self._alloc(max(16, 2 * self.cap))
-        self.N += 1
+        # The node is written but not yet counted: while its derivatives are computed it
+        # is a stage at t like any other (its last interval has no ẋ(t) yet), so the
+        # integral features see [t_{i-1}, t] through the extrapolation, never through
+        # the unset derivative slot.
         self.T[i] = t
         self.Z[:, i] = z
         if self.node_flags is not None:
@@ -656,6 +700,7 @@ class _Run:
             # evaluated before the right one: a sample node must see the old held input
             f_left = self._deriv(t, z, "left")[0]
         fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample)
+        self.N += 1
         self.FR[:, i] = fr
         self.FL[:, i] = fr if (i == 0 or not jump) else f_left
         self.U[:, i] = u
@@ -756,11 +801,7 @@ class _Run:
 
         z0 = x0
         if self.augmented:
-            self.N = 1
-            self.T[0] = 0.0
-            self.Z[:, 0, : self.n] = x0
             y0 = np.stack([self._quad(s, 0.0, x0, fine=True) for s in self.p.integrals], axis=1)
-            self.N = 0
             z0 = np.concatenate([x0, y0], axis=1)
         with np.errstate(all="ignore"):
             self._check_state(z0, z0, 0.0)
@@ -782,7 +823,10 @@ class _Run:
             b = _RK4[2]
             z1 = z + h * (b[0] * ks[0] + b[1] * ks[1] + b[2] * ks[2] + b[3] * ks[3])
             z1 = self._check_state(z1, z, t1)
+            if self.k and not self.augmented:
+                self.dense = _rk4_dense(t, h, z, ks)
             self._node(z1, t1, None)
+            self.dense = None
         return 0
 
     def _run_adaptive(self) -> int:
@@ -826,8 +870,11 @@ class _Run:
                 raise UsageError(f"adaptive integration exceeded max_steps={s.max_steps}")
             t1 = t + hh
             z1 = self._check_state(z1, z, t1)
+            if self.k and not self.augmented:
+                self.dense = _dp5_dense(t, hh, z, z1, ks, r5)
             # Dormand–Prince is FSAL: its last stage is ẋ(t1⁻) at the new node
             self._node(z1, t1, ks[-1])
+            self.dense = None
             fac = 5.0 if err == 0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
             h = (h if land and hh < h else hh) * fac
         return n_rej
