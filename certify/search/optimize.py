@@ -1,0 +1,301 @@
+"""Local adversarial search over histories: minimise a condition's margin.
+
+Random sampling misses thin failure sets (DESIGN.md §1: with ``U_i = R^m`` eq. (5)
+and eq. (8) bite only on ``{b_i = 0}``; a violation may live in a small corner of
+the region).  :func:`minimize_margin` starts from the worst samples and descends on
+the margin with :mod:`scipy.optimize`, over a finite-dimensional family of PC
+histories:
+
+* one value per piece and state (piecewise constant; ``shape="linear"`` gives the
+  two end values of each piece instead), which drive every integral feature, and
+* an *independent* point value per state at every feature instant (``0``, each
+  ``-τ``, each integral limit).  DESIGN.md §1: a PC function can be changed on a
+  null set, so point values at distinct instants are independent of each other and
+  of the integrals — the search must be free to move them separately, or it cannot
+  reach e.g. ``x(0) = 1, x(t−τ) = −1`` with ``∫ x² = 0``.
+
+All parameters are kept inside ``box`` (L-BFGS-B bounds).  Gradients are forward
+differences evaluated in **one batched call** of the margin function per iterate
+(``dim + 1`` histories), so a margin built on :class:`~certify.numeric.compile.Evaluator`
+costs one vectorised evaluation per gradient.
+
+:func:`newton_current` moves only the current-state coordinates ``φ(0)`` of a
+batch to a zero set ``{c = 0}`` (Gauss–Newton, minimum-norm steps), the rest of
+the history left free; the barrier and sliding conditions use it for ``∂S``,
+``{L_g B1 = 0}``, ``{U_i = 0}`` and ``{G_i = 0}``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize as so
+import sympy as sp
+
+from certify.errors import UsageError
+from certify.model.system import Model
+from certify.numeric.compile import compile_quantities
+from certify.numeric.history import History, evaluate_features
+
+__all__ = ["HistoryParametrisation", "minimize_margin", "newton_current"]
+
+MarginFn = Callable[[History], np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class HistoryParametrisation:
+    """Map between a parameter vector ``z`` and single histories (see module docstring).
+
+    ``z = [pieces (n × P or n × 2P), points (n × T)]`` flattened; ``instants`` are the
+    feature instants that get independent point values.  ``hold_current`` removes the
+    current state ``φ(0)`` from ``z`` (it is then taken from ``held``).
+    """
+
+    edges: np.ndarray
+    n: int
+    instants: tuple[float, ...]
+    shape: str
+    lo: np.ndarray
+    hi: np.ndarray
+    hold_current: bool = False
+
+    def __post_init__(self) -> None:
+        if self.shape not in ("constant", "linear"):
+            raise UsageError(f"shape={self.shape!r} must be 'constant' or 'linear'")
+        if self.lo.shape != (self.n,) or self.hi.shape != (self.n,) or np.any(self.lo > self.hi):
+            raise UsageError(f"box must be two arrays of shape ({self.n},) with lo <= hi")
+
+    @property
+    def pieces(self) -> int:
+        return self.edges.size - 1
+
+    @property
+    def free_instants(self) -> tuple[float, ...]:
+        return tuple(t for t in self.instants if not (self.hold_current and t == 0.0))
+
+    @property
+    def dim(self) -> int:
+        per = self.pieces * (2 if self.shape == "linear" else 1)
+        return self.n * (per + len(self.free_instants))
+
+    def bounds(self) -> list[tuple[float, float]]:
+        per = self.pieces * (2 if self.shape == "linear" else 1)
+        lo = np.concatenate([np.repeat(self.lo, per), np.tile(self.lo, len(self.free_instants))])
+        hi = np.concatenate([np.repeat(self.hi, per), np.tile(self.hi, len(self.free_instants))])
+        return list(zip(lo.tolist(), hi.tolist()))
+
+    def encode(self, h: History) -> np.ndarray:
+        """Parameters of each history in ``h``: ``(B, dim)`` (pieces averaged if constant)."""
+        if self.shape == "linear":
+            pieces = np.concatenate([h.left, h.right], axis=2)
+        else:
+            pieces = 0.5 * (h.left + h.right)
+        pts = [h.value_at(t) for t in self.free_instants]
+        flat = [pieces.reshape(h.batch, -1)]
+        if pts:
+            flat.append(np.stack(pts, axis=1).reshape(h.batch, -1))  # (B, T, n)
+        z = np.concatenate(flat, axis=1)
+        return np.clip(z, *np.array(self.bounds()).T)
+
+    def decode(self, z: np.ndarray, held: np.ndarray | None = None) -> History:
+        """Histories for parameter rows ``z`` ``(B, dim)``; ``held`` ``(B, n)`` is ``φ(0)``."""
+        z = np.atleast_2d(z)
+        B, P, n = z.shape[0], self.pieces, self.n
+        per = P * (2 if self.shape == "linear" else 1)
+        pieces = z[:, : n * per].reshape(B, n, per)
+        if self.shape == "linear":
+            left, right = pieces[:, :, :P], pieces[:, :, P:]
+        else:
+            left = right = pieces
+        pts_flat = z[:, n * per:].reshape(B, len(self.free_instants), n)
+        points = {t: pts_flat[:, j, :] for j, t in enumerate(self.free_instants)}
+        if self.hold_current:
+            if held is None:
+                raise UsageError("hold_current needs the held current states")
+            points[0.0] = np.broadcast_to(np.asarray(held, float), (B, n)).copy()
+        return History(self.edges, left, right, points)
+
+
+def _safe(m: np.ndarray) -> np.ndarray:
+    """Non-finite margins (undefined, outside the domain) are never a descent target."""
+    m = np.asarray(m, dtype=float)
+    return np.where(np.isfinite(m), m, np.inf)
+
+
+def minimize_margin(
+    model: Model,
+    margin_fn: MarginFn,
+    starts: History,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    iterations: int = 200,
+    rng: np.random.Generator | None = None,
+    shape: str = "constant",
+    hold_current: bool = False,
+    method: str = "auto",
+) -> tuple[History, np.ndarray]:
+    """Minimise ``margin_fn`` locally from each history in ``starts``.
+
+    Parameters
+    ----------
+    model:
+        Supplies the feature instants that get independent point values.
+    margin_fn:
+        ``History (batch B) -> (B,)`` margins, vectorised over the batch.  Lower is
+        worse; NaN or ±inf mean "undefined / outside the domain here" and are treated
+        as ``+inf`` by the search (never as a good point).  Normalise it (e.g.
+        ``m / (1 + scale)``) if raw margins blow up near a boundary.
+    starts:
+        The starting histories (e.g. the worst samples), batch ``S``; their edge grid
+        is used for the search.
+    box:
+        ``(lo, hi)``, each ``(n,)``: every piece value and point value stays in it
+        (default: the model's region, :func:`~certify.numeric.history.region_box`).
+    iterations:
+        Iteration cap per start (L-BFGS-B ``maxiter``; Nelder–Mead ``maxiter``).
+    rng:
+        Only used to jitter a start whose finite-difference gradient is exactly zero
+        (a flat start, e.g. a constant equilibrium history); seeded ⇒ reproducible.
+    shape:
+        ``"constant"`` (one value per piece, DESIGN's default family) or ``"linear"``.
+    hold_current:
+        Keep ``φ(0)`` of each start fixed (only the rest of the history moves) — for
+        searching on a set ``{c = 0}`` found by :func:`newton_current`.
+    method:
+        ``"L-BFGS-B"`` (forward-difference gradients in one batched call),
+        ``"Nelder-Mead"`` (bounded), or ``"auto"``: Nelder–Mead for ``dim ≤ 6``.
+
+    Returns
+    -------
+    ``(best, margins)``: a History batch of ``S`` histories — for each start, the
+    better of the start itself and the optimiser's end point — and their margins
+    ``(S,)`` as returned by ``margin_fn`` (non-finite kept as returned).  Same inputs
+    and same ``rng`` state ⇒ identical output.  The caller re-evaluates any
+    violation independently before reporting it.
+    """
+    if iterations < 1:
+        raise UsageError(f"iterations={iterations!r} must be a positive integer")
+    if method not in ("auto", "L-BFGS-B", "Nelder-Mead"):
+        raise UsageError(f"method={method!r} must be 'auto', 'L-BFGS-B' or 'Nelder-Mead'")
+    from certify.numeric.history import region_box
+
+    lo, hi = region_box(model) if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
+    instants = tuple(sorted({float(t) for t in model.features.instants()}))
+    par = HistoryParametrisation(starts.edges, starts.n, instants, shape, lo, hi, hold_current)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    bounds = par.bounds()
+    blo, bhi = np.array(bounds).T
+    span = np.maximum(bhi - blo, 1e-12)
+    step = 1e-7 * np.maximum(span, 1.0)
+    Z0 = par.encode(starts)
+    held_all = starts.value_at(0.0)
+    start_m = np.asarray(margin_fn(starts), dtype=float)
+    meth = method if method != "auto" else ("Nelder-Mead" if par.dim <= 6 else "L-BFGS-B")
+    out_z = Z0.copy()
+    out_m = np.full(starts.batch, np.nan)
+    for s in range(starts.batch):
+        held = held_all[s:s + 1]
+
+        def fval(z: np.ndarray, held=held) -> float:
+            return float(_safe(margin_fn(par.decode(z[None], held)))[0])
+
+        def fgrad(z: np.ndarray, held=held) -> tuple[float, np.ndarray]:
+            # Forward differences, stepping away from the nearer bound, in one batch.
+            h = np.where(z + step <= bhi, step, -step)
+            Z = np.repeat(z[None], par.dim + 1, axis=0)
+            Z[np.arange(1, par.dim + 1), np.arange(par.dim)] += h
+            m = _safe(margin_fn(par.decode(Z, np.repeat(held, par.dim + 1, axis=0))))
+            f0 = m[0]
+            if not np.isfinite(f0):
+                return 1e300, np.zeros(par.dim)
+            g = np.where(np.isfinite(m[1:]), (m[1:] - f0) / h, 0.0)
+            return float(f0), g
+
+        z0 = Z0[s].copy()
+        if meth == "L-BFGS-B":
+            f0, g0 = fgrad(z0)
+            if np.isfinite(f0) and f0 < 1e300 and not np.any(g0):
+                z0 = np.clip(z0 + 1e-3 * span * rng.standard_normal(par.dim), blo, bhi)
+            res = so.minimize(fgrad, z0, jac=True, method="L-BFGS-B", bounds=bounds,
+                              options={"maxiter": iterations})
+        else:
+            res = so.minimize(lambda z: min(fval(z), 1e300), z0, method="Nelder-Mead",
+                              bounds=bounds, options={"maxiter": iterations, "xatol": 1e-10,
+                                                      "fatol": 1e-14})
+        z = np.clip(res.x, blo, bhi)
+        out_z[s] = z
+        out_m[s] = np.asarray(margin_fn(par.decode(z[None], held)), dtype=float)[0]
+    best = par.decode(out_z, held_all)
+    # Keep a start that is better than where the optimiser ended (the encoding may
+    # have averaged its pieces).
+    keep_start = _safe(start_m) < _safe(out_m)
+    if np.any(keep_start):
+        left = np.where(keep_start[:, None, None], starts.left, best.left)
+        right = np.where(keep_start[:, None, None], starts.right, best.right)
+        keys = set(best.points) | set(starts.points)
+        pts = {t: np.where(keep_start[:, None], starts.value_at(t), best.value_at(t)) for t in keys}
+        best = History(best.edges, left, right, pts)
+        out_m = np.where(keep_start, start_m, out_m)
+    return best, out_m
+
+
+def newton_current(
+    model: Model,
+    constraints: Sequence[sp.Expr],
+    hist: History,
+    *,
+    iterations: int = 30,
+    tol: float = 1e-13,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[History, np.ndarray, np.ndarray]:
+    """Gauss–Newton on ``φ(0)`` towards ``{c(φ) = 0}`` for symbolic ``constraints``.
+
+    ``constraints`` are sympy expressions over the model's features (parameters
+    substituted here); only the current-state coordinates move (minimum-norm steps
+    ``Δx = −J⁺c``), every other feature of the history stays as it is.  Returns
+    ``(projected, residual, converged)``: ``residual`` is ``max_r |c_r|`` per history
+    and ``converged`` is ``residual ≤ tol · (1 + ‖J‖·max(1, ‖x‖))`` (relative to the size of
+    ``c`` near ``x``) — callers must drop the
+    histories that did not converge (never treat them as on the set).  ``box``, if
+    given, is enforced by clipping after every step.
+    """
+    states = [model.features.states[s] for s in model.states]
+    cons = [sp.sympify(c) for c in constraints]
+    exprs: dict[str, sp.Expr] = {f"c{r}": c for r, c in enumerate(cons)}
+    for r, c in enumerate(cons):
+        for j, s in enumerate(states):
+            exprs[f"d{r}_{j}"] = sp.diff(c, s)
+    ev = compile_quantities(exprs, model.values, model.features.symbols())
+    n, R = len(states), len(cons)
+    x = hist.value_at(0.0).copy()
+    points = dict(hist.points)
+    resid = np.full(hist.batch, np.inf)
+    cur = hist
+    for it in range(iterations + 1):
+        points[0.0] = x
+        cur = History(hist.edges, hist.left, hist.right, points)
+        out = ev(evaluate_features(model, cur, ev.features)) if ev.features else ev({})
+        c = np.stack([np.broadcast_to(out[f"c{r}"], (hist.batch,)) for r in range(R)], axis=1)
+        J = np.stack([np.stack([np.broadcast_to(out[f"d{r}_{j}"], (hist.batch,))
+                                for j in range(n)], axis=1) for r in range(R)], axis=1)  # (B,R,n)
+        with np.errstate(all="ignore"):
+            resid = np.max(np.abs(c), axis=1)
+            size = np.linalg.norm(J, axis=(1, 2)) * np.maximum(1.0, np.linalg.norm(x, axis=1))
+        if it == iterations:
+            break
+        ok = np.isfinite(c).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
+        dx = np.zeros_like(x)
+        if np.any(ok):
+            dx[ok] = -np.einsum("bnr,br->bn", np.linalg.pinv(J[ok]), c[ok])
+        # Damp huge steps (far from the set, nearly singular J) to the box size.
+        lim = 1.0 if box is None else float(np.max(np.asarray(box[1]) - np.asarray(box[0])))
+        norm = np.linalg.norm(dx, axis=1, keepdims=True)
+        dx = np.where(norm > lim, dx * lim / np.maximum(norm, 1e-300), dx)
+        x = x + dx
+        if box is not None:
+            x = np.clip(x, box[0], box[1])
+        x = np.where(np.isfinite(x), x, hist.value_at(0.0))
+    conv = np.isfinite(resid) & (resid <= tol * (1.0 + np.where(np.isfinite(size), size, 0.0)))
+    return cur, resid, conv
