@@ -44,18 +44,20 @@ def test_psd_exact_known_matrices():
     assert not is_psd_exact([[F(1), F(1), F(1)], [F(1), F(1), F(2)], [F(1), F(2), F(1)]])[0]
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(1, 5), st.integers(0, 5), st.data())
-def test_psd_exact_matches_construction(n, r, data):
-    ent = st.integers(-5, 5)
-    B = np.array([[data.draw(ent) for _ in range(r)] for _ in range(n)], dtype=object).reshape(n, r)
-    G = (B @ B.T) if r else np.zeros((n, n), dtype=object)
-    Gq = [[Fraction(int(v)) for v in row] for row in G]
-    assert is_psd_exact(Gq)[0]  # B Bᵀ is PSD, whatever its rank
-    i = data.draw(st.integers(0, n - 1))
-    # push one diagonal entry below its PSD range: v := -1 - G_ii  =>  (e_i)ᵀ G' e_i < 0
-    Gq[i][i] = Fraction(-1)
-    assert not is_psd_exact(Gq)[0]
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 4), st.integers(0, 4), st.data())
+def test_psd_exact_matches_sympy_oracle(n, r, data):
+    # B Bᵀ + k·E_ij-perturbations: many singular PSD and barely-indefinite matrices
+    ent = st.integers(-3, 3)
+    B = [[data.draw(ent) for _ in range(r)] for _ in range(n)]
+    G = [[Fraction(sum(B[i][k] * B[j][k] for k in range(r))) for j in range(n)] for i in range(n)]
+    i, j = data.draw(st.integers(0, n - 1)), data.draw(st.integers(0, n - 1))
+    dv = data.draw(st.fractions(min_value=-1, max_value=1, max_denominator=4))
+    G[i][j] += dv
+    if i != j:
+        G[j][i] += dv
+    oracle = S.Matrix([[R(v.numerator, v.denominator) for v in row] for row in G]).is_positive_semidefinite
+    assert is_psd_exact(G)[0] == bool(oracle)
 
 
 def test_to_fraction_reads_decimals_exactly():
@@ -90,6 +92,20 @@ def test_delay_margin_proved(a, b):
 def test_delay_margin_indefinite_never_proved(a, b):
     m = a * x**2 - 2 * b * x * y + a * y**2
     assert isinstance(prove_nonnegative(m, [x, y]), SOSFailure)
+
+
+def test_solver_garbage_is_never_a_proof(monkeypatch):
+    import certify.prove.sos as sos
+
+    m = x**2 + 2 * x * y + (1 - R(1, 10**20)) * y**2  # exactly indefinite
+    # a "solver" claiming the float-PSD Gram [[1, 1], [1, 1]]: must still fail exactly
+    monkeypatch.setattr(sos, "_solve_sdp", lambda prob, solver, notes: (np.ones(prob.n_unknowns), 0.0))
+    assert isinstance(prove_nonnegative(m, [x, y]), SOSFailure)
+    nan = (np.full(3, np.nan), 1.0)
+    monkeypatch.setattr(sos, "_solve_sdp", lambda prob, solver, notes: nan)
+    assert isinstance(prove_nonnegative(x**2 + y**2, [x, y]), SOSFailure)
+    monkeypatch.setattr(sos, "_solve_sdp", lambda prob, solver, notes: None)
+    assert isinstance(prove_nonnegative(x**2 + y**2, [x, y]), SOSFailure)
 
 
 def test_float_psd_but_exactly_indefinite_is_not_proved():

@@ -215,9 +215,11 @@ def _newton_basis(target: PolyDict, n: int, d0: int) -> list[tuple[int, ...]]:
     """
     from scipy.optimize import linprog
 
-    supp = np.array(sorted(target), dtype=float).reshape(-1, n)
-    if supp.shape[0] == 0:
+    if not target:
         return []
+    if n == 0:
+        return [()]
+    supp = np.array(sorted(target), dtype=float).reshape(-1, n)
     lo, hi = supp.min(axis=0), supp.max(axis=0)
     dmin, dmax = supp.sum(axis=1).min(), supp.sum(axis=1).max()
     out = []
@@ -547,6 +549,11 @@ def prove_nonnegative(
                 attempts=tuple(notes),
             )
         u, t = sol
+        if not np.all(np.isfinite(u)):
+            # NaN/inf from a solver is never evidence; report instead of rounding garbage
+            return SOSFailure(
+                f"SDP solver returned non-finite values at degree {two_d}", two_d, attempts=tuple(notes)
+            )
         for k in (2, 3, 4, 5, 6, 8, 10, 12):
             D = 10**k
             ur = [Fraction(round(x * D), D) for x in u.tolist()]
