@@ -185,6 +185,16 @@ def test_box_two_variables_and_linear():
     assert isinstance(prove_nonnegative(1 + x, [x], box={x: (R(-11, 10), 1)}), SOSFailure)
 
 
+def test_boundary_solution_facial_reduction_path():
+    # Without Newton pruning (box present) the first SDP optimum has t ~ 0: monomials such
+    # as x^3 must vanish from every square. The reduction drops them and the re-solve is
+    # interior; the certificate still has to pass the exact check.
+    p = x**4 * y**2 + y**2
+    bx = {x: (-1, 1), y: (-1, 1)}
+    c = _proved(prove_nonnegative(p, [x, y], box=bx), p, [x, y], box=bx)
+    assert any("removed basis monomials" in n for n in c.notes)
+
+
 # ----------------------------------------------------------------------------- equalities
 def test_equality_constraint():
     p = x * y
