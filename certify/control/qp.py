@@ -29,8 +29,9 @@ Semantics (what every call returns, see :class:`QPResult`):
     what produced ``u``: ``"qp"`` (only with status optimal), or the policy that was
     applied: ``"hold"`` (``u_prev`` clipped to the box; zeros when no ``u_prev`` is
     given), ``"nominal"`` (``u_nom`` clipped to the box) or ``"least-violation"``
-    (among the inputs in the box with the least *maximal* violation ``t*``, the one
-    closest to ``u_nom``).  If the least-violation LP itself fails, ``"nominal"`` is
+    (the inputs in the box with the lexicographically least violations — least maximal
+    violation ``t*``, then least among the remaining rows, and so on — and among them
+    the one closest to ``u_nom``).  If the least-violation LP itself fails, ``"nominal"`` is
     applied and recorded as such.
 
 ``violation``
@@ -419,7 +420,6 @@ class _DaqpBackend:
         self.lp_lower = np.concatenate((lo, [0.0], inf_k))
         self.lp_upper_box = np.concatenate((hi, [np.inf]))
         self.lp_sense = np.zeros(m + 1 + k, dtype=np.int32)
-        self.minus_ones = -np.ones((k, 1))
 
     def qp(self, u_nom: np.ndarray, A: np.ndarray, b: np.ndarray):
         """(x, λ, ν, flag, iterations); λ, ν for the objective ‖u − u_nom‖² (hence 2×)."""
@@ -433,15 +433,20 @@ class _DaqpBackend:
         nb = self.nb
         return x, lam[nb:], (lam[:nb] if nb else np.zeros(self.m)), _OK, info["iterations"]
 
-    def lp(self, A: np.ndarray, b: np.ndarray):
-        Aext = np.hstack((A, self.minus_ones))
+    def lp(self, A: np.ndarray, b: np.ndarray, w: np.ndarray):
+        """min t s.t. a_r·u − w_r t ≤ b_r, box, t ≥ 0: (u, row duals, flag, iterations).
+
+        Raw rows, so that t is a violation in the units of b (an all-zero row simply
+        contributes t ≥ −b_r); ``w_r = 0`` fixes a row's relaxation into ``b_r``.
+        """
+        Aext = np.hstack((A, -w[:, None]))
         bupper = np.concatenate((self.lp_upper_box, b))
         x, _, flag, info = self._solve(
             self.H_lp, self.f_lp, Aext, bupper, self.lp_lower, self.lp_sense, **self.opts
         )
         if flag == 1:
-            return x[: self.m], _OK, info["iterations"]
-        return None, _FAILED, info["iterations"]
+            return x[: self.m], info["lam"][self.m + 1 :], _OK, info["iterations"]
+        return None, None, _FAILED, info["iterations"]
 
 
 class _CvxpyBackend:
@@ -467,9 +472,9 @@ class _CvxpyBackend:
         self.box = box
         self.rows = self.p_A @ self.u <= self.p_b
         self.qp_problem = cp.Problem(cp.Minimize(cp.sum_squares(self.u - self.p_nom)), [self.rows, *box])
-        self.lp_problem = cp.Problem(
-            cp.Minimize(self.t), [self.p_A @ self.u - self.t <= self.p_b, self.t >= 0, *box]
-        )
+        self.p_w = cp.Parameter(k, nonneg=True)
+        self.lp_rows = self.p_A @ self.u - cp.multiply(self.p_w, self.t) <= self.p_b
+        self.lp_problem = cp.Problem(cp.Minimize(self.t), [self.lp_rows, self.t >= 0, *box])
         self.solver = {"clarabel": cp.CLARABEL, "scs": cp.SCS, "osqp": cp.OSQP}[self.name]
         opts = dict(SAFE_SOLVER_OPTIONS[self.name])
         opts.update(settings.solver_options)
@@ -511,13 +516,15 @@ class _CvxpyBackend:
             nu[self.i_lo] -= np.asarray(self.box[pos].dual_value, float).reshape(-1)
         return np.array(x, float), lam, nu, _OK, iters
 
-    def lp(self, A: np.ndarray, b: np.ndarray):
-        self.p_A.value, self.p_b.value = A, b
+    def lp(self, A: np.ndarray, b: np.ndarray, w: np.ndarray):
+        self.p_A.value, self.p_b.value, self.p_w.value = A, b, w
         flag = self._run(self.lp_problem)
         x = self.u.value
+        iters = self._iters(self.lp_problem)
         if flag != _OK or x is None or not np.isfinite(x).all():
-            return None, _FAILED, self._iters(self.lp_problem)
-        return np.array(x, float), _OK, self._iters(self.lp_problem)
+            return None, None, _FAILED, iters
+        lam = np.asarray(self.lp_rows.dual_value, float).reshape(self.k)
+        return np.array(x, float), lam, _OK, iters
 
 
 # --------------------------------------------------------------------------- filter
@@ -712,11 +719,12 @@ class SafetyFilter:
         """The QP was not solved: decide infeasible vs fallback, then apply the policy."""
         norms = _norms(A)
         zero = norms == 0.0
+        safe = np.where(zero, 1.0, norms)
         # An all-zero row with b_r < −tol cannot be met by any u: certainly infeasible.
         certain = bool(np.any(b[zero] < -self._tol * np.maximum(np.abs(b[zero]), 1.0)))
-        # The least-violation LP (raw rows, t in the units of b): t* > tol certifies
-        # that no input in the box meets every row.
-        x1, flag, it = self._backend.lp(A, b)
+        # The least-violation LP with every row free: t* > tol certifies that no input
+        # in the box meets every row.
+        x1, lam1, flag, it = self._backend.lp(A, b, np.ones(self.k))
         iters += it
         u_lv = None
         if flag == _OK:
@@ -727,7 +735,6 @@ class SafetyFilter:
                 # Feasible after all (the QP solve failed for numerical reasons): re-solve
                 # with unit rows, relaxed by at most what u1 already violates (≤ tol), and
                 # accept only a verified solution.
-                safe = np.where(zero, 1.0, norms)
                 x2, lam, nu, flag2, it2 = self._backend.qp(
                     u_nom, A / safe[:, None], (b + np.maximum(r1, 0.0)) / safe
                 )
@@ -740,9 +747,14 @@ class SafetyFilter:
                 status = 2
                 u_lv = u1
             else:
-                status = 1
+                # "infeasible" needs evidence that does not trust the solver: the LP's
+                # row duals as a Farkas certificate (see _infeasibility_bound).
+                bound = self._infeasibility_bound(A, b, lam1)
+                certified = bound > self._tol * max(1.0, float(np.abs(b).max()))
+                status = 1 if (certified or certain) else 2
                 if self._policy == 3:
-                    u_lv = self._closest_least_violating(u_nom, A, b, norms, u1, r1)
+                    u_lv, it = self._least_violating(u_nom, A, b, safe, u1, r1, lam1)
+                    iters += it
         else:
             status = 1 if certain else 2
         policy = self._policy
@@ -756,17 +768,93 @@ class SafetyFilter:
             u = u_lv
         return u, status, policy, self._violation(A, b, u), self._nan_k, self._nan_m, iters
 
-    def _closest_least_violating(self, u_nom, A, b, norms, u1, r1):
-        """Among inputs with max violation ≤ the LP's t*, the one closest to ``u_nom``."""
-        t = max(float(r1.max()), 0.0)
-        safe = np.where(norms == 0.0, 1.0, norms)
-        x2, _, _, flag, _ = self._backend.qp(u_nom, A / safe[:, None], (b + t) / safe)
+    def _infeasibility_bound(self, A: np.ndarray, b: np.ndarray, y: np.ndarray) -> float:
+        """A certified lower bound on ``max_r (a_r·u − b_r)`` over the whole box.
+
+        For weights ``y ≥ 0`` with ``Σ y = 1``: ``max_r (A u − b)_r ≥ yᵀ(A u − b) ≥
+        min_{u ∈ box} (Aᵀy)ᵀu − bᵀy``, and the minimum over a box is explicit.  A positive
+        value proves the QP infeasible (Farkas), whichever solver produced ``y``.
+        Unbounded coordinates need ``(Aᵀy)_j = 0`` up to rounding, else −inf.
+        """
+        y = np.maximum(np.asarray(y, float), 0.0)
+        total = float(y.sum())
+        if not (math.isfinite(total) and total > 0.0):
+            return -math.inf
+        y = y / total
+        best = self._bound_for(A, b, y)
+        unbounded = ~(np.isfinite(self.lower) & np.isfinite(self.upper))
+        if unbounded.any():
+            # Duals from DAQP's proximal LP iterations are only ~1e-7 accurate, and an
+            # unbounded coordinate needs (Aᵀy)_j = 0: correct y on its support by the
+            # least-norm step onto {A_Sᵀy_S = 0 on those coordinates, Σ y_S = 1}.
+            S = y > 1e-6 * float(y.max())
+            M = np.vstack((A[S][:, unbounded].T, np.ones((1, int(S.sum())))))
+            rhs = np.zeros(M.shape[0])
+            rhs[-1] = 1.0
+            step = np.linalg.lstsq(M, rhs - M @ y[S], rcond=None)[0]
+            ys = y[S] + step
+            if np.all(ys >= 0.0):
+                y2 = np.zeros_like(y)
+                y2[S] = ys
+                best = max(best, self._bound_for(A, b, y2 / y2.sum()))
+        return best
+
+    def _bound_for(self, A: np.ndarray, b: np.ndarray, y: np.ndarray) -> float:
+        g = A.T @ y
+        noise = 1e-12 * (np.abs(A).T @ y)
+        g = np.where(np.abs(g) <= noise, 0.0, g)
+        lo, hi = self.lower, self.upper
+        with np.errstate(invalid="ignore"):
+            terms = np.where(g > 0, g * lo, np.where(g < 0, g * hi, 0.0))
+        value = float(terms.sum() - b @ y)
+        return value if math.isfinite(value) else -math.inf
+
+    def _least_violating(self, u_nom, A, b, safe, u, r, lam):
+        """Lexicographic least violation, then the point closest to ``u_nom``.
+
+        Minimising only the *maximal* violation would let every other row be violated
+        as much as the worst one (an all-zero row with b < 0 fixes t* whatever u is).
+        So, as in lexicographic min-max: the rows that bind at t* (positive LP dual)
+        get their relaxation fixed at t*, and t is minimised again over the remaining
+        rows, until the rest can be met.  Finally the QP is solved with every row
+        relaxed by what the last LP point ``u`` violates it by (so it is feasible), which
+        picks, among the least-violating inputs, the one closest to ``u_nom``.
+        Returns (u, iterations); ``u`` is the last LP point if the final QP fails.
+        """
+        k, tol, iters = self.k, self._tol, 0
+        free = np.ones(k, dtype=bool)
+        relax = np.zeros(k)
+        for _ in range(k):
+            t = max(float(r[free].max()), 0.0)
+            if t <= tol * max(1.0, float(np.abs(b[free]).max())):
+                break
+            binding = free & (lam > 1e-9 * max(1.0, float(lam.max())))
+            if not binding.any():  # dual degenerate: fix the rows attaining t instead
+                binding = free & (r >= t - tol * max(1.0, t))
+            relax[binding] = t
+            free &= ~binding
+            if not free.any():
+                break
+            x, lam_next, flag, it = self._backend.lp(A, b + relax, free.astype(float))
+            iters += it
+            if flag != _OK:
+                break
+            u_next = self._clip(x)
+            r_next = A @ u_next - b
+            fixed = ~free
+            if np.any(r_next[fixed] > relax[fixed] + tol * np.maximum(1.0, relax[fixed])):
+                break  # the LP did not respect the fixed rows: keep the previous point
+            u, r, lam = u_next, r_next, lam_next
+        bound = b + np.maximum(r, 0.0)  # u meets it: the final QP is feasible
+        x2, _, _, flag, it = self._backend.qp(u_nom, A / safe[:, None], bound / safe)
+        iters += it
         if flag == _OK:
             u2 = self._clip(x2)
-            # Accept only if it is no worse than the LP's point (up to rounding).
-            if self._violation(A, b, u2) <= t + self._tol * max(1.0, t):
-                return u2
-        return u1
+            r2 = A @ u2 - b
+            # Accept only if no row is (beyond rounding) worse than at the LP point.
+            if np.all(r2 <= np.maximum(r, 0.0) + tol * np.maximum(1.0, np.abs(bound))):
+                return u2, iters
+        return u, iters
 
     # ---------------------------------------------------------------- public
 
@@ -837,7 +925,8 @@ class SafetyFilter:
                     ok[i] = True
             U[~ok] = 0.0
             self._clip(U)
-            r = np.einsum("bkm,bm->bk", A, U) - b
+            # Stacked matmul: the same rounding as A[i] @ U[i] in solve() (einsum is not).
+            r = (A @ U[:, :, None])[:, :, 0] - b
             rmax = r.max(axis=1)
             good = ok & (rmax <= self._tol)
             viol[good] = np.maximum(rmax[good], 0.0)
