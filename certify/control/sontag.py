@@ -1,0 +1,116 @@
+"""Theorem 1's universal formula, eq. (6) (Sontag's formula for MCLFs).
+
+    u_i = κ_i(𝔞_i, 𝔟_iᵀ) = −(𝔞_i + sqrt(𝔞_i² + ‖𝔟_i‖⁴)) / ‖𝔟_i‖² · 𝔟_iᵀ   if φ ≠ 0 and 𝔟_i ≠ 0,
+    u_i = 0                                                              otherwise,
+
+with 𝔞_i, 𝔟_i of Theorem 1 (``a[i]``, ``b[i]`` of the compiled evaluator).  Along
+its outputs ``𝔞_i + 𝔟_i u_i = −sqrt(𝔞_i² + ‖𝔟_i‖⁴) ≤ 0``, which is the closed-loop
+decrease (7).
+
+Numerics: with ``β = ‖𝔟‖²`` the gain ``c = (𝔞 + sqrt(𝔞² + β²))/β`` cancels
+catastrophically for ``𝔞 < 0`` and ``β → 0``; there we use the algebraically equal
+``c = β/(sqrt(𝔞² + β²) − 𝔞)``, and ``hypot`` avoids overflow in ``𝔞²``.  No 0/0
+occurs: ``β = 0`` takes the ``otherwise`` branch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from certify.model.system import Model
+from certify.numeric.compile import evaluator
+from certify.numeric.history import History, evaluate_features
+
+__all__ = ["SontagController", "sontag_gain", "sontag_input"]
+
+
+def sontag_gain(a: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """``c(𝔞, β) = (𝔞 + sqrt(𝔞² + β²))/β`` for β > 0 (0 where β = 0), cancellation-free."""
+    a = np.asarray(a, dtype=float)
+    beta = np.asarray(beta, dtype=float)
+    r = np.hypot(a, beta)
+    out = np.zeros(np.broadcast(a, beta).shape)
+    pos = beta > 0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        neg_branch = beta / (r - a)  # a ≤ 0: r − a ≥ r > 0
+        pos_branch = (a + r) / beta  # a > 0: no cancellation
+    out = np.where(pos & (a <= 0), neg_branch, out)
+    out = np.where(pos & (a > 0), pos_branch, out)
+    return out
+
+
+def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (6) on a batch: ``a`` (B,), ``b`` (B, m) → ``u`` (B, m).
+
+    Computed as ``u = −(c‖𝔟‖) 𝔟/‖𝔟‖`` with ``‖𝔟‖`` formed after scaling by
+    ``max|𝔟_k|``, so neither ``‖𝔟‖²`` nor ``c`` under- or overflows when ``u`` itself
+    is representable.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    big = np.abs(b).max(axis=1) if b.shape[1] else np.zeros(len(b))
+    live = big > 0
+    safe = np.where(live, big, 1.0)
+    unit_scaled = b / safe[:, None]
+    nb = safe * np.sqrt(np.einsum("bm,bm->b", unit_scaled, unit_scaled))  # ‖𝔟‖
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        beta = nb * nb
+        r = np.hypot(a, beta)
+        # magnitude c‖𝔟‖: (a + r)/‖𝔟‖ for a > 0; ‖𝔟‖·β/(r − a) = ‖𝔟‖³/(r − a) for a ≤ 0
+        mag = np.where(a > 0, (a + r) / np.where(live, nb, 1.0),
+                       nb * (nb / np.where(r - a > 0, r - a, 1.0)) * nb)
+        direction = b / np.where(live, nb, 1.0)[:, None]
+    mag = np.where(live, mag, 0.0)
+    if at_origin is not None:
+        mag = np.where(at_origin, 0.0, mag)
+    return -mag[:, None] * np.where(live[:, None], direction, 0.0)
+
+
+class SontagController:
+    """The distributed controller of Theorem 1 for every subsystem with an MCLF.
+
+    ``features`` lists the feature symbols it reads; call it with a feature array
+    ``F`` of shape ``(len(features), B)`` (or use :meth:`on_history`).  Returns
+    ``{subsystem: u (B, m_i)}``.  The formula ignores ``input_bounds``; pass
+    ``saturate=True`` to clip to the box (then (7) is no longer guaranteed, and
+    :meth:`decrease` tells by how much).
+    """
+
+    def __init__(self, model: Model, *, saturate: bool = False):
+        self.model = model
+        self.saturate = saturate
+        self.subsystems = tuple(
+            s.name for s in model.subsystems if s.name in model.derived.lyapunov and s.m > 0
+        )
+        names = [f"{q}[{s}]" for s in self.subsystems for q in ("a", "b", "V")]
+        self._ev = evaluator(model, names)
+        self.features = self._ev.features
+
+    def terms(self, F: np.ndarray | Mapping) -> dict[str, np.ndarray]:
+        return self._ev(F)
+
+    def __call__(self, F: np.ndarray | Mapping) -> dict[str, np.ndarray]:
+        vals = self._ev(F)
+        out = {}
+        for s in self.subsystems:
+            # φ = 0 (V_i = 0 at the equilibrium) takes the "otherwise" branch of (6).
+            u = sontag_input(vals[f"a[{s}]"], vals[f"b[{s}]"], at_origin=vals[f"V[{s}]"] == 0)
+            sub = self.model.subsystem(s)
+            if self.saturate and sub.input_bounds is not None:
+                lo = np.array([float(lo) for lo, _ in sub.input_bounds])
+                hi = np.array([float(hi) for _, hi in sub.input_bounds])
+                u = np.clip(u, lo, hi)
+            out[s] = u
+        return out
+
+    def on_history(self, hist: History) -> dict[str, np.ndarray]:
+        return self(evaluate_features(self.model, hist, self.features))
+
+    def decrease(self, F: np.ndarray | Mapping) -> dict[str, np.ndarray]:
+        """``𝔞_i + 𝔟_i u_i`` along the controller's output (≤ 0 is eq. (7))."""
+        vals = self._ev(F)
+        u = self(F)
+        return {s: vals[f"a[{s}]"] + np.einsum("bm,bm->b", vals[f"b[{s}]"], u[s])
+                for s in self.subsystems}
