@@ -538,7 +538,8 @@ class _Builder:
         )
 
     def _sub(self, name: object, where: str) -> Subsystem:
-        if name not in self.subs_by_name:
+        # Not a string (a TOML list or table): `in` would raise TypeError (unhashable).
+        if not isinstance(name, str) or name not in self.subs_by_name:
             close = difflib.get_close_matches(str(name), list(self.subs_by_name), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ModelError(
