@@ -249,6 +249,7 @@ def newton_current(
     iterations: int = 30,
     tol: float = 1e-13,
     box: tuple[np.ndarray, np.ndarray] | None = None,
+    targets: np.ndarray | None = None,
 ) -> tuple[History, np.ndarray, np.ndarray]:
     """Gauss–Newton on ``φ(0)`` towards ``{c(φ) = 0}`` for symbolic ``constraints``.
 
@@ -259,7 +260,8 @@ def newton_current(
     and ``converged`` is ``residual ≤ tol · (1 + ‖J‖·max(1, ‖x‖))`` (relative to the size of
     ``c`` near ``x``) — callers must drop the
     histories that did not converge (never treat them as on the set).  ``box``, if
-    given, is enforced by clipping after every step.
+    given, is enforced by clipping after every step.  ``targets`` ``(B, R)`` solves
+    ``c(φ) = target`` instead (e.g. ``h = d`` at log-spaced distances ``d`` to ``∂S``).
     """
     states = [model.features.states[s] for s in model.states]
     cons = [sp.sympify(c) for c in constraints]
@@ -278,6 +280,8 @@ def newton_current(
         cur = History(hist.edges, hist.left, hist.right, points)
         out = ev(evaluate_features(model, cur, ev.features)) if ev.features else ev({})
         c = np.stack([np.broadcast_to(out[f"c{r}"], (hist.batch,)) for r in range(R)], axis=1)
+        if targets is not None:
+            c = c - np.broadcast_to(np.asarray(targets, float), c.shape)
         J = np.stack([np.stack([np.broadcast_to(out[f"d{r}_{j}"], (hist.batch,))
                                 for j in range(n)], axis=1) for r in range(R)], axis=1)  # (B,R,n)
         with np.errstate(all="ignore"):

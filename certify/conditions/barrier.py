@@ -1,0 +1,482 @@
+"""Barrier conditions of Def. 6 (i)–(ii): ``mcbf.bounds[k]`` and ``mcbf.decrease[k]``.
+
+Domain: ``Int(S)`` with ``S = ∏ S_i`` (DESIGN.md §1 item 9), i.e. every barrier's
+``h_j(φ) > 0``.  Samples are drawn in the model's region, kept where every ``h_j > 0``,
+and a share of them is moved (Gauss–Newton on ``φ(0)``) to *log-spaced distances*
+``h_j = d``, ``d ∈ [10⁻⁸, 1]·scale``, because reciprocal barriers ``B = 1/h`` make the
+terms of eq. (8) blow up like ``1/h²`` exactly there.
+
+``mcbf.decrease[k]`` (eq. (8)), with the non-strict reading of DESIGN.md §1 item 11::
+
+    margin = η_k(h_k) − Σ_j χ_kj(h_j) − L_f B1 − D⁺B2 − inf_{u ∈ U_i} L_{g_i}B1 · u ≥ 0
+
+* ``input_bounds`` given: ``inf_u`` is exact over the box, ``Σ_r min(A_r lo_r, A_r hi_r)``.
+* ``U_i = R^m`` and ``L_{g_i}B1 ≢ 0``: the infimum is ``−∞`` (the condition holds)
+  wherever ``L_{g_i}B1 ≠ 0``; the check runs on ``{L_{g_i}B1 = 0}``, reached by projecting
+  samples there (:func:`certify.search.project.project`), the rest of the history free.
+* No input (or ``L_{g_i}B1 ≡ 0``): the margin is ``rhs − L_f B1 − D⁺B2`` everywhere.
+
+A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| + |Σχ| +
+|inf term|)`` and only after :func:`certify.conditions.reeval.reevaluate` confirms it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import sympy as sp
+
+from certify.conditions.base import (
+    CheckSettings,
+    Condition,
+    ConditionResult,
+    Counterexample,
+    relative_violation,
+)
+from certify.conditions.reeval import reevaluate
+from certify.model.system import Model, S
+from certify.numeric.compile import compile_quantities
+from certify.numeric.history import History, evaluate_features, region_box, sample_histories
+from certify.search.optimize import minimize_margin, newton_current
+from certify.search.project import Constraint, project
+
+__all__ = ["BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions", "interior_samples"]
+
+#: Log-spaced distances to ``∂S`` used for near-boundary samples and limit checks.
+LOG_DIST = (-8.0, 0.0)
+
+
+# --------------------------------------------------------------------------- sampling
+def _h_all(model: Model) -> dict[str, sp.Expr]:
+    return {b.name: b.h for b in model.barriers}
+
+
+def _in_box(x: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    return np.all((x >= box[0]) & (x <= box[1]), axis=1)
+
+
+def interior_samples(
+    model: Model,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    near_fraction: float = 0.4,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+) -> History:
+    """Up to ``n`` histories in ``Int(S)`` (every ``h_j > 0`` at the history), a share
+    ``near_fraction`` of them at log-spaced distances ``h_j = d`` from ``∂S`` (DESIGN.md
+    §1 item 9).  Fewer than ``n`` come back when the region is mostly outside ``S``."""
+    box = region_box(model) if box is None else box
+    hs = _h_all(model)
+    ev = compile_quantities({f"h[{k}]": e for k, e in hs.items()}, model.values,
+                            model.features.symbols())
+    draws = sample_histories(model, max(2 * n, 8), rng, box=box)
+    vals = ev(evaluate_features(model, draws, ev.features)) if ev.features else {}
+
+    def inside(out: dict[str, np.ndarray], B: int) -> np.ndarray:
+        ok = np.ones(B, dtype=bool)
+        for k in hs:
+            ok &= np.isfinite(out[f"h[{k}]"]) & (out[f"h[{k}]"] > 0)
+        return ok
+
+    ok = inside(vals, draws.batch) if hs else np.ones(draws.batch, dtype=bool)
+    pool = draws[np.nonzero(ok)[0]] if ok.any() else draws[:0]
+    n_near = round(near_fraction * n) if hs else 0
+    keep_far = pool[: max(n - n_near, 0)]
+    parts = [keep_far]
+    if n_near and pool.batch:
+        names = list(hs)
+        src = pool[rng.integers(0, pool.batch, n_near)]
+        which = rng.integers(0, len(names), n_near)
+        hscale = np.array([np.median(np.abs(vals[f"h[{k}]"][ok])) for k in names])
+        d = 10.0 ** rng.uniform(*LOG_DIST, n_near) * hscale[which]
+        for j, name in enumerate(names):
+            sel = np.nonzero(which == j)[0]
+            if not sel.size:
+                continue
+            moved, _, conv = newton_current(model, [hs[name]], src[sel], box=box,
+                                            targets=d[sel, None], tol=1e-12)
+            out = ev(evaluate_features(model, moved, ev.features))
+            good = conv & inside(out, moved.batch) & _in_box(moved.value_at(0.0), box)
+            if good.any():
+                parts.append(moved[np.nonzero(good)[0]])
+    parts = [p for p in parts if p.batch]
+    if not parts:
+        return draws[:0]
+    return _concat(parts)
+
+
+def _concat(parts: list[History]) -> History:
+    """Concatenate batches on the same edge grid (point values filled from the pieces)."""
+    keys = sorted(set().union(*(p.points for p in parts)))
+    return History(
+        parts[0].edges,
+        np.concatenate([p.left for p in parts]),
+        np.concatenate([p.right for p in parts]),
+        {t: np.concatenate([p.value_at(t) for p in parts]) for t in keys},
+    )
+
+
+# --------------------------------------------------------------------------- base
+@dataclass(frozen=True)
+class _Found:
+    margin: np.ndarray
+    scale: np.ndarray
+    hist: History
+
+
+class SampledCondition(Condition):
+    """A condition decided by sampling its domain, adversarial search and re-evaluation.
+
+    Subclasses provide :meth:`domain_samples` (histories of the domain, already on any
+    constraint set), :meth:`margin` (vectorised ``(margin, scale)``; ``+inf`` where the
+    condition holds by an argument, NaN where undefined) and the sympy ``margin_expr``/
+    ``scale_expr`` used for re-evaluation.  :mod:`certify.search.fuzz` drives the same
+    :meth:`prepare` + :meth:`margin` pair with hypothesis.
+    """
+
+    model: Model
+    constraint_exprs: tuple[sp.Expr, ...] = ()
+
+    # -- hooks ----------------------------------------------------------------
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        raise NotImplementedError
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def prepare(self, hist: History) -> History:
+        """Move arbitrary histories into the domain (projection); drop those that fail."""
+        return hist
+
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        raise NotImplementedError
+
+    search_hold_current: bool = False
+    empty_message: str = "no histories of the domain were found in the region"
+
+    # -- the decision ---------------------------------------------------------
+    def _normalised(self, nodes: int) -> Callable[[History], np.ndarray]:
+        def fn(h: History) -> np.ndarray:
+            m, s = self.margin(h, nodes=nodes)
+            with np.errstate(all="ignore"):
+                return m / (1.0 + np.abs(s))
+        return fn
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        rng = settings.rng(self.id)
+        hist = self.domain_samples(settings.samples, rng)
+        if hist.batch == 0:
+            return self._result("inconclusive", 0, None, self.empty_message)
+        m, s = self.margin(hist, nodes=settings.nodes)
+        searched = 0
+        if settings.search and hist.batch:
+            norm = np.where(np.isnan(m), np.inf, m / (1.0 + np.abs(s)))
+            order = np.argsort(norm, kind="stable")[: settings.search_starts]
+            order = order[np.isfinite(norm[order])]
+            if order.size:
+                best, _ = minimize_margin(self.model, self._normalised(settings.nodes), hist[order],
+                                          self.box, iterations=settings.search_iterations,
+                                          rng=rng, hold_current=self.search_hold_current)
+                bm, bs = self.margin(best, nodes=settings.nodes)
+                searched = best.batch
+                hist = _concat([hist, best])
+                m, s = np.concatenate([m, bm]), np.concatenate([s, bs])
+        return self.decide(hist, m, s, settings, searched)
+
+    @property
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        return region_box(self.model)
+
+    def decide(self, hist: History, m: np.ndarray, s: np.ndarray, settings: CheckSettings,
+               searched: int) -> ConditionResult:
+        total = hist.batch
+        nan = np.isnan(m) | (np.isinf(m) & (m < 0) & ~np.isfinite(s))
+        bad = relative_violation(np.where(nan, 0.0, m), np.where(np.isfinite(s), s, 0.0), settings)
+        evidence: dict = {"samples": total - searched, "search_results": searched}
+        if bad.any():
+            with np.errstate(all="ignore"):
+                norm = np.where(bad, m / (1.0 + np.abs(np.where(np.isfinite(s), s, 0.0))), np.inf)
+            for idx in np.argsort(norm, kind="stable")[:5]:
+                if not bad[idx]:
+                    break
+                res = self._reevaluate(hist[int(idx)], settings, float(m[idx]))
+                if res is not None:
+                    return res
+            return self._result("inconclusive", total, float(np.min(m[bad])),
+                                f"{int(bad.sum())} sampled violations did not survive independent "
+                                "re-evaluation (finer quadrature, higher precision)", evidence)
+        if nan.any():
+            return self._result("inconclusive", total, _finite_min(m),
+                                f"margin undefined (NaN/overflow) on {int(nan.sum())} of {total} "
+                                "histories of the domain; NaN is never a pass", evidence)
+        worst = _finite_min(m)
+        where = ""
+        if worst is not None:
+            i = int(np.nanargmin(np.where(np.isfinite(m), m, np.inf)))
+            where = f" at φ(0) = {np.array2string(hist.value_at(0.0)[i], precision=4)}"
+            evidence["worst_current_state"] = hist.value_at(0.0)[i].tolist()
+        inf_all = worst is None
+        msg = (f"no violation in {total - searched} samples and {searched} local searches; "
+               + ("margin +inf on every sample (holds by the argument stated)" if inf_all
+                  else f"worst margin {worst:.6g}{where}"))
+        tight = np.isfinite(m) & (np.abs(m) <= settings.abs_tol + settings.rel_tol * np.abs(s) + 1e-12)
+        if tight.any():
+            msg += f"; note: equality (margin 0 within tolerance) on {int(tight.sum())} histories"
+        return self._result("passed", total, worst, msg, evidence)
+
+    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+        mexpr, sexpr = self.margin_expr()
+        variables = ()
+        if self.constraint_exprs:
+            used = set().union(*(self.model.numeric(c).free_symbols for c in self.constraint_exprs))
+            variables = tuple(v for v in self.model.state_symbols if v in used)
+        r = reevaluate(self.model, mexpr, sexpr, h, settings, constraint=self.constraint_exprs,
+                       variables=variables)
+        if not r.violated:
+            return None
+        ce = _counterexample(self.model, r.history, found, r.hp_margin, r.features,
+                             {"detail": r.detail, "fine_margin": r.fine_margin,
+                              "tolerance": r.tolerance, **self.extra_info(r.history)})
+        return self._result("falsified", 1, r.hp_margin,
+                            f"violated: margin {r.hp_margin:.6g} < −{r.tolerance:.3g} at "
+                            f"φ(0) = {np.array2string(r.history.value_at(0.0)[0], precision=6)}; "
+                            + r.detail, {"violation": True}, ce)
+
+    def extra_info(self, h: History) -> dict:
+        return {}
+
+    def _result(self, status, samples, worst, message, evidence=None, ce=None) -> ConditionResult:
+        return ConditionResult(id=self.id, kind=self.kind, ref=self.ref, subject=self.subject,
+                               status=status, samples=int(samples), worst_margin=worst,
+                               message=message, counterexample=ce, evidence=evidence or {},
+                               subject_kind=self.subject_kind)
+
+
+def _finite_min(m: np.ndarray) -> float | None:
+    f = m[np.isfinite(m)]
+    return float(f.min()) if f.size else None
+
+
+def _counterexample(model: Model, h: History, margin: float, re_margin: float, features: dict,
+                    extra: dict) -> Counterexample:
+    theta, vals = h.grid()
+    states = {s: vals[0, j].tolist() for j, s in enumerate(model.states)}
+    pts = {}
+    for t, v in h.points.items():
+        pts[repr(float(t))] = {s: float(v[0, j]) for j, s in enumerate(model.states)}
+    return Counterexample(theta=theta.tolist(), states=states, margin=margin,
+                          reevaluated_margin=re_margin, features=features, points=pts, extra=extra)
+
+
+# --------------------------------------------------------------------------- conditions
+def _numeric_zero(model: Model, M: sp.ImmutableMatrix) -> bool:
+    return all(sp.simplify(model.numeric(e)) == 0 for e in M)
+
+
+class _BarrierCondition(SampledCondition):
+    subject_kind = "barrier"
+
+    def __init__(self, model: Model, name: str):
+        self.model = model
+        self.subject = name
+        self.terms = model.derived.barriers[name]
+        self.others = _h_all(model)
+
+    def _interior_mask(self, out: dict, B: int) -> np.ndarray:
+        ok = np.ones(B, dtype=bool)
+        for k in self.others:
+            h = np.broadcast_to(out[f"h[{k}]"], (B,))
+            ok &= np.isfinite(h) & (h > 0)
+        return ok
+
+
+class BarrierDecrease(_BarrierCondition):
+    """``mcbf.decrease[k]``: Def. 6(ii), eq. (8), non-strict with tolerance (DESIGN.md §1 item 11)."""
+
+    kind = "mcbf.decrease"
+    ref = "Def. 6(ii), eq. (8)"
+
+    def __init__(self, model: Model, name: str):
+        super().__init__(model, name)
+        t = self.terms
+        sub = model.subsystem(t.subsystem)
+        self.bounds = sub.input_bounds
+        self.unbounded_bite = (sub.m > 0 and self.bounds is None and not _numeric_zero(model, t.LgB1))
+        base = t.rhs - t.LfB1 - t.DB2
+        if self.bounds is not None and sub.m:
+            inf_u = sum((sp.Min(t.LgB1[0, r] * lo, t.LgB1[0, r] * hi)
+                         for r, (lo, hi) in enumerate(self.bounds)), sp.Integer(0))
+            self._m = base - inf_u
+            self._s = t.scale + sp.Abs(inf_u)
+        else:
+            self._m, self._s = base, t.scale
+        if self.unbounded_bite:
+            self.constraint_exprs = tuple(t.LgB1)
+            self._constraint = Constraint.build(model, list(t.LgB1))
+            self.search_hold_current = True
+        exprs = {"m": self._m, "s": self._s, **{f"h[{k}]": e for k, e in self.others.items()}}
+        if sub.m:
+            exprs["A"] = t.LgB1
+        self.ev = compile_quantities(exprs, model.values, model.features.symbols())
+
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        return self._m, self._s
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        B = hist.batch
+        out = self.ev(evaluate_features(self.model, hist, self.ev.features, nodes=nodes))
+        m = np.broadcast_to(out["m"], (B,)).astype(float)
+        s = np.broadcast_to(out["s"], (B,)).astype(float)
+        inside = self._interior_mask(out, B)
+        m = np.where(inside, m, np.inf)  # outside Int(S): not in the domain
+        if self.unbounded_bite:
+            A = out["A"].reshape(B, -1)
+            with np.errstate(all="ignore"):
+                on_set = np.linalg.norm(A, axis=1) <= 1e-10 * (1.0 + np.abs(s))
+            m = np.where(on_set, m, np.inf)  # inf_u = −∞ off {L_gB1 = 0}: holds there
+        return m, s
+
+    def prepare(self, hist: History) -> History:
+        if not self.unbounded_bite:
+            return hist
+        p = project(self.model, self._constraint, hist)
+        return p.history[np.nonzero(p.converged)[0]] if p.converged.any() else hist[:0]
+
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        hist = interior_samples(self.model, n, rng)
+        if self.unbounded_bite and hist.batch:
+            hist = self.prepare(hist)
+            # projection may leave Int(S) or the region; keep only the domain
+            out = self.ev(evaluate_features(self.model, hist, self.ev.features))
+            keep = self._interior_mask(out, hist.batch) & _in_box(hist.value_at(0.0), self.box)
+            hist = hist[np.nonzero(keep)[0]] if keep.any() else hist[:0]
+        return hist
+
+    @property
+    def empty_message(self) -> str:  # type: ignore[override]
+        if self.unbounded_bite:
+            return ("no history of Int(S) in the region with L_gB1 = 0 was found by projection; "
+                    "the set may be empty (then (8) holds trivially with U_i = R^m), but the "
+                    "search cannot show it")
+        return "no history of Int(S) was found in the region"
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        res = super().check(settings)
+        note = (" (U_i = R^m: checked on {L_gB1 = 0}, reached by projection; elsewhere "
+                "inf_u = −∞)" if self.unbounded_bite else
+                " (exact infimum over the input box)" if self.bounds is not None else "")
+        return replace(res, **{"message": res.message + note})
+
+
+class BarrierBounds(_BarrierCondition):
+    """``mcbf.bounds[k]``: Def. 6(i), ``α_1(h) ≤ 1/B ≤ α_2(h)`` on ``Int(S)``.
+
+    Without α's: ``B > 0`` on ``Int(S)`` (margin ``B``; ``B = 0`` is a violation since
+    ``1/B`` is undefined) and ``1/B → 0`` at ``∂S_k``, checked along sequences
+    ``h_k = 10^{-1}, …, 10^{-10}`` approaching the boundary from sampled histories.
+    """
+
+    kind = "mcbf.bounds"
+    ref = "Def. 6(i)"
+
+    def __init__(self, model: Model, name: str):
+        super().__init__(model, name)
+        bar = model.barrier(name)
+        t = self.terms
+        self.given = bar.alpha1 is not None or bar.alpha2 is not None
+        if self.given:
+            inv = 1 / t.B
+            parts, scale = [], sp.Abs(inv)
+            if bar.alpha1 is not None:
+                a1 = bar.alpha1.xreplace({S: t.h})
+                parts.append(inv - a1)
+                scale += sp.Abs(a1)
+            if bar.alpha2 is not None:
+                a2 = bar.alpha2.xreplace({S: t.h})
+                parts.append(a2 - inv)
+                scale += sp.Abs(a2)
+            self._m = sp.Min(*parts) if len(parts) > 1 else parts[0]
+            self._s = scale
+        else:
+            self._m, self._s = t.B, sp.Abs(t.B)
+        exprs = {"m": self._m, "s": self._s, "B": t.B, "h": t.h,
+                 **{f"h[{k}]": e for k, e in self.others.items()}}
+        self.ev = compile_quantities(exprs, model.values, model.features.symbols())
+
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        return self._m, self._s
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        B = hist.batch
+        out = self.ev(evaluate_features(self.model, hist, self.ev.features, nodes=nodes))
+        m = np.broadcast_to(out["m"], (B,)).astype(float)
+        s = np.broadcast_to(out["s"], (B,)).astype(float)
+        if not self.given:
+            # B > 0 is strict: B = 0 exactly is a violation (1/B undefined), shown as −0 → −tiny.
+            m = np.where(m == 0.0, -np.inf, m)
+            s = np.where(m == -np.inf, 0.0, s)
+        return np.where(self._interior_mask(out, B), m, np.inf), s
+
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        return interior_samples(self.model, n, rng)
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        res = super().check(settings)
+        if self.given or res.status != "passed":
+            return res
+        return self._limit(settings, res)
+
+    def _limit(self, settings: CheckSettings, res: ConditionResult) -> ConditionResult:
+        """``1/B → 0`` at ``∂S_k`` along ``h_k = 10^{-j}``, ``j = 1..10``, from a few starts."""
+        rng = settings.rng(self.id + "/limit")
+        starts = interior_samples(self.model, 32, rng, near_fraction=0.0)
+        d = 10.0 ** -np.arange(1, 11)
+        ratios, finals = [], []
+        h_expr = self.terms.h
+        for i in range(min(starts.batch, 8)):
+            seq = starts[np.full(d.size, i)]
+            moved, _, conv = newton_current(self.model, [h_expr], seq, targets=d[:, None], tol=1e-12)
+            if not conv.all():
+                continue
+            out = self.ev(evaluate_features(self.model, moved, self.ev.features))
+            with np.errstate(all="ignore"):
+                inv = 1.0 / out["B"]
+            if not np.all(np.isfinite(inv)):
+                continue
+            ratios.append(abs(inv[-1]) / max(abs(inv[0]), 1e-300))
+            finals.append((float(inv[-1]), float(inv[-2]), moved[d.size - 1]))
+        if not ratios:
+            return replace(res, **{"status": "inconclusive",
+                                      "message": res.message + "; could not approach ∂S to check "
+                                      "1/B → 0 (projection onto h = d failed)"})
+        worst = int(np.argmax(ratios))
+        r = ratios[worst]
+        inv_last, inv_prev, hlast = finals[worst]
+        if r <= 0.1 and all(abs(f[0]) <= abs(f[1]) for f in finals):
+            return replace(res, **{"message": res.message
+                                      + f"; 1/B → 0 at ∂S: |1/B| shrinks by ≥ {1 / r:.3g}× from "
+                                      "h = 1e-1 to h = 1e-10 on every sequence tried"})
+        stalled = abs(inv_last - inv_prev) <= 1e-3 * abs(inv_last)
+        if stalled and r > 0.5:
+            ce = _counterexample(self.model, hlast, -abs(inv_last), -abs(inv_last), {},
+                                 {"h": 1e-10, "inv_B": inv_last,
+                                  "detail": "1/B stays away from 0 as h → 0 (limit failure)"})
+            return self._result("falsified", res.samples, -abs(inv_last),
+                                f"1/B does not tend to 0 at ∂S: 1/B = {inv_last:.6g} at h = 1e-10 "
+                                f"and {inv_prev:.6g} at h = 1e-9 (Def. 6(i) needs 1/B ≤ α_2(h) → 0)",
+                                {"violation": True}, ce)
+        return replace(res, **{"status": "inconclusive",
+                                  "message": res.message + f"; 1/B decays only by {1 / r:.3g}× "
+                                  "from h = 1e-1 to 1e-10: cannot decide whether 1/B → 0"})
+
+
+def conditions(model: Model) -> list[Condition]:
+    """``mcbf.bounds[k]`` and ``mcbf.decrease[k]`` for every barrier, in model order."""
+    out: list[Condition] = []
+    for bar in model.barriers:
+        out.append(BarrierBounds(model, bar.name))
+        out.append(BarrierDecrease(model, bar.name))
+    return out
