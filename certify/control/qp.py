@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -485,7 +486,11 @@ class _CvxpyBackend:
     def _run(self, problem: Any) -> int:
         cp = self._cp
         try:
-            problem.solve(solver=self.solver, warm_start=False, **self.opts)
+            # cvxpy warns on "inaccurate" results; the filter verifies every solution
+            # itself and reports a failure as status "fallback", so the warning is noise.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=self.solver, warm_start=False, **self.opts)
         except cp.SolverError:
             return _FAILED
         if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):

@@ -1,0 +1,167 @@
+"""Solves per second of the per-robot QP of eq. (11), every path side by side in one run.
+
+The robots of Section V: 3 wheel inputs, 5 obstacle barriers (one half-space each) and
+the box |u_j| ≤ ū.  Problems are drawn once from a seeded generator (feasible by
+construction, about half of the rows active) and every path solves the same list.
+
+Paths:
+  fast path      SafetyFilter.solve (DAQP direct API), validation + verification +
+                 result assembly included — what the controller calls
+  fast batch     SafetyFilter.solve_batch over the whole list
+  daqp raw       daqp.solve alone on pre-assembled arrays (the floor under the fast path)
+  cvxpy+params   SafetyFilter(solver=clarabel / osqp): cvxpy Parameters, built once
+  cvxpy rebuild  a new cvxpy Problem per call (Clarabel), the naive baseline
+It also prints the worst constraint violation and the distance to the DAQP solution
+of each path, and OSQP / Clarabel at their *default* tolerances for comparison.
+
+Run:  python benchmarks/qp.py [--n N] [--seed S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cvxpy as cp
+import daqp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+from certify.control.qp import QPSettings, SafetyFilter
+
+M, K, UBAR = 3, 5, 10.0
+
+
+def problems(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    u0 = rng.uniform(-0.5 * UBAR, 0.5 * UBAR, size=(n, M))
+    A = rng.normal(size=(n, K, M))
+    b = np.einsum("nkm,nm->nk", A, u0) + rng.exponential(1.0, size=(n, K))
+    u_nom = u0 + rng.normal(scale=UBAR, size=(n, M))
+    return u_nom, A, b
+
+
+def rate(fn, n: int, repeat: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return n / best
+
+
+def viol(A, b, U) -> float:
+    box = np.maximum(np.abs(U) - UBAR, 0.0).max()
+    return float(max(np.max(np.einsum("nkm,nm->nk", A, U) - b), box, 0.0))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=20_000, help="problems for the fast paths")
+    ap.add_argument("--n-slow", type=int, default=300, help="problems for cvxpy paths")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    n, ns = args.n, args.n_slow
+    u_nom, A, b = problems(n, args.seed)
+    rows = []
+
+    f = SafetyFilter(M, K, -UBAR, UBAR)
+    ref = f.solve_batch(u_nom, A, b).u
+    U = np.empty_like(ref)
+
+    def fast():
+        for i in range(n):
+            U[i] = f.solve(u_nom[i], A[i], b[i]).u
+
+    r_fast = rate(fast, n)
+    rows.append(("fast path: SafetyFilter.solve (daqp)", r_fast, viol(A, b, U), 0.0))
+    r_batch = rate(lambda: f.solve_batch(u_nom, A, b), n)
+    rows.append(("fast batch: SafetyFilter.solve_batch", r_batch, viol(A, b, ref), 0.0))
+
+    H, sense = np.eye(M), np.zeros(M + K, dtype=np.int32)
+    bl = np.concatenate((np.full(M, -UBAR), np.full(K, -np.inf)))
+    BU = np.concatenate((np.full((n, M), UBAR), b), axis=1)
+    F = -u_nom
+
+    def raw():
+        for i in range(n):
+            U[i] = daqp.solve(H, F[i], A[i], BU[i], bl, sense, primal_tol=1e-10)[0]
+
+    r_raw = rate(raw, n)
+    rows.append(("daqp.solve alone (pre-assembled)", r_raw, viol(A, b, U), np.abs(U - ref).max()))
+
+    def via_filter(settings: QPSettings, label: str):
+        g = SafetyFilter(M, K, -UBAR, UBAR, settings)
+        out = np.empty((ns, M))
+
+        def run():
+            for i in range(ns):
+                out[i] = g.solve(u_nom[i], A[i], b[i]).u
+
+        r = rate(run, ns, repeat=1)
+        ok = g.log.counts()
+        rows.append(
+            (
+                f"{label}  [{ok['optimal']} opt/{ok['fallback']} fb]",
+                r,
+                viol(A[:ns], b[:ns], out),
+                np.abs(out - ref[:ns]).max(),
+            )
+        )
+        return r
+
+    r_cl = via_filter(QPSettings(solver="clarabel"), "cvxpy+Parameters, Clarabel (tight)")
+    via_filter(QPSettings(solver="osqp"), "cvxpy+Parameters, OSQP (tight)")
+
+    def raw_cvxpy(solver: str, label: str, rebuild: bool, **opts):
+        u = cp.Variable(M)
+        pn, pA, pb = cp.Parameter(M), cp.Parameter((K, M)), cp.Parameter(K)
+        prob = cp.Problem(cp.Minimize(cp.sum_squares(u - pn)), [pA @ u <= pb, u <= UBAR, u >= -UBAR])
+        out = np.empty((ns, M))
+
+        def run():
+            for i in range(ns):
+                if rebuild:
+                    v = cp.Variable(M)
+                    p = cp.Problem(
+                        cp.Minimize(cp.sum_squares(v - u_nom[i])),
+                        [A[i] @ v <= b[i], v <= UBAR, v >= -UBAR],
+                    )
+                    p.solve(solver=solver, **opts)
+                    out[i] = v.value
+                else:
+                    pn.value, pA.value, pb.value = u_nom[i], A[i], b[i]
+                    prob.solve(solver=solver, **opts)
+                    out[i] = u.value
+
+        r = rate(run, ns, repeat=1)
+        rows.append((label, r, viol(A[:ns], b[:ns], out), np.abs(out - ref[:ns]).max()))
+        return r
+
+    raw_cvxpy(cp.CLARABEL, "cvxpy+Parameters, Clarabel defaults", False)
+    raw_cvxpy(cp.OSQP, "cvxpy+Parameters, OSQP cvxpy defaults", False)
+    raw_cvxpy(
+        cp.OSQP,
+        "cvxpy+Parameters, OSQP own defaults (1e-3)",
+        False,
+        eps_abs=1e-3,
+        eps_rel=1e-3,
+        polish=False,
+    )
+    r_rebuild = raw_cvxpy(cp.CLARABEL, "cvxpy rebuilt per call, Clarabel defaults", True)
+
+    print(f"per-robot QP of eq. (11): m={M} inputs, k={K} barrier rows, box |u|<={UBAR}")
+    print(f"problems: {n} (fast paths), {ns} (cvxpy paths), seed {args.seed}")
+    print(f"{'path':58s} {'solves/s':>10s} {'max viol':>10s} {'|u-u_daqp|':>11s}")
+    for name, r, v, d in rows:
+        print(f"{name:58s} {r:10.0f} {v:10.1e} {d:11.1e}")
+    print(f"fast path / cvxpy+Parameters(Clarabel tight): {r_fast / r_cl:6.0f}x")
+    print(f"fast batch / cvxpy+Parameters(Clarabel tight): {r_batch / r_cl:6.0f}x")
+    print(f"fast path / cvxpy rebuilt: {r_fast / r_rebuild:6.0f}x")
+    print(f"fast path overhead over daqp.solve alone: {1e6 / r_fast - 1e6 / r_raw:5.1f} us/solve")
+
+
+if __name__ == "__main__":
+    main()
