@@ -25,6 +25,8 @@ __all__ = ["COMMANDS", "main"]
 #: name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("certify.model.show", "print a model and its derived quantities (a_i, b_i, D⁺V, …)"),
+    "check": ("certify.conditions.check_cmd", "check every condition of a model (proved/passed/falsified)"),
+    "simulate": ("certify.simulate", "simulate the closed loop under a controller (none, sontag, qp, sliding)"),
 }
 
 

@@ -1,0 +1,185 @@
+"""The paper's three controllers behind one interface, for the simulator and for users.
+
+``make_controller(model, name)`` returns a :class:`Controller`: it lists the
+features it reads (``.features``) and maps a feature batch ``F`` (shape
+``(len(features), B)``) to the stacked input ``u`` of every subsystem plus a per-history
+status code.  Names: ``none`` (open loop, u = 0), ``sontag`` (Theorem 1, eq. (6)),
+``qp`` (the safety filter (11) around the nominal (6)), ``sliding`` (Theorem 3, (15)).
+
+Status codes (worst over the subsystems of a history): 0 ok, 1 QP infeasible, 2 QP
+fallback (solver failed), 3 sliding law singular (‖G_i‖ tiny), 4 saturated, 5
+non-finite controller terms (the previous input was held).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from certify.control.qp import QPSettings, SafetyFilter, StatusLog
+from certify.control.sliding_mode import SATURATED, SINGULAR, SlidingModeController
+from certify.control.sontag import SontagController
+from certify.errors import UsageError
+from certify.model.system import Model
+from certify.numeric.compile import evaluator
+
+__all__ = ["CONTROLLER_NAMES", "STATUS_NAMES", "ControlOutput", "Controller", "make_controller"]
+
+CONTROLLER_NAMES = ("none", "sontag", "qp", "sliding")
+OK, QP_INFEASIBLE, QP_FALLBACK, SLIDING_SINGULAR, SLIDING_SATURATED, NONFINITE = range(6)
+STATUS_NAMES = {OK: "ok", QP_INFEASIBLE: "qp-infeasible", QP_FALLBACK: "qp-fallback",
+                SLIDING_SINGULAR: "sliding-singular", SLIDING_SATURATED: "saturated",
+                NONFINITE: "non-finite"}
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    u: np.ndarray  # (B, m_total), subsystems in model order
+    status: np.ndarray  # (B,) int8
+
+
+class Controller:
+    """Base: open loop (u = 0)."""
+
+    name = "none"
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.slices: dict[str, slice] = {}
+        k = 0
+        for sub in model.subsystems:
+            self.slices[sub.name] = slice(k, k + sub.m)
+            k += sub.m
+        self.m = k
+        self.features: tuple[sp.Symbol, ...] = ()
+
+    def __call__(self, F: np.ndarray, u_prev: np.ndarray | None = None) -> ControlOutput:
+        B = F.shape[1] if F.ndim == 2 else 1
+        return ControlOutput(np.zeros((B, self.m)), np.zeros(B, dtype=np.int8))
+
+    def _stack(self, parts: Mapping[str, np.ndarray], B: int) -> np.ndarray:
+        u = np.zeros((B, self.m))
+        for name, val in parts.items():
+            u[:, self.slices[name]] = val
+        return u
+
+
+class SontagModelController(Controller):
+    name = "sontag"
+
+    def __init__(self, model: Model):
+        super().__init__(model)
+        self.inner = SontagController(model)
+        self.features = self.inner.features
+
+    def __call__(self, F, u_prev=None):
+        B = F.shape[1]
+        u = self._stack(self.inner(F), B)
+        bad = ~np.all(np.isfinite(u), axis=1)
+        status = np.zeros(B, dtype=np.int8)
+        if np.any(bad):
+            u[bad] = 0.0 if u_prev is None else u_prev[bad]
+            status[bad] = NONFINITE
+        return ControlOutput(u, status)
+
+
+class QPModelController(Controller):
+    """Eq. (11) per subsystem: ``min ‖u − u_nom‖²`` s.t. ``L_gB1 u ≤ b`` (corrected b) and the box."""
+
+    name = "qp"
+
+    def __init__(self, model: Model, settings: QPSettings | None = None):
+        super().__init__(model)
+        cfg = model.qp
+        if settings is None:
+            settings = QPSettings(solver=cfg.solver if cfg else "auto",
+                                  on_infeasible=cfg.on_infeasible if cfg else "least-violation")
+        self.nominal = SontagController(model) if (cfg is None or cfg.nominal == "sontag") else None
+        self.log = StatusLog()
+        self.barriers = {sub.name: [b.name for b in model.barriers if b.subsystem == sub.name]
+                         for sub in model.subsystems}
+        names = [f"{q}[{k}]" for ks in self.barriers.values() for k in ks for q in ("LgB1", "qp_b")]
+        self._ev = evaluator(model, names)
+        self.filters = {}
+        for sub in model.subsystems:
+            if sub.m == 0:
+                continue
+            lo = None if sub.input_bounds is None else [float(lo) for lo, _ in sub.input_bounds]
+            hi = None if sub.input_bounds is None else [float(hi) for _, hi in sub.input_bounds]
+            self.filters[sub.name] = SafetyFilter(sub.m, len(self.barriers[sub.name]), lo, hi,
+                                                  settings, log=self.log)
+        feats = set(self._ev.features) | set(self.nominal.features if self.nominal else ())
+        order = model.features.symbols()
+        self.features = tuple(s for s in order if s in feats)
+        self._idx_ev = [self.features.index(s) for s in self._ev.features]
+        self._idx_nom = [self.features.index(s) for s in self.nominal.features] if self.nominal else []
+
+    def __call__(self, F, u_prev=None):
+        B = F.shape[1]
+        nom = self.nominal(F[self._idx_nom]) if self.nominal else {}
+        vals = self._ev(F[self._idx_ev])
+        u = np.zeros((B, self.m))
+        status = np.zeros(B, dtype=np.int8)
+        for name, filt in self.filters.items():
+            sl = self.slices[name]
+            ks = self.barriers[name]
+            u_nom = nom.get(name, np.zeros((B, sl.stop - sl.start)))
+            A = np.stack([vals[f"LgB1[{k}]"] for k in ks], axis=1) if ks else np.zeros((B, 0, filt.m))
+            b = np.stack([vals[f"qp_b[{k}]"] for k in ks], axis=1) if ks else np.zeros((B, 0))
+            prev = None if u_prev is None else u_prev[:, sl]
+            good = (np.all(np.isfinite(u_nom), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
+                    & np.all(np.isfinite(b), axis=1))
+            if np.any(~good):
+                hold = np.zeros((B, filt.m)) if prev is None else prev
+                u[~good, sl] = hold[~good]
+                status[~good] = np.maximum(status[~good], NONFINITE)
+            if np.any(good):
+                res = filt.solve_batch(u_nom[good], A[good], b[good],
+                                       None if prev is None else prev[good])
+                u[good, sl] = res.u
+                st = np.where(res.status == "infeasible", QP_INFEASIBLE,
+                              np.where(res.status == "fallback", QP_FALLBACK, OK)).astype(np.int8)
+                status[good] = np.maximum(status[good], st)
+        return ControlOutput(u, status)
+
+
+class SlidingModelController(Controller):
+    name = "sliding"
+
+    def __init__(self, model: Model):
+        super().__init__(model)
+        self.inner = SlidingModeController(model)
+        self.features = self.inner.features
+
+    def __call__(self, F, u_prev=None):
+        B = F.shape[1]
+        hold = None
+        if u_prev is not None:
+            hold = {s: u_prev[:, self.slices[s]] for s in self.inner.subsystems}
+        out = self.inner(F, u_hold=hold)
+        u = self._stack(out.u, B)
+        status = np.zeros(B, dtype=np.int8)
+        for st in out.status.values():
+            status = np.maximum(status, np.where(st == SINGULAR, SLIDING_SINGULAR,
+                                                 np.where(st == SATURATED, SLIDING_SATURATED, OK)))
+        return ControlOutput(u, status.astype(np.int8))
+
+
+def make_controller(model: Model, name: str, **options) -> Controller:
+    """The controller called ``name`` (one of :data:`CONTROLLER_NAMES`) for ``model``."""
+    if name == "none":
+        return Controller(model)
+    if name == "sontag":
+        if not model.derived.lyapunov:
+            raise UsageError(f"controller 'sontag' needs a [[lyapunov]] table in {model.source}")
+        return SontagModelController(model)
+    if name == "qp":
+        if not model.barriers:
+            raise UsageError(f"controller 'qp' needs [[barrier]] tables in {model.source}")
+        return QPModelController(model, **options)
+    if name == "sliding":
+        return SlidingModelController(model)
+    raise UsageError(f"controller={name!r} must be one of {', '.join(CONTROLLER_NAMES)}")
