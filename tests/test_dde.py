@@ -465,3 +465,30 @@ def test_validation_errors_say_what_to_do():
         integrate(neg_delay_problem(ones_history), float("nan"))
     with pytest.raises(UsageError, match="method"):
         SolverSettings(method="euler")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("method", ["quadrature", "augmented"])
+def test_batch_with_short_lag_integral_equals_single_runs(method):
+    """A window end inside the current step (b = −0.02 > −h) is read by extrapolation."""
+    spec = IntegralSpec(q=lambda xs, th: xs[:, 0, :] ** 2, a=-0.6, b=-0.02, theta_free=True)
+    x0s = np.array([[0.5], [-1.0], [2.0]])
+
+    def prob(x0):
+        return DDEProblem(
+            n=1,
+            rhs=lambda t, x, xd, aux, u: -x + 0.3 * aux[:, :1] * np.tanh(xd[0]),
+            history=lambda th: x0[:, :, None] * (1 + 0.5 * th)[None, None, :],
+            delays=(0.3,),
+            integrals=(spec,),
+        )
+
+    cfg = SolverSettings(integral_method=method)
+    batch = integrate(prob(x0s), 3.0, cfg)
+    for b in range(3):
+        single = integrate(prob(x0s[b : b + 1]), 3.0, cfg)
+        # quadrature row sums may differ in the last bit with the batch size (numpy's
+        # reduction order), hence allclose rather than array_equal here
+        assert np.allclose(single.x[0], batch.x[b], rtol=1e-13, atol=1e-15)
+        assert np.allclose(single.aux[0], batch.aux[b], rtol=1e-13, atol=1e-15)
+    fine = integrate(prob(x0s), 3.0, SolverSettings(h=0.005, integral_method=method))
+    assert np.max(np.abs(fine.at(batch.t) - batch.x.transpose(0, 2, 1))) < 1e-6

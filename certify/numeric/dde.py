@@ -251,7 +251,10 @@ class Trajectory:
     n_rejected: int
     n_rhs_evals: int
     wall_time: float
-    _left_dxdt: FloatArray = field(repr=False)
+    # time-major (N, B, n) storage behind the (B, N, n) views above, used by `at`
+    _x_tm: FloatArray = field(repr=False)
+    _fr_tm: FloatArray = field(repr=False)
+    _fl_tm: FloatArray = field(repr=False)
     _history: HistoryFn = field(repr=False)
 
     @property
@@ -277,9 +280,9 @@ class Trajectory:
         elif np.any(pos):
             s = tq[pos]
             j = np.clip(np.searchsorted(self.t, s, side="right") - 1, 0, self.t.size - 2)
-            out[:, :, pos] = _hermite(
-                self.t, self.x, self.dxdt, self._left_dxdt, j, s
-            ).transpose(0, 2, 1)
+            out[:, :, pos] = _hermite(self.t, self._x_tm, self._fr_tm, self._fl_tm, j, s).transpose(
+                1, 2, 0
+            )
             # a member that stopped has no solution after its stop time
             late = s[None, :] > self.stop_time[:, None]
             out[:, :, pos] = np.where(late[:, None, :], np.nan, out[:, :, pos])
@@ -289,7 +292,9 @@ class Trajectory:
 def _hermite(
     T: FloatArray, X: FloatArray, FR: FloatArray, FL: FloatArray, j: NDArray, s: FloatArray
 ) -> FloatArray:
-    """Cubic Hermite on intervals ``[T[j], T[j+1]]`` at times ``s``: ``(B, K, n)``.
+    """Cubic Hermite on intervals ``[T[j], T[j+1]]`` at times ``s``: ``(K, B, n)``.
+
+    Arrays are time-major ``(N, B, n)``.
 
     Uses the right derivative at the left end and the left derivative at the right
     end, so a jump of ẋ at a node never leaks into the neighbouring piece.
@@ -298,11 +303,11 @@ def _hermite(
     r = (s - T[j]) / dt
     r2 = r * r
     r3 = r2 * r
-    h00 = (2 * r3 - 3 * r2 + 1)[None, :, None]
-    h10 = ((r3 - 2 * r2 + r) * dt)[None, :, None]
-    h01 = (-2 * r3 + 3 * r2)[None, :, None]
-    h11 = ((r3 - r2) * dt)[None, :, None]
-    return h00 * X[:, j] + h10 * FR[:, j] + h01 * X[:, j + 1] + h11 * FL[:, j + 1]
+    h00 = (2 * r3 - 3 * r2 + 1)[:, None, None]
+    h10 = ((r3 - 2 * r2 + r) * dt)[:, None, None]
+    h01 = (-2 * r3 + 3 * r2)[:, None, None]
+    h11 = ((r3 - r2) * dt)[:, None, None]
+    return h00 * X[j] + h10 * FR[j] + h01 * X[j + 1] + h11 * FL[j + 1]
 
 
 # Butcher tableaus (c, A rows, b, b_hat).  Classical RK4 and Dormand–Prince 5(4).
@@ -342,13 +347,11 @@ def _rk4_dense(t0: float, h: float, z0: FloatArray, ks: list[FloatArray]):
     """Third-order continuous extension of classical RK4 (Hairer–Nørsett–Wanner II.6)."""
 
     def dense(s: FloatArray) -> FloatArray:
-        th = ((s - t0) / h)[None, :, None]
+        th = ((s - t0) / h)[:, None, None]
         b1 = th - 1.5 * th**2 + (2 / 3) * th**3
         b23 = th**2 - (2 / 3) * th**3
         b4 = -0.5 * th**2 + (2 / 3) * th**3
-        return z0[:, None, :] + h * (
-            b1 * ks[0][:, None, :] + b23 * (ks[1] + ks[2])[:, None, :] + b4 * ks[3][:, None, :]
-        )
+        return z0[None] + h * (b1 * ks[0][None] + b23 * (ks[1] + ks[2])[None] + b4 * ks[3][None])
 
     return dense
 
@@ -360,12 +363,9 @@ def _dp5_dense(t0: float, h: float, z0: FloatArray, z1: FloatArray, ks, r5: Floa
     r4 = r2 - h * ks[-1] - r3
 
     def dense(s: FloatArray) -> FloatArray:
-        th = ((s - t0) / h)[None, :, None]
+        th = ((s - t0) / h)[:, None, None]
         th1 = 1 - th
-        return z0[:, None, :] + th * (
-            r2[:, None, :]
-            + th1 * (r3[:, None, :] + th * (r4[:, None, :] + th1 * r5[:, None, :]))
-        )
+        return z0[None] + th * (r2[None] + th1 * (r3[None] + th * (r4[None] + th1 * r5[None])))
 
     return dense
 
@@ -444,12 +444,13 @@ class _Run:
         B, nz, m, k = self.B, self.nz, self.m, self.k
         if self.cap == 0:
             self.T = np.empty(cap)
-            self.Z = np.empty((B, cap, nz))
-            self.FR = np.empty((B, cap, nz))
-            self.FL = np.empty((B, cap, nz))
-            self.U = np.full((B, cap, m), np.nan)
-            self.CS = np.full((B, cap), -1, dtype=np.int64)
-            self.AUX = np.full((B, cap, k), np.nan)
+            # time-major: a node is one contiguous block (fast writes and gathers)
+            self.Z = np.empty((cap, B, nz))
+            self.FR = np.empty((cap, B, nz))
+            self.FL = np.empty((cap, B, nz))
+            self.U = np.full((cap, B, m), np.nan)
+            self.CS = np.full((cap, B), -1, dtype=np.int64)
+            self.AUX = np.full((cap, B, k), np.nan)
             self.MON: dict[str, FloatArray] = {}
         else:
             def grow(a: np.ndarray, axis: int, fill: float) -> np.ndarray:
@@ -458,10 +459,10 @@ class _Run:
                 return np.concatenate([a, np.full(shape, fill, dtype=a.dtype)], axis=axis)
 
             self.T = grow(self.T, 0, np.nan)
-            self.Z, self.FR, self.FL = (grow(a, 1, np.nan) for a in (self.Z, self.FR, self.FL))
-            self.U, self.AUX = grow(self.U, 1, np.nan), grow(self.AUX, 1, np.nan)
-            self.CS = grow(self.CS, 1, -1)
-            self.MON = {key: grow(v, 1, np.nan) for key, v in self.MON.items()}
+            self.Z, self.FR, self.FL = (grow(a, 0, np.nan) for a in (self.Z, self.FR, self.FL))
+            self.U, self.AUX = grow(self.U, 0, np.nan), grow(self.AUX, 0, np.nan)
+            self.CS = grow(self.CS, 0, -1)
+            self.MON = {key: grow(v, 0, np.nan) for key, v in self.MON.items()}
             self.is_break = np.concatenate([self.is_break, np.zeros(cap - self.cap, dtype=bool)])
         self.cap = cap
 
@@ -480,7 +481,7 @@ class _Run:
         if self.jumps.size and np.min(np.abs(self.jumps - s)) <= self.tol:
             j = float(self.jumps[np.argmin(np.abs(self.jumps - s))])
             if j == 0.0 and side != "left":
-                return self.Z[:, 0, : self.n]
+                return self.Z[0, :, : self.n]
             s = float(np.nextafter(j, -np.inf if side == "left" else np.inf))
         return self._history(np.array([s]))[:, :, 0]
 
@@ -488,9 +489,10 @@ class _Run:
     def _extrap(self, s: FloatArray) -> FloatArray:
         """x(s) for s beyond the last stored node (inside the current step): (B, K, nz).
 
-        Cubic extrapolation of the last interval is O(h⁴) pointwise; right after a
-        breakpoint (or at t=0) that interval is on the other side of a kink, so the
-        first-order Taylor polynomial with the right derivative is used instead.
+        Cubic extrapolation of the last interval is O(h⁴) pointwise; right after a node
+        where ẋ jumps (t = 0, a delayed value jumping, a new sample) that interval is on
+        the other side of the jump, so the first-order Taylor polynomial with the right
+        derivative is used instead.
         """
         n = self.N - 1
         tn = self.T[n]
@@ -500,7 +502,7 @@ class _Run:
         if n >= 1 and not self.is_break[n]:
             j = np.full(s.shape, n - 1)
             return _hermite(self.T, self.Z, self.FR, self.FL, j, s)
-        return self.Z[:, n][:, None, :] + (s - tn)[None, :, None] * self.FR[:, n][:, None, :]
+        return self.Z[n][None] + (s - tn)[:, None, None] * self.FR[n][None]
 
     def _point(self, s: float, side: str, t: float, z: FloatArray) -> FloatArray:
         """x(s) seen from a stage at time t with state z: (B, n)."""
@@ -508,7 +510,7 @@ class _Run:
         if s < -tol or (s <= tol and side == "left" and self.jumps.size and self.jumps[-1] == 0):
             return self._history_sided(min(s, 0.0), side)
         if s <= tol:
-            return self.Z[:, 0, : self.n]
+            return self.Z[0, :, : self.n]
         if abs(s - t) <= tol or self.N == 0:
             return z[:, : self.n]
         tn = self.T[self.N - 1]
@@ -517,9 +519,9 @@ class _Run:
             T = self.T[:N]
             j = int(np.searchsorted(T, s, side="right")) - 1
             if abs(s - T[j]) <= tol:
-                return self.Z[:, j, : self.n]
+                return self.Z[j, :, : self.n]
             if j + 1 < N and abs(s - T[j + 1]) <= tol:
-                return self.Z[:, j + 1, : self.n]
+                return self.Z[j + 1, :, : self.n]
             j = min(j, N - 2)
             # one point: scalar basis weights, four axpys (the hot path of delayed values)
             t0, t1 = float(T[j]), float(T[j + 1])
@@ -529,12 +531,12 @@ class _Run:
             r3 = r2 * r
             n = self.n
             return (
-                (2 * r3 - 3 * r2 + 1) * self.Z[:, j, :n]
-                + ((r3 - 2 * r2 + r) * dt) * self.FR[:, j, :n]
-                + (-2 * r3 + 3 * r2) * self.Z[:, j + 1, :n]
-                + ((r3 - r2) * dt) * self.FL[:, j + 1, :n]
+                (2 * r3 - 3 * r2 + 1) * self.Z[j, :, :n]
+                + ((r3 - 2 * r2 + r) * dt) * self.FR[j, :, :n]
+                + (-2 * r3 + 3 * r2) * self.Z[j + 1, :, :n]
+                + ((r3 - r2) * dt) * self.FL[j + 1, :, :n]
             )
-        return self._extrap(np.array([s]))[:, 0, : self.n]
+        return self._extrap(np.array([s]))[0, :, : self.n]
 
     # ---------------------------------------------------------------- integrals
     def _gl(self, edges: FloatArray) -> tuple[FloatArray, FloatArray, NDArray]:
@@ -570,7 +572,7 @@ class _Run:
         if lo < 0:
             nodes, w = self._history_quad_nodes(lo, min(hi, 0.0), fine)
             if nodes.size:
-                parts_x.append(self._history(nodes).transpose(0, 2, 1))
+                parts_x.append(self._history(nodes).transpose(2, 0, 1))
                 parts_s.append(nodes)
                 parts_w.append(w)
         N = self.N
@@ -598,11 +600,13 @@ class _Run:
             parts_w.append(w)
         if not parts_x:
             return np.zeros(self.B)
-        xs = np.concatenate(parts_x, axis=1).transpose(0, 2, 1)  # (B, n, K)
+        xs = np.concatenate(parts_x, axis=0).transpose(1, 2, 0)  # (B, n, K)
         s = np.concatenate(parts_s)
         w = np.concatenate(parts_w)
         qv = np.asarray(spec.q(xs, s - t), dtype=float)
-        return qv @ w
+        # an elementwise product and row sums, not BLAS: a batch member gets the same
+        # bits whatever the batch size
+        return (qv * w[None, :]).sum(axis=1)
 
     # ---------------------------------------------------------------- features & rhs
     def _features(self, t: float, z: FloatArray, side: str) -> tuple[FloatArray, FloatArray]:
@@ -687,25 +691,28 @@ class _Run:
         # integral features see [t_{i-1}, t] through the extrapolation, never through
         # the unset derivative slot.
         self.T[i] = t
-        self.Z[:, i] = z
+        self.Z[i] = z
         if self.node_flags is not None:
             brk, sample, jump = self.node_flags[i]
         else:
             brk = self._near(self.breaks, t)
             sample = self.Ts is not None and self._near(self.sample_arr, t)
             jump = sample or self._near(self.value_jumps, t)
-        self.is_break[i] = brk or i == 0
         jump = jump or i == 0
+        # only where ẋ itself may jump is extrapolating the previous cubic wrong to first
+        # order; across a propagated (higher-order) kink it stays better than Taylor
+        self.is_break[i] = jump
+        del brk
         if f_left is None and jump and i > 0:
             # evaluated before the right one: a sample node must see the old held input
             f_left = self._deriv(t, z, "left")[0]
         fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample)
         self.N += 1
-        self.FR[:, i] = fr
-        self.FL[:, i] = fr if (i == 0 or not jump) else f_left
-        self.U[:, i] = u
-        self.CS[:, i] = st
-        self.AUX[:, i] = aux
+        self.FR[i] = fr
+        self.FL[i] = fr if (i == 0 or not jump) else f_left
+        self.U[i] = u
+        self.CS[i] = st
+        self.AUX[i] = aux
         x = z[:, : self.n]
         if self.m:
             bad_u = ~np.all(np.isfinite(u), axis=1)
@@ -715,8 +722,8 @@ class _Run:
             for name, val in mon.items():
                 v = np.broadcast_to(np.asarray(val, dtype=float), (self.B,))
                 if name not in self.MON:
-                    self.MON[name] = np.full((self.B, self.cap), np.nan)
-                self.MON[name][:, i] = v
+                    self.MON[name] = np.full((self.cap, self.B), np.nan)
+                self.MON[name][i] = v
                 self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
         if self.p.stop is not None:
             viol = np.broadcast_to(np.asarray(self.p.stop(t, x, xd, aux, u), dtype=bool), (self.B,))
@@ -818,8 +825,8 @@ class _Run:
                 break
             t, t1 = grid[i], grid[i + 1]
             h = t1 - t
-            z = self.Z[:, i]
-            ks = self._stages(_RK4, t, h, z, self.FR[:, i])
+            z = self.Z[i]
+            ks = self._stages(_RK4, t, h, z, self.FR[i])
             b = _RK4[2]
             z1 = z + h * (b[0] * ks[0] + b[1] * ks[1] + b[2] * ks[2] + b[3] * ks[3])
             z1 = self._check_state(z1, z, t1)
@@ -846,8 +853,8 @@ class _Run:
             land = nxt - t - hh <= self.tol
             if land:
                 hh = nxt - t
-            z = self.Z[:, i]
-            ks = self._stages(tab, t, hh, z, self.FR[:, i])
+            z = self.Z[i]
+            ks = self._stages(tab, t, hh, z, self.FR[i])
             z1 = z + hh * sum(bi * ki for bi, ki in zip(tab[2], ks) if bi != 0.0)
             est = hh * sum((bi - ei) * ki for bi, ei, ki in zip(tab[2], tab[3], ks))
             scale = s.atol + s.rtol * np.maximum(np.abs(z), np.abs(z1))
@@ -881,40 +888,44 @@ class _Run:
 
     def _result(self, wall: float, n_rej: int) -> Trajectory:
         N = self.N
-        Z = self.Z[:, :N].copy()
-        FR = self.FR[:, :N].copy()
-        FL = self.FL[:, :N].copy()
-        U, CS, AUX = self.U[:, :N].copy(), self.CS[:, :N].copy(), self.AUX[:, :N].copy()
-        MON = {k: v[:, :N].copy() for k, v in self.MON.items()}
-        aux = Z[:, :, self.n :] if self.augmented else AUX
+        n = self.n
+        # time-major results; the public (B, N, ·) arrays are transposed views of them
+        Z = self.Z[:N, :, :n].copy()
+        FR = self.FR[:N, :, :n].copy()
+        FL = self.FL[:N, :, :n].copy()
+        U, CS = self.U[:N].copy(), self.CS[:N].copy()
+        aux = self.Z[:N, :, n:].copy() if self.augmented else self.AUX[:N].copy()
+        MON = {k: v[:N].copy() for k, v in self.MON.items()}
         for b in np.nonzero(self.dead)[0]:
             j = self.stop_index[b]
             # the node where it stopped keeps its (last good) values for inspection of
             # what led there only if the stop was a safety/monitor verdict
             cut = j if self.status[b].startswith(("non-finite", "blow-up")) else j + 1
             for arr in (Z, FR, FL, U, aux):
-                arr[b, cut:] = np.nan
-            CS[b, cut:] = -1
+                arr[cut:, b] = np.nan
+            CS[cut:, b] = -1
             for v in MON.values():
-                v[b, cut:] = np.nan
+                v[cut:, b] = np.nan
         status = tuple(
             s if not note else f"{s}; {note}" for s, note in zip(self.status, self.notes)
         )
         return Trajectory(
             t=self.T[:N].copy(),
-            x=Z[:, :, : self.n],
-            dxdt=FR[:, :, : self.n],
-            u=U,
-            control_status=CS,
-            aux=np.ascontiguousarray(aux),
-            monitors=MON,
+            x=Z.transpose(1, 0, 2),
+            dxdt=FR.transpose(1, 0, 2),
+            u=U.transpose(1, 0, 2),
+            control_status=CS.T,
+            aux=aux.transpose(1, 0, 2),
+            monitors={k: v.T for k, v in MON.items()},
             status=status,
             stop_time=self.stop_time.copy(),
             n_steps=N - 1,
             n_rejected=n_rej,
             n_rhs_evals=self.n_evals,
             wall_time=wall,
-            _left_dxdt=FL[:, :, : self.n],
+            _x_tm=Z,
+            _fr_tm=FR,
+            _fl_tm=FL,
             _history=self.p.history,
         )
 
