@@ -26,7 +26,7 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("certify.model.show", "print a model and its derived quantities (a_i, b_i, D⁺V, …)"),
     "check": ("certify.conditions.check_cmd", "check every condition of a model (proved/passed/falsified)"),
-    "simulate": ("certify.simulate", "simulate the closed loop under a controller (none, sontag, qp, sliding)"),
+    "simulate": ("certify.simulate", "simulate the closed loop (controllers none, sontag, qp, sliding)"),
 }
 
 
@@ -53,20 +53,24 @@ def load_from_args(args: argparse.Namespace):
     return load_model(args.model, overrides=parse_overrides(args.overrides))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only the ``selected`` command's module is imported (fast start-up)."""
     parser = _Parser(prog="certify", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"certify {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (module, help_) in COMMANDS.items():
-        mod = importlib.import_module(module)
         p = sub.add_parser(name, help=help_, description=help_)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        if name == selected:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    selected = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(selected if selected in COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help(sys.stderr)

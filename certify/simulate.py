@@ -172,7 +172,7 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
             fn = integrand_function(model, q)
             states = model.states
 
-            def qf(xs, theta, fn=fn):
+            def qf(xs, theta, fn=fn, states=states):
                 vals = {s: xs[:, j, :] for j, s in enumerate(states)}
                 return np.broadcast_to(fn(vals, theta[None, :]), (xs.shape[0], theta.size))
 
