@@ -1,0 +1,329 @@
+"""Sliding-functional conditions of Theorem 3: eqs. (16), (17) and regularity of (15).
+
+* ``sliding.boundary[i]`` (eq. (16)): ``U_i(φ)² ≥ U_i(ξ)²`` for ``φ ∈ ∂S``, ``ξ`` the
+  model's initial history (``Subsystem.initial``; its features are computed by
+  adaptive quadrature of the given expressions, not from a sampled grid).  Samples are
+  projected onto ``h_j = 0`` (:func:`certify.search.project.project`).  Reciprocal
+  barriers make ``U = V + κB`` infinite on ``∂S``: where ``U`` overflows there, the
+  margin is taken as ``+inf`` *only* by a stated limit argument (``|U|`` increasing
+  and above ``|U(ξ)|`` along ``h_j = 10^{-2}, …, 10^{-12}``); otherwise it is NaN
+  (never a pass).
+* ``sliding.manifold[i]`` (eq. (17)): ``{φ ∈ S : U_i(φ) = 0} ⊂ Int(S)``.  Roots of
+  ``U_i`` are found by projection from samples of ``S``; ``min_j h_j`` is checked there,
+  and joint roots of ``U_i = 0 = h_j`` are searched directly.  A joint root confirmed at
+  40 digits (Newton refinement in mpmath, :mod:`certify.conditions.reeval`) falsifies.
+  When no root is found the result says the set appears empty.
+* ``sliding.regularity[i]``: ``G_i(φ) ≠ 0`` on ``S`` so (15) is defined.  Roots of
+  ``G_i`` are searched by projection; ``‖G_i‖ / (‖H_i‖‖g_i‖)`` is reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import scipy.integrate as si
+import sympy as sp
+
+from certify.conditions.barrier import (
+    SampledCondition,
+    _concat,
+    _counterexample,
+    _in_box,
+    interior_samples,
+)
+from certify.conditions.base import CheckSettings, Condition, ConditionResult
+from certify.conditions.reeval import reevaluate
+from certify.model.features import (
+    THETA,
+    DelayFeature,
+    DoubleIntegralFeature,
+    IntegralFeature,
+    StateFeature,
+)
+from certify.model.system import Model
+from certify.numeric.compile import compile_quantities
+from certify.numeric.history import History, evaluate_features
+from certify.search.optimize import newton_current
+from certify.search.project import Constraint, project
+
+__all__ = ["SlidingBoundary", "SlidingManifold", "SlidingRegularity", "conditions",
+           "initial_features"]
+
+
+def initial_features(model: Model, symbols: list[sp.Symbol]) -> np.ndarray:
+    """Feature values of the initial history ``ξ`` (Thm. 3), ``(len(symbols), 1)``.
+
+    Point values are the given expressions at the instant; integrals use adaptive
+    quadrature (:func:`scipy.integrate.quad`) of the integrand with ``ξ`` substituted.
+    """
+    xi = {sym: e for sub in model.subsystems for sym, e in zip(sub.symbols, sub.initial)}
+    out = np.empty((len(symbols), 1))
+    for r, sym in enumerate(symbols):
+        feat = model.features.feature(sym)
+        if isinstance(feat, StateFeature):
+            out[r, 0] = float(model.numeric(xi[sym]).subs(THETA, 0))
+        elif isinstance(feat, DelayFeature):
+            s = model.features.states[feat.state]
+            out[r, 0] = float(model.numeric(xi[s]).subs(THETA, -feat.tau))
+        else:
+            if isinstance(feat, IntegralFeature):
+                q, a, b = feat.integrand, feat.a, feat.b
+            else:
+                assert isinstance(feat, DoubleIntegralFeature)
+                q, a, b = (THETA + feat.tau) * feat.integrand, -feat.tau, sp.Integer(0)
+            q = model.numeric(q.xreplace(xi))
+            fn = sp.lambdify(THETA, q, modules="math")
+            val, _err = si.quad(fn, float(a), float(b), epsabs=1e-13, epsrel=1e-12, limit=200)
+            out[r, 0] = val
+    return out
+
+
+class _SlidingCondition(SampledCondition):
+    subject_kind = "subsystem"
+
+    def __init__(self, model: Model, sub: str):
+        self.model = model
+        self.subject = sub
+        self.terms = model.derived.sliding[sub]
+        self.hs = {b.name: b.h for b in model.barriers}
+        self.evh = compile_quantities({k: e for k, e in self.hs.items()}, model.values,
+                                      model.features.symbols())
+
+    def h_values(self, hist: History) -> np.ndarray:
+        """``(B, K)`` values of every barrier's ``h`` (K = 0 without barriers)."""
+        if not self.hs:
+            return np.zeros((hist.batch, 0))
+        out = self.evh(evaluate_features(self.model, hist, self.evh.features))
+        return np.stack([np.broadcast_to(out[k], (hist.batch,)) for k in self.hs], axis=1)
+
+    def in_S(self, hist: History, tol: float = 1e-12) -> np.ndarray:
+        h = self.h_values(hist)
+        ok = np.all(np.isfinite(h) & (h >= -tol * (1 + np.abs(h))), axis=1)
+        return ok & _in_box(hist.value_at(0.0), self.box)
+
+    def s_samples(self, n: int, rng: np.random.Generator) -> History:
+        """Samples of ``S``: interior ones (some near ``∂S``) and some projected onto ``∂S``."""
+        inner = interior_samples(self.model, n, rng)
+        parts = [inner]
+        for h in self.hs.values():
+            p = project(self.model, Constraint.build(self.model, [h]), inner[: max(n // 4, 1)])
+            keep = p.converged & self.in_S(p.history)
+            if keep.any():
+                parts.append(p.history[np.nonzero(keep)[0]])
+        parts = [p for p in parts if p.batch]
+        return _concat(parts) if parts else inner
+
+
+class SlidingBoundary(_SlidingCondition):
+    """``sliding.boundary[i]``: Thm. 3, eq. (16) on ``∂S``."""
+
+    kind = "sliding.boundary"
+    ref = "Thm. 3, eq. (16)"
+    search_hold_current = True
+    empty_message = "no history on ∂S was found in the region (projection onto h = 0 failed)"
+
+    def __init__(self, model: Model, sub: str):
+        super().__init__(model, sub)
+        U = self.terms.U
+        self.evU = compile_quantities({"U": U}, model.values, model.features.symbols())
+        F0 = initial_features(model, list(self.evU.features))
+        self.U_xi = float(self.evU(F0)["U"][0]) if self.evU.features else float(
+            self.evU({})["U"])
+        self.limit_notes = 0
+
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        c = sp.Float(self.U_xi, 17) ** 2
+        return self.terms.U**2 - c, self.terms.U**2 + c
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        B = hist.batch
+        U = np.broadcast_to(self.evU(evaluate_features(self.model, hist, self.evU.features,
+                                                       nodes=nodes))["U"], (B,)).astype(float)
+        with np.errstate(all="ignore"):
+            m = U**2 - self.U_xi**2
+            s = U**2 + self.U_xi**2
+        bad = ~np.isfinite(m) | (np.abs(U) > 1e150)
+        if bad.any():
+            m, s = m.copy(), s.copy()
+            lim = self._limit(hist[np.nonzero(bad)[0]])
+            m[bad] = np.where(lim, np.inf, np.nan)
+            s[bad] = np.where(lim, 0.0, np.nan)
+        return m, s
+
+    def _limit(self, hist: History) -> np.ndarray:
+        """``|U| → ∞`` approaching ``∂S`` from inside along ``h_j = 10^{-2..-12}``."""
+        h = self.h_values(hist)
+        j = np.argmin(np.abs(h), axis=1)
+        d = 10.0 ** -np.arange(2, 13, 2)
+        names = list(self.hs)
+        B, D = hist.batch, d.size
+        out = np.zeros(B, dtype=bool)
+        for jj, name in enumerate(names):  # one batched Newton per barrier
+            sel = np.nonzero(j == jj)[0]
+            if not sel.size:
+                continue
+            seq = hist[np.repeat(sel, D)]
+            moved, _, conv = newton_current(self.model, [self.hs[name]], seq,
+                                            targets=np.tile(d, sel.size)[:, None], tol=1e-12)
+            U = np.abs(self.evU(evaluate_features(self.model, moved, self.evU.features))["U"])
+            U = np.broadcast_to(U, (seq.batch,)).reshape(sel.size, D)
+            ok = conv.reshape(sel.size, D).all(axis=1) & np.isfinite(U).all(axis=1)
+            ok &= np.all(np.diff(U, axis=1) > 0, axis=1) & (U[:, 0] >= abs(self.U_xi))
+            out[sel] = ok
+        self.limit_notes += int(out.sum())
+        return out
+
+    def prepare(self, hist: History) -> History:
+        parts = []
+        for h in self.hs.values():
+            p = project(self.model, Constraint.build(self.model, [h]), hist)
+            keep = p.converged & self.in_S(p.history)
+            if keep.any():
+                parts.append(p.history[np.nonzero(keep)[0]])
+        return _concat(parts) if parts else hist[:0]
+
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        if not self.hs:
+            return interior_samples(self.model, 0, rng)
+        return self.prepare(interior_samples(self.model, n, rng, near_fraction=0.0))
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        if not self.hs:
+            return self._result("passed", 0, None, "no barriers: ∂S is empty, (16) holds vacuously")
+        self.limit_notes = 0
+        res = super().check(settings)
+        msg = res.message + f"; U(ξ) = {self.U_xi:.6g}"
+        if self.limit_notes:
+            msg += (f"; on {self.limit_notes} boundary histories U overflows and the margin is "
+                    "+inf by the limit |U| → ∞ (increasing along h = 1e-2 … 1e-12)")
+        if self._xi_outside():
+            msg += "; note: ξ is not in Int(S) (Thm. 3 assumes it is)"
+        return replace(res, message=msg)
+
+    def _xi_outside(self) -> bool:
+        ev = self.evh
+        F0 = initial_features(self.model, list(ev.features))
+        out = ev(F0) if ev.features else ev({})
+        return any(not float(np.asarray(out[k]).ravel()[0]) > 0 for k in self.hs)
+
+
+class SlidingManifold(_SlidingCondition):
+    """``sliding.manifold[i]``: Thm. 3, eq. (17): ``{φ ∈ S : U_i = 0} ⊂ Int(S)``."""
+
+    kind = "sliding.manifold"
+    ref = "Thm. 3, eq. (17)"
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        rng = settings.rng(self.id)
+        model, U = self.model, self.terms.U
+        base = self.s_samples(settings.samples, rng)
+        if not self.hs:
+            return self._result("passed", base.batch, None, "no barriers: S is the whole space "
+                                "and Int(S) = S, so (17) holds")
+        p = project(model, Constraint.build(model, [U]), base)
+        roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
+        roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
+        # joint roots U = 0 = h_j, from the samples and from the roots found
+        names = list(self.hs)
+        for name in names:
+            start = _concat([base[: min(base.batch, 400)], roots]) if roots.batch else base
+            q = project(model, Constraint.build(model, [U, self.hs[name]]), start)
+            cand = np.nonzero(q.converged & self.in_S(q.history))[0]
+            for idx in cand[:5]:
+                r = reevaluate(model, self.hs[name], sp.Integer(1), q.history[int(idx)], settings,
+                               constraint=[U], variables=self._vars(U))
+                if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25:
+                    hist = r.history
+                    ce = _counterexample(model, hist, 0.0, r.hp_margin, r.features,
+                                         {"U_residual": r.constraint_residual, "barrier": name,
+                                          "detail": r.detail})
+                    return self._result(
+                        "falsified", base.batch, 0.0,
+                        f"U = 0 on ∂S: at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
+                        f"U = 0 (Newton at 40 digits, residual {r.constraint_residual:.1e}) and "
+                        f"h[{name}] = {r.hp_margin:.1e}, so the sliding set is not inside Int(S)",
+                        {"violation": True}, ce)
+        if roots.batch == 0:
+            return self._result("passed", base.batch, None,
+                                f"no root of U found in S from {base.batch} starts: the set "
+                                "{U = 0} ∩ S appears empty, (17) holds vacuously on this evidence")
+        h = self.h_values(roots).min(axis=1)
+        i = int(np.argmin(h))
+        status = "passed" if h[i] > 1e-8 else "inconclusive"
+        return self._result(status, base.batch, float(h[i]),
+                            f"{roots.batch} roots of U found in S; min_j h_j there = {h[i]:.6g} at "
+                            f"φ(0) = {np.array2string(roots.value_at(0.0)[i], precision=6)}"
+                            + ("" if status == "passed" else " (too close to ∂S to decide)"),
+                            {"roots": int(roots.batch)})
+
+    def _vars(self, expr: sp.Expr) -> tuple[sp.Symbol, ...]:
+        used = self.model.numeric(expr).free_symbols
+        return tuple(v for v in self.model.state_symbols if v in used)
+
+
+class SlidingRegularity(SlidingManifold):
+    """``sliding.regularity[i]``: Thm. 3 assumes ``G_i(φ) ≠ 0`` on ``S`` so (15) is defined."""
+
+    kind = "sliding.regularity"
+    ref = "Thm. 3 (G_i ≠ 0, eq. (15))"
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        model, t = self.model, self.terms
+        rng = settings.rng(self.id)
+        if t.G.shape[1] == 0:
+            return self._result("inconclusive", 0, None,
+                                "the subsystem has no inputs: G_i is empty and (15) is undefined")
+        base = self.s_samples(settings.samples, rng)
+        Gn = sp.sqrt(sum((e**2 for e in t.G), sp.Integer(0)))
+        Hg = sp.sqrt(sum((e**2 for e in t.H), sp.Integer(0))) * sp.sqrt(
+            sum((e**2 for e in t.g), sp.Integer(0)))
+        ev = compile_quantities({"G": Gn, "Hg": Hg}, model.values, model.features.symbols())
+        out = ev(evaluate_features(model, base, ev.features))
+        with np.errstate(all="ignore"):
+            ratio = np.broadcast_to(out["G"], (base.batch,)) / np.broadcast_to(out["Hg"], (base.batch,))
+        cons = list(t.G)
+        if any(model.numeric(c).free_symbols & set(model.state_symbols) for c in cons):
+            p = project(model, Constraint.build(model, cons), base)
+            cand = np.nonzero(p.converged & self.in_S(p.history))[0]
+            for idx in cand[:5]:
+                r = reevaluate(model, Gn, Hg, p.history[int(idx)], settings, constraint=cons,
+                               variables=self._vars(sum(cons, sp.Integer(0))))
+                if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25 * (1 + abs(r.scale)):
+                    hist = r.history
+                    ce = _counterexample(model, hist, 0.0, -abs(r.hp_margin), r.features,
+                                         {"G_norm": r.hp_margin, "H_norm_g_norm": r.scale,
+                                          "detail": r.detail})
+                    return self._result(
+                        "falsified", base.batch, 0.0,
+                        f"G_i = 0 at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
+                        f"(Newton at 40 digits, ‖G‖ = {r.hp_margin:.1e}, ‖H‖‖g‖ = {r.scale:.3g}): "
+                        "the sliding-mode law (15) is undefined there", {"violation": True}, ce)
+        elif all(sp.simplify(model.numeric(c)) == 0 for c in cons):
+            return self._result("falsified", base.batch, 0.0, "G_i ≡ 0: (15) is undefined everywhere",
+                                {"violation": True})
+        Gv = np.broadcast_to(out["G"], (base.batch,))
+        # ‖G‖ = +inf (a reciprocal barrier at ∂S) is ≠ 0: regular there.
+        ratio = np.where(np.isposinf(Gv), np.inf, ratio)
+        finite = ratio[~np.isnan(ratio)]
+        if finite.size < ratio.size:
+            return self._result("inconclusive", base.batch, _min(finite),
+                                f"‖G‖/(‖H‖‖g‖) undefined on {ratio.size - finite.size} samples")
+        worst = float(finite.min()) if finite.size else float("inf")
+        status = "passed" if worst > 1e-8 else "inconclusive"
+        return self._result(status, base.batch, worst,
+                            f"no root of G_i found in S from {base.batch} starts; min ‖G‖/(‖H‖‖g‖) "
+                            f"= {worst:.3g}" + ("" if status == "passed" else " (nearly singular)"))
+
+
+def _min(a: np.ndarray) -> float | None:
+    return float(a.min()) if a.size else None
+
+
+def conditions(model: Model) -> list[Condition]:
+    """(16), (17) and regularity for every sliding functional, in model order."""
+    out: list[Condition] = []
+    for sl in model.sliding:
+        out += [SlidingBoundary(model, sl.subsystem), SlidingManifold(model, sl.subsystem),
+                SlidingRegularity(model, sl.subsystem)]
+    return out
