@@ -18,13 +18,17 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from certify.errors import UsageError
+
+if TYPE_CHECKING:
+    from certify.model.system import Model
+    from certify.numeric.history import History
 
 __all__ = [
     "STATUSES",
@@ -33,10 +37,16 @@ __all__ = [
     "Condition",
     "ConditionResult",
     "Counterexample",
+    "Progress",
     "Status",
     "combine_exit_code",
+    "history_counterexample",
     "relative_violation",
+    "within_tolerance",
 ]
+
+#: ``progress(fraction_done)`` — called by long checks; ``None`` = silent.
+Progress = Callable[[float], None]
 
 Status = Literal["proved", "passed", "falsified", "inconclusive"]
 STATUSES: tuple[Status, ...] = ("proved", "passed", "falsified", "inconclusive")
@@ -90,6 +100,11 @@ class CheckSettings:
 def relative_violation(margin: np.ndarray, scale: np.ndarray, settings: CheckSettings) -> np.ndarray:
     """``True`` where ``margin`` is violated beyond the tolerance of DESIGN.md §1 item 11."""
     return margin < -(settings.abs_tol + settings.rel_tol * np.abs(scale))
+
+
+def within_tolerance(margin: np.ndarray, scale: np.ndarray, settings: CheckSettings) -> np.ndarray:
+    """``True`` where ``|margin|`` is inside the tolerance: equality cases of DESIGN.md §1 item 11."""
+    return np.abs(margin) <= settings.abs_tol + settings.rel_tol * np.abs(scale)
 
 
 @dataclass(frozen=True)
@@ -233,3 +248,38 @@ def combine_exit_code(statuses: Sequence[str]) -> int:
     if any(s == "inconclusive" for s in statuses):
         return 3
     return 0
+
+
+def history_counterexample(
+    model: Model,
+    hist: History,
+    margin: float,
+    reevaluated_margin: float,
+    features: Mapping[str, float],
+    extra: Mapping[str, Any] | None = None,
+) -> Counterexample:
+    """A :class:`Counterexample` from a single-history batch.
+
+    ``theta``/``states`` list the ends of every linear piece (a jump shows as a
+    repeated θ), which determines the history exactly; point values that differ from
+    the pieces (PC histories may differ on a null set) go to ``points`` keyed by θ.
+    """
+    from certify.numeric.history import History
+
+    if hist.batch != 1:
+        raise UsageError(f"a counterexample is one history; got a batch of {hist.batch}")
+    theta: list[float] = []
+    vals: list[np.ndarray] = []
+    for k in range(hist.edges.size - 1):
+        theta += [float(hist.edges[k]), float(hist.edges[k + 1])]
+        vals += [hist.left[0, :, k], hist.right[0, :, k]]
+    arr = np.array(vals)  # (2P, n)
+    states = {name: arr[:, j].tolist() for j, name in enumerate(model.states)}
+    points: dict[str, dict[str, float]] = {}
+    for t, v in sorted(hist.points.items()):
+        piece = History(hist.edges, hist.left, hist.right).value_at(t)[0]
+        diff = {name: float(v[0, j]) for j, name in enumerate(model.states) if v[0, j] != piece[j]}
+        if diff:
+            points[repr(float(t))] = diff
+    return Counterexample(theta, states, float(margin), float(reevaluated_margin), dict(features),
+                          points, dict(extra or {}))

@@ -1,0 +1,90 @@
+"""``certify check MODEL [--samples N] [--seed S] [--json PATH]``: check every condition.
+
+Prints a table (condition, status, worst margin, samples, message) on stdout; a
+progress bar on stderr when stderr is a terminal (``--quiet`` turns it off).  Exit
+codes: 0 every checked condition proved or passed; 1 some falsified; 2 bad input or
+usage; 3 none falsified but some inconclusive.  Same seed ⇒ identical results (and
+identical ``--json`` documents, ``certify-result/1``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from certify.conditions.base import CheckReport, CheckSettings
+from certify.errors import UsageError
+
+__all__ = ["add_arguments", "render_table", "run"]
+
+_STYLE = {"proved": "bold green", "passed": "green", "falsified": "bold red", "inconclusive": "yellow"}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from certify.cli import add_model_arguments
+
+    add_model_arguments(p)
+    p.add_argument("--samples", type=int, default=CheckSettings.samples,
+                   help=f"histories per condition (default {CheckSettings.samples})")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
+    p.add_argument("--json", metavar="PATH", help="write the certify-result/1 document here")
+    p.add_argument("--no-search", action="store_true", help="sampling only, no local search")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def render_table(report: CheckReport, console) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(title=f"certify check: {report.model} (seed {report.seed})", show_lines=False)
+    for col in ("condition", "ref", "status", "worst margin", "samples", "message"):
+        t.add_column(col, overflow="fold")
+    for c in report.conditions:
+        wm = "—" if c.worst_margin is None else f"{c.worst_margin:.3g}"
+        # ids and messages contain brackets ("mclf.decrease[s1]", "∫[-1,0]") that are not markup
+        t.add_row(escape(c.id), escape(c.ref), f"[{_STYLE[c.status]}]{c.status}[/]", wm, str(c.samples),
+                  escape(c.message))
+    console.print(t)
+    s = report.summary
+    console.print(", ".join(f"{k}: {v}" for k, v in s.items()) + f"  → exit {report.exit_code}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.markup import escape
+
+    from certify.cli import load_from_args
+    from certify.conditions.registry import check_model
+
+    if args.samples is None or args.samples < 1:
+        raise UsageError(f"--samples={args.samples!r} must be a positive integer")
+    if args.seed < 0:
+        raise UsageError(f"--seed={args.seed!r} must be a non-negative integer")
+    if args.json:
+        parent = Path(args.json).resolve().parent
+        if not parent.is_dir():
+            raise UsageError(f"--json {args.json!r}: directory {str(parent)!r} does not exist")
+    model = load_from_args(args)
+    settings = CheckSettings(samples=args.samples, seed=args.seed, search=not args.no_search)
+    show_progress = not args.quiet and sys.stderr.isatty()
+    if show_progress:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        cols = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                TimeElapsedColumn())
+        with Progress(*cols, console=Console(stderr=True), transient=True) as bar:
+            task = bar.add_task("checking", total=None)
+
+            def progress(cid: str, k: int, n: int) -> None:
+                desc = escape(f"checking {cid}") if cid else "done"
+                bar.update(task, total=n, completed=k, description=desc)
+
+            report = check_model(model, settings, progress)
+    else:
+        report = check_model(model, settings)
+    render_table(report, Console(width=max(Console().width, 160)))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report.to_json(), indent=2, ensure_ascii=False) + "\n")
+    return report.exit_code

@@ -1,0 +1,674 @@
+"""Lyapunov-side conditions: ``mclf.bounds[i]`` (Def. 4(i)), ``mclf.decrease[i]`` (Def. 4(ii),
+eq. (5)) and ``dscp[i]`` (Def. 5).
+
+Every margin is built from the derived terms of :mod:`certify.model.calculus`
+(``a_i``, ``b_i = L_{g_i}V_i1``, ``scale``) and compiled once with
+:func:`~certify.numeric.compile.compile_quantities`; nothing is re-derived here.
+
+Strict inequalities (DESIGN.md §1 item 11).  Eq. (5) and Def. 5 are strict, but a PC
+history that is nonzero only on a null set away from the feature instants has every
+feature zero, so ``<`` would fail trivially; the comparison theorems need only ``≤``.
+Every check below therefore tests the non-strict form and counts a sample as violated
+only when ``margin < −(abs_tol + rel_tol·scale)`` with ``scale = |L_fV1| + |D⁺V2| +
+ρ(V) + Σγ(V_j)`` (plus ``Σ_k ū_k |b_ik|`` with bounded inputs).  Equality within that
+tolerance on a nonzero history is reported as a note, never as a failure.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import sympy as sp
+
+from certify.conditions.base import (
+    CheckSettings,
+    Condition,
+    ConditionResult,
+    history_counterexample,
+    relative_violation,
+    within_tolerance,
+)
+from certify.conditions.reeval import reevaluate
+from certify.model.system import Model, S, Subsystem
+from certify.numeric.compile import compile_quantities
+from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
+from certify.search.project import Constraint, project
+
+__all__ = ["BoundsCondition", "DSCPCondition", "DecreaseCondition", "conditions", "local_search"]
+
+#: DSCP shells ‖φ − x*‖ ∈ [δ/10, δ] for δ = 10⁰ … 10⁻⁸ (issue 3).
+DSCP_DELTAS = tuple(10.0 ** -k for k in range(9))
+
+
+def conditions(model: Model) -> list[Condition]:
+    """``mclf.bounds``, ``mclf.decrease`` and ``dscp`` for every subsystem with a ``[[lyapunov]]``."""
+    out: list[Condition] = []
+    for ly in model.lyapunov:
+        out.append(BoundsCondition(model, ly.subsystem))
+        out.append(DecreaseCondition(model, ly.subsystem))
+        out.append(DSCPCondition(model, ly.subsystem))
+    return out
+
+
+# --------------------------------------------------------------------------- helpers
+def _is_zero(model: Model, e: sp.Expr) -> bool:
+    return sp.simplify(model.numeric(sp.sympify(e))) == 0
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.3g}" if math.isfinite(x) else str(x)
+
+
+def _where(names: list[str], F: np.ndarray, k: int, limit: int = 4) -> str:
+    parts = [f"{n}={_fmt(float(F[r, k]))}" for r, n in enumerate(names[:limit])]
+    return ", ".join(parts) + (", …" if len(names) > limit else "")
+
+
+def _deviation_norm(model: Model, hist: History, states: tuple[str, ...], center: np.ndarray) -> np.ndarray:
+    """``sup_θ |φ_S(θ) − x*_S|`` over the given states (pieces are linear: ends suffice)."""
+    idx = [model.states.index(s) for s in states]
+    c = np.asarray(center, dtype=float)[None, :, None]
+    ends = [hist.left[:, idx, :] - c, hist.right[:, idx, :] - c]
+    out = np.maximum(*(np.sqrt((e**2).sum(axis=1)).max(axis=1) for e in ends))
+    for v in hist.points.values():
+        out = np.maximum(out, np.sqrt(((v[:, idx] - c[:, :, 0]) ** 2).sum(axis=1)))
+    return out
+
+
+def _equilibrium(model: Model) -> np.ndarray:
+    return np.array([float(model.numeric(e)) for sub in model.subsystems for e in sub.equilibrium])
+
+
+def _with_instant_points(model: Model, hist: History) -> History:
+    """Give every history explicit point values at all feature instants (so search can move them)."""
+    pts = dict(hist.points)
+    for t in model.features.instants():
+        t = float(t)
+        if not any(abs(k - t) <= 1e-12 for k in pts):
+            pts[t] = hist.value_at(t).copy()
+    return History(hist.edges, hist.left, hist.right, pts)
+
+
+def _search_impl() -> Callable | None:
+    """The shared optimiser of ``certify.search.optimize`` when it exists (part B), else ``None``."""
+    try:
+        mod = importlib.import_module("certify.search.optimize")
+    except ModuleNotFoundError as exc:
+        if exc.name != "certify.search.optimize":
+            raise
+        return None
+    return getattr(mod, "minimize_margin", None)
+
+
+def local_search(
+    objective: Callable[[History], np.ndarray],
+    starts: History,
+    rng: np.random.Generator,
+    box: tuple[np.ndarray, np.ndarray],
+    iterations: int,
+    *,
+    offspring: int = 8,
+    repair: Callable[[History], History] | None = None,
+) -> tuple[History, np.ndarray]:
+    """Minimise ``objective`` from each start by a (1+λ) evolution strategy on the history arrays.
+
+    Moves the pieces' end values and the independent point values (PC histories), clipped
+    to ``box``; ``repair`` maps proposals back into the domain (e.g. projection onto
+    ``{b_i = 0}`` or rescaling into a DSCP shell).  Step sizes adapt by the 1/5 rule.
+    Deterministic for a given ``rng``.  Returns the best history per start and its value.
+    """
+    lo, hi = (np.asarray(b, dtype=float) for b in box)
+    span = (hi - lo)[None, :, None]
+    S0 = starts.batch
+    cur = starts if repair is None else repair(starts)
+    val = np.asarray(objective(cur), dtype=float)
+    val = np.where(np.isnan(val), np.inf, val)
+    sigma = np.full(S0, 0.1)
+    keys = sorted(cur.points)
+    for _ in range(iterations):
+        rep = np.repeat(np.arange(S0), offspring)
+        sg = sigma[rep][:, None, None]
+        L = cur.left[rep] + sg * span * rng.standard_normal(cur.left[rep].shape)
+        R = cur.right[rep] + sg * span * rng.standard_normal(cur.right[rep].shape)
+        pts = {}
+        for k in keys:
+            p = cur.points[k][rep]
+            pts[k] = np.clip(p + sg[:, :, 0] * span[:, :, 0] * rng.standard_normal(p.shape), lo, hi)
+        L = np.clip(L, lo[None, :, None], hi[None, :, None])
+        R = np.clip(R, lo[None, :, None], hi[None, :, None])
+        prop = History(cur.edges, L, R, pts)
+        if repair is not None:
+            prop = repair(prop)
+        pv = np.asarray(objective(prop), dtype=float).reshape(S0, offspring)
+        pv = np.where(np.isnan(pv), np.inf, pv)
+        best = pv.argmin(axis=1)
+        bv = pv[np.arange(S0), best]
+        better = bv < val
+        idx = np.arange(S0) * offspring + best
+        if better.any():
+            take = np.where(better, idx, -1)
+            sel = [int(t) if t >= 0 else None for t in take]
+            newL = np.stack([prop.left[s] if s is not None else cur.left[i] for i, s in enumerate(sel)])
+            newR = np.stack([prop.right[s] if s is not None else cur.right[i] for i, s in enumerate(sel)])
+            newP = {k: np.stack([prop.points[k][s] if s is not None else cur.points[k][i]
+                                 for i, s in enumerate(sel)]) for k in keys}
+            cur = History(cur.edges, newL, newR, newP)
+            val = np.where(better, bv, val)
+        sigma = np.clip(np.where(better, sigma * 1.5, sigma * 0.8), 1e-9, 0.5)
+    return cur, val
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    hist: History
+    margin: float
+
+
+class _LyapunovCondition(Condition):
+    subject_kind = "subsystem"
+
+    def __init__(self, model: Model, subsystem: str):
+        self.model = model
+        self.subject = subsystem
+        self.sub: Subsystem = model.subsystem(subsystem)
+        self.terms = model.derived.lyapunov[subsystem]
+        self.x_star = _equilibrium(model)
+        own = [model.states.index(s) for s in self.sub.states]
+        self.out_idx = [model.states.index(s) for s in self.sub.output]
+        self.own_idx = own
+
+    def _result(self, status, samples, worst, message, cex=None, evidence=None) -> ConditionResult:
+        return ConditionResult(self.id, self.kind, self.ref, self.subject, status, int(samples),
+                               None if worst is None else float(worst), message, cex, evidence or {})
+
+    def _nonzero(self, hist: History) -> np.ndarray:
+        """Domain of (5): ``φ_i ≠ x_i*`` in the output coordinates (on the whole history)."""
+        return _deviation_norm(self.model, hist, self.sub.output, self.x_star[self.out_idx]) > 0
+
+
+# --------------------------------------------------------------------------- decrease
+class DecreaseCondition(_LyapunovCondition):
+    """Def. 4(ii), eq. (5): ``inf_{u∈U_i} {a_i(φ) + b_i(φ) u} < 0`` for nonzero histories.
+
+    ``a_i = L_fV_i1 + D⁺V_i2 + ρ_i(V_i) − Σ_j γ_ij(V_j)`` (Thm. 1; DESIGN.md correction 2:
+    the sum runs over all ``j``).  Margin ``m = −(a_i + inf_u b_i u)``:
+
+    * unbounded inputs: ``inf = −∞`` unless ``b_i = 0``, so ``m = −a_i`` on ``{b_i = 0}`` —
+      samples are projected there (:func:`certify.search.project.project`);
+    * input box ``[lo_k, hi_k]``: exact support function ``inf_u b u = Σ_k min(lo_k b_k, hi_k b_k)``
+      (for a symmetric box ``−Σ_k ū_k |b_k|``);
+    * no input, or ``b_i ≡ 0``: ``m = −a_i`` on every history.
+    """
+
+    kind = "mclf.decrease"
+    ref = "Def. 4(ii), eq. (5)"
+
+    def __init__(self, model: Model, subsystem: str):
+        super().__init__(model, subsystem)
+        lt = self.terms
+        b = [lt.LgV1[0, k] for k in range(lt.LgV1.shape[1])]
+        nz = [k for k, bk in enumerate(b) if not _is_zero(model, bk)]
+        bounds = self.sub.input_bounds
+        support = sp.Integer(0)
+        extra_scale = sp.Integer(0)
+        self.constraint_exprs: tuple[sp.Expr, ...] = ()
+        if nz and bounds is None:
+            self.constraint_exprs = tuple(b[k] for k in nz)
+            self.domain = "{b_i = 0} (unbounded inputs: elsewhere inf_u = −∞)"
+        elif nz:
+            for k in nz:
+                lo, hi = bounds[k]
+                support += sp.Min(lo * b[k], hi * b[k])
+                extra_scale += sp.Max(sp.Abs(lo), sp.Abs(hi)) * sp.Abs(b[k])
+            self.domain = "nonzero histories, inf over the input box (exact support function)"
+        else:
+            self.domain = "nonzero histories (b_i ≡ 0: no input acts on V_i1)"
+        self.margin_expr = -(lt.a + support)
+        self.scale_expr = lt.scale + extra_scale
+        self.ev = compile_quantities({"m": self.margin_expr, "scale": self.scale_expr}, model.values,
+                                     model.features.symbols())
+        self.constraint = Constraint.build(model, self.constraint_exprs) if self.constraint_exprs else None
+
+    def evaluate(self, hist: History, nodes: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(margin, scale, features)`` on a batch (no projection)."""
+        F = evaluate_features(self.model, hist, list(self.ev.features), nodes=nodes)
+        out = self.ev(F)
+        return out["m"], out["scale"], F
+
+    def _onto(self, hist: History, settings: CheckSettings) -> tuple[History, np.ndarray]:
+        if self.constraint is None:
+            return hist, np.ones(hist.batch, dtype=bool)
+        pr = project(self.model, self.constraint, hist, nodes=settings.nodes)
+        return pr.history, pr.converged
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        model = self.model
+        rng = settings.rng(self.id)
+        box = region_box(model)
+        hist = _with_instant_points(model, sample_histories(model, settings.samples, rng, box=box))
+        hist, ok = self._onto(hist, settings)
+        hist = hist[np.nonzero(ok)[0]]
+        n_proj_fail = int((~ok).sum())
+        m, scale, F = self.evaluate(hist, settings.nodes)
+        nonzero = self._nonzero(hist)
+        valid = nonzero
+        nan = valid & ~np.isfinite(m)
+        names = [str(s) for s in self.ev.features]
+        rel = np.where(valid & np.isfinite(m), m / np.maximum(np.abs(scale), 1e-300), np.inf)
+        cands: list[_Candidate] = []
+        viol = valid & relative_violation(m, scale, settings)
+        for k in np.argsort(rel)[:5]:
+            if viol[k]:
+                cands.append(_Candidate(hist[int(k)], float(m[k])))
+        searched = 0
+        if settings.search and hist.batch:
+            starts = hist[np.argsort(rel)[: settings.search_starts]]
+            searched = starts.batch
+
+            def objective(h: History) -> np.ndarray:
+                mm, ss, _ = self.evaluate(h, settings.nodes)
+                bad = ~self._nonzero(h)
+                return np.where(bad, np.inf, mm / np.maximum(np.abs(ss), 1e-300))
+
+            def repair(h: History) -> History:
+                if self.constraint is None:
+                    return h
+                hp, conv = self._onto(h, settings)
+                # unconverged projections are not on the set: make them unattractive
+                hp.points[0.0][~conv] = np.nan
+                return hp
+
+            shared = _search_impl()
+            cur_only = self.constraint is None or all(
+                s in set(model.state_symbols)
+                for e in self.constraint_exprs for s in model.numeric(e).free_symbols)
+            if shared is not None and cur_only:
+                # part B's optimiser; on {b_i = 0} with b_i a function of φ(0) only, holding
+                # φ(0) keeps the search on the set while the rest of the history moves.
+                best, bval = shared(model, objective, starts, box, iterations=settings.search_iterations,
+                                    rng=rng, hold_current=self.constraint is not None)
+                self._search_used = "certify.search.optimize.minimize_margin"
+            else:
+                best, bval = local_search(objective, starts, rng, box, settings.search_iterations,
+                                          repair=repair)
+                self._search_used = "lyapunov.local_search (projection after every step)"
+            bm, bs, _ = self.evaluate(best, settings.nodes)
+            for k in np.argsort(bval):
+                if np.isfinite(bm[k]) and relative_violation(bm[k:k + 1], bs[k:k + 1], settings)[0]:
+                    cands.append(_Candidate(best[int(k)], float(bm[k])))
+            cands.sort(key=lambda c: c.margin)
+        samples = int(valid.sum())
+        finite = valid & np.isfinite(m)
+        worst = float(m[finite].min()) if finite.any() else None
+        kw = int(np.argmin(np.where(finite, m, np.inf))) if finite.any() else None
+        where = f" at {_where(names, F, kw)}" if kw is not None else ""
+        unconfirmed = []
+        for c in cands[:6]:
+            re = reevaluate(model, self.margin_expr, self.scale_expr, c.hist, settings,
+                            constraint=self.constraint_exprs,
+                            variables=self.constraint.variables if self.constraint else ())
+            if re.violated:
+                cex = history_counterexample(model, re.history, c.margin, re.hp_margin, re.features,
+                                             {"reevaluation": re.detail, "state_40_digits": re.hp_state})
+                on = " on {b_i = 0}" if self.constraint else ""
+                return self._result(
+                    "falsified", samples, min(c.margin, worst if worst is not None else c.margin),
+                    f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
+                    f"(tolerance {re.tolerance:.3g}); {re.detail}", cex,
+                    {"domain": self.domain, "samples": samples, "search_starts": searched})
+            unconfirmed.append(f"{c.margin:.3g} ({re.detail})")
+        search = f" + {searched} local searches × {settings.search_iterations} steps" if searched else ""
+        proj = (f" ({n_proj_fail} samples whose projection onto {{b_i = 0}} did not converge were "
+                "dropped)" if n_proj_fail else "")
+        eq = int((valid & within_tolerance(m, scale, settings)).sum())
+        note = (f"; note: equality within tolerance on {eq} nonzero histories — the non-strict form "
+                "of (5) is checked (DESIGN.md §1 item 11)" if eq else "")
+        ev = {"domain": self.domain, "samples": samples, "search_starts": searched,
+              "search": getattr(self, "_search_used", None),
+              "equality_cases": eq, "projection_failures": n_proj_fail}
+        krel = int(np.argmin(rel)) if hist.batch else 0
+        wrel = float(rel[krel]) if hist.batch else math.nan
+        if unconfirmed:
+            return self._result("inconclusive", samples, worst,
+                                "inconclusive: float violations not confirmed by independent "
+                                f"re-evaluation: {'; '.join(unconfirmed[:2])}", None, ev)
+        if nan.any():
+            return self._result("inconclusive", samples, worst,
+                                f"inconclusive: margin is NaN/inf on {int(nan.sum())} of {samples} "
+                                "histories (NaN is never a pass)", None, ev)
+        if samples == 0:
+            return self._result("inconclusive", 0, None,
+                                f"inconclusive: no sample reached the domain {self.domain}{proj}", None, ev)
+        return self._result("passed", samples, worst,
+                            f"passed: {samples} histories on {self.domain}{search}; worst margin "
+                            f"{_fmt(worst)}{where}; worst relative margin m/scale = {_fmt(wrel)} at "
+                            f"{_where(names, F, krel)}{proj}{note}", None, ev)
+
+
+# --------------------------------------------------------------------------- DSCP
+class DSCPCondition(_LyapunovCondition):
+    """Def. 5 (DSCP; DESIGN.md correction 3: the ball is on the whole history φ).
+
+    The min-norm effort ``r_i(φ) = max(a_i, 0)/|b_i|`` must tend to 0 as ``‖φ − x*‖ → 0``.
+    On shells ``‖φ − x*‖ ∈ [δ/10, δ]``, ``δ = 10⁰ … 10⁻⁸``, the curve ``δ ↦ sup r_i``
+    is estimated by samples plus a local search that maximises ``r_i`` inside each shell.
+    ``a_i`` within the tolerance of DESIGN.md §1 item 11 counts as ``≤ 0`` (so ``r_i = 0``).
+
+    Verdict: *passed* when the sup falls by ≥ 10³ from its peak to the smallest shell and
+    does not rise over the last three shells; *falsified* when the sup over each of the last
+    three shells stays ≥ 1/10 of its value on the first three (bounded away from 0 or
+    growing) — then ``ε = ½ min(last three)`` admits no δ, and the worst history in the
+    smallest shell is re-evaluated with ``r_i > ε``; otherwise *inconclusive*.
+    """
+
+    kind = "dscp"
+    ref = "Def. 5"
+
+    def __init__(self, model: Model, subsystem: str):
+        super().__init__(model, subsystem)
+        lt = self.terms
+        self.a = lt.a
+        self.bnorm = sp.sqrt(sum((lt.LgV1[0, k] ** 2 for k in range(lt.LgV1.shape[1])), sp.Integer(0)))
+        self.ev = compile_quantities({"a": lt.a, "bn": self.bnorm, "scale": lt.scale}, model.values,
+                                     model.features.symbols())
+
+    def effort(self, hist: History, settings: CheckSettings) -> np.ndarray:
+        """``r_i`` on a batch (``+inf`` where ``b_i = 0 < a_i``; NaN stays NaN)."""
+        F = evaluate_features(self.model, hist, list(self.ev.features), nodes=settings.nodes)
+        o = self.ev(F)
+        # Relative tolerance only: on shells down to 1e-8 the terms are ~δ², far below abs_tol,
+        # and an absolute floor would zero r_i there (a false pass).  scale = 0 ⇒ a_i = 0 exactly.
+        a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
+        a = np.where(np.isfinite(o["a"]), a, np.nan)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(a > 0, a / o["bn"], 0.0)
+        return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
+
+    def _surrogate(self, hist: History, settings: CheckSettings) -> np.ndarray:
+        F = evaluate_features(self.model, hist, list(self.ev.features), nodes=settings.nodes)
+        o = self.ev(F)
+        with np.errstate(all="ignore"):
+            return o["a"] / (o["bn"] + settings.rel_tol * np.abs(o["scale"]) + 1e-300)
+
+    def _shell(self, hist: History, lo: float, hi: float, target: np.ndarray | None = None) -> History:
+        """Rescale deviations from x* so ``‖φ − x*‖`` lies in ``[lo, hi]`` (``target`` if given)."""
+        c = self.x_star
+        nrm = _deviation_norm(self.model, hist, self.model.states, c)
+        if target is None:
+            target = np.clip(nrm, lo, hi)
+        t = np.where(nrm > 0, target / np.where(nrm > 0, nrm, 1.0), 0.0)
+        L = c[None, :, None] + t[:, None, None] * (hist.left - c[None, :, None])
+        R = c[None, :, None] + t[:, None, None] * (hist.right - c[None, :, None])
+        pts = {k: c[None, :] + t[:, None] * (v - c[None, :]) for k, v in hist.points.items()}
+        return History(hist.edges, L, R, pts)
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        model = self.model
+        rng = settings.rng(self.id)
+        n = len(model.states)
+        unit = (self.x_star - 1.0, self.x_star + 1.0)
+        per = max(64, settings.samples // len(DSCP_DELTAS))
+        curve, worst_h, nan_total, total = [], [], 0, 0
+        iters = max(1, settings.search_iterations // 4) if settings.search else 0
+        for d in DSCP_DELTAS:
+            base = _with_instant_points(model, sample_histories(model, per, rng, box=unit,
+                                                                edges=default_edges(model)))
+            target = d * 10.0 ** (-rng.random(per))  # log-uniform in [δ/10, δ]
+            hist = self._shell(base, d / 10, d, target)
+            r = self.effort(hist, settings)
+            nan_total += int(np.isnan(r).sum())
+            total += per
+            rr = np.where(np.isnan(r), -np.inf, r)
+            best_h, best_r = hist[[int(np.argmax(rr))]], float(rr.max())
+            if iters:
+                # search on a smooth surrogate of r_i (defined also where a_i ≤ 0, and = relative
+                # a_i where b_i ≡ 0), then score the end points with r_i itself
+                surrogate = self._surrogate(hist, settings)
+                starts = hist[np.argsort(-surrogate)[: max(1, settings.search_starts // 4)]]
+                span = (self.x_star - 2 * d, self.x_star + 2 * d)
+                sh, _ = local_search(lambda h: -self._surrogate(h, settings), starts, rng, span, iters,
+                                     repair=lambda h, d=d: self._shell(h, d / 10, d))
+                sr = self.effort(sh, settings)
+                sr = np.where(np.isnan(sr), -np.inf, sr)
+                k = int(np.argmax(sr))
+                if sr[k] > best_r:
+                    best_h, best_r = sh[[k]], float(sr[k])
+            curve.append(best_r)
+            worst_h.append(best_h)
+        ev = {"deltas": list(DSCP_DELTAS), "sup_r": curve, "samples_per_shell": per,
+              "search_steps_per_shell": iters}
+        txt = ", ".join(f"{d:.0e}:{_fmt(c)}" for d, c in zip(DSCP_DELTAS, curve))
+        if nan_total:
+            return self._result("inconclusive", total, None,
+                                f"inconclusive: r_i is NaN on {nan_total} of {total} histories; "
+                                f"sup r(δ) = {txt}", None, ev)
+        cv = np.array(curve)
+        fin = cv[np.isfinite(cv)]
+        peak = float(fin.max()) if fin.size else math.inf
+        # r = inf (b_i = 0 < a_i) in the small shells is a failure; in large shells only it is not
+        # (Def. 5 is local), so the pass rule looks at the last four shells.
+        tail_ok = bool(np.all(np.isfinite(cv[-4:])))
+        if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
+            return self._result("passed", total, -float(cv[-1]),
+                                f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] falls towards 0 "
+                                f"({total} histories, {iters} search steps per shell): {txt}", None, ev)
+        head, tail = cv[:3].max(), cv[-3:].min()
+        if tail > 0 and tail >= 0.1 * head:
+            eps = 0.5 * float(tail) if math.isfinite(tail) else 1.0
+            lt = self.terms
+            margin = eps * self.bnorm - lt.a  # < 0 ⇔ a_i > ε |b_i| ⇔ r_i > ε
+            scale = lt.scale + eps * self.bnorm
+            # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
+            re = reevaluate(model, margin, scale, worst_h[-1], replace(settings, abs_tol=0.0))
+            if re.violated:
+                cex = history_counterexample(model, re.history, curve[-1], re.hp_margin, re.features,
+                                             {"reevaluation": re.detail, "epsilon": eps,
+                                              "sup_r": curve})
+                return self._result(
+                    "falsified", total, -curve[-1],
+                    f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < a_i); "
+                    f"for ε = "
+                    f"{eps:.3g} no δ works — at ‖φ‖ ≤ 1e-8 a history needs |u| > ε "
+                    f"({re.detail})", cex, ev)
+            return self._result("inconclusive", total, -curve[-1],
+                                f"inconclusive: sup r(δ) = {txt} looks bounded away from 0 but the "
+                                f"worst history was not confirmed ({re.detail})", None, ev)
+        _ = n
+        return self._result("inconclusive", total, -curve[-1],
+                            f"inconclusive: sup r_i(δ) neither falls by 10³ nor stays bounded "
+                            f"away from 0: {txt}", None, ev)
+
+
+# --------------------------------------------------------------------------- bounds
+class BoundsCondition(_LyapunovCondition):
+    """Def. 4(i) (DESIGN.md correction 1: ``V_i(‖φ_i‖)`` reads ``V_i(φ_i)``).
+
+    With ``alpha1``/``alpha2`` given: ``α1(|φ_i(0) − x*|) ≤ V_i(φ_i) ≤ α2(‖φ_i − x*‖)`` on
+    samples (region and shells 10⁻³…10 around x*), norms in the output coordinates.
+    Without: ``V_i ≥ 0`` and ``V_i2 ≥ 0`` on samples (Def. 2: both are ℝ₊-valued),
+    ``V_i(x*) = 0`` at the constant equilibrium history (40-digit evaluation),
+    ``V_i1 > 0`` on spheres of radius 10⁻²…10³ around x* in the output coordinates
+    (positive definiteness), and growth of ``min V_i1`` along rays out to radius 10⁶
+    (radial unboundedness; a finite sample cannot prove it, so failure to grow is
+    *inconclusive*, never *falsified*).
+    """
+
+    kind = "mclf.bounds"
+    ref = "Def. 4(i)"
+
+    def __init__(self, model: Model, subsystem: str):
+        super().__init__(model, subsystem)
+        ly = model.lyapunov_of(subsystem)
+        lt = self.terms
+        out_syms = [model.features.states[s] for s in self.sub.output]
+        xs = [self.x_star[model.states.index(s)] for s in self.sub.output]
+        self.x0norm = sp.sqrt(sum(((s - sp.nsimplify(c)) ** 2 for s, c in zip(out_syms, xs)), sp.Integer(0)))
+        self.alpha1, self.alpha2 = ly.alpha1, ly.alpha2
+        ex = {"V": lt.V, "V1": lt.V1, "V2": lt.V2, "vscale": sp.Abs(lt.V1) + sp.Abs(lt.V2)}
+        if self.alpha1 is not None:
+            ex["lo"] = lt.V - self.alpha1.xreplace({S: self.x0norm})
+        self.ev = compile_quantities(ex, model.values, model.features.symbols())
+        self.a2 = (sp.lambdify([S], model.numeric(self.alpha2), "numpy")
+                   if self.alpha2 is not None else None)
+
+    def _eval(self, hist: History, settings: CheckSettings) -> dict[str, np.ndarray]:
+        F = evaluate_features(self.model, hist, list(self.ev.features), nodes=settings.nodes)
+        out = self.ev(F)
+        out["F"] = F
+        if self.a2 is not None:
+            N = _deviation_norm(self.model, hist, self.sub.output, self.x_star[self.out_idx])
+            with np.errstate(all="ignore"):
+                out["hi"] = np.asarray(self.a2(N), dtype=float) - out["V"]
+            out["N"] = N
+        return out
+
+    def _samples(self, settings: CheckSettings, rng: np.random.Generator) -> History:
+        model = self.model
+        h = [sample_histories(model, settings.samples // 2, rng)]
+        for r in (1e-3, 1e-1, 10.0):
+            k = max(1, settings.samples // 6)
+            h.append(sample_histories(model, k, rng, box=(self.x_star - r, self.x_star + r)))
+        hs = [_with_instant_points(model, x) for x in h]
+        keys = sorted(hs[0].points)
+        return History(hs[0].edges, np.concatenate([x.left for x in hs]),
+                       np.concatenate([x.right for x in hs]),
+                       {k: np.concatenate([x.points[k] for x in hs]) for k in keys})
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        model = self.model
+        rng = settings.rng(self.id)
+        hist = self._samples(settings, rng)
+        o = self._eval(hist, settings)
+        names = [str(s) for s in self.ev.features]
+        lt = self.terms
+        checks: list[tuple[str, np.ndarray, sp.Expr, np.ndarray]] = []
+        if self.alpha1 is not None:
+            checks.append(("V_i − α1(|φ_i(0)−x*|)", o["lo"], lt.V - self.alpha1.xreplace({S: self.x0norm}),
+                           o["vscale"]))
+        if self.alpha2 is None or self.alpha1 is None:
+            checks.append(("V_i", o["V"], lt.V, o["vscale"]))
+            checks.append(("V_i2", o["V2"], lt.V2, np.abs(o["V2"])))
+        msgs, worst = [], math.inf
+        for label, m, expr, sc in checks:
+            if not np.all(np.isfinite(m)):
+                return self._result("inconclusive", hist.batch, None,
+                                    f"inconclusive: {label} is NaN/inf on {int((~np.isfinite(m)).sum())} "
+                                    "histories (NaN is never a pass)")
+            worst = min(worst, float(m.min()))
+            bad = np.nonzero(relative_violation(m, sc, settings))[0]
+            for k in bad[np.argsort(m[bad])][:3]:
+                re = reevaluate(model, expr, sp.Abs(lt.V1) + sp.Abs(lt.V2), hist[[int(k)]], settings)
+                if re.violated:
+                    cex = history_counterexample(model, re.history, float(m[k]), re.hp_margin, re.features,
+                                                 {"reevaluation": re.detail, "check": f"{label} ≥ 0"})
+                    return self._result("falsified", hist.batch, float(m[k]),
+                                        f"falsified: {label} = {re.hp_margin:.6g} < 0 "
+                                        f"({re.detail})", cex)
+            k = int(np.argmin(m))
+            msgs.append(f"min {label} = {_fmt(float(m[k]))} at {_where(names, o['F'], k)}")
+        if self.alpha2 is not None:
+            m = o["hi"]
+            if not np.all(np.isfinite(m)):
+                return self._result("inconclusive", hist.batch, None,
+                                    "inconclusive: α2(‖φ_i−x*‖) − V_i is NaN/inf on some histories")
+            worst = min(worst, float(m.min()))
+            bad = np.nonzero(relative_violation(m, o["vscale"], settings))[0]
+            for k in bad[np.argsort(m[bad])][:3]:
+                N = sp.Float(float(o["N"][k]), 30)  # the sup norm of a PC-linear history is exact
+                expr = self.alpha2.xreplace({S: N}) - lt.V
+                re = reevaluate(model, expr, sp.Abs(lt.V1) + sp.Abs(lt.V2), hist[[int(k)]], settings)
+                if re.violated:
+                    cex = history_counterexample(model, re.history, float(m[k]), re.hp_margin, re.features,
+                                                 {"reevaluation": re.detail, "sup_norm": float(N)})
+                    return self._result("falsified", hist.batch, float(m[k]),
+                                        f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} "
+                                        f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail})", cex)
+            msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {_fmt(float(m.min()))}")
+        extra = []
+        if self.alpha1 is None or self.alpha2 is None:
+            res = self._definiteness(settings, rng)
+            if isinstance(res, ConditionResult):
+                return res
+            extra = res
+        what = "α1 ≤ V_i ≤ α2" if self.alpha1 is not None and self.alpha2 is not None else \
+            "V_i ≥ 0, V_i2 ≥ 0, V_i(x*) = 0, V_i1 positive definite, growth along rays"
+        if extra and extra[-1].startswith("inconclusive"):
+            return self._result("inconclusive", hist.batch, worst,
+                                f"{extra[-1]}; other checks passed ({'; '.join(msgs + extra[:-1])})")
+        return self._result("passed", hist.batch, worst,
+                            f"passed ({what}): {hist.batch} histories; " + "; ".join(msgs + extra))
+
+    def _definiteness(self, settings: CheckSettings, rng: np.random.Generator) -> list[str] | ConditionResult:
+        model = self.model
+        lt = self.terms
+        # V_i(x*) = 0 at the constant equilibrium history (40 digits).
+        P = default_edges(model).size - 1
+        c = np.repeat(self.x_star[None, :, None], P, axis=2)
+        eq = History(default_edges(model), c, c)
+        import mpmath
+
+        from certify.conditions.reeval import history_features_mp
+
+        with mpmath.workdps(45):
+            vals = history_features_mp(model, eq, model.features.of(model.numeric(lt.V)))
+            v_eq = sp.sympify(model.numeric(lt.V)).xreplace(
+                {s: sp.Float(mpmath.nstr(v, 45), 45) for s, v in vals.items()}).evalf(40)
+        if not v_eq.is_number or abs(float(v_eq)) > settings.abs_tol:
+            return self._result("falsified", 1, -abs(float(v_eq)) if v_eq.is_number else None,
+                                f"falsified: V_i(x*) = {v_eq} ≠ 0 at the constant equilibrium history "
+                                "(40-digit evaluation)", None, {"violation": f"V_i(x*) = {v_eq}"})
+        # V_i1 > 0 on spheres around x* in the output coordinates; other own states free in region.
+        v1 = model.numeric(lt.V1)
+        own = list(self.sub.symbols)
+        fn = sp.lambdify(own, v1, "numpy")
+        out_pos = [self.sub.states.index(s) for s in self.sub.output]
+        reg = [(float(model.numeric(lo)), float(model.numeric(hi))) for lo, hi in self.sub.region]
+        xs_own = self.x_star[self.own_idx]
+        k = max(256, settings.samples // 20)
+        worst_pd, radii = math.inf, [1e-2, 1e-1, 1.0, 10.0, 1e3]
+        for R in radii:
+            d = rng.standard_normal((k, len(out_pos)))
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            X = np.empty((k, len(own)))
+            for j in range(len(own)):
+                X[:, j] = rng.uniform(*reg[j], size=k)
+            X[:, out_pos] = xs_own[out_pos] + R * d
+            with np.errstate(all="ignore"):
+                v = np.broadcast_to(np.asarray(fn(*X.T), dtype=float), (k,))
+            if not np.all(np.isfinite(v)):
+                return self._result("inconclusive", k, None,
+                                    f"inconclusive: V_i1 is NaN/inf at radius {R:g} (NaN is never a pass)")
+            for i in np.argsort(v)[:3]:
+                if v[i] <= 0:
+                    at = {s: sp.Float(float(X[i, j]), 30) for j, s in enumerate(own)}
+                    exact = v1.xreplace(at).evalf(30)
+                    if exact.is_number and exact <= 0:
+                        pt = {str(s): float(X[i, j]) for j, s in enumerate(own)}
+                        return self._result(
+                            "falsified", k, float(exact),
+                            f"falsified: V_i1 = {float(exact):.6g} ≤ 0 at x = {pt} ≠ x* (|x−x*| = {R:g}); "
+                            "V_i1 is not positive definite (30-digit evaluation)", None,
+                            {"violation": {"x": pt, "V1": float(exact)}})
+            worst_pd = min(worst_pd, float((v / R**2).min()))
+        # Radial growth: min over directions of V_i1(x* + R d), R = 10⁰ … 10⁶.
+        d = rng.standard_normal((k, len(out_pos)))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        growth = []
+        for R in (1.0, 1e3, 1e6):
+            X = np.repeat(xs_own[None, :], k, axis=0)
+            X[:, out_pos] = xs_own[out_pos] + R * d
+            with np.errstate(all="ignore"):
+                growth.append(float(np.min(np.broadcast_to(np.asarray(fn(*X.T), dtype=float), (k,)))))
+        msgs = [f"V_i(x*) = {float(v_eq):.3g}",
+                f"V_i1 > 0 on {k}×{len(radii)} points of spheres r = 1e-2…1e3 (min V_i1/r² = {worst_pd:.3g})"]
+        g = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip((1.0, 1e3, 1e6), growth))
+        if not all(math.isfinite(x) for x in growth) or not (growth[2] >= 10 * growth[1] > 0):
+            msgs.append(f"inconclusive: min V_i1 along {k} rays does not grow (R: min V_i1 = {g}); "
+                        "radial unboundedness not established")
+        else:
+            msgs.append(f"min V_i1 grows along {k} rays (R: {g})")
+        return msgs

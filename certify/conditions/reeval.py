@@ -1,0 +1,232 @@
+"""Independent re-evaluation of a counterexample (DESIGN.md §2, "falsified").
+
+A violation found by the batched float evaluator is reported only after it is
+recomputed two more ways that share nothing with the search but the history itself:
+
+1. **finer quadrature** — :func:`~certify.numeric.history.evaluate_features` with
+   ``4·nodes`` Gauss–Legendre nodes on every piece split in 8, then the margin expression
+   compiled afresh;
+2. **higher precision** — every feature recomputed with mpmath at ``dps`` digits
+   (default 40): point values read from the history's linear pieces, integrals by
+   ``mpmath.quad`` on each linear piece of the history, and the *sympy* margin expression
+   evaluated with exact parameter values at that precision.
+
+Optionally the history is first moved exactly onto a constraint set (``{b_i = 0}``) by
+Newton's method at ``dps`` digits on the current state, so a counterexample "on the set"
+is on it to ~``10^-dps``, not merely to float round-off.
+
+The violation must exceed the stated tolerance ``abs_tol + rel_tol · scale``
+(DESIGN.md §1 item 11) in both re-evaluations, with ``scale`` recomputed the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import mpmath
+import numpy as np
+import sympy as sp
+
+from certify.conditions.base import CheckSettings
+from certify.errors import UsageError
+from certify.model.features import (
+    THETA,
+    DelayFeature,
+    DoubleIntegralFeature,
+    IntegralFeature,
+    StateFeature,
+)
+from certify.model.system import Model
+from certify.numeric.compile import compile_quantities
+from certify.numeric.history import History, evaluate_features
+
+__all__ = ["Reevaluation", "history_features_mp", "reevaluate"]
+
+
+@dataclass(frozen=True)
+class Reevaluation:
+    """Outcome of :func:`reevaluate` for one history."""
+
+    fine_margin: float
+    hp_margin: float  # at dps digits, rounded to float for reporting
+    scale: float
+    tolerance: float
+    violated: bool
+    features: dict[str, float]
+    history: History  # possibly moved onto the constraint set
+    detail: str
+    hp_state: dict[str, str] = field(default_factory=dict)  # current state at dps digits
+    constraint_residual: float | None = None
+
+
+def _point_mp(hist: History, theta: float, j: int) -> mpmath.mpf:
+    """``φ_j(θ)`` exactly as :meth:`History.value_at` defines it, in mpmath."""
+    for k, v in hist.points.items():
+        if abs(k - theta) <= 1e-12 * max(1.0, abs(theta)):
+            return mpmath.mpf(float(v[0, j]))
+    e = hist.edges
+    if theta >= 0.0:
+        return mpmath.mpf(float(hist.right[0, j, -1]))
+    k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
+    ek, ek1 = mpmath.mpf(float(e[k])), mpmath.mpf(float(e[k + 1]))
+    w = (mpmath.mpf(theta) - ek) / (ek1 - ek)
+    L, R = mpmath.mpf(float(hist.left[0, j, k])), mpmath.mpf(float(hist.right[0, j, k]))
+    return L * (1 - w) + R * w
+
+
+def _integral_mp(model: Model, hist: History, q: sp.Expr, a: float, b: float) -> mpmath.mpf:
+    """``∫_a^b q(φ(θ), θ) dθ`` by ``mpmath.quad`` on each linear piece (point values are a null set)."""
+    q = sp.sympify(q).xreplace(model.values)
+    syms = list(model.state_symbols)
+    fn = sp.lambdify([*syms, THETA], q, modules="mpmath")
+    e = hist.edges
+    total = mpmath.mpf(0)
+    for k in range(e.size - 1):
+        lo, hi = max(float(e[k]), a), min(float(e[k + 1]), b)
+        if hi <= lo:
+            continue
+        ek, ek1 = mpmath.mpf(float(e[k])), mpmath.mpf(float(e[k + 1]))
+        L = [mpmath.mpf(float(hist.left[0, j, k])) for j in range(len(syms))]
+        R = [mpmath.mpf(float(hist.right[0, j, k])) for j in range(len(syms))]
+
+        def integrand(t, L=L, R=R, ek=ek, ek1=ek1):
+            w = (t - ek) / (ek1 - ek)
+            return fn(*(L[j] * (1 - w) + R[j] * w for j in range(len(syms))), t)
+
+        total += mpmath.quad(integrand, [mpmath.mpf(lo), mpmath.mpf(hi)])
+    return total
+
+
+def history_features_mp(
+    model: Model, hist: History, symbols: Sequence[sp.Symbol]
+) -> dict[sp.Symbol, mpmath.mpf]:
+    """Feature values of a single history at the current mpmath precision."""
+    if hist.batch != 1:
+        raise UsageError(f"history_features_mp takes one history, got a batch of {hist.batch}")
+    index = {s: k for k, s in enumerate(model.states)}
+    out: dict[sp.Symbol, mpmath.mpf] = {}
+    for sym in symbols:
+        feat = model.features.feature(sym)
+        if isinstance(feat, StateFeature):
+            out[sym] = _point_mp(hist, 0.0, index[feat.state])
+        elif isinstance(feat, DelayFeature):
+            out[sym] = _point_mp(hist, -float(feat.tau), index[feat.state])
+        elif isinstance(feat, IntegralFeature):
+            out[sym] = _integral_mp(model, hist, feat.integrand, float(feat.a), float(feat.b))
+        elif isinstance(feat, DoubleIntegralFeature):
+            out[sym] = _integral_mp(model, hist, (THETA + feat.tau) * feat.integrand, -float(feat.tau), 0.0)
+        else:  # pragma: no cover
+            raise TypeError(feat)
+    return out
+
+
+def _eval_mp(expr: sp.Expr, model: Model, vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> mpmath.mpf:
+    e = sp.sympify(expr).xreplace(model.values)
+    subs = {s: sp.Float(mpmath.nstr(v, dps + 5, strip_zeros=False), dps + 5) for s, v in vals.items()
+            if s in e.free_symbols}
+    r = e.xreplace(subs).evalf(dps)
+    if not r.is_number or r.has(sp.nan, sp.zoo, sp.oo, -sp.oo) or not r.is_real:
+        return mpmath.mpf("nan")
+    return mpmath.mpf(str(r))
+
+
+def _refine_mp(model: Model, constraint: Sequence[sp.Expr], variables: Sequence[sp.Symbol],
+               vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> float | None:
+    """Newton (minimum-norm) on the current-state variables at ``dps`` digits; returns ‖c‖ or None."""
+    cs = [sp.sympify(c).xreplace(model.values) for c in constraint]
+    J = [[sp.diff(c, v) for v in variables] for c in cs]
+    res = None
+    for _ in range(60):
+        cv = mpmath.matrix([_eval_mp(c, model, vals, dps) for c in cs])
+        res = mpmath.norm(cv)
+        if not mpmath.isfinite(res):
+            return None
+        if res <= mpmath.mpf(10) ** (-(dps - 2)):
+            return float(res)
+        Jv = mpmath.matrix([[_eval_mp(d, model, vals, dps) for d in row] for row in J])
+        try:
+            step = Jv.T * mpmath.lu_solve(Jv * Jv.T, cv)
+        except ZeroDivisionError:
+            return None
+        for q, v in enumerate(variables):
+            vals[v] = vals[v] - step[q]
+    return None
+
+
+def reevaluate(
+    model: Model,
+    margin: sp.Expr,
+    scale: sp.Expr,
+    hist: History,
+    settings: CheckSettings,
+    *,
+    constraint: Sequence[sp.Expr] = (),
+    variables: Sequence[sp.Symbol] = (),
+    dps: int = 40,
+) -> Reevaluation:
+    """Recompute ``margin`` (and ``scale``) on one history independently; see the module docstring.
+
+    ``violated`` is true only if *both* the finer-quadrature float value and the
+    ``dps``-digit value are below ``−(abs_tol + rel_tol·scale)``, and (with a
+    ``constraint``) the Newton refinement reached ``‖c‖ ≤ 10^{2−dps}``.
+    """
+    if hist.batch != 1:
+        raise UsageError(f"reevaluate takes one history, got a batch of {hist.batch}")
+    margin = sp.sympify(margin)
+    scale = sp.sympify(scale)
+    with mpmath.workdps(dps + 10):
+        syms = model.features.of(model.numeric(margin) + model.numeric(scale)
+                                 + sum((model.numeric(sp.sympify(c)) for c in constraint), sp.Integer(0)))
+        vals = history_features_mp(model, hist, syms)
+        residual = None
+        detail = []
+        if constraint:
+            for v in variables:
+                if v not in vals:
+                    vals[v] = history_features_mp(model, hist, [v])[v]
+            residual = _refine_mp(model, constraint, variables, vals, dps)
+            if residual is None:
+                detail.append(f"Newton refinement onto the constraint set failed at {dps} digits")
+            else:
+                detail.append(f"moved onto the constraint set at {dps} digits (residual {residual:.1e})")
+            # the moved current state becomes the history's point value at θ = 0
+            x = hist.value_at(0.0).copy()
+            for v in variables:
+                x[0, model.state_symbols.index(v)] = float(vals[v])
+            pts = dict(hist.points)
+            pts[0.0] = x
+            hist = History(hist.edges, hist.left, hist.right, pts)
+        hp = _eval_mp(margin, model, vals, dps)
+        hp_scale = _eval_mp(scale, model, vals, dps)
+        hp_state = {str(v): mpmath.nstr(vals[v], dps) for v in variables}
+    # Finer quadrature in floats, on the (float-rounded) moved history.  With a constraint the
+    # float history is only on the set to ~1e-16; the mp value above is the one on the set.
+    exprs = {"m": margin, "scale": scale}
+    ev = compile_quantities(exprs, model.values, model.features.symbols())
+    F = evaluate_features(model, hist, list(ev.features), nodes=max(4 * settings.nodes, 12), subdivide=8)
+    out = ev(F)
+    fine, fine_scale = float(out["m"][0]), float(out["scale"][0])
+    tol_hp = settings.abs_tol + settings.rel_tol * abs(float(hp_scale))
+    tol_fine = settings.abs_tol + settings.rel_tol * abs(fine_scale)
+    ok_constraint = not constraint or residual is not None
+    violated = bool(
+        ok_constraint and mpmath.isfinite(hp) and np.isfinite(fine)
+        and float(hp) < -tol_hp and fine < -tol_fine
+    )
+    detail.append(
+        f"re-evaluated margin {float(hp):.6g} ({dps} digits, mpmath quadrature) and {fine:.6g} "
+        f"(Gauss–Legendre {max(4 * settings.nodes, 12)}×8 per piece); tolerance {tol_hp:.3g}"
+    )
+    return Reevaluation(
+        fine_margin=fine,
+        hp_margin=float(hp),
+        scale=float(hp_scale),
+        tolerance=tol_hp,
+        violated=violated,
+        features={str(s): float(v) for s, v in vals.items()},
+        history=hist,
+        detail="; ".join(detail),
+        hp_state=hp_state,
+        constraint_residual=residual,
+    )

@@ -1,0 +1,152 @@
+"""Small-gain conditions: ``mclf.small_gain`` (Def. 4(iii)) and ``mcbf.small_gain`` (Def. 6(iii)).
+
+The gains come from the model: ``ρ_i, γ_ij`` of the ``[[lyapunov]]`` tables (indexed by
+subsystem) and ``η_k, χ_kj`` of the ``[[barrier]]`` tables (indexed by barrier name;
+DESIGN.md correction 4: Def. 6(iii)'s ``ω_i(ρ_i(s))`` reads ``ω_i(η_i(s))``).
+
+* **Linear gains** (every gain is ``c·s`` after substituting parameters): decided
+  exactly by :func:`certify.prove.small_gain.solve_small_gain` (LP with cvxpy, ζ rounded
+  to rationals and re-checked exactly; a violating ``s`` checked exactly) — *proved* with
+  the rational ζ and the spectral radius, or *falsified* with the violating ``s``.
+* **Nonlinear gains**: :func:`certify.prove.small_gain.search_small_gain_nonlinear`
+  searches rays and scales of the positive orthant; never *proved*.
+* A decay gain that is identically zero (``ρ_i ≡ 0``) is not of class K, and item (iii)'s
+  ``∫_0^∞ ζ_i(ρ_i(s)) ds = ∞`` cannot hold for a positive definite ``ζ_i`` (``ζ_i(0) = 0``):
+  that is an exact falsification.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import sympy as sp
+
+from certify.conditions.base import CheckSettings, Condition, ConditionResult
+from certify.model.system import Model, S
+from certify.prove.small_gain import search_small_gain_nonlinear, solve_small_gain
+
+__all__ = ["BarrierSmallGain", "LyapunovSmallGain", "conditions", "linear_coefficient"]
+
+
+def conditions(model: Model) -> list[Condition]:
+    """``mclf.small_gain`` when the model has ``[[lyapunov]]`` tables, ``mcbf.small_gain`` for barriers."""
+    out: list[Condition] = []
+    if model.lyapunov:
+        out.append(LyapunovSmallGain(model))
+    if model.barriers:
+        out.append(BarrierSmallGain(model))
+    return out
+
+
+def linear_coefficient(expr: sp.Expr) -> sp.Rational | None:
+    """``c`` if ``expr ≡ c·s`` with ``c`` rational (parameters already substituted), else ``None``."""
+    e = sp.expand(sp.sympify(expr))
+    if e == 0:
+        return sp.Integer(0)
+    if e.free_symbols - {S}:
+        return None
+    c = sp.simplify(e / S)
+    if c.free_symbols or not c.is_Rational:
+        return None
+    return c
+
+
+class _SmallGain(Condition):
+    subject = ""
+    subject_kind = "network"
+    #: label of the decay gain and of the coupling gains in messages
+    names: tuple[str, str]
+
+    def __init__(self, model: Model, labels: Sequence[str], decay: Sequence[sp.Expr],
+                 coupling: Sequence[Sequence[sp.Expr]]):
+        self.model = model
+        self.labels = tuple(labels)
+        self.decay = tuple(model.numeric(sp.sympify(d)) for d in decay)
+        self.coupling = tuple(tuple(model.numeric(sp.sympify(g)) for g in row) for row in coupling)
+
+    def _result(self, status, samples, worst, message, evidence=None) -> ConditionResult:
+        return ConditionResult(self.id, self.kind, self.ref, "", status, samples, worst, message, None,
+                               evidence or {}, "network")
+
+    def check(self, settings: CheckSettings) -> ConditionResult:
+        dn = self.names[0]
+        for lab, d in zip(self.labels, self.decay):
+            if sp.simplify(d) == 0:
+                return self._result(
+                    "falsified", 0, None,
+                    f"falsified: {dn}_{lab}(s) ≡ 0 is not of class K, and ∫₀^∞ ζ({dn}_{lab}(s)) ds = 0 "
+                    "for every positive definite ζ, so item (iii) fails exactly; give a positive "
+                    f"decay gain (e.g. {dn} = r*s with r > 0)",
+                    {"violation": f"{dn}_{lab} ≡ 0"})
+        lin_d = [linear_coefficient(d) for d in self.decay]
+        lin_g = [[linear_coefficient(g) for g in row] for row in self.coupling]
+        if all(c is not None for c in lin_d) and all(c is not None for row in lin_g for c in row):
+            return self._linear(lin_d, lin_g)
+        return self._nonlinear(settings)
+
+    def _linear(self, rho, gamma) -> ConditionResult:
+        r = solve_small_gain(rho, gamma)
+        ev = {"certificate": r.to_dict(), "spectral_radius": r.spectral_radius, "gains": "linear",
+              "order": list(self.labels)}
+        if r.status == "proved":
+            z = ", ".join(f"{lab}:{v}" for lab, v in zip(self.labels, r.zeta or ()))
+            return self._result("proved", 0, r.min_slack,
+                                f"proved: exact rational ζ = ({z}) with ζᵀ(I − M) > 0; spectral radius "
+                                f"ρ(M) ≈ {r.spectral_radius:.6g} < 1. {r.message}", ev)
+        if r.status == "falsified":
+            s = ", ".join(f"{lab}:{v}" for lab, v in zip(self.labels, r.violating_s or ()))
+            ev["violation"] = {"s": list(r.violating_s or ())}
+            return self._result("falsified", 0, None,
+                                f"falsified: at s = ({s}) Γ(A⁻¹(s)) ≥ s holds exactly, so ζᵀΓ(A⁻¹(s)) ≥ ζᵀs "
+                                f"for every ζ > 0; spectral radius ρ(M) ≈ {r.spectral_radius:.6g} ≥ 1. "
+                                f"{r.message}", ev)
+        return self._result("inconclusive", 0, None, f"inconclusive: {r.message}", ev)
+
+    def _nonlinear(self, settings: CheckSettings) -> ConditionResult:
+        p = len(self.labels)
+
+        def fn(e: sp.Expr) -> Callable[[float], float] | None:
+            if sp.simplify(e) == 0:
+                return None
+            f = sp.lambdify([S], e, "math")
+            return lambda x: float(f(x))
+
+        rho_fns = [fn(d) for d in self.decay]
+        gam = [[fn(self.coupling[i][j]) for j in range(p)] for i in range(p)]
+        try:
+            r = search_small_gain_nonlinear(rho_fns, gam, p, settings.rng(self.id), tol=1e-9)
+        except (ValueError, ArithmeticError, OverflowError) as exc:
+            return self._result("inconclusive", 0, None, f"inconclusive: gain evaluation failed: {exc}")
+        ev = {"gains": "nonlinear", "worst_ratio": r.worst_ratio, "worst_s": list(r.worst_s),
+              "order": list(self.labels)}
+        worst = 1.0 - r.worst_ratio if np.isfinite(r.worst_ratio) else None
+        if r.status == "falsified":
+            ev["violation"] = {"s": list(r.worst_s)}
+        return self._result(r.status, r.n_evaluated, worst, f"{r.status}: {r.message}", ev)
+
+
+class LyapunovSmallGain(_SmallGain):
+    """Def. 4(iii) on ``ρ_i, γ_ij`` (DESIGN.md correction 2: ``γ_ii`` folded into ``ρ_i``)."""
+
+    kind = "mclf.small_gain"
+    ref = "Def. 4(iii)"
+    names = ("ρ", "γ")
+
+    def __init__(self, model: Model):
+        subs = [ly.subsystem for ly in model.lyapunov]
+        gamma = [[ly.gamma.get(j, sp.Integer(0)) for j in subs] for ly in model.lyapunov]
+        super().__init__(model, subs, [ly.rho for ly in model.lyapunov], gamma)
+
+
+class BarrierSmallGain(_SmallGain):
+    """Def. 6(iii) on ``η_k, χ_kj`` (DESIGN.md correction 4: ``ω_i(η_i(s))``)."""
+
+    kind = "mcbf.small_gain"
+    ref = "Def. 6(iii)"
+    names = ("η", "χ")
+
+    def __init__(self, model: Model):
+        names = [b.name for b in model.barriers]
+        chi = [[b.chi.get(j, sp.Integer(0)) for j in names] for b in model.barriers]
+        super().__init__(model, names, [b.eta for b in model.barriers], chi)
