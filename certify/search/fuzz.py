@@ -1,0 +1,170 @@
+"""Hypothesis-driven search for violations: what ``certify fuzz MODEL`` runs.
+
+For every condition that exposes the sampled-condition protocol (``prepare(History)
+-> History`` onto its domain set and vectorised ``margin(History) -> (margin, scale)``,
+see :class:`certify.conditions.barrier.SampledCondition`), hypothesis draws single
+histories from :func:`certify.strategies.histories`, steers with
+``hypothesis.target(-margin / (1 + |scale|))`` towards small margins and, on a
+violation beyond the tolerance of DESIGN.md §1 item 11, *shrinks* it to a simple
+history, which is then re-evaluated independently
+(:func:`certify.conditions.reeval.reevaluate`) before it is reported.
+
+Reproducibility: each round uses ``@seed(seed + round)`` and ``database=None``.  With
+``examples`` set, the run is exactly that many examples per condition (same seed ⇒
+same result on any machine); ``seconds`` alone is a deadline between rounds, so the
+number of rounds (reported) depends on the machine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from hypothesis import HealthCheck, Phase, given, seed, settings, target
+
+from certify.conditions.base import CheckSettings, ConditionResult, relative_violation
+from certify.errors import UsageError
+from certify.model.system import Model
+from certify.numeric.history import History
+from certify.strategies import histories
+
+__all__ = ["FuzzOutcome", "FuzzReport", "fuzz", "fuzzable_conditions"]
+
+ROUND = 50
+
+
+@dataclass(frozen=True)
+class FuzzOutcome:
+    """Result of fuzzing one condition."""
+
+    id: str
+    examples: int
+    rounds: int
+    worst_margin: float | None
+    worst_state: list[float] | None
+    result: ConditionResult | None  # falsified (re-evaluated) or None
+    note: str = ""
+
+    def to_json(self) -> dict:
+        return {"id": self.id, "examples": self.examples, "rounds": self.rounds,
+                "worst_margin": self.worst_margin if self.worst_margin is None
+                or math.isfinite(self.worst_margin) else None,
+                "worst_current_state": self.worst_state, "note": self.note,
+                "result": None if self.result is None else self.result.to_json()}
+
+
+@dataclass(frozen=True)
+class FuzzReport:
+    model: str
+    seed: int
+    outcomes: tuple[FuzzOutcome, ...] = field(default_factory=tuple)
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if any(o.result is not None for o in self.outcomes) else 0
+
+    def to_json(self) -> dict:
+        return {"format": "certify-fuzz/1", "model": self.model, "seed": self.seed,
+                "conditions": [o.to_json() for o in self.outcomes]}
+
+
+def fuzzable_conditions(model: Model) -> list:
+    """Conditions with ``prepare`` and ``margin`` (barrier, sliding.boundary, and any
+    registered condition that implements the protocol)."""
+    try:
+        from certify.conditions.registry import conditions as all_conditions
+
+        conds = list(all_conditions(model))
+    except ImportError:
+        from certify.conditions import barrier, sliding
+
+        conds = barrier.conditions(model) + sliding.conditions(model)
+    return [c for c in conds if callable(getattr(c, "prepare", None))
+            and callable(getattr(c, "margin", None)) and _implements(c)]
+
+
+def _implements(c) -> bool:
+    try:
+        c.margin_expr()
+    except (NotImplementedError, AttributeError, TypeError):
+        return False
+    return True
+
+
+class _Violation(Exception):
+    pass
+
+
+def _fuzz_one(model: Model, cond, *, examples: int | None, deadline: float, seed_: int,
+              check: CheckSettings) -> FuzzOutcome:
+    state: dict = {"worst": math.inf, "hist": None, "bad": None, "bad_m": None, "n": 0}
+    strategy = histories(model)
+
+    def body(h: History) -> None:
+        state["n"] += 1
+        hd = cond.prepare(h)
+        if hd.batch == 0:
+            return
+        m, s = cond.margin(hd)
+        with np.errstate(all="ignore"):
+            norm = m / (1.0 + np.abs(np.where(np.isfinite(s), s, 0.0)))
+        fin = np.isfinite(norm)
+        if fin.any():
+            i = int(np.argmin(np.where(fin, norm, np.inf)))
+            target(float(-norm[i]), label=cond.id)
+            if norm[i] < state["worst"]:
+                state["worst"], state["hist"] = float(norm[i]), hd[i]
+        bad = relative_violation(np.where(np.isfinite(m), m, 0.0),
+                                 np.where(np.isfinite(s), s, 0.0), check)
+        if bad.any():
+            i = int(np.argmin(np.where(bad, m, np.inf)))
+            state["bad"], state["bad_m"] = hd[i], float(m[i])
+            raise _Violation
+
+    rounds, total = 0, 0
+    budget = examples if examples is not None else None
+    while True:
+        n = ROUND if budget is None else min(ROUND, budget - total)
+        if n <= 0 or (budget is None and time.monotonic() > deadline and rounds):
+            break
+        run = settings(max_examples=n, database=None, deadline=None, derandomize=False,
+                       suppress_health_check=list(HealthCheck),
+                       phases=[Phase.generate, Phase.target, Phase.shrink])(
+            seed(seed_ + rounds)(given(strategy)(body)))
+        rounds += 1
+        total += n
+        try:
+            run()
+        except _Violation:
+            res = cond._reevaluate(state["bad"], check, state["bad_m"])
+            if res is not None:
+                return _outcome(cond, total, rounds, state, res)
+            note = "a violation was found but did not survive re-evaluation"
+            return _outcome(cond, total, rounds, state, None, note)
+    return _outcome(cond, total, rounds, state, None)
+
+
+def _outcome(cond, total, rounds, state, res, note="") -> FuzzOutcome:
+    h = state["hist"]
+    return FuzzOutcome(cond.id, total, rounds,
+                       None if not math.isfinite(state["worst"]) else state["worst"],
+                       None if h is None else h.value_at(0.0)[0].tolist(), res, note)
+
+
+def fuzz(model: Model, *, seconds: float = 30.0, examples: int | None = None, seed: int = 0,
+         settings_: CheckSettings | None = None) -> FuzzReport:
+    """Fuzz every fuzzable condition of ``model`` (see the module docstring)."""
+    if not (isinstance(seconds, int | float) and seconds > 0):
+        raise UsageError(f"seconds={seconds!r} must be positive")
+    if examples is not None and (not isinstance(examples, int) or examples < 1):
+        raise UsageError(f"examples={examples!r} must be a positive integer")
+    check = settings_ or CheckSettings(seed=seed)
+    conds = fuzzable_conditions(model)
+    start = time.monotonic()
+    out = []
+    for k, c in enumerate(conds):
+        share = start + seconds * (k + 1) / max(len(conds), 1)
+        out.append(_fuzz_one(model, c, examples=examples, deadline=share, seed_=seed, check=check))
+    return FuzzReport(model.name, seed, tuple(out))
