@@ -1,0 +1,409 @@
+"""Lifting history conditions to boxes of feature space (issue 8; DESIGN.md §1).
+
+Every margin of DESIGN.md §1's table is an expression over *features* of a history:
+current states ``x = φ(0)``, point values ``φ(−τ)`` and integral terms.  Over PC
+histories whose values stay in the model's ``region`` (a box per subsystem):
+
+* a point feature (current or delayed value of state ``x``) ranges over ``x``'s side of
+  the region box;
+* ``I = ∫_a^b q(φ(θ), θ) dθ`` lies in ``[(b−a)·q_lo, (b−a)·q_hi]`` where ``[q_lo, q_hi]``
+  encloses ``q`` over the region box × ``θ ∈ [a, b]`` (arb enclosure, rounded outward to
+  rationals);
+* ``∫_{−τ}^0 ∫_s^0 q dθ ds`` lies in ``τ²/2 · [q_lo, q_hi]``.
+
+Treating the features as independent gives a box that *contains* every reachable vector
+of feature values (point values at distinct instants are independent of each other and of
+the integrals, DESIGN.md §1), so a margin positive on the box is positive on every such
+history: lifting is sound.  It can be loose — several integrals over overlapping
+intervals of ``θ`` are coupled (e.g. ``∫x²`` and ``∫x`` by Cauchy–Schwarz) and the box
+forgets that — and :class:`LiftedBox` says so in ``notes``.
+
+The *targets* below (what each condition asks of which expression, on which set) are the
+single definition used both by ``certify prove`` and by ``certify verify``, so a proof
+file can never be checked against a weaker statement than the one it was made for.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+import sympy as sp
+from flint import ctx, fmpq
+
+from certify.errors import UsageError
+from certify.model.features import (
+    THETA,
+    DelayFeature,
+    DoubleIntegralFeature,
+    IntegralFeature,
+    StateFeature,
+)
+from certify.model.system import Model, S
+from certify.prove._arb_eval import compile_interval, exact_to_fmpq, rational_interval
+from certify.prove.exact import format_fraction
+
+__all__ = [
+    "BarrierBoundsTarget",
+    "DecreaseTarget",
+    "FeatureRange",
+    "LiftedBox",
+    "barrier_bounds_target",
+    "decrease_target",
+    "enclose",
+    "lift",
+    "linear_coefficient",
+    "mcbf_small_gain_gains",
+    "mclf_small_gain_gains",
+    "state_box",
+]
+
+#: arb working precision for ranges (bits); the ranges are rounded outward, so any
+#: precision is sound — this one only makes them tight.
+PREC = 128
+#: per-dimension pieces when enclosing an integrand (total capped by _MAX_PIECES)
+_PIECES = 8
+_MAX_PIECES = 4096
+
+
+def _q(x: fmpq) -> Fraction:
+    return Fraction(int(x.p), int(x.q))
+
+
+def _f(x: Fraction) -> fmpq:
+    return fmpq(x.numerator, x.denominator)
+
+
+def enclose(expr: sp.Expr, box: Sequence[tuple[sp.Symbol, Fraction, Fraction]],
+            pieces: int = _PIECES) -> tuple[Fraction, Fraction]:
+    """Rational ``[lo, hi]`` containing every value of ``expr`` on ``box`` (rigorous).
+
+    The box is cut into a uniform grid (at most ``_MAX_PIECES`` cells) and the hull of the
+    arb interval extensions on the cells is taken; the endpoints are exact arb points, so
+    converting them to rationals loses nothing.  Raises :class:`UsageError` if ``expr`` is
+    undefined (or unbounded) somewhere on the box.
+    """
+    syms = [s for s, _, _ in box]
+    comp = compile_interval(expr, syms)
+    n = len(syms)
+    # k**n <= _MAX_PIECES (the small epsilon guards against 4096**(1/2) = 63.99…)
+    k = max(1, min(pieces, int(_MAX_PIECES ** (1 / n) + 1e-9))) if n else 1
+    cuts = [[lo + (hi - lo) * Fraction(j, k) for j in range(k + 1)] for _, lo, hi in box]
+    lo_best: fmpq | None = None
+    hi_best: fmpq | None = None
+    with ctx.workprec(PREC):
+        for cell in itertools.product(range(k), repeat=n):
+            ivs = [rational_interval(_f(cuts[d][c]), _f(cuts[d][c + 1])) for d, c in enumerate(cell)]
+            out = comp(ivs)
+            if out is None:
+                raise UsageError(
+                    f"{expr} is undefined or unbounded somewhere on the box "
+                    f"{[(str(s), str(lo), str(hi)) for s, lo, hi in box]}; shrink the model's region"
+                )
+            lo, hi = exact_to_fmpq(out[0]), exact_to_fmpq(out[1])
+            lo_best = lo if lo_best is None or lo < lo_best else lo_best
+            hi_best = hi if hi_best is None or hi > hi_best else hi_best
+    assert lo_best is not None and hi_best is not None
+    return _round_out(_q(lo_best), _q(hi_best))
+
+
+def _round_out(lo: Fraction, hi: Fraction, den: int = 10**6) -> tuple[Fraction, Fraction]:
+    """Widen ``[lo, hi]`` to endpoints with denominator ``den`` (sound: outward)."""
+    import math
+
+    return (Fraction(math.floor(lo * den), den) if lo.denominator > den else lo,
+            Fraction(math.ceil(hi * den), den) if hi.denominator > den else hi)
+
+
+def _const_range(e: sp.Expr) -> tuple[Fraction, Fraction]:
+    """A rational interval containing the real constant ``e`` (e.g. ``-pi``), outward."""
+    if e.is_Rational:
+        return Fraction(int(e.p), int(e.q)), Fraction(int(e.p), int(e.q))
+    return enclose(e, [])
+
+
+def state_box(model: Model) -> dict[str, tuple[Fraction, Fraction]]:
+    """The model's region as exact rationals per state (irrational ends rounded outward)."""
+    out: dict[str, tuple[Fraction, Fraction]] = {}
+    for sub in model.subsystems:
+        for name, (lo, hi) in zip(sub.states, sub.region):
+            out[name] = (_const_range(model.numeric(lo))[0], _const_range(model.numeric(hi))[1])
+    return out
+
+
+@dataclass(frozen=True)
+class FeatureRange:
+    """The range a feature is given in the lifted box, and how it was obtained."""
+
+    symbol: sp.Symbol
+    kind: str  # state | delay | integral | double_integral
+    lo: Fraction
+    hi: Fraction
+    how: str
+
+    def __post_init__(self) -> None:
+        if not self.lo <= self.hi:
+            raise UsageError(f"feature {self.symbol}: range [{self.lo}, {self.hi}] is empty")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"feature": str(self.symbol), "kind": self.kind, "lo": format_fraction(self.lo),
+                "hi": format_fraction(self.hi), "how": self.how}
+
+
+@dataclass(frozen=True)
+class LiftedBox:
+    """A box of feature space containing all feature values of histories in the region."""
+
+    ranges: tuple[FeatureRange, ...]
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def variables(self) -> tuple[sp.Symbol, ...]:
+        return tuple(r.symbol for r in self.ranges)
+
+    @property
+    def box(self) -> dict[sp.Symbol, tuple[Fraction, Fraction]]:
+        return {r.symbol: (r.lo, r.hi) for r in self.ranges}
+
+    def to_json(self) -> dict[str, Any]:
+        return {"features": [r.to_json() for r in self.ranges], "notes": list(self.notes)}
+
+
+def lift(model: Model, exprs: Sequence[sp.Expr]) -> LiftedBox:
+    """The lifted box of the features that ``exprs`` (parameters substituted) depend on."""
+    ft = model.features
+    states = state_box(model)
+    syms: list[sp.Symbol] = []
+    for e in exprs:
+        for s in ft.of(sp.sympify(e)):
+            if s not in syms:
+                syms.append(s)
+    extra = set().union(*(sp.sympify(e).free_symbols for e in exprs)) - set(syms) if exprs else set()
+    if extra:
+        raise UsageError(f"expressions have non-feature symbols {sorted(map(str, extra))}; "
+                         "substitute parameters with model.numeric first")
+    ranges: list[FeatureRange] = []
+    windows: list[tuple[sp.Symbol, Fraction, Fraction, frozenset]] = []
+    for s in syms:
+        feat = ft.feature(s)
+        if isinstance(feat, StateFeature | DelayFeature):
+            lo, hi = states[feat.state]
+            kind = "state" if isinstance(feat, StateFeature) else "delay"
+            ranges.append(FeatureRange(s, kind, lo, hi, f"region of {feat.state}"))
+            continue
+        q = model.numeric(feat.integrand)
+        if isinstance(feat, IntegralFeature):
+            a = Fraction(str(model.numeric(feat.a)))
+            b = Fraction(str(model.numeric(feat.b)))
+            weight, kind, t_lo, t_hi = b - a, "integral", a, b
+        elif isinstance(feat, DoubleIntegralFeature):
+            tau = Fraction(str(model.numeric(feat.tau)))
+            weight, kind, t_lo, t_hi = tau * tau / 2, "double_integral", -tau, Fraction(0)
+        else:  # pragma: no cover - the feature table has no other kinds
+            raise UsageError(f"unknown feature {feat!r}")
+        inner = [(ft.states[n], *states[n]) for n in ft.states if ft.states[n] in q.free_symbols]
+        if THETA in q.free_symbols:
+            inner.append((THETA, t_lo, t_hi))
+        qlo, qhi = enclose(q, inner) if inner else (_const_range(q))
+        ranges.append(FeatureRange(
+            s, kind, weight * qlo, weight * qhi,
+            f"{format_fraction(weight)} * [{format_fraction(qlo)}, {format_fraction(qhi)}] "
+            f"(arb enclosure of the integrand over the region, outward)"))
+        windows.append((s, t_lo, t_hi, frozenset(q.free_symbols - {THETA})))
+    notes = []
+    for (s1, a1, b1, v1), (s2, a2, b2, v2) in itertools.combinations(windows, 2):
+        # integrals of different states are independent; of one state over overlapping
+        # windows they are coupled (Cauchy-Schwarz, monotonicity) and the box forgets it
+        if max(a1, a2) < min(b1, b2) and v1 & v2:
+            notes.append(f"{s1} and {s2} integrate over overlapping intervals of theta and are "
+                         "treated as independent: the lifted box may be loose (sound, not tight)")
+    return LiftedBox(tuple(ranges), tuple(notes))
+
+
+# --------------------------------------------------------------------------- targets
+def linear_coefficient(gain: sp.Expr) -> Fraction | None:
+    """``ḡ`` if ``gain(s) = ḡ·s`` exactly (a rational ḡ), else None (nonlinear)."""
+    g = sp.expand(gain)
+    if g.free_symbols - {S}:
+        return None
+    c = sp.diff(g, S)
+    if c.free_symbols or sp.expand(g - c * S) != 0 or not c.is_Rational:
+        return None
+    return Fraction(int(c.p), int(c.q))
+
+
+def mclf_small_gain_gains(model: Model) -> tuple[list[Fraction], list[list[Fraction]]] | str:
+    """``(ρ̄, Γ̄)`` of Def. 4(iii) when every gain is linear, else the reason it is not."""
+    names = [ly.subsystem for ly in model.lyapunov]
+    if not names:
+        return "the model has no [[lyapunov]] functionals"
+    rho: list[Fraction] = []
+    gam = [[Fraction(0)] * len(names) for _ in names]
+    for i, ly in enumerate(model.lyapunov):
+        r = linear_coefficient(model.numeric(ly.rho))
+        if r is None:
+            return (f"rho of {ly.subsystem} is not linear (rho(s) = {ly.rho}): "
+                    "nonlinear small gain is searched, not proved")
+        rho.append(r)
+        for j, g in ly.gamma.items():
+            c = linear_coefficient(model.numeric(g))
+            if c is None:
+                return (f"gamma[{ly.subsystem}][{j}] is not linear: "
+                        "nonlinear small gain is searched, not proved")
+            gam[i][names.index(j)] += c
+    return rho, gam
+
+
+def mcbf_small_gain_gains(model: Model) -> tuple[list[Fraction], list[list[Fraction]]] | str:
+    """``(η̄, χ̄)`` of Def. 6(iii) (DESIGN correction 4) when every gain is linear."""
+    names = [b.name for b in model.barriers]
+    if not names:
+        return "the model has no [[barrier]] functionals"
+    eta: list[Fraction] = []
+    chi = [[Fraction(0)] * len(names) for _ in names]
+    for i, bar in enumerate(model.barriers):
+        e = linear_coefficient(model.numeric(bar.eta))
+        if e is None:
+            return f"eta of {bar.name} is not linear: nonlinear small gain is searched, not proved"
+        eta.append(e)
+        for j, g in bar.chi.items():
+            c = linear_coefficient(model.numeric(g))
+            if c is None:
+                return f"chi[{bar.name}][{j}] is not linear: nonlinear small gain is searched, not proved"
+            chi[i][names.index(j)] += c
+    return eta, chi
+
+
+@dataclass(frozen=True)
+class DecreaseTarget:
+    """``mclf.decrease[i]``, eq. (5) with ``U_i = Rᵐ`` in its non-strict reading (DESIGN §1
+    item 11): ``−a_i ≥ 0`` on ``{b_i = 0}`` — lifted to the box ``lifted``."""
+
+    subsystem: str
+    margin: sp.Expr  # −a_i, parameters substituted
+    equalities: tuple[sp.Expr, ...]  # the entries of b_i that are not identically 0
+    lifted: LiftedBox
+
+    def region_json(self) -> dict[str, Any]:
+        return {"set": "lifted box of the model's region" + (
+            f", restricted to b_{self.subsystem} = 0 ({len(self.equalities)} equations)"
+            if self.equalities else " (b_i = 0 identically)"),
+            "equalities": [sp.sstr(e) for e in self.equalities], **self.lifted.to_json()}
+
+
+def decrease_target(model: Model, subsystem: str) -> DecreaseTarget | str:
+    """The SOS target of ``mclf.decrease[subsystem]``, or why it is not attempted."""
+    lt = model.derived.lyapunov.get(subsystem)
+    if lt is None:
+        return f"subsystem {subsystem!r} has no Lyapunov functional"
+    sub = model.subsystem(subsystem)
+    b = [sp.expand(model.numeric(e)) for e in lt.LgV1]
+    b = [e for e in b if e != 0]
+    if sub.input_bounds is not None and b:
+        return ("inputs are bounded, so inf_u (a_i + b_i u) = a_i − Σ ū|b_i| is not polynomial; "
+                "not attempted (the checker samples it)")
+    margin = sp.expand(-model.numeric(lt.a))
+    return DecreaseTarget(subsystem, margin, tuple(b), lift(model, [margin, *b]))
+
+
+@dataclass(frozen=True)
+class BarrierBoundsTarget:
+    """``mcbf.bounds[k]``, Def. 6(i) on a stated part of Int(S): ``B_k > 0`` and the
+    α-bounds ``α_1(h) ≤ 1/B ≤ α_2(h)`` when given, on the region box of ``B``'s variables
+    minus the closed Euclidean disc ``excluded`` (which contains the unsafe set ``h ≤ 0``)."""
+
+    barrier: str
+    B: sp.Expr
+    sides: tuple[tuple[str, sp.Expr], ...]  # ("alpha1"/"alpha2", expression that must be ≥ 0)
+    variables: tuple[sp.Symbol, ...]
+    box: tuple[tuple[Fraction, Fraction], ...]
+    excluded: dict[str, Any] | None  # {"center": {name: "p/q"}, "radius": "p/q", "norm": "2"}
+
+    def region_json(self) -> dict[str, Any]:
+        return {
+            "set": "region box of the barrier's variables minus the excluded closed disc",
+            "variables": [str(v) for v in self.variables],
+            "box": [[format_fraction(lo), format_fraction(hi)] for lo, hi in self.box],
+            "excluded": self.excluded,
+        }
+
+
+def _disc_of(h: sp.Expr, variables: Sequence[sp.Symbol]) -> tuple[list[Fraction], Fraction] | None:
+    """``(c, R²)`` if ``h = |p − c|² − R²`` exactly, ``R² > 0`` (the robots' obstacles)."""
+    try:
+        poly = sp.Poly(sp.expand(h), *variables)
+    except sp.PolynomialError:
+        return None
+    if poly.total_degree() != 2 or not all(c.is_Rational for c in poly.coeffs()):
+        return None
+    n = len(variables)
+    d = poly.as_dict()
+    centre: list[Fraction] = []
+    for i in range(n):
+        sq = tuple(2 if j == i else 0 for j in range(n))
+        lin = tuple(1 if j == i else 0 for j in range(n))
+        if d.get(sq) != 1:
+            return None
+        centre.append(-Fraction(str(d.get(lin, 0))) / 2)
+    allowed = {tuple(2 if j == i else 0 for j in range(n)) for i in range(n)}
+    allowed |= {tuple(1 if j == i else 0 for j in range(n)) for i in range(n)} | {(0,) * n}
+    if set(d) - allowed:
+        return None
+    r2 = sum(c * c for c in centre) - Fraction(str(d.get((0,) * n, 0)))
+    return (centre, r2) if r2 > 0 else None
+
+
+def _sqrt_up(x: Fraction, den: int = 10**6) -> Fraction:
+    """A rational ≥ √x with denominator ``den`` (exact integer square root)."""
+    from math import isqrt
+
+    # ceil(√(x)·den) = ceil(√(x·den²))
+    t = x * den * den
+    r = isqrt(t.numerator // t.denominator)
+    while Fraction(r * r) < t:
+        r += 1
+    return Fraction(r, den)
+
+
+def barrier_bounds_target(model: Model, name: str, margin: Fraction = Fraction(1, 10)
+                          ) -> BarrierBoundsTarget | str:
+    """The interval target of ``mcbf.bounds[name]``; ``margin``: the excluded disc has
+    radius ``(1 + margin)·R`` (rounded up), since an interval cover cannot reach ∂S where
+    ``B → ∞``.  Only barriers with ``B2 = 0`` whose ``h`` is ``|p − c|² − R²``."""
+    bars = model.derived.barriers
+    if name not in bars:
+        return f"no barrier {name!r}"
+    bt = bars[name]
+    if sp.expand(model.numeric(bt.B2)) != 0:
+        return "B2 is not 0: the bounds involve integral features; not attempted"
+    B = model.numeric(bt.B1)
+    h = model.numeric(bt.h)
+    variables = tuple(s for s in model.state_symbols if s in (B.free_symbols | h.free_symbols))
+    if B.free_symbols - set(variables):
+        return "B depends on non-state features; not attempted"
+    disc = _disc_of(h, variables)
+    if disc is None:
+        return "h is not of the form |p − c|² − R² (a disc), so the unsafe set is not excluded; not attempted"
+    centre, r2 = disc
+    radius = _sqrt_up(r2 * (1 + margin) ** 2)
+    states = state_box(model)
+    box = tuple(states[str(v)] for v in variables)
+    bar = model.barrier(name)
+    sides: list[tuple[str, sp.Expr]] = []
+    for side, alpha in (("alpha1", bar.alpha1), ("alpha2", bar.alpha2)):
+        if alpha is None:
+            continue
+        a_h = model.numeric(alpha).xreplace({S: h})
+        sides.append((side, (1 / B - a_h) if side == "alpha1" else (a_h - 1 / B)))
+    excluded = {"center": {str(v): format_fraction(c) for v, c in zip(variables, centre)},
+                "radius": format_fraction(radius), "norm": "2",
+                "contains": f"the unsafe set h <= 0 (disc of radius^2 {format_fraction(r2)}), "
+                            f"enlarged by the factor {format_fraction(1 + margin)}"}
+    return BarrierBoundsTarget(name, B, tuple(sides), variables, box, excluded)
+
+
+def box_json(box: Mapping[sp.Symbol, tuple[Fraction, Fraction]]) -> dict[str, list[str]]:
+    return {str(s): [format_fraction(lo), format_fraction(hi)] for s, (lo, hi) in box.items()}

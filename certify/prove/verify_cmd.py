@@ -1,0 +1,48 @@
+"""``certify verify PROOF`` — re-check a ``certify-proof/1`` file (issue 8, DESIGN.md §2).
+
+No solver and no floating point in any decision: the model is rebuilt from the text
+stored in the file (its sha256 must match), the margins re-derived symbolically, and
+each ``proved`` claim re-checked with exact rationals and arb enclosures
+(:func:`certify.prove.certificate.verify_proof`).
+
+Exit codes: 0 iff every ``proved`` claim holds (vacuously, with none: the output says so),
+1 if some claim fails (each failing claim is printed with the reason), 2 if the file is
+malformed (not JSON, wrong format, a certificate that cannot be read).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from certify.prove.certificate import read_proof, verify_proof
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("proof", help="proof file (certify-proof/1 JSON), e.g. proofs/robots.json")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only failures and the summary")
+
+
+def run(args: argparse.Namespace) -> int:
+    proof = read_proof(args.proof)
+    report = verify_proof(proof)
+    if not report.model_ok:
+        print(f"FAIL  model: {report.model_reason}")
+    for c in report.checks:
+        if c.ok is None:
+            if not args.quiet:
+                print(f"--    {c.id}: {c.verdict} (nothing to check)")
+        elif c.ok:
+            if not args.quiet:
+                print(f"ok    {c.id}: {c.reason}")
+        else:
+            print(f"FAIL  {c.id}: {c.reason}")
+    n = sum(c.ok is not None for c in report.checks)
+    good = sum(bool(c.ok) for c in report.checks)
+    if n == 0:
+        print(f"{args.proof}: the file makes no proved claims; nothing to verify")
+    else:
+        print(f"{args.proof}: {good}/{n} proved claims verified "
+              "(exact rationals and arb enclosures; no solver)")
+    return report.exit_code
