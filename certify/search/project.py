@@ -91,14 +91,16 @@ def project(
     constraint: Constraint,
     hist: History,
     *,
-    max_iter: int = 40,
+    max_iter: int = 300,
     tol: float = 1e-13,
+    step_tol: float = 1e-12,
     nodes: int = 6,
 ) -> Projection:
     """Move ``φ(0)`` of every history onto ``{c = 0}`` by minimum-norm Gauss–Newton.
 
     Converged means ``‖c‖ ≤ tol · (1 + ‖c(φ_start)‖)`` — relative, because the size
-    of ``c`` sets what round-off it can have.  Histories whose Jacobian vanishes or
+    of ``c`` sets what round-off it can have — *and* a last step ``‖Δx‖ ≤ step_tol·(1 + ‖x‖)``
+    (degenerate zeros such as ``c = x⁴`` converge only linearly).  Histories whose Jacobian vanishes or
     that diverge are kept but flagged ``converged = False``; callers must not count
     them as samples of the set.
     """
@@ -118,10 +120,16 @@ def project(
     c0 = np.sqrt((c**2).sum(axis=1))
     thresh = tol * (1.0 + np.where(np.isfinite(c0), c0, 0.0))
     it = 0
+    last_step = np.full(hist.batch, np.inf)
     for _ in range(max_iter):
         it += 1
         res = np.sqrt((c**2).sum(axis=1))
-        active = ~(res <= thresh)  # NaN stays active, then fails
+        # Small residual alone is not enough: at a degenerate zero (c = x⁴) a tiny |c| leaves
+        # x far from the set, and Gauss–Newton only converges linearly there — so also
+        # require the last step to be negligible.
+        xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
+        done = (res <= thresh) & (last_step <= step_tol * (1.0 + xn))
+        active = ~done  # NaN stays active, then fails
         if not active.any():
             break
         J = out["J"]  # (B, r, k)
@@ -131,6 +139,7 @@ def project(
             step = np.einsum("bkr,br->bk", np.linalg.pinv(J, rcond=1e-13), c)
         step[~active] = 0.0
         step[~np.isfinite(step)] = 0.0
+        last_step = np.where(active, np.sqrt((step**2).sum(axis=1)), last_step)
         for q, (r, j) in enumerate(zip(rows, cols)):
             x[:, j] -= step[:, q]
             if r is not None:
@@ -138,7 +147,8 @@ def project(
         out = ev(F)
         c = out["c"]
     res = np.sqrt((c**2).sum(axis=1))
-    conv = res <= thresh
+    xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
+    conv = (res <= thresh) & (last_step <= step_tol * (1.0 + xn))
     points = dict(hist.points)
     points[0.0] = x
     moved = History(hist.edges, hist.left, hist.right, points)

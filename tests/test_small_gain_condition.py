@@ -1,0 +1,62 @@
+"""mclf.small_gain / mcbf.small_gain from model gains (Def. 4(iii), Def. 6(iii))."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from certify.conditions.base import CheckSettings
+from certify.conditions.small_gain import LyapunovSmallGain, linear_coefficient
+from certify.model.loader import load_model
+from certify.model.system import S
+from certify.prove.small_gain import verify_small_gain_counterexample
+
+NET = Path(__file__).resolve().parent / "data" / "network_passes.toml"
+ST = CheckSettings(samples=200)
+
+
+@pytest.mark.parametrize("g", ["0.9", "0.5"])
+def test_linear_radius_below_one_proved_with_exact_zeta(g):
+    m = load_model(NET, overrides={"g": float(g)})
+    r = LyapunovSmallGain(m).check(ST)
+    assert r.status == "proved", r.message
+    cert = r.evidence["certificate"]
+    assert abs(r.evidence["spectral_radius"] - float(g)) < 1e-9
+    zeta = [Fraction(z) for z in cert["zeta"]]
+    # exact re-check: ρ̃_j ζ_j − Σ_i ζ_i γ_ij > 0 with ρ = 1, γ_12 = γ_21 = g
+    gq = Fraction(g)
+    assert zeta[0] - zeta[1] * gq > 0 and zeta[1] - zeta[0] * gq > 0
+
+
+def test_linear_radius_above_one_falsified_with_s():
+    m = load_model(NET, overrides={"g": 1.1})
+    r = LyapunovSmallGain(m).check(ST)
+    assert r.status == "falsified", r.message
+    s = r.evidence["violation"]["s"]
+    ok, _ = verify_small_gain_counterexample(s, [1, 1], [[0, Fraction(11, 10)], [Fraction(11, 10), 0]])
+    assert ok
+    assert abs(r.evidence["spectral_radius"] - 1.1) < 1e-9
+
+
+def test_zero_decay_gain_is_not_class_k():
+    m = load_model(Path(__file__).resolve().parents[1] / "models" / "scalar_delay.toml")
+    r = LyapunovSmallGain(m).check(ST)
+    assert r.status == "falsified" and "class K" in r.message
+
+
+def test_nonlinear_gains_never_proved():
+    m = load_model(NET)
+    cond = LyapunovSmallGain(m)
+    # replace the gains by a nonlinear coupling s**2/(1+s)
+    cond.coupling = ((0, S**2 / (1 + S)), (S / 2, 0))
+    r = cond.check(ST)
+    assert r.status in ("passed", "falsified", "inconclusive") and r.status != "proved"
+    assert r.evidence["gains"] == "nonlinear"
+
+
+def test_linear_coefficient():
+    assert linear_coefficient(3 * S / 4) == Fraction(3, 4)
+    assert linear_coefficient(S**2) is None
+    assert linear_coefficient(S + 1) is None
