@@ -27,7 +27,8 @@ def test_passing_model_exit_0_and_json(tmp_path):
     assert {"mclf.decrease[s1]", "mclf.bounds[s2]", "dscp[s1]", "mclf.small_gain"} <= ids
     for c in doc["conditions"]:
         assert c["status"] in ("proved", "passed")
-        assert set(c) >= {"id", "kind", "ref", "status", "samples", "worst_margin", "message", "counterexample"}
+        keys = {"id", "kind", "ref", "status", "samples", "worst_margin", "message", "counterexample"}
+        assert set(c) >= keys
     assert doc["summary"]["falsified"] == 0
 
 

@@ -33,7 +33,8 @@ MUTATIONS = [
 ]
 
 
-@pytest.mark.parametrize(("name", "path", "overrides", "edit", "cid"), MUTATIONS, ids=[m[0] for m in MUTATIONS])
+@pytest.mark.parametrize(("name", "path", "overrides", "edit", "cid"), MUTATIONS,
+                         ids=[m[0] for m in MUTATIONS])
 def test_mutation_caught(name, path, overrides, edit, cid):
     text = Path(path).read_text()
     if edit is not None:
