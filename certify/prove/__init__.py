@@ -18,7 +18,7 @@ from certify.prove.certificate import (
     write_proof,
 )
 from certify.prove.lift import FeatureRange, LiftedBox, lift, state_box
-from certify.prove.prove_cmd import prove_model
+from certify.prove.prove_cmd import prove_condition, prove_model
 
 __all__ = [
     "FORMAT",
@@ -31,6 +31,7 @@ __all__ = [
     "VerifyReport",
     "lift",
     "parse_proof",
+    "prove_condition",
     "prove_model",
     "read_proof",
     "state_box",

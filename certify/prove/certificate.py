@@ -284,6 +284,8 @@ def _check_sos(model, claim: Claim) -> tuple[bool, str]:
         return False, "the stated region differs from the re-derived lifted region"
     assert claim.certificate is not None
     strict = bool(claim.certificate.get("strict", False))
+    if strict != ("(strict:" in claim.statement):
+        return False, "the statement's strictness differs from the certificate's 'strict' flag"
     cert = claim.certificate.get("sos")
     if not isinstance(cert, dict):
         raise ProofFileError(f"claim {claim.id}: certificate.sos must be an object")

@@ -34,7 +34,7 @@ from certify.errors import UsageError
 from certify.prove.certificate import Claim, NotAttempted, ProofFile, write_proof
 from certify.prove.exact import format_fraction
 
-__all__ = ["add_arguments", "prove_model", "run"]
+__all__ = ["add_arguments", "prove_condition", "prove_model", "run"]
 
 #: ε of the strict decrease certificate −a_i ≥ ε‖z‖² (exact)
 EPSILON = Fraction(1, 1000)
@@ -116,11 +116,13 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
                    if strict else ">= 0 (non-strict reading, DESIGN §1 item 11)")
             where = "on the lifted box" if use_box else "on all of feature space (hence on the lifted box)"
             eqs = f" where b_{subsystem} = 0" if target.equalities else ""
-            stmt = (f"-a_{subsystem} {rel} {where}{eqs}, z = ({', '.join(map(str, target.lifted.variables))}); "
+            zs = ", ".join(map(str, target.lifted.variables))
+            stmt = (f"-a_{subsystem} {rel} {where}{eqs}, z = ({zs}); "
                     "so inf_u (a_i + b_i u) <= 0 for every history in the region")
             return _claim(kind, subsystem, method="sos_putinar_v1", verdict="proved",
                           statement=stmt, region=region,
-                          certificate={"strict": strict, "epsilon": format_fraction(EPSILON) if strict else "0",
+                          certificate={"strict": strict,
+                                       "epsilon": format_fraction(EPSILON) if strict else "0",
                                        "sos": res.to_json()},
                           reason=f"SOS certificate found ({label})",
                           seconds=time.perf_counter() - t0,
@@ -175,6 +177,20 @@ def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
                   notes=(f"cover stats: {stats}",))
 
 
+def prove_condition(model, cid: str) -> Claim | NotAttempted:
+    """Attempt one condition by id (``mclf.decrease[s1]``, ``mclf.small_gain``,
+    ``mcbf.bounds[r1_o1]``, ``mcbf.small_gain``); anything else is not attempted."""
+    kind, _, rest = cid.partition("[")
+    subject = rest[:-1] if rest.endswith("]") else ""
+    if kind in ("mclf.small_gain", "mcbf.small_gain") and not rest:
+        return _small_gain(model, kind)
+    if kind == "mclf.decrease" and subject:
+        return _decrease(model, subject)
+    if kind == "mcbf.bounds" and subject:
+        return _barrier_bounds(model, subject)
+    return NotAttempted(cid, "no prover for this condition")
+
+
 def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
                 barriers: bool = True, progress=None) -> ProofFile:
     """Attempt every condition of ``model``; return the proof document (not yet written).
@@ -210,7 +226,8 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
         add(_small_gain(model, "mcbf.small_gain"))
     for sl in model.sliding:
         for k in ("boundary", "manifold", "regularity"):
-            skipped.append(NotAttempted(f"sliding.{k}[{sl.subsystem}]", "no prover for Theorem 3's conditions"))
+            skipped.append(NotAttempted(f"sliding.{k}[{sl.subsystem}]",
+                                        "no prover for Theorem 3's conditions"))
     if model.text is None:
         raise UsageError("prove_model needs a model loaded from text (loads_model/load_model): "
                          "its text is stored in the proof")
