@@ -45,8 +45,18 @@ def real_symbol(name: str) -> sp.Symbol:
 THETA = real_symbol("theta")
 
 
+def _exact(v: object) -> sp.Expr:
+    """An exact instant/limit: floats are rationalised, exact values pass through.
+
+    ``nsimplify`` of an already exact number costs a sympy parse (milliseconds per
+    call, and the calculus calls it for every point it creates), so skip it then.
+    """
+    e = sp.sympify(v)
+    return sp.nsimplify(e) if e.has(sp.Float) else e
+
+
 def _num_str(v: sp.Expr) -> str:
-    return sp.sstr(sp.nsimplify(v)) if v != 0 else "0"
+    return sp.sstr(_exact(v)) if v != 0 else "0"
 
 
 @dataclass(frozen=True)
@@ -142,26 +152,46 @@ class FeatureTable:
 
     def point(self, state: str, instant: sp.Expr) -> sp.Symbol:
         """Symbol of ``φ_state(instant)`` (instant ≤ 0); ``instant = 0`` is the current state."""
-        instant = sp.nsimplify(instant)
+        instant = _exact(instant)
         if instant == 0:
             return self.states[state]
         return self._intern(DelayFeature(state, -instant))
 
     def delay(self, state: str, tau: sp.Expr) -> sp.Symbol:
-        return self.point(state, -sp.nsimplify(tau))
+        return self.point(state, -_exact(tau))
+
+    def _split_constant(self, integrand: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
+        """``integrand = c · q`` with ``c`` free of θ and of the states (parameters, numbers).
+
+        Pulling ``c`` out of the integral makes ``∫ c q`` and ``c ∫ q`` the *same*
+        feature: the Leibniz rule turns ``∫ e^{λθ} x²`` into ``... − ∫ λ e^{λθ} x²``,
+        which must be ``− λ · (that integral)`` (issue 2's known answer), not a new
+        feature the search and the provers would treat as independent of it.
+        """
+        integrand = sp.factor_terms(sp.sympify(integrand))
+        dep = {THETA, *self.states.values()}
+        c, q = integrand.as_independent(*dep, as_Add=False)
+        return c, q
 
     def integral(self, integrand: sp.Expr, a: sp.Expr, b: sp.Expr) -> sp.Expr:
-        """Symbol of ``∫_a^b integrand dθ`` (0 when the integrand is identically 0)."""
+        """``∫_a^b integrand dθ`` as ``c · symbol`` (0 when the integrand is identically 0).
+
+        Constant factors ``c`` (free of θ and states) are pulled out, see
+        :meth:`_split_constant`.
+        """
         integrand = sp.sympify(integrand)
         if integrand == 0:
             return sp.Integer(0)
-        return self._intern(IntegralFeature(integrand, sp.nsimplify(a), sp.nsimplify(b)))
+        c, q = self._split_constant(integrand)
+        return c * self._intern(IntegralFeature(q, _exact(a), _exact(b)))
 
     def double_integral(self, integrand: sp.Expr, tau: sp.Expr) -> sp.Expr:
+        """``∫_{-τ}^0 ∫_s^0 integrand dθ ds`` as ``c · symbol`` (constant factors pulled out)."""
         integrand = sp.sympify(integrand)
         if integrand == 0:
             return sp.Integer(0)
-        return self._intern(DoubleIntegralFeature(integrand, sp.nsimplify(tau)))
+        c, q = self._split_constant(integrand)
+        return c * self._intern(DoubleIntegralFeature(q, _exact(tau)))
 
     def feature(self, sym: sp.Symbol) -> Feature:
         return self._by_symbol[sym]
