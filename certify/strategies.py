@@ -39,9 +39,9 @@ def _equilibrium(model: Model) -> np.ndarray:
     return np.array([float(model.numeric(e)) for sub in model.subsystems for e in sub.equilibrium])
 
 
-def equilibrium_history(model: Model, batch: int = 1) -> History:
+def equilibrium_history(model: Model, batch: int = 1, pieces: int = 8) -> History:
     """The constant history at the model's equilibrium (what :func:`histories` shrinks to)."""
-    e = default_edges(model)
+    e = default_edges(model, pieces)
     x = np.broadcast_to(_equilibrium(model)[None, :, None], (batch, len(model.states), e.size - 1))
     return History(e, x.copy(), x.copy())
 

@@ -1,0 +1,86 @@
+"""Local optimiser, Gauss–Newton helper and the hypothesis fuzzer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from certify.model.loader import load_model
+from certify.numeric.compile import evaluator
+from certify.numeric.history import evaluate_features, sample_histories
+from certify.search.fuzz import fuzz
+from certify.search.optimize import minimize_margin, newton_current
+
+
+def _lyap_margin(model):
+    ev = evaluator(model, ["a[s1]", "scale[s1]"])
+
+    def fn(h):
+        out = ev(evaluate_features(model, h, ev.features))
+        return -out["a[s1]"] / (1 + out["scale[s1]"])
+    return fn
+
+
+def test_optimiser_finds_krasovskii_violation():
+    # a = 0.9 < |b| = 1 breaks D⁺V < 0; the exact minimum of −a/(1+scale) over the box
+    # is reached with x(0) = x(t−τ) = ±2 (independent point values).
+    m = load_model("models/scalar_delay.toml", overrides={"a": 0.9, "c": 0.9})
+    rng = np.random.default_rng(0)
+    starts = sample_histories(m, 4, rng, family="constant")
+    best, margins = minimize_margin(m, _lyap_margin(m), starts, iterations=100, rng=rng)
+    assert best.batch == 4 and margins.min() < -0.44
+    assert np.all(margins <= _lyap_margin(m)(starts) + 1e-12)  # never worse than the start
+
+
+def test_optimiser_is_deterministic_and_respects_box():
+    m = load_model("models/scalar_delay.toml")
+    starts = sample_histories(m, 3, np.random.default_rng(1))
+    box = (np.array([-0.5]), np.array([0.5]))
+    a = minimize_margin(m, _lyap_margin(m), starts, box, iterations=30, rng=np.random.default_rng(2))
+    b = minimize_margin(m, _lyap_margin(m), starts, box, iterations=30, rng=np.random.default_rng(2))
+    assert np.array_equal(a[1], b[1])
+    improved = a[1] < _lyap_margin(m)(starts)
+    assert np.all(np.abs(a[0].left[improved]) <= 0.5 + 1e-12)
+
+
+def test_newton_current_targets():
+    m = load_model("models/scalar_delay.toml")
+    x = m.features.states["x"]
+    h = sample_histories(m, 5, np.random.default_rng(0))
+    d = np.array([[0.1], [0.2], [0.3], [0.4], [0.5]])
+    moved, _res, conv = newton_current(m, [x**2], h, targets=d)
+    assert conv.all()
+    np.testing.assert_allclose(moved.value_at(0.0)[:, 0] ** 2, d[:, 0], rtol=1e-12)
+
+
+def test_fuzz_finds_known_counterexample_and_is_reproducible():
+    m = load_model("tests/data/barrier_push.toml")
+    a = fuzz(m, examples=30, seed=3)
+    b = fuzz(m, examples=30, seed=3)
+    assert json.dumps(a.to_json()) == json.dumps(b.to_json())
+    dec = next(o for o in a.outcomes if o.id == "mcbf.decrease[wall]")
+    assert dec.result is not None and dec.result.status == "falsified"
+    ce = dec.result.counterexample
+    x = ce.points["0.0"]["x"] if "0.0" in ce.points else ce.states["x"][-1]
+    assert 0 < x < 1  # the exact failing set {0 < x < 1}
+    assert a.exit_code == 1
+
+
+def test_fuzz_passing_model_and_cli(tmp_path):
+    from certify.cli import main
+
+    out = tmp_path / "f.json"
+    assert main(["fuzz", "tests/data/barrier_delay.toml", "--examples", "20", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "certify-fuzz/1"
+    assert all(c["result"] is None for c in doc["conditions"])
+
+
+@pytest.mark.slow
+def test_fuzz_mutations_caught():
+    for ov in ({"sgn": -1.0}, {"eta": 0.01}, {"w": 1.0}):
+        m = load_model("tests/data/barrier_delay.toml", overrides=ov)
+        rep = fuzz(m, examples=300, seed=0)
+        assert rep.exit_code == 1, ov
