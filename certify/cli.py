@@ -25,8 +25,12 @@ __all__ = ["COMMANDS", "main"]
 #: name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("certify.model.show", "print a model and its derived quantities (a_i, b_i, D⁺V, …)"),
+    "prove": ("certify.prove.prove_cmd", "prove conditions exactly and write a certify-proof/1 file"),
+    "verify": ("certify.prove.verify_cmd", "re-check a proof file exactly (no solver, no floats)"),
     "check": ("certify.conditions.check_cmd", "check every condition of a model (proved/passed/falsified)"),
+    "fuzz": ("certify.search.fuzz_cmd", "hypothesis-driven search for violations (barrier, sliding)"),
     "simulate": ("certify.simulate", "simulate the closed loop (controllers none, sontag, qp, sliding)"),
+    "report": ("certify.report.build", "check, simulate and write an HTML/JSON/Markdown report"),
 }
 
 
