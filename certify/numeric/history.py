@@ -276,14 +276,41 @@ def evaluate_features(
                 a, b = -float(feat.tau), 0.0
             key = sp.srepr(q)
             if key not in cache:
-                cache[key] = integrand_function(model, q)
-            out[r] = _quadrature(cache[key], hist, a, b, x, w, subdivide, model.states)
+                cache[key] = (integrand_function(model, q), _exact_nodes(model, q))
+            fn, exact = cache[key]
+            # A polynomial integrand of degree d on linear pieces is integrated exactly
+            # by ⌊d/2⌋+1 Gauss nodes; more nodes cost time and change only rounding.
+            g = nodes if exact is None else min(nodes, exact)
+            xg, wg = (x, w) if g == nodes else _gauss(g)
+            out[r] = _quadrature(fn, hist, a, b, xg, wg, subdivide, model.states)
         else:  # pragma: no cover
             raise TypeError(feat)
     return out
 
 
+def _exact_nodes(model: Model, q: sp.Expr) -> int | None:
+    """Gauss nodes that integrate ``q`` exactly on linear pieces, or None if not polynomial."""
+    from certify.model.features import THETA
+
+    q = sp.sympify(q).xreplace(model.values)
+    gens = [*model.state_symbols, THETA]
+    if not q.is_polynomial(*gens):
+        return None
+    deg = sp.Poly(q, *gens).total_degree()
+    return deg // 2 + 1
+
+
+#: Histories per quadrature chunk: keeps the (chunk, n, pieces, nodes) temporaries in cache.
+CHUNK = 4096
+
+
 def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int, states) -> np.ndarray:
+    if hist.batch > CHUNK:
+        return np.concatenate([
+            _quadrature(fn, History(hist.edges, hist.left[i:i + CHUNK], hist.right[i:i + CHUNK]),
+                        a, b, x, w, subdivide, states)
+            for i in range(0, hist.batch, CHUNK)
+        ])
     e = hist.edges
     lo = np.maximum(e[:-1], a)
     hi = np.minimum(e[1:], b)
