@@ -345,3 +345,35 @@ def test_random_quadratic_forms(n, data):
         assert not isinstance(res2, SOSCertificate)
     if is_pd and float(sp.re(eig_min)) > Fraction(1, 100):
         assert isinstance(res, SOSCertificate), res
+
+
+# --------------------------------------------------------------------------- counterexamples
+def test_lifted_counterexample_is_realised_and_rechecked():
+    """delay_margin.toml: the delay-independent functional fails (5); the lifted point
+    is realised by a piecewise-constant history and re-checked exactly."""
+    from certify.model.loader import load_model
+    from certify.prove.lift import counterexample_history
+
+    m = load_model(ROOT / "models" / "delay_margin.toml")
+    c = prove_condition(m, "mclf.decrease[s1]")
+    assert c.verdict == "falsified" and c.method == "lifted_counterexample"
+    assert Fraction(c.certificate["margin"]) < 0
+    h = counterexample_history(m, c.certificate)
+    assert h.batch == 1
+    proof = ProofFile(m.name, m.source, m.digest, m.text, {}, (c,))
+    assert verify_proof(roundtrip(proof)).ok
+
+    def move(doc):  # put the delayed point value back on the piece: a = c x² − 2x·x − c x² + r(...)
+        hist = doc["claims"][0]["certificate"]["history"]
+        hist["points"] = {}
+        hist["pieces"] = {"x": "0"}
+
+    assert not verify_proof(_edit(proof, move)).ok
+
+
+def test_no_counterexample_for_a_true_condition():
+    from certify.prove.lift import decrease_target, lifted_counterexample
+
+    m, _ = scalar()
+    t = decrease_target(m, "s1")
+    assert lifted_counterexample(m, t.margin, t.equalities) is None

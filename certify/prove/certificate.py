@@ -59,6 +59,7 @@ METHODS = {
     "small_gain_linear": "rational small-gain vector ζ, exact (Def. 4(iii)/6(iii))",
     "sos_putinar_v1": "rational Gram matrices and monomial bases, exact identity + LDLᵀ",
     "interval_cover": "bisection cover of a box with arb enclosures (+ exact identities)",
+    "lifted_counterexample": "a piecewise-constant history whose exact margin is negative",
     "none": "not proved",
 }
 
@@ -231,7 +232,8 @@ class VerifyReport:
 
     @property
     def ok(self) -> bool:
-        """True iff every ``proved`` claim re-checks (vacuously true with none)."""
+        """True iff every ``proved`` claim re-checks (vacuously true with none); stored
+        falsifications (exact counterexamples) are re-checked as well and count too."""
         return self.model_ok and all(c.ok for c in self.checks if c.ok is not None)
 
     @property
@@ -349,6 +351,72 @@ def _check_interval(model, claim: Claim) -> tuple[bool, str]:
     return True, "; ".join(reasons)
 
 
+def _check_lifted_cex(model, claim: Claim) -> tuple[bool, str]:
+    """Re-evaluate a falsifying history exactly: its features are recomputed from the
+    stored pieces and point values (not read from the file)."""
+    from fractions import Fraction
+
+    from certify.model.features import THETA, DelayFeature, IntegralFeature, StateFeature
+    from certify.prove.lift import _sign, decrease_target
+
+    target = decrease_target(model, claim.subject)
+    if isinstance(target, str):
+        return False, f"the condition cannot be re-derived: {target}"
+    cert = claim.certificate or {}
+    hist = cert.get("history")
+    if not isinstance(hist, dict):
+        raise ProofFileError("certificate.history must be an object")
+    pieces = {n: sp.Rational(str(Fraction(v))) for n, v in hist["pieces"].items()}
+    points = {str(Fraction(k)): v for k, v in hist["points"].items()}
+    from certify.prove.lift import state_box
+
+    box = state_box(model)
+    ft = model.features
+    vals: dict[sp.Symbol, sp.Expr] = {}
+    for s in ft.of(sp.Add(target.margin, *target.equalities)):
+        feat = ft.feature(s)
+        if isinstance(feat, StateFeature | DelayFeature):
+            inst = "0" if isinstance(feat, StateFeature) else str(-Fraction(str(model.numeric(feat.tau))))
+            v = points.get(inst, {}).get(feat.state, pieces[feat.state])
+            vals[s] = sp.Rational(str(v))
+        else:
+            w = {ft.states[n]: pieces[n] for n in ft.states}
+            q = model.numeric(feat.integrand).xreplace(w)
+            if isinstance(feat, IntegralFeature):
+                vals[s] = sp.integrate(q, (THETA, model.numeric(feat.a), model.numeric(feat.b)))
+            else:
+                vals[s] = q * model.numeric(feat.tau) ** 2 / 2
+    for n, v in pieces.items():
+        lo, hi = box[n]
+        if not lo <= Fraction(int(v.p), int(v.q)) <= hi:
+            return False, f"the history leaves the region: {n} = {v}"
+    for inst, d in points.items():
+        for n, v in d.items():
+            q = Fraction(str(sp.Rational(str(v))))
+            if not box[n][0] <= q <= box[n][1]:
+                return False, f"the history leaves the region: {n}({inst}) = {v}"
+    if any(sp.expand(e.xreplace(vals)) != 0 for e in target.equalities):
+        return False, "the history is not on {b_i = 0}"
+    m = target.margin.xreplace(vals)
+    if _sign(m) != -1:
+        return False, f"the margin there is {m}, not certainly negative"
+    return True, f"exact: -a_i = {m} < 0 at the stored PC history"
+
+
+def _check_sg_cex(model, claim: Claim) -> tuple[bool, str]:
+    from certify.prove.lift import mcbf_small_gain_gains, mclf_small_gain_gains
+    from certify.prove.small_gain import verify_small_gain_counterexample
+
+    gains = (mclf_small_gain_gains if claim.kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
+    if isinstance(gains, str):
+        return False, gains
+    rho, gam = _gains_matrix(gains)
+    s = (claim.certificate or {}).get("violating_s")
+    if not isinstance(s, list):
+        raise ProofFileError("certificate.violating_s must be a list")
+    return verify_small_gain_counterexample(s, rho, gam)
+
+
 def _canon(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, ensure_ascii=False)
 
@@ -370,6 +438,14 @@ def verify_proof(proof: ProofFile) -> VerifyReport:
         return VerifyReport(checks, False, str(exc))
     out = []
     for c in proof.claims:
+        if c.verdict == "falsified" and c.certificate is not None:
+            check = _check_lifted_cex if c.method == "lifted_counterexample" else _check_sg_cex
+            try:
+                ok, why = check(model, c)
+            except (ProofFileError, UsageError, KeyError, TypeError, ValueError) as exc:
+                raise ProofFileError(f"claim {c.id}: malformed counterexample: {exc!r}") from None
+            out.append(ClaimCheck(c.id, c.verdict, bool(ok), why))
+            continue
         if c.verdict != "proved":
             out.append(ClaimCheck(c.id, c.verdict, None, c.reason or "not claimed"))
             continue

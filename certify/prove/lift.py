@@ -52,9 +52,11 @@ __all__ = [
     "FeatureRange",
     "LiftedBox",
     "barrier_bounds_target",
+    "counterexample_history",
     "decrease_target",
     "enclose",
     "lift",
+    "lifted_counterexample",
     "linear_coefficient",
     "mcbf_small_gain_gains",
     "mclf_small_gain_gains",
@@ -407,3 +409,129 @@ def barrier_bounds_target(model: Model, name: str, margin: Fraction = Fraction(1
 
 def box_json(box: Mapping[sp.Symbol, tuple[Fraction, Fraction]]) -> dict[str, list[str]]:
     return {str(s): [format_fraction(lo), format_fraction(hi)] for s, (lo, hi) in box.items()}
+
+
+# --------------------------------------------------------------------------- counterexamples
+def _sign(e: sp.Expr) -> int | None:
+    """Exact/rigorous sign of a real constant: rationals exactly, others by arb (None if
+    the enclosure contains 0)."""
+    e = sp.sympify(e)
+    if e.is_Rational:
+        return 1 if e > 0 else -1 if e < 0 else 0
+    lo, hi = enclose(e, [])
+    return 1 if lo > 0 else -1 if hi < 0 else None
+
+
+def lifted_counterexample(model: Model, margin: sp.Expr, equalities: Sequence[sp.Expr] = (),
+                          max_candidates: int = 4096) -> dict[str, Any] | None:
+    """A PC history, in the region, with ``margin < 0`` and every equality ``= 0``, or None.
+
+    Candidates are *realisable by construction*: each state ``s`` takes a constant value
+    ``w_s`` on ``[−Δ, 0]`` except at the finitely many feature instants, where point
+    features take their own values (a PC history may differ from the pieces on a null
+    set, DESIGN §1), so integral features equal ``∫_a^b q(w, θ) dθ`` exactly.  Values come
+    from a rational grid of the region (ends, halves, 0).  Floats only order the search;
+    the returned candidate is re-evaluated exactly (sympy rationals; arb for irrational
+    constants) before it is returned, so ``margin`` in the result is a rigorous sign.
+    """
+    import numpy as np
+
+    ft = model.features
+    exprs = [margin, *equalities]
+    syms = []
+    for e in exprs:
+        for s in ft.of(e):
+            if s not in syms:
+                syms.append(s)
+    states = state_box(model)
+    points = [s for s in syms if isinstance(ft.feature(s), StateFeature | DelayFeature)]
+    integrals = [s for s in syms if s not in points]
+    inner_states = sorted({str(x) for s in integrals for x in ft.feature(s).integrand.free_symbols
+                           if x != THETA})
+
+    def grid(name: str) -> list[Fraction]:
+        lo, hi = states[name]
+        vals = {lo, hi, lo / 2, hi / 2}
+        if lo <= 0 <= hi:
+            vals.add(Fraction(0))
+        return sorted(vals)
+
+    axes = [grid(ft.feature(s).state) for s in points] + [grid(n) for n in inner_states]
+    total = 1
+    for ax in axes:
+        total *= len(ax)
+    if total <= max_candidates:
+        combos = list(itertools.product(*axes))
+    else:
+        rng = np.random.default_rng(0)
+        combos = [tuple(ax[int(rng.integers(len(ax)))] for ax in axes) for _ in range(max_candidates)]
+
+    def assignment(combo) -> dict[sp.Symbol, sp.Expr]:
+        vals: dict[sp.Symbol, sp.Expr] = {s: sp.Rational(v.numerator, v.denominator)
+                                          for s, v in zip(points, combo)}
+        w = {ft.states[n]: sp.Rational(v.numerator, v.denominator)
+             for n, v in zip(inner_states, combo[len(points):])}
+        for s in integrals:
+            feat = ft.feature(s)
+            q = model.numeric(feat.integrand).xreplace(w)
+            if isinstance(feat, IntegralFeature):
+                vals[s] = sp.integrate(q, (THETA, model.numeric(feat.a), model.numeric(feat.b)))
+            else:
+                tau = model.numeric(feat.tau)
+                vals[s] = q * tau**2 / 2
+        return vals
+
+    # float screening (ordering only) — the decision below is exact
+    f = sp.lambdify(syms, [margin, *equalities], modules="math") if syms else None
+    scored = []
+    for combo in combos:
+        vals = assignment(combo)
+        try:
+            out = f(*[float(vals[s]) for s in syms]) if f else [float(e) for e in exprs]
+        except (ValueError, ZeroDivisionError, OverflowError):
+            continue
+        if all(abs(v) < 1e-12 for v in out[1:]) and out[0] < 0:
+            scored.append((out[0], combo, vals))
+    scored.sort(key=lambda t: t[0])
+    for _, combo, vals in scored[:20]:
+        if any(sp.expand(e.xreplace(vals)) != 0 for e in equalities):
+            continue
+        m_val = margin.xreplace(vals)
+        if _sign(m_val) != -1:
+            continue
+        w = dict(zip(inner_states, combo[len(points):]))
+        pts: dict[str, dict[str, str]] = {}
+        for s in points:
+            feat = ft.feature(s)
+            inst = format_fraction(Fraction(str(-model.numeric(feat.tau))) if isinstance(feat, DelayFeature)
+                                   else Fraction(0))
+            pts.setdefault(inst, {})[feat.state] = sp.sstr(vals[s])
+        return {
+            "history": {"pieces": {n: format_fraction(w.get(n, Fraction(0))) for n in model.states},
+                        "points": pts,
+                        "description": "phi_s(theta) = pieces[s] on [-Delta, 0] except at the listed "
+                                       "instants, where phi_s(instant) = points[instant][s]"},
+            "features": {str(s): sp.sstr(vals[s]) for s in syms},
+            "margin": sp.sstr(m_val),
+            "margin_float": float(m_val),
+        }
+    return None
+
+
+def counterexample_history(model: Model, cex: Mapping[str, Any]):
+    """The :class:`~certify.numeric.history.History` (batch 1) of a lifted counterexample,
+    for the checker to re-evaluate independently."""
+    import numpy as np
+
+    from certify.numeric.history import History
+
+    delta = float(model.delta)
+    piece = np.array([[float(Fraction(cex["history"]["pieces"][n])) for n in model.states]])
+    pts = {}
+    for inst, vals in cex["history"]["points"].items():
+        v = piece.copy()
+        for name, val in vals.items():
+            v[0, model.states.index(name)] = float(sp.Rational(val))
+        pts[float(Fraction(inst))] = v
+    left = piece[:, :, None]
+    return History(np.array([-delta, 0.0]), left, left.copy(), points=pts)

@@ -128,6 +128,17 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
                           seconds=time.perf_counter() - t0,
                           notes=(*target.lifted.notes, *res.notes))
         attempts.append(f"{label}: {res.reason}")
+    from certify.prove.lift import lifted_counterexample
+
+    cex = lifted_counterexample(model, target.margin, target.equalities)
+    if cex is not None:
+        return _claim(kind, subsystem, method="lifted_counterexample", verdict="falsified",
+                      statement=(f"-a_{subsystem} = {cex['margin']} < 0 at a PC history in the region"
+                                 + (f" with b_{subsystem} = 0" if target.equalities else "")),
+                      region=region, certificate=cex,
+                      reason="no SOS certificate, and a lifted counterexample is realised by a "
+                             "piecewise-constant history (exact): " + " | ".join(attempts),
+                      seconds=time.perf_counter() - t0, notes=target.lifted.notes)
     return _claim(kind, subsystem, method="none", verdict="not_proved",
                   statement=f"-a_{subsystem} >= 0 on the lifted box", region=region,
                   certificate=None, reason="no SOS certificate: " + " | ".join(attempts),

@@ -5,7 +5,8 @@ stored in the file (its sha256 must match), the margins re-derived symbolically,
 each ``proved`` claim re-checked with exact rationals and arb enclosures
 (:func:`certify.prove.certificate.verify_proof`).
 
-Exit codes: 0 iff every ``proved`` claim holds (vacuously, with none: the output says so),
+Stored falsifications (exact counterexample histories, small-gain vectors ``s``) are
+re-checked too.  Exit codes: 0 iff every ``proved`` claim holds (vacuously, with none: the output says so),
 1 if some claim fails (each failing claim is printed with the reason), 2 if the file is
 malformed (not JSON, wrong format, a certificate that cannot be read).
 """
@@ -43,6 +44,6 @@ def run(args: argparse.Namespace) -> int:
     if n == 0:
         print(f"{args.proof}: the file makes no proved claims; nothing to verify")
     else:
-        print(f"{args.proof}: {good}/{n} proved claims verified "
-              "(exact rationals and arb enclosures; no solver)")
+        print(f"{args.proof}: {good}/{n} claims verified (proofs, and stored counterexamples; "
+              "exact rationals and arb enclosures, no solver)")
     return report.exit_code
