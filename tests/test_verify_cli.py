@@ -1,0 +1,89 @@
+"""``certify verify`` on the shipped proofs/ and on broken files (exit codes 0/1/2)."""
+
+from __future__ import annotations
+
+import copy
+import json
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from certify.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PROOFS = sorted((ROOT / "proofs").glob("*.json"))
+SHIPPED = {"scalar_delay", "ring", "robots"}
+SLOW = {"robots", "robots_repaired"}  # ~10 s each: interval covers of 20 barriers
+
+
+def test_the_expected_proof_files_are_shipped():
+    names = {p.stem for p in PROOFS}
+    assert SHIPPED <= names, f"regenerate proofs/ (see proofs/README.md); have {sorted(names)}"
+
+
+@pytest.mark.parametrize(
+    "path",
+    [pytest.param(p, id=p.stem, marks=[pytest.mark.slow] if p.stem in SLOW else [])
+     for p in PROOFS],
+)
+def test_shipped_proof_verifies(path, capsys):
+    rc = main(["verify", str(path), "-q"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "FAIL" not in out
+
+
+def test_shipped_proofs_state_what_they_claim():
+    """Issue 8's must-shows: the scalar decrease by SOS, small gain of ring and robots
+    exactly, a robots barrier condition by an interval cover."""
+    docs = {p.stem: json.loads(p.read_text()) for p in PROOFS}
+    verdict = {(n, c["id"]): (c["verdict"], c["method"]) for n, d in docs.items() for c in d["claims"]}
+    assert verdict[("scalar_delay", "mclf.decrease[s1]")] == ("proved", "sos_putinar_v1")
+    assert verdict[("ring", "mclf.small_gain")] == ("proved", "small_gain_linear")
+    assert verdict[("robots", "mclf.small_gain")] == ("proved", "small_gain_linear")
+    assert verdict[("robots", "mcbf.bounds[r1_o1]")] == ("proved", "interval_cover")
+    for d in docs.values():
+        assert d["model"]["text"] and len(d["model"]["sha256"]) == 64
+        for c in d["claims"]:
+            assert c["region"] is not None and c["method"]
+
+
+def _scalar_doc() -> dict:
+    return json.loads((ROOT / "proofs" / "scalar_delay.json").read_text())
+
+
+def test_edited_gram_entry_exits_1(tmp_path, capsys):
+    doc = copy.deepcopy(_scalar_doc())
+    claim = next(c for c in doc["claims"] if c["id"] == "mclf.decrease[s1]")
+    gram = claim["certificate"]["sos"]["blocks"][0]["gram"]
+    gram[1][1] = str(Fraction(gram[1][1]) - 1)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["verify", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL  mclf.decrease[s1]" in out
+
+
+def test_malformed_file_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["verify", str(bad)]) == 2
+    bad.write_text(json.dumps({"format": "certify-proof/0"}))
+    assert main(["verify", str(bad)]) == 2
+    assert main(["verify", str(tmp_path / "missing.json")]) == 2
+    doc = _scalar_doc()
+    next(c for c in doc["claims"] if c["verdict"] == "proved")["certificate"]["sos"] = "junk"
+    bad.write_text(json.dumps(doc))
+    assert main(["verify", str(bad)]) == 2
+    assert "certify: error" in capsys.readouterr().err
+
+
+def test_prove_then_verify_round_trip(tmp_path, capsys):
+    out = tmp_path / "p.json"
+    assert main(["prove", str(ROOT / "models" / "scalar_delay.toml"), "--set", "b=0.5",
+                 "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["model"]["overrides"] == {"b": 0.5}
+    assert main(["verify", str(out)]) == 0
+    assert "1/1 claims verified" in capsys.readouterr().out
