@@ -363,7 +363,9 @@ class Compiled:
             return self._const("pi")
         if e is sympy.E:
             return self._const("e")
-        if e in (sympy.nan, sympy.zoo, sympy.oo, -sympy.oo):
+        if e in (sympy.nan, sympy.zoo, sympy.oo, -sympy.oo, sympy.I):
+            # non-real or non-finite (sympy writes sqrt(-2) as sqrt(2)*I): undefined as a
+            # real margin, so it can never be certified
             return self._const("nan")
         if isinstance(e, sympy.Add):
             args = [self._walk(a, memo) for a in e.args]

@@ -535,7 +535,7 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
     ``ok`` is True when the file's verdict is confirmed; an inconclusive file confirms
     nothing and gives ``(False, reason)``.  ``expr`` and ``symbols`` come from the caller
     (the model), and must match the file's ``srepr`` and symbol names; pass ``nonneg`` to
-    insist on the strict (False) or non-strict (True) claim.  The caller should also
+    insist on the strict claim (``False``: a file proving only ``m ≥ 0`` is rejected).  The caller should also
     compare the file's ``box`` and ``exclude`` with the region it needs proved.
 
     Raises ``ProofFileError`` if the file is not an interval proof at all; any defect in
@@ -569,13 +569,14 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
     if any(not lo <= hi for lo, hi in root):
         return False, "root box has a side with lo > hi"
     params = data["parameters"]
-    nonneg = params.get("nonneg")
+    file_nonneg = params.get("nonneg")
     prec = params.get("prec")
-    if not isinstance(nonneg, bool) or not isinstance(prec, int) or not 16 <= prec <= 100_000:
+    if (not isinstance(file_nonneg, bool) or not isinstance(prec, int)
+            or isinstance(prec, bool) or not 16 <= prec <= 100_000):
         return False, "parameters.nonneg must be a bool and parameters.prec bits in [16, 1e5]"
-    if nonneg is not None and nonneg != params["nonneg"]:
-        return False, (f"the file proves the {'non-strict' if params['nonneg'] else 'strict'}"
-                       " inequality, not the one asked for")
+    # a strict proof also proves the non-strict claim; the converse does not hold
+    if nonneg is False and file_nonneg:
+        return False, "the file proves only m ≥ 0, but m > 0 was asked for"
     ball = None
     norm = "inf"
     ex = data.get("exclude")
@@ -596,7 +597,7 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
     try:
         with ctx.workprec(prec):
             if verdict == "proved":
-                return _verify_tree(data["tree"], expr, symbols, root, ball, norm, nonneg)
+                return _verify_tree(data["tree"], expr, symbols, root, ball, norm, file_nonneg)
             if verdict == "falsified":
                 return _verify_cex(data.get("counterexample"), expr, symbols, root, ball,
                                    norm)
