@@ -171,3 +171,19 @@ def test_renders_in_headless_chromium(report, tmp_path):
     assert res["fetches"] == []
     assert res["svgs"] >= 4 and res["empty"] == 0 and res["badimgs"] == 0
     assert res["rows"] == len(data.check.conditions)
+
+
+def test_input_norms_follow_the_trajectory():
+    """‖u_i(t)‖ on the page is the norm of the recorded input (a name mismatch once made it 0)."""
+    import numpy as np
+
+    from certify.model.loader import loads_model
+    from certify.report.html import _per_sub
+    from certify.simulate import simulate
+
+    model = loads_model(TINY)
+    sim = simulate(model, "qp")
+    per = _per_sub(sim, model)["s1"]
+    u = sim.trajectory.u[0, :, 0]
+    assert np.nanmax(np.abs(u)) > 0
+    np.testing.assert_allclose(per["unorm"], np.abs(u))

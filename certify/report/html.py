@@ -72,7 +72,8 @@ def _per_sub(sim, model) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for sub in model.subsystems:
         d: dict[str, Any] = {}
-        cols = [ip[n] for n in sub.inputs if n in ip]
+        # SimulationResult names inputs "<subsystem>.<input>"; a missing name is a bug, not zero input.
+        cols = [ip[f"{sub.name}.{n}"] for n in sub.inputs]
         un = np.linalg.norm(u[:, cols], axis=1) if cols else np.zeros(len(x))
         d["unorm"] = un
         d["du"] = float(np.nanmean(np.abs(np.diff(u[:, cols], axis=0)))) if cols and len(u) > 1 else 0.0
