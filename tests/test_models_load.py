@@ -3,8 +3,8 @@ structural facts each model file promises hold (numbers of subsystems and barrie
 the DESIGN.md §1 corrections, the hand-derived known answers).
 
 The verdict tests at the end run the checker; where the checker and the mathematics
-disagree the test is an xfail(strict) that names the discrepancy, so it stays visible
-and flips to a failure (XPASS) the day it is fixed.
+disagree the test xfails naming the discrepancy (KNOWN_CHECKER_DISAGREEMENTS), so it
+stays visible; any other disagreement fails.
 """
 
 from __future__ import annotations
@@ -306,3 +306,90 @@ def test_delay_margin_has_no_input_and_takes_tau():
     m = load("delay_margin.toml", tau=1.65)
     assert m.subsystems[0].m == 0
     assert values(m)["tau"] == 1.65 and float(m.delta) >= 1.65
+
+
+# --------------------------------------------------------------------------- verdicts
+# The expected status of every condition, from the mathematics (models/README.md).  HOLDS
+# accepts proved or passed (which one depends on the prover); FALSIFIED is exact.
+HOLDS = {"proved", "passed"}
+F_ = {"falsified"}
+PROVED = {"proved"}
+
+
+def lyap_ids(subs, bounds=HOLDS, decrease=HOLDS, dscp=HOLDS):
+    out = {}
+    for s in subs:
+        out[f"mclf.bounds[{s}]"] = bounds
+        out[f"mclf.decrease[{s}]"] = decrease
+        out[f"dscp[{s}]"] = dscp
+    return out
+
+
+ROBOTS = [f"r{i}" for i in range(1, 5)]
+BARS = [f"r{i}_o{k}" for i in range(1, 5) for k in range(1, 6)]
+
+
+def robots_expected(decrease):
+    exp = lyap_ids(ROBOTS, decrease=decrease, dscp=F_)
+    exp["mclf.small_gain"] = PROVED
+    exp["mcbf.small_gain"] = PROVED
+    for b in BARS:
+        exp[f"mcbf.bounds[{b}]"] = HOLDS
+        exp[f"mcbf.decrease[{b}]"] = HOLDS
+    for r in ROBOTS:
+        exp[f"sliding.boundary[{r}]"] = HOLDS  # on ∂S_i (README: the product reading differs)
+        exp[f"sliding.manifold[{r}]"] = HOLDS  # vacuously: U_i > 0
+        exp[f"sliding.regularity[{r}]"] = F_
+    return exp
+
+
+EXPECTED = {
+    "scalar_delay.toml": {**lyap_ids(["s1"]), "mclf.small_gain": F_},  # ρ ≡ 0 by default
+    "delay_margin.toml": {**lyap_ids(["s1"], decrease=F_, dscp=F_), "mclf.small_gain": PROVED},
+    "platoon.toml": {**lyap_ids([f"v{i}" for i in range(1, 5)]), "mclf.small_gain": PROVED},
+    "ring.toml": {**lyap_ids([f"n{i}" for i in range(1, 9)]), "mclf.small_gain": PROVED},
+    "dscp_fails.toml": {**lyap_ids(["s1"], dscp=F_), "mclf.small_gain": PROVED},
+    "barrier_fails.toml": {"mcbf.bounds[disc]": HOLDS, "mcbf.decrease[disc]": F_,
+                           "mcbf.small_gain": PROVED},
+    "robots.toml": robots_expected(decrease=F_),
+    "robots_repaired.toml": robots_expected(decrease=HOLDS),
+}
+
+#: (model, condition) where today's checker disagrees with the mathematics: the verdict test
+#: xfails with the reason (visible in every run) and passes once the checker is fixed.
+KNOWN_CHECKER_DISAGREEMENTS = {
+    ("dscp_fails.toml", "mclf.decrease[s1]"):
+        "reports inconclusive: float-level negative margins ~1e-7 at x ≈ 0 (where a = b = 0 exactly) "
+        "are not confirmed by re-evaluation, and an unconfirmed violation makes the verdict "
+        "inconclusive instead of passed",
+}
+
+SLOW = {"ring.toml", "robots.toml", "robots_repaired.toml"}
+
+
+def _cases():
+    for name, exp in EXPECTED.items():
+        marks = [pytest.mark.slow] if name in SLOW else []
+        yield pytest.param(name, exp, marks=marks, id=name)
+
+
+@pytest.mark.parametrize("name, expected", _cases())
+def test_check_verdicts(name, expected):
+    registry = pytest.importorskip("certify.conditions.registry")
+    from certify.conditions.base import CheckSettings
+
+    samples = 20_000 if name.startswith("robots") else 4_000
+    t0 = __import__("time").perf_counter()
+    report = registry.check_model(load(name), CheckSettings(samples=samples, seed=0))
+    elapsed = __import__("time").perf_counter() - t0
+    got = {c.id: c.status for c in report.conditions}
+    assert set(got) == set(expected), f"condition ids differ: {sorted(set(got) ^ set(expected))}"
+    wrong = {cid: got[cid] for cid in expected if got[cid] not in expected[cid]
+             and (name, cid) not in KNOWN_CHECKER_DISAGREEMENTS}
+    assert not wrong, f"{name}: unexpected verdicts {wrong}"
+    known = [(cid, why) for (n, cid), why in KNOWN_CHECKER_DISAGREEMENTS.items()
+             if n == name and got[cid] not in expected[cid]]
+    if name == "robots.toml":  # the issue's budget, default sample count, 2 cores
+        assert elapsed < 120, f"certify check robots.toml took {elapsed:.0f} s"
+    if known:
+        pytest.xfail("; ".join(f"{cid}: {why}" for cid, why in known))
