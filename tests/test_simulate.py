@@ -136,3 +136,11 @@ def test_cli_simulate_json(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "certify", "simulate", str(path), "--step", "-1"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_formula_output_is_clipped_to_the_input_box_and_recorded():
+    """(6) ignores input bounds; the simulated actuator clips and the status says 'saturated'."""
+    model = loads_model(OBSTACLE)
+    res = simulate(model, "sontag", t_final=0.1, stop_on_unsafe=False)
+    assert res.max_input <= 2.0
+    assert res.status_counts().get("saturated", 0) > 0

@@ -7,8 +7,9 @@ status code.  Names: ``none`` (open loop, u = 0), ``sontag`` (Theorem 1, eq. (6)
 ``qp`` (the safety filter (11) around the nominal (6)), ``sliding`` (Theorem 3, (15)).
 
 Status codes (worst over the subsystems of a history): 0 ok, 1 QP infeasible, 2 QP
-fallback (solver failed), 3 sliding law singular (‖G_i‖ tiny), 4 saturated, 5
-non-finite controller terms (the previous input was held).
+fallback (solver failed), 3 sliding law singular (‖G_i‖ tiny), 4 saturated (the
+output was clipped to the model's ``input_bounds`` — every controller's output is, as
+an actuator would), 5 non-finite controller terms (the previous input was held).
 """
 
 from __future__ import annotations
@@ -55,6 +56,25 @@ class Controller:
             k += sub.m
         self.m = k
         self.features: tuple[sp.Symbol, ...] = ()
+        # Actuator limits: the model's input_bounds, applied to every controller's output.
+        lo = [-np.inf] * k
+        hi = [np.inf] * k
+        for sub in model.subsystems:
+            if sub.input_bounds is not None:
+                sl = self.slices[sub.name]
+                lo[sl] = [float(a) for a, _ in sub.input_bounds]
+                hi[sl] = [float(b) for _, b in sub.input_bounds]
+        self.lower, self.upper = np.array(lo), np.array(hi)
+        self.bounded = bool(np.isfinite(self.lower).any() or np.isfinite(self.upper).any())
+
+    def _saturate(self, u: np.ndarray, status: np.ndarray) -> ControlOutput:
+        """Clip to the input box; histories whose input was clipped get status ``saturated``."""
+        if self.bounded:
+            clipped = np.clip(u, self.lower, self.upper)
+            hit = np.any(clipped != u, axis=1) & (status == OK)
+            status = np.where(hit, SLIDING_SATURATED, status).astype(np.int8)
+            u = clipped
+        return ControlOutput(u, status)
 
     def __call__(self, F: np.ndarray, u_prev: np.ndarray | None = None) -> ControlOutput:
         B = F.shape[1] if F.ndim == 2 else 1
@@ -83,7 +103,8 @@ class SontagModelController(Controller):
         if np.any(bad):
             u[bad] = 0.0 if u_prev is None else u_prev[bad]
             status[bad] = NONFINITE
-        return ControlOutput(u, status)
+        # (6) ignores input bounds; the actuator does not, and the record says so.
+        return self._saturate(u, status)
 
 
 class QPModelController(Controller):
@@ -165,7 +186,7 @@ class SlidingModelController(Controller):
         for st in out.status.values():
             status = np.maximum(status, np.where(st == SINGULAR, SLIDING_SINGULAR,
                                                  np.where(st == SATURATED, SLIDING_SATURATED, OK)))
-        return ControlOutput(u, status.astype(np.int8))
+        return self._saturate(u, status.astype(np.int8))
 
 
 def make_controller(model: Model, name: str, **options) -> Controller:
