@@ -263,6 +263,13 @@ def test_sqrt_margin_at_domain_edge_is_proved():
     check_proved(sp.sqrt(x * y), {x: (0, 1), y: (0, 2)}, nonneg=True)
 
 
+@pytest.mark.parametrize("split", ["widest", "smear"])
+@pytest.mark.parametrize("centered", [True, False])
+def test_every_configuration_proves_and_verifies(split, centered):
+    m = sp.cos(x) + sp.cos(y) + sp.cos(x + y) + sp.Rational(31, 20)  # min 1/20 at ±2π/3
+    check_proved(m, {x: (-3, 3), y: (-3, 3)}, split=split, centered=centered)
+
+
 def test_centered_form_shrinks_the_cover():
     m = x**2 + y**2 - x * y
     kw = dict(exclude_ball=({x: 0, y: 0}, F(1, 10)))

@@ -342,7 +342,8 @@ def prove_positive(
     the boxes processed; ``time_limit`` (seconds) makes the outcome depend on machine
     speed, so it is off by default.  ``split="widest"`` bisects the relatively widest side;
     ``"smear"`` the side with the largest ``|∂m/∂x_i|·width_i`` (falls back to widest when
-    no gradient is available).  ``prec`` is arb's working precision in bits.
+    no gradient enclosure is available, e.g. for Abs/Min/Max/atan2 or where ``m`` is
+    undefined).  ``prec`` is arb's working precision in bits.
 
     The search is deterministic (no randomness): same arguments ⇒ same proof.
     """
@@ -379,13 +380,14 @@ def prove_positive(
                   "time_limit": time_limit, "centered": bool(centered), "split": split}
 
     with ctx.workprec(prec):
-        enc = _Encloser(expr, symbols, centered)
+        # the gradient serves the centred form and the smear rule; compile it for either
+        enc = _Encloser(expr, symbols, centered or split == "smear")
         return _search(expr, symbols, root, enc, ball, exclude_json, excl, bool(nonneg),
-                       max_boxes, mw, time_limit, split, parameters)
+                       max_boxes, mw, time_limit, split, parameters, bool(centered))
 
 
 def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonneg,
-            max_boxes, mw, time_limit, split, parameters) -> IntervalProof:
+            max_boxes, mw, time_limit, split, parameters, use_centered) -> IntervalProof:
     t0 = time.perf_counter()
     root_w = [hi - lo for lo, hi in root]
     min_w = [w * mw for w in root_w]
@@ -427,14 +429,16 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
             excluded += 1
             continue
         nat = enc.natural(bx)
-        grad = enc.gradient(bx) if nat is not None and (enc.grad is not None) else None
         if _certifies(nat, nonneg):
             node.update(leaf="certified", method="natural", enclosure=_enc_json(nat))
             certified += 1
             methods["natural"] += 1
             continue
+        # the gradient only where the natural form failed (it costs n more evaluations),
+        # and only where m is defined on the box (the mean-value theorem needs C¹)
+        grad = enc.gradient(bx) if nat is not None and enc.grad is not None else None
         best = nat
-        if nat is not None and grad is not None:
+        if nat is not None and grad is not None and use_centered:
             cen = enc.centered(bx, grad)
             if _certifies(cen, nonneg):
                 node.update(leaf="certified", method="centered", enclosure=_enc_json(cen))
