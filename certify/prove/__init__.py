@@ -17,24 +17,42 @@ from certify.prove.certificate import (
     verify_proof,
     write_proof,
 )
+from certify.prove.interval import (
+    ExcludedBall,
+    IntervalProof,
+    arb_evaluator,
+    prove_positive,
+    verify_interval,
+)
 from certify.prove.lift import FeatureRange, LiftedBox, lift, state_box
 from certify.prove.prove_cmd import prove_condition, prove_model
+from certify.prove.small_gain import solve_small_gain, verify_small_gain
+from certify.prove.sos import prove_nonnegative, verify_sos
 
 __all__ = [
     "FORMAT",
     "Claim",
     "ClaimCheck",
+    "ExcludedBall",
     "FeatureRange",
+    "IntervalProof",
     "LiftedBox",
     "NotAttempted",
     "ProofFile",
     "VerifyReport",
+    "arb_evaluator",
     "lift",
     "parse_proof",
     "prove_condition",
     "prove_model",
+    "prove_nonnegative",
+    "prove_positive",
     "read_proof",
+    "solve_small_gain",
     "state_box",
+    "verify_interval",
     "verify_proof",
+    "verify_small_gain",
+    "verify_sos",
     "write_proof",
 ]
