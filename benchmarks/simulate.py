@@ -135,6 +135,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="batch of 100, fewer repeats")
     ap.add_argument("--no-100", action="store_true", help="skip the 100-robot case")
     args = ap.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # figures appear as they are measured
     repeats = 2 if args.quick else 5
     nbatch = 100 if args.quick else 1000
     os.environ.setdefault("CC", "gcc")
