@@ -1,4 +1,11 @@
-"""``certify check MODEL [--samples N] [--seed S] [--json PATH]``: check every condition.
+"""``certify check MODEL [--samples N] [--seed S] [--json PATH] [--prove [--proof-out PATH]]``.
+
+Checks every condition.  ``--prove`` also runs the provers in the same run, re-verifies
+the proof exactly and merges it (:mod:`certify.conditions.registry`): a condition becomes
+``proved`` only when a re-verified claim covers its whole domain; a proof of part of the
+domain is reported as "proved on REGION" next to the sampling status; a prover
+counterexample counts only after the checker's own re-evaluation confirms it.
+``--proof-out PATH`` writes the proof file (default: not written).
 
 Prints a table (condition, status, worst margin, samples, message) on stdout; a
 progress bar on stderr when stderr is a terminal (``--quiet`` turns it off).  Exit
@@ -32,6 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="PATH", help="write the certify-result/1 document here")
     p.add_argument("--no-search", action="store_true", help="sampling only, no local search")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--prove", action="store_true",
+                   help="also run the provers, re-verify the proof exactly and mark conditions "
+                        "proved where a verified claim covers the whole domain")
+    p.add_argument("--proof-out", metavar="PATH", default=None,
+                   help="with --prove: write the certify-proof/1 file here (default: not written)")
 
 
 def render_table(report: CheckReport, console) -> None:
@@ -66,7 +78,19 @@ def run(args: argparse.Namespace) -> int:
         parent = Path(args.json).resolve().parent
         if not parent.is_dir():
             raise UsageError(f"--json {args.json!r}: directory {str(parent)!r} does not exist")
+    if args.proof_out and not args.prove:
+        raise UsageError("--proof-out needs --prove")
+    if args.proof_out:
+        parent = Path(args.proof_out).resolve().parent
+        if not parent.is_dir():
+            raise UsageError(f"--proof-out {args.proof_out!r}: directory {str(parent)!r} does not exist")
     model = load_from_args(args)
+    if args.prove and model.text is None:
+        raise UsageError("--prove needs a model file (its text is stored in the proof)")
+    from certify.model.loader import parse_overrides
+
+    kw = {"prove": bool(args.prove), "proof_out": args.proof_out,
+          "overrides": parse_overrides(args.overrides)}
     settings = CheckSettings(samples=args.samples, seed=args.seed, search=not args.no_search)
     show_progress = not args.quiet and sys.stderr.isatty()
     if show_progress:
@@ -81,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
                 desc = escape(f"checking {cid}") if cid else "done"
                 bar.update(task, total=n, completed=k, description=desc)
 
-            report = check_model(model, settings, progress)
+            report = check_model(model, settings, progress, **kw)
     else:
-        report = check_model(model, settings)
+        report = check_model(model, settings, **kw)
     render_table(report, Console(width=max(Console().width, 160)))
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_json(), indent=2, ensure_ascii=False) + "\n")

@@ -4,17 +4,48 @@ Group modules each expose ``conditions(model) -> list[Condition]``; the Lyapunov
 small-gain groups always exist, the barrier and sliding groups (another workstream) are
 used as soon as their modules exist.  Only a missing *group module* is skipped — an
 import error inside one (a bug) propagates.
+
+``check_model(..., prove=True)`` (``certify check --prove``, issue 8) also runs the
+provers (:func:`certify.prove.prove_model`), re-verifies the resulting proof document
+exactly in the same run (:func:`certify.prove.verify_proof`, on the document as it would
+be read back from disk) and merges the claims into the results, DESIGN.md §2:
+
+* a ``proved`` claim counts only if it re-verifies.  It makes the condition **proved**
+  only when the region it covers contains the condition's whole domain *as the checker
+  reads it* — histories with values in the model's region (what sampling draws), on the
+  condition's constraint set.  That holds for exact small gain (``s ≥ 0, s ≠ 0`` is the
+  whole domain) and for SOS decrease certificates (the lifted box contains every
+  feature vector of a history in the region; a global certificate covers more).  An
+  interval cover of ``mcbf.bounds[k]`` excludes a closed disc strictly larger than the
+  unsafe set ``h_k ≤ 0`` (``B → ∞`` at ``∂S``), so the annulus between them — part of
+  ``Int(S)`` — is not covered, and neither is the limit ``1/B → 0`` at ``∂S``: the status
+  stays what sampling says and the proof is reported as partial evidence ("proved on …");
+* a ``falsified`` claim that re-verifies is still not a falsification by itself: a
+  lifted counterexample is realised as a PC history
+  (:func:`certify.prove.lift.counterexample_history`) and handed to the checker's own
+  independent re-evaluation (:func:`certify.conditions.reeval.reevaluate`, with the
+  condition's margin, tolerance and constraint set, and its domain ``φ ≠ x*``); only if
+  that confirms it does the condition become **falsified**, with that counterexample;
+* a full proof contradicting a re-evaluated sampled counterexample is a bug somewhere:
+  the condition becomes **inconclusive** with both pieces of evidence, never a silent pick.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
 from certify.model.system import Model
 
-__all__ = ["GROUPS", "check_model", "conditions_for"]
+if TYPE_CHECKING:
+    from certify.prove.certificate import Claim, ClaimCheck, ProofFile
+
+__all__ = ["GROUPS", "check_model", "conditions_for", "merge_proof", "prove_and_verify"]
 
 #: group modules, in report order
 GROUPS = (
@@ -46,23 +77,221 @@ def conditions_for(model: Model) -> list[Condition]:
     return out
 
 
-def check_model(model: Model, settings: CheckSettings, progress: ProgressFn | None = None) -> CheckReport:
+def check_model(
+    model: Model,
+    settings: CheckSettings,
+    progress: ProgressFn | None = None,
+    *,
+    prove: bool = False,
+    proof_out: str | Path | None = None,
+    overrides: Mapping[str, int | float] | None = None,
+) -> CheckReport:
     """Check every condition; same ``settings.seed`` ⇒ identical report.
 
     Each condition draws from its own stream ``settings.rng(condition.id)``, so results
-    do not depend on which other conditions run or in which order.
+    do not depend on which other conditions run or in which order.  ``prove=True`` also
+    runs the provers and merges re-verified claims (module docstring); ``proof_out``
+    writes the proof file there (default: not written); ``overrides`` are the ``--set``
+    values the model was loaded with (stored in the proof so it can be re-verified).
     """
     from certify import __version__
 
+    if proof_out is not None and not prove:
+        raise ValueError("proof_out needs prove=True")
     conds = conditions_for(model)
     results: list[ConditionResult] = []
     for k, cond in enumerate(conds):
         if progress is not None:
             progress(cond.id, k, len(conds))
         results.append(cond.check(settings))
+    extra: dict[str, Any] = {"settings": {"samples": settings.samples, "rel_tol": settings.rel_tol,
+                                          "abs_tol": settings.abs_tol, "search": settings.search}}
+    if prove:
+        if progress is not None:
+            progress("proving (certify prove + verify)", len(conds), len(conds) + 1)
+        proof, checks, path = prove_and_verify(model, overrides=overrides, out=proof_out)
+        results = merge_proof(model, conds, results, proof, checks, settings, path)
+        extra["proof"] = {"file": None if path is None else str(path),
+                          "claims": {c.id: {"verdict": c.verdict, "reverified": c.ok,
+                                            "reason": c.reason} for c in checks.values()}}
     if progress is not None:
         progress("", len(conds), len(conds))
     return CheckReport(model=model.name, seed=settings.seed, conditions=tuple(results),
-                       certify_version=__version__,
-                       extra={"settings": {"samples": settings.samples, "rel_tol": settings.rel_tol,
-                                           "abs_tol": settings.abs_tol, "search": settings.search}})
+                       certify_version=__version__, extra=extra)
+
+
+# --------------------------------------------------------------------------- --prove
+def prove_and_verify(
+    model: Model, *, overrides: Mapping[str, int | float] | None = None, out: str | Path | None = None
+) -> tuple[ProofFile, dict[str, ClaimCheck], Path | None]:
+    """Run the provers, write the file if ``out`` is given, and re-verify exactly.
+
+    What is verified is the document as read back — from ``out`` when it is written,
+    else from its JSON serialisation — so a claim counts only if the *file* re-checks.
+    Returns ``(proof, {claim id: check}, path or None)``.
+    """
+    from certify.prove import parse_proof, prove_model, read_proof, verify_proof, write_proof
+
+    proof = prove_model(model, overrides=dict(overrides or {}))
+    path = None
+    if out is not None:
+        path = write_proof(proof, out)
+        proof = read_proof(path)
+    else:
+        proof = parse_proof(json.loads(json.dumps(proof.to_json(), ensure_ascii=False)))
+    rep = verify_proof(proof)
+    return proof, {c.id: c for c in rep.checks}, path
+
+
+def _region_text(claim: Claim) -> str:
+    """A short statement of the region a claim covers (for messages)."""
+    reg = dict(claim.region)
+    if claim.method == "interval_cover":
+        ex = reg.get("excluded") or {}
+        box = " × ".join(f"[{lo}, {hi}]" for lo, hi in reg.get("box", []))
+        vs = ", ".join(reg.get("variables", []))
+        centre = ", ".join(f"{k}={v}" for k, v in (ex.get("center") or {}).items())
+        return (f"the region box ({vs}) ∈ {box} minus the closed disc |p − c| ≤ {ex.get('radius')} "
+                f"around c = ({centre})")
+    if claim.method == "sos_putinar_v1":
+        glob = "on all of feature space" in claim.statement
+        if glob:
+            return "all histories (global SOS certificate in feature space)"
+        return f"histories with values in the model's region ({reg.get('set', 'lifted box')})"
+    return str(reg.get("set", reg))
+
+
+def _coverage(claim: Claim) -> tuple[bool, str]:
+    """Does the claim's region contain the condition's whole domain (module docstring)?"""
+    if claim.method in ("small_gain_linear", "sos_putinar_v1"):
+        return True, "the proved region contains the condition's whole domain"
+    if claim.method == "interval_cover":
+        ex = dict(claim.region).get("excluded") or {}
+        return False, (f"partial: the excluded closed disc (radius {ex.get('radius')}) strictly contains "
+                       f"{ex.get('contains', 'the unsafe set')}, so histories of Int(S) between the two "
+                       "(and the limit 1/B → 0 at ∂S) are not covered; the status is the sampling one")
+    return False, f"method {claim.method!r}: coverage unknown, so not counted as a proof of the condition"
+
+
+def _proof_evidence(claim: Claim, check: ClaimCheck, path: Path | None, full: bool, why: str
+                    ) -> dict[str, Any]:
+    return {"method": claim.method, "verdict": claim.verdict, "statement": claim.statement,
+            "region": _region_text(claim), "covers_domain": full, "coverage": why,
+            "reverified": check.ok, "verify": check.reason,
+            "file": None if path is None else str(path),
+            **({} if path is not None else {"file_note": "re-verified in this run; not written "
+                                                         "(pass --proof-out PATH)"})}
+
+
+def merge_proof(
+    model: Model,
+    conds: Sequence[Condition],
+    results: Sequence[ConditionResult],
+    proof: ProofFile,
+    checks: Mapping[str, ClaimCheck],
+    settings: CheckSettings,
+    path: Path | None = None,
+) -> list[ConditionResult]:
+    """Merge re-verified claims into check results (the rules of the module docstring)."""
+    out: list[ConditionResult] = []
+    where = f"proof file {path}" if path is not None else "proof re-verified in this run (not written)"
+    for cond, res in zip(conds, results):
+        try:
+            claim = proof.claim(res.id)
+        except KeyError:
+            out.append(res)
+            continue
+        check = checks.get(res.id)
+        if check is None or claim.verdict == "not_proved":
+            ev = {**res.evidence, "proof": {"method": claim.method, "verdict": claim.verdict,
+                                            "reason": claim.reason}}
+            out.append(replace(res, evidence=ev))
+            continue
+        if not check.ok:
+            ev = {**res.evidence, "proof": {"method": claim.method, "verdict": claim.verdict,
+                                            "reverified": False, "verify": check.reason}}
+            out.append(replace(res, evidence=ev, message=res.message + f"; the prover's {claim.verdict} "
+                               f"claim did NOT re-verify ({check.reason}) and is ignored"))
+            continue
+        if claim.verdict == "proved":
+            full, why = _coverage(claim)
+            pev = _proof_evidence(claim, check, path, full, why)
+            ev = {**res.evidence, "proof": pev}
+            region = pev["region"]
+            if not full:
+                out.append(replace(res, evidence=ev, message=res.message
+                                   + f"; proved on {region} by {claim.method} ({why}); {where}"))
+            elif res.status == "falsified":
+                out.append(replace(res, status="inconclusive", evidence=ev, message=(
+                    f"inconclusive: CONFLICT — {claim.method} proves it on {region} ({where}), but "
+                    f"sampling found a re-evaluated counterexample: {res.message}")))
+            else:
+                out.append(replace(res, status="proved", evidence=ev, message=(
+                    f"proved by {claim.method} on {region}: {claim.statement} ({where}; {check.reason})"
+                    f"; sampling: {res.message}")))
+            continue
+        out.append(_merge_falsified(model, cond, res, claim, check, settings, path))
+    return out
+
+
+def _merge_falsified(model: Model, cond: Condition, res: ConditionResult, claim: Claim,
+                     check: ClaimCheck, settings: CheckSettings, path: Path | None) -> ConditionResult:
+    """A re-verified prover falsification, confirmed by the checker's re-evaluation or not."""
+    pev = {"method": claim.method, "verdict": "falsified", "statement": claim.statement,
+           "reverified": True, "verify": check.reason, "file": None if path is None else str(path)}
+    if res.status == "falsified":
+        return replace(res, evidence={**res.evidence, "proof": pev})
+    if claim.method == "small_gain_linear":
+        # an exact violating s (no history involved): the same exact check the condition runs
+        s = (claim.certificate or {}).get("violating_s")
+        ev = {**res.evidence, "proof": pev, "violation": {"s": s}}
+        return replace(res, status="falsified", evidence=ev,
+                       message=f"falsified by the prover: {claim.statement or claim.reason} at s = {s} "
+                               f"(exact; {check.reason}); sampling said: {res.message}")
+    if claim.method != "lifted_counterexample" or not hasattr(cond, "margin_expr"):
+        return replace(res, evidence={**res.evidence, "proof": {**pev, "note": "not re-evaluable here"}})
+    from certify.conditions.base import history_counterexample
+    from certify.conditions.reeval import reevaluate
+    from certify.prove.lift import counterexample_history
+
+    hist = counterexample_history(model, dict(claim.certificate or {}))
+    mexpr, sexpr = _exprs(cond)
+    cons = tuple(getattr(cond, "constraint_exprs", ()))
+    variables = _constraint_variables(model, cond, cons)
+    re = reevaluate(model, mexpr, sexpr, hist, settings, constraint=cons, variables=variables)
+    in_domain = True
+    nonzero = getattr(cond, "_nonzero", None)
+    if callable(nonzero):
+        in_domain = bool(nonzero(re.history)[0])
+    pev["reevaluation"] = re.detail
+    if re.violated and in_domain:
+        cex = history_counterexample(model, re.history, float(re.fine_margin), re.hp_margin, re.features,
+                                     {"reevaluation": re.detail, "source": "certify prove (lifted "
+                                      "counterexample, exact), re-evaluated by the checker"})
+        return replace(res, status="falsified", counterexample=cex, evidence={**res.evidence, "proof": pev},
+                       worst_margin=min(re.hp_margin, res.worst_margin if res.worst_margin is not None
+                                        else re.hp_margin),
+                       message=(f"falsified: the prover's exact counterexample ({claim.statement}), "
+                                f"re-evaluated by the checker: margin {re.hp_margin:.6g} < "
+                                f"−{re.tolerance:.3g}; {re.detail}; sampling said: {res.message}"))
+    why = "outside the condition's domain (φ = x*)" if not in_domain else \
+        f"not violated beyond the tolerance on re-evaluation ({re.detail})"
+    return replace(res, evidence={**res.evidence, "proof": pev}, message=res.message
+                   + f"; the prover's exact counterexample was {why}, so it does not falsify the condition")
+
+
+def _exprs(cond: Condition) -> tuple[Any, Any]:
+    me = cond.margin_expr  # type: ignore[attr-defined]
+    if callable(me):
+        return me()
+    return me, cond.scale_expr  # type: ignore[attr-defined]
+
+
+def _constraint_variables(model: Model, cond: Condition, cons: tuple) -> tuple:
+    c = getattr(cond, "constraint", None)
+    if c is not None and hasattr(c, "variables"):
+        return tuple(c.variables)
+    if not cons:
+        return ()
+    used = set().union(*(model.numeric(e).free_symbols for e in cons))
+    return tuple(v for v in model.state_symbols if v in used)
