@@ -94,6 +94,33 @@ class ExprContext:
         return ModelError(message, self.where)
 
 
+class _ConstantNames(Mapping):
+    """The names of ``names`` whose value is a parameter with a known value (lazy view).
+
+    A view rather than a filtered copy: a model with a family of 10⁴ subsystems has 10⁴+
+    names, and every ``delay(x, tau)`` parses ``tau`` in this context.
+    """
+
+    def __init__(self, names: Mapping[str, sp.Expr], constants: Mapping[sp.Symbol, sp.Expr]):
+        self._names = names
+        self._constants = constants
+
+    def __getitem__(self, key: str) -> sp.Expr:
+        v = self._names[key]
+        if v not in self._constants:
+            raise KeyError(key)
+        return v
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._names and self._names[key] in self._constants  # type: ignore[index]
+
+    def __iter__(self):
+        return (k for k, v in self._names.items() if v in self._constants)
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+
 def _did_you_mean(name: str, options: list[str]) -> str:
     close = difflib.get_close_matches(name, options, n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -224,7 +251,9 @@ class _Parser:
                 raise ctx.fail("division by zero")
             return left / right
         # Power: bound constant exponents so `2**10**10` cannot hang the loader.
-        if right.is_Number and abs(right) > MAX_EXPONENT:
+        # (±1)**k is exact and cheap for any whole k (families alternate signs with (-1)**{i}).
+        unit = left.is_Number and abs(left) == 1 and right.is_Integer
+        if right.is_Number and abs(right) > MAX_EXPONENT and not unit:
             raise ctx.fail(f"exponent {sp.sstr(right)[:30]} is too large (limit {MAX_EXPONENT})")
         if not right.is_Number and not right.free_symbols:
             val = float(right.evalf(30))
@@ -237,7 +266,7 @@ class _Parser:
         # A constant power is computed exactly by sympy; bound the digits *before*
         # computing it, since nested powers ((10**5)**8)**8... otherwise grow as 8^depth
         # digits and hang the loader long before the final magnitude check.
-        if left.is_Rational and right.is_Number and left != 0:
+        if left.is_Rational and right.is_Number and left != 0 and not unit:
             p, q = sp.fraction(abs(left))
             digits = max(len(str(p)), len(str(q))) * abs(float(right))
             if digits > 330:
@@ -277,7 +306,7 @@ class _Parser:
         sub = _Parser(
             ExprContext(
                 where=ctx.where,
-                names={k: v for k, v in ctx.names.items() if v in ctx.constants},
+                names=_ConstantNames(ctx.names, ctx.constants),
                 hint=f" ({what} must be a number or an expression in parameters)",
             )
         )

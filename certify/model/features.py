@@ -131,6 +131,9 @@ class FeatureTable:
     states: dict[str, sp.Symbol] = field(default_factory=dict)
     _by_symbol: dict[sp.Symbol, Feature] = field(default_factory=dict)
     _by_feature: dict[Feature, sp.Symbol] = field(default_factory=dict)
+    # creation index of every symbol: `of`/`closure` sort a few symbols by it instead of
+    # scanning the whole table (a family of 10⁴ subsystems has 10⁴+ features)
+    _order: dict[sp.Symbol, int] = field(default_factory=dict)
 
     def add_state(self, name: str) -> sp.Symbol:
         sym = real_symbol(name)
@@ -138,6 +141,7 @@ class FeatureTable:
         self.states[name] = sym
         self._by_symbol[sym] = feat
         self._by_feature[feat] = sym
+        self._order.setdefault(sym, len(self._order))
         return sym
 
     def _intern(self, feat: Feature) -> sp.Symbol:
@@ -148,7 +152,14 @@ class FeatureTable:
                 raise RuntimeError(f"feature label collision: {feat.label()}")
             self._by_feature[feat] = sym
             self._by_symbol[sym] = feat
+            self._order[sym] = len(self._order)
         return sym
+
+    def intern(self, feat: Feature) -> sp.Symbol:
+        """The symbol of an already canonical feature (used when renaming family instances)."""
+        if isinstance(feat, StateFeature):
+            return self.states[feat.state]
+        return self._intern(feat)
 
     def point(self, state: str, instant: sp.Expr) -> sp.Symbol:
         """Symbol of ``φ_state(instant)`` (instant ≤ 0); ``instant = 0`` is the current state."""
@@ -201,16 +212,16 @@ class FeatureTable:
 
     def of(self, expr: sp.Expr) -> list[sp.Symbol]:
         """Feature symbols an expression depends on, in table order."""
-        free = expr.free_symbols
-        return [s for s in self._by_symbol if s in free]
+        order = self._order
+        return sorted((s for s in expr.free_symbols if s in order), key=order.__getitem__)
 
     def symbols(self) -> list[sp.Symbol]:
         return list(self._by_symbol)
 
     def closure(self, syms: Iterable[sp.Symbol]) -> list[sp.Symbol]:
         """Features needed to evaluate ``syms`` (all are leaves: integrands use states at θ)."""
-        wanted = set(syms)
-        return [s for s in self._by_symbol if s in wanted]
+        order = self._order
+        return sorted({s for s in syms if s in order}, key=order.__getitem__)
 
     def instants(self) -> list[sp.Expr]:
         """Every θ at which some feature reads a point value or an integral limit."""

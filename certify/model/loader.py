@@ -1,5 +1,9 @@
 """Model files (``format = "certify/1"``, TOML): a thin layer over :func:`build_model`.
 
+Tables with ``count = N`` (a number or a parameter name) are *families* of ``N``
+instances written once, with ``{i}``, ``{i+1}``, ``{i-1}`` placeholders (1-based,
+wrapping modulo N unless ``wrap = false``): see :mod:`certify.model.family`.
+
 Reading a model file never executes anything from it: TOML is data, and every
 expression goes through the whitelisting parser of :mod:`certify.model.expr`.
 """
@@ -38,12 +42,12 @@ _TABLES: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
     # name: (spec class, required keys, optional keys)
     "subsystem": (SubsystemSpec, ("name", "states", "f"),
                   ("inputs", "g", "equilibrium", "output", "input_bounds", "region", "initial",
-                   "parameters")),
+                   "parameters", "count", "wrap")),
     "lyapunov": (LyapunovSpec, ("subsystem", "V1"),
-                 ("V2", "rho", "gamma", "alpha1", "alpha2")),
+                 ("V2", "rho", "gamma", "alpha1", "alpha2", "count", "wrap")),
     "barrier": (BarrierSpec, ("name", "subsystem", "h", "B1"),
-                ("B2", "eta", "chi", "alpha1", "alpha2")),
-    "sliding": (SlidingSpec, ("subsystem", "U"), ()),
+                ("B2", "eta", "chi", "alpha1", "alpha2", "count", "wrap")),
+    "sliding": (SlidingSpec, ("subsystem", "U"), ("count", "wrap")),
 }
 
 
@@ -102,6 +106,12 @@ def loads_model(
     params = doc.get("parameters", {})
     if not isinstance(params, dict):
         raise ModelError("must be a table of name = number", f"{source}: [parameters]")
+    for key, val in params.items():
+        if isinstance(val, list):
+            raise ModelError(
+                "arrays are per-index parameters of a family: put them in the family's table, "
+                "e.g. [[subsystem]] count = N ... parameters = { k = [...] } (one entry per instance)",
+                f"{source}: [parameters] field {key}")
     for key in ("controller", "simulation"):
         if key in doc and not isinstance(doc[key], dict):
             raise ModelError("must be a table", f"{source}: [{key}]")

@@ -17,8 +17,9 @@ from __future__ import annotations
 import difflib
 import hashlib
 import re
+from collections import ChainMap
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
@@ -26,6 +27,7 @@ import sympy as sp
 
 from certify.errors import ModelError
 from certify.model.expr import RESERVED, ExprContext, exact_number, parse_constant, parse_expr
+from certify.model.family import FamilyInfo, Renamer, Template, resolve_count
 from certify.model.features import THETA, FeatureTable, IntegralFeature, real_symbol
 
 if TYPE_CHECKING:
@@ -79,7 +81,10 @@ class SubsystemSpec:
     input_bounds: Sequence[Sequence[Expr]] | None = None
     region: Sequence[Sequence[Expr]] | None = None
     initial: Sequence[Expr] | None = None
-    parameters: Mapping[str, Number] = field(default_factory=dict)
+    parameters: Mapping[str, Number | Sequence[Number]] = field(default_factory=dict)
+    #: a family of ``count`` subsystems (see :mod:`certify.model.family`); ``None``: one subsystem
+    count: int | str | None = None
+    wrap: bool = True
 
 
 @dataclass(frozen=True)
@@ -93,6 +98,8 @@ class LyapunovSpec:
     gamma: Mapping[str, Expr] = field(default_factory=dict)
     alpha1: Expr | None = None
     alpha2: Expr | None = None
+    count: int | str | None = None
+    wrap: bool = True
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,8 @@ class BarrierSpec:
     chi: Mapping[str, Expr] = field(default_factory=dict)
     alpha1: Expr | None = None
     alpha2: Expr | None = None
+    count: int | str | None = None
+    wrap: bool = True
 
 
 @dataclass(frozen=True)
@@ -116,6 +125,8 @@ class SlidingSpec:
 
     subsystem: str
     U: Expr
+    count: int | str | None = None
+    wrap: bool = True
 
 
 @dataclass(frozen=True)
@@ -236,28 +247,45 @@ class Model:
     features: FeatureTable = field(repr=False)
     source: str = "<python>"
     text: str | None = field(default=None, repr=False)
+    #: how family tables (``count = N``) were expanded; empty for a model without families
+    families: tuple[FamilyInfo, ...] = field(default=(), repr=False)
+
+    @cached_property
+    def _index(self) -> tuple[dict[str, Subsystem], dict[str, Lyapunov], dict[str, Barrier]]:
+        # name lookups in O(1): a family of 10⁴ subsystems made linear scans quadratic
+        subs = {s.name: s for s in self.subsystems}
+        lyap: dict[str, Lyapunov] = {}
+        for ly in self.lyapunov:
+            lyap.setdefault(ly.subsystem, ly)
+        bars: dict[str, Barrier] = {}
+        for b in self.barriers:
+            bars.setdefault(b.name, b)
+        return subs, lyap, bars
 
     def subsystem(self, name: str) -> Subsystem:
-        for sub in self.subsystems:
-            if sub.name == name:
-                return sub
-        raise KeyError(name)
+        try:
+            return self._index[0][name]
+        except (KeyError, TypeError):
+            raise KeyError(name) from None
 
     def lyapunov_of(self, name: str) -> Lyapunov | None:
-        return next((ly for ly in self.lyapunov if ly.subsystem == name), None)
+        return self._index[1].get(name)
 
     def barrier(self, name: str) -> Barrier:
-        return next(b for b in self.barriers if b.name == name)
+        try:
+            return self._index[2][name]
+        except KeyError:
+            raise StopIteration(name) from None
 
-    @property
+    @cached_property
     def states(self) -> tuple[str, ...]:
         return tuple(s for sub in self.subsystems for s in sub.states)
 
-    @property
+    @cached_property
     def state_symbols(self) -> tuple[sp.Symbol, ...]:
         return tuple(sym for sub in self.subsystems for sym in sub.symbols)
 
-    @property
+    @cached_property
     def owner(self) -> dict[str, str]:
         """state name -> subsystem name."""
         return {s: sub.name for sub in self.subsystems for s in sub.states}
@@ -328,39 +356,66 @@ class _Builder:
             self.values[sym] = exact_number(pval, w)
         if not spec.subsystems:
             raise ModelError("a model needs at least one [[subsystem]]", f"{self.source}: [[subsystem]]")
+        # Global --set values first: a family's count may be a parameter (`--set p=1000`).
+        for name, value in self.overrides.items():
+            if name in self.params:
+                self.values[self.params[name]] = exact_number(value, f"--set {name}")
+        self.templates = {
+            kind: [self._template(kind, k, t) for k, t in enumerate(tables)]
+            for kind, tables in (("subsystem", spec.subsystems), ("lyapunov", spec.lyapunov),
+                                 ("barrier", spec.barriers), ("sliding", spec.sliding))
+        }
         # States first: every expression may refer to any state.
+        self.local_names: set[str] = set()
         for i, sub in enumerate(spec.subsystems):
-            w = self.where("subsystem", i, "name")
-            self.ident(sub.name, w, taken)
-            taken[sub.name] = f"subsystem #{i + 1}"
-            states = list(sub.states) if isinstance(sub.states, list | tuple) else None
-            if not states:
-                raise ModelError(
-                    "must be a non-empty list of state names", self.where("subsystem", i, "states")
-                )
-            for s in states:
-                self.ident(s, self.where("subsystem", i, "states"), taken)
-                taken[s] = f"a state of subsystem {sub.name!r}"
-                self.features.add_state(s)
+            tmpl = self.templates["subsystem"][i]
+            for j in range(1, 1 + (tmpl.count if tmpl else 1)):
+                name = tmpl.text(sub.name, j, self.where("subsystem", i, "name")) \
+                    if tmpl and isinstance(sub.name, str) else sub.name
+                w = self.where("subsystem", i, "name")
+                self.ident(name, w, taken)
+                taken[name] = f"subsystem #{i + 1}" + (f" (instance {j})" if tmpl else "")
+                states = list(sub.states) if isinstance(sub.states, list | tuple) else None
+                if not states:
+                    raise ModelError(
+                        "must be a non-empty list of state names", self.where("subsystem", i, "states")
+                    )
+                for st in states:
+                    if tmpl and isinstance(st, str):
+                        st = tmpl.text(st, j, self.where("subsystem", i, "states"))
+                    self.ident(st, self.where("subsystem", i, "states"), taken)
+                    taken[st] = f"a state of subsystem {name!r}"
+                    self.features.add_state(st)
+                self.local_names.update(f"{name}.{k}" for k in dict(sub.parameters))
         # Barrier names are symbols inside sliding functionals; reserve them.
+        self.barrier_names: list[str] = []
         for k, bar in enumerate(spec.barriers):
-            self.ident(bar.name, self.where("barrier", k, "name"), taken)
-            taken[bar.name] = f"barrier #{k + 1}"
+            tmpl = self.templates["barrier"][k]
+            for j in range(1, 1 + (tmpl.count if tmpl else 1)):
+                name = tmpl.text(bar.name, j, self.where("barrier", k, "name")) \
+                    if tmpl and isinstance(bar.name, str) else bar.name
+                self.ident(name, self.where("barrier", k, "name"), taken)
+                taken[name] = f"barrier #{k + 1}" + (f" (instance {j})" if tmpl else "")
+                self.barrier_names.append(name)
         self.taken = taken
         self._apply_overrides()
-        subsystems = tuple(self.subsystem(i, s) for i, s in enumerate(spec.subsystems))
+        self.family_infos: list[FamilyInfo] = []
+        subsystems = self._expand("subsystem", spec.subsystems, self.subsystem, self._rename_subsystem)
         self.subs_by_name = {s.name: s for s in subsystems}
-        lyap = tuple(self.lyapunov(i, ly) for i, ly in enumerate(spec.lyapunov))
+        if len(self.subs_by_name) != len(subsystems):  # pragma: no cover - names are checked above
+            raise ModelError("duplicate subsystem names", f"{self.source}: [[subsystem]]")
+        lyap = self._expand("lyapunov", spec.lyapunov, self.lyapunov, self._rename_lyapunov)
         seen: set[str] = set()
         for i, ly in enumerate(lyap):
             if ly.subsystem in seen:
                 raise ModelError(
                     f"subsystem {ly.subsystem!r} already has a Lyapunov functional",
-                    self.where("lyapunov", i, "subsystem"),
+                    self.where("lyapunov", self._table_of("lyapunov", i), "subsystem"),
                 )
             seen.add(ly.subsystem)
-        barriers = tuple(self.barrier(k, b) for k, b in enumerate(spec.barriers))
-        sliding = tuple(self.sliding(i, s, lyap, barriers) for i, s in enumerate(spec.sliding))
+        barriers = self._expand("barrier", spec.barriers, self.barrier, self._rename_barrier)
+        sliding = self._expand("sliding", spec.sliding,
+                               lambda i, sl: self.sliding(i, sl, lyap, barriers), self._rename_sliding)
         sontag, qp, sl_cfg = self.controllers(subsystems, lyap, barriers, sliding)
         sim = self.simulation(sontag, qp, sl_cfg)
         return Model(
@@ -379,15 +434,16 @@ class _Builder:
             simulation=sim,
             features=self.features,
             source=self.source,
+            families=tuple(self.family_infos),
         )
 
     def _apply_overrides(self) -> None:
-        local = {f"{s.name}.{k}" for s in self.spec.subsystems for k in dict(s.parameters)}
+        local = self.local_names
         for name, value in self.overrides.items():
             if name in self.params:
                 self.values[self.params[name]] = exact_number(value, f"--set {name}")
             elif name not in local:
-                options = [*self.params, *local]
+                options = [*self.params, *sorted(local)[:50]]
                 close = difflib.get_close_matches(name, options, n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise ModelError(
@@ -395,20 +451,174 @@ class _Builder:
                     f"--set {name}",
                 )
 
-    # -- helpers ------------------------------------------------------------
-    def names(self, local: Mapping[str, sp.Symbol] | None = None, states: bool = True) -> dict:
-        out: dict[str, sp.Expr] = dict(self.params)
-        if local:
-            out.update(local)
-        if states:
-            out.update(self.features.states)
+    # -- families -------------------------------------------------------------
+    def _template(self, kind: str, k: int, spec: Any) -> Template | None:
+        """The :class:`Template` of a family table (``count`` given), else ``None``."""
+        where = self.where(kind, k)
+        if spec.count is None:
+            if spec.wrap is not True:
+                raise ModelError("wrap applies to a family only; add count = N (or remove wrap)",
+                                 f"{where} field wrap")
+            return None
+        count = resolve_count(spec.count, self.params, self.values, f"{where} field count")
+        table = {f.name: getattr(spec, f.name) for f in fields(spec) if f.name not in ("count", "wrap")}
+        tmpl = Template(table, count, spec.wrap, where)
+        key = "name" if kind in ("subsystem", "barrier") else "subsystem"
+        if not (isinstance(table[key], str) and "{" in table[key]) and count > 1:
+            raise ModelError(f"a family's {key} must contain the index placeholder, e.g. "
+                             f"{key} = \"n{{i}}\", so that its {count} instances have distinct names",
+                             f"{where} field {key}")
+        return tmpl
+
+    def _table_of(self, kind: str, pos: int) -> int:
+        """The table index (for error messages) of position ``pos`` in the expanded tuple."""
+        for info in self.family_infos:
+            if info.kind == kind and info.start <= pos < info.start + info.count:
+                return info.table
+        return pos
+
+    def _instance_spec(self, kind: str, k: int, spec: Any, tmpl: Template, i: int) -> Any:
+        """Instance ``i`` of a family table as a plain spec (placeholders expanded)."""
+        vals = tmpl.instance(i, skip=("parameters",))
+        if kind == "subsystem":
+            vals["parameters"] = self._instance_parameters(k, spec, tmpl, i)
+        return replace(spec, **vals, count=None, wrap=True)
+
+    def _instance_parameters(self, k: int, spec: SubsystemSpec, tmpl: Template, i: int) -> dict:
+        out = {}
+        params = spec.parameters
+        if not isinstance(params, Mapping):
+            raise ModelError("must be a table of name = number", self.where("subsystem", k, "parameters"))
+        for name, v in params.items():
+            if isinstance(v, list | tuple):
+                if len(v) != tmpl.count:
+                    raise ModelError(
+                        f"per-index array has {len(v)} entries but count = {tmpl.count}; give one "
+                        "value per instance (or a single number for all)",
+                        self.where("subsystem", k, f"parameters.{name}"))
+                v = v[i - 1]
+            out[name] = v
         return out
+
+    def _expand(self, kind: str, tables: Sequence[Any], build_one, rename) -> tuple:
+        out: list = []
+        for k, spec in enumerate(tables):
+            tmpl = self.templates[kind][k]
+            if tmpl is None:
+                if kind == "subsystem":
+                    for name, v in dict(spec.parameters).items():
+                        if isinstance(v, list | tuple):
+                            raise ModelError(
+                                "an array of values is a per-index parameter: it needs a family "
+                                "(count = N) with one entry per instance",
+                                self.where(kind, k, f"parameters.{name}"))
+                out.append(build_one(k, spec))
+                continue
+            start = len(out)
+            r = tmpl.representative()
+            arrays = {}
+            if kind == "subsystem":
+                arrays = {n: tuple(exact_number(x, self.where(kind, k, f"parameters.{n}")) for x in v)
+                          for n, v in dict(spec.parameters).items() if isinstance(v, list | tuple)}
+            if r is None:
+                # generated names clash (tiny ring, or a literal name equal to an instance's):
+                # parse every instance on its own — exact, and only for small counts.
+                for i in range(1, tmpl.count + 1):
+                    out.append(build_one(k, self._instance_spec(kind, k, spec, tmpl, i)))
+            else:
+                rep = build_one(k, self._instance_spec(kind, k, spec, tmpl, r))
+                for i in range(1, tmpl.count + 1):
+                    if i == r:
+                        out.append(rep)
+                        continue
+                    out.append(rename(k, spec, tmpl, rep, r, i, Renamer(self.features, tmpl.renaming(r, i))))
+            names = tuple(getattr(x, "name", None) or x.subsystem for x in out[start:])
+            self.family_infos.append(FamilyInfo(kind, k, tmpl.count, start, names, r, tmpl, arrays))
+        return tuple(out)
+
+    def _rename_subsystem(self, k, spec, tmpl, rep: Subsystem, r, i, R: Renamer) -> Subsystem:
+        name = R.name(rep.name)
+        local = self.local_params(k, replace(spec, name=name,
+                                             parameters=self._instance_parameters(k, spec, tmpl, i)))
+        states = tuple(R.name(x) for x in rep.states)
+        # Fields evaluated to numbers while parsing: renaming cannot move a per-index value
+        # (or a numeric use of {i}) inside them, so those are evaluated for this instance.
+        redo = self._index_dependent(spec, tmpl)
+        inst = self._instance_spec("subsystem", k, spec, tmpl, i) if redo else None
+        eq = self._equilibrium(k, inst, local, len(states)) if "equilibrium" in redo else rep.equilibrium
+        bounds = (self._box(inst.input_bounds, rep.m, self.where("subsystem", k, "input_bounds"),
+                            rep.inputs, local) if "input_bounds" in redo and inst.input_bounds is not None
+                  else rep.input_bounds)
+        region = (self._region(k, inst, local, eq, states) if "region" in redo else rep.region)
+        initial = (self._initial(k, inst, local, len(states)) if "initial" in redo else rep.initial)
+        return Subsystem(
+            name=name, states=states, inputs=tuple(R.name(u) for u in rep.inputs),
+            symbols=tuple(self.features.states[x] for x in states),
+            f=tuple(R.expr(e) for e in rep.f), g=R.matrix(rep.g), equilibrium=eq,
+            output=tuple(R.name(o) for o in rep.output), input_bounds=bounds, region=region,
+            region_given=rep.region_given, initial=initial, parameters=local,
+        )
+
+    def _index_dependent(self, spec: SubsystemSpec, tmpl: Template) -> set[str]:
+        arrays = {n for n, v in dict(spec.parameters).items() if isinstance(v, list | tuple)}
+        out = set()
+        for fld in ("equilibrium", "input_bounds", "region", "initial"):
+            raw = getattr(spec, fld)
+            if raw is None:
+                continue
+            text = repr(raw)
+            if "{" in text or any(re.search(rf"\b{re.escape(a)}\b", text) for a in arrays):
+                out.add(fld)
+        if "equilibrium" in out:
+            out.add("region")  # its default and its check depend on x*
+        return out
+
+    def _check_names(self, names, known, what, where) -> None:
+        for n in names:
+            if n not in known:
+                raise ModelError(f"an instance refers to {what} {n!r}, which does not exist", where)
+
+    def _rename_lyapunov(self, k, spec, tmpl, rep: Lyapunov, r, i, R: Renamer) -> Lyapunov:
+        sub = R.name(rep.subsystem)
+        w = self.where("lyapunov", k)
+        self._check_names([sub, *(R.name(j) for j in rep.gamma)], self.subs_by_name, "subsystem", w)
+        gamma = {R.name(j): R.expr(g) for j, g in rep.gamma.items()}
+        return Lyapunov(sub, R.expr(rep.V1), R.expr(rep.V2), R.expr(rep.rho), gamma,
+                        None if rep.alpha1 is None else R.expr(rep.alpha1),
+                        None if rep.alpha2 is None else R.expr(rep.alpha2))
+
+    def _rename_barrier(self, k, spec, tmpl, rep: Barrier, r, i, R: Renamer) -> Barrier:
+        w = self.where("barrier", k)
+        sub = R.name(rep.subsystem)
+        self._check_names([sub], self.subs_by_name, "subsystem", w)
+        self._check_names([R.name(j) for j in rep.chi], set(self.barrier_names), "barrier", w)
+        return Barrier(R.name(rep.name), sub, R.expr(rep.h), R.expr(rep.B1), R.expr(rep.B2),
+                       R.expr(rep.eta), {R.name(j): R.expr(c) for j, c in rep.chi.items()},
+                       None if rep.alpha1 is None else R.expr(rep.alpha1),
+                       None if rep.alpha2 is None else R.expr(rep.alpha2))
+
+    def _rename_sliding(self, k, spec, tmpl, rep: Sliding, r, i, R: Renamer) -> Sliding:
+        sub = R.name(rep.subsystem)
+        self._check_names([sub], self.subs_by_name, "subsystem", self.where("sliding", k))
+        return Sliding(sub, R.expr(rep.U), tuple(R.name(b) for b in rep.barriers))
+
+    # -- helpers ------------------------------------------------------------
+    def names(self, local: Mapping[str, sp.Symbol] | None = None, states: bool = True,
+              extra: Mapping[str, sp.Expr] | None = None) -> Mapping[str, sp.Expr]:
+        # A chain of views, not a merged copy: copying every state name for every
+        # expression made loading quadratic in the number of subsystems.  Later maps
+        # win over later ones, as dict.update did (extra > states > locals > parameters).
+        maps: list[Mapping[str, sp.Expr]] = [extra] if extra else []
+        if states:
+            maps.append(self.features.states)
+        if local:
+            maps.append(local)
+        maps.append(self.params)
+        return ChainMap(*maps)  # type: ignore[arg-type]
 
     def expr(self, text: object, where: str, *, local=None, history=True, states=True, extra=None,
              hint: str = "") -> sp.Expr:
-        names = self.names(local, states)
-        if extra:
-            names.update(extra)
+        names = self.names(local, states, extra)
         ctx = ExprContext(
             where=where, names=names, features=self.features, history=history,
             delta=self.delta, constants=self.values, hint=hint,
@@ -458,6 +668,36 @@ class _Builder:
             out.append((lo, hi))
         return tuple(out)
 
+    def _equilibrium(self, i: int, sub: SubsystemSpec, local, n: int) -> tuple[sp.Expr, ...]:
+        if sub.equilibrium is None:
+            return tuple(sp.Integer(0) for _ in range(n))
+        ew = self.where("subsystem", i, "equilibrium")
+        return tuple(self.const(e, ew, local) for e in self._list(sub.equilibrium, n, ew, "numbers"))
+
+    def _region(self, i: int, sub: SubsystemSpec, local, eq, states) -> tuple:
+        if sub.region is None:
+            return tuple((e - 1, e + 1) for e in eq)
+        region = self._box(sub.region, len(states), self.where("subsystem", i, "region"), states, local)
+        for (lo, hi), e, s in zip(region, eq, states):
+            if not lo <= e <= hi:
+                raise ModelError(
+                    f"region for {s!r} [{lo}, {hi}] does not contain the equilibrium {e}",
+                    self.where("subsystem", i, "region"),
+                )
+        return region
+
+    def _initial(self, i: int, sub: SubsystemSpec, local, n: int) -> tuple[sp.Expr, ...]:
+        if sub.initial is None:
+            return self._equilibrium(i, sub, local, n)
+        iw = self.where("subsystem", i, "initial")
+        names = {**self.params, **local}
+        return tuple(
+            parse_expr(e, ExprContext(where=f"{iw}[{j}]", names=names, in_integrand=True,
+                                      hint=" (an initial history is an expression in theta)"))
+            .xreplace(self.values)  # parameters → exact numbers (xreplace: subs is ~1 ms a call)
+            for j, e in enumerate(self._list(sub.initial, n, iw, "expressions in theta"))
+        )
+
     # -- tables -------------------------------------------------------------
     def subsystem(self, i: int, sub: SubsystemSpec) -> Subsystem:
         local = self.local_params(i, sub)
@@ -489,11 +729,7 @@ class _Builder:
                 row = self._list(row, m, f"{gw}[{j}]", f"expressions, one per input ({m})")
                 grid.append([self.expr(e, f"{gw}[{j}][{k}]", local=local) for k, e in enumerate(row)])
             g = sp.ImmutableMatrix(grid)
-        if sub.equilibrium is None:
-            eq = tuple(sp.Integer(0) for _ in states)
-        else:
-            ew = self.where("subsystem", i, "equilibrium")
-            eq = tuple(self.const(e, ew, local) for e in self._list(sub.equilibrium, n, ew, "numbers"))
+        eq = self._equilibrium(i, sub, local, n)
         if sub.output is None:
             output = states
         else:
@@ -510,27 +746,8 @@ class _Builder:
         if sub.input_bounds is not None:
             bounds = self._box(sub.input_bounds, m, self.where("subsystem", i, "input_bounds"),
                                inputs, local)
-        if sub.region is not None:
-            region = self._box(sub.region, n, self.where("subsystem", i, "region"), states, local)
-            for (lo, hi), e, s in zip(region, eq, states):
-                if not lo <= e <= hi:
-                    raise ModelError(
-                        f"region for {s!r} [{lo}, {hi}] does not contain the equilibrium {e}",
-                        self.where("subsystem", i, "region"),
-                    )
-        else:
-            region = tuple((e - 1, e + 1) for e in eq)
-        if sub.initial is None:
-            initial = eq
-        else:
-            iw = self.where("subsystem", i, "initial")
-            names = {**self.params, **local}
-            initial = tuple(
-                parse_expr(e, ExprContext(where=f"{iw}[{j}]", names=names, in_integrand=True,
-                                          hint=" (an initial history is an expression in theta)"))
-                .subs(self.values)
-                for j, e in enumerate(self._list(sub.initial, n, iw, "expressions in theta"))
-            )
+        region = self._region(i, sub, local, eq, states)
+        initial = self._initial(i, sub, local, n)
         return Subsystem(
             name=sub.name, states=states, inputs=inputs, symbols=syms, f=f, g=g, equilibrium=eq,
             output=output, input_bounds=bounds, region=region, region_given=sub.region is not None,
@@ -606,7 +823,7 @@ class _Builder:
         cw = self.where("barrier", k, "chi")
         if not isinstance(bar.chi, Mapping):
             raise ModelError("must be a table keyed by barrier name", cw)
-        names = [b.name for b in self.spec.barriers]
+        names = self.barrier_names
         chi = {}
         for key, val in bar.chi.items():
             if key not in names:
