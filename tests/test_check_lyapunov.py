@@ -81,7 +81,7 @@ def test_bounded_input_support_function():
     m2.__dict__.pop("_evaluators", None)
     r = DecreaseCondition(m2, "s1").check(FAST)
     assert r.status == "falsified", r.message
-    assert "Min(" in str(DecreaseCondition(m2, "s1").margin_expr)
+    assert "Min(" in str(DecreaseCondition(m2, "s1").margin_expr()[0])
 
 
 def test_projection_generic():

@@ -84,3 +84,43 @@ def test_fuzz_mutations_caught():
         m = load_model("tests/data/barrier_delay.toml", overrides=ov)
         rep = fuzz(m, examples=300, seed=0)
         assert rep.exit_code == 1, ov
+
+
+# --- fuzz covers mclf.decrease and dscp (not only barrier/sliding) -----------------------
+def test_fuzz_covers_decrease_and_dscp():
+    from certify.search.fuzz import fuzzable_conditions
+
+    ids = [c.id for c in fuzzable_conditions(load_model("models/scalar_delay.toml"))]
+    assert ids == ["mclf.decrease[s1]", "dscp[s1]"]
+
+
+@pytest.mark.parametrize("ov, on_set", [({"a": 2.0, "b": 3.0, "c": 2.0}, False),
+                                        ({"k": 1.0, "r": 0.1}, True)])
+def test_fuzz_finds_krasovskii_violation_through_decrease(ov, on_set):
+    # a = 2 < |b| = 3: no c makes D⁺V ≤ 0 (Fridman 2014 §3.3); with k = 1 and ρ = 0.1 s the
+    # violation lives on {b_1 = 2x = 0} only: x(0) = 0, x(t−τ) = 0, ∫x² > 0 gives a = 0.2∫x² > 0.
+    m = load_model("models/scalar_delay.toml", overrides=ov)
+    rep = fuzz(m, examples=150, seed=0)
+    dec = next(o for o in rep.outcomes if o.id == "mclf.decrease[s1]")
+    assert dec.result is not None and dec.result.status == "falsified"
+    ce = dec.result.counterexample
+    assert ce.reevaluated_margin < 0 and "re-evaluated margin" in ce.extra["reevaluation"]
+    if on_set:  # re-evaluated *on* the set, moved there at 40 digits
+        assert abs(float(ce.extra["state_40_digits"]["x"])) < 1e-30
+    assert rep.exit_code == 1
+
+
+def test_fuzz_decrease_and_dscp_hold_on_the_known_good_certificate():
+    rep = fuzz(load_model("models/scalar_delay.toml"), examples=100, seed=1)
+    assert all(o.result is None for o in rep.outcomes) and rep.exit_code == 0
+
+
+def test_fuzz_finds_dscp_failure_with_limit_evidence():
+    # ẋ = x + x³u, V = x²/2: r = 1.5/x² → ∞ as x → 0 (Sontag 1989)
+    rep = fuzz(load_model("models/dscp_fails.toml"), examples=100, seed=0)
+    d = next(o for o in rep.outcomes if o.id == "dscp[s1]")
+    assert d.result is not None and d.result.status == "falsified"
+    assert d.result.counterexample.reevaluated_margin < 0
+    assert "ray_norm_r" in d.result.counterexample.extra
+    dec = next(o for o in rep.outcomes if o.id == "mclf.decrease[s1]")
+    assert dec.result is None  # (5) holds there (equality only at x = 0)

@@ -227,9 +227,9 @@ class DecreaseCondition(_LyapunovCondition):
             self.domain = "nonzero histories, inf over the input box (exact support function)"
         else:
             self.domain = "nonzero histories (b_i ≡ 0: no input acts on V_i1)"
-        self.margin_expr = -(lt.a + support)
+        self.m_expr = -(lt.a + support)
         self.scale_expr = lt.scale + extra_scale
-        self.ev = compile_quantities({"m": self.margin_expr, "scale": self.scale_expr}, model.values,
+        self.ev = compile_quantities({"m": self.m_expr, "scale": self.scale_expr}, model.values,
                                      model.features.symbols())
         self.constraint = Constraint.build(model, self.constraint_exprs) if self.constraint_exprs else None
 
@@ -238,6 +238,39 @@ class DecreaseCondition(_LyapunovCondition):
         F = evaluate_features(self.model, hist, list(self.ev.features), nodes=nodes)
         out = self.ev(F)
         return out["m"], out["scale"], F
+
+    # -- the fuzz protocol (certify.search.fuzz; same as barrier.SampledCondition) -----------
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        """``(margin, scale)`` as sympy expressions (for independent re-evaluation)."""
+        return self.m_expr, self.scale_expr
+
+    def prepare(self, hist: History) -> History:
+        """Into the domain of (5): point values at every feature instant, projected onto
+        ``{b_i = 0}`` (unbounded inputs; unconverged projections dropped), ``φ_i ≠ x_i*``."""
+        h = _with_instant_points(self.model, hist)
+        if self.constraint is not None:
+            pr = project(self.model, self.constraint, h)
+            h = pr.history[np.nonzero(pr.converged)[0]]
+        return h[np.nonzero(self._nonzero(h))[0]] if h.batch else h
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised ``(margin, scale)`` on histories already in the domain (:meth:`prepare`)."""
+        m, s, _ = self.evaluate(hist, nodes)
+        return np.asarray(m, dtype=float), np.asarray(s, dtype=float)
+
+    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+        """Falsified with a re-evaluated counterexample, or ``None`` if it does not survive."""
+        re = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
+                        constraint=self.constraint_exprs,
+                        variables=self.constraint.variables if self.constraint else ())
+        if not re.violated or not self._nonzero(re.history)[0]:
+            return None
+        cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,
+                                     {"reevaluation": re.detail, "state_40_digits": re.hp_state})
+        on = " on {b_i = 0}" if self.constraint else ""
+        return self._result("falsified", 1, re.hp_margin,
+                            f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
+                            f"(tolerance {re.tolerance:.3g}); {re.detail}", cex, {"domain": self.domain})
 
     def _onto(self, hist: History, settings: CheckSettings) -> tuple[History, np.ndarray]:
         if self.constraint is None:
@@ -308,7 +341,7 @@ class DecreaseCondition(_LyapunovCondition):
         where = f" at {_where(names, F, kw)}" if kw is not None else ""
         unconfirmed = []
         for c in cands[:6]:
-            re = reevaluate(model, self.margin_expr, self.scale_expr, c.hist, settings,
+            re = reevaluate(model, self.m_expr, self.scale_expr, c.hist, settings,
                             constraint=self.constraint_exprs,
                             variables=self.constraint.variables if self.constraint else ())
             if re.violated:
@@ -405,6 +438,71 @@ class DSCPCondition(_LyapunovCondition):
         R = c[None, :, None] + t[:, None, None] * (hist.right - c[None, :, None])
         pts = {k: c[None, :] + t[:, None] * (v - c[None, :]) for k, v in hist.points.items()}
         return History(hist.edges, L, R, pts)
+
+    # -- the fuzz protocol (certify.search.fuzz) -----------------------------------------
+    #: effort level and shell of the fuzzable finite form of Def. 5: ``r_i(φ) ≤ FUZZ_EPSILON``
+    #: for ``‖φ − x*‖ ∈ [δ/10, δ]``, ``δ = FUZZ_DELTA``.  A violation there is *not* by itself a
+    #: falsification of Def. 5 (some smaller δ might work): :meth:`_reevaluate` requires the
+    #: same limit evidence as :meth:`check` — along the ray ``x* + λ(φ − x*)``,
+    #: ``λ = 1 … 10⁻⁴``, ``r_i > ε`` at every step, re-evaluated at the smallest.
+    FUZZ_EPSILON = 1e-2
+    FUZZ_DELTA = 1e-6
+    RAY = tuple(10.0 ** -k for k in range(5))
+
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        """``ε|b_i| − a_i ≥ 0`` (⇔ ``r_i ≤ ε``) and its scale, ``ε = FUZZ_EPSILON``."""
+        eps = sp.Float(self.FUZZ_EPSILON)
+        return eps * self.bnorm - self.a, self.terms.scale + eps * self.bnorm
+
+    def prepare(self, hist: History) -> History:
+        """Rescale the deviation ``φ − x*`` into the shell ``[δ/10, δ]`` (zero histories dropped)."""
+        h = _with_instant_points(self.model, hist)
+        nrm = _deviation_norm(self.model, h, self.model.states, self.x_star)
+        h = h[np.nonzero(nrm > 0)[0]]
+        d = self.FUZZ_DELTA
+        return self._shell(h, d / 10, d) if h.batch else h
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        F = evaluate_features(self.model, hist, list(self.ev.features), nodes=nodes)
+        o = self.ev(F)
+        eps = self.FUZZ_EPSILON
+        a = np.asarray(o["a"], dtype=float)
+        sc = np.asarray(o["scale"], dtype=float) + eps * np.asarray(o["bn"], dtype=float)
+        # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the shell
+        a = np.where(np.abs(a) <= self._rel_tol * np.abs(sc), 0.0, a)
+        m = eps * np.asarray(o["bn"], dtype=float) - a
+        # divide by ‖φ − x*‖² > 0 (sign kept): otherwise the fuzzer's abs_tol would swallow
+        # every margin of the shell, whose terms are ~δ²
+        n2 = _deviation_norm(self.model, hist, self.model.states, self.x_star) ** 2
+        with np.errstate(all="ignore"):
+            return m / n2, sc / n2
+
+    _rel_tol = CheckSettings.rel_tol
+
+    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+        c = self.x_star
+        eps = self.FUZZ_EPSILON
+        seq = []
+        for lam in self.RAY:
+            L = c[None, :, None] + lam * (h.left - c[None, :, None])
+            R = c[None, :, None] + lam * (h.right - c[None, :, None])
+            pts = {k: c[None, :] + lam * (v - c[None, :]) for k, v in h.points.items()}
+            seq.append(History(h.edges, L, R, pts))
+        r = [float(self.effort(x, settings)[0]) for x in seq]
+        if not all(v > eps for v in r):  # NaN fails, +inf (b_i = 0 < a_i) passes
+            return None
+        mexpr, sexpr = self.margin_expr()
+        re = reevaluate(self.model, mexpr, sexpr, seq[-1], replace(settings, abs_tol=0.0))
+        if not re.violated:
+            return None
+        norms = [float(_deviation_norm(self.model, x, self.model.states, c)[0]) for x in seq]
+        txt = ", ".join(f"{n:.1e}:{_fmt(v)}" for n, v in zip(norms, r))
+        cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,
+                                     {"reevaluation": re.detail, "epsilon": eps, "ray_norm_r": txt})
+        return self._result("falsified", len(seq), re.hp_margin,
+                            f"falsified: along x* + λ(φ − x*) the min-norm effort stays above ε = {eps:g} "
+                            f"as ‖φ − x*‖ → 0 (‖φ‖:r_i = {txt}), so no δ works for this ε "
+                            f"({re.detail})", cex)
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         model = self.model

@@ -1,9 +1,12 @@
 """Hypothesis-driven search for violations: what ``certify fuzz MODEL`` runs.
 
 For every condition that exposes the sampled-condition protocol (``prepare(History)
--> History`` onto its domain set and vectorised ``margin(History) -> (margin, scale)``,
-see :class:`certify.conditions.barrier.SampledCondition`), hypothesis draws single
-histories from :func:`certify.strategies.histories`, steers with
+-> History`` onto its domain set, vectorised ``margin(History) -> (margin, scale)`` and
+``margin_expr()``, see :class:`certify.conditions.barrier.SampledCondition`) — the barrier
+conditions, ``sliding.boundary``, ``mclf.decrease`` (projected onto ``{b_i = 0}`` with
+unbounded inputs) and ``dscp`` (its finite form on a small shell, with the limit
+evidence of :class:`certify.conditions.lyapunov.DSCPCondition` before a falsification) —
+hypothesis draws single histories from :func:`certify.strategies.histories`, steers with
 ``hypothesis.target(-margin / (1 + |scale|))`` towards small margins and, on a
 violation beyond the tolerance of DESIGN.md §1 item 11, *shrinks* it to a simple
 history, which is then re-evaluated independently
@@ -71,16 +74,11 @@ class FuzzReport:
 
 
 def fuzzable_conditions(model: Model) -> list:
-    """Conditions with ``prepare`` and ``margin`` (barrier, sliding.boundary, and any
-    registered condition that implements the protocol)."""
-    try:
-        from certify.conditions.registry import conditions as all_conditions
+    """Registered conditions with ``prepare``, ``margin`` and ``margin_expr`` (barrier,
+    sliding.boundary, mclf.decrease, dscp)."""
+    from certify.conditions.registry import conditions_for
 
-        conds = list(all_conditions(model))
-    except ImportError:
-        from certify.conditions import barrier, sliding
-
-        conds = barrier.conditions(model) + sliding.conditions(model)
+    conds = conditions_for(model)
     return [c for c in conds if callable(getattr(c, "prepare", None))
             and callable(getattr(c, "margin", None)) and _implements(c)]
 
