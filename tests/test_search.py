@@ -11,7 +11,8 @@ from certify.model.loader import load_model
 from certify.numeric.compile import evaluator
 from certify.numeric.history import evaluate_features, sample_histories
 from certify.search.fuzz import fuzz
-from certify.search.optimize import minimize_margin, newton_current
+from certify.search.optimize import minimize_margin
+from certify.search.project import Constraint, project
 
 
 def _lyap_margin(model):
@@ -45,12 +46,13 @@ def test_optimiser_is_deterministic_and_respects_box():
     assert np.all(np.abs(a[0].left[improved]) <= 0.5 + 1e-12)
 
 
-def test_newton_current_targets():
+def test_project_targets():
     m = load_model("models/scalar_delay.toml")
     x = m.features.states["x"]
     h = sample_histories(m, 5, np.random.default_rng(0))
     d = np.array([[0.1], [0.2], [0.3], [0.4], [0.5]])
-    moved, _res, conv = newton_current(m, [x**2], h, targets=d)
+    pr = project(m, Constraint.build(m, [x**2]), h, targets=d)
+    moved, conv = pr.history, pr.converged
     assert conv.all()
     np.testing.assert_allclose(moved.value_at(0.0)[:, 0] ** 2, d[:, 0], rtol=1e-12)
 

@@ -2,9 +2,9 @@
 
 Domain: ``Int(S)`` with ``S = ∏ S_i`` (DESIGN.md §1 item 9), i.e. every barrier's
 ``h_j(φ) > 0``.  Samples are drawn in the model's region, kept where every ``h_j > 0``,
-and a share of them is moved (Gauss–Newton on ``φ(0)``) to *log-spaced distances*
-``h_j = d``, ``d ∈ [10⁻⁸, 1]·scale``, because reciprocal barriers ``B = 1/h`` make the
-terms of eq. (8) blow up like ``1/h²`` exactly there.
+and a share of them is moved (:func:`certify.search.project.project` with ``targets``)
+to *log-spaced distances* ``h_j = d``, ``d ∈ [10⁻⁸, 1]·scale``, because reciprocal
+barriers ``B = 1/h`` make the terms of eq. (8) blow up like ``1/h²`` exactly there.
 
 ``mcbf.decrease[k]`` (eq. (8)), with the non-strict reading of DESIGN.md §1 item 11::
 
@@ -39,7 +39,7 @@ from certify.conditions.reeval import reevaluate
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features, region_box, sample_histories
-from certify.search.optimize import minimize_margin, newton_current
+from certify.search.optimize import minimize_margin
 from certify.search.project import Constraint, project
 
 __all__ = ["BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions", "interior_samples"]
@@ -96,8 +96,10 @@ def interior_samples(
             sel = np.nonzero(which == j)[0]
             if not sel.size:
                 continue
-            moved, _, conv = newton_current(model, [hs[name]], src[sel], box=box,
-                                            targets=d[sel, None], tol=1e-12)
+            span = float(np.max(np.asarray(box[1]) - np.asarray(box[0])))
+            pr = project(model, Constraint.build(model, [hs[name]]), src[sel], targets=d[sel, None],
+                         box=box, max_step=span, tol=1e-12, max_iter=60)
+            moved, conv = pr.history, pr.converged
             out = ev(evaluate_features(model, moved, ev.features))
             good = conv & inside(out, moved.batch) & _in_box(moved.value_at(0.0), box)
             if good.any():
@@ -438,7 +440,9 @@ class BarrierBounds(_BarrierCondition):
         h_expr = self.terms.h
         for i in range(min(starts.batch, 8)):
             seq = starts[np.full(d.size, i)]
-            moved, _, conv = newton_current(self.model, [h_expr], seq, targets=d[:, None], tol=1e-12)
+            pr = project(self.model, Constraint.build(self.model, [h_expr]), seq, targets=d[:, None],
+                         max_step=1.0, tol=1e-12, max_iter=60)
+            moved, conv = pr.history, pr.converged
             if not conv.all():
                 continue
             out = self.ev(evaluate_features(self.model, moved, self.ev.features))

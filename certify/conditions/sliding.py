@@ -44,7 +44,6 @@ from certify.model.features import (
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features
-from certify.search.optimize import newton_current
 from certify.search.project import Constraint, project
 
 __all__ = ["SlidingBoundary", "SlidingManifold", "SlidingRegularity", "conditions",
@@ -164,8 +163,9 @@ class SlidingBoundary(_SlidingCondition):
             if not sel.size:
                 continue
             seq = hist[np.repeat(sel, D)]
-            moved, _, conv = newton_current(self.model, [self.hs[name]], seq,
-                                            targets=np.tile(d, sel.size)[:, None], tol=1e-12)
+            pr = project(self.model, Constraint.build(self.model, [self.hs[name]]), seq,
+                         targets=np.tile(d, sel.size)[:, None], max_step=1.0, tol=1e-12, max_iter=60)
+            moved, conv = pr.history, pr.converged
             U = np.abs(self.evU(evaluate_features(self.model, moved, self.evU.features))["U"])
             U = np.broadcast_to(U, (seq.batch,)).reshape(sel.size, D)
             ok = conv.reshape(sel.size, D).all(axis=1) & np.isfinite(U).all(axis=1)

@@ -19,27 +19,23 @@ differences evaluated in **one batched call** of the margin function per iterate
 (``dim + 1`` histories), so a margin built on :class:`~certify.numeric.compile.Evaluator`
 costs one vectorised evaluation per gradient.
 
-:func:`newton_current` moves only the current-state coordinates ``φ(0)`` of a
-batch to a zero set ``{c = 0}`` (Gauss–Newton, minimum-norm steps), the rest of
-the history left free; the barrier and sliding conditions use it for ``∂S``,
-``{L_g B1 = 0}``, ``{U_i = 0}`` and ``{G_i = 0}``.
+Moving ``φ(0)`` onto a set ``{c = 0}`` (or ``c = target``) is
+:func:`certify.search.project.project` — the one projection implementation.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize as so
-import sympy as sp
 
 from certify.errors import UsageError
 from certify.model.system import Model
-from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, evaluate_features
+from certify.numeric.history import History
 
-__all__ = ["HistoryParametrisation", "minimize_margin", "newton_current"]
+__all__ = ["HistoryParametrisation", "minimize_margin"]
 
 MarginFn = Callable[[History], np.ndarray]
 
@@ -162,7 +158,7 @@ def minimize_margin(
         ``"constant"`` (one value per piece, DESIGN's default family) or ``"linear"``.
     hold_current:
         Keep ``φ(0)`` of each start fixed (only the rest of the history moves) — for
-        searching on a set ``{c = 0}`` found by :func:`newton_current`.
+        searching on a set ``{c = 0}`` found by :func:`certify.search.project.project`.
     method:
         ``"L-BFGS-B"`` (forward-difference gradients in one batched call),
         ``"Nelder-Mead"`` (bounded), or ``"auto"``: Nelder–Mead for ``dim ≤ 6``.
@@ -239,67 +235,3 @@ def minimize_margin(
         best = History(best.edges, left, right, pts)
         out_m = np.where(keep_start, start_m, out_m)
     return best, out_m
-
-
-def newton_current(
-    model: Model,
-    constraints: Sequence[sp.Expr],
-    hist: History,
-    *,
-    iterations: int = 30,
-    tol: float = 1e-13,
-    box: tuple[np.ndarray, np.ndarray] | None = None,
-    targets: np.ndarray | None = None,
-) -> tuple[History, np.ndarray, np.ndarray]:
-    """Gauss–Newton on ``φ(0)`` towards ``{c(φ) = 0}`` for symbolic ``constraints``.
-
-    ``constraints`` are sympy expressions over the model's features (parameters
-    substituted here); only the current-state coordinates move (minimum-norm steps
-    ``Δx = −J⁺c``), every other feature of the history stays as it is.  Returns
-    ``(projected, residual, converged)``: ``residual`` is ``max_r |c_r|`` per history
-    and ``converged`` is ``residual ≤ tol · (1 + ‖J‖·max(1, ‖x‖))`` (relative to the size of
-    ``c`` near ``x``) — callers must drop the
-    histories that did not converge (never treat them as on the set).  ``box``, if
-    given, is enforced by clipping after every step.  ``targets`` ``(B, R)`` solves
-    ``c(φ) = target`` instead (e.g. ``h = d`` at log-spaced distances ``d`` to ``∂S``).
-    """
-    states = [model.features.states[s] for s in model.states]
-    cons = [sp.sympify(c) for c in constraints]
-    exprs: dict[str, sp.Expr] = {f"c{r}": c for r, c in enumerate(cons)}
-    for r, c in enumerate(cons):
-        for j, s in enumerate(states):
-            exprs[f"d{r}_{j}"] = sp.diff(c, s)
-    ev = compile_quantities(exprs, model.values, model.features.symbols())
-    n, R = len(states), len(cons)
-    x = hist.value_at(0.0).copy()
-    points = dict(hist.points)
-    resid = np.full(hist.batch, np.inf)
-    cur = hist
-    for it in range(iterations + 1):
-        points[0.0] = x
-        cur = History(hist.edges, hist.left, hist.right, points)
-        out = ev(evaluate_features(model, cur, ev.features)) if ev.features else ev({})
-        c = np.stack([np.broadcast_to(out[f"c{r}"], (hist.batch,)) for r in range(R)], axis=1)
-        if targets is not None:
-            c = c - np.broadcast_to(np.asarray(targets, float), c.shape)
-        J = np.stack([np.stack([np.broadcast_to(out[f"d{r}_{j}"], (hist.batch,))
-                                for j in range(n)], axis=1) for r in range(R)], axis=1)  # (B,R,n)
-        with np.errstate(all="ignore"):
-            resid = np.max(np.abs(c), axis=1)
-            size = np.linalg.norm(J, axis=(1, 2)) * np.maximum(1.0, np.linalg.norm(x, axis=1))
-        if it == iterations:
-            break
-        ok = np.isfinite(c).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
-        dx = np.zeros_like(x)
-        if np.any(ok):
-            dx[ok] = -np.einsum("bnr,br->bn", np.linalg.pinv(J[ok]), c[ok])
-        # Damp huge steps (far from the set, nearly singular J) to the box size.
-        lim = 1.0 if box is None else float(np.max(np.asarray(box[1]) - np.asarray(box[0])))
-        norm = np.linalg.norm(dx, axis=1, keepdims=True)
-        dx = np.where(norm > lim, dx * lim / np.maximum(norm, 1e-300), dx)
-        x = x + dx
-        if box is not None:
-            x = np.clip(x, box[0], box[1])
-        x = np.where(np.isfinite(x), x, hist.value_at(0.0))
-    conv = np.isfinite(resid) & (resid <= tol * (1.0 + np.where(np.isfinite(size), size, 0.0)))
-    return cur, resid, conv

@@ -17,8 +17,10 @@ expression (never re-derived numerically) and compiled with
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -29,6 +31,12 @@ from certify.numeric.compile import Evaluator, compile_quantities
 from certify.numeric.history import History, evaluate_features
 
 __all__ = ["Constraint", "Projection", "project"]
+
+#: ``Constraint.build`` results per (model, expressions, variables): compiling ``c`` and its
+#: Jacobian is by far the most expensive part of a projection, and conditions project onto
+#: the same sets (``h_k = d``, ``{b_i = 0}``) many times per check.  Keyed by ``id(model)``
+#: with a weak reference to tell a recycled id from the same model (models are immutable).
+_BUILT: dict[tuple[Any, ...], tuple[weakref.ref, Constraint]] = {}
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,10 +56,23 @@ class Constraint:
     def build(
         cls, model: Model, exprs: Sequence[sp.Expr], variables: Sequence[sp.Symbol] | None = None
     ) -> Constraint:
-        """Compile ``c`` and its Jacobian w.r.t. ``variables`` (default: the current states ``c`` uses)."""
+        """Compile ``c`` and its Jacobian w.r.t. ``variables`` (default: the current states ``c`` uses).
+
+        Cached per model and expressions (the result is immutable)."""
         exprs = tuple(sp.sympify(e) for e in exprs)
         if not exprs:
             raise UsageError("a constraint needs at least one expression")
+        key = (id(model), exprs, None if variables is None else tuple(variables))
+        hit = _BUILT.get(key)
+        if hit is not None and hit[0]() is model:
+            return hit[1]
+        built = cls._build(model, exprs, variables)
+        _BUILT[key] = (weakref.ref(model), built)
+        return built
+
+    @classmethod
+    def _build(cls, model: Model, exprs: tuple[sp.Expr, ...], variables: Sequence[sp.Symbol] | None
+               ) -> Constraint:
         states = list(model.state_symbols)
         if variables is None:
             used = set().union(*(model.numeric(e).free_symbols for e in exprs))
@@ -95,8 +116,17 @@ def project(
     tol: float = 1e-13,
     step_tol: float = 1e-12,
     nodes: int = 6,
+    targets: np.ndarray | None = None,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+    max_step: float | None = None,
 ) -> Projection:
     """Move ``φ(0)`` of every history onto ``{c = 0}`` by minimum-norm Gauss–Newton.
+
+    ``targets`` ``(B, r)`` (or anything broadcasting to it) solves ``c(φ) = target``
+    instead — e.g. ``h = d`` at log-spaced distances ``d`` from ``∂S``.  ``box``
+    (``(lo, hi)``, model order) clips the moved current state after every step;
+    ``max_step`` caps the length of a step (far from the set, or at a nearly singular
+    ``J``, a full Gauss–Newton step can leave the region).
 
     Converged means ``‖c‖ ≤ tol · (1 + ‖c(φ_start)‖)`` — relative, because the size
     of ``c`` sets what round-off it can have — *and* a last step ``‖Δx‖ ≤ step_tol·(1 + ‖x‖)``
@@ -106,7 +136,24 @@ def project(
     """
     if max_iter < 1:
         raise UsageError(f"max_iter={max_iter!r} must be positive")
+    if max_step is not None and not max_step > 0:
+        raise UsageError(f"max_step={max_step!r} must be positive")
     ev = constraint.evaluator
+    R = len(constraint.exprs)
+    tgt = None
+    if targets is not None:
+        tgt = np.broadcast_to(np.asarray(targets, dtype=float), (hist.batch, R))
+        if not np.all(np.isfinite(tgt)):
+            raise UsageError("targets must be finite")
+    lo_hi = None
+    if box is not None:
+        lo_hi = (np.asarray(box[0], dtype=float)[list(constraint.state_index)],
+                 np.asarray(box[1], dtype=float)[list(constraint.state_index)])
+
+    def residual(out: dict[str, np.ndarray]) -> np.ndarray:
+        c = np.asarray(out["c"], dtype=float).reshape(hist.batch, R)
+        return c if tgt is None else c - tgt
+
     F = _features(model, hist, ev.features, nodes)
     row_of = {s: r for r, s in enumerate(ev.features)}
     x = hist.value_at(0.0).copy()  # (B, n) current state, model order
@@ -116,18 +163,19 @@ def project(
         if r is not None:
             F[r] = x[:, j]
     out = ev(F)
-    c = out["c"]  # (B, r)
+    c = residual(out)  # (B, r)
     c0 = np.sqrt((c**2).sum(axis=1))
     thresh = tol * (1.0 + np.where(np.isfinite(c0), c0, 0.0))
     it = 0
     last_step = np.full(hist.batch, np.inf)
     for _ in range(max_iter):
         it += 1
-        res = np.sqrt((c**2).sum(axis=1))
+        with np.errstate(over="ignore", invalid="ignore"):
+            res = np.sqrt((c**2).sum(axis=1))
+            xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
         # Small residual alone is not enough: at a degenerate zero (c = x⁴) a tiny |c| leaves
         # x far from the set, and Gauss–Newton only converges linearly there — so also
         # require the last step to be negligible.
-        xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
         done = (res <= thresh) & (last_step <= step_tol * (1.0 + xn))
         active = ~done  # NaN stays active, then fails
         if not active.any():
@@ -139,15 +187,26 @@ def project(
             step = np.einsum("bkr,br->bk", np.linalg.pinv(J, rcond=1e-13), c)
         step[~active] = 0.0
         step[~np.isfinite(step)] = 0.0
-        last_step = np.where(active, np.sqrt((step**2).sum(axis=1)), last_step)
-        for q, (r, j) in enumerate(zip(rows, cols)):
+        if max_step is not None:
+            norm = np.sqrt((step**2).sum(axis=1, keepdims=True))
+            step = np.where(norm > max_step, step * (max_step / np.maximum(norm, 1e-300)), step)
+        before = x[:, list(cols)].copy()
+        for q, j in enumerate(cols):
             x[:, j] -= step[:, q]
+        if lo_hi is not None:
+            x[:, list(cols)] = np.clip(x[:, list(cols)], *lo_hi)
+        # the step actually taken (clipping can shorten it)
+        with np.errstate(over="ignore", invalid="ignore"):
+            taken = np.sqrt(((x[:, list(cols)] - before) ** 2).sum(axis=1))
+        last_step = np.where(active, taken, last_step)
+        for r, j in zip(rows, cols):
             if r is not None:
                 F[r] = x[:, j]
         out = ev(F)
-        c = out["c"]
-    res = np.sqrt((c**2).sum(axis=1))
-    xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
+        c = residual(out)
+    with np.errstate(over="ignore", invalid="ignore"):  # diverged rows: inf/NaN, not converged
+        res = np.sqrt((c**2).sum(axis=1))
+        xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
     conv = (res <= thresh) & (last_step <= step_tol * (1.0 + xn))
     points = dict(hist.points)
     points[0.0] = x
