@@ -137,3 +137,50 @@ def test_equality_cases_are_notes():
 
 def test_default_edges_sane():
     assert default_edges(load_model(SCALAR))[-1] == 0.0
+
+
+# --- Def. 4(i) with given α1, α2 --------------------------------------------------------
+# V = x² + 2∫_{−1}^0 x²: |φ(0)|² ≤ V ≤ 3‖φ‖², both tight (tests/data/bounds_alpha.toml).
+@pytest.mark.parametrize("ov, status, side", [
+    ({}, "passed", None),                      # q1 = 1, q2 = 3: tight on both sides, still passes
+    ({"q2": 2.5}, "falsified", "α2"),         # a constant history has V = 3‖φ‖² > 2.5‖φ‖²
+    ({"q1": 1.5}, "falsified", "α1"),         # ∫x² ≈ 0, φ(0) ≠ 0: V ≈ x² < 1.5x²
+])
+def test_bounds_with_given_alphas(ov, status, side):
+    m = load_model(DATA / "bounds_alpha.toml", overrides=ov)
+    r = BoundsCondition(m, "s1").check(CheckSettings(samples=900))
+    assert r.status == status, r.message
+    if status == "passed":
+        assert "α1 ≤ V_i ≤ α2" in r.message
+    else:
+        assert side in r.message and r.counterexample is not None
+        assert r.counterexample.reevaluated_margin < 0
+
+
+def test_reevaluation_keeps_features_that_cancel_in_margin_plus_scale():
+    # α2(N) − V with scale |V1| + |V2|: in the sum, −x² + |x²| cancels; x is still needed
+    m = load_model(DATA / "bounds_alpha.toml")
+    x = m.features.states["x"]
+    lt = m.derived.lyapunov["s1"]
+    h = History(default_edges(m), np.full((1, 1, default_edges(m).size - 1), 1.5),
+                np.full((1, 1, default_edges(m).size - 1), 1.5))
+    re = reevaluate(m, 2 * x**2 - lt.V, sp.Abs(lt.V1) + sp.Abs(lt.V2), h, CheckSettings())
+    assert np.isfinite(re.hp_margin) and re.violated  # 2·2.25 − 3·2.25 < 0
+    assert abs(re.hp_margin + 2.25) < 1e-12
+
+
+# --- exit code 3: inconclusive, nothing falsified ----------------------------------------
+def test_nan_margin_on_positive_measure_is_inconclusive_exit_3(tmp_path):
+    import json
+
+    from certify.cli import main
+
+    out = tmp_path / "r.json"
+    code = main(["check", str(DATA / "nan_margin.toml"), "--samples", "600", "--quiet", "--json", str(out)])
+    doc = json.loads(out.read_text())
+    st = {c["id"]: c["status"] for c in doc["conditions"]}
+    # √x is undefined for x < 0 (half the region): NaN is never a pass, and nothing fails
+    assert st["mclf.decrease[s1]"] == "inconclusive" and st["dscp[s1]"] == "inconclusive"
+    assert "NaN" in next(c["message"] for c in doc["conditions"] if c["id"] == "mclf.decrease[s1]")
+    assert st["mclf.bounds[s1]"] == "passed" and st["mclf.small_gain"] == "proved"
+    assert doc["summary"]["falsified"] == 0 and code == 3

@@ -651,6 +651,7 @@ class BoundsCondition(_LyapunovCondition):
             checks.append(("V_i", o["V"], lt.V, o["vscale"]))
             checks.append(("V_i2", o["V2"], lt.V2, np.abs(o["V2"])))
         msgs, worst = [], math.inf
+        unconfirmed: list[str] = []  # float violations the re-evaluation did not confirm
         for label, m, expr, sc in checks:
             if not np.all(np.isfinite(m)):
                 return self._result("inconclusive", hist.batch, None,
@@ -666,6 +667,7 @@ class BoundsCondition(_LyapunovCondition):
                     return self._result("falsified", hist.batch, float(m[k]),
                                         f"falsified: {label} = {re.hp_margin:.6g} < 0 "
                                         f"({re.detail})", cex)
+                unconfirmed.append(f"{label} = {float(m[k]):.3g} ({re.detail})")
             k = int(np.argmin(m))
             msgs.append(f"min {label} = {_fmt(float(m[k]))} at {_where(names, o['F'], k)}")
         if self.alpha2 is not None:
@@ -685,7 +687,12 @@ class BoundsCondition(_LyapunovCondition):
                     return self._result("falsified", hist.batch, float(m[k]),
                                         f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} "
                                         f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail})", cex)
+                unconfirmed.append(f"α2(‖φ_i−x*‖) − V_i = {float(m[k]):.3g} ({re.detail})")
             msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {_fmt(float(m.min()))}")
+        if unconfirmed:  # a sampled violation that is neither confirmed nor explained: not a pass
+            return self._result("inconclusive", hist.batch, worst,
+                                "inconclusive: float violations not confirmed by independent "
+                                f"re-evaluation: {'; '.join(unconfirmed[:2])}")
         extra = []
         if self.alpha1 is None or self.alpha2 is None:
             res = self._definiteness(settings, rng)

@@ -176,8 +176,13 @@ def reevaluate(
     margin = sp.sympify(margin)
     scale = sp.sympify(scale)
     with mpmath.workdps(dps + 10):
-        syms = model.features.of(model.numeric(margin) + model.numeric(scale)
-                                 + sum((model.numeric(sp.sympify(c)) for c in constraint), sp.Integer(0)))
+        # features of each expression separately: in a sum, terms can cancel (−x² + |x²| = 0)
+        # and a feature the margin needs would go missing (then NaN, never a violation)
+        syms: list[sp.Symbol] = []
+        for e in (margin, scale, *map(sp.sympify, constraint)):
+            for s in model.features.of(model.numeric(e)):
+                if s not in syms:
+                    syms.append(s)
         vals = history_features_mp(model, hist, syms)
         residual = None
         detail = []
