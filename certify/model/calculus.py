@@ -31,7 +31,7 @@ from certify.model.features import (
 )
 from certify.model.system import VSYM, Model, S, real_symbol
 
-__all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "dplus"]
+__all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "dplus", "lyapunov_terms"]
 
 
 def dplus(expr: sp.Expr, features: FeatureTable) -> sp.Expr:
@@ -141,35 +141,49 @@ class Derived:
     sliding: dict[str, SlidingTerms]
 
 
+def lyapunov_terms(model: Model, name: str) -> LyapunovTerms:
+    """The terms of eq. (5) for one subsystem's functional, without deriving the others.
+
+    Uses only subsystem ``name``'s own ``f, g`` and the ``V_j`` its gains ``γ_ij`` read: the
+    local checker (:mod:`certify.conditions.local`) derives one representative of a family
+    this way, so derivation cost does not grow with the number of subsystems.
+    """
+    ly = model.lyapunov_of(name)
+    if ly is None:
+        raise KeyError(f"subsystem {name!r} has no Lyapunov functional")
+    ft = model.features
+    sub = model.subsystem(ly.subsystem)
+    grad = _grad(ly.V1, sub.symbols)
+    LfV1 = sp.expand((grad * sp.ImmutableMatrix(sub.f))[0, 0]) if sub.n else sp.Integer(0)
+    LgV1 = sp.ImmutableMatrix(grad * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
+    DV2 = dplus(ly.V2, ft)
+    V = ly.V1 + ly.V2
+    rho = ly.rho.xreplace({S: V})
+    gsum = sp.Integer(0)
+    for j, gam in ly.gamma.items():
+        other = model.lyapunov_of(j)
+        if other is None:
+            raise ValueError(f"gamma refers to {j!r}, which has no Lyapunov functional")
+        gsum += gam.xreplace({S: other.V1 + other.V2})
+    a = LfV1 + DV2 + rho - gsum
+    return LyapunovTerms(ly.subsystem, V, ly.V1, ly.V2, LfV1, LgV1, DV2, rho, gsum, a)
+
+
 def derive(model: Model) -> Derived:
     """All derived quantities, symbolic in parameters (use ``model.values`` to substitute)."""
     ft = model.features
     fvec = {sym: fx for sub in model.subsystems for sym, fx in zip(sub.symbols, sub.f)}
     lyap: dict[str, LyapunovTerms] = {}
-    Vexpr = {ly.subsystem: ly.V1 + ly.V2 for ly in model.lyapunov}
     for ly in model.lyapunov:
-        sub = model.subsystem(ly.subsystem)
-        grad = _grad(ly.V1, sub.symbols)
-        LfV1 = sp.expand((grad * sp.ImmutableMatrix(sub.f))[0, 0]) if sub.n else sp.Integer(0)
-        LgV1 = sp.ImmutableMatrix(grad * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
-        DV2 = dplus(ly.V2, ft)
-        V = Vexpr[ly.subsystem]
-        rho = ly.rho.xreplace({S: V})
-        gsum = sp.Integer(0)
-        for j, gam in ly.gamma.items():
-            if j not in Vexpr:
-                raise ValueError(f"gamma refers to {j!r}, which has no Lyapunov functional")
-            gsum += gam.xreplace({S: Vexpr[j]})
-        a = LfV1 + DV2 + rho - gsum
-        lyap[ly.subsystem] = LyapunovTerms(ly.subsystem, V, ly.V1, ly.V2, LfV1, LgV1, DV2, rho,
-                                           gsum, a)
+        lyap[ly.subsystem] = lyapunov_terms(model, ly.subsystem)
     bars: dict[str, BarrierTerms] = {}
     hexpr = {b.name: b.h for b in model.barriers}
-    all_syms = model.state_symbols
+    all_syms = set(model.state_symbols)
     for bar in model.barriers:
         sub = model.subsystem(bar.subsystem)
-        grad_all = _grad(bar.B1, all_syms)
-        LfB1 = sum((grad_all[0, j] * fvec[s] for j, s in enumerate(all_syms)), sp.Integer(0))
+        # only the states B1 reads (a scan of every state per barrier was quadratic in families)
+        used = [s for s in ft.of(bar.B1) if s in fvec]
+        LfB1 = sum((sp.diff(bar.B1, s) * fvec[s] for s in used), sp.Integer(0))
         grad_i = _grad(bar.B1, sub.symbols)
         LgB1 = sp.ImmutableMatrix(grad_i * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
         DB2 = dplus(bar.B2, ft)
@@ -194,7 +208,7 @@ def derive(model: Model) -> Derived:
             dpsi_dB = sp.diff(sl.U, bsyms[n]).xreplace(subs)
             H = H + dpsi_dB * _grad(bars[n].B1, sub.symbols)
             L = L + dpsi_dB * bars[n].DB2
-            if any(s not in own for s in bars[n].B1.free_symbols if s in set(all_syms)):
+            if any(s not in own for s in bars[n].B1.free_symbols if s in all_syms):
                 cross.append(n)
         H = sp.ImmutableMatrix(H)
         fcol = sp.ImmutableMatrix(sub.f)

@@ -257,7 +257,9 @@ def evaluate_features(
         raise UsageError(f"history has {hist.n} states; the model has {len(model.states)}")
     index = {s: k for k, s in enumerate(model.states)}
     out = np.empty((len(symbols), hist.batch))
-    cache: dict = {}
+    # compiled integrands, cached on the model: streaming checks call this once per chunk,
+    # and lambdify costs milliseconds per integrand
+    cache: dict = model.__dict__.setdefault("_integrand_cache", {})
     x, w = _gauss(nodes)
     for r, sym in enumerate(symbols):
         feat = model.features.feature(sym)
