@@ -52,7 +52,9 @@ __all__ = [
 Status = Literal["proved", "falsified", "inconclusive"]
 
 #: above this size the dense eigen-solver and the cvxpy LP are replaced by sparse paths
-DENSE_MAX = 1500
+#: (measured: dense eigvals + LP took 18.7 s at p = 1000, the sparse path 4.1 s at p = 10⁴;
+#: the decision is the exact re-check either way)
+DENSE_MAX = 200
 #: exact rational linear solve (python-flint) only up to this size
 EXACT_SOLVE_MAX = 300
 _DENOMINATORS = (10, 100, 10**3, 10**4, 10**6, 10**8, 10**10, 10**12, 10**15)
