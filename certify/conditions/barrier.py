@@ -344,7 +344,11 @@ class BarrierDecrease(_BarrierCondition):
     def prepare(self, hist: History) -> History:
         if not self.unbounded_bite:
             return hist
-        p = project(self.model, self._constraint, hist)
+        # clipped to the region: only histories in the region are kept anyway, and without the
+        # box Gauss–Newton chases L_gB1 → 0 at infinity (B = 1/h) for hundreds of steps
+        box = self.box
+        span = float(np.max(box[1] - box[0]))
+        p = project(self.model, self._constraint, hist, box=box, max_step=span)
         return p.history[np.nonzero(p.converged)[0]] if p.converged.any() else hist[:0]
 
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:

@@ -150,9 +150,15 @@ def project(
         lo_hi = (np.asarray(box[0], dtype=float)[list(constraint.state_index)],
                  np.asarray(box[1], dtype=float)[list(constraint.state_index)])
 
-    def residual(out: dict[str, np.ndarray]) -> np.ndarray:
-        c = np.asarray(out["c"], dtype=float).reshape(hist.batch, R)
-        return c if tgt is None else c - tgt
+    K = len(constraint.variables)
+
+    def evaluate(Fsub: np.ndarray, sel: np.ndarray | slice) -> tuple[np.ndarray, np.ndarray]:
+        """``(c − target, J)`` on the rows ``sel`` (features ``Fsub`` of those rows)."""
+        out = ev(Fsub)
+        nb = Fsub.shape[1]
+        cc = np.broadcast_to(np.asarray(out["c"], dtype=float).reshape(-1, R), (nb, R))
+        JJ = np.broadcast_to(np.asarray(out["J"], dtype=float).reshape(-1, R, K), (nb, R, K))
+        return (cc if tgt is None else cc - tgt[sel]), JJ
 
     F = _features(model, hist, ev.features, nodes)
     row_of = {s: r for r, s in enumerate(ev.features)}
@@ -162,12 +168,15 @@ def project(
     for r, j in zip(rows, cols):
         if r is not None:
             F[r] = x[:, j]
-    out = ev(F)
-    c = residual(out)  # (B, r)
+    c, J = evaluate(F, slice(None))  # (B, r), (B, r, k)
+    c, J = c.copy(), J.copy()
     c0 = np.sqrt((c**2).sum(axis=1))
     thresh = tol * (1.0 + np.where(np.isfinite(c0), c0, 0.0))
     it = 0
     last_step = np.full(hist.batch, np.inf)
+    # rows that cannot move any more (zero Jacobian, or pinned by the box) and are not on the
+    # set: they would only repeat the same step until max_iter; they end unconverged
+    stuck = np.zeros(hist.batch, dtype=bool)
     for _ in range(max_iter):
         it += 1
         with np.errstate(over="ignore", invalid="ignore"):
@@ -177,15 +186,36 @@ def project(
         # x far from the set, and Gauss–Newton only converges linearly there — so also
         # require the last step to be negligible.
         done = (res <= thresh) & (last_step <= step_tol * (1.0 + xn))
-        active = ~done  # NaN stays active, then fails
+        active = ~done & ~stuck  # NaN stays active, then fails
         if not active.any():
             break
-        J = out["J"]  # (B, r, k)
-        if J.ndim == 2:  # r == 1 or k == 1 collapsed by the evaluator
-            J = J.reshape(hist.batch, len(constraint.exprs), len(constraint.variables))
+        # only the rows still moving (most converge in a few steps; an SVD per row and
+        # iteration was most of a projection's time)
+        idx = np.nonzero(active)[0]
+        step = np.zeros((hist.batch, len(constraint.variables)))
         with np.errstate(all="ignore"):
-            step = np.einsum("bkr,br->bk", np.linalg.pinv(J, rcond=1e-13), c)
-        step[~active] = 0.0
+            Ja, ca = J[idx], c[idx]
+            if R == 1:  # pinv of a row g is gᵀ/|g|² (the rcond cut-off only removes g = 0)
+                g = Ja[:, 0, :]
+                nn = (g * g).sum(axis=1)
+                step[idx] = np.where((nn > 0)[:, None], g * (ca[:, 0] / np.where(nn > 0, nn, 1.0))[:, None],
+                                     0.0)
+            elif R <= Ja.shape[2]:
+                # full row rank: the minimum-norm step Jᵀ(JJᵀ)⁻¹c (= J⁺c) by a batched solve;
+                # rows where JJᵀ is near singular (relative to its size) fall back to pinv
+                G = np.einsum("brk,bsk->brs", Ja, Ja)
+                gn = np.abs(G).max(axis=(1, 2))
+                det = np.linalg.det(G / np.where(gn > 0, gn, 1.0)[:, None, None])
+                good = np.isfinite(det) & (np.abs(det) > 1e-12) & (gn > 0)
+                gi = np.nonzero(good)[0]
+                if gi.size:
+                    y = np.linalg.solve(G[gi], ca[gi][:, :, None])[:, :, 0]
+                    step[idx[gi]] = np.einsum("brk,br->bk", Ja[gi], y)
+                bi = np.nonzero(~good)[0]
+                if bi.size:
+                    step[idx[bi]] = np.einsum("bkr,br->bk", np.linalg.pinv(Ja[bi], rcond=1e-13), ca[bi])
+            else:
+                step[idx] = np.einsum("bkr,br->bk", np.linalg.pinv(Ja, rcond=1e-13), ca)
         step[~np.isfinite(step)] = 0.0
         if max_step is not None:
             norm = np.sqrt((step**2).sum(axis=1, keepdims=True))
@@ -195,15 +225,18 @@ def project(
             x[:, j] -= step[:, q]
         if lo_hi is not None:
             x[:, list(cols)] = np.clip(x[:, list(cols)], *lo_hi)
-        # the step actually taken (clipping can shorten it)
         with np.errstate(over="ignore", invalid="ignore"):
+            proposed = np.sqrt((step**2).sum(axis=1))
             taken = np.sqrt(((x[:, list(cols)] - before) ** 2).sum(axis=1))
-        last_step = np.where(active, taken, last_step)
+        # convergence needs the Gauss–Newton step itself to be negligible — a step the box
+        # clipped to nothing is not convergence; such rows are stuck and end unconverged
+        last_step = np.where(active, proposed, last_step)
+        stuck |= active & (taken == 0.0)
         for r, j in zip(rows, cols):
             if r is not None:
-                F[r] = x[:, j]
-        out = ev(F)
-        c = residual(out)
+                F[r, idx] = x[idx, j]
+        # re-evaluate only the rows that moved (the others keep their c and J)
+        c[idx], J[idx] = evaluate(F[:, idx], idx)
     with np.errstate(over="ignore", invalid="ignore"):  # diverged rows: inf/NaN, not converged
         res = np.sqrt((c**2).sum(axis=1))
         xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
