@@ -76,7 +76,10 @@ def test_unbounded_input_projects_onto_LgB1_zero():
 
 
 def test_delay_model_passes_with_known_minimum():
-    r = _check(DELAY)["mcbf.decrease[wall]"]
+    # 4000 samples (still fast): at 800 hitting the minimum within 2e-3 depended on the draw
+    # (seed 1 gave 0.9964 with per-condition streams, seed 0 0.9897 with the shared Int(S) one)
+    st = CheckSettings(samples=4000, search_starts=6, search_iterations=60)
+    r = next(c for c in conditions(load_model(DELAY)) if c.id == "mcbf.decrease[wall]").check(st)
     assert r.status == "passed"
     assert r.worst_margin == pytest.approx(0.98592, abs=2e-3)  # dense-grid minimum
 

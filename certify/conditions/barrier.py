@@ -22,6 +22,7 @@ A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| +
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -42,7 +43,8 @@ from certify.numeric.history import History, evaluate_features, region_box, samp
 from certify.search.optimize import minimize_margin
 from certify.search.project import Constraint, project
 
-__all__ = ["BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions", "interior_samples"]
+__all__ = ["BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions", "interior_samples",
+           "shared_interior_samples"]
 
 #: Log-spaced distances to ``∂S`` used for near-boundary samples and limit checks.
 LOG_DIST = (-8.0, 0.0)
@@ -110,6 +112,30 @@ def interior_samples(
     return _concat(parts)
 
 
+#: :func:`shared_interior_samples` results per (model, seed, n) — see there.
+_SHARED: dict[tuple[int, int, int], tuple[weakref.ref, History]] = {}
+
+
+def shared_interior_samples(model: Model, n: int, seed: int) -> History:
+    """:func:`interior_samples` from one stream per ``(seed, n)``, computed once per model.
+
+    Every ``mcbf.bounds[k]`` and ``mcbf.decrease[k]`` has the same domain ``Int(S)``
+    (DESIGN.md §1 item 9), so they are checked on the same ``n`` samples of it instead of
+    drawing (and projecting to ``h_j = d``) ``n`` fresh ones each — with 20 barriers that
+    was most of a robots check.  Each condition still sees ``n`` histories of its domain
+    (the evidence it states); the stream is ``CheckSettings(seed).rng("Int(S)")``, so the
+    samples do not depend on which conditions run or in which order.  Callers must not
+    modify the returned batch (projections and searches build new ones).
+    """
+    key = (id(model), int(seed), int(n))
+    hit = _SHARED.get(key)
+    if hit is not None and hit[0]() is model:
+        return hit[1]
+    hist = interior_samples(model, n, CheckSettings(seed=int(seed)).rng("Int(S)"))
+    _SHARED[key] = (weakref.ref(model), hist)
+    return hist
+
+
 def _concat(parts: list[History]) -> History:
     """Concatenate batches on the same edge grid (point values filled from the pieces)."""
     keys = sorted(set().union(*(p.points for p in parts)))
@@ -167,9 +193,13 @@ class SampledCondition(Condition):
                 return m / (1.0 + np.abs(s))
         return fn
 
+    def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
+        """The samples :meth:`check` decides on (default: :meth:`domain_samples`)."""
+        return self.domain_samples(settings.samples, rng)
+
     def check(self, settings: CheckSettings) -> ConditionResult:
         rng = settings.rng(self.id)
-        hist = self.domain_samples(settings.samples, rng)
+        hist = self._domain(settings, rng)
         if hist.batch == 0:
             return self._result("inconclusive", 0, None, self.empty_message)
         m, s = self.margin(hist, nodes=settings.nodes)
@@ -300,6 +330,10 @@ class BarrierDecrease(_BarrierCondition):
 
     kind = "mcbf.decrease"
     ref = "Def. 6(ii), eq. (8)"
+    #: Gauss–Newton budget of the projection onto ``{L_gB1 = 0}`` (a row that converges does
+    #: so quadratically in a few steps; the rest drift for the whole budget — 300 steps cost
+    #: 6× as much on the robots and converged no more histories)
+    PROJECTION_STEPS = 50
 
     def __init__(self, model: Model, name: str):
         super().__init__(model, name)
@@ -348,11 +382,17 @@ class BarrierDecrease(_BarrierCondition):
         # box Gauss–Newton chases L_gB1 → 0 at infinity (B = 1/h) for hundreds of steps
         box = self.box
         span = float(np.max(box[1] - box[0]))
-        p = project(self.model, self._constraint, hist, box=box, max_step=span)
+        p = project(self.model, self._constraint, hist, box=box, max_step=span,
+                    max_iter=self.PROJECTION_STEPS)
         return p.history[np.nonzero(p.converged)[0]] if p.converged.any() else hist[:0]
 
+    def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
+        return self._onto_set(shared_interior_samples(self.model, settings.samples, settings.seed))
+
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
-        hist = interior_samples(self.model, n, rng)
+        return self._onto_set(interior_samples(self.model, n, rng))
+
+    def _onto_set(self, hist: History) -> History:
         if self.unbounded_bite and hist.batch:
             hist = self.prepare(hist)
             # projection may leave Int(S) or the region; keep only the domain
@@ -364,7 +404,8 @@ class BarrierDecrease(_BarrierCondition):
     @property
     def empty_message(self) -> str:  # type: ignore[override]
         if self.unbounded_bite:
-            return ("no history of Int(S) in the region with L_gB1 = 0 was found by projection; "
+            return ("no history of Int(S) in the region with L_gB1 = 0 was found by projection "
+                    f"(≤ {self.PROJECTION_STEPS} Gauss–Newton steps from each sample); "
                     "the set may be empty (then (8) holds trivially with U_i = R^m), but the "
                     "search cannot show it")
         return "no history of Int(S) was found in the region"
@@ -425,6 +466,9 @@ class BarrierBounds(_BarrierCondition):
             m = np.where(m == 0.0, -np.inf, m)
             s = np.where(m == -np.inf, 0.0, s)
         return np.where(self._interior_mask(out, B), m, np.inf), s
+
+    def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
+        return shared_interior_samples(self.model, settings.samples, settings.seed)
 
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         return interior_samples(self.model, n, rng)
