@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import replace
 
 import numpy as np
@@ -114,6 +115,10 @@ class _SlidingCondition(SampledCondition):
         return _concat(parts) if parts else inner
 
 
+#: ∂S samples per (model, seed, n), shared by every ``sliding.boundary[i]`` (same domain)
+_BOUNDARY: dict[tuple[int, int, int], tuple[weakref.ref, History]] = {}
+
+
 class SlidingBoundary(_SlidingCondition):
     """``sliding.boundary[i]``: Thm. 3, eq. (16) on ``∂S``."""
 
@@ -186,7 +191,38 @@ class SlidingBoundary(_SlidingCondition):
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         if not self.hs:
             return interior_samples(self.model, 0, rng)
-        return self.prepare(interior_samples(self.model, n, rng, near_fraction=0.0))
+        return self._split_onto_boundary(interior_samples(self.model, n, rng, near_fraction=0.0))
+
+    def _split_onto_boundary(self, inner: History) -> History:
+        """``∂S = ⋃_k {h_k = 0} ∩ S``: the ``n`` samples are split evenly over the ``K``
+        pieces, chunk ``k`` projected onto ``h_k = 0`` — ``n`` histories of ``∂S`` in all, the
+        stated per-condition budget (projecting every sample onto every piece drew ``K·n``:
+        400 000 for the robots' 20 barriers)."""
+        names = list(self.hs)
+        chunks = np.array_split(np.arange(inner.batch), len(names))
+        parts = []
+        for name, idx in zip(names, chunks):
+            if not idx.size:
+                continue
+            p = project(self.model, Constraint.build(self.model, [self.hs[name]]), inner[idx])
+            keep = p.converged & self.in_S(p.history)
+            if keep.any():
+                parts.append(p.history[np.nonzero(keep)[0]])
+        return _concat(parts) if parts else inner[:0]
+
+    def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
+        # ∂S is the same for every subsystem's (16): one stated sample of it per (model, seed, n)
+        if not self.hs:
+            return interior_samples(self.model, 0, rng)
+        key = (id(self.model), settings.seed, settings.samples)
+        hit = _BOUNDARY.get(key)
+        if hit is not None and hit[0]() is self.model:
+            return hit[1]
+        inner = interior_samples(self.model, settings.samples, CheckSettings(seed=settings.seed).rng("∂S"),
+                                 near_fraction=0.0)
+        out = self._split_onto_boundary(inner)
+        _BOUNDARY[key] = (weakref.ref(self.model), out)
+        return out
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         if not self.hs:
