@@ -204,6 +204,13 @@ class SampledCondition(Condition):
             return self._result("inconclusive", 0, None, self.empty_message)
         m, s = self.margin(hist, nodes=settings.nodes)
         searched = 0
+        if settings.search and hist.batch and relative_violation(
+                np.where(np.isnan(m), 0.0, m), np.where(np.isfinite(s), s, 0.0), settings).any():
+            # a sampled violation that re-evaluates settles it: the search could only find
+            # a worse one (the message says no search ran)
+            res = self.decide(hist, m, s, settings, 0)
+            if res.status == "falsified":
+                return replace(res, message=res.message + "; a sampled history, so no local search ran")
         if settings.search and hist.batch:
             norm = np.where(np.isnan(m), np.inf, m / (1.0 + np.abs(s)))
             order = np.argsort(norm, kind="stable")[: settings.search_starts]
@@ -305,7 +312,9 @@ def _counterexample(model: Model, h: History, margin: float, re_margin: float, f
 
 # --------------------------------------------------------------------------- conditions
 def _numeric_zero(model: Model, M: sp.ImmutableMatrix) -> bool:
-    return all(sp.simplify(model.numeric(e)) == 0 for e in M)
+    from certify.conditions.lyapunov import _is_zero  # random points first, simplify only if needed
+
+    return all(_is_zero(model, e) for e in M)
 
 
 class _BarrierCondition(SampledCondition):

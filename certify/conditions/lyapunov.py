@@ -56,7 +56,27 @@ def conditions(model: Model) -> list[Condition]:
 
 # --------------------------------------------------------------------------- helpers
 def _is_zero(model: Model, e: sp.Expr) -> bool:
-    return sp.simplify(model.numeric(sp.sympify(e))) == 0
+    """``e ≡ 0`` after substituting parameters.  A nonzero value at any point proves it is
+    not (so random points decide most cases cheaply); only otherwise ``simplify`` decides."""
+    e = sp.sympify(e)
+    for _ in range(8):  # parameter values may refer to other parameters
+        new = e.xreplace(model.values)
+        if new == e:
+            break
+        e = new
+    if e == 0:
+        return True
+    syms = sorted(e.free_symbols, key=str)
+    try:
+        fn = sp.lambdify(syms, e, "math")
+        rng = np.random.default_rng(12345)
+        for _ in range(3):
+            v = complex(fn(*rng.uniform(-1.7, 2.3, len(syms))))
+            if math.isfinite(abs(v)) and abs(v) > 1e-9:
+                return False
+    except (ValueError, ZeroDivisionError, OverflowError, TypeError, NameError):
+        pass
+    return sp.simplify(e) == 0
 
 
 def _fmt(x: float) -> str:
@@ -298,6 +318,27 @@ class DecreaseCondition(_LyapunovCondition):
             if viol[k]:
                 cands.append(_Candidate(hist[int(k)], float(m[k])))
         searched = 0
+        tried: set[int] = set()
+        early_unconfirmed: list[str] = []
+        if settings.search and cands:
+            # a sampled violation that re-evaluates settles it; the search could only find a
+            # worse one (the message says none ran)
+            for c in cands[:6]:
+                tried.add(id(c))
+                re = reevaluate(model, self.m_expr, self.scale_expr, c.hist, settings,
+                                constraint=self.constraint_exprs,
+                                variables=self.constraint.variables if self.constraint else ())
+                if re.violated and self._nonzero(re.history)[0]:
+                    cex = history_counterexample(model, re.history, c.margin, re.hp_margin, re.features,
+                                                 {"reevaluation": re.detail, "state_40_digits": re.hp_state})
+                    on = " on {b_i = 0}" if self.constraint else ""
+                    return self._result(
+                        "falsified", int(valid.sum()), c.margin,
+                        f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
+                        f"(tolerance {re.tolerance:.3g}) at a sampled history (no local search ran); "
+                        f"{re.detail}", cex,
+                        {"domain": self.domain, "samples": int(valid.sum()), "search_starts": 0})
+                early_unconfirmed.append(f"{c.margin:.3g} ({re.detail})")
         if settings.search and hist.batch:
             starts = hist[np.argsort(rel)[: settings.search_starts]]
             searched = starts.batch
@@ -339,8 +380,8 @@ class DecreaseCondition(_LyapunovCondition):
         worst = float(m[finite].min()) if finite.any() else None
         kw = int(np.argmin(np.where(finite, m, np.inf))) if finite.any() else None
         where = f" at {_where(names, F, kw)}" if kw is not None else ""
-        unconfirmed = []
-        for c in cands[:6]:
+        unconfirmed = list(early_unconfirmed)  # sampled violations not confirmed stay on record
+        for c in [c for c in cands if id(c) not in tried][:6]:
             re = reevaluate(model, self.m_expr, self.scale_expr, c.hist, settings,
                             constraint=self.constraint_exprs,
                             variables=self.constraint.variables if self.constraint else ())

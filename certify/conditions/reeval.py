@@ -179,8 +179,10 @@ def reevaluate(
         # features of each expression separately: in a sum, terms can cancel (−x² + |x²| = 0)
         # and a feature the margin needs would go missing (then NaN, never a violation)
         syms: list[sp.Symbol] = []
+        # (unsubstituted expressions: a superset of the features, without Model.numeric's
+        # slow dict subs — a feature a zero parameter removes is merely computed in vain)
         for e in (margin, scale, *map(sp.sympify, constraint)):
-            for s in model.features.of(model.numeric(e)):
+            for s in model.features.of(e):
                 if s not in syms:
                     syms.append(s)
         vals = history_features_mp(model, hist, syms)
