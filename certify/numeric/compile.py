@@ -94,13 +94,23 @@ class Evaluator:
             flat = self._fn(*cols)  # type: ignore[operator]
         out: dict[str, np.ndarray] = {}
         pos = 0
+
+        def column(v) -> np.ndarray:
+            # The hot path of every simulation step: skip broadcasting when the value is
+            # already a full batch column (constants and scalars still broadcast).
+            if type(v) is np.ndarray and v.shape == batch and v.dtype == np.float64:
+                return v
+            return np.broadcast_to(np.asarray(v, dtype=float), batch)
+
         for name, shape in zip(self.names, self.shapes):
             if shape is None:
-                out[name] = np.broadcast_to(np.asarray(flat[pos], dtype=float), batch).copy()
+                v = column(flat[pos])
+                # A fresh result is handed out as is; a view (of F, or a broadcast) is copied.
+                out[name] = v if v.base is None and v is not flat_input(F, v) else v.copy()
                 pos += 1
                 continue
             r, c = shape
-            vals = [np.broadcast_to(np.asarray(v, dtype=float), batch) for v in flat[pos:pos + r * c]]
+            vals = [column(v) for v in flat[pos:pos + r * c]]
             pos += r * c
             if r * c == 0:
                 arr = np.zeros((*batch, r if c == 1 else c) if 1 in (r, c) else (*batch, r, c))
@@ -110,6 +120,15 @@ class Evaluator:
                 arr = np.stack(vals, axis=-1).reshape(*batch, r, c)
             out[name] = arr
         return out
+
+
+def flat_input(F, v):
+    """``v`` itself when it is one of the caller's input columns (a mapping's array)."""
+    if isinstance(F, Mapping):
+        for a in F.values():
+            if a is v:
+                return v
+    return None
 
 
 def compile_quantities(
