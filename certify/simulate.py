@@ -261,11 +261,17 @@ def simulate(
         last_u["u"] = res.u
         return res.u, res.status.astype(np.int64)
 
+    last_mon: list = [None, None]  # (x it was computed for, values): stop() reuses monitor()'s
+
     def monitor(t, x, xd, aux, u):
         if mon is None:
             return {}
+        if last_mon[0] is x:
+            return last_mon[1]
         F = _assemble(plan, x, xd, aux)
-        return mon(F[i_mon])
+        vals = mon(F[i_mon])
+        last_mon[0], last_mon[1] = x, vals
+        return vals
 
     barrier_h = [f"h[{b.name}]" for b in model.barriers]
 
