@@ -34,10 +34,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     add_model_arguments(p)
     p.add_argument("--samples", type=int, default=CheckSettings.samples,
-                   help=f"histories per condition (default {CheckSettings.samples})")
+                   help=f"histories per condition (default {CheckSettings.samples}); the barrier "
+                        "conditions share one sample of Int(S), the sliding.boundary ones one sample "
+                        "of ∂S split evenly over its pieces h_k = 0")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
     p.add_argument("--json", metavar="PATH", help="write the certify-result/1 document here")
-    p.add_argument("--no-search", action="store_true", help="sampling only, no local search")
+    p.add_argument("--no-search", action="store_true",
+                   help=f"sampling only, no local search (default: {CheckSettings.search_starts} starts × "
+                        f"{CheckSettings.search_iterations} steps, skipped when a sampled violation "
+                        "already re-evaluates)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--prove", action="store_true",
                    help="also run the provers, re-verify the proof exactly and mark conditions "
