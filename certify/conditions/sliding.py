@@ -102,19 +102,41 @@ class _SlidingCondition(SampledCondition):
         ok = np.all(np.isfinite(h) & (h >= -tol * (1 + np.abs(h))), axis=1)
         return ok & _in_box(hist.value_at(0.0), self.box)
 
+    #: Gauss–Newton budget of the projections onto ``{U_i = 0}`` and ``{G_i = 0}`` (stated in
+    #: the messages; converging rows converge in a few steps, the others drift for all of it)
+    PROJECTION_STEPS = 50
+
     def s_samples(self, n: int, rng: np.random.Generator) -> History:
-        """Samples of ``S``: interior ones (some near ``∂S``) and some projected onto ``∂S``."""
+        """``n`` samples of ``S`` in ``Int(S)`` (some near ``∂S``) plus ``n/4`` on ``∂S``, split
+        evenly over the pieces ``h_k = 0`` (was ``n/4`` per piece: ``5n`` for 20 barriers)."""
         inner = interior_samples(self.model, n, rng)
         parts = [inner]
-        for h in self.hs.values():
-            p = project(self.model, Constraint.build(self.model, [h]), inner[: max(n // 4, 1)])
+        names = list(self.hs)
+        on = inner[: max(n // 4, 1)]
+        for name, idx in zip(names, np.array_split(np.arange(on.batch), max(len(names), 1))):
+            if not idx.size:
+                continue
+            p = project(self.model, Constraint.build(self.model, [self.hs[name]]), on[idx])
             keep = p.converged & self.in_S(p.history)
             if keep.any():
                 parts.append(p.history[np.nonzero(keep)[0]])
         parts = [p for p in parts if p.batch]
         return _concat(parts) if parts else inner
 
+    def shared_s_samples(self, settings: CheckSettings) -> History:
+        """:meth:`s_samples` from one stream per ``(model, seed, n)``, shared by every
+        subsystem's (17) and regularity check (the same set ``S``)."""
+        key = (id(self.model), settings.seed, settings.samples)
+        hit = _S_SAMPLES.get(key)
+        if hit is not None and hit[0]() is self.model:
+            return hit[1]
+        out = self.s_samples(settings.samples, CheckSettings(seed=settings.seed).rng("S"))
+        _S_SAMPLES[key] = (weakref.ref(self.model), out)
+        return out
 
+
+#: S samples per (model, seed, n), shared by every ``sliding.manifold/regularity[i]``
+_S_SAMPLES: dict[tuple[int, int, int], tuple[weakref.ref, History]] = {}
 #: ∂S samples per (model, seed, n), shared by every ``sliding.boundary[i]`` (same domain)
 _BOUNDARY: dict[tuple[int, int, int], tuple[weakref.ref, History]] = {}
 
@@ -251,20 +273,20 @@ class SlidingManifold(_SlidingCondition):
     ref = "Thm. 3, eq. (17)"
 
     def check(self, settings: CheckSettings) -> ConditionResult:
-        rng = settings.rng(self.id)
         model, U = self.model, self.terms.U
-        base = self.s_samples(settings.samples, rng)
+        base = self.shared_s_samples(settings)
         if not self.hs:
             return self._result("passed", base.batch, None, "no barriers: S is the whole space "
                                 "and Int(S) = S, so (17) holds")
-        p = project(model, Constraint.build(model, [U]), base)
+        p = project(model, Constraint.build(model, [U]), base, max_iter=self.PROJECTION_STEPS)
         roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
         roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
         # joint roots U = 0 = h_j, from the samples and from the roots found
         names = list(self.hs)
         for name in names:
             start = _concat([base[: min(base.batch, 400)], roots]) if roots.batch else base
-            q = project(model, Constraint.build(model, [U, self.hs[name]]), start)
+            q = project(model, Constraint.build(model, [U, self.hs[name]]), start,
+                        max_iter=self.PROJECTION_STEPS)
             cand = np.nonzero(q.converged & self.in_S(q.history))[0]
             for idx in cand[:5]:
                 r = reevaluate(model, self.hs[name], sp.Integer(1), q.history[int(idx)], settings,
@@ -282,7 +304,8 @@ class SlidingManifold(_SlidingCondition):
                         {"violation": True}, ce)
         if roots.batch == 0:
             return self._result("passed", base.batch, None,
-                                f"no root of U found in S from {base.batch} starts: the set "
+                                f"no root of U found in S from {base.batch} starts "
+                                f"(≤ {self.PROJECTION_STEPS} Gauss–Newton steps each): the set "
                                 "{U = 0} ∩ S appears empty, (17) holds vacuously on this evidence")
         h = self.h_values(roots).min(axis=1)
         i = int(np.argmin(h))
@@ -306,11 +329,10 @@ class SlidingRegularity(SlidingManifold):
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         model, t = self.model, self.terms
-        rng = settings.rng(self.id)
         if t.G.shape[1] == 0:
             return self._result("inconclusive", 0, None,
                                 "the subsystem has no inputs: G_i is empty and (15) is undefined")
-        base = self.s_samples(settings.samples, rng)
+        base = self.shared_s_samples(settings)
         Gn = sp.sqrt(sum((e**2 for e in t.G), sp.Integer(0)))
         Hg = sp.sqrt(sum((e**2 for e in t.H), sp.Integer(0))) * sp.sqrt(
             sum((e**2 for e in t.g), sp.Integer(0)))
@@ -320,7 +342,7 @@ class SlidingRegularity(SlidingManifold):
             ratio = np.broadcast_to(out["G"], (base.batch,)) / np.broadcast_to(out["Hg"], (base.batch,))
         cons = list(t.G)
         if any(model.numeric(c).free_symbols & set(model.state_symbols) for c in cons):
-            p = project(model, Constraint.build(model, cons), base)
+            p = project(model, Constraint.build(model, cons), base, max_iter=self.PROJECTION_STEPS)
             cand = np.nonzero(p.converged & self.in_S(p.history))[0]
             for idx in cand[:5]:
                 r = reevaluate(model, Gn, Hg, p.history[int(idx)], settings, constraint=cons,

@@ -39,6 +39,16 @@ __all__ = ["Constraint", "Projection", "project"]
 _BUILT: dict[tuple[Any, ...], tuple[weakref.ref, Constraint]] = {}
 
 
+def _substituted(model: Model, e: sp.Expr) -> sp.Expr:
+    """``model.numeric(e)`` by repeated ``xreplace`` (dict ``subs`` was most of a build)."""
+    for _ in range(8):  # parameter values may refer to other parameters
+        new = e.xreplace(model.values)
+        if new == e:
+            break
+        e = new
+    return e
+
+
 @dataclass(frozen=True, eq=False)
 class Constraint:
     """A vector constraint ``c(φ) = 0`` over features, moved along current-state symbols.
@@ -75,7 +85,7 @@ class Constraint:
                ) -> Constraint:
         states = list(model.state_symbols)
         if variables is None:
-            used = set().union(*(model.numeric(e).free_symbols for e in exprs))
+            used = set().union(*(_substituted(model, e).free_symbols for e in exprs))
             variables = [s for s in states if s in used]
         variables = tuple(variables)
         bad = [str(v) for v in variables if v not in states]
@@ -193,6 +203,8 @@ def project(
         # iteration was most of a projection's time)
         idx = np.nonzero(active)[0]
         step = np.zeros((hist.batch, len(constraint.variables)))
+        # rows with a non-finite c or J cannot step (and would break the SVD): they stay put
+        idx = idx[np.isfinite(c[idx]).all(axis=1) & np.isfinite(J[idx]).all(axis=(1, 2))]
         with np.errstate(all="ignore"):
             Ja, ca = J[idx], c[idx]
             if R == 1:  # pinv of a row g is gᵀ/|g|² (the rcond cut-off only removes g = 0)
