@@ -39,6 +39,10 @@ __all__ = ["Constraint", "Projection", "project"]
 _BUILT: dict[tuple[Any, ...], tuple[weakref.ref, Constraint]] = {}
 
 
+#: see :func:`project`: a row whose residual does not halve in this many steps is stuck
+STALL_WINDOW = 10
+
+
 def _substituted(model: Model, e: sp.Expr) -> sp.Expr:
     """``model.numeric(e)`` by repeated ``xreplace`` (dict ``subs`` was most of a build)."""
     for _ in range(8):  # parameter values may refer to other parameters
@@ -187,11 +191,19 @@ def project(
     # rows that cannot move any more (zero Jacobian, or pinned by the box) and are not on the
     # set: they would only repeat the same step until max_iter; they end unconverged
     stuck = np.zeros(hist.batch, dtype=bool)
+    # ... and rows that make no progress: every STALL_WINDOW steps a row's residual must at
+    # least halve (a simple root converges quadratically, even c = x⁴ shrinks by 0.32 per
+    # step), else it is stuck — e.g. on a function with no root (U > 0) GN settles at its minimum
+    checkpoint = np.full(hist.batch, np.inf)
     for _ in range(max_iter):
         it += 1
         with np.errstate(over="ignore", invalid="ignore"):
             res = np.sqrt((c**2).sum(axis=1))
             xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
+        if it % STALL_WINDOW == 1:
+            with np.errstate(invalid="ignore"):
+                stuck |= ~(res <= 0.5 * checkpoint) & np.isfinite(checkpoint) & (res > thresh)
+            checkpoint = res.copy()
         # Small residual alone is not enough: at a degenerate zero (c = x⁴) a tiny |c| leaves
         # x far from the set, and Gauss–Newton only converges linearly there — so also
         # require the last step to be negligible.
