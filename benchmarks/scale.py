@@ -36,7 +36,7 @@ def _child(kind: str, size: int, samples: int, chunk: int) -> None:
     tracemalloc.start()
     t0 = time.perf_counter()
     if kind == "ring":
-        model = load_model(ROOT / "models" / "ring_family.toml", overrides={"p": size})
+        model = load_model(ROOT / "models" / "ring.toml", overrides={"p": size})
         settings = CheckSettings(samples=samples, seed=0)
     else:
         model = load_model(ROOT / "models" / "scalar_delay.toml")

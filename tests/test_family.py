@@ -1,6 +1,6 @@
 """Families in model files (``count = N``, ``{i}``/``{i±K}`` placeholders; issue 9).
 
-Known answers: ``models/ring_family.toml`` at ``p = 8`` is ``models/ring.toml`` written
+Known answers: ``models/ring.toml`` (a family) at ``p = 8`` is ``tests/data/ring_explicit.toml`` written
 out; the renaming path (one parsed representative) equals parsing every instance.
 """
 
@@ -16,8 +16,8 @@ from certify.model.family import Template
 from certify.model.loader import load_model, loads_model
 
 ROOT = Path(__file__).resolve().parents[1]
-RING = ROOT / "models" / "ring.toml"
-RING_FAMILY = ROOT / "models" / "ring_family.toml"
+RING = ROOT / "tests" / "data" / "ring_explicit.toml"
+RING_FAMILY = ROOT / "models" / "ring.toml"
 MIXED = ROOT / "tests" / "data" / "family_mixed.toml"
 
 

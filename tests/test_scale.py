@@ -13,7 +13,7 @@ from certify.conditions.local import check_family_local, structures
 from certify.model.loader import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
-RING_FAMILY = ROOT / "models" / "ring_family.toml"
+RING_FAMILY = ROOT / "models" / "ring.toml"
 MIXED = ROOT / "tests" / "data" / "family_mixed.toml"
 
 
