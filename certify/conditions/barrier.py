@@ -119,13 +119,14 @@ _SHARED: dict[tuple[int, int, int], tuple[weakref.ref, History]] = {}
 def shared_interior_samples(model: Model, n: int, seed: int) -> History:
     """:func:`interior_samples` from one stream per ``(seed, n)``, computed once per model.
 
-    Every ``mcbf.bounds[k]`` and ``mcbf.decrease[k]`` has the same domain ``Int(S)``
-    (DESIGN.md §1 item 9), so they are checked on the same ``n`` samples of it instead of
-    drawing (and projecting to ``h_j = d``) ``n`` fresh ones each — with 20 barriers that
-    was most of a robots check.  Each condition still sees ``n`` histories of its domain
-    (the evidence it states); the stream is ``CheckSettings(seed).rng("Int(S)")``, so the
-    samples do not depend on which conditions run or in which order.  Callers must not
-    modify the returned batch (projections and searches build new ones).
+    Every ``mcbf.bounds[k]`` has the same domain ``Int(S)`` (DESIGN.md §1 item 9), so they
+    are checked on the same ``n`` samples of it instead of drawing (and projecting to
+    ``h_j = d``) ``n`` fresh ones each.  (``mcbf.decrease[k]`` keeps its own stream: its
+    samples are then projected onto its own ``{L_gB1 = 0}``.)  Each condition still sees
+    ``n`` histories of its domain (the evidence it states); the stream is
+    ``CheckSettings(seed).rng("Int(S)")``, so the samples do not depend on which conditions
+    run or in which order.  Callers must not modify the returned batch (projections and
+    searches build new ones).
     """
     key = (id(model), int(seed), int(n))
     hit = _SHARED.get(key)
@@ -394,9 +395,6 @@ class BarrierDecrease(_BarrierCondition):
         p = project(self.model, self._constraint, hist, box=box, max_step=span,
                     max_iter=self.PROJECTION_STEPS)
         return p.history[np.nonzero(p.converged)[0]] if p.converged.any() else hist[:0]
-
-    def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
-        return self._onto_set(shared_interior_samples(self.model, settings.samples, settings.seed))
 
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         return self._onto_set(interior_samples(self.model, n, rng))
