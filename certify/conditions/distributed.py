@@ -1,0 +1,202 @@
+"""Local checking of families on a dask.distributed cluster (issue 9, ``certify check --workers N``).
+
+:func:`certify.conditions.local.check_family_local` draws its samples in fixed seeded
+units and reduces them exactly and order-independently, so *where* the chunks run does
+not change the result.  This module supplies the ``map_chunks`` hook that runs them on
+dask:
+
+* :func:`dask_map` — a context manager yielding ``map_chunks``: a
+  ``LocalCluster`` of ``workers`` processes bound to 127.0.0.1 (no dashboard), or a
+  ``Client`` of an existing scheduler (``tcp://HOST:PORT``; its workers must be able to
+  import the same certify).  The chunk task is scattered once to every worker; results
+  are handed back in submission order, one at a time (each released once merged).
+* :func:`check_local_report` — the ``certify-result/1`` document of a family model:
+  the conditions :data:`~certify.conditions.local.LOCAL_KINDS` checked locally (in-process
+  or on dask), every other condition delegated to the full checker in-process
+  (:func:`certify.conditions.registry.conditions_for`) and merged by id in the full
+  checker's order.  Same seed ⇒ the same document for any number of workers, except the
+  ``"timing"`` block (wall times and where the chunks ran).
+
+dask is an optional dependency: ``pip install 'certify[dask]'``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+from certify.conditions.base import CheckReport, CheckSettings, ConditionResult
+from certify.conditions.local import LOCAL_KINDS, MapChunks, check_family_local
+from certify.errors import UsageError
+from certify.model.system import Model
+
+__all__ = ["check_local_report", "dask_map", "executor_label"]
+
+#: seconds to wait for an existing scheduler before giving up
+CONNECT_TIMEOUT = 20
+
+ProgressFn = Callable[[str, int, int], None]
+
+
+def _import_dask():
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise UsageError(
+            "--workers/--scheduler need dask.distributed, which is not installed: "
+            "install certify[dask] (pip install 'certify[dask]')"
+        ) from exc
+    return Client, LocalCluster
+
+
+def _validate(workers: int | None, scheduler: str | None) -> None:
+    if workers is not None and scheduler is not None:
+        raise UsageError(
+            f"workers={workers!r} and scheduler={scheduler!r}: give one of them (a local cluster "
+            "of N workers, or the address of an existing scheduler), not both"
+        )
+    if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
+        raise UsageError(f"workers={workers!r} must be a positive integer")
+    if scheduler is not None and (not isinstance(scheduler, str) or "://" not in scheduler):
+        raise UsageError(f"scheduler={scheduler!r} must be a scheduler address such as tcp://127.0.0.1:8786")
+
+
+def executor_label(workers: int | None = None, scheduler: str | None = None) -> str:
+    """Where the chunks run, in words (for the ``timing`` block and the CLI)."""
+    if scheduler is not None:
+        return f"dask scheduler {scheduler}"
+    if workers is not None:
+        return f"dask LocalCluster on 127.0.0.1, {workers} worker process(es) × 1 thread"
+    return "in-process"
+
+
+def _apply(units: Any, task: Callable[[Any], Any]) -> Any:
+    """Run one chunk on a worker (``task`` is the scattered chunk task)."""
+    return task(units)
+
+
+def _client_map(client: Any) -> MapChunks:
+    def map_chunks(fn: Callable[[Any], Any], chunks: Sequence[Any]) -> Iterable[Any]:
+        chunks = list(chunks)
+        if not chunks:
+            return
+        # the task holds the compiled structure (tens of kB): ship it once per worker, not per chunk
+        (task,) = client.scatter([fn], broadcast=True, hash=False)
+        futures = client.map(_apply, chunks, task=task, pure=False)
+        try:
+            for f in futures:  # submission order; the reduction does not depend on it anyway
+                yield f.result()
+                f.release()
+        finally:
+            client.cancel([f for f in futures if not f.done()])
+            task.release()
+
+    return map_chunks
+
+
+@contextmanager
+def dask_map(workers: int | None = None, scheduler: str | None = None) -> Iterator[MapChunks]:
+    """A ``map_chunks`` for :func:`~certify.conditions.local.check_family_local` running on dask.
+
+    ``workers=N`` starts (and at exit closes) a ``LocalCluster`` of ``N`` single-threaded
+    worker processes bound to 127.0.0.1 without a dashboard; ``scheduler="tcp://HOST:PORT"``
+    connects to an existing scheduler (its workers need this certify importable).
+    Exactly one of them must be given.
+    """
+    _validate(workers, scheduler)
+    if workers is None and scheduler is None:
+        raise UsageError("dask_map needs workers=N (a local cluster) or scheduler='tcp://HOST:PORT'")
+    Client, LocalCluster = _import_dask()
+    if workers is not None:
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                          dashboard_address=None, silence_logs=logging.WARNING) as cluster, \
+                Client(cluster) as client:
+            yield _client_map(client)
+        return
+    try:
+        client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+    except (OSError, TimeoutError) as exc:
+        raise UsageError(
+            f"scheduler={scheduler!r}: could not connect within {CONNECT_TIMEOUT} s ({exc}); start one "
+            "with `dask scheduler` (and `dask worker ADDRESS`), or use workers=N for a local cluster"
+        ) from exc
+    with client:
+        yield _client_map(client)
+
+
+def check_local_report(
+    model: Model,
+    settings: CheckSettings,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    *,
+    delegate: bool = True,
+    chunk: int = 1 << 16,
+    progress: ProgressFn | None = None,
+) -> CheckReport:
+    """The ``certify-result/1`` document of ``model``, its family conditions checked locally.
+
+    ``mclf.decrease[i]`` and ``mclf.small_gain`` (:data:`LOCAL_KINDS`) come from
+    :func:`~certify.conditions.local.check_family_local` (``settings.samples`` histories
+    *per subsystem neighbourhood*), in-process or on dask (``workers``/``scheduler``, see
+    :func:`dask_map`).  With ``delegate=True`` every other condition is checked by the full
+    checker in-process (same settings, each its own seeded stream) and the results are
+    merged by id in the full checker's order; with ``delegate=False`` only the local ones
+    are reported and ``checker.not_checked`` lists the ids left out.  Same seed ⇒ the same
+    document for any ``workers``/``scheduler``, except the ``"timing"`` block.
+    """
+    from certify import __version__
+    from certify.conditions.registry import conditions_for
+
+    _validate(workers, scheduler)
+    t0 = time.perf_counter()
+    if workers is None and scheduler is None:
+        local = check_family_local(model, settings, chunk=chunk, progress=progress)
+    else:
+        with dask_map(workers, scheduler) as mapper:
+            local = check_family_local(model, settings, chunk=chunk, map_chunks=mapper, progress=progress)
+    t_local = time.perf_counter() - t0
+    by_id = {r.id: r for r in local}
+    conds = conditions_for(model)
+    ids = [c.id for c in conds]
+    missing = [i for i in by_id if i not in set(ids)]
+    if missing:  # pragma: no cover - the two checkers disagree on ids: a bug
+        raise RuntimeError(f"local checker ids {missing[:3]} are not conditions of the full checker")
+    uncovered = [c.id for c in conds if c.kind in LOCAL_KINDS and c.id not in by_id]
+    delegated: dict[str, ConditionResult] = {}
+    t1 = time.perf_counter()
+    if delegate:
+        # the local checker covers every Lyapunov functional; anything of a local kind it
+        # did not return (none today) is delegated too rather than silently dropped
+        todo = [c for c in conds if c.kind not in LOCAL_KINDS or c.id in set(uncovered)]
+        for k, cond in enumerate(todo):
+            if progress is not None:
+                progress(f"full checker: {cond.id}", k, len(todo))
+            delegated[cond.id] = cond.check(settings)
+    t_full = time.perf_counter() - t1
+    results = tuple(by_id.get(i) or delegated[i] for i in ids if i in by_id or i in delegated)
+    not_checked = [i for i in ids if i not in by_id and i not in delegated]
+    checker: dict[str, Any] = {
+        "local": sorted({r.kind for r in local}),
+        "local_conditions": len(local),
+        "local_samples": "settings.samples histories per subsystem neighbourhood (conditions.local)",
+        "delegated_conditions": len(delegated),
+        "delegated_to": "full checker, in-process (conditions.registry)" if delegated else None,
+    }
+    if not_checked:
+        checker["not_checked"] = not_checked
+    extra: dict[str, Any] = {
+        "settings": {"samples": settings.samples, "rel_tol": settings.rel_tol,
+                     "abs_tol": settings.abs_tol, "search": settings.search},
+        "checker": checker,
+        # the only part that depends on where and how fast it ran (excluded from comparisons)
+        "timing": {"local_s": round(t_local, 3), "delegated_s": round(t_full, 3),
+                   "executor": executor_label(workers, scheduler)},
+    }
+    if progress is not None:
+        progress("", 1, 1)
+    return CheckReport(model=model.name, seed=settings.seed, conditions=results,
+                       certify_version=__version__, extra=extra)
