@@ -304,8 +304,13 @@ class Model:
         return hashlib.sha256(body.encode()).hexdigest()
 
     def numeric(self, expr: sp.Expr) -> sp.Expr:
-        """Substitute parameter values (exact)."""
-        return expr.subs(self.values)
+        """Substitute parameter values (exact).
+
+        ``xreplace`` rather than ``subs``: parameters are plain symbols, so exact
+        structural replacement is what is meant, and ``subs`` with a dict costs orders of
+        magnitude more on large expressions.
+        """
+        return sp.sympify(expr).xreplace(self.values)
 
 
 # --------------------------------------------------------------------------- builder
