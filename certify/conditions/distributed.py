@@ -29,7 +29,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from certify.conditions.base import CheckReport, CheckSettings, ConditionResult
-from certify.conditions.local import LOCAL_KINDS, MapChunks, check_family_local
+from certify.conditions.local import MapChunks, check_family_local
 from certify.errors import UsageError
 from certify.model.system import Model
 
@@ -127,6 +127,22 @@ def dask_map(workers: int | None = None, scheduler: str | None = None) -> Iterat
         yield _client_map(client)
 
 
+def _condition_ids(model: Model) -> list[str]:
+    """The full checker's condition ids for ``model`` (DESIGN.md §1 table), in its order."""
+    ids: list[str] = []
+    for ly in model.lyapunov:
+        ids += [f"mclf.bounds[{ly.subsystem}]", f"mclf.decrease[{ly.subsystem}]", f"dscp[{ly.subsystem}]"]
+    if model.lyapunov:
+        ids.append("mclf.small_gain")
+    if model.barriers:
+        ids.append("mcbf.small_gain")
+    for bar in model.barriers:
+        ids += [f"mcbf.bounds[{bar.name}]", f"mcbf.decrease[{bar.name}]"]
+    for sl in model.sliding:
+        ids += [f"sliding.{k}[{sl.subsystem}]" for k in ("boundary", "manifold", "regularity")]
+    return ids
+
+
 def check_local_report(
     model: Model,
     settings: CheckSettings,
@@ -160,22 +176,25 @@ def check_local_report(
             local = check_family_local(model, settings, chunk=chunk, map_chunks=mapper, progress=progress)
     t_local = time.perf_counter() - t0
     by_id = {r.id: r for r in local}
-    conds = conditions_for(model)
-    ids = [c.id for c in conds]
-    missing = [i for i in by_id if i not in set(ids)]
-    if missing:  # pragma: no cover - the two checkers disagree on ids: a bug
-        raise RuntimeError(f"local checker ids {missing[:3]} are not conditions of the full checker")
-    uncovered = [c.id for c in conds if c.kind in LOCAL_KINDS and c.id not in by_id]
     delegated: dict[str, ConditionResult] = {}
     t1 = time.perf_counter()
     if delegate:
-        # the local checker covers every Lyapunov functional; anything of a local kind it
-        # did not return (none today) is delegated too rather than silently dropped
-        todo = [c for c in conds if c.kind not in LOCAL_KINDS or c.id in set(uncovered)]
+        conds = conditions_for(model)
+        ids = [c.id for c in conds]
+        missing = [i for i in by_id if i not in set(ids)]
+        if missing:  # pragma: no cover - the two checkers disagree on ids: a bug
+            raise RuntimeError(f"local checker ids {missing[:3]} are not conditions of the full checker")
+        # anything of a local kind the local checker did not return (none today) is delegated
+        # too rather than silently dropped
+        todo = [c for c in conds if c.id not in by_id]
         for k, cond in enumerate(todo):
             if progress is not None:
                 progress(f"full checker: {cond.id}", k, len(todo))
             delegated[cond.id] = cond.check(settings)
+    else:
+        # building the full checker's conditions derives every instance's terms: list the
+        # ids of DESIGN.md §1 from the model instead
+        ids = _condition_ids(model)
     t_full = time.perf_counter() - t1
     results = tuple(by_id.get(i) or delegated[i] for i in ids if i in by_id or i in delegated)
     not_checked = [i for i in ids if i not in by_id and i not in delegated]

@@ -1,0 +1,125 @@
+"""Local checking on dask (issue 9): same seed ⇒ the same result.json for any number of workers.
+
+Every cluster is a LocalCluster bound to 127.0.0.1 without a dashboard, opened and closed
+by a context manager inside the test.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from certify.conditions.base import CheckSettings
+from certify.conditions.distributed import check_local_report, dask_map
+from certify.conditions.local import check_family_local
+from certify.errors import UsageError
+from certify.model.loader import load_model
+
+ROOT = Path(__file__).resolve().parents[1]
+RING = ROOT / "models" / "ring.toml"
+
+try:
+    import dask.distributed  # noqa: F401
+
+    HAVE_DASK = True
+except ImportError:  # pragma: no cover - depends on the environment
+    HAVE_DASK = False
+
+needs_dask = pytest.mark.skipif(not HAVE_DASK, reason="dask.distributed is not installed "
+                                "(pip install 'certify[dask]')")
+
+
+def _doc(report) -> str:
+    """The result.json document without its timing block (the only run-dependent part)."""
+    d = report.to_json()
+    assert "timing" in d
+    d.pop("timing")
+    return json.dumps(d, sort_keys=True, ensure_ascii=False)
+
+
+@needs_dask
+def test_one_and_two_workers_give_identical_result_documents():
+    # p = 65: two instance blocks of UNIT_INSTANCES = 64, and chunk = 1 puts each unit in its
+    # own chunk, so the two workers really do split the work
+    m = load_model(RING, overrides={"p": 65})
+    s = CheckSettings(samples=300, seed=3, search_iterations=5)
+    here = check_local_report(m, s, delegate=False, chunk=1)
+    one = check_local_report(m, s, workers=1, delegate=False, chunk=1)
+    two = check_local_report(m, s, workers=2, delegate=False, chunk=1)
+    assert _doc(one) == _doc(two) == _doc(here)
+    assert "2 worker" in two.to_json()["timing"]["executor"]
+    doc = here.to_json()
+    assert doc["format"] == "certify-result/1"
+    assert doc["summary"] == {"proved": 1, "passed": 65, "falsified": 0, "inconclusive": 0}
+    assert [c["samples"] for c in doc["conditions"][:-1]] == [300] * 65
+    # what was not checked is stated, not dropped silently
+    assert doc["checker"]["not_checked"][:2] == ["mclf.bounds[n1]", "dscp[n1]"]
+    # another seed gives another document: the comparison above can fail
+    other = check_local_report(m, CheckSettings(samples=300, seed=4, search_iterations=5), delegate=False)
+    assert _doc(other) != _doc(here)
+
+
+@needs_dask
+def test_workers_find_the_same_counterexamples_and_delegate_the_rest():
+    # λ < ρ̄ falsifies every mclf.decrease[i]; mclf.bounds and dscp go to the full checker
+    m = load_model(RING, overrides={"lam": 0.5, "p": 5})
+    s = CheckSettings(samples=256, seed=0)
+    here = check_local_report(m, s)
+    two = check_local_report(m, s, workers=2)
+    assert _doc(here) == _doc(two)
+    ids = [c.id for c in here.conditions]
+    assert ids[:3] == ["mclf.bounds[n1]", "mclf.decrease[n1]", "dscp[n1]"] and ids[-1] == "mclf.small_gain"
+    by = {c.id: c for c in here.conditions}
+    assert all(by[f"mclf.decrease[n{i}]"].status == "falsified" for i in range(1, 6))
+    assert by["mclf.decrease[n2]"].evidence["checker"] == "local"
+    assert by["mclf.bounds[n2]"].status == "passed" and "checker" not in by["mclf.bounds[n2]"].evidence
+    assert here.to_json()["checker"]["delegated_conditions"] == 10
+    assert here.exit_code == 1
+    # without delegation the same ids are listed as not checked (no condition is dropped silently)
+    only = check_local_report(m, s, delegate=False)
+    assert only.to_json()["checker"]["not_checked"] == [i for i in ids if not i.startswith("mclf.decrease")
+                                                        and i != "mclf.small_gain"]
+
+
+@needs_dask
+def test_dask_map_returns_results_in_submission_order():
+    with dask_map(workers=2) as mapper:
+        assert list(mapper(_square, list(range(7)))) == [0, 1, 4, 9, 16, 25, 36]
+        assert list(mapper(_square, [])) == []
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_bad_arguments_say_what_to_do():
+    m = load_model(RING, overrides={"p": 4})
+    s = CheckSettings(samples=16)
+    with pytest.raises(UsageError, match="not both"):
+        check_local_report(m, s, workers=2, scheduler="tcp://127.0.0.1:1")
+    with pytest.raises(UsageError, match="positive integer"):
+        check_local_report(m, s, workers=0)
+    with pytest.raises(UsageError, match="tcp://"):
+        check_local_report(m, s, scheduler="127.0.0.1:8786")
+    with pytest.raises(UsageError, match="workers=N"), dask_map():
+        pass
+
+
+@needs_dask
+def test_unreachable_scheduler_is_a_usage_error(monkeypatch):
+    import certify.conditions.distributed as dist
+
+    monkeypatch.setattr(dist, "CONNECT_TIMEOUT", 2)
+    # port 9 (discard) on loopback: nothing listens there
+    with pytest.raises(UsageError, match="could not connect"), dask_map(scheduler="tcp://127.0.0.1:9"):
+        pass
+
+
+def test_in_process_default_equals_explicit_map():
+    m = load_model(RING, overrides={"p": 6})
+    s = CheckSettings(samples=300, seed=2, search_iterations=3)
+    a = check_family_local(m, s)
+    b = check_family_local(m, s, map_chunks=lambda fn, xs: [fn(x) for x in xs])
+    assert [r.to_json() for r in a] == [r.to_json() for r in b]
