@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from fractions import Fraction
 from typing import Any
 
@@ -497,6 +497,9 @@ class _Partial:
     cand_left: np.ndarray  # (N, KEEP, n, P)
     cand_right: np.ndarray
     cand_points: np.ndarray  # (N, KEEP, T, n) at the instants `instants`
+    #: row 0 is instance ``start``: a chunk's partial covers only its own instance range, so
+    #: allocating and merging it costs O(chunk), not O(N) (which made streaming O(N²))
+    start: int = 0
 
     @classmethod
     def empty(cls, N: int, n: int, P: int, T: int) -> _Partial:
@@ -514,7 +517,17 @@ class _Partial:
             np.zeros((N, KEEP, T, n)),
         )
 
+    def absorb(self, other: _Partial) -> None:
+        """Merge ``other`` (any instance range inside this one) into this partial, in place."""
+        s = slice(other.start - self.start, other.start - self.start + other.valid.size)
+        names = [f.name for f in fields(self) if f.name != "start"]
+        sub = _Partial(*(getattr(self, f)[s] for f in names), start=other.start).merge(other)
+        for f in names:
+            getattr(self, f)[s] = getattr(sub, f)
+
     def merge(self, other: _Partial) -> _Partial:
+        if other.start != self.start or other.valid.size != self.valid.size:
+            raise ValueError("merge needs partials over the same instances (use absorb)")
         better = (other.worst < self.worst) | (
             (other.worst == self.worst) & (other.worst_key < self.worst_key)
         )
@@ -540,6 +553,7 @@ class _Partial:
             pick(self.cand_left, other.cand_left),
             pick(self.cand_right, other.cand_right),
             pick(self.cand_points, other.cand_points),
+            self.start,
         )
 
 
@@ -553,7 +567,7 @@ def _reduce_chunk(
     instants: Sequence[float],
 ) -> _Partial:
     """Draw, evaluate and reduce a chunk (whole units): a pure function of its arguments."""
-    N, n, P, T = len(st.instances), len(st.nbhd.states), edges.size - 1, len(instants)
+    n, P, T = len(st.nbhd.states), edges.size - 1, len(instants)
     hs, insts, samps = [], [], []
     for ib, sb in units:
         h, i_, s_ = _unit_histories(st, seed, ib, sb, n_samples, edges)
@@ -569,9 +583,13 @@ def _reduce_chunk(
     inst, samp = np.concatenate(insts), np.concatenate(samps)
     m, scale, _, ok, moved = _evaluate(st, hist, inst, settings.nodes)
     nonzero = _deviation(st, moved, inst) > 0
+    i0 = int(inst.min())
+    N = int(inst.max()) - i0 + 1
+    inst = inst - i0  # rows of this chunk's partial
     valid = ok & nonzero
     finite = valid & np.isfinite(m)
     part = _Partial.empty(N, n, P, T)
+    part.start = i0
     np.add.at(part.valid, inst, valid)
     np.add.at(part.nan, inst, valid & ~np.isfinite(m))
     np.add.at(part.projfail, inst, ~ok)
@@ -1058,7 +1076,7 @@ def check_family_local(
         N, n, P, T = len(st.instances), len(st.nbhd.states), edges.size - 1, len(instants)
         part = _Partial.empty(N, n, P, T)
         for p in mapper(fn, chunks):
-            part = part.merge(p)
+            part.absorb(p)
         for r in _decrease_results(model, st, part, settings, edges, instants, settings.samples):
             results[r.id] = r
     ordered = [results[f"mclf.decrease[{ly.subsystem}]"] for ly in model.lyapunov]
