@@ -65,6 +65,12 @@ def _fig(svg: str, caption: str) -> str:
 
 def _per_sub(sim, model) -> dict[str, Any]:
     """Per-subsystem paths, input norms, path length, turning and per-step input change."""
+    # Samples after a stopped history are NaN by design; nan-aware reductions handle them.
+    with np.errstate(invalid="ignore"):
+        return _per_sub_values(sim, model)
+
+
+def _per_sub_values(sim, model) -> dict[str, Any]:
     x = sim.trajectory.x[0]
     u = sim.trajectory.u[0]
     st = {s: k for k, s in enumerate(sim.states)}
