@@ -20,6 +20,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from certify.conditions.base import CheckReport, CheckSettings
 from certify.errors import UsageError
@@ -49,6 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "proved where a verified claim covers the whole domain")
     p.add_argument("--proof-out", metavar="PATH", default=None,
                    help="with --prove: write the certify-proof/1 file here (default: not written)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="families: check mclf.decrease/mclf.small_gain locally (--samples histories per "
+                        "subsystem neighbourhood) with the sampling chunks on a dask LocalCluster of N "
+                        "workers on 127.0.0.1; the other conditions run in-process (needs certify[dask])")
+    p.add_argument("--scheduler", metavar="URL", default=None,
+                   help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
 
 
 def render_table(report: CheckReport, console) -> None:
@@ -98,6 +105,24 @@ def run(args: argparse.Namespace) -> int:
           "overrides": parse_overrides(args.overrides)}
     settings = CheckSettings(samples=args.samples, seed=args.seed, search=not args.no_search)
     show_progress = not args.quiet and sys.stderr.isatty()
+    dist = getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None
+    if dist and args.prove:
+        raise UsageError("--workers/--scheduler cannot be combined with --prove yet; "
+                         "run --prove without them")
+    if dist and not model.families:
+        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
+                         "this model has none: run without them")
+    checker: Any = check_model
+    if dist:
+        from functools import partial
+
+        from certify.conditions.distributed import check_local_report, executor_label
+
+        checker = partial(check_local_report, workers=args.workers, scheduler=args.scheduler)
+        kw = {}
+        where = executor_label(args.workers, args.scheduler)
+        print(f"mclf.decrease/mclf.small_gain checked locally ({where}); every other condition by the "
+              "full checker in-process", file=sys.stderr)
     if show_progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -110,9 +135,9 @@ def run(args: argparse.Namespace) -> int:
                 desc = escape(f"checking {cid}") if cid else "done"
                 bar.update(task, total=n, completed=k, description=desc)
 
-            report = check_model(model, settings, progress, **kw)
+            report = checker(model, settings, progress=progress, **kw)
     else:
-        report = check_model(model, settings, **kw)
+        report = checker(model, settings, **kw)
     render_table(report, Console(width=max(Console().width, 160)))
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_json(), indent=2, ensure_ascii=False) + "\n")
