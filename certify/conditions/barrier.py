@@ -327,6 +327,17 @@ class _BarrierCondition(SampledCondition):
         self.terms = model.derived.barriers[name]
         self.others = _h_all(model)
 
+    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
+        return self._m, self._s
+
+    def _evaluate(self, hist: History, nodes: int) -> tuple[dict, np.ndarray, np.ndarray]:
+        """The compiled margin terms on ``hist``: (all outputs, margin, scale)."""
+        out = self.ev(evaluate_features(self.model, hist, self.ev.features, nodes=nodes))
+        B = hist.batch
+        m = np.broadcast_to(out["m"], (B,)).astype(float)
+        s = np.broadcast_to(out["s"], (B,)).astype(float)
+        return out, m, s
+
     def _interior_mask(self, out: dict, B: int) -> np.ndarray:
         ok = np.ones(B, dtype=bool)
         for k in self.others:
@@ -368,14 +379,9 @@ class BarrierDecrease(_BarrierCondition):
             exprs["A"] = t.LgB1
         self.ev = compile_quantities(exprs, model.values, model.features.symbols())
 
-    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
-        return self._m, self._s
-
     def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        out, m, s = self._evaluate(hist, nodes)
         B = hist.batch
-        out = self.ev(evaluate_features(self.model, hist, self.ev.features, nodes=nodes))
-        m = np.broadcast_to(out["m"], (B,)).astype(float)
-        s = np.broadcast_to(out["s"], (B,)).astype(float)
         inside = self._interior_mask(out, B)
         m = np.where(inside, m, np.inf)  # outside Int(S): not in the domain
         if self.unbounded_bite:
@@ -460,14 +466,9 @@ class BarrierBounds(_BarrierCondition):
                  **{f"h[{k}]": e for k, e in self.others.items()}}
         self.ev = compile_quantities(exprs, model.values, model.features.symbols())
 
-    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
-        return self._m, self._s
-
     def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        out, m, s = self._evaluate(hist, nodes)
         B = hist.batch
-        out = self.ev(evaluate_features(self.model, hist, self.ev.features, nodes=nodes))
-        m = np.broadcast_to(out["m"], (B,)).astype(float)
-        s = np.broadcast_to(out["s"], (B,)).astype(float)
         if not self.given:
             # B > 0 is strict: B = 0 exactly is a violation (1/B undefined), shown as −0 → −tiny.
             m = np.where(m == 0.0, -np.inf, m)
