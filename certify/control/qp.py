@@ -74,7 +74,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -182,8 +182,18 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True, slots=True)
-class QPResult:
+class _QPFields(NamedTuple):
+    u: np.ndarray
+    status: str | np.ndarray
+    applied: str | np.ndarray
+    violation: float | np.ndarray
+    multipliers: np.ndarray
+    box_multipliers: np.ndarray
+    iterations: int | np.ndarray
+    solver: str
+
+
+class QPResult(_QPFields):
     """The outcome of one QP (scalar fields) or of a batch (arrays over the batch).
 
     ``u``: applied input, ``(m,)`` or ``(B, m)``, always finite and inside the box.
@@ -195,31 +205,27 @@ class QPResult:
     multipliers).  ``box_multipliers``: signed ``ν`` of the box, likewise.
     ``iterations``: solver iterations (all stages).  ``solver``: the solver's name.
 
-    The arrays are not copied (a copy would cost as much as the rest of a fast solve);
+    Immutable (a named tuple: constructing a frozen dataclass cost more than a tenth of
+    a fast solve).  The arrays are not copied (a copy would cost as much as the rest of a fast solve);
     batch results are read-only, single results are fresh arrays owned by the caller.
     """
 
-    u: np.ndarray
-    status: str | np.ndarray
-    applied: str | np.ndarray
-    violation: float | np.ndarray
-    multipliers: np.ndarray
-    box_multipliers: np.ndarray
-    iterations: int | np.ndarray
-    solver: str
+    __slots__ = ()
 
-    def __post_init__(self) -> None:
-        u = self.u
+    def __new__(cls, u, status, applied, violation, multipliers, box_multipliers, iterations, solver):
+        self = tuple.__new__(cls, (u, status, applied, violation, multipliers, box_multipliers,
+                                   iterations, solver))
         # The one invariant a controller relies on blindly: a usable, finite input.
         # (math.isfinite over a short list is ~4x cheaper than np.isfinite(u).all().)
         finite = all(map(math.isfinite, u.tolist())) if u.ndim == 1 else np.isfinite(u).all()
         if not finite:
             raise UsageError(f"QPResult.u={u!r} is not finite; this is a bug in certify")
-        if self.multipliers.shape[:-1] != u.shape[:-1] or self.box_multipliers.shape != u.shape:
+        if multipliers.shape[:-1] != u.shape[:-1] or box_multipliers.shape != u.shape:
             raise UsageError(
-                f"multiplier shapes {self.multipliers.shape}, {self.box_multipliers.shape} "
+                f"multiplier shapes {multipliers.shape}, {box_multipliers.shape} "
                 f"do not match u {u.shape}"
             )
+        return self
 
     @property
     def batched(self) -> bool:
