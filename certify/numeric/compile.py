@@ -27,6 +27,14 @@ from certify.model.system import Model
 __all__ = ["Evaluator", "compile_quantities", "evaluator", "integrand_function", "quantities"]
 
 
+#: quantity prefix -> attribute of the derived terms (LyapunovTerms, BarrierTerms, SlidingTerms)
+_LYAPUNOV = (("a", "a"), ("b", "LgV1"), ("V", "V"), ("V1", "V1"), ("LfV1", "LfV1"), ("DV2", "DV2"),
+             ("rho", "rho"), ("gamma_sum", "gamma_sum"), ("scale", "scale"))
+_BARRIER = (("h", "h"), ("B", "B"), ("B1", "B1"), ("LfB1", "LfB1"), ("LgB1", "LgB1"), ("DB2", "DB2"),
+            ("rhs", "rhs"), ("qp_b", "qp_b"), ("bscale", "scale"))
+_SLIDING = (("U", "U"), ("H", "H"), ("F", "F"), ("G", "G"), ("L", "L"))
+
+
 def quantities(model: Model) -> dict[str, sp.Expr | sp.ImmutableMatrix]:
     """Every named derived quantity of a model (symbolic, parameters as symbols)."""
     d = model.derived
@@ -34,32 +42,10 @@ def quantities(model: Model) -> dict[str, sp.Expr | sp.ImmutableMatrix]:
     for sub in model.subsystems:
         out[f"f[{sub.name}]"] = sp.ImmutableMatrix(sub.f)
         out[f"g[{sub.name}]"] = sub.g
-    for name, lt in d.lyapunov.items():
-        out[f"a[{name}]"] = lt.a
-        out[f"b[{name}]"] = lt.LgV1
-        out[f"V[{name}]"] = lt.V
-        out[f"V1[{name}]"] = lt.V1
-        out[f"LfV1[{name}]"] = lt.LfV1
-        out[f"DV2[{name}]"] = lt.DV2
-        out[f"rho[{name}]"] = lt.rho
-        out[f"gamma_sum[{name}]"] = lt.gamma_sum
-        out[f"scale[{name}]"] = lt.scale
-    for name, bt in d.barriers.items():
-        out[f"h[{name}]"] = bt.h
-        out[f"B[{name}]"] = bt.B
-        out[f"B1[{name}]"] = bt.B1
-        out[f"LfB1[{name}]"] = bt.LfB1
-        out[f"LgB1[{name}]"] = bt.LgB1
-        out[f"DB2[{name}]"] = bt.DB2
-        out[f"rhs[{name}]"] = bt.rhs
-        out[f"qp_b[{name}]"] = bt.qp_b
-        out[f"bscale[{name}]"] = bt.scale
-    for name, st in d.sliding.items():
-        out[f"U[{name}]"] = st.U
-        out[f"H[{name}]"] = st.H
-        out[f"F[{name}]"] = st.F
-        out[f"G[{name}]"] = st.G
-        out[f"L[{name}]"] = st.L
+    for table, terms in ((_LYAPUNOV, d.lyapunov), (_BARRIER, d.barriers), (_SLIDING, d.sliding)):
+        for name, t in terms.items():
+            for prefix, attr in table:
+                out[f"{prefix}[{name}]"] = getattr(t, attr)
     return out
 
 
