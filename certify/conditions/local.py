@@ -780,6 +780,10 @@ def _decrease_results(
             "structure": st.representative,
             "checker": "local",
         }
+        def result(status, n, worst_, message, cex=None, cid=cid, name=name, ev=ev):
+            return ConditionResult(cid, "mclf.decrease", DECREASE_REF, name, status, n, worst_,
+                                   message, cex, ev)
+
         res = None
         unconfirmed = []
         cands = to_check.get(k, [])[:4]
@@ -804,11 +808,7 @@ def _decrease_results(
                 )
                 cex = _rename_cex(cex, dict(zip(rep_names, st.slots[k])), model, st)
                 on = " on {b_i = 0}" if st.constraint else ""
-                res = ConditionResult(
-                    cid,
-                    "mclf.decrease",
-                    DECREASE_REF,
-                    name,
+                res = result(
                     "falsified",
                     samples,
                     min(re.hp_margin, worst if worst is not None else re.hp_margin),
@@ -816,7 +816,6 @@ def _decrease_results(
                     f"(tolerance {re.tolerance:.3g}) on a history of the neighbourhood "
                     f"({nb}); {re.detail}",
                     cex,
-                    ev,
                 )
                 break
             unconfirmed.append(re.detail)
@@ -828,45 +827,27 @@ def _decrease_results(
                 else ""
             )
             if unconfirmed:
-                res = ConditionResult(
-                    cid,
-                    "mclf.decrease",
-                    DECREASE_REF,
-                    name,
+                res = result(
                     "inconclusive",
                     samples,
                     worst,
                     "inconclusive: float violations not confirmed by independent "
                     f"re-evaluation: {unconfirmed[0]}",
-                    None,
-                    ev,
                 )
             elif part.nan[k]:
-                res = ConditionResult(
-                    cid,
-                    "mclf.decrease",
-                    DECREASE_REF,
-                    name,
+                res = result(
                     "inconclusive",
                     samples,
                     worst,
                     f"inconclusive: margin is NaN/inf on {int(part.nan[k])} of {samples} "
                     "histories (NaN is never a pass)",
-                    None,
-                    ev,
                 )
             elif samples == 0:
-                res = ConditionResult(
-                    cid,
-                    "mclf.decrease",
-                    DECREASE_REF,
-                    name,
+                res = result(
                     "inconclusive",
                     0,
                     None,
                     f"inconclusive: no sample reached the domain {st.domain}{proj}",
-                    None,
-                    ev,
                 )
             else:
                 wrel = float(part.cand_rel[k, 0])
@@ -881,19 +862,13 @@ def _decrease_results(
                     if settings.search and searched[k]
                     else ""
                 )
-                res = ConditionResult(
-                    cid,
-                    "mclf.decrease",
-                    DECREASE_REF,
-                    name,
+                res = result(
                     "passed",
                     samples,
                     worst,
                     f"passed: {samples} histories of the neighbourhood ({nb}) on "
                     f"{st.domain}{search}; worst margin {_fmt(worst)}; worst relative "
                     f"margin m/scale = {_fmt(wrel)}{proj}{note}",
-                    None,
-                    ev,
                 )
         out.append(res)
     return out
