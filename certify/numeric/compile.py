@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import sympy as sp
+from sympy.printing.numpy import NumPyPrinter
 
 from certify.model.system import Model
 
@@ -117,29 +118,56 @@ def flat_input(F, v):
     return None
 
 
+class _NumPyPrinter(NumPyPrinter):
+    """lambdify's numpy printer without two costs that dominated compiling derived terms.
+
+    * ``order="none"``: terms are printed in their stored (canonical, deterministic) order
+      instead of being re-sorted for display.
+    * Rationals print as the nearest double, so the compiled code does no Python
+      division per call and no ``evalf`` pass over the tree is needed beforehand.
+    """
+
+    def __init__(self) -> None:
+        super().__init__({"fully_qualified_modules": False, "inline": True,
+                          "allow_unknown_functions": True, "user_functions": {},
+                          "order": "none"})
+
+    def _print_Rational(self, expr: sp.Rational) -> str:
+        return repr(float(expr))
+
+    def _print_Integer(self, expr: sp.Integer) -> str:
+        # beyond 2**53 a Python int would silently become an object-dtype computation
+        return str(expr.p) if abs(expr.p) <= 2**53 else repr(float(expr.p))
+
+
 def compile_quantities(
     exprs: Mapping[str, sp.Expr | sp.ImmutableMatrix],
     values: Mapping[sp.Symbol, sp.Expr],
     feature_order: Sequence[sp.Symbol],
 ) -> Evaluator:
-    """Compile named expressions (parameters substituted) over the features they use."""
+    """Compile named expressions (parameters substituted) over the features they use.
+
+    Parameters are substituted and features renamed to safe identifiers in one
+    ``xreplace`` pass (each rebuild of a large tree re-runs sympy's constructors)."""
+    rename = {s: sp.Symbol(f"_f{k}") for k, s in enumerate(feature_order)}
+    back = {v: k for k, v in rename.items()}
+    subs = {**values, **rename}
     names, shapes, flat = [], [], []
     for name, e in exprs.items():
         names.append(name)
         if isinstance(e, sp.MatrixBase):
             shapes.append(tuple(e.shape))
-            flat.extend(sp.sympify(x).xreplace(values) for x in e)
+            flat.extend(sp.sympify(x).xreplace(subs) for x in e)
         else:
             shapes.append(None)
-            flat.append(sp.sympify(e).xreplace(values))
+            flat.append(sp.sympify(e).xreplace(subs))
     used = set().union(*(x.free_symbols for x in flat)) if flat else set()
-    feats = tuple(s for s in feature_order if s in used)
-    missing = used - set(feats)
+    missing = [s for s in used if s not in back]
     if missing:
         raise ValueError(f"unknown symbols in expressions: {sorted(map(str, missing))}")
-    # Rationals → floats once, so lambdify does not emit slow Python fractions.
-    flat = [x.evalf(17) if x.has(sp.Rational) else x for x in flat]
-    fn = sp.lambdify(feats, flat, modules="numpy", cse=True, dummify=True)
+    feats = tuple(s for s in feature_order if rename[s] in used)
+    fn = sp.lambdify([rename[s] for s in feats], flat, modules="numpy", cse=True,
+                     dummify=False, printer=_NumPyPrinter())
     return Evaluator(tuple(names), feats, tuple(shapes), fn)
 
 
@@ -163,13 +191,14 @@ def integrand_function(model: Model, integrand: sp.Expr):
     from certify.model.features import THETA
 
     q = sp.sympify(integrand).xreplace(model.values)
-    q = q.evalf(17) if q.has(sp.Rational) else q
     syms = [s for s in model.state_symbols if s in q.free_symbols]
-    fn = sp.lambdify([*syms, THETA], q, modules="numpy", cse=True, dummify=True)
+    fn = sp.lambdify([*syms, THETA], q, modules="numpy", cse=True, dummify=True,
+                     printer=_NumPyPrinter())
     names = [str(s) for s in syms]
 
     def call(values: Mapping[str, np.ndarray], theta: np.ndarray) -> np.ndarray:
         with np.errstate(all="ignore"):
             return fn(*(values[n] for n in names), theta)
 
+    call.states = tuple(names)  # the states it reads: callers interpolate only these
     return call
