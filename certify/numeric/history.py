@@ -276,7 +276,9 @@ def evaluate_features(
                 # ∫_{-τ}^0 ∫_s^0 q dθ ds = ∫_{-τ}^0 (θ + τ) q(φ(θ)) dθ  (Fubini)
                 q = (THETA + feat.tau) * feat.integrand
                 a, b = -float(feat.tau), 0.0
-            key = sp.srepr(q)
+            # keyed by the feature symbol, which names its integrand uniquely (an srepr key
+            # cost more than the quadrature on small batches)
+            key = (type(feat), sym)
             if key not in cache:
                 cache[key] = (integrand_function(model, q), _exact_nodes(model, q))
             fn, exact = cache[key]
@@ -284,7 +286,8 @@ def evaluate_features(
             # by ⌊d/2⌋+1 Gauss nodes; more nodes cost time and change only rounding.
             g = nodes if exact is None else min(nodes, exact)
             xg, wg = (x, w) if g == nodes else _gauss(g)
-            out[r] = _quadrature(fn, hist, a, b, xg, wg, subdivide, model.states)
+            used = [index[name] for name in fn.states]
+            out[r] = _quadrature(fn, hist, a, b, xg, wg, subdivide, used)
         else:  # pragma: no cover
             raise TypeError(feat)
     return out
@@ -306,11 +309,18 @@ def _exact_nodes(model: Model, q: sp.Expr) -> int | None:
 CHUNK = 4096
 
 
-def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int, states) -> np.ndarray:
+def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int,
+                used: Sequence[int]) -> np.ndarray:
+    """Gauss–Legendre ``∫_a^b q(φ(θ), θ) dθ`` on the linear pieces of every history.
+
+    Only the states ``used`` (model-order indices, in ``fn.states`` order) that the
+    integrand reads are interpolated at the nodes: on a network a subsystem's integrand
+    reads a few of many states.
+    """
     if hist.batch > CHUNK:
         return np.concatenate([
             _quadrature(fn, History(hist.edges, hist.left[i:i + CHUNK], hist.right[i:i + CHUNK]),
-                        a, b, x, w, subdivide, states)
+                        a, b, x, w, subdivide, used)
             for i in range(0, hist.batch, CHUNK)
         ])
     e = hist.edges
@@ -318,6 +328,7 @@ def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int, sta
     hi = np.minimum(e[1:], b)
     live = np.nonzero(hi > lo)[0]
     total = np.zeros(hist.batch)
+    cols = list(used)
     for part in range(subdivide):
         plo = lo[live] + (hi[live] - lo[live]) * part / subdivide
         phi = lo[live] + (hi[live] - lo[live]) * (part + 1) / subdivide
@@ -325,10 +336,11 @@ def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int, sta
         theta = 0.5 * (phi + plo)[:, None] + half[:, None] * x[None, :]  # (P', G)
         ek, ek1 = e[live][:, None], e[live + 1][:, None]
         frac = (theta - ek) / (ek1 - ek)  # (P', G)
-        L = hist.left[:, :, live][..., None]
-        R = hist.right[:, :, live][..., None]
-        vals = L + (R - L) * frac[None, None]  # (B, n, P', G)
-        q = fn({s: vals[:, j] for j, s in enumerate(states)}, theta[None])
+        L = hist.left[:, cols][:, :, live][..., None]
+        R = hist.right[:, cols][:, :, live][..., None]
+        vals = L + (R - L) * frac[None, None]  # (B, n_used, P', G)
+        q = fn({name: vals[:, j] for j, name in enumerate(fn.states)}, theta[None])
         q = np.broadcast_to(q, (hist.batch, *theta.shape))
-        total += np.einsum("bpg,p,g->b", q, half, w)
+        # Σ_p Σ_g half_p w_g q_bpg as one matrix-vector product
+        total += q.reshape(hist.batch, -1) @ (half[:, None] * w[None, :]).ravel()
     return total
