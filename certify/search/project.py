@@ -195,36 +195,60 @@ def project(
     # least halve (a simple root converges quadratically, even c = x⁴ shrinks by 0.32 per
     # step), else it is stuck — e.g. on a function with no root (U > 0) GN settles at its minimum
     checkpoint = np.full(hist.batch, np.inf)
+    cl = list(cols)
+    # Rows leave for good once done (their c, J and last step no longer change) or stuck,
+    # so every step works on the shrinking set ``act`` only: on sets with few roots most
+    # rows stall early and full-batch bookkeeping per step was most of a projection.
+    act = np.arange(hist.batch)
     for _ in range(max_iter):
         it += 1
         with np.errstate(over="ignore", invalid="ignore"):
-            res = np.sqrt((c**2).sum(axis=1))
-            xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
+            res = np.sqrt((c[act] ** 2).sum(axis=1))
+            xn = np.sqrt((x[np.ix_(act, cl)] ** 2).sum(axis=1))
         if it % STALL_WINDOW == 1:
             with np.errstate(invalid="ignore"):
-                stuck |= ~(res <= 0.5 * checkpoint) & np.isfinite(checkpoint) & (res > thresh)
-            checkpoint = res.copy()
+                stuck[act] |= (~(res <= 0.5 * checkpoint[act]) & np.isfinite(checkpoint[act])
+                               & (res > thresh[act]))
+            checkpoint[act] = res
         # Small residual alone is not enough: at a degenerate zero (c = x⁴) a tiny |c| leaves
         # x far from the set, and Gauss–Newton only converges linearly there — so also
         # require the last step to be negligible.
-        done = (res <= thresh) & (last_step <= step_tol * (1.0 + xn))
-        active = ~done & ~stuck  # NaN stays active, then fails
-        if not active.any():
+        done = (res <= thresh[act]) & (last_step[act] <= step_tol * (1.0 + xn))
+        act = act[~done & ~stuck[act]]  # NaN stays active, then fails
+        if not act.size:
             break
-        # only the rows still moving (most converge in a few steps; an SVD per row and
-        # iteration was most of a projection's time)
-        idx = np.nonzero(active)[0]
-        step = np.zeros((hist.batch, len(constraint.variables)))
         # rows with a non-finite c or J cannot step (and would break the SVD): they stay put
-        idx = idx[np.isfinite(c[idx]).all(axis=1) & np.isfinite(J[idx]).all(axis=(1, 2))]
+        # (a zero step: they end stuck below)
+        fin = np.isfinite(c[act]).all(axis=1) & np.isfinite(J[act]).all(axis=(1, 2))
+        idx = act[fin]
+        step = np.zeros((idx.size, K))
         with np.errstate(all="ignore"):
             Ja, ca = J[idx], c[idx]
             if R == 1:  # pinv of a row g is gᵀ/|g|² (the rcond cut-off only removes g = 0)
                 g = Ja[:, 0, :]
                 nn = (g * g).sum(axis=1)
-                step[idx] = np.where((nn > 0)[:, None], g * (ca[:, 0] / np.where(nn > 0, nn, 1.0))[:, None],
-                                     0.0)
-            elif R <= Ja.shape[2]:
+                step = np.where((nn > 0)[:, None], g * (ca[:, 0] / np.where(nn > 0, nn, 1.0))[:, None],
+                                0.0)
+            elif R == 2 and K >= 2:
+                # two constraints (U = 0 = h_j): the same minimum-norm step with the 2×2
+                # Gram matrix solved in closed form — batched LAPACK on 2×2 blocks was most
+                # of a projection's time
+                g0, g1 = Ja[:, 0, :], Ja[:, 1, :]
+                a, b, d = (g0 * g0).sum(axis=1), (g0 * g1).sum(axis=1), (g1 * g1).sum(axis=1)
+                gn = np.maximum(np.maximum(np.abs(a), np.abs(b)), np.abs(d))
+                det = a * d - b * b
+                safe = np.where(gn > 0, gn, 1.0)
+                good = np.isfinite(det) & (np.abs(det / safe / safe) > 1e-12) & (gn > 0)
+                gi = np.nonzero(good)[0]
+                if gi.size:
+                    c0, c1, dg = ca[gi, 0], ca[gi, 1], det[gi]
+                    y0 = (d[gi] * c0 - b[gi] * c1) / dg
+                    y1 = (a[gi] * c1 - b[gi] * c0) / dg
+                    step[gi] = g0[gi] * y0[:, None] + g1[gi] * y1[:, None]
+                bi = np.nonzero(~good)[0]
+                if bi.size:
+                    step[bi] = np.einsum("bkr,br->bk", np.linalg.pinv(Ja[bi], rcond=1e-13), ca[bi])
+            elif R <= K:
                 # full row rank: the minimum-norm step Jᵀ(JJᵀ)⁻¹c (= J⁺c) by a batched solve;
                 # rows where JJᵀ is near singular (relative to its size) fall back to pinv
                 G = np.einsum("brk,bsk->brs", Ja, Ja)
@@ -234,33 +258,36 @@ def project(
                 gi = np.nonzero(good)[0]
                 if gi.size:
                     y = np.linalg.solve(G[gi], ca[gi][:, :, None])[:, :, 0]
-                    step[idx[gi]] = np.einsum("brk,br->bk", Ja[gi], y)
+                    step[gi] = np.einsum("brk,br->bk", Ja[gi], y)
                 bi = np.nonzero(~good)[0]
                 if bi.size:
-                    step[idx[bi]] = np.einsum("bkr,br->bk", np.linalg.pinv(Ja[bi], rcond=1e-13), ca[bi])
+                    step[bi] = np.einsum("bkr,br->bk", np.linalg.pinv(Ja[bi], rcond=1e-13), ca[bi])
             else:
-                step[idx] = np.einsum("bkr,br->bk", np.linalg.pinv(Ja, rcond=1e-13), ca)
+                step = np.einsum("bkr,br->bk", np.linalg.pinv(Ja, rcond=1e-13), ca)
         step[~np.isfinite(step)] = 0.0
         if max_step is not None:
             norm = np.sqrt((step**2).sum(axis=1, keepdims=True))
             step = np.where(norm > max_step, step * (max_step / np.maximum(norm, 1e-300)), step)
-        before = x[:, list(cols)].copy()
-        for q, j in enumerate(cols):
-            x[:, j] -= step[:, q]
+        before = x[np.ix_(idx, cl)]
+        after = before - step
         if lo_hi is not None:
-            x[:, list(cols)] = np.clip(x[:, list(cols)], *lo_hi)
+            after = np.clip(after, *lo_hi)
+        x[np.ix_(idx, cl)] = after
         with np.errstate(over="ignore", invalid="ignore"):
             proposed = np.sqrt((step**2).sum(axis=1))
-            taken = np.sqrt(((x[:, list(cols)] - before) ** 2).sum(axis=1))
+            taken = np.sqrt(((after - before) ** 2).sum(axis=1))
         # convergence needs the Gauss–Newton step itself to be negligible — a step the box
         # clipped to nothing is not convergence; such rows are stuck and end unconverged
-        last_step = np.where(active, proposed, last_step)
-        stuck |= active & (taken == 0.0)
+        last_step[act[~fin]] = 0.0
+        stuck[act[~fin]] = True
+        last_step[idx] = proposed
+        stuck[idx] |= taken == 0.0
         for r, j in zip(rows, cols):
             if r is not None:
                 F[r, idx] = x[idx, j]
         # re-evaluate only the rows that moved (the others keep their c and J)
-        c[idx], J[idx] = evaluate(F[:, idx], idx)
+        if idx.size:
+            c[idx], J[idx] = evaluate(F[:, idx], idx)
     with np.errstate(over="ignore", invalid="ignore"):  # diverged rows: inf/NaN, not converged
         res = np.sqrt((c**2).sum(axis=1))
         xn = np.sqrt((x[:, list(cols)] ** 2).sum(axis=1))
