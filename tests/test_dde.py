@@ -492,3 +492,55 @@ def test_batch_with_short_lag_integral_equals_single_runs(method):
         assert np.allclose(single.aux[0], batch.aux[b], rtol=1e-13, atol=1e-15)
     fine = integrate(prob(x0s), 3.0, SolverSettings(h=0.005, integral_method=method))
     assert np.max(np.abs(fine.at(batch.t) - batch.x.transpose(0, 2, 1))) < 1e-6
+
+
+def test_integrals_nobody_reads_at_a_stage_are_skipped_and_nan_there():
+    """integrals_in_rhs/_in_control=False: the trajectory and the recorded integrals are
+    unchanged, the quadrature runs at nodes only, and a stage sees NaN, never a stale value."""
+    calls = {"q": 0}
+
+    def q(xs, th):
+        calls["q"] += 1
+        return xs[:, 0, :] ** 2
+
+    seen = []
+
+    def control(t, x, xd, aux):
+        return -x - 0.5 * xd[0], np.zeros(x.shape[0], dtype=int)
+
+    def rhs(t, x, xd, aux, u):
+        seen.append(bool(np.isnan(aux).all()))
+        return -0.2 * xd[0] + u
+
+    runs = {}
+    for lazy in (False, True):
+        calls["q"] = 0
+        seen.clear()
+        P = DDEProblem(n=1, rhs=rhs, history=lambda th: np.cos(th)[None, None, :], delays=(0.5,),
+                       integrals=(IntegralSpec(q, -0.5, 0.0),), m=1, control=control,
+                       integrals_in_rhs=not lazy, integrals_in_control=not lazy)
+        tr = integrate(P, 2.0, SolverSettings(h=0.05, sample_period=0.1))
+        runs[lazy] = (tr, calls["q"], list(seen))
+    (full, n_full, seen_full), (lazy, n_lazy, seen_lazy) = runs[False], runs[True]
+    assert np.array_equal(full.x, lazy.x) and np.array_equal(full.u, lazy.u)
+    assert np.array_equal(full.aux, lazy.aux) and np.all(np.isfinite(lazy.aux))
+    assert not any(seen_full)
+    # 3 stages per step skipped; nodes (and their left derivative at samples) keep them
+    assert any(seen_lazy) and n_lazy < n_full / 2
+    with pytest.raises(UsageError, match="integrals_in_rhs"):
+        DDEProblem(n=1, rhs=rhs, history=lambda th: np.ones((1, 1, th.size)), integrals_in_rhs=1)
+
+
+def test_integrals_on_one_window_share_its_interpolation():
+    """Integrands sharing a window (interpolated once) and one on its own window, all
+    against closed forms along x = e^{−t} (ξ(θ) = e^{−θ}, ẋ = −x)."""
+    specs = (IntegralSpec(lambda xs, th: xs[:, 0, :] ** 2, -1.0, 0.0),
+             IntegralSpec(lambda xs, th: th[None, :] * xs[:, 0, :], -1.0, 0.0),
+             IntegralSpec(lambda xs, th: xs[:, 0, :], -0.5, -0.1))
+    P = DDEProblem(n=1, rhs=lambda t, x, xd, aux, u: -x,
+                   history=lambda th: np.exp(-th)[None, None, :], integrals=specs)
+    tr = integrate(P, 2.0)
+    e = np.exp(-tr.t)
+    exact = np.stack([e**2 * (math.e**2 - 1) / 2, -e, e * (math.exp(0.5) - math.exp(0.1))], axis=1)
+    # measured 1.2e-8: the RK4 solution's own error at the default step
+    assert np.max(np.abs(tr.aux[0] - exact)) < 3e-8

@@ -124,6 +124,10 @@ class DDEProblem:
       ``B_k``, ``h_k``); a non-finite value ends that member.
     * ``stop(t, x, xd, aux, u) -> (B,) bool``: "safety violated" (e.g. ``min h < 0``);
       ends that member with status ``unsafe at t=…``.
+    * ``integrals_in_rhs`` / ``integrals_in_control``: set ``False`` when ``rhs`` /
+      ``control`` never reads ``aux`` (e.g. only the monitors read the ``V_i2``
+      integrals of a certificate): the quadrature is then skipped at Runge–Kutta
+      stages where nobody reads it, and ``aux`` is NaN there.  Nodes always have them.
     """
 
     n: int
@@ -136,6 +140,8 @@ class DDEProblem:
     control: ControlFn | None = None
     monitor: MonitorFn | None = None
     stop: StopFn | None = None
+    integrals_in_rhs: bool = True
+    integrals_in_control: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.n, (int, np.integer)) or self.n < 1:
@@ -151,6 +157,9 @@ class DDEProblem:
                 raise UsageError(f"{name}={v!r} must be callable or None")
         if self.m > 0 and self.control is None:
             raise UsageError(f"m={self.m} inputs but control=None: pass a controller or set m=0")
+        for name in ("integrals_in_rhs", "integrals_in_control"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise UsageError(f"{name}={getattr(self, name)!r} must be True or False")
         delays = tuple(_positive_finite("delay", d) for d in self.delays)
         object.__setattr__(self, "delays", delays)
         integrals = tuple(self.integrals)
@@ -565,9 +574,15 @@ class _Run:
         nodes, w, _ = self._gl(edges)
         return nodes, w
 
-    def _quad(self, spec: IntegralSpec, t: float, z: FloatArray, fine: bool = False) -> FloatArray:
-        """∫_a^b q(x(t+θ), θ) dθ by Gauss–Legendre on the dense history: (B,)."""
-        lo, hi = t + spec.a, t + spec.b
+    def _window(
+        self, a: float, b: float, t: float, z: FloatArray, fine: bool = False
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """Quadrature nodes of ``[t+a, t+b]`` on the dense history: ``(xs (B, n, K), θ, w)``.
+
+        Shared by every integral over the same window (the robots' four ``V_i2`` read
+        the same ``[t−Δ, t]``): the history is interpolated once, not once per integral.
+        """
+        lo, hi = t + a, t + b
         parts_x, parts_s, parts_w = [], [], []
         if lo < 0:
             nodes, w = self._history_quad_nodes(lo, min(hi, 0.0), fine)
@@ -599,24 +614,48 @@ class _Run:
             parts_s.append(nodes)
             parts_w.append(w)
         if not parts_x:
-            return np.zeros(self.B)
+            return None
         xs = np.concatenate(parts_x, axis=0).transpose(1, 2, 0)  # (B, n, K)
-        s = np.concatenate(parts_s)
-        w = np.concatenate(parts_w)
-        qv = np.asarray(spec.q(xs, s - t), dtype=float)
+        return xs, np.concatenate(parts_s) - t, np.concatenate(parts_w)
+
+    def _quad(self, spec: IntegralSpec, t: float, z: FloatArray, fine: bool = False,
+              window=None) -> FloatArray:
+        """∫_a^b q(x(t+θ), θ) dθ by Gauss–Legendre on the dense history: (B,)."""
+        win = self._window(spec.a, spec.b, t, z, fine) if window is None else window
+        if win is None:
+            return np.zeros(self.B)
+        xs, theta, w = win
+        qv = np.asarray(spec.q(xs, theta), dtype=float)
         # an elementwise product and row sums, not BLAS: a batch member gets the same
         # bits whatever the batch size
         return (qv * w[None, :]).sum(axis=1)
 
+    def _integrals(self, t: float, z: FloatArray) -> FloatArray:
+        """Every integral feature at a stage or node: ``(B, k)``."""
+        wins: dict[tuple[float, float], Any] = {}
+        out = np.empty((self.B, self.k))
+        for i, spec in enumerate(self.p.integrals):
+            key = (spec.a, spec.b)
+            if key not in wins:
+                wins[key] = self._window(spec.a, spec.b, t, z)
+            out[:, i] = self._quad(spec, t, z, window=wins[key])
+        return out
+
     # ---------------------------------------------------------------- features & rhs
-    def _features(self, t: float, z: FloatArray, side: str) -> tuple[FloatArray, FloatArray]:
+    def _features(
+        self, t: float, z: FloatArray, side: str, need_aux: bool = True
+    ) -> tuple[FloatArray, FloatArray]:
         xd = np.empty((self.delays.size, self.B, self.n))
         for i, d in enumerate(self.delays):
             xd[i] = self._point(t - d, side, t, z)
         if self.augmented:
             aux = z[:, self.n :]
+        elif self.k and need_aux:
+            aux = self._integrals(t, z)
         elif self.k:
-            aux = np.stack([self._quad(spec, t, z) for spec in self.p.integrals], axis=1)
+            # nobody reads them at this stage (DDEProblem.integrals_in_rhs=False and the
+            # held input is not re-evaluated): NaN, so a reader would be caught at once
+            aux = self.aux_nan
         else:
             aux = np.zeros((self.B, 0))
         return xd, aux
@@ -627,14 +666,26 @@ class _Run:
         st = np.broadcast_to(np.asarray(st, dtype=np.int64), (self.B,))
         return u, st
 
-    def _deriv(self, t: float, z: FloatArray, side: str, sample: bool = False):
-        """(ż, u, control status, xd, aux) at a stage or node."""
+    def _deriv(self, t: float, z: FloatArray, side: str, sample: bool = False,
+               node: bool = False, feats: tuple[FloatArray, FloatArray] | None = None):
+        """(ż, u, control status, xd, aux) at a stage or node.
+
+        ``node``: the integral features are needed whatever reads them (they are
+        recorded, and the monitors see them); ``feats`` reuses features already
+        computed at this (t, z) on the same side.
+        """
         self.n_evals += 1
         x = z[:, : self.n]
-        xd, aux = self._features(t, z, side)
+        evaluate_control = self.m > 0 and (self.Ts is None or sample)
+        if feats is None:
+            need_aux = (node or self.p.integrals_in_rhs
+                        or (evaluate_control and self.p.integrals_in_control))
+            xd, aux = self._features(t, z, side, need_aux)
+        else:
+            xd, aux = feats
         if self.m == 0:
             u, st = self.u0, self.st0
-        elif self.Ts is None or sample:
+        elif evaluate_control:
             u, st = self._control(t, x, xd, aux)
             if sample:
                 self.u_hold, self.st_hold = u, st
@@ -703,10 +754,15 @@ class _Run:
         # order; across a propagated (higher-order) kink it stays better than Taylor
         self.is_break[i] = jump
         del brk
+        feats = None
         if f_left is None and jump and i > 0:
+            if not self._near(self.value_jumps, t):
+                # only ẋ jumps here (a new sample of the held input): the delayed values and
+                # integrals are the same from both sides, so both derivatives share them
+                feats = self._features(t, z, "right", True)
             # evaluated before the right one: a sample node must see the old held input
-            f_left = self._deriv(t, z, "left")[0]
-        fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample)
+            f_left = self._deriv(t, z, "left", feats=feats)[0]
+        fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample, node=True, feats=feats)
         self.N += 1
         self.FR[i] = fr
         self.FL[i] = fr if (i == 0 or not jump) else f_left
@@ -724,7 +780,8 @@ class _Run:
                 if name not in self.MON:
                     self.MON[name] = np.full((self.cap, self.B), np.nan)
                 self.MON[name][i] = v
-                self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
+                if not np.isfinite(v).all():  # (a per-name mask op was 30 % of a node)
+                    self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
         if self.p.stop is not None:
             viol = np.broadcast_to(np.asarray(self.p.stop(t, x, xd, aux, u), dtype=bool), (self.B,))
             if self.s.stop_on_unsafe:
@@ -782,6 +839,7 @@ class _Run:
         self.u0 = np.zeros((B, 0))
         self.st0 = np.zeros(B, dtype=np.int64)
         self.u_hold, self.st_hold = np.full((B, self.m), np.nan), self.st0
+        self.aux_nan = np.full((B, self.k), np.nan)
 
         if self.s.method == "rk4":
             grid = segment_grid(self.breaks, self.t_final, self.h)
