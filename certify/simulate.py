@@ -227,28 +227,37 @@ def simulate(
     symbols = [s for s in order if s in need]
     delays, integrals, plan = _feature_plan(model, symbols)
     pos = {s: k for k, s in enumerate(symbols)}
-    i_dyn = [pos[s] for s in dyn.features]
-    i_ctrl = [pos[s] for s in ctrl.features]
-    i_mon = [pos[s] for s in mon.features] if mon else []
+    # one assembly plan per consumer: each builds exactly the feature rows it reads
+    plan_dyn = [plan[pos[s]] for s in dyn.features]
+    plan_ctrl = [plan[pos[s]] for s in ctrl.features]
+    plan_mon = [plan[pos[s]] for s in mon.features] if mon else []
     subs = model.subsystems
     n = len(model.states)
-    sl_x, sl_u = [], []
+    terms = []  # (f key, g key, state slice, input slice, n_i, m_i) per subsystem
     kx = ku = 0
     for sub in subs:
-        sl_x.append(slice(kx, kx + sub.n))
-        sl_u.append(slice(ku, ku + sub.m))
+        terms.append((f"f[{sub.name}]", f"g[{sub.name}]", slice(kx, kx + sub.n),
+                      slice(ku, ku + sub.m), sub.n, sub.m))
         kx += sub.n
         ku += sub.m
     m = ku
 
+    last_dyn: list = [None, None, None, None]  # (x, xd, aux, values) of the last call
+
     def rhs(t, x, xd, aux, u):
-        F = _assemble(plan, x, xd, aux)
-        vals = dyn(F[i_dyn])
+        # At a sample node the engine asks for ẋ from both sides with the same features
+        # and only u differs (the held input, then the new one): f and g are reused.
+        if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
+            vals = last_dyn[3]
+        else:
+            vals = dyn(_assemble(plan_dyn, x, xd, aux))
+            last_dyn[:] = [x.copy(), xd, aux, vals]
         out = np.empty_like(x)
-        for sub, sx, su in zip(subs, sl_x, sl_u):
-            fx = vals[f"f[{sub.name}]"]
-            if sub.m:
-                g = vals[f"g[{sub.name}]"].reshape(x.shape[0], sub.n, sub.m)
+        B = x.shape[0]
+        for fk, gk, sx, su, ni, mi in terms:
+            fx = vals[fk]
+            if mi:
+                g = vals[gk].reshape(B, ni, mi)
                 fx = fx + np.einsum("bnm,bm->bn", g, u[:, su])
             out[:, sx] = fx
         return out
@@ -256,8 +265,7 @@ def simulate(
     last_u: dict[str, np.ndarray] = {}
 
     def control(t, x, xd, aux):
-        F = _assemble(plan, x, xd, aux)
-        res = ctrl(F[i_ctrl], last_u.get("u"))
+        res = ctrl(_assemble(plan_ctrl, x, xd, aux), last_u.get("u"))
         last_u["u"] = res.u
         return res.u, res.status.astype(np.int64)
 
@@ -268,8 +276,7 @@ def simulate(
             return {}
         if last_mon[0] is x:
             return last_mon[1]
-        F = _assemble(plan, x, xd, aux)
-        vals = mon(F[i_mon])
+        vals = mon(_assemble(plan_mon, x, xd, aux))
         last_mon[0], last_mon[1] = x, vals
         return vals
 
@@ -286,6 +293,8 @@ def simulate(
         n=n, rhs=rhs, history=hist, delays=delays, integrals=integrals, m=m,
         control=control if m else None, monitor=monitor if mon else None,
         stop=stop if barrier_h else None,
+        integrals_in_rhs=any(kind == "i" for kind, _, _ in plan_dyn),
+        integrals_in_control=any(kind == "i" for kind, _, _ in plan_ctrl),
     )
     settings = SolverSettings(method=method, h=step, sample_period=sample_period,
                               stop_on_unsafe=stop_on_unsafe)

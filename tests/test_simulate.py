@@ -144,3 +144,59 @@ def test_formula_output_is_clipped_to_the_input_box_and_recorded():
     res = simulate(model, "sontag", t_final=0.1, stop_on_unsafe=False)
     assert res.max_input <= 2.0
     assert res.status_counts().get("saturated", 0) > 0
+
+
+TWO_ROBOTS = """
+format = "certify/1"
+[model]
+name = "two"
+delay_bound = 0.5
+""" + "".join(f"""
+[[subsystem]]
+name = "r{i}"
+states = ["px{i}", "py{i}"]
+inputs = ["ux{i}", "uy{i}"]
+f = ["0.1*delay(px{j}, 0.5)", "0"]
+g = [["1", "0"], ["0", "1 + 0.1*px{i}**2"]]
+initial = ["-2", "0.05"]
+input_bounds = [[-{bound}, {bound}], [-{bound}, {bound}]]
+region = [[-3, 3], [-3, 3]]
+[[lyapunov]]
+subsystem = "r{i}"
+V1 = "px{i}**2 + py{i}**2"
+V2 = "0.1*integral(px{i}**2, -0.5, 0)"
+rho = "s"
+[[barrier]]
+name = "o{i}"
+subsystem = "r{i}"
+h = "(px{i} + 1)**2 + py{i}**2 - 0.25"
+B1 = "1/((px{i} + 1)**2 + py{i}**2 - 0.25)"
+eta = "s"
+""" for i, j, bound in ((1, 2, 2), (2, 3, 2), (3, 1, 3))) + """
+[controller.sontag]
+[controller.qp]
+"""
+
+
+def test_qp_controller_solves_alike_subsystems_as_one_batch_with_the_same_result():
+    """r1 and r2 (same QP shape and box) share one solve_batch call, r3 (other box) has its
+    own; every input equals the subsystem's own QP of eq. (11) solved alone."""
+    from certify.control.controllers import make_controller
+    from certify.control.qp import SafetyFilter
+    from certify.control.sontag import SontagController
+    from certify.numeric.compile import evaluator
+
+    model = loads_model(TWO_ROBOTS)
+    ctrl = make_controller(model, "qp")
+    assert sorted(len(names) for _, names in ctrl.groups) == [1, 2]
+    rng = np.random.default_rng(3)
+    F = rng.uniform(-2.0, 2.0, size=(len(ctrl.features), 7))
+    out = ctrl(F)
+    feat = dict(zip(ctrl.features, F))
+    nominal = SontagController(model)(feat)
+    for i, bound in ((1, 2.0), (2, 2.0), (3, 3.0)):
+        vals = evaluator(model, [f"LgB1[o{i}]", f"qp_b[o{i}]"])(feat)
+        alone = SafetyFilter(2, 1, -bound, bound).solve_batch(
+            nominal[f"r{i}"], vals[f"LgB1[o{i}]"][:, None, :], vals[f"qp_b[o{i}]"][:, None])
+        np.testing.assert_allclose(out.u[:, ctrl.slices[f"r{i}"]], alone.u, rtol=0, atol=1e-12)
+    assert np.max(np.abs(out.u)) > 0.1  # not a vacuous comparison

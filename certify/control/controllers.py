@@ -22,7 +22,7 @@ import sympy as sp
 
 from certify.control.qp import QPSettings, SafetyFilter, StatusLog
 from certify.control.sliding_mode import SATURATED, SINGULAR, SlidingModeController
-from certify.control.sontag import SontagController
+from certify.control.sontag import SontagController, sontag_input
 from certify.errors import UsageError
 from certify.model.system import Model
 from certify.numeric.compile import evaluator
@@ -108,7 +108,13 @@ class SontagModelController(Controller):
 
 
 class QPModelController(Controller):
-    """Eq. (11) per subsystem: ``min ‖u − u_nom‖²`` s.t. ``L_gB1 u ≤ b`` (corrected b) and the box."""
+    """Eq. (11) per subsystem: ``min ‖u − u_nom‖²`` s.t. ``L_gB1 u ≤ b`` (corrected b) and the box.
+
+    The nominal input (6) and the QP rows come from one compiled evaluator (one call per
+    control evaluation instead of two), and subsystems whose QPs have the same shape and
+    box are solved in one :meth:`SafetyFilter.solve_batch` call (the robots' four QPs are
+    one batch of 4 B problems).  Problem by problem the result is the same.
+    """
 
     name = "qp"
 
@@ -118,52 +124,73 @@ class QPModelController(Controller):
         if settings is None:
             settings = QPSettings(solver=cfg.solver if cfg else "auto",
                                   on_infeasible=cfg.on_infeasible if cfg else "least-violation")
-        self.nominal = SontagController(model) if (cfg is None or cfg.nominal == "sontag") else None
+        use_nominal = cfg is None or cfg.nominal == "sontag"
+        # the subsystems eq. (6) drives (as SontagController: an MCLF and inputs)
+        self.nominal_subs = tuple(
+            s.name for s in model.subsystems
+            if use_nominal and s.name in model.derived.lyapunov and s.m > 0)
         self.log = StatusLog()
         self.barriers = {sub.name: [b.name for b in model.barriers if b.subsystem == sub.name]
                          for sub in model.subsystems}
-        names = [f"{q}[{k}]" for ks in self.barriers.values() for k in ks for q in ("LgB1", "qp_b")]
+        names = [f"{q}[{s}]" for s in self.nominal_subs for q in ("a", "b", "V")]
+        names += [f"{q}[{k}]" for ks in self.barriers.values() for k in ks for q in ("LgB1", "qp_b")]
         self._ev = evaluator(model, names)
+        self.features = self._ev.features
         self.filters = {}
+        groups: dict[tuple, list[str]] = {}
         for sub in model.subsystems:
             if sub.m == 0:
                 continue
             lo = None if sub.input_bounds is None else [float(lo) for lo, _ in sub.input_bounds]
             hi = None if sub.input_bounds is None else [float(hi) for _, hi in sub.input_bounds]
-            self.filters[sub.name] = SafetyFilter(sub.m, len(self.barriers[sub.name]), lo, hi,
-                                                  settings, log=self.log)
-        feats = set(self._ev.features) | set(self.nominal.features if self.nominal else ())
-        order = model.features.symbols()
-        self.features = tuple(s for s in order if s in feats)
-        self._idx_ev = [self.features.index(s) for s in self._ev.features]
-        self._idx_nom = [self.features.index(s) for s in self.nominal.features] if self.nominal else []
+            key = (sub.m, len(self.barriers[sub.name]), None if lo is None else tuple(lo),
+                   None if hi is None else tuple(hi))
+            groups.setdefault(key, []).append(sub.name)
+            if len(groups[key]) == 1:
+                self.filters[sub.name] = SafetyFilter(sub.m, len(self.barriers[sub.name]), lo, hi,
+                                                      settings, log=self.log)
+        # one filter per group, solving the group's subsystems stacked along the batch
+        self.groups = [(self.filters[names_[0]], names_) for names_ in groups.values()]
 
     def __call__(self, F, u_prev=None):
         B = F.shape[1]
-        nom = self.nominal(F[self._idx_nom]) if self.nominal else {}
-        vals = self._ev(F[self._idx_ev])
+        vals = self._ev(F)
         u = np.zeros((B, self.m))
         status = np.zeros(B, dtype=np.int8)
-        for name, filt in self.filters.items():
-            sl = self.slices[name]
-            ks = self.barriers[name]
-            u_nom = nom.get(name, np.zeros((B, sl.stop - sl.start)))
-            A = np.stack([vals[f"LgB1[{k}]"] for k in ks], axis=1) if ks else np.zeros((B, 0, filt.m))
-            b = np.stack([vals[f"qp_b[{k}]"] for k in ks], axis=1) if ks else np.zeros((B, 0))
-            prev = None if u_prev is None else u_prev[:, sl]
+        for filt, subs in self.groups:
+            parts = []
+            for name in subs:
+                sl = self.slices[name]
+                ks = self.barriers[name]
+                if name in self.nominal_subs:
+                    # eq. (6); φ = 0 (V_i = 0) takes its "otherwise" branch
+                    u_nom = sontag_input(vals[f"a[{name}]"], vals[f"b[{name}]"],
+                                         at_origin=vals[f"V[{name}]"] == 0)
+                else:
+                    u_nom = np.zeros((B, filt.m))
+                A = (np.stack([vals[f"LgB1[{k}]"] for k in ks], axis=1) if ks
+                     else np.zeros((B, 0, filt.m)))
+                b = np.stack([vals[f"qp_b[{k}]"] for k in ks], axis=1) if ks else np.zeros((B, 0))
+                prev = None if u_prev is None else u_prev[:, sl]
+                parts.append((sl, u_nom, A, b, prev))
+            u_nom = np.concatenate([p[1] for p in parts])
+            A = np.concatenate([p[2] for p in parts])
+            b = np.concatenate([p[3] for p in parts])
+            prev = None if u_prev is None else np.concatenate([p[4] for p in parts])
             good = (np.all(np.isfinite(u_nom), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
                     & np.all(np.isfinite(b), axis=1))
-            if np.any(~good):
-                hold = np.zeros((B, filt.m)) if prev is None else prev
-                u[~good, sl] = hold[~good]
-                status[~good] = np.maximum(status[~good], NONFINITE)
+            uu = np.zeros((len(good), filt.m)) if prev is None else prev.copy()
+            st = np.zeros(len(good), dtype=np.int8)
+            st[~good] = NONFINITE  # the previous input (or 0) is held
             if np.any(good):
                 res = filt.solve_batch(u_nom[good], A[good], b[good],
                                        None if prev is None else prev[good])
-                u[good, sl] = res.u
-                st = np.where(res.status == "infeasible", QP_INFEASIBLE,
-                              np.where(res.status == "fallback", QP_FALLBACK, OK)).astype(np.int8)
-                status[good] = np.maximum(status[good], st)
+                uu[good] = res.u
+                st[good] = np.where(res.status == "infeasible", QP_INFEASIBLE,
+                                    np.where(res.status == "fallback", QP_FALLBACK, OK))
+            for k, (sl, *_rest) in enumerate(parts):
+                u[:, sl] = uu[k * B:(k + 1) * B]
+                status = np.maximum(status, st[k * B:(k + 1) * B])
         return ControlOutput(u, status)
 
 
