@@ -287,15 +287,28 @@ class Trajectory:
         if np.any(pos) and self.t.size == 1:
             out[:, :, pos] = self.x[:, 0, :, None]
         elif np.any(pos):
-            s = tq[pos]
+            ip = np.nonzero(pos)[0]
+            s = tq[ip]
             j = np.clip(np.searchsorted(self.t, s, side="right") - 1, 0, self.t.size - 2)
-            out[:, :, pos] = _hermite(self.t, self._x_tm, self._fr_tm, self._fl_tm, j, s).transpose(
-                1, 2, 0
-            )
+            # in blocks of ~2·10⁵ values: a batch of 1000 × 12 states × 2001 times in one
+            # piece made four 190 MB temporaries (the evaluation took longer than the run)
+            step = max(1, 200_000 // max(1, B * n))
+            for k0 in range(0, s.size, step):
+                sl = slice(k0, k0 + step)
+                vals = _hermite(self.t, self._x_tm, self._fr_tm, self._fl_tm, j[sl], s[sl])
+                out[:, :, ip[sl]] = vals.transpose(1, 2, 0)
             # a member that stopped has no solution after its stop time
-            late = s[None, :] > self.stop_time[:, None]
-            out[:, :, pos] = np.where(late[:, None, :], np.nan, out[:, :, pos])
+            for b in np.nonzero(np.isfinite(self.stop_time))[0]:
+                out[b, :, ip[s > self.stop_time[b]]] = np.nan
         return out
+
+
+def _batch(v: Any, dtype: type, B: int) -> np.ndarray:
+    """``v`` as a ``(B,)`` array of ``dtype`` (broadcast only when it is not one already)."""
+    a = np.asarray(v, dtype=dtype)
+    if a.shape == (B,):
+        return a
+    return np.full(B, a, dtype=dtype) if a.ndim == 0 else np.broadcast_to(a, (B,))
 
 
 def _hermite(
@@ -316,7 +329,12 @@ def _hermite(
     h10 = ((r3 - 2 * r2 + r) * dt)[:, None, None]
     h01 = (-2 * r3 + 3 * r2)[:, None, None]
     h11 = ((r3 - r2) * dt)[:, None, None]
-    return h00 * X[j] + h10 * FR[j] + h01 * X[j + 1] + h11 * FL[j + 1]
+    out = np.take(X, j, axis=0)  # a new array: accumulate in place (one temporary per term)
+    out *= h00
+    out += h10 * FR[j]
+    out += h01 * X[j + 1]
+    out += h11 * FL[j + 1]
+    return out
 
 
 # Butcher tableaus (c, A rows, b, b_hat).  Classical RK4 and Dormand–Prince 5(4).
@@ -444,6 +462,7 @@ class _Run:
         self.sample_arr = np.asarray(self.samples, dtype=float)
 
         self.n_evals = 0
+        self._pcache: tuple = (None, -1, None)  # (s, N, x(s)) of the last interpolated point
         self.dense: Callable[[FloatArray], FloatArray] | None = None
         self.cap = 0
         self.N = 0  # number of stored nodes
@@ -525,6 +544,10 @@ class _Run:
         tn = self.T[self.N - 1]
         if s <= tn + tol:
             N = self.N
+            pc = self._pcache
+            if pc[0] == s and pc[1] == N:
+                # RK4's two mid stages read the same delayed instant from stored nodes only
+                return pc[2]
             T = self.T[:N]
             j = int(np.searchsorted(T, s, side="right")) - 1
             if abs(s - T[j]) <= tol:
@@ -539,12 +562,14 @@ class _Run:
             r2 = r * r
             r3 = r2 * r
             n = self.n
-            return (
+            val = (
                 (2 * r3 - 3 * r2 + 1) * self.Z[j, :, :n]
                 + ((r3 - 2 * r2 + r) * dt) * self.FR[j, :, :n]
                 + (-2 * r3 + 3 * r2) * self.Z[j + 1, :, :n]
                 + ((r3 - r2) * dt) * self.FL[j + 1, :, :n]
             )
+            self._pcache = (s, N, val)
+            return val
         return self._extrap(np.array([s]))[0, :, : self.n]
 
     # ---------------------------------------------------------------- integrals
@@ -663,7 +688,7 @@ class _Run:
     def _control(self, t: float, x: FloatArray, xd: FloatArray, aux: FloatArray):
         u, st = self.p.control(t, x, xd, aux)  # type: ignore[misc]
         u = np.asarray(u, dtype=float).reshape(self.B, self.m)
-        st = np.broadcast_to(np.asarray(st, dtype=np.int64), (self.B,))
+        st = _batch(st, np.int64, self.B)
         return u, st
 
     def _deriv(self, t: float, z: FloatArray, side: str, sample: bool = False,
@@ -770,21 +795,23 @@ class _Run:
         self.CS[i] = st
         self.AUX[i] = aux
         x = z[:, : self.n]
-        if self.m:
+        if self.m and not np.isfinite(u).all():
             bad_u = ~np.all(np.isfinite(u), axis=1)
             self._kill(bad_u, t, f"controller returned a non-finite input at t={t:.10g}")
         if self.p.monitor is not None:
             mon = self.p.monitor(t, x, xd, aux, u)
             for name, val in mon.items():
-                v = np.broadcast_to(np.asarray(val, dtype=float), (self.B,))
+                v = _batch(val, np.float64, self.B)
                 if name not in self.MON:
                     self.MON[name] = np.full((self.cap, self.B), np.nan)
                 self.MON[name][i] = v
                 if not np.isfinite(v).all():  # (a per-name mask op was 30 % of a node)
                     self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
         if self.p.stop is not None:
-            viol = np.broadcast_to(np.asarray(self.p.stop(t, x, xd, aux, u), dtype=bool), (self.B,))
-            if self.s.stop_on_unsafe:
+            viol = _batch(self.p.stop(t, x, xd, aux, u), np.bool_, self.B)
+            if not viol.any():
+                pass
+            elif self.s.stop_on_unsafe:
                 prev = f" (safe at t={self.T[i - 1]:.10g})" if i > 0 else ""
                 self._kill(viol, t, f"unsafe at t={t:.10g}{prev}")
             else:
@@ -794,6 +821,8 @@ class _Run:
 
     def _check_state(self, z_new: FloatArray, z_old: FloatArray, t: float) -> FloatArray:
         """Stop members whose new state is non-finite or too large; freeze them."""
+        if not self.any_dead and np.abs(z_new).max(initial=0.0) <= self.s.max_norm:
+            return z_new  # all finite (a NaN max fails the test) and none too large
         x = z_new[:, : self.n]
         finite = np.all(np.isfinite(z_new), axis=1)
         big = np.zeros(self.B, dtype=bool)
@@ -816,10 +845,14 @@ class _Run:
         c, A, _, _ = tab
         ks = [k1]
         for ci, row in zip(c[1:], A[1:]):
-            zi = z.copy()
+            zi = None
             for aij, kj in zip(row, ks):
                 if aij != 0.0:
-                    zi += (h * aij) * kj
+                    if zi is None:
+                        zi = z + (h * aij) * kj
+                    else:
+                        zi += (h * aij) * kj
+            zi = z.copy() if zi is None else zi
             side = "left" if ci == 1.0 else "mid"
             ks.append(self._deriv(t + ci * h, zi, side)[0])
         return ks
@@ -885,8 +918,8 @@ class _Run:
             h = t1 - t
             z = self.Z[i]
             ks = self._stages(_RK4, t, h, z, self.FR[i])
-            b = _RK4[2]
-            z1 = z + h * (b[0] * ks[0] + b[1] * ks[1] + b[2] * ks[2] + b[3] * ks[3])
+            # b = (1/6, 1/3, 1/3, 1/6)
+            z1 = z + (h / 6) * (ks[0] + ks[3] + 2.0 * (ks[1] + ks[2]))
             z1 = self._check_state(z1, z, t1)
             if self.k and not self.augmented:
                 self.dense = _rk4_dense(t, h, z, ks)
