@@ -29,6 +29,8 @@ L_BODY = 0.2
 C6, S6 = np.cos(np.pi / 6), np.sin(np.pi / 6)
 J = np.array([[0.0, C6, -C6], [-1.0, S6, S6], [L_BODY, L_BODY, L_BODY]])
 J_INV_T = np.linalg.inv(J).T
+_INPUT_T = (RHO_W * J_INV_T).T  # u @ _INPUT_T = ρ_w J⁻ᵀ u, row-wise
+_FEEDBACK = J / RHO_W  # v @ _FEEDBACK = Jᵀ v / ρ_w, row-wise
 
 
 def _targets(p: int) -> np.ndarray:
@@ -60,10 +62,17 @@ class Robots:
             object.__setattr__(self, "targets", _targets(self.p))
         if self.starts is None:
             object.__setattr__(self, "starts", _starts(self.p))
+        object.__setattr__(self, "_offset",
+                           np.concatenate([self.targets, np.zeros((self.p, 1))], axis=1))
 
     @property
     def n(self) -> int:
         return 3 * self.p
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The equilibrium (q_i, 0) per robot, (p, 3): ``e = x − offset``."""
+        return self._offset
 
 
 def initial_histories(r: Robots, batch: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -81,20 +90,25 @@ def initial_histories(r: Robots, batch: int, seed: int) -> tuple[np.ndarray, np.
 
 
 def coupling(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
-    """f(x_t) of eq. (18) for states ``x`` and delayed states ``xd``, both (B, p, 3)."""
-    diff = x[:, :, None, :2] - xd[:, None, :, :2]  # (B, i, j, 2)
-    dist = np.sqrt(np.sum(diff * diff, axis=-1))
-    w = r.k / (dist + r.eps)
+    """f(x_t) of eq. (18) for states ``x`` and delayed states ``xd``, both (B, p, 3).
+
+    ``Σ_j w_ij (p_i − q_j) = p_i Σ_j w_ij − Σ_j w_ij q_j`` (q = delayed positions): a row
+    sum and a matrix product instead of a (B, p, p, 2) difference tensor and its
+    reduction (4.5× faster at p = 100, 1.7× for a batch of 1000 four-robot systems).
+    """
+    dx = x[:, :, None, 0] - xd[:, None, :, 0]  # (B, i, j)
+    dy = x[:, :, None, 1] - xd[:, None, :, 1]
+    w = r.k / (np.sqrt(dx * dx + dy * dy) + r.eps)
     idx = np.arange(r.p)
     w[:, idx, idx] = 0.0
     f = np.zeros_like(x)
-    f[:, :, :2] = np.einsum("bij,bijl->bil", w, diff)
+    f[:, :, :2] = x[:, :, :2] * w.sum(axis=2)[:, :, None] - w @ xd[:, :, :2]
     return f
 
 
 def input_apply(theta: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``R(θ) J⁻ᵀ ρ_w u`` for θ (B, p) and u (B, p, 3)."""
-    v = RHO_W * np.einsum("lk,bik->bil", J_INV_T, u)
+    v = u @ _INPUT_T  # (J⁻ᵀ ρ_w u)_l = Σ_k (ρ_w J⁻ᵀ)_lk u_k
     c, s = np.cos(theta), np.sin(theta)
     out = np.empty_like(v)
     out[..., 0] = c * v[..., 0] - s * v[..., 1]
@@ -105,15 +119,13 @@ def input_apply(theta: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 def feedback(r: Robots, x: np.ndarray) -> np.ndarray:
     """``u = M(θ)⁻¹ (−K e)`` with ``M⁻¹ = Jᵀ R(θ)ᵀ / ρ_w``: (B, p, 3)."""
-    e = x.copy()
-    e[..., :2] -= r.targets
-    w = -r.gain * e
+    w = -r.gain * (x - r.offset)  # −K e, e = (p − q, θ)
     c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
     rt = np.empty_like(w)
     rt[..., 0] = c * w[..., 0] + s * w[..., 1]
     rt[..., 1] = -s * w[..., 0] + c * w[..., 1]
     rt[..., 2] = w[..., 2]
-    return np.einsum("kl,bik->bil", J, rt) / RHO_W  # Jᵀ applied: (Jᵀ v)_l = Σ_k J_kl v_k
+    return rt @ _FEEDBACK  # (Jᵀ v)_l / ρ_w = Σ_k v_k J_kl / ρ_w
 
 
 def closed_loop(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
@@ -125,28 +137,47 @@ def closed_loop(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
     return (coupling(r, X, Xd) + input_apply(X[..., 2], u)).reshape(B, r.n)
 
 
-def jitcdde_equations(r: Robots) -> list:
-    """The same closed loop as symengine expressions for jitcdde (``y(i, t−τ)``)."""
+def jitcdde_equations(r: Robots, helpers: bool = True) -> tuple[list, list]:
+    """The same closed loop as symengine expressions for jitcdde: ``(f_sym, helpers)``.
+
+    ``helpers=True`` (what a jitcdde user would write for an all-to-all coupling): the
+    2p delayed positions ``y(j, t−τ)`` are jitcdde *helpers*, computed once per
+    evaluation; with ``automatic_anchor_helpers=True`` the past is searched once for the
+    single delay.  ``helpers=False`` writes every delayed value inline: each of the
+    6 p (p−1) occurrences is its own past lookup and Hermite interpolation in the
+    generated C (jitcdde's ``past_calls``), which is what made the 100-robot compile
+    run for more than 7 minutes (and the run 6× slower at p = 10).
+    """
     import symengine as se
     from jitcdde import t, y
 
+    if helpers:
+        qx = [se.Symbol(f"qx{j}") for j in range(r.p)]
+        qy = [se.Symbol(f"qy{j}") for j in range(r.p)]
+        helper_list = [(qx[j], y(3 * j, t - r.tau)) for j in range(r.p)]
+        helper_list += [(qy[j], y(3 * j + 1, t - r.tau)) for j in range(r.p)]
+    else:
+        qx = [y(3 * j, t - r.tau) for j in range(r.p)]
+        qy = [y(3 * j + 1, t - r.tau) for j in range(r.p)]
+        helper_list = []
     exprs = []
     for i in range(r.p):
         px, py, th = y(3 * i), y(3 * i + 1), y(3 * i + 2)
-        fx = fy = 0
+        fx, fy = [], []
         for j in range(r.p):
             if j == i:
                 continue
-            dx = px - y(3 * j, t - r.tau)
-            dy = py - y(3 * j + 1, t - r.tau)
+            dx = px - qx[j]
+            dy = py - qy[j]
             w = r.k / (se.sqrt(dx**2 + dy**2) + r.eps)
-            fx += w * dx
-            fy += w * dy
+            fx.append(w * dx)
+            fy.append(w * dy)
         e = [px - float(r.targets[i, 0]), py - float(r.targets[i, 1]), th]
         w = [-r.gain * ei for ei in e]
         c, s = se.cos(th), se.sin(th)
         rt = [c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]]
         u = [sum(float(J[k, m]) * rt[k] for k in range(3)) / RHO_W for m in range(3)]
         v = [RHO_W * sum(float(J_INV_T[m, k]) * u[k] for k in range(3)) for m in range(3)]
-        exprs += [fx + c * v[0] - s * v[1], fy + s * v[0] + c * v[1], v[2]]
-    return exprs
+        # one Add of all terms (repeated += rebuilds a growing sum: quadratic)
+        exprs += [se.Add(*fx) + c * v[0] - s * v[1], se.Add(*fy) + s * v[0] + c * v[1], v[2]]
+    return exprs, helper_list

@@ -1,21 +1,36 @@
 """Simulator benchmark: certify's DDE engine vs jitcdde vs ddeint on the robots.
 
-Run: ``python benchmarks/simulate.py [--quick] [--no-100]``.  Everything is measured
-in this one run and printed side by side: wall times (jitcdde's compile reported
-separately and also included "end to end"), and for each solver the maximum error
-over the time grid against a fine reference — not the error at t_final, which the
-contracting closed loop makes misleadingly small.
+Run: ``python benchmarks/simulate.py [--quick] [--no-100] [--no-model-file]
+[--flag-study]``.  Everything is measured in this one run and printed side by side:
+wall times (jitcdde's compile reported separately and also included "end to end"),
+and for each solver the maximum error over the time grid against a fine reference —
+not the error at t_final, which the contracting closed loop makes misleadingly
+small.  The issue's aims are checked at the end, each as a ratio of this run.
 
 System: paper Section V, eq. (18), under a fixed linear feedback through the inverse
 input map (``_robots_reference.py``), t ∈ [0, 20], Δ = τ = 0.5, linear histories.
+The same robots through certify's model-file path (``models/robots.toml``, its own
+controllers) are timed separately, so the cost of that path is visible.
+
+jitcdde is given what a jitcdde user would write for an all-to-all coupling: the
+delayed positions as ``helpers`` (computed once per evaluation) with
+``automatic_anchor_helpers`` (one search of the past per evaluation), and
+``chunk_size=3`` (one robot's three equations per generated C function, so gcc can
+share a robot's pairwise distances between its x and y equations; the default 100
+lines per function made gcc's register allocation the bottleneck).  Its default
+compiler flags (``-O3 -ffast-math -march=native``) are kept: lighter flags did not
+compile faster (``--flag-study``).  Written inline, every delayed value is its own
+past lookup in the generated C and the 100-robot compile ran for more than 7 minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import platform
+import subprocess
 import sys
-import tempfile
 import time
 import warnings
 
@@ -28,8 +43,12 @@ import _robots_reference as R
 
 from certify.numeric.dde import DDEProblem, SolverSettings, integrate
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
 T_FINAL = 20.0
 TT = np.linspace(0.0, T_FINAL, 2001)
+JIT_CHUNK = 3  # one robot (3 equations) per generated C function
+LIGHT_FLAGS = ["-std=c11", "-O1", "-ffast-math", "-g0", "-Wno-unknown-pragmas"]
 
 
 def certify_problem(r: R.Robots, x0: np.ndarray, v: np.ndarray) -> DDEProblem:
@@ -55,6 +74,7 @@ def certify_problem(r: R.Robots, x0: np.ndarray, v: np.ndarray) -> DDEProblem:
 
 
 def run_certify(r, x0, v, h=None):
+    """One call from histories to the dense solution on TT: (B, n, 2001), wall, trajectory."""
     t0 = time.perf_counter()
     tr = integrate(certify_problem(r, x0, v), T_FINAL, SolverSettings(h=h))
     out = tr.at(TT)
@@ -64,13 +84,16 @@ def run_certify(r, x0, v, h=None):
     return out, wall, tr
 
 
-def jitcdde_build(r, tol):
+def jitcdde_build(r, tol, *, helpers=True, flags=None, chunk_size=JIT_CHUNK):
     """Symbolic construction + C compile (timed separately from runs)."""
     from jitcdde import jitcdde
 
     t0 = time.perf_counter()
-    dde = jitcdde(R.jitcdde_equations(r), max_delay=r.tau, verbose=False)
-    dde.compile_C(simplify=False, do_cse=False, verbose=False)
+    f_sym, helper_list = R.jitcdde_equations(r, helpers=helpers)
+    dde = jitcdde(f_sym, helpers=helper_list, n=r.n, delays=[r.tau], max_delay=r.tau,
+                  automatic_anchor_helpers=helpers, verbose=False)
+    dde.compile_C(simplify=False, do_cse=False, chunk_size=chunk_size,
+                  extra_compile_args=flags, verbose=False)
     dde.set_integration_parameters(
         atol=tol, rtol=tol, first_step=0.01, max_step=r.tau, min_step=1e-14
     )
@@ -126,20 +149,100 @@ def maxerr(a, ref):
     return float(np.max(np.abs(np.asarray(a) - np.asarray(ref))))
 
 
-def line(name, wall, err, extra=""):
-    print(f"  {name:<44s} {wall * 1e3:10.1f} ms   max err {err:9.2e}  {extra}")
+def line(name, wall, err=None, extra=""):
+    e = "" if err is None else f"max err {err:9.2e}"
+    print(f"  {name:<50s} {wall * 1e3:10.1f} ms   {e:<17s} {extra}")
+
+
+def load_text() -> str:
+    la = os.getloadavg()
+    return f"load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}"
+
+
+# the model-file path, each row in a fresh interpreter: import, load, build, integrate
+_MODEL_ROW = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from certify.model.loader import load_model
+from certify.simulate import simulate
+t1 = time.perf_counter()
+model = load_model(sys.argv[1])
+t2 = time.perf_counter()
+kw = json.loads(sys.argv[2])
+res = simulate(model, **kw)
+t3 = time.perf_counter()
+s = res.summary()
+print(json.dumps({"import": t1 - t0, "load": t2 - t1, "simulate": t3 - t2,
+                  "integrate": res.wall_s, "steps": s["steps"], "status": s["status"],
+                  "safe": s["safe"], "min_h": s["min_h"], "reached": s["reached"],
+                  "final_distance": s["final_distance"], "rhs_evals": res.trajectory.n_rhs_evals}))
+"""
+
+
+def model_file_row(label, **kw):
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _MODEL_ROW, os.path.join(ROOT, "models", "robots.toml"),
+                           json.dumps(kw)], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": ROOT})
+    total = time.perf_counter() - t0
+    if proc.returncode != 0:
+        print(f"  {label}: FAILED\n{proc.stderr}")
+        return None
+    d = json.loads(proc.stdout.strip().splitlines()[-1])
+    build = d["simulate"] - d["integrate"]
+    print(f"  {label}")
+    print(f"      process {total:6.2f} s = import {d['import']:.2f} + load {d['load']:.2f} + build "
+          f"{build:.2f} (derived terms, compiled evaluators, controller) + integrate "
+          f"{d['integrate']:.2f} + exit; {d['steps']} steps, {d['rhs_evals']} rhs evals; "
+          f"status {d['status']}")
+    dist = ", ".join(f"{k} {v:.3f}" for k, v in d["final_distance"].items())
+    print(f"      safe {d['safe']} (min h {d['min_h']:.3g}); final distance {dist}")
+    d["process"] = total
+    return d
+
+
+def flag_study(r100, x0c, vc, ref_c):
+    """Why the jitcdde settings above: inline vs helpers, chunking and compiler flags."""
+    print("\n== jitcdde settings study (--flag-study) ==")
+    r20 = R.Robots(p=20)
+    x20, v20 = R.initial_histories(r20, 1, seed=2)
+    for helpers in (False, True):
+        d, tc = jitcdde_build(r20, 1e-10, helpers=helpers, chunk_size=100)
+        tr, _ = best_of(lambda d=d: jitcdde_run(d, r20, x20[0], v20[0]), 2)
+        print(f"  20 robots, {'helpers' if helpers else 'inline delayed values'}, chunk 100: "
+              f"compile {tc:6.1f} s, run {tr * 1e3:7.1f} ms, {d.past_calls} past lookups per evaluation")
+    for flags, chunk, name in ((None, 100, "default flags, chunk 100"),
+                               (LIGHT_FLAGS, JIT_CHUNK, "-O1, no -march=native, chunk 3"),
+                               (["-O0", "-g0"], JIT_CHUNK, "-O0, chunk 3")):
+        d, tc = jitcdde_build(r100, 1e-10, flags=flags, chunk_size=chunk)
+        t0 = time.perf_counter()
+        out = jitcdde_run(d, r100, x0c[0], vc[0])
+        tr = time.perf_counter() - t0
+        print(f"  100 robots, {name:<32s}: compile {tc:6.1f} s, run {tr:6.2f} s, "
+              f"err {maxerr(out[None], ref_c):.1e}   ({load_text()})")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="batch of 100, fewer repeats")
     ap.add_argument("--no-100", action="store_true", help="skip the 100-robot case")
+    ap.add_argument("--no-model-file", action="store_true", help="skip the models/robots.toml rows")
+    ap.add_argument("--flag-study", action="store_true",
+                    help="also compare jitcdde formulations, chunking and compiler flags (+2-3 min)")
     args = ap.parse_args()
     sys.stdout.reconfigure(line_buffering=True)  # figures appear as they are measured
     repeats = 2 if args.quick else 5
     nbatch = 100 if args.quick else 1000
     os.environ.setdefault("CC", "gcc")
-    print(f"machine: {os.cpu_count()} cores; numpy {np.__version__}; t in [0, {T_FINAL}]")
+    import jitcdde
+
+    gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout.split("\n")[0]
+    print(f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
+          f"Python {platform.python_version()}, numpy {np.__version__}, "
+          f"jitcdde {jitcdde.__version__ if hasattr(jitcdde, '__version__') else '?'}, {gcc}")
+    print(f"start: {time.strftime('%Y-%m-%d %H:%M:%S')}, {load_text()}; t in [0, {T_FINAL}]")
+    t_start = time.perf_counter()
+    aims = []
 
     r = R.Robots(p=4)
     x0, v = R.initial_histories(r, 1, seed=0)
@@ -149,7 +252,7 @@ def main() -> None:
     t0 = time.perf_counter()
     ref, _, _ = run_certify(r, x0, v, h=h_def / 16)
     t_ref = time.perf_counter() - t0
-    dde, t_comp = jitcdde_build(r, 1e-11)  # 1e-12: BS3 fails at its min_step
+    dde, _ = jitcdde_build(r, 1e-11)  # 1e-12: BS3 fails at its min_step
     ref_j = jitcdde_run(dde, r, x0[0], v[0])[None]
     print(f"  reference: certify RK4 h={h_def / 16:.5g} ({t_ref:.2f} s); "
           f"jitcdde at tol 1e-11 differs from it by {maxerr(ref_j, ref):.2e}")
@@ -160,7 +263,7 @@ def main() -> None:
         results[h] = (wall, maxerr(out, ref))
         tag = " (default)" if h == h_def else ""
         line(f"certify rk4 h={h:.3g}{tag}", wall, results[h][1], f"{tr.n_rhs_evals} rhs evals")
-    wall_ad, (tr_ad) = best_of(
+    wall_ad, tr_ad = best_of(
         lambda: integrate(
             certify_problem(r, x0, v), T_FINAL,
             SolverSettings(method="adaptive", rtol=1e-8, atol=1e-10),
@@ -173,18 +276,24 @@ def main() -> None:
     dde, t_comp = jitcdde_build(r, 1e-10)
     t_run, out_j = best_of(lambda: jitcdde_run(dde, r, x0[0], v[0]), repeats)
     err_j = maxerr(out_j[None], ref)
-    print(f"  jitcdde compile (symbolic + C), tol 1e-10: {t_comp * 1e3:10.1f} ms")
+    line("jitcdde compile (symbolic + C), tol 1e-10", t_comp)
     line("jitcdde run only, tol 1e-10", t_run, err_j)
     line("jitcdde end to end (compile + run)", t_comp + t_run, err_j)
     out_d, t_d = ddeint_run(r, x0[0], v[0])
     line("ddeint (odeint between 2001 output times)", t_d, maxerr(out_d[None], ref))
     w_def, e_def = results[h_def]
+    aims.append(("error at the default step (4 robots) <= 1e-6", e_def, e_def <= 1e-6,
+                 f"{e_def:.2e}"))
+    aims.append(("one run end to end: jitcdde (compile + run) / certify >= 1",
+                 (t_comp + t_run) / w_def, (t_comp + t_run) / w_def >= 1,
+                 f"{(t_comp + t_run) / w_def:.1f}x"))
+    aims.append(("repeated single runs: certify / jitcdde run-only <= 10",
+                 w_def / t_run, w_def / t_run <= 10, f"{w_def / t_run:.1f}x"))
     print(f"  ratios: certify default / jitcdde run-only = {w_def / t_run:.1f}x; "
           f"certify h=0.1 / jitcdde run-only = {results[0.1][0] / t_run:.1f}x; "
-          f"jitcdde end-to-end / certify default = {(t_comp + t_run) / w_def:.1f}x; "
-          f"error at default step {e_def:.1e} (aim <= 1e-6)")
+          f"jitcdde end-to-end / certify default = {(t_comp + t_run) / w_def:.1f}x")
 
-    print(f"\n== 4 robots, batch of {nbatch} initial histories ==")
+    print(f"\n== 4 robots, batch of {nbatch} initial histories (both: solution on the 2001 times) ==")
     X0, V = R.initial_histories(r, nbatch, seed=1)
     t0 = time.perf_counter()
     trb = integrate(certify_problem(r, X0, V), T_FINAL)
@@ -201,24 +310,66 @@ def main() -> None:
     ej = maxerr(np.stack(outs[:10]), refb)
     line("jitcdde loop over the batch (compiled once)", t_jb, ej, "(err on 10 members)")
     line("jitcdde batch end to end (compile + loop)", t_jb + t_comp, ej)
-    print(f"  ratio jitcdde end-to-end / certify batch = {(t_jb + t_comp) / t_b:.1f}x")
+    rb = (t_jb + t_comp) / t_b
+    print(f"  ratio jitcdde end-to-end / certify batch = {rb:.1f}x")
+    aims.append((f"batch of {nbatch}: jitcdde end to end / certify >= 1", rb, rb >= 1, f"{rb:.1f}x"))
 
     if not args.no_100:
-        print("\n== 100 robots, one run ==")
+        print(f"\n== 100 robots, one run ({load_text()}) ==")
         r100 = R.Robots(p=100)
         x0c, vc = R.initial_histories(r100, 1, seed=2)
-        out_c, t_c, _ = run_certify(r100, x0c, vc)
-        ref_c, _, _ = run_certify(r100, x0c, vc, h=h_def / 4)
+        t_c, (out_c, _, tr_c) = best_of(lambda: run_certify(r100, x0c, vc), 3)
+        t0 = time.perf_counter()
+        ref_c, _, _ = run_certify(r100, x0c, vc, h=h_def / 16)
+        t_ref = time.perf_counter() - t0
         e_c = maxerr(out_c, ref_c)
-        line("certify default step", t_c, e_c, "(ref: certify h/4)")
-        with tempfile.TemporaryDirectory():
-            d100, t_comp100 = jitcdde_build(r100, 1e-10)
-            t0 = time.perf_counter()
-            out_j100 = jitcdde_run(d100, r100, x0c[0], vc[0])
-            t_run100 = time.perf_counter() - t0
-        print(f"  jitcdde compile (symbolic + C):             {t_comp100 * 1e3:10.1f} ms")
-        line("jitcdde run only", t_run100, maxerr(out_j100[None], ref_c))
-        print(f"  ratio jitcdde end-to-end / certify = {(t_comp100 + t_run100) / t_c:.1f}x")
+        half, _, _ = run_certify(r100, x0c, vc, h=h_def / 2)
+        print(f"  reference: certify RK4 h={h_def / 16:.5g} ({t_ref:.2f} s)")
+        line("certify default step", t_c, e_c, f"(h/2: {maxerr(half, ref_c):.1e}; "
+             f"{tr_c.n_rhs_evals} rhs evals)")
+        d100, t_comp100 = jitcdde_build(r100, 1e-10)
+        t0 = time.perf_counter()
+        out_j100 = jitcdde_run(d100, r100, x0c[0], vc[0])
+        t_run100 = time.perf_counter() - t0
+        e_j100 = maxerr(out_j100[None], ref_c)
+        line(f"jitcdde compile (helpers, default flags, chunk {JIT_CHUNK})", t_comp100, None,
+             f"({load_text()})")
+        line("jitcdde run only, tol 1e-10", t_run100, e_j100)
+        line("jitcdde end to end (compile + run)", t_comp100 + t_run100, e_j100)
+        r100r = (t_comp100 + t_run100) / t_c
+        print(f"  ratios: jitcdde end-to-end / certify = {r100r:.1f}x; "
+              f"jitcdde run-only / certify = {t_run100 / t_c:.1f}x")
+        aims.append(("100 robots: jitcdde end to end / certify >= 1", r100r, r100r >= 1,
+                     f"{r100r:.1f}x"))
+        e100_aim = e_c <= 1e-6
+        print(f"  (at 100 robots the default step's error is {e_c:.1e}: "
+              f"{'within' if e100_aim else 'NOT within'} 1e-6 — the scene is 25x larger and faster)")
+        if args.flag_study:
+            flag_study(r100, x0c, vc, ref_c)
+
+    if not args.no_model_file:
+        print(f"\n== the same 4 robots through certify's model-file path (models/robots.toml), "
+              f"each row a fresh process ({load_text()}) ==")
+        print("  (its own controllers, not the linear feedback above; monitors V_i, B_k, h_k and "
+              "the four V_i2 integrals recorded at every step)")
+        none = model_file_row("controller none (u = 0), t=20, h=0.05, continuous",
+                              controller="none", t_final=20.0, step=0.05, sample_period=0)
+        sontag = model_file_row("controller sontag (eq. (6), fixed feedback), t=20, h=0.05, "
+                                "continuous, not stopped when unsafe",
+                                controller="sontag", t_final=20.0, step=0.05, sample_period=0,
+                                stop_on_unsafe=False)
+        qp = model_file_row("controller qp (the reports' run: model defaults t=25, h=0.01, "
+                            "QP every 10 ms, zero-order hold)", controller="qp")
+        for name, d in (("none", none), ("sontag", sontag)):
+            if d:
+                print(f"  model-file path ({name}) / standalone certify default run: "
+                      f"integrate {d['integrate'] / w_def:.1f}x, whole process "
+                      f"{d['process'] / w_def:.0f}x")
+        del qp
+
+    print(f"\n== aims (this run; {load_text()}; total {time.perf_counter() - t_start:.0f} s) ==")
+    for text, _, ok, shown in aims:
+        print(f"  [{'MET' if ok else 'NOT MET'}] {text}: {shown}")
 
 
 if __name__ == "__main__":
