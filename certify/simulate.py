@@ -208,14 +208,17 @@ def simulate(
 ) -> SimulationResult:
     """Simulate the closed loop of ``model`` under ``controller``.
 
-    Defaults come from the model's ``[simulation]`` table.  ``perturb`` (B, n) simulates
-    a batch of initial histories ξ + offset at once; ``history`` replaces ξ entirely
-    (``history(θ) → (B, n, K)``).
+    Defaults come from the model's ``[simulation]`` table.  ``sample_period=0`` asks for
+    continuous feedback even when the model sets a sample period.  ``perturb`` (B, n)
+    simulates a batch of initial histories ξ + offset at once; ``history`` replaces ξ
+    entirely (``history(θ) → (B, n, K)``).
     """
     sim = model.simulation
     t_final = sim.t_final if t_final is None else t_final
     step = sim.step if step is None else step
     sample_period = sim.sample_period if sample_period is None else sample_period
+    if sample_period == 0:
+        sample_period = None  # continuous feedback, whatever the model says
     ctrl = make_controller(model, controller) if isinstance(controller, str) else controller
     dyn_names = [f"{q}[{s.name}]" for s in model.subsystems for q in ("f", "g")]
     mon_names = ([f"V[{n}]" for n in model.derived.lyapunov]
@@ -324,7 +327,8 @@ def add_arguments(p) -> None:
     p.add_argument("--t-final", type=float, default=None)
     p.add_argument("--step", type=float, default=None)
     p.add_argument("--sample-period", type=float, default=None,
-                   help="zero-order-hold control at this period (default: continuous)")
+                   help="zero-order-hold control at this period (default: the model's "
+                        "[simulation] sample_period, else continuous; 0: continuous)")
     p.add_argument("--method", choices=("rk4", "adaptive"), default="rk4")
     p.add_argument("--out", default=None, help="write the trajectory (.csv or .npz)")
     p.add_argument("--json", default=None, help="write the summary as JSON")
@@ -340,6 +344,8 @@ def run(args) -> int:
                                else "none")
     for what in ("t_final", "step", "sample_period"):
         v = getattr(args, what)
+        if what == "sample_period" and v == 0:
+            continue  # continuous feedback
         if v is not None and not (v > 0 and np.isfinite(v)):
             raise UsageError(f"--{what.replace('_', '-')}={v!r} must be a positive number")
     res = simulate(model, name, t_final=args.t_final, step=args.step,
