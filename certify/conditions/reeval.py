@@ -78,7 +78,9 @@ def _point_mp(hist: History, theta: float, j: int) -> mpmath.mpf:
 def _integral_mp(model: Model, hist: History, q: sp.Expr, a: float, b: float) -> mpmath.mpf:
     """``∫_a^b q(φ(θ), θ) dθ`` by ``mpmath.quad`` on each linear piece (point values are a null set)."""
     q = sp.sympify(q).xreplace(model.values)
-    syms = list(model.state_symbols)
+    # only the states the integrand reads are interpolated (a network has many others)
+    cols = [j for j, s in enumerate(model.state_symbols) if s in q.free_symbols]
+    syms = [model.state_symbols[j] for j in cols]
     fn = sp.lambdify([*syms, THETA], q, modules="mpmath")
     e = hist.edges
     total = mpmath.mpf(0)
@@ -87,8 +89,8 @@ def _integral_mp(model: Model, hist: History, q: sp.Expr, a: float, b: float) ->
         if hi <= lo:
             continue
         ek, ek1 = mpmath.mpf(float(e[k])), mpmath.mpf(float(e[k + 1]))
-        L = [mpmath.mpf(float(hist.left[0, j, k])) for j in range(len(syms))]
-        R = [mpmath.mpf(float(hist.right[0, j, k])) for j in range(len(syms))]
+        L = [mpmath.mpf(float(hist.left[0, j, k])) for j in cols]
+        R = [mpmath.mpf(float(hist.right[0, j, k])) for j in cols]
 
         def integrand(t, L=L, R=R, ek=ek, ek1=ek1):
             w = (t - ek) / (ek1 - ek)
@@ -131,6 +133,31 @@ def _eval_mp(expr: sp.Expr, model: Model, vals: dict[sp.Symbol, mpmath.mpf], dps
     return mpmath.mpf(str(r))
 
 
+def _min_norm_step(Jv: mpmath.matrix, cv: mpmath.matrix, dps: int) -> mpmath.matrix | None:
+    """``J⁺ c`` at ``dps`` digits: ``Jᵀ(JJᵀ)⁻¹c`` at full row rank, else a truncated SVD.
+
+    Rank-deficient Jacobians are the rule on sets such as ``{b_i = L_g V_1 = 0}`` of an
+    input map with a kernel direction (the robots' ``{p = q}`` is 3 equations of rank 2),
+    where ``JJᵀ`` is singular and Newton must step in the range of ``J`` only.
+    """
+    try:
+        return Jv.T * mpmath.lu_solve(Jv * Jv.T, cv)
+    except ZeroDivisionError:
+        pass
+    U, S, V = mpmath.svd_r(Jv, full_matrices=False, compute_uv=True)
+    smax = max((abs(x) for x in S), default=mpmath.mpf(0))
+    if not smax > 0:
+        return None
+    cut = smax * mpmath.mpf(10) ** (-(dps // 2))
+    step = mpmath.matrix(Jv.cols, 1)
+    for k in range(len(S)):
+        if S[k] > cut:
+            coef = sum((U[r, k] * cv[r] for r in range(Jv.rows)), mpmath.mpf(0)) / S[k]
+            for q in range(Jv.cols):
+                step[q] += V[k, q] * coef
+    return step
+
+
 def _refine_mp(model: Model, constraint: Sequence[sp.Expr], variables: Sequence[sp.Symbol],
                vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> float | None:
     """Newton (minimum-norm) on the current-state variables at ``dps`` digits; returns ‖c‖ or None."""
@@ -145,9 +172,8 @@ def _refine_mp(model: Model, constraint: Sequence[sp.Expr], variables: Sequence[
         if res <= mpmath.mpf(10) ** (-(dps - 2)):
             return float(res)
         Jv = mpmath.matrix([[_eval_mp(d, model, vals, dps) for d in row] for row in J])
-        try:
-            step = Jv.T * mpmath.lu_solve(Jv * Jv.T, cv)
-        except ZeroDivisionError:
+        step = _min_norm_step(Jv, cv, dps)
+        if step is None:
             return None
         for q, v in enumerate(variables):
             vals[v] = vals[v] - step[q]
