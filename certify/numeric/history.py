@@ -15,6 +15,7 @@ quadrature on each piece (exact for polynomial integrands of degree < 2·nodes).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -235,8 +236,13 @@ def sample_histories(
     return History(e, left, right, pts)
 
 
+@functools.lru_cache(maxsize=64)
 def _gauss(nodes: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.polynomial.legendre.leggauss(nodes)
+    """Gauss–Legendre nodes and weights on [-1, 1] (cached: callers do not modify them)."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    x.flags.writeable = False
+    w.flags.writeable = False
+    return x, w
 
 
 def evaluate_features(
