@@ -72,6 +72,10 @@ class SimulationResult:
     wall_s: float
     targets: dict[str, np.ndarray] = field(repr=False)
     output_index: dict[str, list[int]] = field(repr=False)
+    #: subsystem -> its columns of ``trajectory.u``
+    input_index: dict[str, slice] = field(default_factory=dict, repr=False)
+    #: subsystem -> (lower, upper, norm limit) of its input (``Controller.input_limits``)
+    input_limits: dict[str, tuple] = field(default_factory=dict, repr=False)
 
     @property
     def t(self) -> np.ndarray:
@@ -129,7 +133,16 @@ class SimulationResult:
             "wall_s": self.wall_s,
             "status": st[0] if len(st) == 1 else list(st),
             "controller_status": self.status_counts(),
+            "diagnosis": self.diagnosis(),
         }
+
+    def diagnosis(self) -> dict[str, dict[str, Any]]:
+        """Per subsystem with a target: did it reach it, and if not, why (from the record).
+
+        Computed from the recorded trajectory, inputs, controller statuses and monitors
+        of the history whose distance at t_final is worst; see :func:`_diagnose`.
+        """
+        return {name: _diagnose(self, name) for name in self.output_index}
 
     def write(self, path: str) -> None:
         """``.csv`` (t, states, inputs, V_i, h_k; first history) or ``.npz`` (everything)."""
@@ -145,6 +158,205 @@ class SimulationResult:
         cols = ["t", *self.states, *self.inputs, *mon]
         data = np.column_stack([tr.t, tr.x[0], tr.u[0], *(v[0] for v in mon.values())])
         np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="")
+
+
+#: The final stretch a diagnosis reads: this fraction of the horizon before t_final.
+DIAGNOSIS_WINDOW = 0.2
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.3g}"
+
+
+def _motion(v: np.ndarray, scale: float) -> str:
+    """How a recorded quantity moves over a stretch: settled, chattering (sign of the
+    step-to-step change alternating), oscillating, approaching or receding."""
+    rng = float(v.max() - v.min())
+    if rng <= 0.01 * abs(scale) + 1e-9:
+        return "settled"
+    dv = np.diff(v)
+    net = float(v[-1] - v[0])
+    if np.abs(dv).sum() > 5 * abs(net):
+        flips = float(np.mean(dv[1:] * dv[:-1] < 0)) if dv.size > 1 else 0.0
+        return "chattering" if flips > 0.5 else "oscillating"
+    return "approaching" if net < 0 else "receding"
+
+
+def _diagnose(res: SimulationResult, name: str) -> dict[str, Any]:
+    """Why subsystem ``name`` is (not) within :data:`REACH_TOLERANCE` of its target.
+
+    Read off the record of one history (the one farthest from the target at t_final;
+    a history that stopped counts as farthest): ``cause`` is the leading explanation,
+    ``findings`` every observation (hypotheses ruled out too), ``evidence`` the numbers.
+    Checks: the run stopped early; how the distance moves over the final stretch (the
+    last :data:`DIAGNOSIS_WINDOW` of the run) — still approaching (t_final too short),
+    settled away from the target, chattering/oscillating, moving away; ``V_i`` still
+    decreasing or not; the subsystem's input at its limits (box, ``‖u_i‖``); the
+    controller's status codes there (QP infeasible, held, singular); under the sliding
+    law ``U_i`` and ``‖G_i‖`` — ``U_i`` stationary at a positive value means (15) did not
+    bring it to the manifold ``U_i = 0``; ``U_i − V_i > 0`` (the barrier terms) means it
+    cannot; ``‖G_i‖ ≈ 0`` there means (15), which divides by ``‖G_i‖²``, has no authority.
+    """
+    tr = res.trajectory
+    t = tr.t
+    d_all = np.linalg.norm(tr.x[:, :, res.output_index[name]] - res.targets[name][None, None, :],
+                           axis=2)  # (B, N)
+    d_fin = d_all[:, -1]
+    b = int(np.argmax(np.where(np.isfinite(d_fin), d_fin, np.inf)))
+    stopped = bool(np.isfinite(tr.stop_time[b]))
+    out: dict[str, Any] = {"reached": bool(not stopped and d_fin[b] <= REACH_TOLERANCE),
+                           "distance": float(d_fin[b])}
+    if len(tr.status) > 1:
+        out["history"] = b
+    if out["reached"]:
+        return out
+    good = np.isfinite(d_all[b])
+    if not good.any():
+        out.update(cause="no finite state was recorded", findings=[], evidence={})
+        return out
+    last = int(np.nonzero(good)[0][-1])
+    t_end, d_end = float(t[last]), float(d_all[b, last])
+    findings: list[str] = []
+    causes: list[str] = []
+    ev: dict[str, Any] = {"t_end": t_end, "distance_at_t_end": d_end, "tolerance": REACH_TOLERANCE}
+    if stopped:
+        causes.append(f"the run stopped early: {tr.status[b]}")
+    elif "unsafe" in tr.status[b]:
+        findings.append(f"safety was violated on the way ({tr.status[b]})")
+    w = np.nonzero(good & (t >= t_end - DIAGNOSIS_WINDOW * t_end))[0]
+    if w.size < 2:
+        out.update(cause=causes[0] if causes else "too few recorded steps to diagnose",
+                   findings=findings, evidence=ev)
+        return out
+    t0 = float(t[w[0]])
+    stretch = f"the last {t_end - t0:.3g} s"
+    d_w = d_all[b, w]
+    lo_d, hi_d = float(d_w.min()), float(d_w.max())
+    ev.update(window=[t0, t_end], distance_range_in_window=[lo_d, hi_d])
+    # a run that stopped did not finish: how it was moving says nothing about reaching
+    motion = "stopped" if stopped else _motion(d_w, d_end)
+    ev["distance_motion"] = motion
+    if motion == "settled":
+        findings.append(f"distance settled at {_fmt(d_end)} (varied by {hi_d - lo_d:.1e} over "
+                        f"{stretch})")
+    elif motion in ("chattering", "oscillating"):
+        how = "from step to step" if motion == "chattering" else "without settling"
+        findings.append(f"distance oscillating {how} between {_fmt(lo_d)} and {_fmt(hi_d)} over "
+                        f"{stretch}")
+        inside = float(np.mean(d_w <= REACH_TOLERANCE))
+        ev["fraction_within_tolerance_in_window"] = inside
+        causes.append(f"{motion} {_fmt(lo_d)}-{_fmt(hi_d)} from its target"
+                      + (f" (within {REACH_TOLERANCE} at {100 * inside:.0f}% of the steps of {stretch})"
+                         if inside > 0 else f", never within {REACH_TOLERANCE} in {stretch}"))
+    elif motion == "approaching" and d_end > REACH_TOLERANCE:
+        rate = (float(d_w[0]) - d_end) / (t_end - t0)
+        more = (d_end - REACH_TOLERANCE) / rate
+        ev.update(approach_rate=rate, time_still_needed=more)
+        findings.append(f"still approaching at {rate:.2g}/s ({_fmt(float(d_w[0]))} -> {_fmt(d_end)} "
+                        f"over {stretch}): about {more:.2g} s more at that rate")
+        causes.append(f"t_final too short: still approaching, about {more:.2g} s more needed")
+    elif motion == "receding":
+        findings.append(f"moving away from its target ({_fmt(float(d_w[0]))} -> {_fmt(d_end)} over "
+                        f"{stretch})")
+        causes.append("moving away from its target at the end of the run")
+    V = res.monitors.get(f"V[{name}]")
+    if V is not None and not stopped:
+        v0, v1 = float(V[b, w[0]]), float(V[b, last])
+        ev.update(V_at_window_start=v0, V_at_t_end=v1)
+        trend = ("still decreasing" if v1 < v0 * (1 - 1e-3) - 1e-12
+                 else "growing" if v1 > v0 * (1 + 1e-3) + 1e-12 else "no longer decreasing")
+        findings.append(f"V_{name} {trend} ({_fmt(v0)} -> {_fmt(v1)} over {stretch})")
+    frac = _saturation(res, name, b, w, stretch, findings, ev)
+    # the controller's own status codes there (per history: the worst over its subsystems)
+    cs = tr.control_status[b, w]
+    bad = {STATUS_NAMES.get(int(c), str(c)): int(k)
+           for c, k in zip(*np.unique(cs[cs > 0], return_counts=True))}
+    bad.pop("saturated", None)  # read per subsystem above
+    if bad:
+        ev["controller_status_in_window"] = bad
+        what = ", ".join(f"{k} at {v} of {w.size} steps" for k, v in bad.items())
+        findings.append(f"controller status in {stretch} (this history, any subsystem): {what}")
+        if stopped:
+            causes[0] += f", after controller trouble ({what} in {stretch})"
+        else:
+            causes.append(f"controller trouble in {stretch}: {what}")
+    # the sliding law: the manifold U_i = 0 and the authority ‖G_i‖
+    U, Gn = res.monitors.get(f"U[{name}]"), res.monitors.get(f"|G|[{name}]")
+    if U is not None and Gn is not None:
+        u_w = U[b, w]
+        u1 = float(U[b, last])
+        g1 = float(np.max(Gn[b, w]))  # the most authority (15) had in the final stretch
+        gmax = float(np.nanmax(Gn[b]))
+        spread = float(u_w.max() - u_w.min())
+        still = spread <= 1e-2 * abs(u1) + 1e-12  # going nowhere (chattering included)
+        weak = g1 <= 1e-2 * gmax
+        ev.update(U_at_t_end=u1, U_range_in_window=[float(u_w.min()), float(u_w.max())],
+                  G_norm_max_in_window=g1, G_norm_max=gmax)
+        rest = u1 - float(V[b, last]) if V is not None else float("nan")  # NaN > 0 is False
+        if V is not None:
+            ev["U_minus_V_at_t_end"] = rest
+        if u1 > 0:
+            findings.append(f"U_{name} = {_fmt(u1)} > 0 at the end: the sliding manifold "
+                            f"U_{name} = 0 is not reached")
+        if rest > 0:
+            findings.append(f"U_{name} - V_{name} = {_fmt(rest)} > 0 (the rest of U_{name}, e.g. its "
+                            f"barrier terms): U_{name} = 0 would need V_{name} < 0")
+        if still:
+            findings.append(f"U_{name} stationary (varied by {spread:.1e} over {stretch})")
+        if weak:
+            findings.append(f"‖G_{name}‖ <= {g1:.2g} in {stretch} (max over the run {_fmt(gmax)}): "
+                            "(15) divides by ‖G‖², so it has no authority left there")
+        if u1 > 0 and still and not stopped:
+            text = f"the sliding law stalled with U_{name} = {_fmt(u1)} > 0, off the manifold U_{name} = 0"
+            if rest > 0:
+                text += f", which it cannot reach (U_{name} - V_{name} = {_fmt(rest)} > 0)"
+            if weak:
+                text += f"; at a critical point of U_{name} (‖G_{name}‖ <= {g1:.2g}: no authority)"
+            if frac >= 0.5:
+                text += f"; input saturated at {100 * frac:.0f}% of the steps of {stretch}"
+            causes.insert(0, text)
+    if frac >= 0.5 and not any("saturated" in c for c in causes):
+        causes.append(f"input saturated at {100 * frac:.0f}% of the steps of {stretch}")
+    if not causes:
+        causes.append(f"settled {_fmt(d_end)} from its target: the closed loop rests elsewhere"
+                      if motion == "settled" else
+                      f"{motion} {_fmt(lo_d)}-{_fmt(hi_d)} from its target at the end of the run")
+    out.update(cause="; ".join(causes), findings=findings, evidence=ev)
+    return out
+
+
+def _saturation(res: SimulationResult, name: str, b: int, w: np.ndarray, stretch: str,
+                findings: list[str], ev: dict[str, Any]) -> float:
+    """Fraction of the steps ``w`` at which the subsystem's input sat at its limits."""
+    sl = res.input_index.get(name)
+    if sl is None or sl.stop <= sl.start:
+        return 0.0
+    lo, hi, norm = res.input_limits.get(name, (None, None, None))
+    u = res.trajectory.u[b, w, sl]
+    u = u[np.all(np.isfinite(u), axis=1)]
+    nrm = np.linalg.norm(u, axis=1)
+    at = np.zeros(len(u), dtype=bool)
+    limits = []
+    if lo is not None and (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        limits.append("its box")
+        for bound in (lo, hi):
+            fin = np.isfinite(bound)
+            if fin.any():
+                tol = 1e-9 * np.maximum(1.0, np.abs(bound[fin]))
+                at |= np.any(np.abs(u[:, fin] - bound[fin]) <= tol, axis=1)
+    if norm is not None:
+        limits.append(f"‖u‖ = {_fmt(norm)}")
+        at |= nrm >= norm * (1 - 1e-9)
+    frac = float(at.mean()) if len(u) else 0.0
+    ev.update(input_saturated_fraction=frac, max_input_norm=float(nrm.max(initial=0.0)))
+    if frac > 0:
+        findings.append(f"input saturated ({' or '.join(limits)}) at {100 * frac:.0f}% of the "
+                        f"steps of {stretch}")
+    elif limits:
+        findings.append(f"input not saturated in {stretch} (max ‖u‖ {_fmt(float(nrm.max(initial=0)))})")
+    else:
+        findings.append(f"no input limits (max ‖u‖ {_fmt(float(nrm.max(initial=0)))} in {stretch})")
+    return frac
 
 
 def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
@@ -223,6 +435,10 @@ def simulate(
     dyn_names = [f"{q}[{s.name}]" for s in model.subsystems for q in ("f", "g")]
     mon_names = ([f"V[{n}]" for n in model.derived.lyapunov]
                  + [f"B[{b.name}]" for b in model.barriers] + [f"h[{b.name}]" for b in model.barriers])
+    # under the sliding law also U_i and ‖G_i‖ (recorded as "U[i]", "|G|[i]"): why a
+    # subsystem stalls is read off them (diagnosis)
+    sliding = list(model.derived.sliding) if ctrl.name == "sliding" else []
+    mon_names += [f"{q}[{s}]" for s in sliding for q in ("U", "G")]
     dyn = evaluator(model, dyn_names)
     mon = evaluator(model, mon_names) if mon_names else None
     order = model.features.symbols()
@@ -280,6 +496,9 @@ def simulate(
         if last_mon[0] is x:
             return last_mon[1]
         vals = mon(_assemble(plan_mon, x, xd, aux))
+        for s in sliding:
+            G = vals.pop(f"G[{s}]")
+            vals[f"|G|[{s}]"] = np.sqrt(np.einsum("bm,bm->b", G, G))
         last_mon[0], last_mon[1] = x, vals
         return vals
 
@@ -314,7 +533,9 @@ def simulate(
             targets[sub.name] = np.array([float(eq[o]) for o in sub.output])
     inputs = tuple(f"{sub.name}.{u}" for sub in subs for u in sub.inputs)
     return SimulationResult(model.name, ctrl.name, traj, dict(traj.monitors), model.states, inputs,
-                            wall, targets, out_idx)
+                            wall, targets, out_idx,
+                            input_index={sub.name: t[3] for sub, t in zip(subs, terms)},
+                            input_limits=ctrl.input_limits())
 
 
 # --------------------------------------------------------------------------- CLI
@@ -336,6 +557,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from rich.console import Console
+    from rich.markup import escape
 
     from certify.cli import load_from_args
 
@@ -359,6 +581,13 @@ def run(args) -> int:
     con.print(f"reached (within {REACH_TOLERANCE}): {summ['reached']}  final distance: "
               + ", ".join(f"{k} {v:.3g}" for k, v in summ["final_distance"].items()))
     con.print(f"max |u| = {summ['max_input']:.4g}; controller status: {summ['controller_status']}")
+    for sub, d in summ["diagnosis"].items():
+        if d["reached"]:
+            continue
+        con.print(f"[bold]{escape(sub)}[/bold] not within {REACH_TOLERANCE} of its target "
+                  f"(distance {d['distance']:.3g}): {escape(d['cause'])}", highlight=False)
+        for f in d["findings"]:
+            con.print(f"  - {escape(f)}", highlight=False)
     if args.out:
         res.write(args.out)
     if args.json:

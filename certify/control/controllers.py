@@ -67,6 +67,11 @@ class Controller:
         self.lower, self.upper = np.array(lo), np.array(hi)
         self.bounded = bool(np.isfinite(self.lower).any() or np.isfinite(self.upper).any())
 
+    def input_limits(self) -> dict[str, tuple[np.ndarray, np.ndarray, float | None]]:
+        """Per subsystem: its input box ``(lower, upper)`` (±inf: none) and the limit on
+        ``‖u_i‖`` (None: none) — what "saturated" means for this controller's output."""
+        return {name: (self.lower[sl], self.upper[sl], None) for name, sl in self.slices.items()}
+
     def _saturate(self, u: np.ndarray, status: np.ndarray) -> ControlOutput:
         """Clip to the input box; histories whose input was clipped get status ``saturated``."""
         if self.bounded:
@@ -201,6 +206,11 @@ class SlidingModelController(Controller):
         super().__init__(model)
         self.inner = SlidingModeController(model)
         self.features = self.inner.features
+
+    def input_limits(self):
+        norm = self.inner.saturation
+        return {name: (lo, hi, norm if name in self.inner.subsystems else None)
+                for name, (lo, hi, _) in super().input_limits().items()}
 
     def __call__(self, F, u_prev=None):
         B = F.shape[1]
