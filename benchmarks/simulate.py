@@ -213,7 +213,7 @@ def flag_study(r100, x0c, vc, ref_c):
               f"compile {tc:6.1f} s, run {tr * 1e3:7.1f} ms, {d.past_calls} past lookups per evaluation")
     for flags, chunk, name in ((None, 100, "default flags, chunk 100"),
                                (LIGHT_FLAGS, JIT_CHUNK, "-O1, no -march=native, chunk 3"),
-                               (["-O0", "-g0"], JIT_CHUNK, "-O0, chunk 3")):
+                               (["-O0", "-g0", "-Wno-unknown-pragmas"], JIT_CHUNK, "-O0, chunk 3")):
         d, tc = jitcdde_build(r100, 1e-10, flags=flags, chunk_size=chunk)
         t0 = time.perf_counter()
         out = jitcdde_run(d, r100, x0c[0], vc[0])
