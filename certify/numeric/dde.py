@@ -549,7 +549,7 @@ class _Run:
                 # RK4's two mid stages read the same delayed instant from stored nodes only
                 return pc[2]
             T = self.T[:N]
-            j = int(np.searchsorted(T, s, side="right")) - 1
+            j = int(T.searchsorted(s, side="right")) - 1
             if abs(s - T[j]) <= tol:
                 return self.Z[j, :, : self.n]
             if j + 1 < N and abs(s - T[j + 1]) <= tol:
@@ -682,13 +682,13 @@ class _Run:
             # held input is not re-evaluated): NaN, so a reader would be caught at once
             aux = self.aux_nan
         else:
-            aux = np.zeros((self.B, 0))
+            aux = self.aux_empty
         return xd, aux
 
     def _control(self, t: float, x: FloatArray, xd: FloatArray, aux: FloatArray):
         u, st = self.p.control(t, x, xd, aux)  # type: ignore[misc]
         u = np.asarray(u, dtype=float).reshape(self.B, self.m)
-        st = _batch(st, np.int64, self.B)
+        st = self.st0 if type(st) is int and st == 0 else _batch(st, np.int64, self.B)
         return u, st
 
     def _deriv(self, t: float, z: FloatArray, side: str, sample: bool = False,
@@ -873,6 +873,7 @@ class _Run:
         self.st0 = np.zeros(B, dtype=np.int64)
         self.u_hold, self.st_hold = np.full((B, self.m), np.nan), self.st0
         self.aux_nan = np.full((B, self.k), np.nan)
+        self.aux_empty = np.zeros((B, 0))
 
         if self.s.method == "rk4":
             grid = segment_grid(self.breaks, self.t_final, self.h)
