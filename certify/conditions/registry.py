@@ -85,8 +85,12 @@ def check_model(
     prove: bool = False,
     proof_out: str | Path | None = None,
     overrides: Mapping[str, int | float] | None = None,
+    jobs: int = 1,
 ) -> CheckReport:
     """Check every condition; same ``settings.seed`` ⇒ identical report.
+
+    ``jobs ≥ 2`` checks the conditions in that many spawned worker processes
+    (:mod:`certify.conditions.parallel`); the report is the same for every ``jobs``.
 
     Each condition draws from its own stream ``settings.rng(condition.id)``, so results
     do not depend on which other conditions run or in which order.  ``prove=True`` also
@@ -98,24 +102,32 @@ def check_model(
 
     if proof_out is not None and not prove:
         raise ValueError("proof_out needs prove=True")
-    conds = conditions_for(model)
+    if jobs < 1:
+        raise ValueError(f"jobs={jobs!r} must be a positive integer")
     results: list[ConditionResult] = []
-    for k, cond in enumerate(conds):
-        if progress is not None:
-            progress(cond.id, k, len(conds))
-        results.append(cond.check(settings))
+    if jobs >= 2:
+        from certify.conditions.parallel import check_in_workers
+
+        results = check_in_workers(model, settings, jobs, progress)
+        conds = conditions_for(model) if prove else []
+    else:
+        conds = conditions_for(model)
+        for k, cond in enumerate(conds):
+            if progress is not None:
+                progress(cond.id, k, len(conds))
+            results.append(cond.check(settings))
     extra: dict[str, Any] = {"settings": {"samples": settings.samples, "rel_tol": settings.rel_tol,
                                           "abs_tol": settings.abs_tol, "search": settings.search}}
     if prove:
         if progress is not None:
-            progress("proving (certify prove + verify)", len(conds), len(conds) + 1)
+            progress("proving (certify prove + verify)", len(results), len(results) + 1)
         proof, checks, path = prove_and_verify(model, overrides=overrides, out=proof_out)
         results = merge_proof(model, conds, results, proof, checks, settings, path)
         extra["proof"] = {"file": None if path is None else str(path),
                           "claims": {c.id: {"verdict": c.verdict, "reverified": c.ok,
                                             "reason": c.reason} for c in checks.values()}}
     if progress is not None:
-        progress("", len(conds), len(conds))
+        progress("", len(results), len(results))
     return CheckReport(model=model.name, seed=settings.seed, conditions=tuple(results),
                        certify_version=__version__, extra=extra)
 

@@ -250,6 +250,12 @@ class Model:
     #: how family tables (``count = N``) were expanded; empty for a model without families
     families: tuple[FamilyInfo, ...] = field(default=(), repr=False)
 
+    def __getstate__(self) -> dict:
+        # private caches (compiled evaluators, integrands: generated functions) do not pickle
+        # and are rebuilt on demand; the symbolic fields and derived terms travel
+        # (certify.conditions.parallel sends models to worker processes)
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
     @cached_property
     def _index(self) -> tuple[dict[str, Subsystem], dict[str, Lyapunov], dict[str, Barrier]]:
         # name lookups in O(1): a family of 10⁴ subsystems made linear scans quadratic
