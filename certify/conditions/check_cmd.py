@@ -50,10 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "proved where a verified claim covers the whole domain")
     p.add_argument("--proof-out", metavar="PATH", default=None,
                    help="with --prove: write the certify-proof/1 file here (default: not written)")
-    p.add_argument("--jobs", default="auto", metavar="N",
-                   help="check the conditions in N worker processes (same results for every N); "
-                        "default auto: one per available core for models with ≥ 12 conditions, "
-                        "else 1")
+    from certify.conditions.parallel import add_jobs_argument
+
+    add_jobs_argument(p)
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="families: check mclf.decrease/mclf.small_gain locally (--samples histories per "
                         "subsystem neighbourhood) with the sampling chunks on a dask LocalCluster of N "
@@ -79,21 +78,6 @@ def render_table(report: CheckReport, console) -> None:
     console.print(", ".join(f"{k}: {v}" for k, v in s.items()) + f"  → exit {report.exit_code}")
 
 
-def _jobs(value: str, model) -> int:
-    """``--jobs``: a positive integer, or ``auto`` (:func:`certify.conditions.parallel.auto_jobs`)."""
-    if str(value).strip().lower() == "auto":
-        from certify.conditions.parallel import auto_jobs
-
-        return auto_jobs(model)
-    try:
-        jobs = int(value)
-    except ValueError:
-        jobs = 0
-    if jobs < 1:
-        raise UsageError(f"--jobs={value!r} must be a positive integer or 'auto'")
-    return jobs
-
-
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.markup import escape
@@ -116,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
         if not parent.is_dir():
             raise UsageError(f"--proof-out {args.proof_out!r}: directory {str(parent)!r} does not exist")
     model = load_from_args(args)
-    jobs = _jobs(args.jobs, model)
+    from certify.conditions.parallel import parse_jobs
+
+    jobs = parse_jobs(args.jobs, model)
     if args.prove and model.text is None:
         raise UsageError("--prove needs a model file (its text is stored in the proof)")
     from certify.model.loader import parse_overrides

@@ -122,14 +122,16 @@ def result_document(check: CheckReport, simulations: Sequence[Any]) -> dict[str,
 
 
 def build_report(model, out: Path, settings: CheckSettings, command: str,
-                 check: CheckReport | None = None, simulations: Sequence[Any] | None = None) -> ReportData:
-    """Check (unless ``check`` is given), simulate (unless given) and write the three files."""
+                 check: CheckReport | None = None, simulations: Sequence[Any] | None = None,
+                 jobs: int = 1) -> ReportData:
+    """Check (unless ``check`` is given; in ``jobs`` processes), simulate (unless given) and
+    write the three files."""
     from certify.report.html import render_html, render_markdown
 
     if check is None:
         from certify.conditions.registry import check_model
 
-        check = check_model(model, settings)
+        check = check_model(model, settings, jobs=jobs)
     if simulations is None:
         from certify.simulate import simulate
 
@@ -153,6 +155,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=CheckSettings.samples,
                    help=f"histories per condition (default {CheckSettings.samples})")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
+    from certify.conditions.parallel import add_jobs_argument
+
+    add_jobs_argument(p)
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -180,7 +185,9 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {str(out)!r} exists and is not a directory")
     settings = CheckSettings(samples=args.samples, seed=args.seed)
-    data = build_report(model, out, settings, _command(args))
+    from certify.conditions.parallel import parse_jobs
+
+    data = build_report(model, out, settings, _command(args), jobs=parse_jobs(args.jobs, model))
     s = data.check.summary
     print(f"certify report: {out}/index.html, result.json, summary.md — "
           + ", ".join(f"{k}: {v}" for k, v in s.items()))
