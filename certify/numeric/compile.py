@@ -75,47 +75,35 @@ class Evaluator:
                 raise ValueError(
                     f"expected features of shape ({len(self.features)}, B), got {F.shape}"
                 )
-            cols = list(F)
             batch = (F.shape[1],)
+            # one history (every simulation step): numpy scalars, not 1-element arrays —
+            # scalar arithmetic is several times cheaper than array dispatch
+            cols = list(F[:, 0]) if F.shape[1] == 1 else list(F)
         with np.errstate(all="ignore"):  # NaN/inf are reported by the consumers, never passed
             flat = self._fn(*cols)  # type: ignore[operator]
+            # every output in one fresh buffer (broadcasting constants): outputs never alias
+            # the input and no per-output broadcast/stack is needed
+            buf = np.empty((len(flat), *batch))
+            for k, v in enumerate(flat):
+                buf[k] = v
         out: dict[str, np.ndarray] = {}
         pos = 0
-
-        def column(v) -> np.ndarray:
-            # The hot path of every simulation step: skip broadcasting when the value is
-            # already a full batch column (constants and scalars still broadcast).
-            if type(v) is np.ndarray and v.shape == batch and v.dtype == np.float64:
-                return v
-            return np.broadcast_to(np.asarray(v, dtype=float), batch)
-
         for name, shape in zip(self.names, self.shapes):
             if shape is None:
-                v = column(flat[pos])
-                # A fresh result is handed out as is; a view (of F, or a broadcast) is copied.
-                out[name] = v if v.base is None and v is not flat_input(F, v) else v.copy()
+                out[name] = buf[pos]
                 pos += 1
                 continue
             r, c = shape
-            vals = [column(v) for v in flat[pos:pos + r * c]]
-            pos += r * c
-            if r * c == 0:
+            k = r * c
+            if k == 0:
                 arr = np.zeros((*batch, r if c == 1 else c) if 1 in (r, c) else (*batch, r, c))
-            elif r == 1 or c == 1:
-                arr = np.stack(vals, axis=-1)
             else:
-                arr = np.stack(vals, axis=-1).reshape(*batch, r, c)
+                arr = np.ascontiguousarray(np.moveaxis(buf[pos:pos + k], 0, -1))
+                if r != 1 and c != 1:
+                    arr = arr.reshape(*batch, r, c)
+            pos += k
             out[name] = arr
         return out
-
-
-def flat_input(F, v):
-    """``v`` itself when it is one of the caller's input columns (a mapping's array)."""
-    if isinstance(F, Mapping):
-        for a in F.values():
-            if a is v:
-                return v
-    return None
 
 
 class _NumPyPrinter(NumPyPrinter):
