@@ -366,10 +366,6 @@ _EMPTY_SET = ("reports inconclusive: (8) holds because L_gB1 ≠ 0 on Int(S) (ze
 KNOWN_CHECKER_DISAGREEMENTS = {
     **{(m, f"mcbf.decrease[{b}]"): _EMPTY_SET for m in ("robots.toml", "robots_repaired.toml")
        for b in BARS},
-    ("dscp_fails.toml", "mclf.decrease[s1]"):
-        "reports inconclusive: float-level negative margins ~1e-7 at x ≈ 0 (where a = b = 0 exactly) "
-        "are not confirmed by re-evaluation, and an unconfirmed violation makes the verdict "
-        "inconclusive instead of passed",
 }
 
 SLOW = {"ring.toml", "robots.toml", "robots_repaired.toml"}
