@@ -64,6 +64,8 @@ class Robots:
             object.__setattr__(self, "starts", _starts(self.p))
         object.__setattr__(self, "_offset",
                            np.concatenate([self.targets, np.zeros((self.p, 1))], axis=1))
+        # the pair weights' numerator: k off the diagonal, 0 on it (no j = i term)
+        object.__setattr__(self, "_k_offdiag", self.k * (1.0 - np.eye(self.p)))
 
     @property
     def n(self) -> int:
@@ -73,6 +75,11 @@ class Robots:
     def offset(self) -> np.ndarray:
         """The equilibrium (q_i, 0) per robot, (p, 3): ``e = x − offset``."""
         return self._offset
+
+    @property
+    def k_offdiag(self) -> np.ndarray:
+        """``k (1 − δ_ij)``, (p, p): the coupling gain of each ordered pair."""
+        return self._k_offdiag
 
 
 def initial_histories(r: Robots, batch: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -89,52 +96,89 @@ def initial_histories(r: Robots, batch: int, seed: int) -> tuple[np.ndarray, np.
     return x0, v
 
 
+def _plane(a: np.ndarray) -> np.ndarray:
+    """The positions of (…, p, 3) robot states as complex numbers ``px + i py``, (…, p).
+
+    A zero-copy view (each robot's ``(px, py)`` pair is contiguous), and it is written
+    through: planar vectors as complex numbers turn a rotation by θ into one product
+    with ``e^{iθ}`` and a distance into one ``abs``.
+    """
+    return a[..., :2].view(np.complex128)[..., 0]
+
+
+_UNIT = np.array([0.0, np.pi / 2])
+
+
+def _rotation(theta: np.ndarray) -> np.ndarray:
+    """``e^{iθ} = cos θ + i sin θ`` for θ (…, p): cos(θ) and cos(θ − π/2) in one call."""
+    return np.cos(theta[..., None] - _UNIT).view(np.complex128)[..., 0]
+
+
 def coupling(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
     """f(x_t) of eq. (18) for states ``x`` and delayed states ``xd``, both (B, p, 3).
 
-    ``Σ_j w_ij (p_i − q_j) = p_i Σ_j w_ij − Σ_j w_ij q_j`` (q = delayed positions): a row
-    sum and a matrix product instead of a (B, p, p, 2) difference tensor and its
-    reduction (4.5× faster at p = 100, 1.7× for a batch of 1000 four-robot systems).
+    ``f_i = Σ_{j≠i} k (p_i − q_j) / (|p_i − q_j| + ε)`` with positions as complex
+    numbers (q = delayed positions): the (B, p, p) differences, one weight per pair
+    (``k`` off the diagonal, 0 on it, so the j = i term vanishes), and one ``vecdot``.
     """
-    dx = x[:, :, None, 0] - xd[:, None, :, 0]  # (B, i, j)
-    dy = x[:, :, None, 1] - xd[:, None, :, 1]
-    w = r.k / (np.sqrt(dx * dx + dy * dy) + r.eps)
-    idx = np.arange(r.p)
-    w[:, idx, idx] = 0.0
     f = np.zeros_like(x)
-    f[:, :, :2] = x[:, :, :2] * w.sum(axis=2)[:, :, None] - w @ xd[:, :, :2]
+    pf = _plane(f)
+    pf[...] = coupling_plane(r, _plane(x), _plane(xd))
     return f
+
+
+def coupling_plane(r: Robots, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The planar coupling ``f_i1 + i f_i2`` from positions ``P`` and delayed ``Q`` (B, p)."""
+    D = P[:, :, None] - Q[:, None, :]  # (B, i, j)
+    w = r.k_offdiag / (np.abs(D) + r.eps)
+    return _rowdot(w, D)
+
+
+def _rowdot(w: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """``Σ_j w_ij D_ij`` for real ``w``, complex ``D`` (B, p, p): (B, p)."""
+    if _VECDOT is not None:
+        return _VECDOT(w, D)  # conjugates its first argument: void for a real w
+    return np.einsum("bij,bij->bi", w, D)
+
+
+_VECDOT = getattr(np, "vecdot", None)  # numpy >= 2.0
 
 
 def input_apply(theta: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``R(θ) J⁻ᵀ ρ_w u`` for θ (B, p) and u (B, p, 3)."""
     v = u @ _INPUT_T  # (J⁻ᵀ ρ_w u)_l = Σ_k (ρ_w J⁻ᵀ)_lk u_k
-    c, s = np.cos(theta), np.sin(theta)
-    out = np.empty_like(v)
-    out[..., 0] = c * v[..., 0] - s * v[..., 1]
-    out[..., 1] = s * v[..., 0] + c * v[..., 1]
-    out[..., 2] = v[..., 2]
-    return out
+    pv = _plane(v)
+    pv *= _rotation(theta)  # R(θ) on (v_1, v_2); v_3 unchanged
+    return v
 
 
 def feedback(r: Robots, x: np.ndarray) -> np.ndarray:
     """``u = M(θ)⁻¹ (−K e)`` with ``M⁻¹ = Jᵀ R(θ)ᵀ / ρ_w``: (B, p, 3)."""
-    w = -r.gain * (x - r.offset)  # −K e, e = (p − q, θ)
-    c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
-    rt = np.empty_like(w)
-    rt[..., 0] = c * w[..., 0] + s * w[..., 1]
-    rt[..., 1] = -s * w[..., 0] + c * w[..., 1]
-    rt[..., 2] = w[..., 2]
-    return rt @ _FEEDBACK  # (Jᵀ v)_l / ρ_w = Σ_k v_k J_kl / ρ_w
+    w = (r.offset - x) * r.gain  # −K e, e = (p − q, θ)
+    pw = _plane(w)
+    pw *= _rotation(-x[..., 2])  # R(θ)ᵀ = R(−θ)
+    return w @ _FEEDBACK  # (Jᵀ v)_l / ρ_w = Σ_k v_k J_kl / ρ_w
+
+
+def feedback_flat(r: Robots, x: np.ndarray) -> np.ndarray:
+    """:func:`feedback` for flat states (B, 3p) -> (B, 3p)."""
+    B = x.shape[0]
+    return feedback(r, x.reshape(B, r.p, 3)).reshape(B, r.n)
+
+
+def open_loop_flat(r: Robots, x: np.ndarray, xd: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """ẋ = f(x_t) + M(θ) u for flat states, delayed states and inputs (B, 3p)."""
+    B = x.shape[0]
+    X = x.reshape(B, r.p, 3)
+    dx = input_apply(X[..., 2], u.reshape(B, r.p, 3))
+    pd = _plane(dx)
+    pd += coupling_plane(r, _plane(X), _plane(xd.reshape(B, r.p, 3)))
+    return dx.reshape(B, r.n)
 
 
 def closed_loop(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
     """ẋ of the closed loop for flat states (B, 3p): f + M(θ) u(x)."""
-    B = x.shape[0]
-    X = x.reshape(B, r.p, 3)
-    Xd = xd.reshape(B, r.p, 3)
-    u = feedback(r, X)
-    return (coupling(r, X, Xd) + input_apply(X[..., 2], u)).reshape(B, r.n)
+    return open_loop_flat(r, x, xd, feedback_flat(r, x))
 
 
 def jitcdde_equations(r: Robots, helpers: bool = True) -> tuple[list, list]:

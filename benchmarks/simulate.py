@@ -53,20 +53,15 @@ LIGHT_FLAGS = ["-std=c11", "-O1", "-ffast-math", "-g0", "-Wno-unknown-pragmas"]
 
 def certify_problem(r: R.Robots, x0: np.ndarray, v: np.ndarray) -> DDEProblem:
     """The robots as a DDEProblem: u from the controller on the live history buffer."""
-    p = r.p
 
     def history(th):
         return x0[:, :, None] + v[:, :, None] * th[None, None, :]
 
     def rhs(t, x, xd, aux, u):
-        B = x.shape[0]
-        X = x.reshape(B, p, 3)
-        f = R.coupling(r, X, xd[0].reshape(B, p, 3))
-        return (f + R.input_apply(X[..., 2], u.reshape(B, p, 3))).reshape(B, r.n)
+        return R.open_loop_flat(r, x, xd[0], u)
 
     def control(t, x, xd, aux):
-        B = x.shape[0]
-        return R.feedback(r, x.reshape(B, p, 3)).reshape(B, r.n), 0
+        return R.feedback_flat(r, x), 0
 
     return DDEProblem(
         n=r.n, rhs=rhs, history=history, delays=(r.tau,), m=r.n, control=control
