@@ -397,6 +397,109 @@ def _dp5_dense(t0: float, h: float, z0: FloatArray, z1: FloatArray, ks, r5: Floa
     return dense
 
 
+class _LookupPlan:
+    """Every delayed value a fixed-step RK4 run reads, planned from its grid.
+
+    On a fixed grid the instants ``t − τ_k`` read at every node (right side), at the two
+    mid stages of a step (they share theirs) and at its last stage are known before the
+    run starts, and since ``h ≤ τ_min`` each of them lies in the history or on an
+    interval that is already stored when it is read (the method of steps).  They are
+    classified once here, exactly as :meth:`_Run._point` classifies one instant (history
+    with its one-sided values at declared jumps, a stored node within ``tol``, or the
+    cubic Hermite piece of interval ``j``), and evaluated in blocks: when an event is
+    read that is not in the current block, it and every following event whose nodes are
+    all stored are evaluated at once — one vectorised Hermite evaluation for about
+    ``3 τ_min / h`` events, one history call for the first ``τ`` — instead of one search
+    and four small products per stage.  Same formulas, same order of operations, same
+    snapping: the values are the pointwise path's, bit for bit.
+
+    Event ``e = 3 i + c``: ``c = 0`` node ``i`` (right side), ``c = 1`` the mid stages of
+    step ``i``, ``c = 2`` its last stage (left side).
+    """
+
+    _HIST, _NODE, _HERM = 0, 1, 2
+    #: elements per block buffer (delays × batch × states per event): ~1 MB
+    BLOCK_ELEMENTS = 1 << 17
+
+    def __init__(self, run: _Run, grid: FloatArray):
+        tol = run.tol
+        ns = grid.size - 1
+        h = grid[1:] - grid[:-1]
+        ts = np.empty(3 * ns + 1)
+        ts[0::3] = grid
+        ts[1::3] = grid[:-1] + 0.5 * h  # the stage times as the step computes them
+        ts[2::3] = grid[:-1] + 1.0 * h
+        left = np.zeros(ts.size, dtype=bool)
+        left[2::3] = True
+        s = ts[:, None] - run.delays[None, :]  # (E, nd)
+        jumps = run.jumps
+        left_at_0 = bool(jumps.size) and jumps[-1] == 0
+        hist = (s < -tol) | ((s <= tol) & left[:, None] & left_at_0)
+        stored = ~hist & (s > tol)
+        j = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, ns)
+        lo = stored & (np.abs(s - grid[j]) <= tol)
+        j1 = np.minimum(j + 1, ns)
+        hi = stored & ~lo & (j + 1 <= ns) & (np.abs(s - grid[j1]) <= tol)
+        herm = stored & ~lo & ~hi
+        kind = np.full(s.shape, self._NODE, dtype=np.int8)  # s within tol of 0: node 0
+        idx = np.zeros(s.shape, dtype=np.intp)
+        kind[herm] = self._HERM
+        idx[herm] = j[herm]
+        idx[lo] = j[lo]
+        idx[hi] = j1[hi]
+        need = idx + herm  # the last node each value reads
+        # history: ξ(s), or its one-sided value at a declared jump (as _history_sided)
+        theta = np.minimum(s, 0.0)
+        kind[hist] = self._HIST
+        need[hist] = -1
+        if jumps.size and hist.any():
+            near = np.abs(theta[:, :, None] - jumps[None, None, :])
+            at = hist & (near.min(axis=2) <= tol)
+            jj = jumps[near.argmin(axis=2)]
+            side_left = np.broadcast_to(left[:, None], s.shape)
+            own = at & (jj == 0.0) & ~side_left  # x(0) itself, from the right
+            kind[own], idx[own], need[own] = self._NODE, 0, 0
+            rest = at & ~own
+            theta[rest] = np.where(side_left[rest], np.nextafter(jj[rest], -np.inf),
+                                   np.nextafter(jj[rest], np.inf))
+        self.kind, self.idx, self.theta, self.s = kind, idx, theta, s
+        self.need = need.max(axis=1)
+        self.need_cum = np.maximum.accumulate(self.need)
+        nd = run.delays.size
+        per_event = max(1, nd * run.B * run.n)
+        self.cap = int(min(ts.size, max(4, self.BLOCK_ELEMENTS // per_event)))
+        self.buf = np.empty((self.cap, nd, run.B, run.n))
+        self.e0 = self.e1 = 0
+
+    def values(self, run: _Run, e: int) -> FloatArray | None:
+        """``xd`` ``(nd, B, n)`` of event ``e``, or None when its nodes are not stored yet."""
+        if self.e0 <= e < self.e1:
+            return self.buf[e - self.e0]
+        avail = run.N - 1
+        if self.need[e] > avail:
+            return None  # (only if the step exceeded the smallest delay: pointwise path)
+        e_end = int(self.need_cum.searchsorted(avail, side="right"))
+        e_end = min(max(e_end, e + 1), e + self.cap)
+        n = run.n
+        E = e_end - e
+        flat = self.buf[:E].reshape(-1, run.B, n)
+        kind = self.kind[e:e_end].ravel()
+        idx = self.idx[e:e_end].ravel()
+        m = kind == self._HERM
+        if m.any():
+            flat[m] = _hermite(run.T, run.Z, run.FR, run.FL, idx[m],
+                               self.s[e:e_end].ravel()[m])[:, :, :n]
+        m = kind == self._NODE
+        if m.any():
+            flat[m] = run.Z[idx[m], :, :n]
+        m = kind == self._HIST
+        if m.any():
+            flat[m] = run._history(self.theta[e:e_end].ravel()[m]).transpose(2, 0, 1)
+        self.e0, self.e1 = e, e_end
+        return self.buf[0]
+
+
+
 class _Run:
     """Mutable state of one call of :func:`integrate` (buffers, counters, status)."""
 
@@ -463,6 +566,7 @@ class _Run:
 
         self.n_evals = 0
         self._pcache: tuple = (None, -1, None)  # (s, N, x(s)) of the last interpolated point
+        self._plan: _LookupPlan | None = None  # fixed-step RK4: delayed values in blocks
         self.dense: Callable[[FloatArray], FloatArray] | None = None
         self.cap = 0
         self.N = 0  # number of stored nodes
@@ -668,11 +772,15 @@ class _Run:
 
     # ---------------------------------------------------------------- features & rhs
     def _features(
-        self, t: float, z: FloatArray, side: str, need_aux: bool = True
+        self, t: float, z: FloatArray, side: str, need_aux: bool = True, event: int = -1
     ) -> tuple[FloatArray, FloatArray]:
-        xd = np.empty((self.delays.size, self.B, self.n))
-        for i, d in enumerate(self.delays):
-            xd[i] = self._point(t - d, side, t, z)
+        xd = None
+        if event >= 0 and self._plan is not None:
+            xd = self._plan.values(self, event)
+        if xd is None:
+            xd = np.empty((self.delays.size, self.B, self.n))
+            for i, d in enumerate(self.delays):
+                xd[i] = self._point(t - d, side, t, z)
         if self.augmented:
             aux = z[:, self.n :]
         elif self.k and need_aux:
@@ -692,7 +800,8 @@ class _Run:
         return u, st
 
     def _deriv(self, t: float, z: FloatArray, side: str, sample: bool = False,
-               node: bool = False, feats: tuple[FloatArray, FloatArray] | None = None):
+               node: bool = False, feats: tuple[FloatArray, FloatArray] | None = None,
+               event: int = -1):
         """(ż, u, control status, xd, aux) at a stage or node.
 
         ``node``: the integral features are needed whatever reads them (they are
@@ -705,7 +814,7 @@ class _Run:
         if feats is None:
             need_aux = (node or self.p.integrals_in_rhs
                         or (evaluate_control and self.p.integrals_in_control))
-            xd, aux = self._features(t, z, side, need_aux)
+            xd, aux = self._features(t, z, side, need_aux, event)
         else:
             xd, aux = feats
         if self.m == 0:
@@ -784,10 +893,11 @@ class _Run:
             if not self._near(self.value_jumps, t):
                 # only ẋ jumps here (a new sample of the held input): the delayed values and
                 # integrals are the same from both sides, so both derivatives share them
-                feats = self._features(t, z, "right", True)
+                feats = self._features(t, z, "right", True, 3 * i)
             # evaluated before the right one: a sample node must see the old held input
             f_left = self._deriv(t, z, "left", feats=feats)[0]
-        fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample, node=True, feats=feats)
+        fr, u, st, xd, aux = self._deriv(t, z, "right", sample=sample, node=True, feats=feats,
+                                         event=3 * i)
         self.N += 1
         self.FR[i] = fr
         self.FL[i] = fr if (i == 0 or not jump) else f_left
@@ -882,6 +992,7 @@ class _Run:
                     f"{grid.size - 1} steps exceed max_steps={self.s.max_steps}: raise it or h"
                 )
             self._alloc(grid.size)
+            self._plan = self._make_plan(grid)
             # classify every node once (vectorised) instead of once per step
             self.node_flags = list(
                 zip(
@@ -911,19 +1022,38 @@ class _Run:
                 n_rej = self._run_adaptive()
         return self._result(time.perf_counter() - t0, n_rej)
 
+    def _make_plan(self, grid: FloatArray) -> _LookupPlan | None:
+        """The delayed values of a fixed-step run, planned (None: read pointwise)."""
+        if self.delays.size and float(self.delays.min()) > 2 * self.tol:
+            return _LookupPlan(self, grid)
+        return None
+
     def _run_fixed(self, grid: FloatArray) -> int:
+        """Classical RK4 on the grid (``_RK4``'s tableau written out, same operations)."""
+        dense = self.k and not self.augmented
+        deriv = self._deriv
         for i in range(grid.size - 1):
-            if self.dead.all():
+            if self.any_dead and self.dead.all():
                 break
             t, t1 = grid[i], grid[i + 1]
             h = t1 - t
             z = self.Z[i]
-            ks = self._stages(_RK4, t, h, z, self.FR[i])
-            # b = (1/6, 1/3, 1/3, 1/6)
-            z1 = z + (h / 6) * (ks[0] + ks[3] + 2.0 * (ks[1] + ks[2]))
+            k1 = self.FR[i]
+            e = 3 * i
+            tm = t + 0.5 * h
+            k2 = deriv(tm, z + (h * 0.5) * k1, "mid", event=e + 1)[0]
+            k3 = deriv(tm, z + (h * 0.5) * k2, "mid", event=e + 1)[0]
+            k4 = deriv(t + 1.0 * h, z + (h * 1.0) * k3, "left", event=e + 2)[0]
+            # b = (1/6, 1/3, 1/3, 1/6): z + (h/6) (k1 + k4 + 2 (k2 + k3)), in place
+            acc = k2 + k3
+            acc *= 2.0
+            z1 = k1 + k4
+            z1 += acc
+            z1 *= h / 6
+            z1 += z
             z1 = self._check_state(z1, z, t1)
-            if self.k and not self.augmented:
-                self.dense = _rk4_dense(t, h, z, ks)
+            if dense:
+                self.dense = _rk4_dense(t, h, z, [k1, k2, k3, k4])
             self._node(z1, t1, None)
             self.dense = None
         return 0
