@@ -106,12 +106,9 @@ def _plane(a: np.ndarray) -> np.ndarray:
     return a[..., :2].view(np.complex128)[..., 0]
 
 
-_UNIT = np.array([0.0, np.pi / 2])
-
-
-def _rotation(theta: np.ndarray) -> np.ndarray:
-    """``e^{iθ} = cos θ + i sin θ`` for θ (…, p): cos(θ) and cos(θ − π/2) in one call."""
-    return np.cos(theta[..., None] - _UNIT).view(np.complex128)[..., 0]
+def _rotation(theta: np.ndarray, sign: complex = 1j) -> np.ndarray:
+    """``e^{±iθ} = cos θ ± i sin θ`` for θ (…, p) (``sign`` ``1j`` or ``-1j``)."""
+    return np.exp(theta * sign)
 
 
 def coupling(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
@@ -156,7 +153,7 @@ def feedback(r: Robots, x: np.ndarray) -> np.ndarray:
     """``u = M(θ)⁻¹ (−K e)`` with ``M⁻¹ = Jᵀ R(θ)ᵀ / ρ_w``: (B, p, 3)."""
     w = (r.offset - x) * r.gain  # −K e, e = (p − q, θ)
     pw = _plane(w)
-    pw *= _rotation(-x[..., 2])  # R(θ)ᵀ = R(−θ)
+    pw *= _rotation(x[..., 2], -1j)  # R(θ)ᵀ = R(−θ)
     return w @ _FEEDBACK  # (Jᵀ v)_l / ρ_w = Σ_k v_k J_kl / ρ_w
 
 
