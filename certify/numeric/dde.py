@@ -321,6 +321,11 @@ def _hermite(
     Uses the right derivative at the left end and the left derivative at the right
     end, so a jump of ẋ at a node never leaks into the neighbouring piece.
     """
+    return _hermite_apply(X, FR, FL, j, _hermite_weights(T, j, s))
+
+
+def _hermite_weights(T: FloatArray, j: NDArray, s: FloatArray) -> tuple[FloatArray, ...]:
+    """The four basis weights ``(K, 1, 1)`` of :func:`_hermite` (derivative ones × dt)."""
     dt = T[j + 1] - T[j]
     r = (s - T[j]) / dt
     r2 = r * r
@@ -329,6 +334,13 @@ def _hermite(
     h10 = ((r3 - 2 * r2 + r) * dt)[:, None, None]
     h01 = (-2 * r3 + 3 * r2)[:, None, None]
     h11 = ((r3 - r2) * dt)[:, None, None]
+    return h00, h10, h01, h11
+
+
+def _hermite_apply(
+    X: FloatArray, FR: FloatArray, FL: FloatArray, j: NDArray, w: tuple[FloatArray, ...]
+) -> FloatArray:
+    h00, h10, h01, h11 = w
     out = np.take(X, j, axis=0)  # a new array: accumulate in place (one temporary per term)
     out *= h00
     out += h10 * FR[j]
@@ -462,10 +474,19 @@ class _LookupPlan:
             rest = at & ~own
             theta[rest] = np.where(side_left[rest], np.nextafter(jj[rest], -np.inf),
                                    np.nextafter(jj[rest], np.inf))
-        self.kind, self.idx, self.theta, self.s = kind, idx, theta, s
+        nd = run.delays.size
+        # flat positions (e·nd + k) of each kind, with what evaluating them takes
+        kind, idx, theta, s = kind.ravel(), idx.ravel(), theta.ravel(), s.ravel()
+        self.herm_pos = np.flatnonzero(kind == self._HERM)
+        self.herm_j = idx[self.herm_pos]
+        self.herm_w = _hermite_weights(grid, self.herm_j, s[self.herm_pos])
+        self.node_pos = np.flatnonzero(kind == self._NODE)
+        self.node_j = idx[self.node_pos]
+        self.hist_pos = np.flatnonzero(kind == self._HIST)
+        self.hist_theta = theta[self.hist_pos]
+        self.nd = nd
         self.need = need.max(axis=1)
         self.need_cum = np.maximum.accumulate(self.need)
-        nd = run.delays.size
         per_event = max(1, nd * run.B * run.n)
         self.cap = int(min(ts.size, max(4, self.BLOCK_ELEMENTS // per_event)))
         self.buf = np.empty((self.cap, nd, run.B, run.n))
@@ -481,20 +502,19 @@ class _LookupPlan:
         e_end = int(self.need_cum.searchsorted(avail, side="right"))
         e_end = min(max(e_end, e + 1), e + self.cap)
         n = run.n
-        E = e_end - e
-        flat = self.buf[:E].reshape(-1, run.B, n)
-        kind = self.kind[e:e_end].ravel()
-        idx = self.idx[e:e_end].ravel()
-        m = kind == self._HERM
-        if m.any():
-            flat[m] = _hermite(run.T, run.Z, run.FR, run.FL, idx[m],
-                               self.s[e:e_end].ravel()[m])[:, :, :n]
-        m = kind == self._NODE
-        if m.any():
-            flat[m] = run.Z[idx[m], :, :n]
-        m = kind == self._HIST
-        if m.any():
-            flat[m] = run._history(self.theta[e:e_end].ravel()[m]).transpose(2, 0, 1)
+        lo, hi = e * self.nd, e_end * self.nd
+        flat = self.buf[: e_end - e].reshape(-1, run.B, n)
+        a, b = self.herm_pos.searchsorted((lo, hi))
+        if b > a:
+            w = tuple(wk[a:b] for wk in self.herm_w)
+            flat[self.herm_pos[a:b] - lo] = _hermite_apply(
+                run.Z, run.FR, run.FL, self.herm_j[a:b], w)[:, :, :n]
+        a, b = self.node_pos.searchsorted((lo, hi))
+        if b > a:
+            flat[self.node_pos[a:b] - lo] = run.Z[self.node_j[a:b], :, :n]
+        a, b = self.hist_pos.searchsorted((lo, hi))
+        if b > a:
+            flat[self.hist_pos[a:b] - lo] = run._history(self.hist_theta[a:b]).transpose(2, 0, 1)
         self.e0, self.e1 = e, e_end
         return self.buf[0]
 
@@ -795,7 +815,8 @@ class _Run:
 
     def _control(self, t: float, x: FloatArray, xd: FloatArray, aux: FloatArray):
         u, st = self.p.control(t, x, xd, aux)  # type: ignore[misc]
-        u = np.asarray(u, dtype=float).reshape(self.B, self.m)
+        if type(u) is not np.ndarray or u.dtype != np.float64 or u.shape != (self.B, self.m):
+            u = np.asarray(u, dtype=float).reshape(self.B, self.m)
         st = self.st0 if type(st) is int and st == 0 else _batch(st, np.int64, self.B)
         return u, st
 
@@ -809,14 +830,17 @@ class _Run:
         computed at this (t, z) on the same side.
         """
         self.n_evals += 1
-        x = z[:, : self.n]
+        x = z if self.nz == self.n else z[:, : self.n]
         evaluate_control = self.m > 0 and (self.Ts is None or sample)
-        if feats is None:
+        pl = self._plan
+        if feats is not None:
+            xd, aux = feats
+        elif self.k == 0 and pl is not None and pl.e0 <= event < pl.e1:
+            xd, aux = pl.buf[event - pl.e0], self.aux_empty  # (the planned fast path)
+        else:
             need_aux = (node or self.p.integrals_in_rhs
                         or (evaluate_control and self.p.integrals_in_control))
             xd, aux = self._features(t, z, side, need_aux, event)
-        else:
-            xd, aux = feats
         if self.m == 0:
             u, st = self.u0, self.st0
         elif evaluate_control:
@@ -903,7 +927,8 @@ class _Run:
         self.FL[i] = fr if (i == 0 or not jump) else f_left
         self.U[i] = u
         self.CS[i] = st
-        self.AUX[i] = aux
+        if self.k:
+            self.AUX[i] = aux
         x = z[:, : self.n]
         if self.m and not np.isfinite(u).all():
             bad_u = ~np.all(np.isfinite(u), axis=1)
@@ -1032,10 +1057,11 @@ class _Run:
         """Classical RK4 on the grid (``_RK4``'s tableau written out, same operations)."""
         dense = self.k and not self.augmented
         deriv = self._deriv
+        times = grid.tolist()  # Python floats: the same arithmetic, less overhead
         for i in range(grid.size - 1):
             if self.any_dead and self.dead.all():
                 break
-            t, t1 = grid[i], grid[i + 1]
+            t, t1 = times[i], times[i + 1]
             h = t1 - t
             z = self.Z[i]
             k1 = self.FR[i]
