@@ -477,3 +477,89 @@ def test_verifier_does_not_depend_on_global_precision(ball_proof):
         assert verify_interval(d, m, [x, y])[0]
     finally:
         ctx.prec = old
+
+
+# --------------------------------------------------------------------------- constraint g ≥ 0
+# m = x² + y² is positive on the annulus-like set {x² + y² ≥ 1/4} of the box, 0 at the origin:
+# with the constraint the cover may skip the disc (leaves "outside"), without it no proof.
+ANNULUS = x**2 + y**2 - sp.Rational(1, 4)
+
+
+@pytest.fixture(scope="module")
+def constrained_proof():
+    m = x**2 + y**2
+    p = prove_positive(m, {x: (-1, 1), y: (-1, 1)}, constraint=ANNULUS, centered=False)
+    assert p.proved and p.stats["leaves_outside"] > 0, (p.reason, p.stats)
+    assert "g(x, y) ≥ 0" in p.statement
+    return m, p.to_dict()
+
+
+def test_constraint_cover_verifies_only_against_its_constraint(constrained_proof):
+    m, d = constrained_proof
+    ok, why = verify_interval(json.dumps(d), m, [x, y], constraint=ANNULUS)
+    assert ok and "outside g ≥ 0" in why
+    ok, why = verify_interval(d, m, [x, y])  # asked for the whole box: the file proves less
+    assert not ok and "constraint" in why
+    ok, why = verify_interval(d, m, [x, y], constraint=ANNULUS - sp.Rational(1, 8))
+    assert not ok and "constraint differs" in why
+    unconstrained = prove_positive(2 + sp.sin(x), {x: (-1, 1)}).to_dict()
+    ok, why = verify_interval(unconstrained, 2 + sp.sin(x), [x], constraint=x)
+    assert not ok and "no constraint" in why
+
+
+def test_an_outside_leaf_inside_the_set_is_rejected(constrained_proof):
+    m, d = constrained_proof
+    t = copy.deepcopy(d)
+    # the same tree checked against a constraint that holds everywhere (g = 1): no leaf is outside
+    t["constraint"]["expr"] = sp.srepr(sp.Integer(1))
+    ok, why = verify_interval(t, m, [x, y], constraint=sp.Integer(1))
+    assert not ok and "marked outside" in why
+
+
+def test_counterexample_lies_in_the_constraint_set():
+    # x − 1/2 < 0 for x < 1/2; with g = x the counterexample must have x ≥ 0
+    p = prove_positive(x - sp.Rational(1, 2), {x: (-1, 1)}, constraint=x)
+    assert p.verdict == "falsified"
+    px = F(p.counterexample["point"]["x"])
+    assert 0 <= px < F(1, 2)
+    d = p.to_dict()
+    assert verify_interval(d, x - sp.Rational(1, 2), [x], constraint=x)[0]
+    t = copy.deepcopy(d)
+    t["counterexample"]["point"]["x"] = "-1/2"  # m < 0 there, but g < 0: not in the set
+    ok, why = verify_interval(t, x - sp.Rational(1, 2), [x], constraint=x)
+    assert not ok and "constraint set" in why
+
+
+def test_dive_and_stop_do_not_change_a_proof_and_stop_early_on_failure():
+    m = x**2 + y**2
+    box = {x: (-1, 1), y: (-1, 1)}
+    a = prove_positive(m, box, constraint=ANNULUS, centered=False)
+    b = prove_positive(m, box, constraint=ANNULUS, centered=False, dive=True,
+                       stop_at_undecided=True)
+    assert a.proved and b.proved and a.tree == b.tree
+    # no constraint: m = 0 at the origin, never provable; stopping at the first small
+    # undecided box costs a few dozen boxes instead of a sweep
+    full = prove_positive(m, box, centered=False, min_width=F(1, 2**8))
+    fast = prove_positive(m, box, centered=False, min_width=F(1, 2**8), dive=True,
+                          stop_at_undecided=True)
+    assert full.verdict == fast.verdict == "inconclusive"
+    assert len(fast.undecided) == 1 and "stop_at_undecided" in fast.reason
+    assert fast.stats["boxes_processed"] < full.stats["boxes_processed"]
+
+
+def test_a_stored_enclosure_must_contain_the_recomputed_one(ball_proof):
+    m, d = ball_proof
+    t = copy.deepcopy(d)
+    node = t["tree"]
+    while "split" in node:
+        node = node["children"][-1]
+    assert node["leaf"] == "certified"
+    node["enclosure"]["lo"] = node["enclosure"]["hi"]  # a tighter bound than arb can show
+    ok, why = verify_interval(t, m, [x, y])
+    assert not ok and "does not contain the recomputed one" in why
+    node["enclosure"]["lo"] = "-1"  # a true but useless bound: it does not certify the leaf
+    ok, why = verify_interval(t, m, [x, y])
+    assert not ok and "does not certify" in why
+    del node["enclosure"]
+    ok, why = verify_interval(t, m, [x, y])
+    assert not ok and "missing" in why

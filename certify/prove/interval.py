@@ -15,7 +15,11 @@ What a proof states (DESIGN §2, "the region it covers is stated"):
     for all x in root_box with ‖x − c‖ > r:   m(x) > 0      (m(x) ≥ 0 with nonneg)
 
 where the ball ``‖x − c‖ ≤ r`` (max-norm ``"inf"`` or Euclidean ``"2"``) is the excluded
-region, absent when no ball is given.  This is the "region minus a ball of stated radius"
+region, absent when no ball is given.  With a ``constraint`` ``g`` the claim is only for
+the points of the box with ``g(x) ≥ 0``: a box on which the natural enclosure of ``g`` is
+certainly negative (upper bound < 0) is a leaf ``outside`` — the verifier recomputes that
+enclosure too.  (Used to prove that a set ``{N = 0} ∩ {g ≥ 0}`` is empty, by proving
+``Σ N_j² > 0`` there: :mod:`certify.prove.emptiness`.)  This is the "region minus a ball of stated radius"
 option of the issue.  The alternative, a *normalised* margin such as ``m/‖x‖²``, is a
 different expression: the caller builds it, and the proof names the expression it proves
 (``srepr``), so the proof states which one was used.
@@ -222,6 +226,7 @@ class IntervalProof:
     ``tree`` is the bisection tree: a node is ``{"split": {"dim", "var", "at"},
     "children": [lower, upper]}`` or a leaf ``{"leaf": kind, ...}`` with kind
     ``certified`` (plus ``method`` and ``enclosure`` as exact lo/hi/mid/rad), ``excluded``,
+    ``outside`` (the constraint ``g`` is certainly < 0 there; plus ``constraint_enclosure``),
     ``undecided`` or ``open`` (budget ran out).  ``counterexample`` (falsified only) maps
     symbol names to rational strings, with the high-precision enclosure of ``m`` there.
     """
@@ -237,6 +242,7 @@ class IntervalProof:
     counterexample: dict[str, Any] | None = None
     undecided: tuple[tuple[tuple[fmpq, fmpq], ...], ...] = ()
     stats: dict[str, Any] = field(default_factory=dict)
+    constraint: sympy.Expr | None = None
 
     def __post_init__(self) -> None:
         if self.verdict not in ("proved", "falsified", "inconclusive"):
@@ -257,7 +263,10 @@ class IntervalProof:
         if self.exclude is not None:
             c = ", ".join(self.exclude["center"])
             s += (f" with ‖x − ({c})‖_{self.exclude['norm']} > {self.exclude['radius']}")
-        return s + f", where m = {self.expr}"
+        if self.constraint is not None:
+            s += f" with g({names}) ≥ 0"
+        s += f", where m = {self.expr}"
+        return s + (f" and g = {self.constraint}" if self.constraint is not None else "")
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -271,6 +280,9 @@ class IntervalProof:
             "symbols": [str(s) for s in self.symbols],
             "box": [[_q_str(lo), _q_str(hi)] for lo, hi in self.box],
             "exclude": self.exclude,
+            **({} if self.constraint is None else {"constraint": {
+                "expr": sympy.srepr(self.constraint), "expr_str": str(self.constraint),
+                "relation": ">= 0"}}),
             "parameters": self.parameters,
             "produced_by": ("certify.prove.interval.prove_positive: best-first bisection at "
                             "exact midpoints; leaves enclosed with python-flint arb"),
@@ -331,6 +343,9 @@ def prove_positive(
     centered: bool = True,
     split: Literal["widest", "smear"] = "widest",
     prec: int = 53,
+    constraint: sympy.Expr | None = None,
+    stop_at_undecided: bool = False,
+    dive: bool = False,
 ) -> IntervalProof:
     """Branch-and-bound proof that ``expr > 0`` (``≥ 0`` with ``nonneg``) on ``box``,
     minus ``exclude_ball`` — the margin conditions of DESIGN §1 (Def. 4–6, eqs. (5), (8))
@@ -345,12 +360,25 @@ def prove_positive(
     no gradient enclosure is available, e.g. for Abs/Min/Max/atan2 or where ``m`` is
     undefined).  ``prec`` is arb's working precision in bits.
 
+    ``constraint`` ``g`` restricts the claim to ``{x in box : g(x) ≥ 0}`` (boxes where
+    ``g`` is certainly negative become ``outside`` leaves).  ``stop_at_undecided`` ends the
+    search at the first small box that still straddles zero (no proof is possible then, so
+    the rest of the work is wasted); ``dive`` examines, among boxes whose enclosures reach
+    equally low, the newest first (depth-first), so such a box surfaces after about
+    ``depth`` steps instead of a breadth-first sweep.  Neither changes a proof: whether a
+    box is certified, excluded or split depends on the box alone, so the tree of a proved
+    search is the same in any order.
+
     The search is deterministic (no randomness): same arguments ⇒ same proof.
     """
     if not isinstance(expr, sympy.Basic):
         raise UsageError(f"expr={expr!r} must be a sympy expression")
     symbols, root = _normalise_box(box)
     extra = expr.free_symbols - set(symbols)
+    if constraint is not None:
+        if not isinstance(constraint, sympy.Basic):
+            raise UsageError(f"constraint={constraint!r} must be a sympy expression")
+        extra |= constraint.free_symbols - set(symbols)
     if extra:
         raise UsageError(f"expression has symbols {sorted(map(str, extra))} not in the box "
                          f"{[str(s) for s in symbols]}; give them a range")
@@ -378,16 +406,22 @@ def prove_positive(
     parameters = {"nonneg": bool(nonneg), "prec": prec, "max_boxes": max_boxes,
                   "min_width": _q_str(mw), "min_width_is_relative": True,
                   "time_limit": time_limit, "centered": bool(centered), "split": split}
+    if constraint is not None or stop_at_undecided or dive:
+        parameters.update(stop_at_undecided=bool(stop_at_undecided), dive=bool(dive))
 
     with ctx.workprec(prec):
         # the gradient serves the centred form and the smear rule; compile it for either
         enc = _Encloser(expr, symbols, centered or split == "smear")
+        genc = None if constraint is None else _Encloser(constraint, symbols, centered=False)
         return _search(expr, symbols, root, enc, ball, exclude_json, excl, bool(nonneg),
-                       max_boxes, mw, time_limit, split, parameters, bool(centered))
+                       max_boxes, mw, time_limit, split, parameters, bool(centered),
+                       genc, constraint, bool(stop_at_undecided), bool(dive))
 
 
 def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonneg,
-            max_boxes, mw, time_limit, split, parameters, use_centered) -> IntervalProof:
+            max_boxes, mw, time_limit, split, parameters, use_centered,
+            genc: _Encloser | None = None, constraint: sympy.Expr | None = None,
+            stop_at_undecided: bool = False, dive: bool = False) -> IntervalProof:
     t0 = time.perf_counter()
     root_w = [hi - lo for lo, hi in root]
     min_w = [w * mw for w in root_w]
@@ -396,7 +430,7 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
     heap: list[tuple[float, int, tuple[tuple[fmpq, fmpq], ...], dict[str, Any]]] = []
     counter = 0
     heapq.heappush(heap, (0.0, counter, root, tree))
-    processed = certified = excluded = 0
+    processed = certified = excluded = outside = 0
     methods = {"natural": 0, "centered": 0}
     undecided: list[tuple[tuple[fmpq, fmpq], ...]] = []
     cex: dict[str, Any] | None = None
@@ -407,13 +441,15 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
             node.clear()
             node["leaf"] = "open"
         stats = {"boxes_processed": processed, "leaves_certified": certified,
-                 "leaves_excluded": excluded, "leaves_undecided": len(undecided),
+                 "leaves_excluded": excluded,
+                 **({"leaves_outside": outside} if genc is not None else {}),
+                 "leaves_undecided": len(undecided),
                  "leaves_open": len(heap), "by_method": dict(methods),
                  "seconds": round(time.perf_counter() - t0, 6)}
         return IntervalProof(expr=expr, symbols=symbols, box=root, verdict=verdict,
                              reason=reason, tree=tree, parameters=parameters,
                              exclude=exclude_json, counterexample=cex,
-                             undecided=tuple(undecided), stats=stats)
+                             undecided=tuple(undecided), stats=stats, constraint=constraint)
 
     while heap:
         if processed >= max_boxes:
@@ -428,6 +464,12 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
             node["leaf"] = "excluded"
             excluded += 1
             continue
+        if genc is not None:
+            gv = genc.natural(bx)
+            if gv is not None and gv[1] < 0:
+                node.update(leaf="outside", constraint_enclosure=_enc_json(gv))
+                outside += 1
+                continue
         nat = enc.natural(bx)
         if _certifies(nat, nonneg):
             node.update(leaf="certified", method="natural", enclosure=_enc_json(nat))
@@ -449,7 +491,7 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
                 best = (max(nat[0], cen[0]), min(nat[1], cen[1]))
         small = all(hi - lo <= w for (lo, hi), w in zip(bx, min_w))
         if (best is not None and best[1] < 0) or small:
-            found = _find_counterexample(enc, bx, ball, norm)
+            found = _find_counterexample(enc, bx, ball, norm, genc)
             if found is not None:
                 cex = found
                 node["leaf"] = "undecided"
@@ -459,6 +501,10 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
         if small:
             node["leaf"] = "undecided"
             undecided.append(bx)
+            if stop_at_undecided:
+                return finish("inconclusive", "a box below min_width still straddles zero "
+                              "(or the margin may be undefined there) and no point in it "
+                              "violates; search stopped there (stop_at_undecided)")
             continue
         d = _split_dim(bx, root_w, grad if split == "smear" else None)
         lo, hi = bx[d]
@@ -472,9 +518,10 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
         # best-first: the box whose enclosure reaches lowest is examined first, so a
         # counterexample surfaces early; the float is an ordering heuristic only.
         key = float(best[0]) if best is not None else float("-inf")
-        for child_box, child in ((left, lchild), (right, rchild)):
+        for child_box, child in ((right, rchild), (left, lchild)) if dive else \
+                ((left, lchild), (right, rchild)):
             counter += 1
-            heapq.heappush(heap, (key, counter, child_box, child))
+            heapq.heappush(heap, (key, -counter if dive else counter, child_box, child))
     if undecided:
         return finish("inconclusive",
                       f"{len(undecided)} box(es) below min_width still straddle zero (or "
@@ -482,7 +529,7 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
     if budget_reason:
         return finish("inconclusive", budget_reason)
     return finish("proved", "every leaf has a certified enclosure or lies in the excluded "
-                  "ball")
+                  "ball" + (" or outside the constraint set" if genc is not None else ""))
 
 
 def _split_dim(bx, root_w, grad: list[Interval] | None) -> int:
@@ -502,9 +549,11 @@ def _split_dim(bx, root_w, grad: list[Interval] | None) -> int:
     return best
 
 
-def _find_counterexample(enc: _Encloser, bx, ball, norm) -> dict[str, Any] | None:
-    """A rational point of ``bx`` outside the excluded ball where ``m`` is certainly < 0
-    at high precision: the midpoint first, then (for up to 8 dimensions) the corners."""
+def _find_counterexample(enc: _Encloser, bx, ball, norm,
+                         genc: _Encloser | None = None) -> dict[str, Any] | None:
+    """A rational point of ``bx`` outside the excluded ball (and with the constraint
+    certainly ≥ 0) where ``m`` is certainly < 0 at high precision: the midpoint first, then
+    (for up to 8 dimensions) the corners."""
     mids = tuple((lo + hi) / 2 for lo, hi in bx)
     candidates = [mids]
     if len(bx) <= 8:
@@ -515,6 +564,10 @@ def _find_counterexample(enc: _Encloser, bx, ball, norm) -> dict[str, Any] | Non
         for p in candidates:
             if ball is not None and not _point_outside_ball(p, ball[0], ball[1], norm):
                 continue
+            if genc is not None:
+                gv = genc.at_point(p)
+                if gv is None or not gv[0] >= 0:
+                    continue
             v = enc.at_point(p)
             if v is not None and v[1] < 0:
                 return {"point": {str(s): _q_str(x) for s, x in zip(enc.symbols, p)},
@@ -527,20 +580,29 @@ def _find_counterexample(enc: _Encloser, bx, ball, norm) -> dict[str, Any] | Non
 
 def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
                     symbols: Sequence[sympy.Symbol], *,
-                    nonneg: bool | None = None) -> tuple[bool, str]:
+                    nonneg: bool | None = None,
+                    constraint: sympy.Expr | None = None) -> tuple[bool, str]:
     """Re-check an interval proof from scratch, with no solver and no float in the decision.
 
     For a **proved** file: the tree's split points lie strictly inside their boxes (exact
     rationals), so its leaves tile the root box exactly; each ``excluded`` leaf lies inside
     the excluded ball (exact test); each ``certified`` leaf's enclosure of ``expr`` is
     recomputed with arb by its stated method and must have lower bound > 0 (≥ 0 if the
-    file says ``nonneg``).  For a **falsified** file: the point is in the root box, outside
-    the ball, and ``expr`` there is certainly negative (arb at the recorded precision).
+    file says ``nonneg``), and the enclosure the leaf stores must contain the recomputed
+    one (so every bound the file states is a true bound; a stored interval is a claim, not
+    an input).  ``outside`` leaves likewise: the recomputed enclosure of the constraint has
+    upper bound < 0 and lies in the stored one.  For a **falsified** file: the point is in
+    the root box, outside the ball (inside ``g ≥ 0``), and ``expr`` there is certainly
+    negative (arb at the recorded precision).
     ``ok`` is True when the file's verdict is confirmed; an inconclusive file confirms
     nothing and gives ``(False, reason)``.  ``expr`` and ``symbols`` come from the caller
     (the model), and must match the file's ``srepr`` and symbol names; pass ``nonneg`` to
     insist on the strict claim (``False``: a file proving only ``m ≥ 0`` is rejected).  The caller should also
     compare the file's ``box`` and ``exclude`` with the region it needs proved.
+    ``constraint`` is the ``g`` of a claim on ``{g ≥ 0}`` (from the caller, compared with
+    the file's ``srepr``): each ``outside`` leaf must have a recomputed natural enclosure of
+    ``g`` with upper bound < 0.  A file with a constraint is rejected when the caller gives
+    none (it proves less than the whole box), and the other way round.
 
     Raises ``ProofFileError`` if the file is not an interval proof at all; any defect in
     a well-formed file (a missing leaf, a moved split, another expression) is ``False``.
@@ -566,6 +628,15 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
                        f"{data['symbols']}")
     if sympy.srepr(expr) != data["expr"]:
         return False, "the expression differs from the one the file proves"
+    fc = data.get("constraint")
+    if constraint is None and fc is not None:
+        return False, ("the file proves the claim only where its constraint g ≥ 0 holds, but "
+                       "the whole box was asked for")
+    if constraint is not None:
+        if not isinstance(fc, Mapping) or fc.get("relation") != ">= 0":
+            return False, "the file has no constraint g ≥ 0, but one was asked for"
+        if sympy.srepr(constraint) != fc.get("expr"):
+            return False, "the constraint differs from the one the file states"
     box = data["box"]
     if not isinstance(box, list) or len(box) != len(symbols):
         return False, "root box has the wrong number of sides"
@@ -601,20 +672,25 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
     try:
         with ctx.workprec(prec):
             if verdict == "proved":
-                return _verify_tree(data["tree"], expr, symbols, root, ball, norm, file_nonneg)
+                return _verify_tree(data["tree"], expr, symbols, root, ball, norm, file_nonneg,
+                                    constraint)
             if verdict == "falsified":
                 return _verify_cex(data.get("counterexample"), expr, symbols, root, ball,
-                                   norm)
+                                   norm, constraint)
     except ProofFileError as exc:
         return False, f"rejected: {exc}"
     return False, f"verdict is {verdict!r}: nothing to confirm ({data.get('reason', '')})"
 
 
-def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg) -> tuple[bool, str]:
-    enc = _Encloser(expr, symbols, centered=True)
+def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg,
+                 constraint=None) -> tuple[bool, str]:
+    # the gradient (n more compiled expressions) is built only if a leaf uses the centred form
+    enc = _Encloser(expr, symbols, centered=False)
+    cenc: _Encloser | None = None
+    genc = None if constraint is None else _Encloser(constraint, symbols, centered=False)
     n = len(symbols)
     stack = [(tree, root, "root")]
-    leaves = excluded = 0
+    leaves = excluded = outside = 0
     while stack:
         node, bx, path = stack.pop()
         if not isinstance(node, Mapping):
@@ -640,30 +716,70 @@ def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg) -> tuple[bool, s
             if ball is None or not _box_inside_ball(bx, ball[0], ball[1], norm):
                 return False, f"leaf {path} is marked excluded but is not inside the ball"
             excluded += 1
+        elif kind == "outside":
+            gv = None if genc is None else genc.natural(bx)
+            if gv is None or not gv[1] < 0:
+                got = ("no constraint was given" if genc is None else
+                       "undefined/non-finite" if gv is None else f"upper bound {gv[1]}")
+                return False, (f"leaf {path} is marked outside the constraint set, but the "
+                               f"recomputed enclosure of g is not < 0 ({got})")
+            bad = _stored_enclosure(node, "constraint_enclosure", gv, path)
+            if bad is None and not _parse_q(node["constraint_enclosure"]["hi"], path) < 0:
+                bad = f"leaf {path}: the stored enclosure of g does not show g < 0"
+            if bad is not None:
+                return False, bad
+            outside += 1
         elif kind == "certified":
             method = node.get("method")
             if method == "natural":
                 iv = enc.natural(bx)
             elif method == "centered":
-                if enc.grad is None:
+                if cenc is None:
+                    cenc = _Encloser(expr, symbols, centered=True)
+                if cenc.grad is None:
                     return False, (f"leaf {path}: the centred form is not valid for this "
                                    "expression (non-smooth heads)")
                 # the mean-value form is only valid where m is C¹: require it as the prover does
-                iv = enc.centered(bx) if enc.natural(bx) is not None else None
+                iv = cenc.centered(bx) if cenc.natural(bx) is not None else None
             else:
                 return False, f"leaf {path}: unknown enclosure method {method!r}"
             if not _certifies(iv, nonneg):
                 rel = "≥ 0" if nonneg else "> 0"
                 got = "undefined/non-finite" if iv is None else f"lower bound {iv[0]}"
                 return False, f"leaf {path}: recomputed enclosure is not {rel} ({got})"
+            bad = _stored_enclosure(node, "enclosure", iv, path)
+            if bad is None:
+                slo = _parse_q(node["enclosure"]["lo"], path)
+                if not (slo >= 0 if nonneg else slo > 0):
+                    bad = f"leaf {path}: the stored enclosure does not certify the leaf"
+            if bad is not None:
+                return False, bad
         else:
             return False, f"leaf {path} is {kind!r}: the cover is incomplete"
+    parts = [f"{leaves - excluded - outside} certified by arb"]
+    if ball is not None:
+        parts.append(f"{excluded} inside the excluded ball")
+    if genc is not None:
+        parts.append(f"{outside} outside g ≥ 0 (arb)")
     return True, (f"cover checks: {leaves} leaves tile the root box exactly, "
-                  f"{leaves - excluded} certified by arb, {excluded} inside the excluded "
-                  "ball")
+                  + ", ".join(parts) + "; every stored enclosure contains the recomputed one")
 
 
-def _verify_cex(cex, expr, symbols, root, ball, norm) -> tuple[bool, str]:
+def _stored_enclosure(node: Mapping[str, Any], key: str, iv: Interval, path: str) -> str | None:
+    """The leaf's stored enclosure is a claim too: it must contain the recomputed (rigorous)
+    one, so every bound the file states is true.  ``None`` if it does, else the reason."""
+    st = node.get(key)
+    if not isinstance(st, Mapping) or "lo" not in st or "hi" not in st:
+        return f"leaf {path}: the stored {key} (lo/hi) is missing"
+    lo, hi = _parse_q(st["lo"], f"leaf {path}.{key}"), _parse_q(st["hi"], f"leaf {path}.{key}")
+    rlo, rhi = exact_to_fmpq(iv[0]), exact_to_fmpq(iv[1])
+    if not (lo <= rlo and rhi <= hi):
+        return (f"leaf {path}: the stored {key} [{_q_str(lo)}, {_q_str(hi)}] does not contain the "
+                f"recomputed one [{_q_str(rlo)}, {_q_str(rhi)}]")
+    return None
+
+
+def _verify_cex(cex, expr, symbols, root, ball, norm, constraint=None) -> tuple[bool, str]:
     if not isinstance(cex, Mapping) or not isinstance(cex.get("point"), Mapping):
         return False, "falsified file has no counterexample point"
     pt = cex["point"]
@@ -679,6 +795,10 @@ def _verify_cex(cex, expr, symbols, root, ball, norm) -> tuple[bool, str]:
         return False, "counterexample precision must be bits in [16, 1e5]"
     enc = _Encloser(expr, symbols, centered=False)
     with ctx.workprec(cprec):
+        if constraint is not None:
+            gv = _Encloser(constraint, symbols, centered=False).at_point(p)
+            if gv is None or not gv[0] >= 0:
+                return False, "the counterexample is not certainly in the constraint set g ≥ 0"
         v = enc.at_point(p)
         if v is None or not v[1] < 0:
             return False, "the margin is not certainly negative at the counterexample"
