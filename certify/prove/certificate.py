@@ -18,9 +18,10 @@ hash; it is re-parsed with :func:`certify.model.loader.loads_model` and the stor
 with exact parameter values, the lifted region is recomputed (arb, rounded outward), and
 the certificate is checked against *those* with the exact re-checkers
 (:func:`~certify.prove.small_gain.verify_small_gain`, :func:`~certify.prove.sos.verify_sos`,
-:func:`~certify.prove.interval.verify_interval`).  The stored ``statement``/``region`` are
-compared with the recomputed ones, so a file cannot state a larger region than it proves.
-No solver runs and no float enters a decision.
+:func:`~certify.prove.interval.verify_interval`, and for ``interval_emptiness``
+:func:`~certify.prove.emptiness.check_claim`, which re-derives the numerators of ``L_gB1``).
+The stored ``statement``/``region`` are compared with the recomputed ones, so a file cannot
+state a larger region than it proves.  No solver runs and no float enters a decision.
 """
 
 from __future__ import annotations
@@ -46,7 +47,9 @@ __all__ = [
     "ProofFile",
     "VerifyReport",
     "load_model_of",
+    "parse_claim",
     "read_proof",
+    "verify_claim",
     "verify_proof",
     "write_proof",
 ]
@@ -59,6 +62,8 @@ METHODS = {
     "small_gain_linear": "rational small-gain vector ζ, exact (Def. 4(iii)/6(iii))",
     "sos_putinar_v1": "rational Gram matrices and monomial bases, exact identity + LDLᵀ",
     "interval_cover": "bisection cover of a box with arb enclosures (+ exact identities)",
+    "interval_emptiness": ("bisection cover of a box ∩ {h_k >= 0} showing Σ N_j² > 0 for the "
+                           "numerators of L_gB1 (arb), so {L_gB1 = 0} ∩ Int(S) = ∅"),
     "lifted_counterexample": "a piecewise-constant history whose exact margin is negative",
     "none": "not proved",
 }
@@ -163,6 +168,23 @@ def _need(d: Mapping[str, Any], key: str, typ: type | tuple[type, ...], where: s
     return v
 
 
+def parse_claim(c: object, where: str = "claim") -> Claim:
+    """Validate one decoded claim object (as in a proof file's ``claims`` list)."""
+    w = where
+    if not isinstance(c, dict):
+        raise ProofFileError(f"{w}: must be an object")
+    cert = c.get("certificate")
+    if cert is not None and not isinstance(cert, dict):
+        raise ProofFileError(f"{w}: certificate must be an object or null")
+    return Claim(
+        id=_need(c, "id", str, w), kind=_need(c, "kind", str, w),
+        subject=_need(c, "subject", str, w), ref=_need(c, "ref", str, w),
+        method=_need(c, "method", str, w), verdict=_need(c, "verdict", str, w),
+        statement=_need(c, "statement", str, w), region=_need(c, "region", dict, w),
+        certificate=cert, reason=str(c.get("reason", "")),
+        seconds=float(c.get("seconds", 0.0)), notes=tuple(map(str, c.get("notes", []))))
+
+
 def parse_proof(doc: object, where: str = "proof file") -> ProofFile:
     """Validate a decoded JSON document; :class:`ProofFileError` says what is wrong."""
     if not isinstance(doc, dict):
@@ -179,21 +201,8 @@ def parse_proof(doc: object, where: str = "proof file") -> ProofFile:
     for k, v in overrides.items():
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ProofFileError(f"{where}: model.overrides[{k!r}] must be a number")
-    claims = []
-    for i, c in enumerate(_need(doc, "claims", list, where)):
-        w = f"{where}: claims[{i}]"
-        if not isinstance(c, dict):
-            raise ProofFileError(f"{w}: must be an object")
-        cert = c.get("certificate")
-        if cert is not None and not isinstance(cert, dict):
-            raise ProofFileError(f"{w}: certificate must be an object or null")
-        claims.append(Claim(
-            id=_need(c, "id", str, w), kind=_need(c, "kind", str, w),
-            subject=_need(c, "subject", str, w), ref=_need(c, "ref", str, w),
-            method=_need(c, "method", str, w), verdict=_need(c, "verdict", str, w),
-            statement=_need(c, "statement", str, w), region=_need(c, "region", dict, w),
-            certificate=cert, reason=str(c.get("reason", "")),
-            seconds=float(c.get("seconds", 0.0)), notes=tuple(map(str, c.get("notes", [])))))
+    claims = [parse_claim(c, f"{where}: claims[{i}]")
+              for i, c in enumerate(_need(doc, "claims", list, where))]
     na = []
     for i, n in enumerate(doc.get("not_attempted", [])):
         if not isinstance(n, dict):
@@ -421,10 +430,17 @@ def _canon(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, ensure_ascii=False)
 
 
+def _check_emptiness(model, claim: Claim) -> tuple[bool, str]:
+    from certify.prove.emptiness import check_claim
+
+    return check_claim(model, claim)
+
+
 _DISPATCH = {
     "small_gain_linear": _check_small_gain,
     "sos_putinar_v1": _check_sos,
     "interval_cover": _check_interval,
+    "interval_emptiness": _check_emptiness,
 }
 
 
@@ -436,25 +452,28 @@ def verify_proof(proof: ProofFile) -> VerifyReport:
         checks = tuple(ClaimCheck(c.id, c.verdict, False if c.verdict == "proved" else None,
                                   "model could not be rebuilt") for c in proof.claims)
         return VerifyReport(checks, False, str(exc))
-    out = []
-    for c in proof.claims:
-        if c.verdict == "falsified" and c.certificate is not None:
-            check = _check_lifted_cex if c.method == "lifted_counterexample" else _check_sg_cex
-            try:
-                ok, why = check(model, c)
-            except (ProofFileError, UsageError, KeyError, TypeError, ValueError) as exc:
-                raise ProofFileError(f"claim {c.id}: malformed counterexample: {exc!r}") from None
-            out.append(ClaimCheck(c.id, c.verdict, bool(ok), why))
-            continue
-        if c.verdict != "proved":
-            out.append(ClaimCheck(c.id, c.verdict, None, c.reason or "not claimed"))
-            continue
-        try:
-            ok, why = _DISPATCH[c.method](model, c)
-        except ProofFileError as exc:  # malformed, not merely wrong: exit code 2
-            raise ProofFileError(f"claim {c.id}: {exc}") from None
-        except (UsageError, KeyError, TypeError, ValueError) as exc:
-            raise ProofFileError(f"claim {c.id}: malformed certificate: {exc!r}") from None
-        out.append(ClaimCheck(c.id, c.verdict, bool(ok), why))
+    out = [verify_claim(model, c) for c in proof.claims]
     return VerifyReport(tuple(out), True, "model text matches its sha256 and re-parses")
+
+
+def verify_claim(model, c: Claim) -> ClaimCheck:
+    """Re-check one claim against ``model`` (the per-claim step of :func:`verify_proof`;
+    ``certify check`` uses it for the proofs it builds in-process).  Raises
+    :class:`ProofFileError` for a malformed certificate."""
+    if c.verdict == "falsified" and c.certificate is not None:
+        check = _check_lifted_cex if c.method == "lifted_counterexample" else _check_sg_cex
+        try:
+            ok, why = check(model, c)
+        except (ProofFileError, UsageError, KeyError, TypeError, ValueError) as exc:
+            raise ProofFileError(f"claim {c.id}: malformed counterexample: {exc!r}") from None
+        return ClaimCheck(c.id, c.verdict, bool(ok), why)
+    if c.verdict != "proved":
+        return ClaimCheck(c.id, c.verdict, None, c.reason or "not claimed")
+    try:
+        ok, why = _DISPATCH[c.method](model, c)
+    except ProofFileError as exc:  # malformed, not merely wrong: exit code 2
+        raise ProofFileError(f"claim {c.id}: {exc}") from None
+    except (UsageError, KeyError, TypeError, ValueError) as exc:
+        raise ProofFileError(f"claim {c.id}: malformed certificate: {exc!r}") from None
+    return ClaimCheck(c.id, c.verdict, bool(ok), why)
 

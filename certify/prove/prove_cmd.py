@@ -12,7 +12,10 @@ are attempted, and how (DESIGN.md §1–§2):
   ``{b_i = 0}`` (equality multipliers) over the lifted box (:mod:`certify.prove.lift`);
 * ``mcbf.bounds[k]`` (Def. 6(i)) for barriers ``B = B1(p)`` with a disc-shaped unsafe set:
   interval cover of ``B > 0`` and of the α-bounds (exact identities when they are) on the
-  region minus a stated closed disc around the obstacle.
+  region minus a stated closed disc around the obstacle;
+* ``mcbf.decrease[k]`` (Def. 6(ii), eq. (8)) with unbounded inputs: interval cover showing
+  ``{L_gB1 = 0} ∩ Int(S) ∩ region = ∅`` (:mod:`certify.prove.emptiness`), so (8) holds
+  trivially there.
 
 Everything else is listed under ``not_attempted`` with the reason.  Exit code 0 when the
 file was written (whatever was proved), 2 on bad input.
@@ -188,9 +191,16 @@ def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
                   notes=(f"cover stats: {stats}",))
 
 
+def _barrier_decrease(model, name: str) -> Claim | NotAttempted:
+    from certify.prove.emptiness import prove_barrier_decrease
+
+    return prove_barrier_decrease(model, name)
+
+
 def prove_condition(model, cid: str) -> Claim | NotAttempted:
     """Attempt one condition by id (``mclf.decrease[s1]``, ``mclf.small_gain``,
-    ``mcbf.bounds[r1_o1]``, ``mcbf.small_gain``); anything else is not attempted."""
+    ``mcbf.bounds[r1_o1]``, ``mcbf.decrease[r1_o1]``, ``mcbf.small_gain``); anything else
+    is not attempted."""
     kind, _, rest = cid.partition("[")
     subject = rest[:-1] if rest.endswith("]") else ""
     if kind in ("mclf.small_gain", "mcbf.small_gain") and not rest:
@@ -199,6 +209,8 @@ def prove_condition(model, cid: str) -> Claim | NotAttempted:
         return _decrease(model, subject)
     if kind == "mcbf.bounds" and subject:
         return _barrier_bounds(model, subject)
+    if kind == "mcbf.decrease" and subject:
+        return _barrier_decrease(model, subject)
     return NotAttempted(cid, "no prover for this condition")
 
 
@@ -231,8 +243,7 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
             add(_barrier_bounds(model, bar.name))
         else:
             skipped.append(NotAttempted(f"mcbf.bounds[{bar.name}]", "skipped (--no-barriers)"))
-        skipped.append(NotAttempted(f"mcbf.decrease[{bar.name}]",
-                                    "inf over inputs on {L_g B = 0} near the unsafe set; no prover"))
+        add(_barrier_decrease(model, bar.name))
     if model.barriers:
         add(_small_gain(model, "mcbf.small_gain"))
     for sl in model.sliding:
