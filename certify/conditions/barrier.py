@@ -14,6 +14,14 @@ barriers ``B = 1/h`` make the terms of eq. (8) blow up like ``1/h²`` exactly th
 * ``U_i = R^m`` and ``L_{g_i}B1 ≢ 0``: the infimum is ``−∞`` (the condition holds)
   wherever ``L_{g_i}B1 ≠ 0``; the check runs on ``{L_{g_i}B1 = 0}``, reached by projecting
   samples there (:func:`certify.search.project.project`), the rest of the history free.
+  When projection finds no history of that set in Int(S), sampling cannot say more; the
+  check then runs the exact emptiness argument (:mod:`certify.prove.emptiness`: an arb
+  interval cover of ``Σ_j N_j² > 0`` on region ∩ {h_k ≥ 0} for the numerators ``N_j`` of
+  ``L_gB1``), re-verifies the claim with the verifier of ``certify verify``
+  (:func:`certify.prove.certificate.verify_claim`, after a JSON round trip) and reports the
+  condition **proved** — (8) holds trivially because the set it bites on is empty — with
+  the cover's size in the evidence.  Like the exact small-gain certificate, the proof is
+  cheap (≈ 0.3 s per robots barrier) and rigorous, so the plain check does not withhold it.
 * No input (or ``L_{g_i}B1 ≡ 0``): the margin is ``rhs − L_f B1 − D⁺B2`` everywhere.
 
 A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| + |Σχ| +
@@ -428,7 +436,54 @@ class BarrierDecrease(_BarrierCondition):
         note = (" (U_i = R^m: checked on {L_gB1 = 0}, reached by projection; elsewhere "
                 "inf_u = −∞)" if self.unbounded_bite else
                 " (exact infimum over the input box)" if self.bounds is not None else "")
-        return replace(res, **{"message": res.message + note})
+        res = replace(res, **{"message": res.message + note})
+        if self.unbounded_bite and res.status == "inconclusive" and res.samples == 0:
+            return self._prove_empty(res)
+        return res
+
+    def _prove_empty(self, res: ConditionResult) -> ConditionResult:
+        """Sampling found ``{L_gB1 = 0} ∩ Int(S)`` empty: prove it (module docstring)."""
+        import json
+
+        from certify.errors import CertifyError
+        from certify.prove.certificate import Claim, parse_claim, verify_claim
+        from certify.prove.emptiness import prove_barrier_decrease
+
+        claim = prove_barrier_decrease(self.model, self.subject)
+        if not isinstance(claim, Claim) or claim.verdict != "proved":
+            ev = {**res.evidence, "emptiness_proof": {"verdict": "not_proved", "reason": claim.reason}}
+            return replace(res, evidence=ev, message=res.message + "; the exact emptiness argument "
+                           f"did not succeed: {claim.reason}")
+        # what a proof file would hold, re-checked by certify verify's own per-claim check
+        try:
+            back = parse_claim(json.loads(json.dumps(claim.to_json(), ensure_ascii=False)))
+            check = verify_claim(self.model, back)
+            ok, why = bool(check.ok), check.reason
+        except CertifyError as exc:  # pragma: no cover - the prover wrote a malformed claim
+            ok, why = False, str(exc)
+        st = claim.certificate["cover"]["stats"] if claim.certificate else {}
+        cover = {"leaves_certified": st.get("leaves_certified"),
+                 "leaves_outside": st.get("leaves_outside"),
+                 "boxes_processed": st.get("boxes_processed")}
+        if not ok:
+            ev = {**res.evidence, "emptiness_proof": {"verdict": "proved", "reverified": False,
+                                                      "verify": why, **cover}}
+            return replace(res, evidence=ev, message=res.message + "; an emptiness cover was built "
+                           f"but did NOT re-verify ({why}), so it is ignored")
+        # no wall time in the evidence: same seed ⇒ identical result document
+        pev = {"method": claim.method, "verdict": "proved", "statement": claim.statement,
+               "region": claim.region.get("set"), "variables": claim.region.get("variables"),
+               "box": claim.region.get("box"), "constraint": claim.region.get("constraint"),
+               "covers_domain": True, "reverified": True, "verify": why, "in_process": True,
+               "cover": cover,
+               "file_note": "built and re-verified in this run; `certify prove` writes it to a file"}
+        n = (cover["leaves_certified"] or 0) + (cover["leaves_outside"] or 0)
+        return replace(res, status="proved", evidence={**res.evidence, "proof": pev}, message=(
+            "proved: (8) holds trivially with U_i = R^m because {L_gB1 = 0} ∩ Int(S) ∩ region = ∅ "
+            f"— an arb interval cover ({n} leaves, {cover['boxes_processed']} boxes) shows "
+            f"Σ_j N_j² > 0 for the numerators N_j of L_gB1 on the region box where "
+            f"h_{self.subject} ≥ 0, re-verified in this run by certify verify's check ({why}); "
+            f"sampling: {res.message}"))
 
 
 class BarrierBounds(_BarrierCondition):

@@ -20,6 +20,9 @@ be read back from disk) and merges the claims into the results, DESIGN.md §2:
   unsafe set ``h_k ≤ 0`` (``B → ∞`` at ``∂S``), so the annulus between them — part of
   ``Int(S)`` — is not covered, and neither is the limit ``1/B → 0`` at ``∂S``: the status
   stays what sampling says and the proof is reported as partial evidence ("proved on …");
+  an ``interval_emptiness`` cover of ``mcbf.decrease[k]`` (unbounded inputs) shows that
+  ``{L_gB1 = 0} ∩ Int(S) ∩ region`` is empty — the only set on which (8) bites — so it
+  covers the whole domain: (8) holds trivially there, and the condition is **proved**;
 * a ``falsified`` claim that re-verifies is still not a falsification by itself: a
   lifted counterexample is realised as a PC history
   (:func:`certify.prove.lift.counterexample_history`) and handed to the checker's own
@@ -165,6 +168,11 @@ def _region_text(claim: Claim) -> str:
         centre = ", ".join(f"{k}={v}" for k, v in (ex.get("center") or {}).items())
         return (f"the region box ({vs}) ∈ {box} minus the closed disc |p − c| ≤ {ex.get('radius')} "
                 f"around c = ({centre})")
+    if claim.method == "interval_emptiness":
+        box = " × ".join(f"[{lo}, {hi}]" for lo, hi in reg.get("box", []))
+        vs = ", ".join(reg.get("variables", []))
+        return (f"the region box ({vs}) ∈ {box} where {reg.get('constraint')} (contains Int(S) ∩ "
+                "region), on which {L_gB1 = 0} is shown empty")
     if claim.method == "sos_putinar_v1":
         glob = "on all of feature space" in claim.statement
         if glob:
@@ -177,6 +185,9 @@ def _coverage(claim: Claim) -> tuple[bool, str]:
     """Does the claim's region contain the condition's whole domain (module docstring)?"""
     if claim.method in ("small_gain_linear", "sos_putinar_v1"):
         return True, "the proved region contains the condition's whole domain"
+    if claim.method == "interval_emptiness":
+        return True, ("the set on which (8) bites with U_i = R^m, {L_gB1 = 0} ∩ Int(S) ∩ region, is "
+                      "empty, so (8) holds trivially on the condition's whole domain")
     if claim.method == "interval_cover":
         ex = dict(claim.region).get("excluded") or {}
         return False, (f"partial: the excluded closed disc (radius {ex.get('radius')}) strictly contains "
