@@ -106,18 +106,8 @@ def _plane(a: np.ndarray) -> np.ndarray:
     return a[..., :2].view(np.complex128)[..., 0]
 
 
-def _rotation(theta: np.ndarray, sign: complex = 1j) -> np.ndarray:
-    """``e^{±iθ} = cos θ ± i sin θ`` for θ (…, p) (``sign`` ``1j`` or ``-1j``)."""
-    return np.exp(theta * sign)
-
-
 def coupling(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
-    """f(x_t) of eq. (18) for states ``x`` and delayed states ``xd``, both (B, p, 3).
-
-    ``f_i = Σ_{j≠i} k (p_i − q_j) / (|p_i − q_j| + ε)`` with positions as complex
-    numbers (q = delayed positions): the (B, p, p) differences, one weight per pair
-    (``k`` off the diagonal, 0 on it, so the j = i term vanishes), and one ``vecdot``.
-    """
+    """f(x_t) of eq. (18) for states ``x`` and delayed states ``xd``, both (B, p, 3)."""
     f = np.zeros_like(x)
     pf = _plane(f)
     pf[...] = coupling_plane(r, _plane(x), _plane(xd))
@@ -125,27 +115,31 @@ def coupling(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
 
 
 def coupling_plane(r: Robots, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """The planar coupling ``f_i1 + i f_i2`` from positions ``P`` and delayed ``Q`` (B, p)."""
+    """The planar coupling ``f_i1 + i f_i2`` from positions ``P`` and delayed ``Q`` (B, p).
+
+    ``f_i = Σ_{j≠i} k (p_i − q_j) / (|p_i − q_j| + ε)`` with positions as complex
+    numbers (q = delayed positions): the (B, p, p) differences, one weight per pair
+    (``k`` off the diagonal, 0 on it, so the j = i term vanishes), and one row-wise dot.
+    """
     D = P[:, :, None] - Q[:, None, :]  # (B, i, j)
     w = r.k_offdiag / (np.abs(D) + r.eps)
     return _rowdot(w, D)
 
 
-def _rowdot(w: np.ndarray, D: np.ndarray) -> np.ndarray:
-    """``Σ_j w_ij D_ij`` for real ``w``, complex ``D`` (B, p, p): (B, p)."""
-    if _VECDOT is not None:
-        return _VECDOT(w, D)  # conjugates its first argument: void for a real w
+def _rowdot_einsum(w: np.ndarray, D: np.ndarray) -> np.ndarray:
     return np.einsum("bij,bij->bi", w, D)
 
 
-_VECDOT = getattr(np, "vecdot", None)  # numpy >= 2.0
+#: ``Σ_j w_ij D_ij`` for real ``w``, complex ``D`` (B, p, p) -> (B, p); ``np.vecdot``
+#: (numpy >= 2) conjugates its first argument, which is void for a real ``w``
+_rowdot = getattr(np, "vecdot", _rowdot_einsum)
 
 
 def input_apply(theta: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``R(θ) J⁻ᵀ ρ_w u`` for θ (B, p) and u (B, p, 3)."""
     v = u @ _INPUT_T  # (J⁻ᵀ ρ_w u)_l = Σ_k (ρ_w J⁻ᵀ)_lk u_k
     pv = _plane(v)
-    pv *= _rotation(theta)  # R(θ) on (v_1, v_2); v_3 unchanged
+    pv *= np.exp(theta * 1j)  # R(θ) on (v_1, v_2) is the product with e^{iθ}; v_3 unchanged
     return v
 
 
@@ -153,24 +147,23 @@ def feedback(r: Robots, x: np.ndarray) -> np.ndarray:
     """``u = M(θ)⁻¹ (−K e)`` with ``M⁻¹ = Jᵀ R(θ)ᵀ / ρ_w``: (B, p, 3)."""
     w = (r.offset - x) * r.gain  # −K e, e = (p − q, θ)
     pw = _plane(w)
-    pw *= _rotation(x[..., 2], -1j)  # R(θ)ᵀ = R(−θ)
+    pw *= np.exp(x[..., 2] * -1j)  # R(θ)ᵀ = R(−θ)
     return w @ _FEEDBACK  # (Jᵀ v)_l / ρ_w = Σ_k v_k J_kl / ρ_w
 
 
 def feedback_flat(r: Robots, x: np.ndarray) -> np.ndarray:
     """:func:`feedback` for flat states (B, 3p) -> (B, 3p)."""
-    B = x.shape[0]
-    return feedback(r, x.reshape(B, r.p, 3)).reshape(B, r.n)
+    return feedback(r, x.reshape(x.shape[0], r.p, 3)).reshape(x.shape)
 
 
 def open_loop_flat(r: Robots, x: np.ndarray, xd: np.ndarray, u: np.ndarray) -> np.ndarray:
     """ẋ = f(x_t) + M(θ) u for flat states, delayed states and inputs (B, 3p)."""
-    B = x.shape[0]
-    X = x.reshape(B, r.p, 3)
-    dx = input_apply(X[..., 2], u.reshape(B, r.p, 3))
+    shape = (x.shape[0], r.p, 3)
+    X = x.reshape(shape)
+    dx = input_apply(X[..., 2], u.reshape(shape))
     pd = _plane(dx)
-    pd += coupling_plane(r, _plane(X), _plane(xd.reshape(B, r.p, 3)))
-    return dx.reshape(B, r.n)
+    pd += coupling_plane(r, _plane(X), _plane(xd.reshape(shape)))
+    return dx.reshape(x.shape)
 
 
 def closed_loop(r: Robots, x: np.ndarray, xd: np.ndarray) -> np.ndarray:

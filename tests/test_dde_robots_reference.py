@@ -81,3 +81,13 @@ def test_batch_members_do_not_mix():
     whole = R.closed_loop(r, x, xd)
     for b in range(5):
         assert np.array_equal(R.closed_loop(r, x[b : b + 1], xd[b : b + 1])[0], whole[b])
+
+
+def test_row_dot_fallback_for_numpy_1():
+    """Without ``np.vecdot`` (numpy < 2) the coupling's row-wise dot is an einsum: same values."""
+    rng = np.random.default_rng(1)
+    w = rng.random((3, 5, 5))
+    D = rng.normal(size=(3, 5, 5)) + 1j * rng.normal(size=(3, 5, 5))
+    expected = (w * D).sum(axis=2)
+    np.testing.assert_allclose(R._rowdot_einsum(w, D), expected, rtol=1e-14)
+    np.testing.assert_allclose(R._rowdot(w, D), expected, rtol=1e-14)
