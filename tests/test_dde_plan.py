@@ -3,7 +3,7 @@
 The plan is a speed device only: it must give the pointwise path's values bit for bit,
 on uniform and non-uniform grids, several delays, declared history jumps (one-sided
 values), sampled control, integral features, batches with stopped members, and when a
-block ends anywhere inside a delay window.
+block or a classified chunk ends anywhere inside a delay window.
 """
 
 from __future__ import annotations
@@ -74,13 +74,15 @@ def _equal(a, b):
     assert a.status == b.status and a.n_rhs_evals == b.n_rhs_evals
 
 
-@pytest.mark.parametrize("block", [None, 1, 37])
+@pytest.mark.parametrize(("block", "chunk"), [(None, None), (1, None), (37, None), (None, 7)])
 @pytest.mark.parametrize("name", list(CASES))
-def test_planned_values_are_the_pointwise_values(monkeypatch, name, block):
+def test_planned_values_are_the_pointwise_values(monkeypatch, name, block, chunk):
     problem, kw = CASES[name]
     t_final = 3.0
     if block is not None:  # a tiny block buffer: blocks end inside every delay window
         monkeypatch.setattr(dde._LookupPlan, "BLOCK_ELEMENTS", block)
+    if chunk is not None:  # classified a few events at a time, ends not at step ends
+        monkeypatch.setattr(dde._LookupPlan, "CHUNK", chunk)
     planned = integrate(problem, t_final, SolverSettings(**kw))
     with monkeypatch.context() as m:
         _pointwise(m)

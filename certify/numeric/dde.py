@@ -416,9 +416,10 @@ class _LookupPlan:
     mid stages of a step (they share theirs) and at its last stage are known before the
     run starts, and since ``h ≤ τ_min`` each of them lies in the history or on an
     interval that is already stored when it is read (the method of steps).  They are
-    classified once here, exactly as :meth:`_Run._point` classifies one instant (history
-    with its one-sided values at declared jumps, a stored node within ``tol``, or the
-    cubic Hermite piece of interval ``j``), and evaluated in blocks: when an event is
+    classified here (vectorised, ``CHUNK`` events at a time) exactly as
+    :meth:`_Run._point` classifies one instant (history with its one-sided values at
+    declared jumps, a stored node within ``tol``, or the cubic Hermite piece of
+    interval ``j``), and evaluated in blocks: when an event is
     read that is not in the current block, it and every following event whose nodes are
     all stored are evaluated at once — one vectorised Hermite evaluation for about
     ``3 τ_min / h`` events, one history call for the first ``τ`` — instead of one search
@@ -432,19 +433,35 @@ class _LookupPlan:
     _HIST, _NODE, _HERM = 0, 1, 2
     #: elements per block buffer (delays × batch × states per event): ~1 MB
     BLOCK_ELEMENTS = 1 << 17
+    #: events classified at a time (the plan's memory is O(CHUNK · delays), not O(steps))
+    CHUNK = 3 * 1024
 
     def __init__(self, run: _Run, grid: FloatArray):
-        tol = run.tol
-        ns = grid.size - 1
-        h = grid[1:] - grid[:-1]
-        ts = np.empty(3 * ns + 1)
-        ts[0::3] = grid
-        ts[1::3] = grid[:-1] + 0.5 * h  # the stage times as the step computes them
-        ts[2::3] = grid[:-1] + 1.0 * h
-        left = np.zeros(ts.size, dtype=bool)
-        left[2::3] = True
-        s = ts[:, None] - run.delays[None, :]  # (E, nd)
-        jumps = run.jumps
+        self.grid = grid
+        self.ns = grid.size - 1
+        self.n_events = 3 * self.ns + 1
+        self.tol = run.tol
+        self.delays = run.delays
+        self.nd = run.delays.size
+        self.jumps = run.jumps
+        per_event = max(1, self.nd * run.B * run.n)
+        self.cap = int(min(self.n_events, max(4, self.BLOCK_ELEMENTS // per_event)))
+        self.buf = np.empty((self.cap, self.nd, run.B, run.n))
+        self.e0 = self.e1 = 0  # the block in buf
+        self.c0 = self.c1 = 0  # the classified chunk
+
+    def _classify(self, c0: int) -> None:
+        """Classify events ``[c0, c0 + CHUNK)`` as :meth:`_Run._point` would."""
+        grid, ns, tol, jumps = self.grid, self.ns, self.tol, self.jumps
+        c1 = min(self.n_events, c0 + self.CHUNK)
+        ev = np.arange(c0, c1)
+        i, c = ev // 3, ev % 3
+        ip = np.minimum(i + 1, ns)
+        # the stage times as the step computes them: t, t + 0.5 h, t + 1.0 h
+        ts = grid[i] + np.array([0.0, 0.5, 1.0])[c] * (grid[ip] - grid[i])
+        ts[c == 0] = grid[i[c == 0]]
+        left = c == 2
+        s = ts[:, None] - self.delays[None, :]  # (E, nd)
         left_at_0 = bool(jumps.size) and jumps[-1] == 0
         hist = (s < -tol) | ((s <= tol) & left[:, None] & left_at_0)
         stored = ~hist & (s > tol)
@@ -474,8 +491,7 @@ class _LookupPlan:
             rest = at & ~own
             theta[rest] = np.where(side_left[rest], np.nextafter(jj[rest], -np.inf),
                                    np.nextafter(jj[rest], np.inf))
-        nd = run.delays.size
-        # flat positions (e·nd + k) of each kind, with what evaluating them takes
+        # positions (e − c0)·nd + k of each kind, with what evaluating them takes
         kind, idx, theta, s = kind.ravel(), idx.ravel(), theta.ravel(), s.ravel()
         self.herm_pos = np.flatnonzero(kind == self._HERM)
         self.herm_j = idx[self.herm_pos]
@@ -484,25 +500,24 @@ class _LookupPlan:
         self.node_j = idx[self.node_pos]
         self.hist_pos = np.flatnonzero(kind == self._HIST)
         self.hist_theta = theta[self.hist_pos]
-        self.nd = nd
         self.need = need.max(axis=1)
         self.need_cum = np.maximum.accumulate(self.need)
-        per_event = max(1, nd * run.B * run.n)
-        self.cap = int(min(ts.size, max(4, self.BLOCK_ELEMENTS // per_event)))
-        self.buf = np.empty((self.cap, nd, run.B, run.n))
-        self.e0 = self.e1 = 0
+        self.c0, self.c1 = c0, c1
 
     def values(self, run: _Run, e: int) -> FloatArray | None:
         """``xd`` ``(nd, B, n)`` of event ``e``, or None when its nodes are not stored yet."""
         if self.e0 <= e < self.e1:
             return self.buf[e - self.e0]
+        if not self.c0 <= e < self.c1:
+            self._classify(e)
+        c0 = self.c0
         avail = run.N - 1
-        if self.need[e] > avail:
+        if self.need[e - c0] > avail:
             return None  # (only if the step exceeded the smallest delay: pointwise path)
-        e_end = int(self.need_cum.searchsorted(avail, side="right"))
-        e_end = min(max(e_end, e + 1), e + self.cap)
+        e_end = c0 + int(self.need_cum.searchsorted(avail, side="right"))
+        e_end = min(max(e_end, e + 1), e + self.cap, self.c1)
         n = run.n
-        lo, hi = e * self.nd, e_end * self.nd
+        lo, hi = (e - c0) * self.nd, (e_end - c0) * self.nd
         flat = self.buf[: e_end - e].reshape(-1, run.B, n)
         a, b = self.herm_pos.searchsorted((lo, hi))
         if b > a:
@@ -517,7 +532,6 @@ class _LookupPlan:
             flat[self.hist_pos[a:b] - lo] = run._history(self.hist_theta[a:b]).transpose(2, 0, 1)
         self.e0, self.e1 = e, e_end
         return self.buf[0]
-
 
 
 class _Run:
