@@ -1,46 +1,72 @@
 """Local checking: each subsystem's conditions from its own neighbourhood only (issue 9).
 
-The paper's conditions are *distributed*: ``mclf.decrease[i]`` (Def. 4(ii), eq. (5))
-involves only subsystem ``i``'s dynamics, its functional and the ``V_j`` of the
-neighbours its gains ``γ_ij`` read.  This module checks them at a cost linear in the
-number of subsystems:
+The paper's conditions are *distributed*: ``mclf.bounds[i]`` (Def. 4(i)) reads only
+``V_i``, ``mclf.decrease[i]`` (Def. 4(ii), eq. (5)) and ``dscp[i]`` (Def. 5) only
+subsystem ``i``'s dynamics, its functional and the ``V_j`` of the neighbours its gains
+``γ_ij`` read.  This module checks them at a cost linear in the number of subsystems:
 
 * **One structure, one evaluator.**  The instances of a family (:mod:`certify.model.family`)
-  are translates of one representative ``r``.  Its terms ``a_r, b_r`` are derived once
-  (:func:`certify.model.calculus.lyapunov_terms`) and compiled once, with per-index
-  parameters (``SUB.k`` from arrays) left as *inputs*; every instance is evaluated by the
-  same function on arrays over (instance, sample).  Instances that are not translates of
-  a representative (explicit tables, families parsed instance by instance, per-index
-  parameters inside integrands) are structures of their own.
+  are translates of one representative ``r``.  Its terms are derived once
+  (:func:`certify.model.calculus.lyapunov_terms`, the derivation the full checker's
+  ``model.derived`` uses) on a small model of ``r``'s neighbourhood, and the full
+  checker's own condition classes (:class:`~certify.conditions.lyapunov.BoundsCondition`,
+  :class:`~certify.conditions.lyapunov.DecreaseCondition`,
+  :class:`~certify.conditions.lyapunov.DSCPCondition`) are built on that small model once,
+  so the margins, scales, constraint sets and domains are *theirs*.  Those expressions are
+  compiled once with per-index parameters (``SUB.k`` from arrays) left as *inputs*, and
+  every instance is evaluated by the same function on arrays over (instance, sample).
+  Instances that are not translates of a representative (explicit tables, families parsed
+  instance by instance, per-index parameters inside integrands) are structures of their own.
 * **Neighbourhood sampling.**  Histories are drawn only for the states the margin reads
-  (the *neighbourhood*: e.g. ``x_{i−1}, x_i, x_{i+1}`` on a ring), each in its own
-  instance's region box; other states do not enter the margin, so this is the condition
-  on the whole network.  As in :class:`certify.conditions.lyapunov.DecreaseCondition`,
-  with unbounded inputs the samples are moved onto ``{b_i = 0}`` by Gauss–Newton on the
-  current state ``φ_i(0)`` (a point value, independent of the other features), with an
-  input box the exact support function is used.
+  (the *neighbourhood*: ``x_{i−1}, x_i, x_{i+1}`` for (5) on a ring, ``x_i`` alone for the
+  bounds), each in its own instance's region box; other states do not enter the margin,
+  so this is the condition on the whole network.  The samplers, domains and verdict rules
+  are those of the full checker (see each kind below).
 * **Streaming.**  Samples are drawn in fixed *units* (``UNIT_INSTANCES`` instances ×
-  ``UNIT_SAMPLES`` samples), each from its own generator seeded by ``(seed, structure,
-  unit)``; a chunk is a whole number of units and is reduced at once (min, counts and
-  the best few candidates per instance, ties broken by sample index).  So memory is
-  bounded by the chunk, and results do not depend on the chunk size or on how chunks
-  are spread over workers (:func:`check_family_local` ``map_chunks``).
-* **Search and re-evaluation.**  From the best candidates of each instance a batched
-  (1+λ) evolution strategy minimises the relative margin; a violation counts only after
-  :func:`certify.conditions.reeval.reevaluate` confirms it (finer quadrature, 40 digits).
+  ``UNIT_SAMPLES`` sample indices), each from its own generator seeded by ``(seed,
+  kind, structure, unit)``; rows are sample-major, so every instance gets its share of
+  each history family of :func:`~certify.numeric.history.sample_histories`.  Units are
+  reduced exactly (counts, and the best few candidates per instance with ties broken by
+  sample index), so memory is bounded by the chunk and results do not depend on the chunk
+  size or on where chunks run.
+* **Search where the samples are.**  The adversarial (1+λ) search of an *instance block*
+  (``UNIT_INSTANCES`` instances) starts from that block's reduced candidates and is seeded
+  by ``(seed, kind, structure, block)``: it runs in the task that reduced the block when one
+  task held all of the block's units, else as its own task after the block's partials are
+  merged — same result either way, in-process or on any number of dask workers
+  (:func:`check_family_local` ``map_chunks``).  A violation counts only after
+  :func:`certify.conditions.reeval.reevaluate` confirms it (finer quadrature, 40 digits),
+  in the parent, in instance order, for at most ``MAX_CONFIRM`` instances per structure.
 * **Small gain.**  ``mclf.small_gain`` builds the sparse gain matrix (exact rationals)
   and calls :func:`certify.prove.small_gain.solve_small_gain` (sparse spectral radius /
   LP above its dense limit).
 
-Covered: ``mclf.decrease[i]`` and ``mclf.small_gain`` (:data:`LOCAL_KINDS`); the other
-conditions of DESIGN.md §1 are left to the full checker.
+Kinds (:data:`LOCAL_KINDS`), each with the full checker's rules:
+
+* ``mclf.bounds[i]`` — samples as :meth:`BoundsCondition._samples` (half in the region,
+  the rest in shells ``|x − x*| ≤ 10⁻³, 10⁻¹, 10``); with ``α1``/``α2``: ``α1 ≤ V_i ≤ α2``;
+  without: ``V_i ≥ 0``, ``V_i2 ≥ 0``, ``V_i(x*) = 0`` (40 digits unless both terms are zero
+  in floats), ``V_i1 > 0`` on spheres and growth along rays.
+* ``mclf.decrease[i]`` — on ``{b_i = 0}`` (unbounded inputs: Gauss–Newton on the current
+  state ``φ_i(0)``, a point value independent of the other features) or with the exact
+  support function of the input box.
+* ``dscp[i]`` — ``sup r_i`` on the shells ``‖φ − x*‖ ∈ [δ/10, δ]``, ``δ = 10⁰ … 10⁻⁸``
+  (:data:`~certify.conditions.lyapunov.DSCP_DELTAS`), samples plus a search per shell;
+  the norm is over the neighbourhood's states (DESIGN.md correction 3 reads the ball on
+  the whole ``φ``; ``r_i`` depends only on the neighbourhood ``N`` and ``‖φ_N‖ ≤ ‖φ‖``, so
+  the ball's image is the neighbourhood's ball and ``sup r_i → 0`` is the same statement).
+* ``mclf.small_gain`` — network-wide, exact.
+
+The barrier and sliding conditions are not local: their domains are the product sets
+``Int(S)``, ``∂S`` of the whole network (DESIGN.md §1 item 9) — see
+:mod:`certify.conditions.distributed`, which delegates them to the full checker.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, fields, replace
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from typing import Any
 
@@ -56,7 +82,7 @@ from certify.conditions.base import (
     within_tolerance,
 )
 from certify.errors import UsageError
-from certify.model.calculus import LyapunovTerms, lyapunov_terms
+from certify.model.calculus import Derived, LyapunovTerms, lyapunov_terms
 from certify.model.family import FamilyInfo
 from certify.model.features import (
     DelayFeature,
@@ -66,11 +92,12 @@ from certify.model.features import (
     StateFeature,
     real_symbol,
 )
-from certify.model.system import Model
+from certify.model.system import Model, S
 from certify.numeric.compile import Evaluator, compile_quantities
 from certify.numeric.history import History, default_edges, evaluate_features, sample_histories
 
 __all__ = [
+    "DEFAULT_KINDS",
     "LOCAL_KINDS",
     "MAX_CONFIRM",
     "UNIT_INSTANCES",
@@ -80,17 +107,32 @@ __all__ = [
     "structures",
 ]
 
-#: condition kinds this module decides
-LOCAL_KINDS = ("mclf.decrease", "mclf.small_gain")
+#: condition kinds this module decides (in the full checker's order for one subsystem)
+LOCAL_KINDS = ("mclf.bounds", "mclf.decrease", "dscp", "mclf.small_gain")
+#: what :func:`check_family_local` checks unless told otherwise (the kinds it covered first;
+#: :func:`certify.conditions.distributed.check_local_report` and the CLI pass LOCAL_KINDS)
+DEFAULT_KINDS = ("mclf.decrease", "mclf.small_gain")
 #: a sampling unit: this many instances × this many samples, one generator each
 UNIT_INSTANCES = 64
 UNIT_SAMPLES = 1024
 #: candidates kept per instance (search starts and counterexample candidates)
 KEEP = 2
-#: instances per structure whose float violations are re-evaluated (40-digit re-evaluation
-#: costs ~0.1 s each); further ones are reported inconclusive, saying so
+#: the local search: KEEP starts × LAMBDA offspring per instance for at most SEARCH_STEPS
+#: steps (``settings.search_iterations`` if fewer; DSCP: a quarter per shell, as the full
+#: checker's).  The full checker runs 16 L-BFGS-B starts per condition, far beyond a
+#: per-instance budget at 10⁴ instances; a start stops once its step size falls below
+#: SIGMA_STOP (converged)
+SEARCH_STEPS = 40
+LAMBDA = 4
+SIGMA_STOP = 1e-5
+#: instance blocks searched in one batch by a finishing task (results do not depend on it)
+FINISH_BLOCKS = 8
+#: instances per structure and kind whose float violations are re-evaluated (40-digit
+#: re-evaluation costs ~0.1 s each); further ones are reported inconclusive, saying so
 MAX_CONFIRM = 20
-DECREASE_REF = "Def. 4(ii), eq. (5)"
+REFS = {"mclf.bounds": "Def. 4(i)", "mclf.decrease": "Def. 4(ii), eq. (5)", "dscp": "Def. 5"}
+DECREASE_REF = REFS["mclf.decrease"]
+_NOKEY = np.iinfo(np.int64).max
 
 #: ``map_chunks(fn, chunks) -> iterable of results`` (e.g. a dask client's map + gather)
 MapChunks = Callable[[Callable[[Any], Any], Sequence[Any]], Iterable[Any]]
@@ -99,23 +141,25 @@ MapChunks = Callable[[Callable[[Any], Any], Sequence[Any]], Iterable[Any]]
 # --------------------------------------------------------------------------- structures
 @dataclass(frozen=True, eq=False)
 class Structure:
-    """One compiled evaluator shared by ``instances`` (subsystem names, index order).
+    """One compiled evaluator of one condition kind shared by ``instances`` (index order).
 
-    ``nbhd`` is a small :class:`Model` over the representative's neighbourhood states;
-    ``slots[i]`` lists, for instance ``i``, the subsystems that play the neighbourhood's
-    subsystems (so regions, parameters and names are looked up per instance);
-    ``params`` are the per-index parameter symbols left as evaluator inputs, with
-    ``param_values[i]`` their values for instance ``i``.
+    ``nbhd`` is a small :class:`Model` over the representative's neighbourhood states
+    (its ``derived`` holds the representative's terms only); ``slots[i]`` lists, for
+    instance ``i``, the subsystems that play the neighbourhood's subsystems (so regions,
+    parameters and names are looked up per instance); ``params`` are the per-index
+    parameter symbols left as evaluator inputs, with ``param_values[i]`` their values
+    for instance ``i``; ``lo``/``hi``/``x_eq`` are instance ``i``'s region box and
+    equilibrium over the neighbourhood's states.  ``exprs`` are the compiled quantities
+    (the full checker's condition's), ``evaluator`` computes them.
     """
 
+    kind: str
     key: str
     representative: str
     instances: tuple[str, ...]
     nbhd: Model
     terms: LyapunovTerms
-    margin: sp.Expr
-    scale: sp.Expr
-    constraint: tuple[sp.Expr, ...]
+    exprs: Mapping[str, sp.Expr]
     domain: str
     own_states: tuple[str, ...]
     own_output: tuple[int, ...]  # indices of the own output states in nbhd.states
@@ -123,19 +167,35 @@ class Structure:
     param_values: np.ndarray  # (instances, params)
     lo: np.ndarray  # (instances, nbhd states)
     hi: np.ndarray
-    x_star: np.ndarray  # (instances, own outputs)
+    x_eq: np.ndarray  # (instances, nbhd states)
     slots: tuple[tuple[str, ...], ...]
+    edges: np.ndarray
+    instants: tuple[float, ...]
     evaluator: Evaluator = field(repr=False)
-    jac: Evaluator | None = field(repr=False)
-    note: str = ""
+    #: decrease: the constraint set {b_i = 0} and its Jacobian in the own current state
+    constraint: tuple[sp.Expr, ...] = ()
+    jac: Evaluator | None = field(default=None, repr=False)
+    #: kind-specific compiled helpers (bounds: V1 on points, α2 of a norm)
+    aux: Mapping[str, Evaluator] = field(default_factory=dict, repr=False)
+    #: kind-specific settings (bounds: the checks; dscp: nothing)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def margin(self) -> sp.Expr:
+        return self.exprs["m"]
+
+    @property
+    def scale(self) -> sp.Expr:
+        return self.exprs["scale"]
+
+    @property
+    def x_star(self) -> np.ndarray:
+        """``(instances, own outputs)``: the equilibrium in the own output coordinates."""
+        return self.x_eq[:, list(self.own_output)]
 
     def renaming(self, k: int) -> dict[str, str]:
-        """Representative names → instance ``k``'s names (subsystems and their states)."""
-        out: dict[str, str] = {}
-        rep_model_subs = [s for s in self.nbhd.subsystems]
-        for sub, name in zip(rep_model_subs, self.slots[k]):
-            out[sub.name] = name
-        return out
+        """Representative names → instance ``k``'s names (subsystems)."""
+        return {sub.name: name for sub, name in zip(self.nbhd.subsystems, self.slots[k])}
 
 
 def _family_of(model: Model) -> dict[str, tuple[FamilyInfo, int]]:
@@ -239,8 +299,10 @@ def _local_symbols(model: Model, exprs: Sequence[sp.Expr], slot_subs: Sequence[s
     return out
 
 
-def structures(model: Model) -> list[Structure]:
-    """The structures of ``model``'s Lyapunov functionals (one per family of translates)."""
+def structures(model: Model, kind: str = "mclf.decrease") -> list[Structure]:
+    """The structures of ``kind`` for ``model``'s Lyapunov functionals (one per family of translates)."""
+    if kind not in _KINDS:
+        raise UsageError(f"kind={kind!r} must be one of {', '.join(_KINDS)}")
     fam_of = _family_of(model)
     lfams = {}
     for fam in model.families:
@@ -256,40 +318,82 @@ def structures(model: Model) -> list[Structure]:
         fam = lfams.get(name)
         if fam is not None and fam.representative is not None:
             rep = fam.names[fam.representative - 1]
-            st = _build(model, rep, fam, fam_of)
+            st = _build(model, rep, fam, fam_of, kind)
             if st is not None:
                 out.append(st)
                 done.update(st.instances)
                 continue
-        out.append(_build(model, name, None, fam_of))  # type: ignore[arg-type]
+        st = _build(model, name, None, fam_of, kind)
+        assert st is not None
+        out.append(st)
         done.add(name)
     return out
 
 
-def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of) -> Structure | None:
+def _nbhd_model(model: Model, rep: str, subs: Sequence[str], table: FeatureTable,
+                terms: LyapunovTerms) -> Model:
+    """The representative's neighbourhood as a model of its own, its terms already derived.
+
+    ``derived`` is seeded with ``terms`` (from :func:`lyapunov_terms`, the same derivation
+    ``Model.derived`` runs for every functional): the neighbours' functionals are not part
+    of this model, and deriving ``r``'s terms again would only repeat the work.
+    """
+    nbhd = replace(
+        model,
+        subsystems=tuple(model.subsystem(n) for n in subs),
+        lyapunov=(model.lyapunov_of(rep),),
+        barriers=(),
+        sliding=(),
+        features=table,
+        families=(),
+        qp=None,
+        sliding_control=None,
+        sontag=False,
+    )
+    nbhd.__dict__["derived"] = Derived({rep: terms}, {}, {})  # the cached_property's slot
+    return nbhd
+
+
+def _condition(kind: str, nbhd: Model, rep: str):
+    """The full checker's condition object of ``kind`` for ``rep``, on the neighbourhood model."""
+    from certify.conditions import lyapunov as L
+
+    cls = {"mclf.bounds": L.BoundsCondition, "mclf.decrease": L.DecreaseCondition, "dscp": L.DSCPCondition}
+    return cls[kind](nbhd, rep)
+
+
+def _kind_exprs(kind: str, cond) -> tuple[dict[str, sp.Expr], dict[str, Any]]:
+    """The quantities the local evaluator computes for ``kind``: the condition's own.
+
+    Decrease: ``m_expr``/``scale_expr`` (margin of (5) with the support function or on
+    ``{b_i = 0}``).  DSCP: ``a``, ``bnorm`` and the terms' scale (``r_i = max(a_i, 0)/|b_i|``).
+    Bounds: ``V``, ``V1``, ``V2``, their size and ``V − α1(|φ(0) − x*|)`` exactly as
+    :meth:`BoundsCondition.__init__` composes them (``x0norm``, ``alpha1``, ``alpha2``).
+    """
+    lt = cond.terms
+    if kind == "mclf.decrease":
+        return {"m": cond.m_expr, "scale": cond.scale_expr}, {}
+    if kind == "dscp":
+        return {"a": cond.a, "bn": cond.bnorm, "scale": lt.scale}, {}
+    ex = {"V": lt.V, "V1": lt.V1, "V2": lt.V2, "vscale": sp.Abs(lt.V1) + sp.Abs(lt.V2)}
+    checks: list[tuple[str, str]] = []  # (label, quantity), in BoundsCondition.check's order
+    if cond.alpha1 is not None:
+        ex["lo"] = lt.V - cond.alpha1.xreplace({S: cond.x0norm})
+        checks.append(("V_i − α1(|φ_i(0)−x*|)", "lo"))
+    if cond.alpha2 is None or cond.alpha1 is None:
+        checks += [("V_i", "V"), ("V_i2", "V2")]
+    if cond.alpha2 is not None:
+        checks.append(("α2(‖φ_i−x*‖) − V_i", "hi"))
+    return ex, {"checks": tuple(checks), "alpha1": cond.alpha1, "alpha2": cond.alpha2,
+                "definite": cond.alpha1 is None or cond.alpha2 is None}
+
+
+def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of, kind: str) -> Structure | None:
     terms = lyapunov_terms(model, rep)
     sub = model.subsystem(rep)
-    b = [terms.LgV1[0, k] for k in range(terms.LgV1.shape[1])]
-    nz = [k for k, bk in enumerate(b) if sp.simplify(model.numeric(bk)) != 0]
-    bounds = sub.input_bounds
-    support, extra = sp.Integer(0), sp.Integer(0)
-    constraint: tuple[sp.Expr, ...] = ()
-    if nz and bounds is None:
-        constraint = tuple(b[k] for k in nz)
-        domain = "{b_i = 0} (unbounded inputs: elsewhere inf_u = −∞)"
-    elif nz:
-        for k in nz:
-            lo, hi = bounds[k]
-            support += sp.Min(lo * b[k], hi * b[k])
-            extra += sp.Max(sp.Abs(lo), sp.Abs(hi)) * sp.Abs(b[k])
-        domain = "nonzero histories, inf over the input box (exact support function)"
-    else:
-        domain = "nonzero histories (b_i ≡ 0: no input acts on V_i1)"
-    margin = -(terms.a + support)
-    scale = terms.scale + extra
-    exprs = [margin, scale, *constraint]
-    slot_subs, table = _neighbourhood(model, exprs, rep)
-    note = ""
+    # the states the kind's quantities can read: V_i alone for the bounds, a_i and b_i else
+    reads = [terms.V1, terms.V2] if kind == "mclf.bounds" else [terms.a, terms.scale, *terms.LgV1]
+    slot_subs, table = _neighbourhood(model, reads, rep)
     if fam is not None:
         why = _shareable(model, fam, slot_subs, fam_of)
         r = fam.names.index(rep) + 1
@@ -307,7 +411,13 @@ def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of) -> Structure 
     else:
         slots = [tuple(slot_subs)]
         instances = (rep,)
-    local = _local_symbols(model, exprs, slot_subs) if fam is not None else []
+    nbhd = _nbhd_model(model, rep, slot_subs, table, terms)
+    cond = _condition(kind, nbhd, rep)
+    exprs, extra = _kind_exprs(kind, cond)
+    constraint = tuple(getattr(cond, "constraint_exprs", ())) if kind == "mclf.decrease" else ()
+    alpha2 = extra.get("alpha2")
+    used = [*exprs.values(), *constraint, *([alpha2] if alpha2 is not None else [])]
+    local = _local_symbols(model, used, slot_subs) if fam is not None else []
     # per-index parameters inside an integrand cannot be evaluator inputs (quadrature
     # compiles integrands with values substituted): then each instance is its own structure
     for s in table.symbols():
@@ -317,33 +427,26 @@ def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of) -> Structure 
         ):
             return None
     values = {k: v for k, v in model.values.items() if k not in set(local)}
-    nbhd_subs = tuple(model.subsystem(n) for n in slot_subs)
-    nbhd = replace(
-        model,
-        subsystems=nbhd_subs,
-        lyapunov=(model.lyapunov_of(rep),),
-        barriers=(),
-        sliding=(),
-        features=table,
-        families=(),
-        qp=None,
-        sliding_control=None,
-        sontag=False,
-    )
     order = [*table.symbols(), *local]
-    ev = compile_quantities({"m": margin, "scale": scale}, values, order)
-    jac = None
+    ev = compile_quantities(exprs, values, order)
     own_syms = list(sub.symbols)
+    jac = None
     if constraint:
         J = sp.ImmutableMatrix([[sp.diff(c, x) for x in own_syms] for c in constraint])
         jac = compile_quantities({"c": sp.ImmutableMatrix(constraint), "J": J}, values, order)
+    aux: dict[str, Evaluator] = {}
+    if kind == "mclf.bounds":
+        aux["V1"] = compile_quantities({"V1": terms.V1}, values, [*own_syms, *local])
+        if alpha2 is not None:
+            aux["a2"] = compile_quantities({"a2": alpha2}, values, [S, *local])
     # per-instance data: local parameter values, region boxes, equilibria
+    states = list(table.states)
     pv = np.zeros((len(slots), len(local)))
-    lo = np.zeros((len(slots), len(table.states)))
+    lo = np.zeros((len(slots), len(states)))
     hi = np.zeros_like(lo)
-    rep_names = [s.name for s in nbhd_subs]
-    out_idx = tuple(list(table.states).index(o) for o in sub.output)
-    xs = np.zeros((len(slots), len(out_idx)))
+    xe = np.zeros_like(lo)
+    rep_names = [s.name for s in nbhd.subsystems]
+    eq_cache: dict[str, list[float]] = {}
     for k, names in enumerate(slots):
         m = dict(zip(rep_names, names))
         for q, sym in enumerate(local):
@@ -352,33 +455,41 @@ def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of) -> Structure 
         col = 0
         for n in names:
             s_ = model.subsystem(n)
-            for a_, b_ in s_.region:
+            if n not in eq_cache:
+                eq_cache[n] = [float(model.numeric(e)) for e in s_.equilibrium]
+            for j, (a_, b_) in enumerate(s_.region):
                 lo[k, col], hi[k, col] = float(a_), float(b_)
+                xe[k, col] = eq_cache[n][j]
                 col += 1
-        own_sub = model.subsystem(names[0])
-        eq = [float(model.numeric(e)) for e in own_sub.equilibrium]
-        xs[k] = [eq[own_sub.states.index(o)] for o in own_sub.output]
+    if kind == "mclf.bounds" and extra["alpha1"] is not None and len(slots) > 1 and \
+            not np.all(xe == xe[0]):
+        # α1(|φ_i(0) − x*|) is composed with the representative's x* (BoundsCondition.x0norm)
+        return None
+    out_idx = tuple(states.index(o) for o in sub.output)
     return Structure(
+        kind=kind,
         key=f"{fam.template.where if fam else rep}",
         representative=rep,
         instances=instances,
         nbhd=nbhd,
         terms=terms,
-        margin=margin,
-        scale=scale,
-        constraint=constraint,
-        domain=domain,
+        exprs=exprs,
+        domain=getattr(cond, "domain", ""),
         own_states=tuple(sub.states),
         own_output=out_idx,
         params=tuple(local),
         param_values=pv,
         lo=lo,
         hi=hi,
-        x_star=xs,
+        x_eq=xe,
         slots=tuple(slots),
+        edges=default_edges(nbhd),
+        instants=tuple(float(t) for t in nbhd.features.instants()),
         evaluator=ev,
+        constraint=constraint,
         jac=jac,
-        note=note,
+        aux=aux,
+        extra=extra,
     )
 
 
@@ -387,36 +498,62 @@ def _salt(text: str) -> int:
     return sum((i + 1) * ord(c) for i, c in enumerate(text)) % (2**32)
 
 
-def _unit_histories(
-    st: Structure, seed: int, ib: int, sb: int, n_samples: int, edges: np.ndarray
-) -> tuple[History, np.ndarray, np.ndarray]:
-    """The histories of unit ``(ib, sb)``: ``(hist, instance index, sample index)`` per row."""
-    i0, i1 = ib * UNIT_INSTANCES, min((ib + 1) * UNIT_INSTANCES, len(st.instances))
-    s0, s1 = sb * UNIT_SAMPLES, min((sb + 1) * UNIT_SAMPLES, n_samples)
-    ni, ns = i1 - i0, s1 - s0
-    rng = np.random.default_rng([seed, _salt("local:" + st.key), ib, sb])
-    n = len(st.nbhd.states)
-    unit = (np.zeros(n), np.ones(n))
-    h = sample_histories(st.nbhd, ni * ns, rng, box=unit, edges=edges)
-    inst = np.repeat(np.arange(i0, i1), ns)
-    samp = np.tile(np.arange(s0, s1), ni)
-    lo, span = st.lo[inst][:, :, None], (st.hi - st.lo)[inst][:, :, None]
-    left, right = lo + span * h.left, lo + span * h.right
-    pts = {t: st.lo[inst] + (st.hi - st.lo)[inst] * v for t, v in h.points.items()}
-    hist = History(edges, left, right, pts)
-    full = dict(pts)
-    for t in st.nbhd.features.instants():
-        t = float(t)
-        if not any(abs(k - t) <= 1e-12 for k in full):
-            full[t] = hist.value_at(t).copy()
-    return History(edges, left, right, full), inst, samp
+def _fmt(x: float) -> str:
+    return f"{x:.3g}" if math.isfinite(x) else str(x)
+
+
+def _with_points(h: History, instants: Sequence[float]) -> History:
+    """Explicit point values at every feature instant (so search can move them independently)."""
+    pts = dict(h.points)
+    for t in instants:
+        if not any(abs(k - t) <= 1e-12 for k in pts):
+            pts[t] = h.value_at(t).copy()
+    return History(h.edges, h.left, h.right, pts)
+
+
+def _boxed(h: History, lo: np.ndarray, hi: np.ndarray) -> History:
+    """A unit-box batch mapped row by row into the boxes ``[lo, hi]`` (``(B, n)`` each)."""
+    span = hi - lo
+    return History(h.edges, lo[:, :, None] + span[:, :, None] * h.left,
+                   lo[:, :, None] + span[:, :, None] * h.right,
+                   {t: lo + span * v for t, v in h.points.items()})
+
+
+def _deviation(hist: History, idx: Sequence[int], centre: np.ndarray) -> np.ndarray:
+    """``sup_θ |φ_S(θ) − c|`` over the states ``idx`` with a centre per row (pieces are linear)."""
+    idx = list(idx)
+    c = centre[:, :, None]
+    ends = [hist.left[:, idx, :] - c, hist.right[:, idx, :] - c]
+    out = np.maximum(*(np.sqrt((e**2).sum(axis=1)).max(axis=1) for e in ends))
+    for v in hist.points.values():
+        out = np.maximum(out, np.sqrt(((v[:, idx] - centre) ** 2).sum(axis=1)))
+    return out
+
+
+def _nonzero(st: Structure, hist: History, inst: np.ndarray) -> np.ndarray:
+    """Domain of (5): ``φ_i ≠ x_i*`` in the own output coordinates (on the whole history)."""
+    return _deviation(hist, st.own_output, st.x_star[inst]) > 0
+
+
+def _outputs(st: Structure, hist: History, inst: np.ndarray, nodes: int,
+             ev: Evaluator | None = None) -> tuple[dict[str, np.ndarray], dict]:
+    """``(evaluator outputs, input columns)`` on rows of instances ``inst``."""
+    ev = ev or st.evaluator
+    pset = set(st.params)
+    fsyms = [s for s in ev.features if s not in pset]
+    F = evaluate_features(st.nbhd, hist, fsyms, nodes=nodes) if fsyms else np.zeros((0, hist.batch))
+    cols = {s: F[k] for k, s in enumerate(fsyms)}
+    for q, sym in enumerate(st.params):
+        cols[sym] = st.param_values[inst, q]
+    return ev({s: cols[s] for s in ev.features}), cols
 
 
 def _evaluate(
     st: Structure, hist: History, inst: np.ndarray, nodes: int, project: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, History]:
-    """``(margin, scale, features, converged, moved history)`` for rows of ``inst``."""
-    fsyms = [s for s in st.evaluator.features if s not in set(st.params)]
+    """Decrease: ``(margin, scale, features, converged, moved history)`` for rows of ``inst``."""
+    pset = set(st.params)
+    fsyms = [s for s in st.evaluator.features if s not in pset]
     F = evaluate_features(st.nbhd, hist, fsyms, nodes=nodes) if fsyms else np.zeros((0, hist.batch))
     cols = {s: F[k] for k, s in enumerate(fsyms)}
     for q, sym in enumerate(st.params):
@@ -429,38 +566,81 @@ def _evaluate(
     return out["m"], out["scale"], Fm, ok, hist
 
 
-def _project(st: Structure, hist: History, cols: dict, inst: np.ndarray, nodes: int):
-    """Gauss–Newton on the own current state onto ``{b_i = 0}`` (a point value at θ = 0)."""
+def _project(st: Structure, hist: History, cols: dict, inst: np.ndarray, nodes: int,
+             max_iter: int = 300, tol: float = 1e-13, step_tol: float = 1e-12):
+    """Gauss–Newton on the own current state onto ``{b_i = 0}`` (a point value at θ = 0).
+
+    The stopping rule of :func:`certify.search.project.project`, which the full checker
+    uses (that one compiles the constraint with one instance's parameter values): converged
+    means ``‖c‖ ≤ tol·(1 + ‖c(start)‖)`` *and* a last step ``≤ step_tol·(1 + ‖x‖)`` (degenerate
+    zeros such as ``c = x⁴`` converge only linearly), a row whose residual does not halve in
+    ten steps is stuck.  Each row moves on its own, so results do not depend on the batch.
+    """
     assert st.jac is not None
     states = list(st.nbhd.states)
     own = [states.index(s) for s in st.own_states]
     own_syms = [st.nbhd.features.states[s] for s in st.own_states]
     for s in own_syms:
         cols.setdefault(s, hist.value_at(0.0)[:, states.index(s.name)].copy())
-    needed = {s: cols[s] if s in cols else None for s in st.jac.features}
-    missing = [s for s, v in needed.items() if v is None]
+    missing = [s for s in st.jac.features if s not in cols]
     if missing:
         Fm = evaluate_features(st.nbhd, hist, missing, nodes=nodes)
         for k, s in enumerate(missing):
             cols[s] = Fm[k]
-    x = np.stack([np.asarray(cols[s], dtype=float).copy() for s in own_syms], axis=1)  # (B, n_own)
-    lo, hi = st.lo[inst][:, own], st.hi[inst][:, own]
-    ok = np.zeros(hist.batch, dtype=bool)
-    for _ in range(30):
+    B, K = hist.batch, len(own_syms)
+    x = np.stack([np.asarray(cols[s], dtype=float).copy() for s in own_syms], axis=1)  # (B, K)
+    base = {s: np.asarray(cols[s], dtype=float) for s in st.jac.features}
+
+    def cj(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sub = {s: v[rows] for s, v in base.items()}
         for k, s in enumerate(own_syms):
-            cols[s] = x[:, k]
-        o = st.jac({s: cols[s] for s in st.jac.features})
-        c = np.atleast_2d(o["c"].reshape(hist.batch, -1))
-        J = o["J"].reshape(hist.batch, c.shape[1], len(own_syms))
-        res = np.abs(c).max(axis=1)
-        ok = np.isfinite(res) & (res <= 1e-12 * (1.0 + np.abs(x).max(axis=1)))
-        if ok.all():
+            if s in sub:
+                sub[s] = x[rows, k]
+        o = st.jac(sub)
+        c = np.asarray(o["c"], dtype=float).reshape(rows.size, -1)
+        return c, np.asarray(o["J"], dtype=float).reshape(rows.size, c.shape[1], K)
+
+    act = np.arange(B)
+    c, J = cj(act)
+    c, J = c.copy(), J.copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        c0 = np.sqrt((c**2).sum(axis=1))
+    thresh = tol * (1.0 + np.where(np.isfinite(c0), c0, 0.0))
+    last = np.full(B, np.inf)
+    checkpoint = np.full(B, np.inf)
+    stuck = np.zeros(B, dtype=bool)
+    for it in range(1, max_iter + 1):
+        with np.errstate(over="ignore", invalid="ignore"):
+            res = np.sqrt((c[act] ** 2).sum(axis=1))
+            xn = np.sqrt((x[act] ** 2).sum(axis=1))
+            if it % 10 == 1:
+                stuck[act] |= (~(res <= 0.5 * checkpoint[act]) & np.isfinite(checkpoint[act])
+                               & (res > thresh[act]))
+                checkpoint[act] = res
+        done = (res <= thresh[act]) & (last[act] <= step_tol * (1.0 + xn))
+        act = act[~done & ~stuck[act]]
+        if not act.size:
             break
+        fin = np.isfinite(c[act]).all(axis=1) & np.isfinite(J[act]).all(axis=(1, 2))
+        stuck[act[~fin]] = True
+        idx = act[fin]
+        if not idx.size:
+            continue
         with np.errstate(all="ignore"):
-            step = np.einsum("bnm,bm->bn", np.linalg.pinv(J), c)
-        x = np.where(ok[:, None], x, x - step)
-    inside = np.all((x >= lo - 1e-12) & (x <= hi + 1e-12), axis=1)
-    ok &= inside & np.all(np.isfinite(x), axis=1)
+            if c.shape[1] == 1:  # pinv of a row g is gᵀ/|g|² (as project(); the SVD was most of it)
+                g = J[idx, 0, :]
+                nn = (g * g).sum(axis=1)
+                step = np.where((nn > 0)[:, None], g * (c[idx, 0] / np.where(nn > 0, nn, 1.0))[:, None], 0.0)
+            else:
+                step = np.einsum("bkr,br->bk", np.linalg.pinv(J[idx], rcond=1e-13), c[idx])
+        step[~np.isfinite(step)] = 0.0
+        x[idx] -= step
+        last[idx] = np.sqrt((step**2).sum(axis=1))
+        c[idx], J[idx] = cj(idx)
+    with np.errstate(over="ignore", invalid="ignore"):
+        res = np.sqrt((c**2).sum(axis=1))
+        xn = np.sqrt((x**2).sum(axis=1))
+    ok = (res <= thresh) & (last <= step_tol * (1.0 + xn)) & np.all(np.isfinite(x), axis=1)
     for k, s in enumerate(own_syms):
         cols[s] = x[:, k]
     pts = dict(hist.points)
@@ -470,266 +650,216 @@ def _project(st: Structure, hist: History, cols: dict, inst: np.ndarray, nodes: 
     return ok, cols, History(hist.edges, hist.left, hist.right, pts)
 
 
-def _deviation(st: Structure, hist: History, inst: np.ndarray) -> np.ndarray:
-    """``sup_θ |φ_i(θ) − x_i*|`` over the own output states (domain of (5): nonzero)."""
-    idx = list(st.own_output)
-    c = st.x_star[inst][:, :, None]
-    ends = [hist.left[:, idx, :] - c, hist.right[:, idx, :] - c]
-    out = np.maximum(*(np.sqrt((e**2).sum(axis=1)).max(axis=1) for e in ends))
-    for v in hist.points.values():
-        out = np.maximum(out, np.sqrt(((v[:, idx] - c[:, :, 0]) ** 2).sum(axis=1)))
-    return out
-
-
 # --------------------------------------------------------------------------- reduction
-@dataclass
-class _Partial:
-    """Exact per-instance reduction of some units (order-independent)."""
+def _hist_data(h: History, instants: Sequence[float], rows: np.ndarray | None = None
+               ) -> dict[str, np.ndarray]:
+    """A history batch as arrays: ``left``/``right`` ``(B, n, P)``, ``points`` ``(B, T, n)``."""
+    pts = np.stack([h.value_at(t) for t in instants], axis=1)
+    if rows is None:
+        return {"left": h.left, "right": h.right, "points": pts}
+    return {"left": h.left[rows], "right": h.right[rows], "points": pts[rows]}
 
-    valid: np.ndarray
-    nan: np.ndarray
-    projfail: np.ndarray
-    equal: np.ndarray
-    worst: np.ndarray  # min margin over valid finite samples
-    worst_key: np.ndarray  # its sample index (ties: smallest)
-    cand_rel: np.ndarray  # (N, KEEP) relative margins, +inf = empty
-    cand_key: np.ndarray  # (N, KEEP) sample index
-    cand_left: np.ndarray  # (N, KEEP, n, P)
-    cand_right: np.ndarray
-    cand_points: np.ndarray  # (N, KEEP, T, n) at the instants `instants`
-    #: row 0 is instance ``start``: a chunk's partial covers only its own instance range, so
-    #: allocating and merging it costs O(chunk), not O(N) (which made streaming O(N²))
-    start: int = 0
+
+def _hist_of(d: Mapping[str, np.ndarray], edges: np.ndarray, instants: Sequence[float]) -> History:
+    P = d["points"]
+    return History(edges, d["left"], d["right"], {t: P[:, q] for q, t in enumerate(instants)})
+
+
+@dataclass
+class _Best:
+    """The ``K`` smallest ``(value, key)`` per (instance, group) with their data; order-independent.
+
+    ``value`` ``(N, G, K)`` (``+inf`` = empty slot; ``−inf`` is a value), ``key`` the sample
+    index (ties: the smaller wins), ``data[name]`` ``(N, G, K, …)``.
+    """
+
+    value: np.ndarray
+    key: np.ndarray
+    data: dict[str, np.ndarray]
 
     @classmethod
-    def empty(cls, N: int, n: int, P: int, T: int) -> _Partial:
-        return cls(
-            np.zeros(N, int),
-            np.zeros(N, int),
-            np.zeros(N, int),
-            np.zeros(N, int),
-            np.full(N, np.inf),
-            np.full(N, np.iinfo(np.int64).max),
-            np.full((N, KEEP), np.inf),
-            np.full((N, KEEP), np.iinfo(np.int64).max),
-            np.zeros((N, KEEP, n, P)),
-            np.zeros((N, KEEP, n, P)),
-            np.zeros((N, KEEP, T, n)),
-        )
+    def rows(cls, N: int, G: int, K: int, inst: np.ndarray, grp: np.ndarray | int, value: np.ndarray,
+             key: np.ndarray, data: Mapping[str, np.ndarray], src: np.ndarray | None = None,
+             flat: Mapping[str, np.ndarray] | None = None) -> _Best:
+        """From rows: instance (relative to the block), group, value, key and data.
 
-    def absorb(self, other: _Partial) -> None:
-        """Merge ``other`` (any instance range inside this one) into this partial, in place."""
-        s = slice(other.start - self.start, other.start - self.start + other.valid.size)
-        names = [f.name for f in fields(self) if f.name != "start"]
-        sub = _Partial(*(getattr(self, f)[s] for f in names), start=other.start).merge(other)
-        for f in names:
-            getattr(self, f)[s] = getattr(sub, f)
+        ``data[name][src[row]]`` is the row's data (``src`` default: the identity), so one
+        history batch can serve several groups without being copied for each;
+        ``flat[name][row]`` is data given per row."""
+        flat = flat or {}
+        grp = np.broadcast_to(np.asarray(grp), inst.shape)
+        value = np.where(np.isnan(value), np.inf, value)
+        out_v = np.full((N * G, K), np.inf)
+        out_k = np.full((N * G, K), _NOKEY, dtype=np.int64)
+        out_d = {n: np.zeros((N * G, K, *a.shape[1:])) for n, a in [*data.items(), *flat.items()]}
+        cell = inst * G + grp
+        keep = value < np.inf
+        if keep.any():
+            r0 = np.nonzero(keep)[0]
+            order = r0[np.lexsort((key[r0], value[r0], cell[r0]))]
+            cs = cell[order]
+            first = np.r_[0, np.nonzero(cs[1:] != cs[:-1])[0] + 1]
+            ends = np.r_[first[1:], order.size]
+            for k in range(K):
+                pos = first + k
+                pos = pos[pos < ends]
+                rows, c = order[pos], cs[pos]
+                out_v[c, k] = value[rows]
+                out_k[c, k] = key[rows]
+                for n, a in data.items():
+                    out_d[n][c, k] = a[rows if src is None else src[rows]]
+                for n, a in flat.items():
+                    out_d[n][c, k] = a[rows]
+        return cls(out_v.reshape(N, G, K), out_k.reshape(N, G, K),
+                   {n: a.reshape(N, G, K, *a.shape[2:]) for n, a in out_d.items()})
+
+    def merge(self, other: _Best) -> _Best:
+        K = self.value.shape[2]
+        v = np.concatenate([self.value, other.value], axis=2)
+        k = np.concatenate([self.key, other.key], axis=2)
+        order = np.lexsort((k, v), axis=-1)[..., :K]
+
+        def take(a, b):
+            both = np.concatenate([a, b], axis=2)
+            return np.take_along_axis(both, order.reshape(*order.shape, *([1] * (both.ndim - 3))), axis=2)
+
+        return _Best(np.take_along_axis(v, order, axis=2), np.take_along_axis(k, order, axis=2),
+                     {n: take(a, other.data[n]) for n, a in self.data.items()})
+
+
+@dataclass
+class _Partial:
+    """The exact reduction of some units of one instance block: counts and best candidates."""
+
+    counts: dict[str, np.ndarray]
+    best: dict[str, _Best]
 
     def merge(self, other: _Partial) -> _Partial:
-        if other.start != self.start or other.valid.size != self.valid.size:
-            raise ValueError("merge needs partials over the same instances (use absorb)")
-        better = (other.worst < self.worst) | (
-            (other.worst == self.worst) & (other.worst_key < self.worst_key)
-        )
-        rel = np.concatenate([self.cand_rel, other.cand_rel], axis=1)
-        key = np.concatenate([self.cand_key, other.cand_key], axis=1)
-        order = np.lexsort((key, rel))[:, :KEEP] if rel.size else np.zeros((0, KEEP), int)
-        take = np.take_along_axis
-
-        def pick(a, b):
-            both = np.concatenate([a, b], axis=1)
-            shp = (*order.shape, *([1] * (both.ndim - 2)))
-            return take(both, order.reshape(shp), axis=1)
-
-        return _Partial(
-            self.valid + other.valid,
-            self.nan + other.nan,
-            self.projfail + other.projfail,
-            self.equal + other.equal,
-            np.where(better, other.worst, self.worst),
-            np.where(better, other.worst_key, self.worst_key),
-            take(rel, order, axis=1),
-            take(key, order, axis=1),
-            pick(self.cand_left, other.cand_left),
-            pick(self.cand_right, other.cand_right),
-            pick(self.cand_points, other.cand_points),
-            self.start,
-        )
+        return _Partial({n: a + other.counts[n] for n, a in self.counts.items()},
+                        {n: b.merge(other.best[n]) for n, b in self.best.items()})
 
 
-def _reduce_chunk(
-    st: Structure,
-    units: Sequence[tuple[int, int]],
-    seed: int,
-    n_samples: int,
-    settings: CheckSettings,
-    edges: np.ndarray,
-    instants: Sequence[float],
-) -> _Partial:
-    """Draw, evaluate and reduce a chunk (whole units): a pure function of its arguments."""
-    n, P, T = len(st.nbhd.states), edges.size - 1, len(instants)
-    hs, insts, samps = [], [], []
-    for ib, sb in units:
-        h, i_, s_ = _unit_histories(st, seed, ib, sb, n_samples, edges)
-        hs.append(h)
-        insts.append(i_)
-        samps.append(s_)
-    hist = History(
-        edges,
-        np.concatenate([h.left for h in hs]),
-        np.concatenate([h.right for h in hs]),
-        {t: np.concatenate([h.points[t] for h in hs]) for t in hs[0].points},
-    )
-    inst, samp = np.concatenate(insts), np.concatenate(samps)
-    m, scale, _, ok, moved = _evaluate(st, hist, inst, settings.nodes)
-    nonzero = _deviation(st, moved, inst) > 0
-    i0 = int(inst.min())
-    N = int(inst.max()) - i0 + 1
-    inst = inst - i0  # rows of this chunk's partial
-    valid = ok & nonzero
-    finite = valid & np.isfinite(m)
-    part = _Partial.empty(N, n, P, T)
-    part.start = i0
-    np.add.at(part.valid, inst, valid)
-    np.add.at(part.nan, inst, valid & ~np.isfinite(m))
-    np.add.at(part.projfail, inst, ~ok)
-    np.add.at(part.equal, inst, valid & within_tolerance(m, scale, settings))
-    # per-instance min with the smallest sample index on ties: sort by (inst, m, sample)
-    mm = np.where(finite, m, np.inf)
-    order = np.lexsort((samp, mm, inst))
-    first = order[np.r_[True, inst[order][1:] != inst[order][:-1]]]
-    part.worst[inst[first]] = mm[first]
-    part.worst_key[inst[first]] = np.where(np.isfinite(mm[first]), samp[first], np.iinfo(np.int64).max)
-    with np.errstate(all="ignore"):
-        rel = np.where(finite, m / np.maximum(np.abs(scale), 1e-300), np.inf)
-    order = np.lexsort((samp, rel, inst))
-    si = inst[order]
-    start = np.r_[0, np.nonzero(si[1:] != si[:-1])[0] + 1]
-    for k in range(KEEP):
-        rows = start + k
-        keep = rows < np.r_[start[1:], order.size]
-        rows = order[rows[keep]]
-        ii = inst[rows]
-        good = np.isfinite(rel[rows])
-        rows, ii = rows[good], ii[good]
-        part.cand_rel[ii, k] = rel[rows]
-        part.cand_key[ii, k] = samp[rows]
-        part.cand_left[ii, k] = moved.left[rows]
-        part.cand_right[ii, k] = moved.right[rows]
-        for q, t in enumerate(instants):
-            part.cand_points[ii, k, q] = moved.value_at(t)[rows]
-    return part
+def _count(N: int, inst: np.ndarray, mask: np.ndarray, grp: np.ndarray | None = None, G: int = 1
+           ) -> np.ndarray:
+    """Per instance (and group) counts of ``mask``."""
+    if grp is None:
+        return np.bincount(inst, weights=mask, minlength=N).astype(np.int64)
+    return np.bincount(inst * G + grp, weights=mask, minlength=N * G).astype(np.int64).reshape(N, G)
 
 
 # --------------------------------------------------------------------------- search
-def _search(
-    st: Structure, cand: _Partial, edges, instants, settings: CheckSettings, seed: int
-) -> tuple[History, np.ndarray, np.ndarray]:
-    """Batched (1+λ)-ES from every instance's candidates; returns ``(best, instance, rel)``."""
-    has = np.isfinite(cand.cand_rel)
-    ii, kk = np.nonzero(has)
-    if ii.size == 0:
-        return (
-            History(
-                edges,
-                np.zeros((0, len(st.nbhd.states), edges.size - 1)),
-                np.zeros((0, len(st.nbhd.states), edges.size - 1)),
-            ),
-            ii,
-            np.zeros(0),
-        )
-    rng = np.random.default_rng([seed, _salt("local-search:" + st.key)])
-    iters = min(settings.search_iterations, 40)
-    lam = 4
+def _es(objective, L, R, P, lo, hi, streams, iters: int, lam: int = LAMBDA, repair=None, centre=None):
+    """Batched (1+λ) evolution strategy on history arrays, one box per row; lower is better.
 
-    def hist_of(L, R, P):
-        return History(edges, L, R, {t: P[:, q] for q, t in enumerate(instants)})
-
-    def objective(L, R, P, inst):
-        h = hist_of(L, R, P)
-        m, scale, _, ok, _ = _evaluate(st, h, inst, settings.nodes)
-        with np.errstate(all="ignore"):
-            v = m / np.maximum(np.abs(scale), 1e-300)
-        good = ok & (_deviation(st, h, inst) > 0) & np.isfinite(v)
-        return np.where(good, v, np.inf)
-
-    L, R, P = cand.cand_left[ii, kk], cand.cand_right[ii, kk], cand.cand_points[ii, kk]
-    val = objective(L, R, P, ii)
-    lo, hi = st.lo[ii], st.hi[ii]
+    ``L``/``R`` ``(B, n, P)``, ``P`` ``(B, T, n)`` point values, ``lo``/``hi`` ``(B, n)``;
+    ``objective(L, R, P, rows)`` gives a value per row (``rows`` index the starts);
+    ``repair(L, R, P, rows)`` maps proposals back into the domain.  Step sizes follow the
+    1/5 rule as :func:`certify.conditions.lyapunov.local_search`; a row whose step size has
+    shrunk below ``SIGMA_STOP`` (about 45 failures in a row) has converged and is no longer
+    evaluated.  ``streams`` are ``(generator, rows)`` for consecutive row ranges (instance
+    blocks): each range draws its perturbations from its own generator, for every row
+    whether it is still searching or not, so several blocks searched in one batch give
+    exactly what each would give alone.
+    """
+    B = L.shape[0]
+    rows0 = np.arange(B)
+    L, R, P = repair(L, R, P, rows0) if repair is not None else (L.copy(), R.copy(), P.copy())
+    val = objective(L, R, P, rows0)
     span = hi - lo
-    sigma = np.full(ii.size, 0.1)
-    for _ in range(iters if settings.search else 0):
-        rep = np.repeat(np.arange(ii.size), lam)
-        sg = sigma[rep]
-        sp_ = span[rep]
-        lo_r, hi_r = lo[rep][:, :, None], hi[rep][:, :, None]
-        Lp = np.clip(L[rep] + (sg[:, None] * sp_)[:, :, None] * rng.standard_normal(L[rep].shape), lo_r, hi_r)
-        Rp = np.clip(R[rep] + (sg[:, None] * sp_)[:, :, None] * rng.standard_normal(R[rep].shape), lo_r, hi_r)
-        Pp = np.clip(
-            P[rep] + (sg[:, None] * sp_)[:, None, :] * rng.standard_normal(P[rep].shape),
-            lo[rep][:, None, :],
-            hi[rep][:, None, :],
-        )
-        pv = objective(Lp, Rp, Pp, ii[rep]).reshape(ii.size, lam)
+    sigma = np.full(B, 0.1)
+
+    def noise(shape_tail):
+        # single precision: drawing the normals was a fifth of a search; a step's direction
+        # needs no more digits (the histories themselves stay float64)
+        return np.concatenate([rg.standard_normal((nb * lam, *shape_tail), dtype=np.float32)
+                               for rg, nb in streams]).reshape(B, lam, *shape_tail)
+
+    n = L.shape[1]
+    for _ in range(iters):
+        nL, nR, nP = noise(L.shape[1:]), noise(R.shape[1:]), noise(P.shape[1:])
+        if centre is not None:
+            # the first offspring of each row instead shrinks one state's whole history towards
+            # the equilibrium by a random factor: V_j → 0 is a direction margins care about and
+            # Gaussian steps in n·(2P + T) coordinates find only slowly
+            pick = np.concatenate([rg.integers(0, n, nb) for rg, nb in streams])
+            fac = np.concatenate([rg.random(nb) for rg, nb in streams])
+        act = np.nonzero(sigma > SIGMA_STOP)[0]
+        if not act.size:
+            break
+        rep = np.repeat(act, lam)
+        sg = (sigma[act][:, None] * span[act])[:, None]  # (A, 1, n)
+        lo_a, hi_a = lo[act][:, None], hi[act][:, None]
+        Lp = np.clip(L[act][:, None] + sg[..., None] * nL[act], lo_a[..., None], hi_a[..., None])
+        Rp = np.clip(R[act][:, None] + sg[..., None] * nR[act], lo_a[..., None], hi_a[..., None])
+        Pp = np.clip(P[act][:, None] + sg[:, :, None, :] * nP[act], lo_a[:, :, None, :], hi_a[:, :, None, :])
+        if centre is not None:
+            a_ = np.arange(act.size)
+            j_, f_, c_ = pick[act], fac[act], centre[act, pick[act]]
+            for X, src in ((Lp, L), (Rp, R)):
+                X[:, 0] = src[act]
+                X[a_, 0, j_] = c_[:, None] + f_[:, None] * (src[act, j_] - c_[:, None])
+            Pp[:, 0] = P[act]
+            Pp[a_, 0, :, j_] = c_[:, None] + f_[:, None] * (P[act, :, j_] - c_[:, None])
+        Lp, Rp, Pp = (x.reshape(act.size * lam, *x.shape[2:]) for x in (Lp, Rp, Pp))
+        if repair is not None:
+            Lp, Rp, Pp = repair(Lp, Rp, Pp, rep)
+        pv = objective(Lp, Rp, Pp, rep).reshape(act.size, lam)
         best = pv.argmin(axis=1)
-        bv = pv[np.arange(ii.size), best]
-        better = bv < val
-        idx = np.arange(ii.size) * lam + best
-        L = np.where(better[:, None, None], Lp[idx], L)
-        R = np.where(better[:, None, None], Rp[idx], R)
-        P = np.where(better[:, None, None], Pp[idx], P)
-        val = np.where(better, bv, val)
-        sigma = np.clip(np.where(better, sigma * 1.5, sigma * 0.8), 1e-9, 0.5)
-    return hist_of(L, R, P), ii, val
+        bv = pv[np.arange(act.size), best]
+        better = bv < val[act]
+        idx = np.arange(act.size) * lam + best
+        win = act[better]
+        L[win], R[win], P[win] = Lp[idx[better]], Rp[idx[better]], Pp[idx[better]]
+        val[win] = bv[better]
+        sigma[act] = np.clip(np.where(better, sigma[act] * 1.5, sigma[act] * 0.8), 1e-9, 0.5)
+    return L, R, P, val
 
 
-# --------------------------------------------------------------------------- results
-def _fmt(x: float) -> str:
-    return f"{x:.3g}" if math.isfinite(x) else str(x)
+def _block_rng(settings: CheckSettings, st: Structure, what: str, ib: int) -> np.random.Generator:
+    return np.random.default_rng([settings.seed, _salt(f"local-{what}:{st.kind}:{st.key}"), ib])
 
 
+# --------------------------------------------------------------------------- results helpers
 def _instance_model(st: Structure, k: int) -> Model:
     """The neighbourhood model with instance ``k``'s per-index parameter values substituted."""
+    if not st.params:
+        return st.nbhd
     vals = dict(st.nbhd.values)
     for q, sym in enumerate(st.params):
         vals[sym] = sp.Rational(repr(float(st.param_values[k, q])))
     return replace(st.nbhd, values=vals)
 
 
-def _confirm(st: Structure, k: int, hist: History, settings: CheckSettings):
-    from certify.conditions.reeval import reevaluate
-
-    nb = _instance_model(st, k)
-    own_syms = [nb.features.states[s] for s in st.own_states]
-    return nb, reevaluate(
-        nb,
-        st.margin,
-        st.scale,
-        hist,
-        settings,
-        constraint=st.constraint,
-        variables=own_syms if st.constraint else (),
-    )
-
-
-def _rename_cex(cex, mapping: dict[str, str], model: Model, st: Structure):
-    """Counterexample keys in the instance's own names (states and feature labels)."""
-    from certify.model.family import Renamer
-
-    smap = {}
-    for rep, inst in mapping.items():
+def _mapping(model: Model, st: Structure, k: int) -> dict[str, str]:
+    """Representative subsystem and state names → instance ``k``'s."""
+    smap: dict[str, str] = {}
+    for rep, inst in st.renaming(k).items():
         smap[rep] = inst
         for a, b in zip(model.subsystem(rep).states, model.subsystem(inst).states):
             smap[a] = b
+    return smap
+
+
+def _feature_names(model: Model, st: Structure, k: int, syms: Sequence[sp.Symbol]) -> list[str]:
+    """Feature labels in instance ``k``'s own names (for messages)."""
+    from certify.model.family import Renamer
+
+    R = Renamer(model.features, _mapping(model, st, k))
+    return [str(R.expr(s)) for s in syms]
+
+
+def _rename_cex(cex, model: Model, st: Structure, k: int):
+    """Counterexample keys in the instance's own names (states and feature labels)."""
+    from certify.model.family import Renamer
+
+    smap = _mapping(model, st, k)
     R = Renamer(model.features, smap)
-    feats = {}
-    for s in st.nbhd.features.symbols():
-        feats[str(s)] = str(R.expr(s))
+    feats = {str(s): str(R.expr(s)) for s in st.nbhd.features.symbols()}
     return replace(
         cex,
-        states={smap.get(k, k): v for k, v in cex.states.items()},
-        points={t: {smap.get(k, k): v for k, v in d.items()} for t, d in cex.points.items()},
-        features={feats.get(k, smap.get(k, k)): v for k, v in cex.features.items()},
+        states={smap.get(k_, k_): v for k_, v in cex.states.items()},
+        points={t: {smap.get(k_, k_): v for k_, v in d.items()} for t, d in cex.points.items()},
+        features={feats.get(k_, smap.get(k_, k_)): v for k_, v in cex.features.items()},
         extra={
             **cex.extra,
             "neighbourhood": [smap.get(s, s) for s in st.nbhd.states],
@@ -738,140 +868,824 @@ def _rename_cex(cex, mapping: dict[str, str], model: Model, st: Structure):
     )
 
 
-def _decrease_results(
-    model: Model, st: Structure, part: _Partial, settings: CheckSettings, edges, instants, n_samples: int
-) -> list[ConditionResult]:
-    best, bi, _bval = _search(st, part, edges, instants, settings, settings.seed)
-    searched = np.bincount(bi, minlength=len(st.instances)) if bi.size else np.zeros(len(st.instances), int)
-    # candidates to confirm per instance: sampled violations and searched ones
-    to_check: dict[int, list[History]] = {}
-    ci, cc = np.nonzero(np.isfinite(part.cand_rel))
-    if ci.size:  # the kept samples, re-evaluated as they were stored (already on the set)
-        h = History(
-            edges,
-            part.cand_left[ci, cc],
-            part.cand_right[ci, cc],
-            {t: part.cand_points[ci, cc, q] for q, t in enumerate(instants)},
-        )
-        m, s, _, ok, _ = _evaluate(st, h, ci, settings.nodes, project=False)
-        for r in np.nonzero(ok & relative_violation(m, s, settings))[0]:
-            to_check.setdefault(int(ci[r]), []).append(h[int(r)])
-    if best.batch:
-        m, s, _, ok, moved = _evaluate(st, best, bi, settings.nodes)
-        viol = ok & np.isfinite(m) & relative_violation(m, s, settings) & (_deviation(st, moved, bi) > 0)
-        for r in np.nonzero(viol)[0]:
-            to_check.setdefault(int(bi[r]), []).append(moved[int(r)])
-    out = []
-    budget = [MAX_CONFIRM]
-    rep_names = [s.name for s in st.nbhd.subsystems]
-    for k, name in enumerate(st.instances):
-        cid = f"mclf.decrease[{name}]"
-        samples = int(part.valid[k])
-        worst = float(part.worst[k]) if np.isfinite(part.worst[k]) else None
-        nb = ", ".join(st.slots[k])
-        ev = {
-            "domain": st.domain,
-            "samples": samples,
-            "search_starts": int(searched[k]),
-            "search": "conditions.local (1+λ)-ES, batched over instances",
-            "equality_cases": int(part.equal[k]),
-            "projection_failures": int(part.projfail[k]),
-            "neighbourhood": list(st.slots[k]),
-            "structure": st.representative,
-            "checker": "local",
-        }
-        def result(status, n, worst_, message, cex=None, cid=cid, name=name, ev=ev):
-            return ConditionResult(cid, "mclf.decrease", DECREASE_REF, name, status, n, worst_,
-                                   message, cex, ev)
+def _where(names: Sequence[str], vals: np.ndarray, limit: int = 4) -> str:
+    """As :func:`certify.conditions.lyapunov._where`: the first few features of a history."""
+    parts = [f"{n}={_fmt(float(v))}" for n, v in zip(names[:limit], vals[:limit])]
+    return ", ".join(parts) + (", …" if len(names) > limit else "")
 
-        res = None
-        unconfirmed = []
-        cands = to_check.get(k, [])[:4]
-        if cands and budget[0] <= 0:
-            unconfirmed.append(
-                f"re-evaluation budget of {MAX_CONFIRM} instances spent; this instance's "
-                "float violation was not re-evaluated"
-            )
-            cands = []
-        elif cands:
-            budget[0] -= 1
-        for h in cands:
-            nbm, re = _confirm(st, k, h, settings)
-            if re.violated:
-                cex = history_counterexample(
-                    nbm,
-                    re.history,
-                    float(re.fine_margin),
-                    re.hp_margin,
-                    re.features,
-                    {"reevaluation": re.detail},
-                )
-                cex = _rename_cex(cex, dict(zip(rep_names, st.slots[k])), model, st)
-                on = " on {b_i = 0}" if st.constraint else ""
-                res = result(
-                    "falsified",
-                    samples,
-                    min(re.hp_margin, worst if worst is not None else re.hp_margin),
-                    f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
-                    f"(tolerance {re.tolerance:.3g}) on a history of the neighbourhood "
-                    f"({nb}); {re.detail}",
-                    cex,
-                )
-                break
-            unconfirmed.append(re.detail)
-        if res is None:
-            proj = (
-                f" ({int(part.projfail[k])} samples whose projection onto {{b_i = 0}} did not "
-                "converge were dropped)"
-                if part.projfail[k]
-                else ""
-            )
-            if unconfirmed:
-                res = result(
-                    "inconclusive",
-                    samples,
-                    worst,
-                    "inconclusive: float violations not confirmed by independent "
-                    f"re-evaluation: {unconfirmed[0]}",
-                )
-            elif part.nan[k]:
-                res = result(
-                    "inconclusive",
-                    samples,
-                    worst,
-                    f"inconclusive: margin is NaN/inf on {int(part.nan[k])} of {samples} "
-                    "histories (NaN is never a pass)",
-                )
-            elif samples == 0:
-                res = result(
-                    "inconclusive",
-                    0,
-                    None,
-                    f"inconclusive: no sample reached the domain {st.domain}{proj}",
-                )
+
+def _concat(outs: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {n: np.concatenate([o[n] for o in outs]) for n in outs[0]}
+
+
+class _Budget:
+    """At most ``MAX_CONFIRM`` instances of a structure get 40-digit re-evaluations (in index order)."""
+
+    def __init__(self) -> None:
+        self.left = MAX_CONFIRM
+
+    def take(self) -> bool:
+        if self.left <= 0:
+            return False
+        self.left -= 1
+        return True
+
+    reason = (f"re-evaluation budget of {MAX_CONFIRM} instances spent; this instance's float "
+              "violation was not re-evaluated")
+
+
+def _result(st: Structure, kind: str, name: str, k: int, status, n, worst, message, cex=None,
+            evidence=None) -> ConditionResult:
+    ev = {**(evidence or {}), "neighbourhood": list(st.slots[k]), "structure": st.representative,
+          "checker": "local"}
+    return ConditionResult(f"{kind}[{name}]", kind, REFS[kind], name, status, int(n),
+                           None if worst is None or not math.isfinite(worst) else float(worst),
+                           message, cex, ev)
+
+
+def _draw(st: Structure, settings: CheckSettings, ib: int, sbs: Sequence[int], total: int):
+    """Unit-box histories of units ``(ib, sb)``: ``(hist, instance, sample index, units)``.
+
+    ``units`` are ``(generator, rows)`` per unit, for draws that continue a unit's stream.
+
+    Rows are sample-major within a unit, so :func:`sample_histories`' contiguous family
+    blocks ("constant", …, "spikes") are spread over every instance of the block.
+    """
+    i0, i1 = ib * UNIT_INSTANCES, min((ib + 1) * UNIT_INSTANCES, len(st.instances))
+    n = len(st.nbhd.states)
+    unit = (np.zeros(n), np.ones(n))
+    hs, insts, samps, rngs = [], [], [], []
+    for sb in sbs:
+        s0, s1 = sb * UNIT_SAMPLES, min((sb + 1) * UNIT_SAMPLES, total)
+        rng = np.random.default_rng([settings.seed, _salt(f"local:{st.kind}:{st.key}"), ib, sb])
+        hs.append(_with_points(sample_histories(st.nbhd, (i1 - i0) * (s1 - s0), rng, box=unit,
+                                                edges=st.edges), st.instants))
+        insts.append(np.tile(np.arange(i0, i1), s1 - s0))
+        samps.append(np.repeat(np.arange(s0, s1), i1 - i0))
+        rngs.append((rng, (i1 - i0) * (s1 - s0)))
+    h = History(st.edges, np.concatenate([x.left for x in hs]), np.concatenate([x.right for x in hs]),
+                {t: np.concatenate([x.points[t] for x in hs]) for t in hs[0].points})
+    return h, np.concatenate(insts), np.concatenate(samps), rngs
+
+
+# --------------------------------------------------------------------------- mclf.decrease
+class _Decrease:
+    """Def. 4(ii), eq. (5), with :class:`~certify.conditions.lyapunov.DecreaseCondition`'s margin."""
+
+    kind = "mclf.decrease"
+
+    def total(self, settings: CheckSettings) -> int:
+        return settings.samples
+
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> _Partial:
+        hist = _boxed(h, st.lo[inst], st.hi[inst])
+        m, scale, _, ok, moved = _evaluate(st, hist, inst, settings.nodes)
+        valid = ok & _nonzero(st, moved, inst)
+        finite = valid & np.isfinite(m)
+        r = inst - i0
+        with np.errstate(all="ignore"):
+            rel = np.where(finite, m / np.maximum(np.abs(scale), 1e-300), np.inf)
+        return _Partial(
+            {"valid": _count(N, r, valid), "nan": _count(N, r, valid & ~np.isfinite(m)),
+             "projfail": _count(N, r, ~ok),
+             "equal": _count(N, r, valid & within_tolerance(m, scale, settings))},
+            {"worst": _Best.rows(N, 1, 1, r, 0, np.where(finite, m, np.inf), samp, {}),
+             "cand": _Best.rows(N, 1, KEEP, r, 0, rel, samp, _hist_data(moved, st.instants))},
+        )
+
+    def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
+        """Re-check the kept samples and search from them, for the blocks ``items`` at once."""
+        ds, insts, streams = [], [], []
+        for ib, part in items:
+            cand = part.best["cand"]
+            ii, kk = np.nonzero(cand.value[:, 0, :] < np.inf)
+            ds.append({n: a[:, 0][ii, kk] for n, a in cand.data.items()})
+            insts.append(ii + ib * UNIT_INSTANCES)
+            streams.append((_block_rng(settings, st, "search", ib), ii.size))
+        d = {n: np.concatenate([x[n] for x in ds]) for n in ("left", "right", "points")}
+        inst = np.concatenate(insts)
+        found: list[tuple[np.ndarray, dict]] = []  # (instances, history data) to confirm
+        if inst.size:  # the kept samples, re-evaluated as they were stored (already on the set)
+            h = _hist_of(d, st.edges, st.instants)
+            m, s, _, ok, _ = _evaluate(st, h, inst, settings.nodes, project=False)
+            v = np.nonzero(ok & relative_violation(m, s, settings))[0]
+            found.append((inst[v], {n: a[v] for n, a in d.items()}))
+        searching = bool(settings.search and inst.size)
+        if searching:
+
+            def objective(L, R, P, rows):
+                hh = _hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+                m, sc, _, ok, _ = _evaluate(st, hh, inst[rows], settings.nodes)
+                with np.errstate(all="ignore"):
+                    v = m / np.maximum(np.abs(sc), 1e-300)
+                return np.where(ok & _nonzero(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
+
+            L, R, P, _ = _es(objective, d["left"], d["right"], d["points"], st.lo[inst], st.hi[inst],
+                             streams, min(settings.search_iterations, SEARCH_STEPS), centre=st.x_eq[inst])
+            best = _hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+            m, s, _, ok, moved = _evaluate(st, best, inst, settings.nodes)
+            viol = ok & np.isfinite(m) & relative_violation(m, s, settings) & _nonzero(st, moved, inst)
+            v = np.nonzero(viol)[0]
+            found.append((inst[v], _hist_data(moved, st.instants, v)))
+        vi = np.concatenate([f[0] for f in found]) if found else np.zeros(0, np.int64)
+        order = np.argsort(vi, kind="stable")  # per instance: sampled first, then searched
+        vi = vi[order]
+        vd = {n: np.concatenate([f[1][n] for f in found])[order] for n in ("left", "right", "points")} \
+            if found else {}
+        outs = []
+        for ib, part in items:
+            i0 = ib * UNIT_INSTANCES
+            N = part.counts["valid"].size
+            sel = (vi >= i0) & (vi < i0 + N)
+            mine = inst[(inst >= i0) & (inst < i0 + N)] - i0
+            outs.append({
+                "valid": part.counts["valid"], "nan": part.counts["nan"], "projfail": part.counts["projfail"],
+                "equal": part.counts["equal"], "worst": part.best["worst"].value[:, 0, 0],
+                "wrel": part.best["cand"].value[:, 0, 0],
+                "searched": (np.bincount(mine, minlength=N).astype(np.int64) if searching
+                             else np.zeros(N, np.int64)),
+                "viol_inst": vi[sel], **{f"viol_{n}": a[sel] for n, a in vd.items()}})
+        return outs
+
+    def results(self, model, st, outs, settings) -> list[ConditionResult]:
+        o = _concat(outs)
+        viol = {}
+        if o["viol_inst"].size:
+            for r, k in enumerate(o["viol_inst"]):
+                viol.setdefault(int(k), []).append(r)
+        budget = _Budget()
+        out = []
+        for k, name in enumerate(st.instances):
+            samples = int(o["valid"][k])
+            worst = float(o["worst"][k]) if np.isfinite(o["worst"][k]) else None
+            nb = ", ".join(st.slots[k])
+            ev = {"domain": st.domain, "samples": samples, "search_starts": int(o["searched"][k]),
+                  "search": "conditions.local (1+λ)-ES, batched over an instance block",
+                  "equality_cases": int(o["equal"][k]), "projection_failures": int(o["projfail"][k])}
+
+            def result(status, n, worst_, message, cex=None, k=k, name=name, ev=ev):
+                return _result(st, self.kind, name, k, status, n, worst_, message, cex, ev)
+
+            res = None
+            unconfirmed = []
+            rows = viol.get(k, [])[:4]
+            if rows and not budget.take():
+                unconfirmed.append(budget.reason)
+                rows = []
+            for r in rows:
+                h = _hist_of({n: o[f"viol_{n}"][[r]] for n in ("left", "right", "points")}, st.edges,
+                             st.instants)
+                nbm = _instance_model(st, k)
+                own_syms = [nbm.features.states[s] for s in st.own_states]
+                from certify.conditions.reeval import reevaluate
+
+                re = reevaluate(nbm, st.margin, st.scale, h, settings, constraint=st.constraint,
+                                variables=own_syms if st.constraint else ())
+                if re.violated:
+                    cex = history_counterexample(nbm, re.history, float(re.fine_margin), re.hp_margin,
+                                                 re.features, {"reevaluation": re.detail})
+                    on = " on {b_i = 0}" if st.constraint else ""
+                    res = result("falsified", samples,
+                                 min(re.hp_margin, worst if worst is not None else re.hp_margin),
+                                 f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
+                                 f"(tolerance {re.tolerance:.3g}) on a history of the neighbourhood "
+                                 f"({nb}); {re.detail}", _rename_cex(cex, model, st, k))
+                    break
+                unconfirmed.append(re.detail)
+            if res is None:
+                pf = int(o["projfail"][k])
+                proj = (f" ({pf} samples whose projection onto {{b_i = 0}} did not converge were dropped)"
+                        if pf else "")
+                if unconfirmed:
+                    res = result("inconclusive", samples, worst, "inconclusive: float violations not "
+                                 f"confirmed by independent re-evaluation: {unconfirmed[0]}")
+                elif o["nan"][k]:
+                    res = result("inconclusive", samples, worst, f"inconclusive: margin is NaN/inf on "
+                                 f"{int(o['nan'][k])} of {samples} histories (NaN is never a pass)")
+                elif samples == 0:
+                    res = result("inconclusive", 0, None,
+                                 f"inconclusive: no sample reached the domain {st.domain}{proj}")
+                else:
+                    eq = int(o["equal"][k])
+                    note = (f"; note: equality within tolerance on {eq} nonzero histories — the non-strict "
+                            "form of (5) is checked (DESIGN.md §1 item 11)" if eq else "")
+                    search = (f" + {int(o['searched'][k])} local searches × "
+                              f"{min(settings.search_iterations, SEARCH_STEPS)} steps"
+                              if settings.search and o["searched"][k] else "")
+                    res = result("passed", samples, worst,
+                                 f"passed: {samples} histories of the neighbourhood ({nb}) on {st.domain}"
+                                 f"{search}; worst margin {_fmt(worst)}; worst relative margin m/scale = "
+                                 f"{_fmt(float(o['wrel'][k]))}{proj}{note}")
+            out.append(res)
+        return out
+
+
+# --------------------------------------------------------------------------- mclf.bounds
+#: shells around x* of :meth:`BoundsCondition._samples`, spheres and rays of ``_definiteness``
+BOUNDS_SHELLS = (1e-3, 1e-1, 10.0)
+SPHERES = (1e-2, 1e-1, 1.0, 10.0, 1e3)
+RAYS = (1.0, 1e3, 1e6)
+
+
+class _Bounds:
+    """Def. 4(i) by :class:`~certify.conditions.lyapunov.BoundsCondition`'s rules (class docstring)."""
+
+    kind = "mclf.bounds"
+
+    @staticmethod
+    def strata(S: int) -> tuple[int, int]:
+        return S // 2, max(1, S // 6)
+
+    def total(self, settings: CheckSettings) -> int:
+        n0, k = self.strata(settings.samples)
+        return n0 + len(BOUNDS_SHELLS) * k
+
+    def _margins(self, st, hist, inst, settings):
+        o, cols = _outputs(st, hist, inst, settings.nodes)
+        ms, scs = [], []
+        nrm = np.zeros(hist.batch)
+        for _, q in st.extra["checks"]:
+            if q == "hi":
+                nrm = _deviation(hist, st.own_output, st.x_star[inst])
+                a2in = {S: nrm, **{p: st.param_values[inst, j] for j, p in enumerate(st.params)}}
+                with np.errstate(all="ignore"):
+                    ms.append(np.asarray(st.aux["a2"]({s: a2in[s] for s in st.aux["a2"].features})["a2"],
+                                         dtype=float) - o["V"])
+                scs.append(o["vscale"])
+            elif q == "V2":
+                ms.append(o["V2"])
+                scs.append(np.abs(o["V2"]))
             else:
-                wrel = float(part.cand_rel[k, 0])
-                note = (
-                    f"; note: equality within tolerance on {int(part.equal[k])} nonzero histories — "
-                    "the non-strict form of (5) is checked (DESIGN.md §1 item 11)"
-                    if part.equal[k]
-                    else ""
-                )
-                search = (
-                    f" + {int(searched[k])} local searches × {min(settings.search_iterations, 40)} steps"
-                    if settings.search and searched[k]
-                    else ""
-                )
-                res = result(
-                    "passed",
-                    samples,
-                    worst,
-                    f"passed: {samples} histories of the neighbourhood ({nb}) on "
-                    f"{st.domain}{search}; worst margin {_fmt(worst)}; worst relative "
-                    f"margin m/scale = {_fmt(wrel)}{proj}{note}",
-                )
-        out.append(res)
-    return out
+                ms.append(o[q])
+                scs.append(o["vscale"])
+        pset = set(st.params)
+        F = np.array([cols[s] for s in st.evaluator.features if s not in pset]).T
+        return np.array(ms), np.array(scs), F, nrm
+
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> _Partial:
+        n0, k = self.strata(settings.samples)
+        g = np.where(samp < n0, 0, 1 + (samp - n0) // k)
+        rad = np.array([0.0, *BOUNDS_SHELLS])[g][:, None]
+        shell = (g > 0)[:, None]
+        lo = np.where(shell, st.x_eq[inst] - rad, st.lo[inst])
+        hi = np.where(shell, st.x_eq[inst] + rad, st.hi[inst])
+        hist = _boxed(h, lo, hi)
+        M, SC, F, nrm = self._margins(st, hist, inst, settings)
+        C, B = M.shape
+        r = inst - i0
+        data = {**_hist_data(hist, st.instants), "F": F, "norm": nrm}
+        best = _Best.rows(N, C, KEEP, np.tile(r, C), np.repeat(np.arange(C), B), M.ravel(),
+                          np.tile(samp, C), data, src=np.tile(np.arange(B), C), flat={"scale": SC.ravel()})
+        return _Partial({"rows": _count(N, r, np.ones(B, bool)),
+                         "nonfinite": _count(N, np.tile(r, C), ~np.isfinite(M.ravel()),
+                                             np.repeat(np.arange(C), B), C)},
+                        {"min": best})
+
+    def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
+        return [self._finish(st, part, settings, ib) for ib, part in items]
+
+    def _finish(self, st, part, settings, ib) -> dict[str, np.ndarray]:
+        i0, N = ib * UNIT_INSTANCES, part.counts["rows"].size
+        out = {"rows": part.counts["rows"], "nonfinite": part.counts["nonfinite"], **{
+            f"min_{n}": a for n, a in {"value": part.best["min"].value, **part.best["min"].data}.items()}}
+        if not st.extra["definite"]:
+            return out
+        sl = slice(i0, i0 + N)
+        n = len(st.nbhd.states)
+        # V_i(x*) at the constant equilibrium history (floats; 40 digits in the parent if needed)
+        P = st.edges.size - 1
+        c = np.repeat(st.x_eq[sl][:, :, None], P, axis=2)
+        o, _ = _outputs(st, _with_points(History(st.edges, c, c), st.instants), np.arange(i0, i0 + N),
+                        settings.nodes)
+        out["veq"] = np.stack([o["V"], o["V1"], o["V2"]], axis=1)
+        # V_i1 > 0 on spheres around x* (output coordinates), other own states free in the region
+        rng = _block_rng(settings, st, "definite", ib)
+        kk = max(256, settings.samples // 20)
+        outp = list(st.own_output)
+        ev1 = st.aux["V1"]
+        syms = [st.nbhd.features.states[s] for s in st.nbhd.states]
+        pcols = {p: st.param_values[sl, j][:, None] for j, p in enumerate(st.params)}
+
+        def v1(X):
+            cols = {s: X[..., j] for j, s in enumerate(syms)} | pcols
+            return np.broadcast_to(np.asarray(ev1({s: cols[s] for s in ev1.features})["V1"], dtype=float),
+                                   X.shape[:2])
+
+        lo, hi, xe = st.lo[sl][:, None, :], st.hi[sl][:, None, :], st.x_eq[sl][:, None, :]
+        nonfin = np.zeros((N, len(SPHERES)), bool)
+        bad_v = np.full((N, len(SPHERES), 3), np.inf)
+        bad_x = np.zeros((N, len(SPHERES), 3, n))
+        worst_pd = np.full(N, np.inf)
+        for j, R in enumerate(SPHERES):
+            d = rng.standard_normal((N, kk, len(outp)))
+            d /= np.linalg.norm(d, axis=2, keepdims=True)
+            X = lo + (hi - lo) * rng.random((N, kk, n))
+            X[..., outp] = xe[..., outp] + R * d
+            v = v1(X)
+            nonfin[:, j] = ~np.all(np.isfinite(v), axis=1)
+            low = np.argsort(v, axis=1)[:, :3]
+            lv = np.take_along_axis(v, low, axis=1)
+            bad = lv <= 0
+            bad_v[:, j, : low.shape[1]] = np.where(bad, lv, np.inf)
+            bad_x[:, j, : low.shape[1]] = np.take_along_axis(X, low[:, :, None], axis=1)
+            with np.errstate(all="ignore"):
+                worst_pd = np.minimum(worst_pd, (v / R**2).min(axis=1))
+        d = rng.standard_normal((N, kk, len(outp)))
+        d /= np.linalg.norm(d, axis=2, keepdims=True)
+        growth = np.zeros((N, len(RAYS)))
+        for j, R in enumerate(RAYS):
+            X = np.repeat(xe, kk, axis=1)
+            X[..., outp] = xe[..., outp] + R * d
+            growth[:, j] = v1(X).min(axis=1)
+        out.update({"sph_nonfinite": nonfin, "sph_bad_v": bad_v, "sph_bad_x": bad_x, "worst_pd": worst_pd,
+                    "growth": growth, "kk": np.full(N, kk)})
+        return out
+
+    def results(self, model, st, outs, settings) -> list[ConditionResult]:
+        import mpmath
+
+        from certify.conditions.reeval import history_features_mp, reevaluate
+
+        o = _concat(outs)
+        lt = st.terms
+        checks = st.extra["checks"]
+        alpha1, alpha2 = st.extra["alpha1"], st.extra["alpha2"]
+        vscale = sp.Abs(lt.V1) + sp.Abs(lt.V2)
+        pset = set(st.params)
+        fsyms = [s for s in st.evaluator.features if s not in pset]
+        budget = _Budget()
+        veq_mp: dict[bytes, sp.Expr] = {}
+        out = []
+        for k, name in enumerate(st.instances):
+            n = int(o["rows"][k])
+
+            def result(status, n_, worst_, message, cex=None, evidence=None, k=k, name=name, n=n):
+                return _result(st, self.kind, name, k, status, n_, worst_, message, cex,
+                               {"samples": n, **(evidence or {})})
+
+            res = None
+            msgs, worst = [], math.inf
+            unconfirmed: list[str] = []
+            names = None
+            confirm = None  # None: not asked yet; True/False: this instance's budget
+            for c, (label, q) in enumerate(checks):
+                if o["nonfinite"][k, c]:
+                    res = result("inconclusive", n, None,
+                                 "inconclusive: α2(‖φ_i−x*‖) − V_i is NaN/inf on some histories" if q == "hi"
+                                 else f"inconclusive: {label} is NaN/inf on {int(o['nonfinite'][k, c])} "
+                                 "histories (NaN is never a pass)")
+                    break
+                vals = o["min_value"][k, c]
+                worst = min(worst, float(vals[0]))
+                for j in range(KEEP):
+                    m, sc = float(vals[j]), float(o["min_scale"][k, c, j])
+                    if not (m < math.inf and relative_violation(np.array([m]), np.array([sc]), settings)[0]):
+                        continue
+                    if confirm is None:
+                        confirm = budget.take()
+                    if not confirm:
+                        unconfirmed.append(f"{label} = {m:.3g} ({budget.reason})")
+                        break
+                    nbm = _instance_model(st, k)
+                    h = _hist_of({x: o[f"min_{x}"][[k], c, j] for x in ("left", "right", "points")},
+                                 st.edges, st.instants)
+                    if q == "hi":
+                        # the sup norm of a PC-linear history is exact
+                        N_ = sp.Float(float(o["min_norm"][k, c, j]), 30)
+                        expr = alpha2.xreplace({S: N_}) - lt.V
+                    else:
+                        expr = st.exprs[q]
+                    re = reevaluate(nbm, expr, vscale, h, settings)
+                    if re.violated:
+                        extra = ({"reevaluation": re.detail, "sup_norm": float(N_)} if q == "hi" else
+                                 {"reevaluation": re.detail, "check": f"{label} ≥ 0"})
+                        cex = history_counterexample(nbm, re.history, m, re.hp_margin, re.features, extra)
+                        cex = _rename_cex(cex, model, st, k)
+                        msg = (f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} at ‖φ_i−x*‖ = "
+                               f"{float(N_):.6g} ({re.detail})" if q == "hi" else
+                               f"falsified: {label} = {re.hp_margin:.6g} < 0 ({re.detail})")
+                        res = result("falsified", n, m, msg, cex)
+                        break
+                    unconfirmed.append(f"{label} = {m:.3g} ({re.detail})" if q != "hi" else
+                                       f"α2(‖φ_i−x*‖) − V_i = {m:.3g} ({re.detail})")
+                if res is not None:
+                    break
+                if q == "hi":
+                    msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {_fmt(float(vals[0]))}")
+                else:
+                    if names is None:
+                        names = _feature_names(model, st, k, fsyms)
+                    at = _where(names, o["min_F"][k, c, 0])
+                    msgs.append(f"min {label} = {_fmt(float(vals[0]))} at {at}")
+            if res is None and unconfirmed:
+                res = result("inconclusive", n, worst, "inconclusive: float violations not confirmed by "
+                             f"independent re-evaluation: {'; '.join(unconfirmed[:2])}")
+            extra: list[str] = []
+            if res is None and st.extra["definite"]:
+                # V_i(x*) = 0 (DESIGN.md §2: 40 digits; both terms exactly 0 in floats need none)
+                vf, v1f, v2f = (float(x) for x in o["veq"][k])
+                if np.isfinite(vf) and abs(v1f) + abs(v2f) <= 0.1 * settings.abs_tol:
+                    v_eq: Any = sp.Float(vf)
+                    how = "float"
+                else:
+                    keyb = np.concatenate([st.x_eq[k], st.param_values[k]]).tobytes()
+                    if keyb not in veq_mp:
+                        nbm = _instance_model(st, k)
+                        P = st.edges.size - 1
+                        c_ = np.repeat(st.x_eq[[k]][:, :, None], P, axis=2)
+                        eq = History(st.edges, c_, c_)
+                        with mpmath.workdps(45):
+                            vs = history_features_mp(nbm, eq, nbm.features.of(nbm.numeric(lt.V)))
+                            veq_mp[keyb] = sp.sympify(nbm.numeric(lt.V)).xreplace(
+                                {s: sp.Float(mpmath.nstr(v, 45), 45) for s, v in vs.items()}).evalf(40)
+                    v_eq, how = veq_mp[keyb], "40 digits"
+                if not v_eq.is_number or abs(float(v_eq)) > settings.abs_tol:
+                    res = result("falsified", 1, -abs(float(v_eq)) if v_eq.is_number else None,
+                                 f"falsified: V_i(x*) = {v_eq} ≠ 0 at the constant equilibrium history "
+                                 "(40-digit evaluation)", None, {"violation": f"V_i(x*) = {v_eq}"})
+                kk = int(o["kk"][k])
+                for j, R in enumerate(SPHERES):
+                    if res is not None:
+                        break
+                    if o["sph_nonfinite"][k, j]:
+                        res = result("inconclusive", kk, None,
+                                     f"inconclusive: V_i1 is NaN/inf at radius {R:g} (NaN is never a pass)")
+                        break
+                    for q_ in range(3):
+                        if not o["sph_bad_v"][k, j, q_] <= 0:
+                            continue
+                        nbm = _instance_model(st, k)
+                        own = [nbm.features.states[s] for s in st.nbhd.states]
+                        X = o["sph_bad_x"][k, j, q_]
+                        at = {s: sp.Float(float(X[i]), 30) for i, s in enumerate(own)}
+                        exact = nbm.numeric(lt.V1).xreplace(at).evalf(30)
+                        if exact.is_number and exact <= 0:
+                            smap = _mapping(model, st, k)
+                            pt = {smap.get(str(s), str(s)): float(X[i]) for i, s in enumerate(own)}
+                            res = result("falsified", kk, float(exact),
+                                         f"falsified: V_i1 = {float(exact):.6g} ≤ 0 at x = {pt} ≠ x* "
+                                         f"(|x−x*| = {R:g}); V_i1 is not positive definite (30-digit "
+                                         "evaluation)", None,
+                                         {"violation": {"x": pt, "V1": float(exact)}})
+                            break
+                if res is None:
+                    g = o["growth"][k]
+                    extra = [f"V_i(x*) = {float(v_eq):.3g}" + ("" if how == "float" else f" ({how})"),
+                             f"V_i1 > 0 on {kk}×{len(SPHERES)} points of spheres r = 1e-2…1e3 (min V_i1/r² = "
+                             f"{float(o['worst_pd'][k]):.3g})"]
+                    gt = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip(RAYS, g))
+                    if not all(math.isfinite(x) for x in g) or not (g[2] >= 10 * g[1] > 0):
+                        extra.append(f"inconclusive: min V_i1 along {kk} rays does not grow (R: min V_i1 = "
+                                     f"{gt}); radial unboundedness not established")
+                    else:
+                        extra.append(f"min V_i1 grows along {kk} rays (R: {gt})")
+            if res is None:
+                what = ("α1 ≤ V_i ≤ α2" if alpha1 is not None and alpha2 is not None else
+                        "V_i ≥ 0, V_i2 ≥ 0, V_i(x*) = 0, V_i1 positive definite, growth along rays")
+                if extra and extra[-1].startswith("inconclusive"):
+                    res = result("inconclusive", n, worst,
+                                 f"{extra[-1]}; other checks passed ({'; '.join(msgs + extra[:-1])})")
+                else:
+                    res = result("passed", n, worst, f"passed ({what}): {n} histories of {st.slots[k][0]}; "
+                                 + "; ".join(msgs + extra))
+            out.append(res)
+        return out
+
+
+# --------------------------------------------------------------------------- dscp
+def _shell(L, R, P, c, lo, hi, target=None):
+    """Rescale deviations from ``c`` (``(B, n)``) so ``‖φ − c‖ ∈ [lo, hi]`` (``target`` if given).
+
+    :meth:`DSCPCondition._shell` with a centre per row, on the arrays of a batch."""
+    cc = c[:, :, None]
+    dL, dR, dP = L - cc, R - cc, P - c[:, None, :]
+    n2 = np.maximum(np.einsum("bnp,bnp->bp", dL, dL).max(axis=1),
+                    np.einsum("bnp,bnp->bp", dR, dR).max(axis=1))
+    n2 = np.maximum(n2, np.einsum("btn,btn->bt", dP, dP).max(axis=1))
+    nrm = np.sqrt(n2)
+    if target is None:
+        target = np.clip(nrm, lo, hi)
+    t = np.where(nrm > 0, target / np.where(nrm > 0, nrm, 1.0), 0.0)
+    return cc + t[:, None, None] * dL, cc + t[:, None, None] * dR, c[:, None, :] + t[:, None, None] * dP
+
+
+def _effort(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
+    """``r_i`` as :meth:`DSCPCondition.effort` (relative tolerance only; ``+inf`` where ``b_i = 0 < a_i``)."""
+    a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
+    a = np.where(np.isfinite(o["a"]), a, np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(a > 0, a / o["bn"], 0.0)
+    return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
+
+
+def _surrogate(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
+    """The smooth search objective of :meth:`DSCPCondition._surrogate`."""
+    with np.errstate(all="ignore"):
+        return o["a"] / (o["bn"] + settings.rel_tol * np.abs(o["scale"]) + 1e-300)
+
+
+class _DSCP:
+    """Def. 5 by :class:`~certify.conditions.lyapunov.DSCPCondition`'s rules (class docstring)."""
+
+    kind = "dscp"
+
+    @staticmethod
+    def per(settings: CheckSettings) -> int:
+        from certify.conditions.lyapunov import DSCP_DELTAS
+
+        return max(64, settings.samples // len(DSCP_DELTAS))
+
+    def total(self, settings: CheckSettings) -> int:
+        from certify.conditions.lyapunov import DSCP_DELTAS
+
+        return self.per(settings) * len(DSCP_DELTAS)
+
+    @staticmethod
+    def starts(settings: CheckSettings) -> int:
+        return min(KEEP, max(1, settings.search_starts // 4))
+
+    @staticmethod
+    def iters(settings: CheckSettings) -> int:
+        return max(1, min(settings.search_iterations, SEARCH_STEPS) // 4) if settings.search else 0
+
+    def _eval(self, st, L, R, P, inst, settings):
+        h = _hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+        o, _ = _outputs(st, h, inst, settings.nodes)
+        return o
+
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> _Partial:
+        from certify.conditions.lyapunov import DSCP_DELTAS
+
+        per, G = self.per(settings), len(DSCP_DELTAS)
+        g = samp // per
+        d = np.asarray(DSCP_DELTAS)[g]
+        base = _boxed(h, st.x_eq[inst] - 1.0, st.x_eq[inst] + 1.0)
+        # log-uniform radius in [δ/10, δ]: each unit's generator continues after its histories
+        u = np.concatenate([rg.random(size) for rg, size in units])
+        target = d * 10.0 ** (-u)
+        d0 = _hist_data(base, st.instants)
+        L, R, P = _shell(d0["left"], d0["right"], d0["points"], st.x_eq[inst], d / 10, d, target)
+        o = self._eval(st, L, R, P, inst, settings)
+        r = _effort(o, settings)
+        rr = np.where(np.isnan(r), -np.inf, r)
+        rel = inst - i0
+        data = {"left": L, "right": R, "points": P}
+        return _Partial({"nan": _count(N, rel, np.isnan(r)), "rows": _count(N, rel, np.ones(r.size, bool))},
+                        {"rmax": _Best.rows(N, G, 1, rel, g, -rr, samp, data),
+                         "sur": _Best.rows(N, G, self.starts(settings), rel, g, -_surrogate(o, settings),
+                                           samp, data)})
+
+    def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
+        """Search every shell of the blocks ``items`` in one batch (each block its own stream)."""
+        from certify.conditions.lyapunov import DSCP_DELTAS
+
+        deltas = np.asarray(DSCP_DELTAS)
+        G = deltas.size
+        curves = [-part.best["rmax"].value[:, :, 0] for _, part in items]  # empty shell: −inf
+        lasts = [{n: a[:, -1, 0].copy() for n, a in part.best["rmax"].data.items()} for _, part in items]
+        iters = self.iters(settings)
+        if iters:
+            rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []  # (instance, shell, slot, block)
+            streams = []
+            for b, (ib, part) in enumerate(items):
+                ii, gg, kk = np.nonzero(part.best["sur"].value < np.inf)
+                rows.append((ii, gg, kk, b))
+                streams.append((_block_rng(settings, st, "search", ib), ii.size))
+            blk = np.concatenate([np.full(r[0].size, r[3]) for r in rows])
+            if blk.size:
+                loc = np.concatenate([r[0] for r in rows])  # instance within its block
+                g = np.concatenate([r[1] for r in rows])
+                inst = loc + np.asarray([items[b][0] for b in range(len(items))])[blk] * UNIT_INSTANCES
+                data = {n: np.concatenate([items[b][1].best["sur"].data[n][ii, gg, kk]
+                                           for ii, gg, kk, b in rows])
+                        for n in ("left", "right", "points")}
+                c, d = st.x_eq[inst], deltas[g]
+
+                def objective(L, R, P, rws):
+                    v = -_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
+                    return np.where(np.isnan(v), np.inf, v)
+
+                def repair(L, R, P, rws):
+                    return _shell(L, R, P, c[rws], d[rws] / 10, d[rws])
+
+                L, R, P, _ = _es(objective, data["left"], data["right"], data["points"], c - 2 * d[:, None],
+                                 c + 2 * d[:, None], streams, iters, repair=repair, centre=c)
+                sr = _effort(self._eval(st, L, R, P, inst, settings), settings)
+                sr = np.where(np.isnan(sr), -np.inf, sr)
+                # per (instance, shell), its best search end (first on ties), kept if strictly better
+                cell = inst * G + g
+                order = np.lexsort((np.arange(cell.size), -sr, cell))
+                first = order[np.r_[True, cell[order][1:] != cell[order][:-1]]]
+                for r in first:
+                    b, i, gi = int(blk[r]), int(loc[r]), int(g[r])
+                    if sr[r] > curves[b][i, gi]:
+                        curves[b][i, gi] = sr[r]
+                        if gi == G - 1:
+                            for n, a in (("left", L), ("right", R), ("points", P)):
+                                lasts[b][n][i] = a[r]
+        return [{"curve": cv, "nan": part.counts["nan"], "rows": part.counts["rows"],
+                 **{f"last_{n}": a for n, a in last.items()}}
+                for cv, last, (_, part) in zip(curves, lasts, items)]
+
+    def results(self, model, st, outs, settings) -> list[ConditionResult]:
+        from certify.conditions.lyapunov import DSCP_DELTAS
+        from certify.conditions.reeval import reevaluate
+
+        o = _concat(outs)
+        lt = st.terms
+        per, iters = self.per(settings), self.iters(settings)
+        budget = _Budget()
+        out = []
+        for k, name in enumerate(st.instances):
+            cv = o["curve"][k]
+            curve = [float(x) for x in cv]
+            total, nan_total = int(o["rows"][k]), int(o["nan"][k])
+            nb = ", ".join(st.slots[k])
+            ev = {"deltas": list(DSCP_DELTAS), "sup_r": curve, "samples_per_shell": per,
+                  "search_steps_per_shell": iters}
+
+            def result(status, n_, worst_, message, cex=None, k=k, name=name, ev=ev):
+                return _result(st, self.kind, name, k, status, n_, worst_, message, cex, ev)
+
+            txt = ", ".join(f"{d:.0e}:{_fmt(c)}" for d, c in zip(DSCP_DELTAS, curve))
+            if nan_total:
+                out.append(result("inconclusive", total, None, f"inconclusive: r_i is NaN on {nan_total} of "
+                                  f"{total} histories; sup r(δ) = {txt}"))
+                continue
+            fin = cv[np.isfinite(cv)]
+            peak = float(fin.max()) if fin.size else math.inf
+            tail_ok = bool(np.all(np.isfinite(cv[-4:])))
+            if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
+                out.append(result("passed", total, -float(cv[-1]),
+                                  f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] of the neighbourhood ({nb}) "
+                                  f"falls towards 0 ({total} histories, {iters} search steps per shell): "
+                                  f"{txt}"))
+                continue
+            head, tail = cv[:3].max(), cv[-3:].min()
+            if tail > 0 and tail >= 0.1 * head:
+                eps = 0.5 * float(tail) if math.isfinite(tail) else 1.0
+                if not budget.take():
+                    out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
+                                      f"looks bounded away from 0; {budget.reason}"))
+                    continue
+                margin = eps * st.exprs["bn"] - st.exprs["a"]  # < 0 ⇔ a_i > ε |b_i| ⇔ r_i > ε
+                scale = lt.scale + eps * st.exprs["bn"]
+                nbm = _instance_model(st, k)
+                h = _hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
+                             st.instants)
+                # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
+                re = reevaluate(nbm, margin, scale, h, replace(settings, abs_tol=0.0))
+                if re.violated:
+                    cex = history_counterexample(nbm, re.history, curve[-1], re.hp_margin, re.features,
+                                                 {"reevaluation": re.detail, "epsilon": eps, "sup_r": curve})
+                    cex = _rename_cex(cex, model, st, k)
+                    out.append(result(
+                        "falsified", total, -curve[-1],
+                        f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < "
+                        f"a_i); for ε = {eps:.3g} no δ works — at ‖φ‖ ≤ 1e-8 a history of the neighbourhood "
+                        f"({nb}) needs |u| > ε ({re.detail})", cex))
+                    continue
+                out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
+                                  "looks bounded away from 0 but the worst history was not confirmed "
+                                  f"({re.detail})"))
+                continue
+            out.append(result("inconclusive", total, -curve[-1], "inconclusive: sup r_i(δ) neither falls by "
+                              f"10³ nor stays bounded away from 0: {txt}"))
+        return out
+
+
+_KINDS = {"mclf.bounds": _Bounds(), "mclf.decrease": _Decrease(), "dscp": _DSCP()}
+
+
+# --------------------------------------------------------------------------- orchestration
+def _blocks(st: Structure) -> int:
+    return -(-len(st.instances) // UNIT_INSTANCES)
+
+
+def _plan(st: Structure, total: int, chunk: int) -> tuple[list[list[tuple[int, int]]], int]:
+    """Chunks of whole units (block-major) and the number of sample units per block."""
+    nsb = -(-total // UNIT_SAMPLES)
+    units = [(ib, sb) for ib in range(_blocks(st)) for sb in range(nsb)]
+    per = max(1, chunk // (UNIT_INSTANCES * min(UNIT_SAMPLES, total)))
+    return [units[k : k + per] for k in range(0, len(units), per)], nsb
+
+
+@dataclass(frozen=True, eq=False)
+class _Task:
+    """Picklable ``job → [(structure, block, finished, payload)]`` (for process or dask workers).
+
+    ``("reduce", j, units)`` draws and reduces the units of structure ``j``; a block whose
+    units are all in the job is finished at once (its search, definiteness checks), the
+    others are returned as partials.  ``("finish", j, [(ib, partial), …])`` finishes blocks
+    whose partials were merged by the caller.  A pure function of its arguments: blocks
+    finished together give what each gives alone (:func:`_es`'s streams).
+    """
+
+    sts: tuple[Structure, ...]
+    settings: CheckSettings
+
+    def __call__(self, job):
+        if job[0] == "finish":
+            _, j, items = job
+            st = self.sts[j]
+            outs = _KINDS[st.kind].finish(st, items, self.settings)
+            return [(j, ib, True, o) for (ib, _), o in zip(items, outs)]
+        _, j, units = job
+        st = self.sts[j]
+        kind = _KINDS[st.kind]
+        total = kind.total(self.settings)
+        nsb = -(-total // UNIT_SAMPLES)
+        by_block: dict[int, list[int]] = {}
+        for ib, sb in units:
+            by_block.setdefault(ib, []).append(sb)
+        out, complete = [], []
+        for ib, sbs in by_block.items():
+            i0 = ib * UNIT_INSTANCES
+            N = min(UNIT_INSTANCES, len(st.instances) - i0)
+            h, inst, samp, us = _draw(st, self.settings, ib, sbs, total)
+            part = kind.reduce(st, h, inst, samp, us, self.settings, i0, N)
+            if len(set(sbs)) == nsb:
+                complete.append((ib, part))
+            else:
+                out.append((j, ib, False, part))
+        if complete:  # every unit of these blocks is here: search them now, in one batch
+            outs = kind.finish(st, complete, self.settings)
+            out += [(j, ib, True, o) for (ib, _), o in zip(complete, outs)]
+        return out
+
+
+def check_family_local(
+    model: Model,
+    settings: CheckSettings,
+    *,
+    kinds: Sequence[str] = DEFAULT_KINDS,
+    chunk: int = 1 << 16,
+    map_chunks: MapChunks | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> list[ConditionResult]:
+    """The conditions of ``kinds`` (:data:`LOCAL_KINDS`) for every Lyapunov functional, checked locally.
+
+    ``settings.samples`` is the number of histories *per subsystem* and condition, drawn
+    from that subsystem's neighbourhood as the full checker draws them for the condition
+    (``mclf.bounds``: half in the region, the rest near ``x*``; ``dscp``:
+    ``max(64, samples/9)`` per shell).  ``chunk`` bounds the histories evaluated at once
+    (memory); results do not depend on it nor on ``map_chunks`` (default: in-process
+    ``map``; pass e.g. a dask client's map/gather to spread the chunks — sampling and
+    search — over workers).  Results are in the full checker's order (per functional:
+    bounds, decrease, dscp; then ``mclf.small_gain``), with its ids (``mclf.decrease[n17]``).
+    """
+    if not isinstance(chunk, int) or chunk < 1:
+        raise UsageError(f"chunk={chunk!r} must be a positive integer")
+    bad = [k for k in kinds if k not in LOCAL_KINDS]
+    if bad:
+        raise UsageError(f"kinds={list(kinds)!r}: {bad[0]!r} is not a local kind ({', '.join(LOCAL_KINDS)})")
+    if not model.lyapunov:
+        return []
+    mapper = map_chunks or (lambda fn, xs: map(fn, xs))
+    sts = tuple(st for kind in LOCAL_KINDS if kind in kinds and kind in _KINDS
+                for st in structures(model, kind))
+    jobs: list[Any] = []
+    for j, st in enumerate(sts):
+        chunks, _ = _plan(st, _KINDS[st.kind].total(settings), chunk)
+        jobs += [("reduce", j, c) for c in chunks]
+    task = _Task(sts, settings)
+    done: dict[tuple[int, int], Any] = {}
+    parts: dict[tuple[int, int], _Partial] = {}
+    n_jobs = len(jobs)
+    for n, res in enumerate(mapper(task, jobs)):
+        for j, ib, finished, payload in res:
+            if finished:
+                done[(j, ib)] = payload
+            elif (j, ib) in parts:
+                parts[(j, ib)] = parts[(j, ib)].merge(payload)
+            else:
+                parts[(j, ib)] = payload
+        if progress is not None:
+            progress(f"local checking: {n + 1}/{n_jobs} chunks", n, n_jobs + len(sts))
+    # blocks split over several chunks: their search runs as tasks of their own
+    fin: list[Any] = []
+    for j, ib in sorted(parts):
+        if fin and fin[-1][1] == j and len(fin[-1][2]) < FINISH_BLOCKS:
+            fin[-1][2].append((ib, parts[(j, ib)]))
+        else:
+            fin.append(("finish", j, [(ib, parts[(j, ib)])]))
+    parts.clear()
+    for res in mapper(task, fin):
+        for j, ib, _, payload in res:
+            done[(j, ib)] = payload
+    results: dict[str, ConditionResult] = {}
+    for n, (j, st) in enumerate(enumerate(sts)):
+        if progress is not None:
+            progress(f"local {st.kind}: results of {st.representative} ({len(st.instances)} instances)",
+                     n_jobs + n, n_jobs + len(sts))
+        outs = [done[(j, ib)] for ib in range(_blocks(st))]
+        for r in _KINDS[st.kind].results(model, st, outs, settings):
+            results[r.id] = r
+    ordered = [results[f"{kind}[{ly.subsystem}]"] for ly in model.lyapunov for kind in LOCAL_KINDS
+               if kind in kinds and kind in _KINDS]
+    if "mclf.small_gain" in kinds:
+        ordered.append(_small_gain(model))
+    return ordered
 
 
 def _small_gain(model: Model) -> ConditionResult:
@@ -1009,71 +1823,3 @@ def _small_gain(model: Model) -> ConditionResult:
         "network",
     )
 
-
-def _chunks(st: Structure, n_samples: int, chunk: int) -> list[list[tuple[int, int]]]:
-    nib = -(-len(st.instances) // UNIT_INSTANCES)
-    nsb = -(-n_samples // UNIT_SAMPLES)
-    units = [(ib, sb) for ib in range(nib) for sb in range(nsb)]
-    per = max(1, chunk // (UNIT_INSTANCES * min(UNIT_SAMPLES, n_samples)))
-    return [units[k : k + per] for k in range(0, len(units), per)]
-
-
-def check_family_local(
-    model: Model,
-    settings: CheckSettings,
-    *,
-    chunk: int = 1 << 16,
-    map_chunks: MapChunks | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
-) -> list[ConditionResult]:
-    """``mclf.decrease[i]`` for every Lyapunov functional and ``mclf.small_gain``, checked locally.
-
-    ``settings.samples`` is the number of histories *per subsystem* (each drawn from that
-    subsystem's neighbourhood).  ``chunk`` bounds the histories evaluated at once (memory);
-    results do not depend on it nor on ``map_chunks`` (default: in-process ``map``; pass
-    e.g. a dask client's map/gather to spread chunks over workers).  Results are in model
-    order, with the ids of the full checker (``mclf.decrease[n17]``, ``mclf.small_gain``).
-    """
-    if not isinstance(chunk, int) or chunk < 1:
-        raise UsageError(f"chunk={chunk!r} must be a positive integer")
-    if not model.lyapunov:
-        return []
-    mapper = map_chunks or (lambda fn, xs: map(fn, xs))
-    results: dict[str, ConditionResult] = {}
-    sts = structures(model)
-    for n_st, st in enumerate(sts):
-        edges = default_edges(st.nbhd)
-        instants = [float(t) for t in st.nbhd.features.instants()]
-        chunks = _chunks(st, settings.samples, chunk)
-        if progress is not None:
-            progress(f"structure {st.representative} ({len(st.instances)} instances)", n_st, len(sts))
-        fn = _ChunkTask(st, settings, edges, instants)
-        N, n, P, T = len(st.instances), len(st.nbhd.states), edges.size - 1, len(instants)
-        part = _Partial.empty(N, n, P, T)
-        for p in mapper(fn, chunks):
-            part.absorb(p)
-        for r in _decrease_results(model, st, part, settings, edges, instants, settings.samples):
-            results[r.id] = r
-    ordered = [results[f"mclf.decrease[{ly.subsystem}]"] for ly in model.lyapunov]
-    return [*ordered, _small_gain(model)]
-
-
-@dataclass(frozen=True, eq=False)
-class _ChunkTask:
-    """A picklable ``chunk → _Partial`` (for process or dask workers)."""
-
-    st: Structure
-    settings: CheckSettings
-    edges: np.ndarray
-    instants: list[float]
-
-    def __call__(self, units: Sequence[tuple[int, int]]) -> _Partial:
-        return _reduce_chunk(
-            self.st,
-            units,
-            self.settings.seed,
-            self.settings.samples,
-            self.settings,
-            self.edges,
-            self.instants,
-        )
