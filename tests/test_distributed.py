@@ -13,12 +13,13 @@ import pytest
 
 from certify.conditions.base import CheckSettings
 from certify.conditions.distributed import check_local_report, dask_map
-from certify.conditions.local import check_family_local
+from certify.conditions.local import LOCAL_KINDS, check_family_local
 from certify.errors import UsageError
 from certify.model.loader import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 RING = ROOT / "models" / "ring.toml"
+MIXED = ROOT / "tests" / "data" / "family_mixed.toml"
 
 try:
     import dask.distributed  # noqa: F401
@@ -41,29 +42,36 @@ def _doc(report) -> str:
 
 @needs_dask
 def test_one_and_two_workers_give_identical_result_documents():
-    # p = 65: two instance blocks of UNIT_INSTANCES = 64, and chunk = 1 puts each unit in its
-    # own chunk, so the two workers really do split the work
+    # p = 65: two instance blocks of UNIT_INSTANCES = 64; 1100 samples: two sample units per
+    # block, and chunk = 1 puts each unit in its own chunk, so the two workers really do split
+    # the work and every block's search runs as a task of its own (after its partials merge)
     m = load_model(RING, overrides={"p": 65})
-    s = CheckSettings(samples=300, seed=3, search_iterations=5)
+    s = CheckSettings(samples=1100, seed=3, search_iterations=8)
     here = check_local_report(m, s, delegate=False, chunk=1)
     one = check_local_report(m, s, workers=1, delegate=False, chunk=1)
     two = check_local_report(m, s, workers=2, delegate=False, chunk=1)
     assert _doc(one) == _doc(two) == _doc(here)
+    # a chunk size that keeps whole blocks together (search inside the reducing task): the same
+    assert _doc(check_local_report(m, s, delegate=False, chunk=1 << 22)) == _doc(here)
     assert "2 worker" in two.to_json()["timing"]["executor"]
     doc = here.to_json()
     assert doc["format"] == "certify-result/1"
-    assert doc["summary"] == {"proved": 1, "passed": 65, "falsified": 0, "inconclusive": 0}
-    assert [c["samples"] for c in doc["conditions"][:-1]] == [300] * 65
-    # what was not checked is stated, not dropped silently
-    assert doc["checker"]["not_checked"][:2] == ["mclf.bounds[n1]", "dscp[n1]"]
+    assert doc["summary"] == {"proved": 1, "passed": 195, "falsified": 0, "inconclusive": 0}
+    by_kind: dict[str, list[int]] = {}
+    for c in doc["conditions"][:-1]:
+        by_kind.setdefault(c["kind"], []).append(c["samples"])
+    # the full checker's sample counts per condition: bounds 550 + 3·183, dscp 9·max(64, 1100//9)
+    assert by_kind == {"mclf.bounds": [1099] * 65, "mclf.decrease": [1100] * 65, "dscp": [1098] * 65}
+    # every condition of the ring is local: nothing left out, nothing delegated
+    assert "not_checked" not in doc["checker"] and doc["checker"]["delegated_conditions"] == 0
     # another seed gives another document: the comparison above can fail
-    other = check_local_report(m, CheckSettings(samples=300, seed=4, search_iterations=5), delegate=False)
+    other = check_local_report(m, CheckSettings(samples=1100, seed=4, search_iterations=8), delegate=False)
     assert _doc(other) != _doc(here)
 
 
 @needs_dask
-def test_workers_find_the_same_counterexamples_and_delegate_the_rest():
-    # λ < ρ̄ falsifies every mclf.decrease[i]; mclf.bounds and dscp go to the full checker
+def test_workers_find_the_same_counterexamples():
+    # λ < ρ̄ falsifies every mclf.decrease[i] (and dscp[i]: a_i > 0 = b_i near 0)
     m = load_model(RING, overrides={"lam": 0.5, "p": 5})
     s = CheckSettings(samples=256, seed=0)
     here = check_local_report(m, s)
@@ -72,15 +80,32 @@ def test_workers_find_the_same_counterexamples_and_delegate_the_rest():
     ids = [c.id for c in here.conditions]
     assert ids[:3] == ["mclf.bounds[n1]", "mclf.decrease[n1]", "dscp[n1]"] and ids[-1] == "mclf.small_gain"
     by = {c.id: c for c in here.conditions}
-    assert all(by[f"mclf.decrease[n{i}]"].status == "falsified" for i in range(1, 6))
-    assert by["mclf.decrease[n2]"].evidence["checker"] == "local"
-    assert by["mclf.bounds[n2]"].status == "passed" and "checker" not in by["mclf.bounds[n2]"].evidence
-    assert here.to_json()["checker"]["delegated_conditions"] == 10
+    for i in range(1, 6):
+        assert by[f"mclf.decrease[n{i}]"].status == "falsified"
+        assert by[f"mclf.decrease[n{i}]"].counterexample.reevaluated_margin < 0
+        assert by[f"mclf.bounds[n{i}]"].status == "passed"
+    assert all(c.evidence["checker"] == "local" for c in here.conditions[:-1])
     assert here.exit_code == 1
-    # without delegation the same ids are listed as not checked (no condition is dropped silently)
+
+
+def test_barrier_and_sliding_conditions_are_delegated_in_the_full_checkers_order():
+    from certify.conditions.distributed import delegated_conditions
+    from certify.conditions.registry import conditions_for
+
+    m = load_model(MIXED)
+    s = CheckSettings(samples=256, seed=0)
+    rep = check_local_report(m, s)
+    full_ids = [c.id for c in conditions_for(m)]
+    assert [c.id for c in rep.conditions] == full_ids
+    local = [c for c in rep.conditions if c.evidence.get("checker") == "local"]
+    assert {c.kind for c in local} == {"mclf.bounds", "mclf.decrease", "dscp"}
+    # only the delegated conditions are built (the Lyapunov group and the dense mclf.small_gain
+    # matrix are not): mcbf.small_gain, 4 barriers × 2, 4 sliding functionals × 3
+    dele = delegated_conditions(m)
+    assert [c.id for c in dele] == [i for i in full_ids if i.startswith(("mcbf", "sliding"))]
+    assert rep.to_json()["checker"]["delegated_conditions"] == len(dele) == 21
     only = check_local_report(m, s, delegate=False)
-    assert only.to_json()["checker"]["not_checked"] == [i for i in ids if not i.startswith("mclf.decrease")
-                                                        and i != "mclf.small_gain"]
+    assert only.to_json()["checker"]["not_checked"] == [c.id for c in dele]
 
 
 @needs_dask
@@ -120,6 +145,6 @@ def test_unreachable_scheduler_is_a_usage_error(monkeypatch):
 def test_in_process_default_equals_explicit_map():
     m = load_model(RING, overrides={"p": 6})
     s = CheckSettings(samples=300, seed=2, search_iterations=3)
-    a = check_family_local(m, s)
-    b = check_family_local(m, s, map_chunks=lambda fn, xs: [fn(x) for x in xs])
+    a = check_family_local(m, s, kinds=LOCAL_KINDS)
+    b = check_family_local(m, s, kinds=LOCAL_KINDS, map_chunks=lambda fn, xs: [fn(x) for x in xs])
     assert [r.to_json() for r in a] == [r.to_json() for r in b]

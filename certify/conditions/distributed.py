@@ -11,11 +11,15 @@ dask:
   import the same certify).  The chunk task is scattered once to every worker; results
   are handed back in submission order, one at a time (each released once merged).
 * :func:`check_local_report` — the ``certify-result/1`` document of a family model:
-  the conditions :data:`~certify.conditions.local.LOCAL_KINDS` checked locally (in-process
-  or on dask), every other condition delegated to the full checker in-process
-  (:func:`certify.conditions.registry.conditions_for`) and merged by id in the full
-  checker's order.  Same seed ⇒ the same document for any number of workers, except the
-  ``"timing"`` block (wall times and where the chunks ran).
+  the conditions :data:`~certify.conditions.local.LOCAL_KINDS` (``mclf.bounds``,
+  ``mclf.decrease``, ``dscp``, ``mclf.small_gain``) checked locally (in-process or on
+  dask: sampling *and* the adversarial search run in the chunks), every other condition
+  (barrier and sliding ones, ``mcbf.small_gain``) delegated to the full checker in-process
+  and merged by id in the full checker's order.  Only the delegated conditions are built:
+  building all of them (:func:`certify.conditions.registry.conditions_for`) derives and
+  compiles every functional over the whole model, and ``mclf.small_gain``'s dense gain
+  matrix has N² entries.  Same seed ⇒ the same document for any number of workers,
+  except the ``"timing"`` block (wall times and where the chunks ran).
 
 dask is an optional dependency: ``pip install 'certify[dask]'``.
 """
@@ -24,12 +28,12 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from certify.conditions.base import CheckReport, CheckSettings, ConditionResult
-from certify.conditions.local import MapChunks, check_family_local
+from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
+from certify.conditions.local import LOCAL_KINDS, MapChunks, check_family_local
 from certify.errors import UsageError
 from certify.model.system import Model
 
@@ -127,6 +131,16 @@ def dask_map(workers: int | None = None, scheduler: str | None = None) -> Iterat
         yield _client_map(client)
 
 
+def _rebuild(model: Model, ids: Sequence[str], by_id: Mapping[str, Any], built: set[str]) -> list[Condition]:
+    """Full-checker conditions for ids of a local kind that the local checker did not return."""
+    lost = [i for i in ids if i not in by_id and i not in built]
+    if not lost:
+        return []
+    from certify.conditions.registry import conditions_for
+
+    return [c for c in conditions_for(model) if c.id in set(lost)]
+
+
 def _condition_ids(model: Model) -> list[str]:
     """The full checker's condition ids for ``model`` (DESIGN.md §1 table), in its order."""
     ids: list[str] = []
@@ -143,6 +157,43 @@ def _condition_ids(model: Model) -> list[str]:
     return ids
 
 
+#: condition kinds of each full-checker group module (registry.GROUPS) that can be local
+_LYAPUNOV_KINDS = frozenset({"mclf.bounds", "mclf.decrease", "dscp"})
+
+
+def delegated_conditions(model: Model, local: Sequence[str] = LOCAL_KINDS) -> list[Condition]:
+    """The full checker's conditions of ``model`` whose kind is not in ``local``, in its order.
+
+    Built group by group (:data:`certify.conditions.registry.GROUPS`) without constructing
+    the local ones: the Lyapunov group is skipped when all its kinds are local, and of the
+    small-gain group only ``mcbf.small_gain`` is built when ``mclf.small_gain`` is local.
+    """
+    import importlib
+
+    from certify.conditions import small_gain
+    from certify.conditions.registry import GROUPS
+
+    local = set(local)
+    out: list[Condition] = []
+    for name in GROUPS:
+        if name == "certify.conditions.lyapunov" and _LYAPUNOV_KINDS <= local:
+            continue
+        if name == "certify.conditions.small_gain":
+            if model.lyapunov and "mclf.small_gain" not in local:
+                out.append(small_gain.LyapunovSmallGain(model))
+            if model.barriers:
+                out.append(small_gain.BarrierSmallGain(model))
+            continue
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # as conditions_for: only a missing group is skipped
+            if exc.name != name:
+                raise
+            continue
+        out.extend(c for c in mod.conditions(model) if c.kind not in local)
+    return out
+
+
 def check_local_report(
     model: Model,
     settings: CheckSettings,
@@ -155,46 +206,44 @@ def check_local_report(
 ) -> CheckReport:
     """The ``certify-result/1`` document of ``model``, its family conditions checked locally.
 
-    ``mclf.decrease[i]`` and ``mclf.small_gain`` (:data:`LOCAL_KINDS`) come from
-    :func:`~certify.conditions.local.check_family_local` (``settings.samples`` histories
-    *per subsystem neighbourhood*), in-process or on dask (``workers``/``scheduler``, see
-    :func:`dask_map`).  With ``delegate=True`` every other condition is checked by the full
-    checker in-process (same settings, each its own seeded stream) and the results are
-    merged by id in the full checker's order; with ``delegate=False`` only the local ones
-    are reported and ``checker.not_checked`` lists the ids left out.  Same seed ⇒ the same
-    document for any ``workers``/``scheduler``, except the ``"timing"`` block.
+    ``mclf.bounds[i]``, ``mclf.decrease[i]``, ``dscp[i]`` and ``mclf.small_gain``
+    (:data:`LOCAL_KINDS`) come from :func:`~certify.conditions.local.check_family_local`
+    (``settings.samples`` histories *per subsystem neighbourhood* and condition),
+    in-process or on dask (``workers``/``scheduler``, see :func:`dask_map`).  With
+    ``delegate=True`` every other condition is checked by the full checker in-process
+    (:func:`delegated_conditions`; same settings, each its own seeded stream) and the
+    results are merged by id in the full checker's order; with ``delegate=False`` only the
+    local ones are reported and ``checker.not_checked`` lists the ids left out.  Same seed ⇒
+    the same document for any ``workers``/``scheduler``, except the ``"timing"`` block.
     """
     from certify import __version__
-    from certify.conditions.registry import conditions_for
 
     _validate(workers, scheduler)
     t0 = time.perf_counter()
+    kinds = LOCAL_KINDS
     if workers is None and scheduler is None:
-        local = check_family_local(model, settings, chunk=chunk, progress=progress)
+        local = check_family_local(model, settings, kinds=kinds, chunk=chunk, progress=progress)
     else:
         with dask_map(workers, scheduler) as mapper:
-            local = check_family_local(model, settings, chunk=chunk, map_chunks=mapper, progress=progress)
+            local = check_family_local(model, settings, kinds=kinds, chunk=chunk, map_chunks=mapper,
+                                       progress=progress)
     t_local = time.perf_counter() - t0
     by_id = {r.id: r for r in local}
+    ids = _condition_ids(model)
+    missing = [i for i in by_id if i not in set(ids)]
+    if missing:  # pragma: no cover - the two checkers disagree on ids: a bug
+        raise RuntimeError(f"local checker ids {missing[:3]} are not conditions of the full checker")
     delegated: dict[str, ConditionResult] = {}
     t1 = time.perf_counter()
     if delegate:
-        conds = conditions_for(model)
-        ids = [c.id for c in conds]
-        missing = [i for i in by_id if i not in set(ids)]
-        if missing:  # pragma: no cover - the two checkers disagree on ids: a bug
-            raise RuntimeError(f"local checker ids {missing[:3]} are not conditions of the full checker")
         # anything of a local kind the local checker did not return (none today) is delegated
         # too rather than silently dropped
-        todo = [c for c in conds if c.id not in by_id]
+        todo = [c for c in delegated_conditions(model, kinds) if c.id not in by_id]
+        todo += _rebuild(model, ids, by_id, {c.id for c in todo})
         for k, cond in enumerate(todo):
             if progress is not None:
                 progress(f"full checker: {cond.id}", k, len(todo))
             delegated[cond.id] = cond.check(settings)
-    else:
-        # building the full checker's conditions derives every instance's terms: list the
-        # ids of DESIGN.md §1 from the model instead
-        ids = _condition_ids(model)
     t_full = time.perf_counter() - t1
     results = tuple(by_id.get(i) or delegated[i] for i in ids if i in by_id or i in delegated)
     not_checked = [i for i in ids if i not in by_id and i not in delegated]
