@@ -18,7 +18,10 @@ How it keeps its order (why each piece is there):
   a delayed *value* jumps (``t − τ`` hits a jump of ξ) both one-sided derivatives
   are stored and each Hermite piece uses the one from its own side.
 * The step never exceeds the smallest delay, so every delayed value a stage needs
-  is already stored: the scheme is explicit, no iteration.
+  is already stored: the scheme is explicit, no iteration.  Fixed-step RK4 knows
+  every instant ``t − τ`` it will read from its grid, so it classifies them up front
+  and interpolates them in blocks of about ``τ/h`` steps (``_LookupPlan``; the same
+  values, bit for bit, as interpolating one instant at a time).
 * Distributed delays: either Gauss–Legendre quadrature of the dense history on each
   stored interval (split at the jumps of ξ), or augmented states ``y = ∫_a^b q``
   integrated with their exact Leibniz derivative ``q(x(t+b)) − q(x(t+a))`` (DESIGN
