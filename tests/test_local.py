@@ -194,3 +194,17 @@ def test_kinds_are_validated():
         check_family_local(m, CheckSettings(samples=16), kinds=["mcbf.bounds"])
     with pytest.raises(UsageError, match="must be one of"):
         structures(m, "sliding.boundary")
+
+
+def test_cli_checks_a_family_locally(tmp_path, capsys):
+    from certify.cli import main
+
+    out = tmp_path / "r.json"
+    code = main(["check", str(RING), "--set", "p=12", "--samples", "200", "--quiet", "--json", str(out)])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert doc["summary"] == {"proved": 1, "passed": 36, "falsified": 0, "inconclusive": 0}
+    assert doc["checker"]["local"] == sorted(LOCAL_KINDS)
+    assert "checked locally" in capsys.readouterr().err
+    assert main(["check", str(RING), "--set", "p=12", "--samples", "50", "--jobs", "2", "--quiet"]) == 2
+    assert "--workers N" in capsys.readouterr().err

@@ -7,6 +7,13 @@ domain is reported as "proved on REGION" next to the sampling status; a prover
 counterexample counts only after the checker's own re-evaluation confirms it.
 ``--proof-out PATH`` writes the proof file (default: not written).
 
+Models with families (``count = N`` tables) are checked locally
+(:func:`certify.conditions.distributed.check_local_report`): ``mclf.bounds``,
+``mclf.decrease``, ``dscp`` and ``mclf.small_gain`` from each subsystem's neighbourhood
+(``--samples`` histories per subsystem and condition), in-process or with ``--workers`` /
+``--scheduler`` on dask; barrier and sliding conditions by the full checker in-process.
+``--prove`` uses the full checker for every condition.
+
 Prints a table (condition, status, worst margin, samples, message) on stdout; a
 progress bar on stderr when stderr is a terminal (``--quiet`` turns it off).  Exit
 codes: 0 every checked condition proved or passed; 1 some falsified; 2 bad input or
@@ -37,7 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=CheckSettings.samples,
                    help=f"histories per condition (default {CheckSettings.samples}); the barrier "
                         "conditions share one sample of Int(S), the sliding.boundary ones one sample "
-                        "of ∂S split evenly over its pieces h_k = 0")
+                        "of ∂S split evenly over its pieces h_k = 0; models with families: per "
+                        "subsystem neighbourhood for the locally checked conditions")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
     p.add_argument("--json", metavar="PATH", help="write the certify-result/1 document here")
     p.add_argument("--no-search", action="store_true",
@@ -54,9 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     add_jobs_argument(p)
     p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="families: check mclf.decrease/mclf.small_gain locally (--samples histories per "
-                        "subsystem neighbourhood) with the sampling chunks on a dask LocalCluster of N "
-                        "workers on 127.0.0.1; the other conditions run in-process (needs certify[dask])")
+                   help="families: run the local checking (sampling and search of mclf.bounds, "
+                        "mclf.decrease, dscp) on a dask LocalCluster of N workers on 127.0.0.1; the "
+                        "other conditions run in-process (needs certify[dask])")
     p.add_argument("--scheduler", metavar="URL", default=None,
                    help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
 
@@ -122,7 +130,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
                          "this model has none: run without them")
     checker: Any = check_model
-    if dist:
+    if model.families and not args.prove:
+        # the full checker samples whole-network histories: O(N) per sample and condition, so
+        # O(N²) per family and beyond reach at thousands of subsystems (issue 9)
+        if jobs > 1:
+            raise UsageError(f"--jobs={args.jobs!r}: models with families are checked locally; use "
+                             "--workers N to run the local checking in N processes")
         from functools import partial
 
         from certify.conditions.distributed import check_local_report, executor_label
@@ -130,8 +143,9 @@ def run(args: argparse.Namespace) -> int:
         checker = partial(check_local_report, workers=args.workers, scheduler=args.scheduler)
         kw = {}
         where = executor_label(args.workers, args.scheduler)
-        print(f"mclf.decrease/mclf.small_gain checked locally ({where}); every other condition by the "
-              "full checker in-process", file=sys.stderr)
+        print(f"families: mclf.bounds/mclf.decrease/dscp/mclf.small_gain checked locally ({where}; "
+              "--samples histories per subsystem neighbourhood); every other condition by the full "
+              "checker in-process", file=sys.stderr)
     if show_progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
