@@ -50,6 +50,9 @@ CASES = {
     "history jumps, also at 0": (
         DDEProblem(n=2, rhs=_rhs2, history=_jump_hist, delays=(1.0, 0.35),
                    history_jumps=(-0.3, 0.0)), {"h": 0.1}),
+    "continuous control": (
+        DDEProblem(n=2, rhs=lambda t, x, xd, aux, u: 0.2 * x + u, history=_hist2,
+                   delays=(0.7, 0.3), m=2, control=_ctl), {}),
     "sampled control": (
         DDEProblem(n=2, rhs=lambda t, x, xd, aux, u: 0.2 * x + u, history=_hist2,
                    delays=(0.7, 0.3), m=2, control=_ctl), {"sample_period": 0.13}),
@@ -90,6 +93,19 @@ def test_planned_values_are_the_pointwise_values(monkeypatch, name, block, chunk
     _equal(planned, pointwise)
     if name == "stopped members":
         assert not planned.ok
+
+
+def test_lean_stages_check_what_rhs_returns():
+    """The lean stage path keeps _deriv's checks: a wrongly shaped ẋ is a UsageError."""
+    calls = []
+
+    def rhs(t, x, xd, aux, u):
+        calls.append(t)
+        return -xd[0] if len(calls) == 1 else -xd[0][:, :1]  # right at node 0, then wrong
+
+    with pytest.raises(dde.UsageError, match="rhs returned shape"):
+        integrate(DDEProblem(n=2, rhs=rhs, history=_hist2, delays=(0.5,)), 1.0)
+    assert len(calls) == 2  # the first stage already checks
 
 
 def test_the_plan_serves_every_stage(monkeypatch):

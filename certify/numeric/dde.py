@@ -1070,10 +1070,52 @@ class _Run:
             return _LookupPlan(self, grid)
         return None
 
+    def _stage_fn(self) -> Callable[[float, FloatArray, str, int], FloatArray]:
+        """``ż`` at an RK4 stage: ``_deriv(...)[0]``, or a lean equivalent when it can be.
+
+        The lean one serves the common case — no integral features, the input evaluated
+        at every stage (or no input), planned delayed values, nobody stopped — with the
+        same calls in the same order and the same checks of what ``rhs`` returns; the
+        controller's status is not needed at a stage (nodes record and check it).
+        Anything else goes through :meth:`_deriv`.
+        """
+        deriv = self._deriv
+
+        def general(t: float, z: FloatArray, side: str, event: int) -> FloatArray:
+            return deriv(t, z, side, event=event)[0]
+
+        plan = self._plan
+        if self.k or plan is None or (self.m and self.Ts is not None):
+            return general
+        rhs, control = self.p.rhs, self.p.control
+        m, aux = self.m, self.aux_empty
+        u0 = self.u0
+        shape, ushape = (self.B, self.n), (self.B, self.m)
+
+        def lean(t: float, z: FloatArray, side: str, event: int) -> FloatArray:
+            if self.any_dead or not plan.e0 <= event < plan.e1:
+                return deriv(t, z, side, event=event)[0]
+            self.n_evals += 1
+            xd = plan.buf[event - plan.e0]
+            if m:
+                u = control(t, z, xd, aux)[0]
+                if type(u) is not np.ndarray or u.dtype != np.float64 or u.shape != ushape:
+                    u = np.asarray(u, dtype=float).reshape(ushape)
+            else:
+                u = u0
+            dx = rhs(t, z, xd, aux, u)
+            if type(dx) is not np.ndarray or dx.dtype != np.float64:
+                dx = np.asarray(dx, dtype=float)
+            if dx.shape != shape:
+                raise UsageError(f"rhs returned shape {dx.shape}; expected (B, n) = {shape}")
+            return dx
+
+        return lean
+
     def _run_fixed(self, grid: FloatArray) -> int:
         """Classical RK4 on the grid (``_RK4``'s tableau written out, same operations)."""
         dense = self.k and not self.augmented
-        deriv = self._deriv
+        stage = self._stage_fn()
         times = grid.tolist()  # Python floats: the same arithmetic, less overhead
         for i in range(grid.size - 1):
             if self.any_dead and self.dead.all():
@@ -1084,9 +1126,9 @@ class _Run:
             k1 = self.FR[i]
             e = 3 * i
             tm = t + 0.5 * h
-            k2 = deriv(tm, z + (h * 0.5) * k1, "mid", event=e + 1)[0]
-            k3 = deriv(tm, z + (h * 0.5) * k2, "mid", event=e + 1)[0]
-            k4 = deriv(t + 1.0 * h, z + (h * 1.0) * k3, "left", event=e + 2)[0]
+            k2 = stage(tm, z + (h * 0.5) * k1, "mid", e + 1)
+            k3 = stage(tm, z + (h * 0.5) * k2, "mid", e + 1)
+            k4 = stage(t + 1.0 * h, z + (h * 1.0) * k3, "left", e + 2)
             # b = (1/6, 1/3, 1/3, 1/6): z + (h/6) (k1 + k4 + 2 (k2 + k3)), in place
             acc = k2 + k3
             acc *= 2.0
