@@ -169,8 +169,9 @@ def test_enclosure_contains_every_high_precision_value(expr, a, b, c, d, ts):
     with mpmath.workdps(50):
         for tx, ty in ts:
             px, py = xlo + tx * (xhi - xlo), ylo + ty * (yhi - ylo)
-            v = mpmath.mpmathify(f(mpmath.mpf(px.numerator) / px.denominator,
-                                   mpmath.mpf(py.numerator) / py.denominator))
+            # unary + turns mpmath's lazy constants (exp(1) is sympy's E) into an mpf
+            v = +mpmath.mpmathify(f(mpmath.mpf(px.numerator) / px.denominator,
+                                    mpmath.mpf(py.numerator) / py.denominator))
             # finite enclosure ⇒ defined: mpmath must give a finite real number
             assert isinstance(v, mpmath.mpf) and mpmath.isfinite(v), (expr, px, py, v)
             slack = mpmath.mpf(10) ** -40 * (1 + abs(v))

@@ -130,11 +130,31 @@ def _add(a: Interval, b: Interval) -> Interval:
 
 
 def _mul(a: Interval, b: Interval) -> Interval:
-    if a[0] == a[1] and b[0] == b[1]:
-        p = a[0] * b[0]
-        return (p.lower(), p.upper())
-    ps = (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
-    return (min(p.lower() for p in ps), max(p.upper() for p in ps))
+    # the endpoint products that can be extreme, chosen by the signs of the (exact)
+    # endpoints: two products instead of four unless both intervals straddle 0
+    a0, a1 = a
+    b0, b1 = b
+    if a0 >= 0:
+        if b0 >= 0:
+            return ((a0 * b0).lower(), (a1 * b1).upper())
+        if b1 <= 0:
+            return ((a1 * b0).lower(), (a0 * b1).upper())
+        return ((a1 * b0).lower(), (a1 * b1).upper())
+    if a1 <= 0:
+        if b0 >= 0:
+            return ((a0 * b1).lower(), (a1 * b0).upper())
+        if b1 <= 0:
+            return ((a1 * b1).lower(), (a0 * b0).upper())
+        return ((a0 * b1).lower(), (a0 * b0).upper())
+    if b0 >= 0:
+        return ((a0 * b1).lower(), (a1 * b1).upper())
+    if b1 <= 0:
+        return ((a1 * b0).lower(), (a0 * b0).upper())
+    p, q = a0 * b1, a1 * b0
+    r, s = a0 * b0, a1 * b1
+    lo = p.lower() if p.lower() < q.lower() else q.lower()
+    hi = r.upper() if r.upper() > s.upper() else s.upper()
+    return (lo, hi)
 
 
 def _recip(a: Interval) -> Interval | None:
@@ -317,7 +337,7 @@ class Compiled:
     nodes map to one register).  Call with a sequence of intervals, one per symbol.
     """
 
-    __slots__ = ("_consts", "_nreg", "_out", "_steps", "n_inputs", "smooth")
+    __slots__ = ("_const_cache", "_consts", "_nreg", "_out", "_steps", "n_inputs", "smooth")
 
     def __init__(self, expr: sympy.Expr, symbols: Sequence[sympy.Symbol]):
         self.n_inputs = len(symbols)
@@ -325,6 +345,7 @@ class Compiled:
         # constants are rationals or named constants, materialised at call time so that
         # the working precision of the call applies to π and e.
         self._consts: list[tuple[int, object]] = []
+        self._const_cache: dict[int, list[tuple[int, Interval]] | None] = {}
         self.smooth = True
         memo: dict[sympy.Basic, int] = {s: i for i, s in enumerate(symbols)}
         self._nreg = self.n_inputs
@@ -340,6 +361,7 @@ class Compiled:
         return r
 
     def _emit(self, fn: Callable[..., Interval | None], args: tuple[int, ...]) -> int:
+        assert len(args) in (1, 2), "operations are unary or binary"
         r = self._new()
         self._steps.append((r, fn, args))
         return r
@@ -427,22 +449,40 @@ class Compiled:
         # b**e with a non-constant exponent: exp(e·log b), defined for b > 0 only.
         return self._walk(sympy.exp(ex * sympy.log(base), evaluate=False), memo)
 
-    def __call__(self, inputs: Sequence[Interval]) -> Interval | None:
-        regs: list[Interval | None] = [None] * self._nreg
-        regs[: self.n_inputs] = inputs
+    def _constants(self) -> list[tuple[int, Interval]] | None:
+        """The constants' intervals at the current working precision (cached per precision:
+        rationals and π/e round differently at different precisions)."""
+        prec = ctx.prec
+        hit = self._const_cache.get(prec)
+        if hit is not None or prec in self._const_cache:
+            return hit
+        out: list[tuple[int, Interval]] | None = []
         for r, value in self._consts:
             if value == "pi":
                 b = arb.pi()
-                regs[r] = (b.lower(), b.upper())
+                out.append((r, (b.lower(), b.upper())))
             elif value == "e":
                 b = arb.const_e()
-                regs[r] = (b.lower(), b.upper())
+                out.append((r, (b.lower(), b.upper())))
             elif value == "nan":
-                return None  # a nan constant: the expression is undefined, never provable
+                out = None  # a nan constant: the expression is undefined, never provable
+                break
             else:
-                regs[r] = point_interval(value)  # type: ignore[arg-type]
+                out.append((r, point_interval(value)))  # type: ignore[arg-type]
+        self._const_cache[prec] = out
+        return out
+
+    def __call__(self, inputs: Sequence[Interval]) -> Interval | None:
+        regs: list[Interval | None] = [None] * self._nreg
+        regs[: self.n_inputs] = inputs
+        consts = self._constants()
+        if consts is None:
+            return None
+        for r, iv in consts:
+            regs[r] = iv
         for r, fn, args in self._steps:
-            v = fn(*[regs[i] for i in args])
+            # every operation is unary or binary (the compiler folds n-ary + and ×)
+            v = fn(regs[args[0]], regs[args[1]]) if len(args) == 2 else fn(regs[args[0]])
             if v is None or not (v[0].is_finite() and v[1].is_finite()):
                 return None
             regs[r] = v
