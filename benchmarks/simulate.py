@@ -5,7 +5,9 @@ Run: ``python benchmarks/simulate.py [--quick] [--no-100] [--no-model-file]
 wall times (jitcdde's compile reported separately and also included "end to end"),
 and for each solver the maximum error over the time grid against a fine reference —
 not the error at t_final, which the contracting closed loop makes misleadingly
-small.  The issue's aims are checked at the end, each as a ratio of this run.
+small.  The issue's aims are checked at the end, each as a ratio of this run (certify's
+default run and jitcdde's run-only are timed in turns, best of 15 each, so that the
+load of other jobs on shared cores falls on both alike).
 
 System: paper Section V, eq. (18), under a fixed linear feedback through the inverse
 input map (``_robots_reference.py``), t ∈ [0, 20], Δ = τ = 0.5, linear histories.
@@ -140,6 +142,23 @@ def best_of(fn, repeats):
     return best, res
 
 
+def best_of_interleaved(fns, repeats):
+    """Best wall time of each of ``fns``, run in turns (A B A B …): [(best, result), …].
+
+    For a ratio of two timings on shared cores: a burst of another job's load then
+    falls on both alike instead of on whichever happened to be running (timed one
+    after the other, the ratio of these ~5 ms and ~40 ms runs swung from 4x to 12x).
+    """
+    best = [np.inf] * len(fns)
+    res = [None] * len(fns)
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            res[k] = fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return list(zip(best, res))
+
+
 def maxerr(a, ref):
     return float(np.max(np.abs(np.asarray(a) - np.asarray(ref))))
 
@@ -252,9 +271,18 @@ def main() -> None:
     print(f"  reference: certify RK4 h={h_def / 16:.5g} ({t_ref:.2f} s); "
           f"jitcdde at tol 1e-11 differs from it by {maxerr(ref_j, ref):.2e}")
 
+    dde, t_comp = jitcdde_build(r, 1e-10)
+    # the ratio of the aims: certify's default run and jitcdde's run, in turns
+    (w_def, (out, _, tr_def)), (t_run, out_j) = best_of_interleaved(
+        [lambda: run_certify(r, x0, v, h=h_def), lambda: jitcdde_run(dde, r, x0[0], v[0])],
+        3 * repeats,
+    )
     results = {}
     for h in (h_def, 0.1, 0.01):
-        wall, (out, _, tr) = best_of(lambda h=h: run_certify(r, x0, v, h=h), repeats)
+        if h == h_def:
+            wall, out, tr = w_def, out, tr_def
+        else:
+            wall, (out, _, tr) = best_of(lambda h=h: run_certify(r, x0, v, h=h), repeats)
         results[h] = (wall, maxerr(out, ref))
         tag = " (default)" if h == h_def else ""
         line(f"certify rk4 h={h:.3g}{tag}", wall, results[h][1], f"{tr.n_rhs_evals} rhs evals")
@@ -268,8 +296,6 @@ def main() -> None:
     line("certify adaptive DP5 rtol=1e-8", wall_ad, maxerr(tr_ad.at(TT), ref),
          f"{tr_ad.n_steps} steps")
 
-    dde, t_comp = jitcdde_build(r, 1e-10)
-    t_run, out_j = best_of(lambda: jitcdde_run(dde, r, x0[0], v[0]), repeats)
     err_j = maxerr(out_j[None], ref)
     line("jitcdde compile (symbolic + C), tol 1e-10", t_comp)
     line("jitcdde run only, tol 1e-10", t_run, err_j)
