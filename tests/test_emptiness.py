@@ -312,3 +312,24 @@ def _entries_robot(m, name, p):
     syms = [s for s in m.state_symbols if str(s) in ("px2", "py2", "th2")]
     sub = dict(zip(syms, map(sp.nsimplify, p)))
     return [float(m.numeric(e).xreplace(sub)) for e in t.LgB1]
+
+
+def test_proof_file_text_is_the_same_document_with_one_line_trees(proved_doc):
+    from certify.prove.certificate import dumps_proof
+
+    proof = parse_proof(proved_doc)
+    text = dumps_proof(proof)
+    assert json.loads(text) == json.loads(json.dumps(proof.to_json()))
+    tree_line = next(ln for ln in text.splitlines() if '"tree":' in ln)
+    assert tree_line.strip().startswith('"tree": {"split":')  # the tree on one line
+    # writing does not touch the claim's own certificate
+    assert isinstance(proof.claims[0].certificate["cover"]["tree"], dict)
+
+
+def test_stored_enclosures_are_short_outward_decimals(proved_doc):
+    from fractions import Fraction
+
+    leaf = _leaves(_cover(proved_doc)["tree"], "certified", [])[0]
+    lo, hi = leaf["enclosure"]["lo"], leaf["enclosure"]["hi"]
+    assert set(leaf["enclosure"]) == {"lo", "hi"} and len(lo) <= 14 and len(hi) <= 14
+    assert 0 < Fraction(lo) < Fraction(hi)

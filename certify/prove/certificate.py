@@ -150,12 +150,40 @@ class ProofFile:
         }
 
 
+def dumps_proof(proof: ProofFile) -> str:
+    """The file's text: indented JSON, except that each interval cover's bisection tree is
+    written on one line (hundreds of nested leaves, where indentation would dominate the
+    file's size).  Same JSON document either way."""
+    doc = proof.to_json()
+    trees: list[Any] = []
+
+    def lift_trees(node: Any) -> Any:  # a copy: the claims' own certificates stay untouched
+        if isinstance(node, dict):
+            out = {}
+            for k, v in node.items():
+                if k == "tree" and isinstance(v, dict):
+                    trees.append(v)
+                    out[k] = f"\x00tree{len(trees) - 1}\x00"
+                else:
+                    out[k] = lift_trees(v)
+            return out
+        if isinstance(node, list):
+            return [lift_trees(v) for v in node]
+        return node
+
+    doc["claims"] = [{**c, "certificate": lift_trees(c.get("certificate"))} for c in doc["claims"]]
+    text = json.dumps(doc, indent=1, ensure_ascii=False)
+    for i, t in enumerate(trees):
+        text = text.replace(json.dumps(f"\x00tree{i}\x00"),
+                            json.dumps(t, ensure_ascii=False, separators=(",", ":")), 1)
+    return text + "\n"
+
+
 def write_proof(proof: ProofFile, path: str | Path) -> Path:
     """Write ``proof`` as JSON (creating parent folders); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(proof.to_json(), indent=1, ensure_ascii=False) + "\n",
-                    encoding="utf-8")
+    path.write_text(dumps_proof(proof), encoding="utf-8")
     return path
 
 

@@ -210,10 +210,36 @@ def _certifies(iv: Interval | None, nonneg: bool) -> bool:
     return bool(iv[0] >= 0) if nonneg else bool(iv[0] > 0)
 
 
+#: significant decimal digits of a stored enclosure's ends
+ENCLOSURE_DIGITS = 8
+
+
+def _decimal_out(q: fmpq, up: bool) -> str:
+    """``q`` rounded outward (down, or ``up``) to ``ENCLOSURE_DIGITS`` significant decimal
+    digits, as an exact decimal string ``"<int>e<exp>"`` (``Fraction`` parses it)."""
+    if q == 0:
+        return "0"
+    f = Fraction(int(q.p), int(q.q))
+    a = abs(f)
+    e = len(str(a.numerator)) - len(str(a.denominator))  # 10^(e-1) < a < 10^(e+1)
+    if Fraction(10) ** e > a:
+        e -= 1
+    shift = ENCLOSURE_DIGITS - 1 - e
+    scaled = f * Fraction(10) ** shift
+    m = -((-scaled.numerator) // scaled.denominator) if up else scaled.numerator // scaled.denominator
+    exp = -shift
+    while m % 10 == 0:  # m ≠ 0 here: q ≠ 0 has a nonzero leading digit
+        m //= 10
+        exp += 1
+    return f"{m}e{exp}" if exp else str(m)
+
+
 def _enc_json(iv: Interval) -> dict[str, str]:
+    """A stored enclosure: ``[lo, hi]`` rounded outward to short decimals.  It contains the
+    arb enclosure (so it is a true bound, which the verifier re-checks) and keeps its sign
+    information: ``lo > 0``, ``lo = 0`` and ``hi < 0`` survive the rounding."""
     lo, hi = exact_to_fmpq(iv[0]), exact_to_fmpq(iv[1])
-    return {"lo": _q_str(lo), "hi": _q_str(hi),
-            "mid": _q_str((lo + hi) / 2), "rad": _q_str((hi - lo) / 2)}
+    return {"lo": _decimal_out(lo, up=False), "hi": _decimal_out(hi, up=True)}
 
 
 # --------------------------------------------------------------------------- the proof
@@ -225,7 +251,8 @@ class IntervalProof:
 
     ``tree`` is the bisection tree: a node is ``{"split": {"dim", "var", "at"},
     "children": [lower, upper]}`` or a leaf ``{"leaf": kind, ...}`` with kind
-    ``certified`` (plus ``method`` and ``enclosure`` as exact lo/hi/mid/rad), ``excluded``,
+    ``certified`` (plus ``method`` and ``enclosure``: exact decimals lo/hi containing the arb
+    enclosure), ``excluded``,
     ``outside`` (the constraint ``g`` is certainly < 0 there; plus ``constraint_enclosure``),
     ``undecided`` or ``open`` (budget ran out).  ``counterexample`` (falsified only) maps
     symbol names to rational strings, with the high-precision enclosure of ``m`` there.
