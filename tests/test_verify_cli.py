@@ -14,7 +14,7 @@ from certify.cli import main
 ROOT = Path(__file__).resolve().parents[1]
 PROOFS = sorted((ROOT / "proofs").glob("*.json"))
 SHIPPED = {"scalar_delay", "ring", "robots"}
-SLOW = {"robots", "robots_repaired"}  # ~10 s each: interval covers of 20 barriers
+SLOW = {"robots", "robots_repaired"}  # ~4 s each: 40 interval covers (20 barriers)
 
 
 def test_the_expected_proof_files_are_shipped():
@@ -43,6 +43,12 @@ def test_shipped_proofs_state_what_they_claim():
     assert verdict[("ring", "mclf.small_gain")] == ("proved", "small_gain_linear")
     assert verdict[("robots", "mclf.small_gain")] == ("proved", "small_gain_linear")
     assert verdict[("robots", "mcbf.bounds[r1_o1]")] == ("proved", "interval_cover")
+    # (8) with unbounded inputs: {L_gB1 = 0} ∩ Int(S) shown empty for every robots barrier;
+    # barrier_fails' set is the line y = 0, |x| > 1, so no emptiness proof exists there
+    for name in ("robots", "robots_repaired"):
+        dec = [v for (n, cid), v in verdict.items() if n == name and cid.startswith("mcbf.decrease")]
+        assert dec == [("proved", "interval_emptiness")] * 20
+    assert verdict[("barrier_fails", "mcbf.decrease[disc]")] == ("not_proved", "none")
     for d in docs.values():
         assert d["model"]["text"] and len(d["model"]["sha256"]) == 64
         for c in d["claims"]:
