@@ -2,17 +2,29 @@
 
     python benchmarks/scale.py                 # ring p = 100, 1000, 10000 (+ memory sweep)
     python benchmarks/scale.py --ring 100 1000 --samples 128 --memory 1e5 1e6
+    python benchmarks/scale.py --workers 2 --memory    # chunks and searches on 2 dask workers
+
+Every condition of ``models/ring.toml`` is checked through the code path of
+``certify check models/ring.toml --set p=P --samples S`` — load with ``--set``, then
+:func:`certify.conditions.distributed.check_local_report` with the CLI's settings (only
+``--samples`` changed): ``mclf.bounds[i]``, ``mclf.decrease[i]``, ``dscp[i]`` and
+``mclf.small_gain`` locally (the ring has no barrier or sliding conditions to delegate);
+``--kinds`` restricts the local kinds (e.g. ``mclf.decrease mclf.small_gain`` for the
+figures before bounds and DSCP were local).  Each run prints what it checked and the
+verdicts per kind.
 
 Each measurement runs in a fresh subprocess, so the peak resident memory
 (``resource.getrusage(...).ru_maxrss``) belongs to that run alone.  ``--tracemalloc``
 also prints the peak of Python allocations (numpy reports to it), but tracing slows the
 allocation-heavy symbolic loading about twofold, so it is off by default for the timings.
-``--workers N`` runs the sampling chunks on a dask LocalCluster of N processes on
-127.0.0.1 (:func:`certify.conditions.distributed.dask_map`; its start-up is included,
-and the RSS is the parent's only).  Wall time is split
-into loading (family expansion), ``mclf.decrease`` (derive once, compile once, stream the
-samples) and ``mclf.small_gain`` (sparse matrix, :func:`certify.prove.small_gain.solve_small_gain`).
-The growth exponent is the least-squares slope of log(time) against log(p).
+``--workers N`` runs the chunks — sampling and the per-block searches — on a dask
+LocalCluster of N processes on 127.0.0.1 (:func:`certify.conditions.distributed.dask_map`;
+its start-up is included, and the RSS is the parent's only).  Wall time is split into
+loading (family expansion) and checking; in-process, checking is split further per kind
+into sampling (draw + evaluate + reduce), search (the (1+λ) searches, bounds'
+definiteness checks) and results (re-evaluation, messages), plus ``mclf.small_gain`` and
+the building of the structures (derive once, compile once).  The growth exponent is the
+least-squares slope of log(time) against log(p).
 """
 
 from __future__ import annotations
@@ -25,15 +37,17 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+ALL_KINDS = ("mclf.bounds", "mclf.decrease", "dscp", "mclf.small_gain")
 
 
-def _child(kind: str, size: int, samples: int, chunk: int, workers: int, trace: bool) -> None:
+def _child(kind: str, size: int, samples: int, chunk: int, workers: int, trace: bool,
+           kinds: list[str]) -> None:
     import resource
     import time
     import tracemalloc
 
     sys.path.insert(0, str(ROOT))
-    from certify.conditions import local
+    from certify.conditions import distributed, local
     from certify.conditions.base import CheckSettings
     from certify.model.loader import load_model
 
@@ -47,39 +61,44 @@ def _child(kind: str, size: int, samples: int, chunk: int, workers: int, trace: 
         model = load_model(ROOT / "models" / "scalar_delay.toml")
         settings = CheckSettings(samples=size, seed=0)
     t1 = time.perf_counter()
-    orig = local._small_gain
-    sg_time = [0.0]
+    parts: dict[str, float] = {}
 
-    def timed(m):
-        s = time.perf_counter()
-        try:
-            return orig(m)
-        finally:
-            sg_time[0] = time.perf_counter() - s
+    def timed(name: str, fn):
+        def run(*a, **k):
+            s = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                parts[name] = parts.get(name, 0.0) + time.perf_counter() - s
+        return run
 
-    local._small_gain = timed
-    if workers:
-        from certify.conditions.distributed import dask_map
-
-        with dask_map(workers=workers) as mapper:
-            res = local.check_family_local(model, settings, chunk=chunk, map_chunks=mapper)
-    else:
-        res = local.check_family_local(model, settings, chunk=chunk)
+    # in-process time per stage (with --workers the stages run in the workers: not seen here)
+    for name, k in local._KINDS.items():
+        for stage, meth in (("sampling", "reduce"), ("search", "finish"), ("results", "results")):
+            setattr(k, meth, timed(f"{name} {stage}", getattr(k, meth)))
+    local._small_gain = timed("mclf.small_gain", local._small_gain)
+    local.structures = timed("structures", local.structures)
+    # restricted kinds (figures comparable with older runs): the rest is listed as not checked
+    rep = distributed.check_local_report(model, settings, workers=workers or None, chunk=chunk,
+                                         kinds=tuple(kinds), delegate=set(kinds) == set(ALL_KINDS))
     t2 = time.perf_counter()
     peak = tracemalloc.get_traced_memory()[1] if trace else float("nan")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
-    statuses: dict[str, int] = {}
-    for r in res:
-        statuses[r.status] = statuses.get(r.status, 0) + 1
-    print(json.dumps({"kind": kind, "size": size, "samples": samples, "load_s": t1 - t0,
-                      "check_s": t2 - t1, "small_gain_s": sg_time[0], "total_s": t2 - t0,
+    statuses: dict[str, dict[str, int]] = {}
+    for r in rep.conditions:
+        d = statuses.setdefault(r.kind, {})
+        d[r.status] = d.get(r.status, 0) + 1
+    doc = rep.to_json()
+    print(json.dumps({"kind": kind, "size": size, "samples": settings.samples, "load_s": t1 - t0,
+                      "check_s": t2 - t1, "total_s": t2 - t0, "parts": parts,
                       "tracemalloc_peak_mb": peak / 2**20, "rss_peak_mb": rss / 1024,
-                      "statuses": statuses}))
+                      "statuses": statuses, "checker": doc["checker"], "timing": doc["timing"]}))
 
 
-def _run(kind: str, size: int, samples: int, chunk: int, workers: int = 0, trace: bool = False) -> dict:
+def _run(kind: str, size: int, samples: int, chunk: int, workers: int, trace: bool,
+         kinds: list[str]) -> dict:
     out = subprocess.run([sys.executable, __file__, "--child", kind, str(size), str(samples), str(chunk),
-                          str(workers), str(int(trace))],
+                          str(workers), str(int(trace)), ",".join(kinds)],
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -95,44 +114,66 @@ def _slope(xs, ys) -> float:
     return sum((a - mx) * (b - my) for a, b in zip(lx, ly)) / sum((a - mx) ** 2 for a in lx)
 
 
+def _checked(r: dict) -> str:
+    st = "; ".join(f"{k} ×{sum(v.values())} " + "/".join(f"{s} {n}" for s, n in sorted(v.items()))
+                   for k, v in r["statuses"].items())
+    c = r["checker"]
+    dele = c.get("delegated_conditions", 0)
+    nc = len(c.get("not_checked", []))
+    return f"{st}; delegated {dele}" + (f"; NOT checked {nc}" if nc else "")
+
+
+def _parts(r: dict) -> str:
+    p = r["parts"]
+    if not p:
+        return ""
+    keys = [k for k in p if k not in ("structures", "mclf.small_gain")]
+    body = ", ".join(f"{k} {p[k]:.1f}" for k in sorted(keys) if p[k] >= 0.05)
+    return (f"\n      structures {p.get('structures', 0):.1f} s, small gain "
+            f"{p.get('mclf.small_gain', 0):.1f} s; {body}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ring", type=int, nargs="*", default=[100, 1000, 10000])
-    ap.add_argument("--samples", type=int, default=128, help="histories per subsystem (ring)")
+    ap.add_argument("--samples", type=int, default=128, help="histories per subsystem and condition (ring)")
     ap.add_argument("--memory", type=float, nargs="*", default=[1e5, 1e6, 1e7],
                     help="sample counts for the scalar-model memory sweep")
+    ap.add_argument("--kinds", nargs="*", default=list(ALL_KINDS),
+                    help=f"local kinds to check (default all: {' '.join(ALL_KINDS)})")
     ap.add_argument("--chunk", type=int, default=1 << 16)
     ap.add_argument("--workers", type=int, default=0,
                     help="ring: run the chunks on a dask LocalCluster of N workers (default 0: in-process)")
     ap.add_argument("--tracemalloc", action="store_true",
                     help="also trace Python allocations (slows loading about twofold)")
-    ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
+    ap.add_argument("--child", nargs=7, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        kind, size, samples, chunk, workers, trace = args.child
-        _child(kind, int(size), int(samples), int(chunk), int(workers), trace == "1")
+        kind, size, samples, chunk, workers, trace, kinds = args.child
+        _child(kind, int(size), int(samples), int(chunk), int(workers), trace == "1", kinds.split(","))
         return
     rows = []
     where = f"dask LocalCluster, {args.workers} workers" if args.workers else "in-process"
     if args.ring:
-        print(f"ring, {args.samples} histories per subsystem, chunks {where}", flush=True)
+        print(f"ring, {args.samples} histories per subsystem and condition, local kinds "
+              f"{' '.join(args.kinds)}, chunks {where} (the code path of certify check --set p=P "
+              f"--samples {args.samples})", flush=True)
     for p in args.ring:
-        r = _run("ring", p, args.samples, args.chunk, args.workers, args.tracemalloc)
+        r = _run("ring", p, args.samples, args.chunk, args.workers, args.tracemalloc, args.kinds)
         rows.append(r)
-        print(f"ring p={p:>6}: total {r['total_s']:7.2f} s (load {r['load_s']:.2f}, check {r['check_s']:.2f}"
-              f" of which small gain {r['small_gain_s']:.2f}); peak RSS {r['rss_peak_mb']:.0f} MB, "
-              f"{_traced(r)}{r['statuses']}", flush=True)
+        print(f"ring p={p:>6}: total {r['total_s']:7.2f} s (load {r['load_s']:.2f}, check "
+              f"{r['check_s']:.2f}); peak RSS {r['rss_peak_mb']:.0f} MB, {_traced(r)}checked: {_checked(r)}"
+              f"{_parts(r)}", flush=True)
     if len(rows) >= 2:
         ps = [r["size"] for r in rows]
         print(f"fitted growth exponent (total time): {_slope(ps, [r['total_s'] for r in rows]):.3f}")
-        print(f"fitted growth exponent (without small gain): "
-              f"{_slope(ps, [r['total_s'] - r['small_gain_s'] for r in rows]):.3f}")
+        print(f"fitted growth exponent (checking only): {_slope(ps, [r['check_s'] for r in rows]):.3f}")
     mem = []
     for n in args.memory:
-        r = _run("scalar", int(n), int(n), args.chunk, 0, args.tracemalloc)
+        r = _run("scalar", int(n), int(n), args.chunk, 0, args.tracemalloc, args.kinds)
         mem.append(r)
-        print(f"scalar samples={int(n):>9}: check {r['check_s']:7.2f} s; peak RSS {r['rss_peak_mb']:.0f} MB, "
-              f"{_traced(r)}{r['statuses']}", flush=True)
+        print(f"scalar samples={int(n):>9}: check {r['check_s']:7.2f} s; peak RSS {r['rss_peak_mb']:.0f} "
+              f"MB, {_traced(r)}checked: {_checked(r)}", flush=True)
     if len(mem) >= 2:
         lo, hi = mem[0]["rss_peak_mb"], mem[-1]["rss_peak_mb"]
         print(f"peak RSS from {int(args.memory[0])} to {int(args.memory[-1])} samples: "

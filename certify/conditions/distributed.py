@@ -203,6 +203,7 @@ def check_local_report(
     delegate: bool = True,
     chunk: int = 1 << 16,
     progress: ProgressFn | None = None,
+    kinds: Sequence[str] = LOCAL_KINDS,
 ) -> CheckReport:
     """The ``certify-result/1`` document of ``model``, its family conditions checked locally.
 
@@ -215,12 +216,13 @@ def check_local_report(
     results are merged by id in the full checker's order; with ``delegate=False`` only the
     local ones are reported and ``checker.not_checked`` lists the ids left out.  Same seed ⇒
     the same document for any ``workers``/``scheduler``, except the ``"timing"`` block.
+    ``kinds`` restricts the local kinds (the others are then delegated, or not checked).
     """
     from certify import __version__
 
     _validate(workers, scheduler)
     t0 = time.perf_counter()
-    kinds = LOCAL_KINDS
+    kinds = tuple(kinds)
     if workers is None and scheduler is None:
         local = check_family_local(model, settings, kinds=kinds, chunk=chunk, progress=progress)
     else:

@@ -1356,9 +1356,10 @@ class _Bounds:
 def _shell(L, R, P, c, lo, hi, target=None):
     """Rescale deviations from ``c`` (``(B, n)``) so ``‖φ − c‖ ∈ [lo, hi]`` (``target`` if given).
 
-    :meth:`DSCPCondition._shell` with a centre per row, on the arrays of a batch."""
-    cc = c[:, :, None]
-    dL, dR, dP = L - cc, R - cc, P - c[:, None, :]
+    :meth:`DSCPCondition._shell` with a centre per row, on the arrays of a batch (in place on
+    fresh deviation arrays: this runs on every sample and every search proposal)."""
+    cc, cp = c[:, :, None], c[:, None, :]
+    dL, dR, dP = L - cc, R - cc, P - cp
     n2 = np.maximum(np.einsum("bnp,bnp->bp", dL, dL).max(axis=1),
                     np.einsum("bnp,bnp->bp", dR, dR).max(axis=1))
     n2 = np.maximum(n2, np.einsum("btn,btn->bt", dP, dP).max(axis=1))
@@ -1366,7 +1367,12 @@ def _shell(L, R, P, c, lo, hi, target=None):
     if target is None:
         target = np.clip(nrm, lo, hi)
     t = np.where(nrm > 0, target / np.where(nrm > 0, nrm, 1.0), 0.0)
-    return cc + t[:, None, None] * dL, cc + t[:, None, None] * dR, c[:, None, :] + t[:, None, None] * dP
+    for d, cen in ((dL, cc), (dR, cc)):
+        d *= t[:, None, None]
+        d += cen
+    dP *= t[:, None, None]
+    dP += cp
+    return dL, dR, dP
 
 
 def _effort(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
