@@ -335,7 +335,9 @@ def robots_expected(decrease):
     exp["mcbf.small_gain"] = PROVED
     for b in BARS:
         exp[f"mcbf.bounds[{b}]"] = HOLDS
-        exp[f"mcbf.decrease[{b}]"] = HOLDS
+        # (8) with U_i = R^m bites only on {L_gB1 = 0} ∩ Int(S), which is empty (L_gB1 vanishes
+        # only at the obstacle centre): the plain check proves that exactly (interval cover)
+        exp[f"mcbf.decrease[{b}]"] = PROVED
     for r in ROBOTS:
         # DESIGN §1: S = ∏ S_i and (16) is required on ∂S, which contains histories where
         # another robot sits on its obstacle while robot i is anywhere; U_i does not see
@@ -360,13 +362,9 @@ EXPECTED = {
 
 #: (model, condition) where today's checker disagrees with the mathematics: the verdict test
 #: xfails with the reason (visible in every run) and passes once the checker is fixed.
-_EMPTY_SET = ("reports inconclusive: (8) holds because L_gB1 ≠ 0 on Int(S) (zero only at the "
-              "obstacle centre) with unbounded inputs, but sampling can only fail to find "
-              "{L_gB1 = 0} ∩ Int(S), not prove it empty; an exact emptiness argument is not built")
-KNOWN_CHECKER_DISAGREEMENTS = {
-    **{(m, f"mcbf.decrease[{b}]"): _EMPTY_SET for m in ("robots.toml", "robots_repaired.toml")
-       for b in BARS},
-}
+#: (Empty: the robots' 20 mcbf.decrease, inconclusive while sampling could only fail to find
+#: {L_gB1 = 0} ∩ Int(S), are now proved by the exact emptiness argument.)
+KNOWN_CHECKER_DISAGREEMENTS: dict[tuple[str, str], str] = {}
 
 SLOW = {"ring.toml", "robots.toml", "robots_repaired.toml"}
 
