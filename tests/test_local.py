@@ -186,6 +186,16 @@ def test_bounds_definiteness_and_dscp_curve_evidence():
     assert d.evidence["neighbourhood"] == ["n2", "n1", "n3"]
 
 
+def test_same_model_from_another_path_gives_the_same_results(tmp_path):
+    # the random streams are named after the structure, not after the file it was read from
+    copy = tmp_path / "elsewhere.toml"
+    copy.write_text(RING.read_text())
+    s = CheckSettings(samples=200, seed=2, search_iterations=4)
+    a = check_family_local(load_model(RING, overrides={"p": 5}), s, kinds=LOCAL_KINDS)
+    b = check_family_local(load_model(copy, overrides={"p": 5}), s, kinds=LOCAL_KINDS)
+    assert _doc(a) == _doc(b)
+
+
 def test_kinds_are_validated():
     from certify.errors import UsageError
 
@@ -208,3 +218,14 @@ def test_cli_checks_a_family_locally(tmp_path, capsys):
     assert "checked locally" in capsys.readouterr().err
     assert main(["check", str(RING), "--set", "p=12", "--samples", "50", "--jobs", "2", "--quiet"]) == 2
     assert "--workers N" in capsys.readouterr().err
+
+
+def test_cli_summarises_a_large_family_per_kind(capsys):
+    from certify.cli import main
+    from certify.conditions.check_cmd import MAX_TABLE_ROWS
+
+    p = MAX_TABLE_ROWS // 3 + 1  # 3p + 1 conditions: more than a table shows
+    assert main(["check", str(RING), "--set", f"p={p}", "--samples", "300", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert f"{3 * p + 1} conditions, 0 not proved or passed" in out
+    assert "mclf.decrease[n1]" not in out and "mclf.decrease" in out  # per kind, not per condition

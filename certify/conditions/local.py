@@ -468,7 +468,9 @@ def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of, kind: str) ->
     out_idx = tuple(states.index(o) for o in sub.output)
     return Structure(
         kind=kind,
-        key=f"{fam.template.where if fam else rep}",
+        # names the structure in the random streams: not the file path (fam.template.where
+        # starts with it), so the same model gives the same result wherever it is loaded from
+        key=f"[[{fam.kind}]] #{fam.table}" if fam else rep,
         representative=rep,
         instances=instances,
         nbhd=nbhd,
