@@ -69,19 +69,56 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
 
 
+#: above this many conditions (a family of thousands) the table lists only the conditions that
+#: are not proved or passed, after a summary per kind; --json has every one
+MAX_TABLE_ROWS = 200
+
+
+def _kind_summary(report: CheckReport, console) -> None:
+    from rich.table import Table
+
+    kinds: dict[str, dict[str, Any]] = {}
+    for c in report.conditions:
+        k = kinds.setdefault(c.kind, {"n": 0, "worst": None, **{s: 0 for s in _STYLE}})
+        k["n"] += 1
+        k[c.status] += 1
+        if c.worst_margin is not None and (k["worst"] is None or c.worst_margin < k["worst"]):
+            k["worst"] = c.worst_margin
+    n = len(report.conditions)
+    t = Table(title=f"certify check: {report.model} (seed {report.seed}): {n} conditions")
+    for col in ("kind", "conditions", *_STYLE, "worst margin"):
+        t.add_column(col)
+    for kind, k in kinds.items():
+        t.add_row(kind, str(k["n"]), *(f"[{_STYLE[s]}]{k[s]}[/]" if k[s] else "0" for s in _STYLE),
+                  "—" if k["worst"] is None else f"{k['worst']:.3g}")
+    console.print(t)
+
+
 def render_table(report: CheckReport, console) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    t = Table(title=f"certify check: {report.model} (seed {report.seed})", show_lines=False)
+    rows = list(report.conditions)
+    many = len(rows) > MAX_TABLE_ROWS
+    if many:
+        _kind_summary(report, console)
+        rows = [c for c in rows if c.status not in ("proved", "passed")]
+    title = f"certify check: {report.model} (seed {report.seed})" + \
+        (": the conditions not proved or passed" if many else "")
+    t = Table(title=title, show_lines=False)
     for col in ("condition", "ref", "status", "worst margin", "samples", "message"):
         t.add_column(col, overflow="fold")
-    for c in report.conditions:
+    for c in rows[:MAX_TABLE_ROWS]:
         wm = "—" if c.worst_margin is None else f"{c.worst_margin:.3g}"
         # ids and messages contain brackets ("mclf.decrease[s1]", "∫[-1,0]") that are not markup
         t.add_row(escape(c.id), escape(c.ref), f"[{_STYLE[c.status]}]{c.status}[/]", wm, str(c.samples),
                   escape(c.message))
-    console.print(t)
+    if rows:
+        console.print(t)
+    if many:
+        more = f"; {len(rows) - MAX_TABLE_ROWS} more not listed" if len(rows) > MAX_TABLE_ROWS else ""
+        console.print(f"{len(report.conditions)} conditions, {len(rows)} not proved or passed{more}; "
+                      "--json PATH writes every condition with its evidence")
     s = report.summary
     console.print(", ".join(f"{k}: {v}" for k, v in s.items()) + f"  → exit {report.exit_code}")
 
