@@ -288,7 +288,7 @@ def test_check_prove_merges_the_claim_as_a_full_proof(tmp_path):
     rep = check_model(m, FAST, prove=True, proof_out=tmp_path / "p.json")
     r = next(c for c in rep.conditions if c.id == "mcbf.decrease[b]")
     assert r.status == "proved" and r.evidence["proof"]["covers_domain"] is True
-    assert "interval_emptiness" in r.message
+    assert "interval_emptiness" in r.message and "plain check proved it in-process too" in r.message
     assert main(["verify", str(tmp_path / "p.json"), "-q"]) == 0
 
 

@@ -248,6 +248,11 @@ def merge_proof(
                 out.append(replace(res, status="inconclusive", evidence=ev, message=(
                     f"inconclusive: CONFLICT — {claim.method} proves it on {region} ({where}), but "
                     f"sampling found a re-evaluated counterexample: {res.message}")))
+            elif res.status == "proved" and (res.evidence.get("proof") or {}).get("in_process"):
+                # the plain check built and re-verified the same claim: say so, not all of it twice
+                out.append(replace(res, evidence=ev, message=(
+                    f"proved by {claim.method} on {region}: {claim.statement} ({where}; {check.reason})"
+                    "; the plain check proved it in-process too")))
             else:
                 out.append(replace(res, status="proved", evidence=ev, message=(
                     f"proved by {claim.method} on {region}: {claim.statement} ({where}; {check.reason})"
