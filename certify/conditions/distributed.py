@@ -102,12 +102,32 @@ def _client_map(client: Any) -> MapChunks:
 
 
 @contextmanager
+def _worker_environ() -> Iterator[None]:
+    """Start local workers without dask's default ``MALLOC_TRIM_THRESHOLD_=65536``.
+
+    Setting any of glibc's malloc thresholds switches off its dynamic mmap threshold, so
+    every array above 128 KiB is mmap-ed and unmapped again, page faults included: the
+    chunk tasks allocate such temporaries all the time and ran about 2× slower in a worker
+    than in-process (5.1 s vs 10.0 s for the same chunks).  Workers of an existing
+    scheduler keep whatever their nannies were started with.
+    """
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+        yield
+
+
+@contextmanager
 def dask_map(workers: int | None = None, scheduler: str | None = None) -> Iterator[MapChunks]:
     """A ``map_chunks`` for :func:`~certify.conditions.local.check_family_local` running on dask.
 
     ``workers=N`` starts (and at exit closes) a ``LocalCluster`` of ``N`` single-threaded
-    worker processes bound to 127.0.0.1 without a dashboard; ``scheduler="tcp://HOST:PORT"``
-    connects to an existing scheduler (its workers need this certify importable).
+    worker processes bound to 127.0.0.1 without a dashboard (and without dask's malloc trim
+    setting, see :func:`_worker_environ`); ``scheduler="tcp://HOST:PORT"`` connects to an
+    existing scheduler (its workers need this certify importable; start their nannies with
+    ``distributed.nanny.pre-spawn-environ`` free of ``MALLOC_TRIM_THRESHOLD_`` for speed).
     Exactly one of them must be given.
     """
     _validate(workers, scheduler)
@@ -115,8 +135,9 @@ def dask_map(workers: int | None = None, scheduler: str | None = None) -> Iterat
         raise UsageError("dask_map needs workers=N (a local cluster) or scheduler='tcp://HOST:PORT'")
     Client, LocalCluster = _import_dask()
     if workers is not None:
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None, silence_logs=logging.WARNING) as cluster, \
+        with _worker_environ(), \
+                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                             dashboard_address=None, silence_logs=logging.WARNING) as cluster, \
                 Client(cluster) as client:
             yield _client_map(client)
         return
