@@ -537,34 +537,35 @@ def _nonzero(st: Structure, hist: History, inst: np.ndarray) -> np.ndarray:
     return _deviation(hist, st.own_output, st.x_star[inst]) > 0
 
 
-def _outputs(st: Structure, hist: History, inst: np.ndarray, nodes: int,
-             ev: Evaluator | None = None) -> tuple[dict[str, np.ndarray], dict]:
-    """``(evaluator outputs, input columns)`` on rows of instances ``inst``."""
-    ev = ev or st.evaluator
+def _columns(st: Structure, hist: History, inst: np.ndarray, nodes: int, ev: Evaluator
+             ) -> tuple[dict, list[sp.Symbol]]:
+    """The evaluator's inputs on rows of instances ``inst``: features, and per-index parameters."""
     pset = set(st.params)
     fsyms = [s for s in ev.features if s not in pset]
     F = evaluate_features(st.nbhd, hist, fsyms, nodes=nodes) if fsyms else np.zeros((0, hist.batch))
     cols = {s: F[k] for k, s in enumerate(fsyms)}
     for q, sym in enumerate(st.params):
         cols[sym] = st.param_values[inst, q]
-    return ev({s: cols[s] for s in ev.features}), cols
+    return cols, fsyms
+
+
+def _outputs(st: Structure, hist: History, inst: np.ndarray, nodes: int
+             ) -> tuple[dict[str, np.ndarray], dict]:
+    """``(evaluator outputs, input columns)`` on rows of instances ``inst``."""
+    cols, _ = _columns(st, hist, inst, nodes, st.evaluator)
+    return st.evaluator({s: cols[s] for s in st.evaluator.features}), cols
 
 
 def _evaluate(
     st: Structure, hist: History, inst: np.ndarray, nodes: int, project: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, History]:
     """Decrease: ``(margin, scale, features, converged, moved history)`` for rows of ``inst``."""
-    pset = set(st.params)
-    fsyms = [s for s in st.evaluator.features if s not in pset]
-    F = evaluate_features(st.nbhd, hist, fsyms, nodes=nodes) if fsyms else np.zeros((0, hist.batch))
-    cols = {s: F[k] for k, s in enumerate(fsyms)}
-    for q, sym in enumerate(st.params):
-        cols[sym] = st.param_values[inst, q]
+    cols, fsyms = _columns(st, hist, inst, nodes, st.evaluator)
     ok = np.ones(hist.batch, dtype=bool)
     if project and st.jac is not None:
         ok, cols, hist = _project(st, hist, cols, inst, nodes)
     out = st.evaluator({s: cols[s] for s in st.evaluator.features})
-    Fm = np.array([cols[s] for s in fsyms]) if fsyms else F
+    Fm = np.array([cols[s] for s in fsyms]) if fsyms else np.zeros((0, hist.batch))
     return out["m"], out["scale"], Fm, ok, hist
 
 
