@@ -196,7 +196,8 @@ class SlidingBoundary(_SlidingCondition):
             U = np.abs(self.evU(evaluate_features(self.model, moved, self.evU.features))["U"])
             U = np.broadcast_to(U, (seq.batch,)).reshape(sel.size, D)
             ok = conv.reshape(sel.size, D).all(axis=1) & np.isfinite(U).all(axis=1)
-            ok &= np.all(np.diff(U, axis=1) > 0, axis=1) & (U[:, 0] >= abs(self.U_xi))
+            with np.errstate(invalid="ignore"):  # inf − inf rows are already not ok
+                ok &= np.all(np.diff(U, axis=1) > 0, axis=1) & (U[:, 0] >= abs(self.U_xi))
             out[sel] = ok
         self.limit_notes += int(out.sum())
         return out
