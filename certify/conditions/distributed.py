@@ -159,7 +159,8 @@ def _rebuild(model: Model, ids: Sequence[str], by_id: Mapping[str, Any], built: 
         return []
     from certify.conditions.registry import conditions_for
 
-    return [c for c in conditions_for(model) if c.id in set(lost)]
+    lost_ids = set(lost)
+    return [c for c in conditions_for(model) if c.id in lost_ids]
 
 
 def _condition_ids(model: Model) -> list[str]:
@@ -253,7 +254,8 @@ def check_local_report(
     t_local = time.perf_counter() - t0
     by_id = {r.id: r for r in local}
     ids = _condition_ids(model)
-    missing = [i for i in by_id if i not in set(ids)]
+    known = set(ids)  # (a set built once: inside the comprehension it made this O(N²), ~20 s at 10⁴)
+    missing = [i for i in by_id if i not in known]
     if missing:  # pragma: no cover - the two checkers disagree on ids: a bug
         raise RuntimeError(f"local checker ids {missing[:3]} are not conditions of the full checker")
     delegated: dict[str, ConditionResult] = {}

@@ -426,7 +426,8 @@ def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of, kind: str) ->
             local
         ):
             return None
-    values = {k: v for k, v in model.values.items() if k not in set(local)}
+    inputs = set(local)
+    values = {k: v for k, v in model.values.items() if k not in inputs}
     order = [*table.symbols(), *local]
     ev = compile_quantities(exprs, values, order)
     own_syms = list(sub.symbols)
