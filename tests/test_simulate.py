@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,44 +59,7 @@ def test_distributed_delay_matches_the_equivalent_discrete_system():
     assert fine.trajectory.dxdt[0, 0, 0] == pytest.approx(-1.0)
 
 
-OBSTACLE = """
-format = "certify/1"
-[model]
-name = "obstacle"
-delay_bound = 0.5
-[[subsystem]]
-name = "r"
-states = ["px", "py"]
-inputs = ["ux", "uy"]
-f = ["0", "0"]
-g = [["1", "0"], ["0", "1"]]
-initial = ["-2", "0.05"]
-input_bounds = [[-2, 2], [-2, 2]]
-region = [[-3, 3], [-3, 3]]
-[[lyapunov]]
-subsystem = "r"
-V1 = "px**2 + py**2"
-V2 = "0.1*integral(px**2 + py**2, -0.5, 0)"
-rho = "s"
-[[barrier]]
-name = "o"
-subsystem = "r"
-h = "(px + 1)**2 + py**2 - 0.25"
-B1 = "1/((px + 1)**2 + py**2 - 0.25)"
-eta = "s"
-[[sliding]]
-subsystem = "r"
-U = "V + 0.01*o"
-[controller.sontag]
-[controller.qp]
-on_infeasible = "hold"
-[controller.sliding]
-K = 1.0
-varpi = 0.05
-[simulation]
-t_final = 8.0
-controllers = ["qp", "sliding"]
-"""
+OBSTACLE = (Path(__file__).resolve().parent / "data" / "obstacle.toml").read_text()
 
 
 def test_nominal_controller_hits_the_obstacle_and_the_qp_filter_avoids_it():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,45 +14,8 @@ from scipy.optimize import minimize
 from certify.model.loader import loads_model
 from certify.simulate import REACH_TOLERANCE, simulate
 
-# the obstacle model of tests/test_simulate.py (one robot, one obstacle, box |u| <= 2)
-OBSTACLE = """
-format = "certify/1"
-[model]
-name = "obstacle"
-delay_bound = 0.5
-[[subsystem]]
-name = "r"
-states = ["px", "py"]
-inputs = ["ux", "uy"]
-f = ["0", "0"]
-g = [["1", "0"], ["0", "1"]]
-initial = ["-2", "0.05"]
-input_bounds = [[-2, 2], [-2, 2]]
-region = [[-3, 3], [-3, 3]]
-[[lyapunov]]
-subsystem = "r"
-V1 = "px**2 + py**2"
-V2 = "0.1*integral(px**2 + py**2, -0.5, 0)"
-rho = "s"
-[[barrier]]
-name = "o"
-subsystem = "r"
-h = "(px + 1)**2 + py**2 - 0.25"
-B1 = "1/((px + 1)**2 + py**2 - 0.25)"
-eta = "s"
-[[sliding]]
-subsystem = "r"
-U = "V + 0.01*o"
-[controller.sontag]
-[controller.qp]
-on_infeasible = "hold"
-[controller.sliding]
-K = 1.0
-varpi = 0.05
-[simulation]
-t_final = 8.0
-controllers = ["qp", "sliding"]
-"""
+# one robot, one obstacle, box |u| <= 2 (shared with tests/test_simulate.py)
+OBSTACLE = (Path(__file__).resolve().parent / "data" / "obstacle.toml").read_text()
 
 # U = V + 0.2 B: the barrier term is large enough to pull the minimiser of U 0.175 away
 # from the target, and U > 0 everywhere (B > 0 off the obstacle).
