@@ -70,3 +70,12 @@ def test_min_norm_step_at_40_digits(J, c, step):
 def test_min_norm_step_of_a_zero_jacobian_is_none():
     with mpmath.workdps(40):
         assert _min_norm_step(mpmath.matrix([[0, 0]]), mpmath.matrix([1]), 40) is None
+
+
+def test_features_of_an_empty_batch():
+    # a projection or a domain filter can leave no history; integrals of none are none
+    from certify.numeric.history import evaluate_features
+
+    h = sample_histories(ROBOTS, 4, np.random.default_rng(0))[:0]
+    syms = list(ROBOTS.features.symbols())
+    assert evaluate_features(ROBOTS, h, syms).shape == (len(syms), 0)

@@ -323,6 +323,8 @@ def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int,
     integrand reads are interpolated at the nodes: on a network a subsystem's integrand
     reads a few of many states.
     """
+    if hist.batch == 0:  # (reshape(0, -1) below is ambiguous)
+        return np.zeros(0)
     if hist.batch > CHUNK:
         return np.concatenate([
             _quadrature(fn, History(hist.edges, hist.left[i:i + CHUNK], hist.right[i:i + CHUNK]),
