@@ -76,6 +76,8 @@ class SimulationResult:
     input_index: dict[str, slice] = field(default_factory=dict, repr=False)
     #: subsystem -> (lower, upper, norm limit) of its input (``Controller.input_limits``)
     input_limits: dict[str, tuple] = field(default_factory=dict, repr=False)
+    #: barrier -> the subsystem it belongs to (for naming who entered which unsafe set)
+    barrier_owner: dict[str, str] = field(default_factory=dict, repr=False)
 
     @property
     def t(self) -> np.ndarray:
@@ -182,6 +184,34 @@ def _motion(v: np.ndarray, scale: float) -> str:
     return "approaching" if net < 0 else "receding"
 
 
+#: controllers that do not use the barrier functionals at all
+_BARRIER_BLIND = {"none": "u = 0", "sontag": "the universal formula (6) is built from the MCLF alone"}
+
+
+def _unsafe_findings(res: SimulationResult, name: str, b: int, ev: dict[str, Any]) -> list[str]:
+    """Which of ``name``'s barriers went negative in history ``b``, when, and whether the
+    controller could have prevented it."""
+    out: list[str] = []
+    t = res.trajectory.t
+    for k, owner in res.barrier_owner.items():
+        h = res.monitors.get(f"h[{k}]")
+        if owner != name or h is None:
+            continue
+        row = np.asarray(h)[b] if np.ndim(h) > 1 else np.asarray(h)
+        bad = np.nonzero(np.isfinite(row) & (row < 0))[0]
+        if bad.size:
+            j = int(bad[0])
+            out.append(f"{name} entered the unsafe set of barrier {k}: h[{k}] = {row[j]:.3g} < 0 "
+                       f"at t = {t[j]:.4g}")
+            ev.setdefault("unsafe", {})[k] = {"t": float(t[j]), "h": float(row[j])}
+    if not out and res.barrier_owner:
+        out.append(f"none of {name}'s barriers went negative: another subsystem's did")
+    elif out and res.controller in _BARRIER_BLIND:
+        out.append(f"controller {res.controller!r} does not use the barrier functionals "
+                   f"({_BARRIER_BLIND[res.controller]}), so nothing keeps h_k > 0")
+    return out
+
+
 def _diagnose(res: SimulationResult, name: str) -> dict[str, Any]:
     """Why subsystem ``name`` is (not) within :data:`REACH_TOLERANCE` of its target.
 
@@ -223,6 +253,8 @@ def _diagnose(res: SimulationResult, name: str) -> dict[str, Any]:
         causes.append(f"the run stopped early: {tr.status[b]}")
     elif "unsafe" in tr.status[b]:
         findings.append(f"safety was violated on the way ({tr.status[b]})")
+    if "unsafe" in tr.status[b]:
+        findings.extend(_unsafe_findings(res, name, b, ev))
     w = np.nonzero(good & (t >= t_end - DIAGNOSIS_WINDOW * t_end))[0]
     if w.size < 2:
         out.update(cause=causes[0] if causes else "too few recorded steps to diagnose",
@@ -535,7 +567,8 @@ def simulate(
     return SimulationResult(model.name, ctrl.name, traj, dict(traj.monitors), model.states, inputs,
                             wall, targets, out_idx,
                             input_index={sub.name: t[3] for sub, t in zip(subs, terms)},
-                            input_limits=ctrl.input_limits())
+                            input_limits=ctrl.input_limits(),
+                            barrier_owner={b.name: b.subsystem for b in model.barriers})
 
 
 # --------------------------------------------------------------------------- CLI

@@ -111,3 +111,24 @@ def test_sample_period_zero_is_continuous_feedback():
     ref = simulate(loads_model(OBSTACLE), "qp", t_final=1.0)
     np.testing.assert_array_equal(cont.trajectory.x, ref.trajectory.x)
     assert np.max(np.abs(held.trajectory.x[0, -1] - cont.trajectory.x[0, -1])) > 1e-3
+
+
+def test_entering_an_obstacle_names_the_barrier_and_a_barrier_blind_controller():
+    """Under (6) the robot heads straight for its target through the obstacle at (−1, 0):
+    the diagnosis names the barrier, when h went negative, and that (6) ignores barriers."""
+    res = simulate(loads_model(OBSTACLE), "sontag")
+    assert res.safe is False
+    d = res.diagnosis()["r"]
+    assert not d["reached"] and d["cause"].startswith("the run stopped early: unsafe")
+    entered = [f for f in d["findings"] if "entered the unsafe set of barrier o" in f]
+    assert len(entered) == 1
+    hit = d["evidence"]["unsafe"]["o"]
+    assert hit["h"] < 0 and 0 < hit["t"] < 8.0
+    # independently: the robot's position at that time is inside the disc of radius 0.5
+    k = int(np.argmin(np.abs(res.trajectory.t - hit["t"])))
+    px, py = res.trajectory.x[0, k]
+    assert (px + 1) ** 2 + py ** 2 < 0.25
+    assert any("does not use the barrier functionals" in f for f in d["findings"])
+    # the QP filter keeps h > 0 on the same scene: no such finding there
+    q = simulate(loads_model(OBSTACLE), "qp").diagnosis()["r"]
+    assert not any("entered the unsafe set" in f for f in q.get("findings", []))
