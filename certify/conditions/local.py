@@ -1703,6 +1703,10 @@ def _small_gain(model: Model) -> ConditionResult:
     from certify.conditions.small_gain import linear_coefficient
     from certify.prove.small_gain import solve_small_gain
 
+    def result(status: str, margin: float | None, message: str, evidence: dict) -> ConditionResult:
+        return ConditionResult("mclf.small_gain", "mclf.small_gain", "Def. 4(iii)", "", status, 0,
+                               margin, message, None, evidence, "network")
+
     idx = {ly.subsystem: k for k, ly in enumerate(model.lyapunov)}
     labels = list(idx)
     cache: dict[sp.Expr, sp.Rational | None] = {}
@@ -1720,20 +1724,10 @@ def _small_gain(model: Model) -> ConditionResult:
             nonlinear = f"ρ of {ly.subsystem}"
             break
         if c == 0:
-            return ConditionResult(
-                "mclf.small_gain",
-                "mclf.small_gain",
-                "Def. 4(iii)",
-                "",
-                "falsified",
-                0,
-                None,
+            return result("falsified", None,
                 f"falsified: ρ_{ly.subsystem}(s) ≡ 0 is not of class K, and ∫₀^∞ ζ(ρ(s)) ds "
                 "= 0 for every positive definite ζ, so item (iii) fails exactly",
-                None,
-                {"violation": f"ρ_{ly.subsystem} ≡ 0"},
-                "network",
-            )
+                {"violation": f"ρ_{ly.subsystem} ≡ 0"})
         rho.append(Fraction(int(c.p), int(c.q)))
         for j, g in ly.gamma.items():
             cg = coef(g)
@@ -1747,20 +1741,10 @@ def _small_gain(model: Model) -> ConditionResult:
         if nonlinear:
             break
     if nonlinear:
-        return ConditionResult(
-            "mclf.small_gain",
-            "mclf.small_gain",
-            "Def. 4(iii)",
-            "",
-            "inconclusive",
-            0,
-            None,
+        return result("inconclusive", None,
             f"inconclusive: {nonlinear} is not linear; the local checker decides linear "
             "gains only (use the full checker's ray search)",
-            None,
-            {},
-            "network",
-        )
+            {})
     p = len(labels)
     # scipy.sparse holds no exact rationals: scale every gain by the common denominator D
     # (M_ij = γ̄_ij/ρ̃_j is invariant) so the matrix is an exact integer one.
@@ -1788,48 +1772,18 @@ def _small_gain(model: Model) -> ConditionResult:
         "entries": exact,
     }
     if r.status == "proved":
-        return ConditionResult(
-            "mclf.small_gain",
-            "mclf.small_gain",
-            "Def. 4(iii)",
-            "",
-            "proved",
-            0,
-            r.min_slack,
+        return result("proved", r.min_slack,
             f"proved: exact rational ζ > 0 with ζᵀ(I − M) > 0 for the sparse {p}×{p} gain "
             f"matrix ({len(vals)} nonzeros); spectral radius ρ(M) ≈ "
             f"{r.spectral_radius:.6g} < 1. {r.message}",
-            None,
-            ev,
-            "network",
-        )
+            ev)
     if r.status == "falsified":
         ev["violation"] = {"s_nonzeros": int(sum(1 for v in (r.violating_s or ()) if v))}
-        return ConditionResult(
-            "mclf.small_gain",
-            "mclf.small_gain",
-            "Def. 4(iii)",
-            "",
-            "falsified",
-            0,
-            None,
+        return result("falsified", None,
             f"falsified: an exact s ≥ 0, s ≠ 0 with Γ(A⁻¹(s)) ≥ s; spectral radius ρ(M) ≈ "
             f"{r.spectral_radius:.6g} ≥ 1. {r.message}",
-            None,
-            ev,
-            "network",
-        )
-    return ConditionResult(
-        "mclf.small_gain",
-        "mclf.small_gain",
-        "Def. 4(iii)",
-        "",
-        "inconclusive",
-        0,
-        None,
+            ev)
+    return result("inconclusive", None,
         f"inconclusive: {r.message}",
-        None,
-        ev,
-        "network",
-    )
+        ev)
 
