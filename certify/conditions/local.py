@@ -505,32 +505,74 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}" if math.isfinite(x) else str(x)
 
 
+def _trusted(edges: np.ndarray, left: np.ndarray, right: np.ndarray,
+             points: Mapping[float, np.ndarray] | None = None) -> History:
+    """A :class:`History` of arrays this module built from validated ones, not validated again.
+
+    ``History.__post_init__`` checks the edges and every shape and converts to float arrays
+    (no copies for float64 input); the batches built here (slices, boxes, search proposals
+    of validated histories) already satisfy it, and the checks ran on every search step.
+    ``tests/test_local_speed_equivalence.py`` checks that this gives what the validating
+    constructor gives."""
+    h = object.__new__(History)
+    object.__setattr__(h, "edges", edges)
+    object.__setattr__(h, "left", left)
+    object.__setattr__(h, "right", right)
+    object.__setattr__(h, "points", {} if points is None else dict(points))
+    return h
+
+
 def _with_points(h: History, instants: Sequence[float]) -> History:
     """Explicit point values at every feature instant (so search can move them independently)."""
     pts = dict(h.points)
     for t in instants:
         if not any(abs(k - t) <= 1e-12 for k in pts):
             pts[t] = h.value_at(t).copy()
-    return History(h.edges, h.left, h.right, pts)
+    return _trusted(h.edges, h.left, h.right, pts)
+
+
+def _box(span: np.ndarray, lo: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``lo + span·u`` in one fresh array (the product's; the sum in place — same floats)."""
+    out = span * u
+    out += lo
+    return out
 
 
 def _boxed(h: History, lo: np.ndarray, hi: np.ndarray) -> History:
     """A unit-box batch mapped row by row into the boxes ``[lo, hi]`` (``(B, n)`` each)."""
     span = hi - lo
-    return History(h.edges, lo[:, :, None] + span[:, :, None] * h.left,
-                   lo[:, :, None] + span[:, :, None] * h.right,
-                   {t: lo + span * v for t, v in h.points.items()})
+    s3, l3 = span[:, :, None], lo[:, :, None]
+    return _trusted(h.edges, _box(s3, l3, h.left), _box(s3, l3, h.right),
+                    {t: _box(span, lo, v) for t, v in h.points.items()})
+
+
+def _rowmax(a: np.ndarray) -> np.ndarray:
+    """``a.max(axis=1)`` of a 2-D array, by halving the columns.
+
+    numpy reduces a short row at a time (``(B, 2).max(axis=1)`` costs as much as 10⁶
+    elementwise maxima); elementwise maxima of column halves give the same values (a
+    maximum is exact, NaN propagates either way)."""
+    while a.shape[1] > 1:
+        h = a.shape[1] // 2
+        m = np.maximum(a[:, :h], a[:, h:2 * h])
+        if a.shape[1] % 2:
+            m[:, :1] = np.maximum(m[:, :1], a[:, 2 * h:])
+        a = m
+    return a[:, 0]
 
 
 def _deviation(hist: History, idx: Sequence[int], centre: np.ndarray) -> np.ndarray:
-    """``sup_θ |φ_S(θ) − c|`` over the states ``idx`` with a centre per row (pieces are linear)."""
+    """``sup_θ |φ_S(θ) − c|`` over the states ``idx`` with a centre per row (pieces are linear).
+
+    The largest squared distance, then one square root (``√`` is monotone and correctly
+    rounded: the same value as the largest of the square roots)."""
     idx = list(idx)
     c = centre[:, :, None]
-    ends = [hist.left[:, idx, :] - c, hist.right[:, idx, :] - c]
-    out = np.maximum(*(np.sqrt((e**2).sum(axis=1)).max(axis=1) for e in ends))
+    sq = [((e - c) ** 2).sum(axis=1) for e in (hist.left[:, idx, :], hist.right[:, idx, :])]
+    out = _rowmax(np.maximum(*sq))
     for v in hist.points.values():
-        out = np.maximum(out, np.sqrt(((v[:, idx] - centre) ** 2).sum(axis=1)))
-    return out
+        out = np.maximum(out, ((v[:, idx] - centre) ** 2).sum(axis=1))
+    return np.sqrt(out)
 
 
 def _nonzero(st: Structure, hist: History, inst: np.ndarray) -> np.ndarray:
@@ -651,7 +693,7 @@ def _project(st: Structure, hist: History, cols: dict, inst: np.ndarray, nodes: 
     p0 = hist.value_at(0.0).copy()
     p0[:, own] = x
     pts[0.0] = p0
-    return ok, cols, History(hist.edges, hist.left, hist.right, pts)
+    return ok, cols, _trusted(hist.edges, hist.left, hist.right, pts)
 
 
 # --------------------------------------------------------------------------- reduction
@@ -666,7 +708,7 @@ def _hist_data(h: History, instants: Sequence[float], rows: np.ndarray | None = 
 
 def _hist_of(d: Mapping[str, np.ndarray], edges: np.ndarray, instants: Sequence[float]) -> History:
     P = d["points"]
-    return History(edges, d["left"], d["right"], {t: P[:, q] for q, t in enumerate(instants)})
+    return _trusted(edges, d["left"], d["right"], {t: P[:, q] for q, t in enumerate(instants)})
 
 
 @dataclass
@@ -757,30 +799,44 @@ def _es(objective, L, R, P, lo, hi, streams, iters: int, lam: int = LAMBDA, repa
 
     ``L``/``R`` ``(B, n, P)``, ``P`` ``(B, T, n)`` point values, ``lo``/``hi`` ``(B, n)``;
     ``objective(L, R, P, rows)`` gives a value per row (``rows`` index the starts);
-    ``repair(L, R, P, rows)`` maps proposals back into the domain.  Step sizes follow the
+    ``repair(L, R, P, rows)`` maps proposals back into the domain (it may work in place:
+    the arrays it is given are this function's own).  Step sizes follow the
     1/5 rule as :func:`certify.conditions.lyapunov.local_search`; a row whose step size has
     shrunk below ``SIGMA_STOP`` (about 45 failures in a row) has converged and is no longer
     evaluated.  ``streams`` are ``(generator, rows)`` for consecutive row ranges (instance
     blocks): each range draws its perturbations from its own generator, for every row
     whether it is still searching or not, so several blocks searched in one batch give
     exactly what each would give alone.
+
+    Every step draws into the same buffers and builds its proposals in the same buffers
+    (no temporaries of the proposals' size besides the repair's and the objective's).
     """
     B = L.shape[0]
     rows0 = np.arange(B)
-    L, R, P = repair(L, R, P, rows0) if repair is not None else (L.copy(), R.copy(), P.copy())
+    L, R, P = L.copy(), R.copy(), P.copy()
+    if repair is not None:
+        L, R, P = repair(L, R, P, rows0)
     val = objective(L, R, P, rows0)
     span = hi - lo
     sigma = np.full(B, 0.1)
+    # single precision: drawing the normals was a fifth of a search; a step's direction
+    # needs no more digits (the histories themselves stay float64).  Each stream fills its
+    # rows of one buffer per array, in the order L, R, P (one generator call per stream and
+    # array, as np.concatenate of per-stream draws had it: the same numbers)
+    tails = (L.shape[1:], R.shape[1:], P.shape[1:])
+    nbuf = [np.empty((B * lam, *t), dtype=np.float32) for t in tails]
+    pbuf = [np.empty((B, lam, *t)) for t in tails]
 
-    def noise(shape_tail):
-        # single precision: drawing the normals was a fifth of a search; a step's direction
-        # needs no more digits (the histories themselves stay float64)
-        return np.concatenate([rg.standard_normal((nb * lam, *shape_tail), dtype=np.float32)
-                               for rg, nb in streams]).reshape(B, lam, *shape_tail)
+    def noise(buf, tail):
+        pos = 0
+        for rg, nb in streams:
+            rg.standard_normal(out=buf[pos:pos + nb * lam], dtype=np.float32)
+            pos += nb * lam
+        return buf.reshape(B, lam, *tail)
 
     n = L.shape[1]
     for _ in range(iters):
-        nL, nR, nP = noise(L.shape[1:]), noise(R.shape[1:]), noise(P.shape[1:])
+        nL, nR, nP = (noise(b, t) for b, t in zip(nbuf, tails))
         if centre is not None:
             # the first offspring of each row instead shrinks one state's whole history towards
             # the equilibrium by a random factor: V_j → 0 is a direction margins care about and
@@ -790,28 +846,40 @@ def _es(objective, L, R, P, lo, hi, streams, iters: int, lam: int = LAMBDA, repa
         act = np.nonzero(sigma > SIGMA_STOP)[0]
         if not act.size:
             break
+        A = act.size
+        full = A == B  # every row still searching: slices instead of gathered copies
         rep = np.repeat(act, lam)
         sg = (sigma[act][:, None] * span[act])[:, None]  # (A, 1, n)
         lo_a, hi_a = lo[act][:, None], hi[act][:, None]
-        Lp = np.clip(L[act][:, None] + sg[..., None] * nL[act], lo_a[..., None], hi_a[..., None])
-        Rp = np.clip(R[act][:, None] + sg[..., None] * nR[act], lo_a[..., None], hi_a[..., None])
-        Pp = np.clip(P[act][:, None] + sg[:, :, None, :] * nP[act], lo_a[:, :, None, :], hi_a[:, :, None, :])
+        # x + σ·span·N, clipped to the box: the product in the proposal buffer, then in place
+        # (the same floats as the expression's temporaries)
+        props = []
+        for X, N_, buf, s_, l_, h_ in ((L, nL, pbuf[0], sg[..., None], lo_a[..., None], hi_a[..., None]),
+                                       (R, nR, pbuf[1], sg[..., None], lo_a[..., None], hi_a[..., None]),
+                                       (P, nP, pbuf[2], sg[:, :, None, :], lo_a[:, :, None, :],
+                                        hi_a[:, :, None, :])):
+            out = buf[:A]
+            np.multiply(s_, N_ if full else N_[act], out=out)
+            out += (X if full else X[act])[:, None]
+            np.clip(out, l_, h_, out=out)
+            props.append(out)
+        Lp, Rp, Pp = props
         if centre is not None:
-            a_ = np.arange(act.size)
+            a_ = np.arange(A)
             j_, f_, c_ = pick[act], fac[act], centre[act, pick[act]]
             for X, src in ((Lp, L), (Rp, R)):
                 X[:, 0] = src[act]
                 X[a_, 0, j_] = c_[:, None] + f_[:, None] * (src[act, j_] - c_[:, None])
             Pp[:, 0] = P[act]
             Pp[a_, 0, :, j_] = c_[:, None] + f_[:, None] * (P[act, :, j_] - c_[:, None])
-        Lp, Rp, Pp = (x.reshape(act.size * lam, *x.shape[2:]) for x in (Lp, Rp, Pp))
+        Lp, Rp, Pp = (x.reshape(A * lam, *x.shape[2:]) for x in (Lp, Rp, Pp))
         if repair is not None:
             Lp, Rp, Pp = repair(Lp, Rp, Pp, rep)
-        pv = objective(Lp, Rp, Pp, rep).reshape(act.size, lam)
+        pv = objective(Lp, Rp, Pp, rep).reshape(A, lam)
         best = pv.argmin(axis=1)
-        bv = pv[np.arange(act.size), best]
+        bv = pv[np.arange(A), best]
         better = bv < val[act]
-        idx = np.arange(act.size) * lam + best
+        idx = np.arange(A) * lam + best
         win = act[better]
         L[win], R[win], P[win] = Lp[idx[better]], Rp[idx[better]], Pp[idx[better]]
         val[win] = bv[better]
@@ -927,8 +995,10 @@ def _draw(st: Structure, settings: CheckSettings, ib: int, sbs: Sequence[int], t
         insts.append(np.tile(np.arange(i0, i1), s1 - s0))
         samps.append(np.repeat(np.arange(s0, s1), i1 - i0))
         rngs.append((rng, (i1 - i0) * (s1 - s0)))
-    h = History(st.edges, np.concatenate([x.left for x in hs]), np.concatenate([x.right for x in hs]),
-                {t: np.concatenate([x.points[t] for x in hs]) for t in hs[0].points})
+    if len(hs) == 1:  # one unit (every kind's usual case: ≤ UNIT_SAMPLES samples): no copies
+        return hs[0], insts[0], samps[0], rngs
+    h = _trusted(st.edges, np.concatenate([x.left for x in hs]), np.concatenate([x.right for x in hs]),
+                 {t: np.concatenate([x.points[t] for x in hs]) for t in hs[0].points})
     return h, np.concatenate(insts), np.concatenate(samps), rngs
 
 
@@ -1357,16 +1427,24 @@ class _Bounds:
 
 
 # --------------------------------------------------------------------------- dscp
-def _shell(L, R, P, c, lo, hi, target=None):
+def _shell(L, R, P, c, lo, hi, target=None, inplace=False):
     """Rescale deviations from ``c`` (``(B, n)``) so ``‖φ − c‖ ∈ [lo, hi]`` (``target`` if given).
 
-    :meth:`DSCPCondition._shell` with a centre per row, on the arrays of a batch (in place on
-    fresh deviation arrays: this runs on every sample and every search proposal)."""
+    :meth:`DSCPCondition._shell` with a centre per row, on the arrays of a batch (this runs
+    on every sample and every search proposal): ``inplace`` overwrites ``L``, ``R``, ``P``
+    (fresh arrays of the caller's) instead of allocating deviation arrays — the same floats."""
     cc, cp = c[:, :, None], c[:, None, :]
-    dL, dR, dP = L - cc, R - cc, P - cp
-    n2 = np.maximum(np.einsum("bnp,bnp->bp", dL, dL).max(axis=1),
-                    np.einsum("bnp,bnp->bp", dR, dR).max(axis=1))
-    n2 = np.maximum(n2, np.einsum("btn,btn->bt", dP, dP).max(axis=1))
+    if inplace:
+        L -= cc
+        R -= cc
+        P -= cp
+        dL, dR, dP = L, R, P
+    else:
+        dL, dR, dP = L - cc, R - cc, P - cp
+    # the largest squared norm of the pieces' ends and the point values (maxima are exact:
+    # one over both end arrays, by column halves — see _rowmax)
+    n2 = _rowmax(np.maximum(np.einsum("bnp,bnp->bp", dL, dL), np.einsum("bnp,bnp->bp", dR, dR)))
+    n2 = np.maximum(n2, _rowmax(np.einsum("btn,btn->bt", dP, dP)))
     nrm = np.sqrt(n2)
     if target is None:
         target = np.clip(nrm, lo, hi)
@@ -1433,8 +1511,9 @@ class _DSCP:
         # log-uniform radius in [δ/10, δ]: each unit's generator continues after its histories
         u = np.concatenate([rg.random(size) for rg, size in units])
         target = d * 10.0 ** (-u)
-        d0 = _hist_data(base, st.instants)
-        L, R, P = _shell(d0["left"], d0["right"], d0["points"], st.x_eq[inst], d / 10, d, target)
+        d0 = _hist_data(base, st.instants)  # fresh arrays (the boxed batch's), rescaled in place
+        L, R, P = _shell(d0["left"], d0["right"], d0["points"], st.x_eq[inst], d / 10, d, target,
+                         inplace=True)
         o = self._eval(st, L, R, P, inst, settings)
         r = _effort(o, settings)
         rr = np.where(np.isnan(r), -np.inf, r)
@@ -1475,8 +1554,8 @@ class _DSCP:
                     v = -_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
                     return np.where(np.isnan(v), np.inf, v)
 
-                def repair(L, R, P, rws):
-                    return _shell(L, R, P, c[rws], d[rws] / 10, d[rws])
+                def repair(L, R, P, rws):  # _es hands over arrays of its own
+                    return _shell(L, R, P, c[rws], d[rws] / 10, d[rws], inplace=True)
 
                 L, R, P, _ = _es(objective, data["left"], data["right"], data["points"], c - 2 * d[:, None],
                                  c + 2 * d[:, None], streams, iters, repair=repair, centre=c)
