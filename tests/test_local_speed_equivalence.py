@@ -105,8 +105,14 @@ def _objective(c):
     return f
 
 
-@pytest.mark.parametrize("with_repair", [False, True])
-def test_search_explores_exactly_as_before(with_repair):
+def _flat(c):
+    """Every proposal fails: every row stops after ~41 steps and the search ends early."""
+    return lambda L_, R, P, rows: np.zeros(rows.size)
+
+
+@pytest.mark.parametrize(("with_repair", "objective"),
+                         [(False, _objective), (True, _objective), (True, _flat)])
+def test_search_explores_exactly_as_before(with_repair, objective):
     rng = np.random.default_rng(11)
     sizes = (5, 0, 9, 3)  # instance blocks, one empty
     B = sum(sizes)
@@ -125,12 +131,13 @@ def test_search_explores_exactly_as_before(with_repair):
         return [(np.random.default_rng([3, k]), nb) for k, nb in enumerate(sizes)]
 
     # 60 steps: the rows whose objective is +inf stop searching after ~41 (a partial batch)
-    new = _es(_objective(c), L0, R0, P0, lo, hi, streams(), 60, centre=c,
+    new = _es(objective(c), L0, R0, P0, lo, hi, streams(), 60, centre=c,
               repair=repair_new if with_repair else None)
-    old = _ref_es(_objective(c), L0, R0, P0, lo, hi, streams(), 60, centre=c,
+    old = _ref_es(objective(c), L0, R0, P0, lo, hi, streams(), 60, centre=c,
                   repair=repair_old if with_repair else None)
     for a, b in zip(new, old):
         assert np.array_equal(a, b)
+    assert np.array_equal(L._es(objective(c), L0, R0, P0, lo, hi, streams(), 0)[0], L0)  # no steps
 
 
 def test_shell_in_place_and_row_maxima_are_the_plain_floats():

@@ -66,6 +66,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from typing import Any
@@ -822,27 +824,70 @@ def _es(objective, L, R, P, lo, hi, streams, iters: int, lam: int = LAMBDA, repa
     # single precision: drawing the normals was a fifth of a search; a step's direction
     # needs no more digits (the histories themselves stay float64).  Each stream fills its
     # rows of one buffer per array, in the order L, R, P (one generator call per stream and
-    # array, as np.concatenate of per-stream draws had it: the same numbers)
+    # array, as np.concatenate of per-stream draws had it: the same numbers), then the
+    # centre step's state and factor
     tails = (L.shape[1:], R.shape[1:], P.shape[1:])
-    nbuf = [np.empty((B * lam, *t), dtype=np.float32) for t in tails]
     pbuf = [np.empty((B, lam, *t)) for t in tails]
-
-    def noise(buf, tail):
-        pos = 0
-        for rg, nb in streams:
-            rg.standard_normal(out=buf[pos:pos + nb * lam], dtype=np.float32)
-            pos += nb * lam
-        return buf.reshape(B, lam, *tail)
-
     n = L.shape[1]
-    for _ in range(iters):
-        nL, nR, nP = (noise(b, t) for b, t in zip(nbuf, tails))
+    # two sets of noise buffers: step k+1's numbers are drawn into one while step k reads
+    # the other
+    nbufs = [[np.empty((B * lam, *t), dtype=np.float32) for t in tails] for _ in range(2)]
+
+    def draw(k):
+        out = []
+        for buf, tail in zip(nbufs[k % 2], tails):
+            pos = 0
+            for rg, nb in streams:
+                rg.standard_normal(out=buf[pos:pos + nb * lam], dtype=np.float32)
+                pos += nb * lam
+            out.append(buf.reshape(B, lam, *tail))
         if centre is not None:
             # the first offspring of each row instead shrinks one state's whole history towards
             # the equilibrium by a random factor: V_j → 0 is a direction margins care about and
             # Gaussian steps in n·(2P + T) coordinates find only slowly
-            pick = np.concatenate([rg.integers(0, n, nb) for rg, nb in streams])
-            fac = np.concatenate([rg.random(nb) for rg, nb in streams])
+            out.append(np.concatenate([rg.integers(0, n, nb) for rg, nb in streams]))
+            out.append(np.concatenate([rg.random(nb) for rg, nb in streams]))
+        return out
+
+    with _prefetch(draw, iters) as draws:
+        return _es_steps(objective, L, R, P, lo, hi, val, span, sigma, draws, iters, lam, repair, centre,
+                         pbuf)
+
+
+@contextmanager
+def _prefetch(fn, count: int):
+    """``fn(0), fn(1), …, fn(count − 1)`` as an iterator, each computed while the caller uses the last.
+
+    The search's random numbers (a fifth of it) are drawn in a helper thread while the
+    caller evaluates the previous step (numpy's generators release the GIL while filling).
+    Each generator is used by that thread alone and in the original order, so the numbers
+    are the same; the thread may run one call further than the caller consumes (a search
+    that converged early) — the generators are the search's own and are then discarded.
+    """
+    if count <= 0:
+        yield iter(())
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="certify-local-draw") as ex:
+        pending = [ex.submit(fn, 0)]
+
+        def gen():
+            for k in range(count):
+                res = pending.pop().result()
+                if k + 1 < count:
+                    pending.append(ex.submit(fn, k + 1))
+                yield res
+
+        yield gen()
+
+
+def _es_steps(objective, L, R, P, lo, hi, val, span, sigma, draws, iters, lam, repair, centre, pbuf):
+    """The steps of :func:`_es` (``draws`` yields each step's random numbers)."""
+    B = L.shape[0]
+    for drawn in draws:
+        if centre is not None:
+            nL, nR, nP, pick, fac = drawn
+        else:
+            nL, nR, nP = drawn
         act = np.nonzero(sigma > SIGMA_STOP)[0]
         if not act.size:
             break
