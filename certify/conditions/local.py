@@ -64,8 +64,9 @@ The barrier and sliding conditions are not local: their domains are the product 
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -1704,6 +1705,30 @@ def _plan(st: Structure, total: int, chunk: int) -> tuple[list[list[tuple[int, i
     return [units[k : k + per] for k in range(0, len(units), per)], nsb
 
 
+def _by_block(units: Sequence[tuple[int, int]]) -> dict[int, list[int]]:
+    """A job's units as block → its sample units (in the job's order)."""
+    by_block: dict[int, list[int]] = {}
+    for ib, sb in units:
+        by_block.setdefault(ib, []).append(sb)
+    return by_block
+
+
+def _in_process_map(task: _Task, jobs: Sequence[Any]) -> Iterator[Any]:
+    """``map(task, jobs)``, each block's histories drawn in a helper thread ahead of its turn.
+
+    Drawing (:func:`~certify.numeric.history.sample_histories`) is a pure function of the
+    unit's seed: drawn one block ahead while the previous block is reduced and searched,
+    each unit gets the numbers it gets in turn, and the results are those of ``map``.
+    One more block's histories are held at a time (at most ``UNIT_INSTANCES ×
+    UNIT_SAMPLES`` rows)."""
+    jobs = list(jobs)
+    per_job = [task.draws(job) for job in jobs]
+    flat = [d for ds in per_job for d in ds]
+    with _prefetch(lambda k: flat[k](), len(flat)) as drawn:
+        for job, ds in zip(jobs, per_job):
+            yield task(job, (next(drawn) for _ in ds))  # taken block by block
+
+
 @dataclass(frozen=True, eq=False)
 class _Task:
     """Picklable ``job → [(structure, block, finished, payload)]`` (for process or dask workers).
@@ -1718,7 +1743,18 @@ class _Task:
     sts: tuple[Structure, ...]
     settings: CheckSettings
 
-    def __call__(self, job):
+    def draws(self, job) -> list[Callable[[], Any]]:
+        """The draws of ``job``'s blocks, in :meth:`__call__`'s order (none for a finishing job)."""
+        if job[0] == "finish":
+            return []
+        _, j, units = job
+        st = self.sts[j]
+        total = _KINDS[st.kind].total(self.settings)
+        return [functools.partial(_draw, st, self.settings, ib, sbs, total)
+                for ib, sbs in _by_block(units).items()]
+
+    def __call__(self, job, drawn: Iterable[Any] | None = None):
+        """The job's results; ``drawn`` the results of :meth:`draws` if the caller made them."""
         if job[0] == "finish":
             _, j, items = job
             st = self.sts[j]
@@ -1729,14 +1765,13 @@ class _Task:
         kind = _KINDS[st.kind]
         total = kind.total(self.settings)
         nsb = -(-total // UNIT_SAMPLES)
-        by_block: dict[int, list[int]] = {}
-        for ib, sb in units:
-            by_block.setdefault(ib, []).append(sb)
+        by_block = _by_block(units)
+        draws = iter(drawn) if drawn is not None else (d() for d in self.draws(job))
         out, complete = [], []
         for ib, sbs in by_block.items():
             i0 = ib * UNIT_INSTANCES
             N = min(UNIT_INSTANCES, len(st.instances) - i0)
-            h, inst, samp, us = _draw(st, self.settings, ib, sbs, total)
+            h, inst, samp, us = next(draws)
             part = kind.reduce(st, h, inst, samp, us, self.settings, i0, N)
             if len(set(sbs)) == nsb:
                 complete.append((ib, part))
@@ -1775,7 +1810,7 @@ def check_family_local(
         raise UsageError(f"kinds={list(kinds)!r}: {bad[0]!r} is not a local kind ({', '.join(LOCAL_KINDS)})")
     if not model.lyapunov:
         return []
-    mapper = map_chunks or (lambda fn, xs: map(fn, xs))
+    mapper = map_chunks or _in_process_map
     sts = tuple(st for kind in LOCAL_KINDS if kind in kinds and kind in _KINDS
                 for st in structures(model, kind))
     jobs: list[Any] = []
