@@ -1,16 +1,28 @@
-"""``certify report [MODEL] [--out DIR] [--samples N] [--seed S]``: check, simulate, write a report.
+"""``certify report [MODEL] [--out DIR] [--samples N] [--seed S] [--simulate auto|yes|no]``.
 
-Runs :func:`certify.conditions.registry.check_model`, simulates the closed loop under
-every controller in the model's ``[simulation] controllers`` and writes to ``DIR``
-(default ``./certify-report/<model name>/``):
+Checks the model with the checker ``certify check`` uses for it (:func:`check_for_report`),
+simulates the closed loop under every controller in the model's ``[simulation]
+controllers`` and writes to ``DIR`` (default ``./certify-report/<model name>/``):
 
 * ``index.html`` — one self-contained page (inline SVG, no scripts, no fetches),
 * ``result.json`` — the ``certify-result/1`` document plus a ``simulations`` list,
 * ``summary.md`` — the verdict table and headline numbers.
 
+Models with families (``count = N`` tables) are checked locally, as by ``certify check``
+(:func:`certify.conditions.distributed.check_local_report`, ``--workers``/``--scheduler``
+as there): same seed ⇒ the same conditions as ``certify check --json``.  Their pages
+summarise the conditions per kind above :data:`~certify.conditions.check_cmd.MAX_TABLE_ROWS`
+conditions (result.json keeps every one) and have no margin histograms
+(:func:`margin_samples`).  The reference simulator's cost per step grows as N² for a
+family of N subsystems (every integral feature and the controller are evaluated over the
+whole network), so ``--simulate auto`` skips the simulations of family models with more
+than :data:`SIMULATE_AUTO_MAX_SUBSYSTEMS` subsystems and the page and result.json
+(``simulations_skipped``) say so; ``--simulate yes`` runs them anyway.
+
 Without MODEL the paper's robots example shipped in the package (``certify/data/robots.toml``)
-is used.  Same seed ⇒ same ``result.json`` except the timing fields (``wall_s``).
-Exit code: that of ``certify check`` (0 all proved/passed, 1 falsified, 3 inconclusive).
+is used.  Same seed ⇒ same ``result.json`` except the timing fields (``wall_s``, and
+``timing`` for family models).  Exit code: that of ``certify check`` (0 all proved/passed,
+1 falsified, 3 inconclusive).
 """
 
 from __future__ import annotations
@@ -21,6 +33,8 @@ import importlib.resources
 import json
 import platform
 import shlex
+import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,14 +45,18 @@ import numpy as np
 from certify.conditions.base import CheckReport, CheckSettings
 from certify.errors import UsageError
 
-__all__ = ["ReportData", "add_arguments", "build_report", "default_model_path", "margin_samples",
-           "result_document", "run", "versions"]
+__all__ = ["SIMULATE_AUTO_MAX_SUBSYSTEMS", "ReportData", "add_arguments", "build_report",
+           "check_for_report", "default_model_path", "margin_samples", "result_document", "run",
+           "simulation_skip_reason", "versions"]
 
 #: packages whose versions the page records
 VERSION_PACKAGES = ("certify", "numpy", "scipy", "sympy", "cvxpy", "osqp", "clarabel", "scs",
                     "python-flint", "mpmath", "matplotlib")
 #: at most this many fresh histories per condition for the margin histograms
 HISTOGRAM_SAMPLES = 2000
+#: ``--simulate auto`` simulates a family model only up to this many subsystems: the reference
+#: simulator's cost per step grows as N² (ring under none + sontag: ≈ 50 s at N = 100)
+SIMULATE_AUTO_MAX_SUBSYSTEMS = 200
 
 
 @dataclass
@@ -53,6 +71,10 @@ class ReportData:
     margins: dict[str, np.ndarray] = field(default_factory=dict)
     margin_notes: dict[str, str] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
+    #: why the model's controllers were not simulated (``None``: every one was)
+    simulation_skipped: str | None = None
+    #: wall seconds per stage (check, simulations, histograms, rendering): the page only
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def default_model_path() -> Path:
@@ -82,7 +104,15 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
     Only conditions that expose ``domain_samples`` and ``margin`` (the barrier and sliding
     groups) can be re-sampled; the others get a note saying why there is no histogram.
     The stream is ``settings.rng(id + "/report")``: deterministic, independent of the check's.
+
+    Models with families get no histograms, one note per condition kind instead: their
+    Lyapunov-side conditions are checked per subsystem neighbourhood, and like the full
+    checker's they have no per-history margin hook; the others (barrier, sliding) are the
+    full checker's whole-network conditions, which building again here would derive and
+    compile a second time over the whole network (as costly as their check).
     """
+    if model.families:
+        return {}, _family_margin_notes(model)
     from certify.conditions.registry import conditions_for
 
     n = min(settings.samples, HISTOGRAM_SAMPLES)
@@ -105,8 +135,81 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
     return margins, notes
 
 
-def result_document(check: CheckReport, simulations: Sequence[Any]) -> dict[str, Any]:
-    """``certify-result/1`` plus ``simulations`` (the issue-7 fields of each summary)."""
+def _family_margin_notes(model) -> dict[str, str]:
+    from certify.conditions.distributed import _condition_ids
+    from certify.conditions.local import LOCAL_KINDS
+
+    counts: dict[str, int] = {}
+    for cid in _condition_ids(model):
+        kind = cid.split("[", 1)[0]
+        counts[kind] = counts.get(kind, 0) + 1
+    notes = {}
+    for kind, n in counts.items():
+        label = f"{kind} ({n} condition{'s' if n != 1 else ''})"
+        if kind == "mclf.small_gain":
+            notes[label] = ("network-wide, decided exactly on the sparse gain matrix (no histories, "
+                            "so no histogram; its evidence is in the small-gain section)")
+        elif kind in LOCAL_KINDS:
+            notes[label] = ("checked locally per subsystem neighbourhood; no per-history margin hook "
+                            "(its evidence is the worst margin, the search and the verdict above)")
+        else:
+            notes[label] = ("a whole-network condition of the full checker: re-sampling it here would "
+                            "derive and compile it over the whole network a second time, so a family "
+                            "model's report leaves it out (its evidence is the verdict above)")
+    return notes
+
+
+def check_for_report(model, settings: CheckSettings, jobs: int = 1, workers: int | None = None,
+                     scheduler: str | None = None) -> CheckReport:
+    """The check ``certify check`` runs on ``model`` (without ``--prove``), with its defaults.
+
+    Models with families: :func:`certify.conditions.distributed.check_local_report` (the
+    Lyapunov-side conditions per subsystem neighbourhood, in-process or on dask, the others by
+    the full checker), as ``certify check`` decides it (:mod:`certify.conditions.check_cmd`,
+    which has this logic inline in its ``run``); others:
+    :func:`certify.conditions.registry.check_model` in ``jobs`` processes.
+    """
+    dist = workers is not None or scheduler is not None
+    if model.families:
+        if jobs > 1:
+            raise UsageError(f"--jobs={jobs!r}: models with families are checked locally; use "
+                             "--workers N to run the local checking in N processes")
+        from certify.conditions.distributed import check_local_report
+
+        return check_local_report(model, settings, workers=workers, scheduler=scheduler)
+    if dist:
+        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
+                         "this model has none: run without them")
+    from certify.conditions.registry import check_model
+
+    return check_model(model, settings, jobs=jobs)
+
+
+def simulation_skip_reason(model, mode: str = "auto") -> str | None:
+    """Why ``--simulate MODE`` does not simulate ``model`` (``None``: it does)."""
+    if mode not in ("auto", "yes", "no"):
+        raise UsageError(f"--simulate={mode!r} must be auto, yes or no")
+    if not model.simulation.controllers or mode == "yes":
+        return None
+    if mode == "no":
+        return "--simulate no was given"
+    n = len(model.subsystems)
+    if model.families and n > SIMULATE_AUTO_MAX_SUBSYSTEMS:
+        return (f"the model is a family of {n} subsystems, above the "
+                f"{SIMULATE_AUTO_MAX_SUBSYSTEMS} that --simulate auto simulates. The reference "
+                "simulator (certify.simulate) evaluates every integral feature over the whole "
+                "network's states and the controller subsystem by subsystem at every stage, so "
+                "its cost per step grows as N²; --simulate yes runs it anyway")
+    return None
+
+
+def result_document(check: CheckReport, simulations: Sequence[Any],
+                    skipped: str | None = None, controllers: Sequence[str] = ()) -> dict[str, Any]:
+    """``certify-result/1`` plus ``simulations`` (the issue-7 fields of each summary).
+
+    ``skipped``: why the ``controllers`` were not simulated (recorded as
+    ``simulations_skipped``; absent when nothing was skipped).
+    """
     from certify.conditions.base import _jsonable
 
     doc = check.to_json()
@@ -118,32 +221,49 @@ def result_document(check: CheckReport, simulations: Sequence[Any]) -> dict[str,
         entry["controller_status"] = s.get("controller_status", {})
         entry["status"] = s.get("status")
         doc["simulations"].append(_jsonable(entry))
+    if skipped is not None:
+        doc["simulations_skipped"] = {"controllers": list(controllers), "reason": skipped}
     return doc
 
 
 def build_report(model, out: Path, settings: CheckSettings, command: str,
                  check: CheckReport | None = None, simulations: Sequence[Any] | None = None,
-                 jobs: int = 1) -> ReportData:
-    """Check (unless ``check`` is given; in ``jobs`` processes), simulate (unless given) and
-    write the three files."""
+                 jobs: int = 1, *, simulate: str = "auto", workers: int | None = None,
+                 scheduler: str | None = None) -> ReportData:
+    """Check (unless ``check`` is given; :func:`check_for_report`), simulate (unless given;
+    ``simulate`` as ``--simulate``, see :func:`simulation_skip_reason`) and write the three files."""
     from certify.report.html import render_html, render_markdown
 
+    # (before the check: a bad --simulate must not wait for it)
+    skipped = simulation_skip_reason(model, simulate) if simulations is None else None
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
     if check is None:
-        from certify.conditions.registry import check_model
-
-        check = check_model(model, settings, jobs=jobs)
+        check = check_for_report(model, settings, jobs=jobs, workers=workers, scheduler=scheduler)
+        timings["check"] = time.perf_counter() - t0
     if simulations is None:
-        from certify.simulate import simulate
+        simulations = []
+        if skipped is None:
+            from certify.simulate import simulate as run_simulation
 
-        simulations = [simulate(model, name) for name in model.simulation.controllers]
+            for name in model.simulation.controllers:
+                t1 = time.perf_counter()
+                simulations.append(run_simulation(model, name))
+                timings[f"simulation {name}"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     margins, notes = margin_samples(model, settings)
-    data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions())
+    timings["histograms"] = time.perf_counter() - t1
+    data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions(),
+                      simulation_skipped=skipped, timings=timings)
     out.mkdir(parents=True, exist_ok=True)
+    t1 = time.perf_counter()
     (out / "result.json").write_text(
-        json.dumps(result_document(check, data.simulations), indent=2, ensure_ascii=False,
-                   allow_nan=False) + "\n", encoding="utf-8")
+        json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
+                   indent=2, ensure_ascii=False, allow_nan=False) + "\n", encoding="utf-8")
     (out / "index.html").write_text(render_html(data), encoding="utf-8")
     (out / "summary.md").write_text(render_markdown(data), encoding="utf-8")
+    # (after the page: it lists the stages before it, `run` prints them all)
+    timings["rendering"] = time.perf_counter() - t1
     return data
 
 
@@ -155,9 +275,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=CheckSettings.samples,
                    help=f"histories per condition (default {CheckSettings.samples})")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
+    p.add_argument("--simulate", choices=("auto", "yes", "no"), default="auto",
+                   help="simulate the model's [simulation] controllers: auto (default) does unless "
+                        f"the model is a family of more than {SIMULATE_AUTO_MAX_SUBSYSTEMS} subsystems "
+                        "(the simulator's cost per step grows as N² there; the page says so), yes "
+                        "always, no never")
     from certify.conditions.parallel import add_jobs_argument
 
     add_jobs_argument(p)
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="families: run the local checking on a dask LocalCluster of N workers on "
+                        "127.0.0.1, as certify check --workers (the same results; needs certify[dask])")
+    p.add_argument("--scheduler", metavar="URL", default=None,
+                   help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -169,6 +299,8 @@ def _command(args: argparse.Namespace) -> str:
     if args.out:
         parts += ["--out", args.out]
     parts += ["--samples", str(args.samples), "--seed", str(args.seed)]
+    if getattr(args, "simulate", "auto") != "auto":
+        parts += ["--simulate", args.simulate]
     return shlex.join(parts)
 
 
@@ -187,8 +319,17 @@ def run(args: argparse.Namespace) -> int:
     settings = CheckSettings(samples=args.samples, seed=args.seed)
     from certify.conditions.parallel import parse_jobs
 
-    data = build_report(model, out, settings, _command(args), jobs=parse_jobs(args.jobs, model))
+    workers, scheduler = getattr(args, "workers", None), getattr(args, "scheduler", None)
+    if (workers is not None or scheduler is not None) and str(args.jobs).strip().lower() != "auto" \
+            and parse_jobs(args.jobs, model) > 1:
+        raise UsageError("--jobs and --workers/--scheduler are two ways to parallelise: use one of them")
+    data = build_report(model, out, settings, _command(args), jobs=parse_jobs(args.jobs, model),
+                        simulate=getattr(args, "simulate", "auto"), workers=workers, scheduler=scheduler)
     s = data.check.summary
     print(f"certify report: {out}/index.html, result.json, summary.md — "
           + ", ".join(f"{k}: {v}" for k, v in s.items()))
+    if data.simulation_skipped:
+        print(f"certify report: closed loop not simulated: {data.simulation_skipped}", file=sys.stderr)
+    print("certify report: stage times " + ", ".join(f"{k} {v:.1f} s" for k, v in data.timings.items()),
+          file=sys.stderr)
     return data.check.exit_code
