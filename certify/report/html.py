@@ -4,6 +4,15 @@ The page is self-contained: plots are inline SVG, the style is inline, there is 
 script and nothing is fetched.  Every model-derived string goes through
 :func:`html.escape`.  Verdict words are DESIGN.md §2's (proved / passed / falsified /
 inconclusive), shown exactly as the checker returned them.
+
+Large models (families of thousands of subsystems) keep the page small and complete in
+what matters: above :data:`~certify.conditions.check_cmd.MAX_TABLE_ROWS` conditions the
+verdict table summarises per condition kind (counts per verdict, worst margin and where)
+and lists every condition not proved or passed individually, falsified first, up to
+:data:`LIST_CAP` ("and K more" beyond, result.json has every one); above
+:data:`MAX_CURVES` subsystems the closed-loop plots draw a band over all of them and the
+:data:`WORST_SHOWN` worst individually, and say so.  Smaller models get the table and
+plots they always had.
 """
 
 from __future__ import annotations
@@ -15,9 +24,27 @@ from typing import Any
 
 import numpy as np
 
+from certify.conditions.base import STATUSES
+from certify.conditions.check_cmd import MAX_TABLE_ROWS
 from certify.report import plots
 
-__all__ = ["render_html", "render_markdown"]
+__all__ = ["LIST_CAP", "MAX_CURVES", "SECTION_CAP", "WORST_SHOWN", "render_html", "render_markdown"]
+
+#: above MAX_TABLE_ROWS conditions: at most this many conditions not proved or passed listed
+#: individually (falsified first), and this many of them with a section of their own
+LIST_CAP = 100
+SECTION_CAP = 20
+#: at most this many ids in the headline's falsified/inconclusive lines
+HEADLINE_CAP = 20
+#: above this many subsystems a closed-loop plot is a band over all plus the worst few
+MAX_CURVES = 12
+WORST_SHOWN = 5
+#: above this many DSCP conditions, one envelope figure instead of one figure each
+DSCP_FIGURES = 12
+#: a counterexample plot draws at most this many states (those that deviate most)
+CEX_STATES = 24
+#: a counterexample's feature table lists at most this many features
+CEX_FEATURES = 100
 
 _MEANING = {
     "proved": "a certificate re-checkable in exact or rigorous arithmetic",
@@ -61,6 +88,82 @@ def _evidence_text(c) -> str:
 
 def _fig(svg: str, caption: str) -> str:
     return f"<figure>{svg}<figcaption>{_e(caption)}</figcaption></figure>"
+
+
+def _many(check) -> bool:
+    return len(check.conditions) > MAX_TABLE_ROWS
+
+
+def _not_ok(check) -> list:
+    """The conditions not proved or passed: falsified first, then inconclusive, in model order."""
+    return _not_ok_of(check.conditions)
+
+
+def _not_ok_of(conds) -> list:
+    return ([c for c in conds if c.status == "falsified"]
+            + [c for c in conds if c.status == "inconclusive"])
+
+
+def _capped(ids: list[str], cap: int) -> str:
+    more = f" … and {len(ids) - cap} more" if len(ids) > cap else ""
+    return ", ".join(ids[:cap]) + more
+
+
+def _kinds(check) -> dict[str, dict[str, Any]]:
+    """Per condition kind: ref, count, counts per verdict, worst margin and the id where it is."""
+    kinds: dict[str, dict[str, Any]] = {}
+    for c in check.conditions:
+        k = kinds.setdefault(c.kind, {"ref": c.ref, "n": 0, "worst": None, "where": None,
+                                      **{s: 0 for s in STATUSES}})
+        k["n"] += 1
+        k[c.status] += 1
+        w = c.worst_margin
+        if w is not None and not math.isnan(w) and (k["worst"] is None or w < k["worst"]):
+            k["worst"], k["where"] = w, c.id
+    return kinds
+
+
+def _kind_table(check) -> str:
+    rows = []
+    for kind, k in _kinds(check).items():
+        cells = "".join(f'<td class="{s}">{k[s]}</td>' if k[s] else "<td>0</td>" for s in STATUSES)
+        where = _e(k["where"]) if k["where"] else "—"
+        rows.append(f"<tr><td>{_e(kind)}</td><td>{_e(k['ref'])}</td><td>{k['n']}</td>{cells}"
+                    f"<td>{_e(_num(k['worst']))}</td><td>{where}</td></tr>")
+    head = "".join(f"<th>{s}</th>" for s in STATUSES)
+    return (f'<table id="kind-table"><thead><tr><th>kind</th><th>paper reference</th><th>conditions</th>'
+            f"{head}<th>worst margin</th><th>where</th></tr></thead><tbody>\n" + "\n".join(rows)
+            + "\n</tbody></table>")
+
+
+def _verdicts(check) -> str:
+    """The verdict table: every condition, or (many conditions) a summary per kind and the rest."""
+    if not _many(check):
+        return ('<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th>'
+                "<th>status</th>\n<th>evidence</th><th>worst margin</th></tr></thead><tbody>\n"
+                f"{_verdict_rows(check.conditions)}\n</tbody></table>")
+    n = len(check.conditions)
+    bad = _not_ok(check)
+    out = [f"<p>{n} conditions, summarised per condition kind (more than {MAX_TABLE_ROWS}); the "
+           "worst margin is the smallest over the kind's conditions. <code>result.json</code> has "
+           "every condition with its evidence.</p>", _kind_table(check)]
+    if not bad:
+        out.append(f"<p>Every one of the {n} conditions is proved or passed.</p>")
+        return "\n".join(out)
+    nf = sum(1 for c in bad if c.status == "falsified")
+    out.append(f"<h3>The {len(bad)} conditions not proved or passed ({nf} falsified, {len(bad) - nf} "
+               "inconclusive)</h3>")
+    out.append('<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th>'
+               "<th>status</th>\n<th>evidence</th><th>worst margin</th></tr></thead><tbody>\n"
+               f"{_verdict_rows(bad[:LIST_CAP], {c.id for c in bad[:SECTION_CAP]})}\n</tbody></table>")
+    if len(bad) > LIST_CAP:
+        rest = bad[LIST_CAP:]
+        rf = sum(1 for c in rest if c.status == "falsified")
+        out.append(f'<p class="{"falsified" if rf else "inconclusive"}">… and {len(rest)} more not '
+                   f"listed here ({rf} falsified, {len(rest) - rf} inconclusive; the first: "
+                   f"{_e(_capped([c.id for c in rest], 5))}): <code>result.json</code> has them "
+                   "with their evidence.</p>")
+    return "\n".join(out)
 
 
 def _per_sub(sim, model) -> dict[str, Any]:
@@ -110,22 +213,41 @@ def _targets(model) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _verdict_rows(check) -> str:
+def _verdict_rows(conditions, linked: set[str] | None = None) -> str:
+    """One row per condition; the id links to its section (``linked``: only those that have one)."""
     rows = []
-    for c in check.conditions:
+    for c in conditions:
+        name = (f'<a href="#c-{_e(c.id)}">{_e(c.id)}</a>' if linked is None or c.id in linked
+                else _e(c.id))
         rows.append(
-            f'<tr class="{_e(c.status)}"><td><a href="#c-{_e(c.id)}">{_e(c.id)}</a></td>'
+            f'<tr class="{_e(c.status)}"><td>{name}</td>'
             f"<td>{_e(c.ref)}</td><td><b>{_e(c.status)}</b></td>"
             f"<td>{_e(c.samples)} samples. {_e(c.message)}<br><small>{_e(_evidence_text(c))}</small></td>"
             f"<td>{_e(_num(c.worst_margin))}</td></tr>")
     return "\n".join(rows)
 
 
+def _cex_states(states) -> tuple[dict, str]:
+    """At most CEX_STATES states of a counterexample (those deviating most) and a caption note."""
+    if len(states) <= CEX_STATES:
+        return dict(states), ""
+
+    def size(v) -> float:
+        a = np.abs(np.asarray(v, dtype=float))
+        return float(np.nanmax(a)) if a.size and np.any(np.isfinite(a)) else 0.0
+
+    keep = sorted(states, key=lambda k: -size(states[k]))[:CEX_STATES]
+    return ({k: states[k] for k in states if k in keep},
+            f" Drawn: the {CEX_STATES} of its {len(states)} states with the largest |φ| "
+            "(result.json has every one).")
+
+
 def _condition_sections(data) -> str:
     out = []
-    for c in data.check.conditions:
-        if c.status not in ("falsified", "inconclusive"):
-            continue
+    bad = _not_ok(data.check) if _many(data.check) else [
+        c for c in data.check.conditions if c.status in ("falsified", "inconclusive")]
+    shown = bad[:SECTION_CAP] if _many(data.check) else bad
+    for c in shown:
         s = [f'<section id="c-{_e(c.id)}"><h3 class="{_e(c.status)}">{_e(c.id)} — {_e(c.status)} '
              f"({_e(c.ref)})</h3><p>{_e(c.message)}</p>"]
         ce = c.counterexample
@@ -133,18 +255,29 @@ def _condition_sections(data) -> str:
             s.append(f"<p>Margin as found: <b>{_e(_num(ce.margin))}</b>; re-evaluated independently "
                      f"(finer quadrature, higher precision): <b>{_e(_num(ce.reevaluated_margin))}</b>. "
                      "A negative margin means the paper's inequality is violated on this history.</p>")
-            s.append(_fig(plots.counterexample_plot(ce.theta, ce.states, f"counterexample history: {c.id}"),
-                          "The history φ(θ), θ ∈ [−Δ, 0], on which the condition fails."))
+            states, drawn = _cex_states(ce.states)
+            s.append(_fig(plots.counterexample_plot(ce.theta, states, f"counterexample history: {c.id}"),
+                          "The history φ(θ), θ ∈ [−Δ, 0], on which the condition fails." + drawn))
             if ce.points:
                 s.append(f"<p>Point values differing from the pieces: <code>{_e(dict(ce.points))}</code></p>")
+            items = list(ce.features.items())
             feats = "".join(f"<tr><td>{_e(k)}</td><td>{_e(_num(v))}</td></tr>"
-                            for k, v in ce.features.items())
+                            for k, v in items[:CEX_FEATURES])
             s.append(f"<table><tr><th>feature</th><th>value</th></tr>{feats}</table>")
+            if len(items) > CEX_FEATURES:
+                s.append(f"<p>… and {len(items) - CEX_FEATURES} more features (result.json).</p>")
         elif c.status == "falsified":
             s.append(f"<p>No history counterexample (an exact argument); evidence: "
                      f"<code>{_e(_evidence_text(c))}</code></p>")
         s.append("</section>")
         out.append("".join(s))
+    if len(bad) > len(shown):
+        rest = bad[len(shown):]
+        rf = sum(1 for c in rest if c.status == "falsified")
+        out.append(f'<p class="{"falsified" if rf else "inconclusive"}">… and {len(rest)} more '
+                   f"({rf} falsified, {len(rest) - rf} inconclusive) without a section here: "
+                   f"{_e(_capped([c.id for c in rest], LIST_CAP - len(shown)))}. "
+                   "<code>result.json</code> has each with its counterexample.</p>")
     return "\n".join(out) or "<p>No condition is falsified or inconclusive.</p>"
 
 
@@ -172,11 +305,50 @@ def _small_gain(check) -> str:
     return "".join(out) or "<p>The model has no small-gain condition.</p>"
 
 
+def _dscp_envelope(conds) -> str:
+    """Many DSCP conditions: per δ the largest sup r_i over all of them, and the others not passed."""
+    out = []
+    groups: dict[tuple[float, ...], list] = {}
+    lacking = []
+    for c in conds:
+        ev = c.evidence
+        if "deltas" in ev and "sup_r" in ev:
+            groups.setdefault(tuple(float(d) for d in ev["deltas"]), []).append(c)
+        else:
+            lacking.append(c)
+    for deltas, cs in groups.items():
+        r = np.array([[np.nan if v is None else float(v) for v in c.evidence["sup_r"]] for c in cs])
+        # an undefined or infinite sup r anywhere makes the envelope undefined there
+        bad = ~np.isfinite(r)
+        with np.errstate(invalid="ignore"):
+            env = np.where(bad.any(axis=0), np.nan, np.max(np.where(bad, -np.inf, r), axis=0))
+        last = r[:, -1]
+        worst = cs[int(np.nanargmax(np.where(np.isfinite(last), last, np.inf)))] if len(cs) else None
+        counts = ", ".join(f"{s}: {sum(1 for c in cs if c.status == s)}" for s in STATUSES)
+        out.append(_fig(plots.dscp_plot(list(deltas), [None if np.isnan(v) else float(v) for v in env],
+                                        f"dscp: max over {len(cs)} subsystems"),
+                        f"{len(cs)} DSCP conditions ({counts}): for each δ the largest sup r_i over all "
+                        f"of them (undefined if any is); at the smallest δ the worst is {worst.id}. "
+                        "Conditions not passed are drawn one by one below."))
+    extra = [c for c in _not_ok_of(conds) if "deltas" in c.evidence and "sup_r" in c.evidence]
+    for c in extra[:WORST_SHOWN]:
+        out.append(_fig(plots.dscp_plot(c.evidence["deltas"], c.evidence["sup_r"], f"{c.id}: {c.status}"),
+                        f"{c.id} ({c.status}): {c.message}"))
+    if len(extra) > WORST_SHOWN:
+        out.append(f"<p>… and {len(extra) - WORST_SHOWN} more DSCP conditions not passed (verdict table, "
+                   "result.json).</p>")
+    if lacking:
+        out.append(f"<p>{len(lacking)} DSCP conditions have no curve in the evidence: "
+                   f"{_e(_capped([c.id for c in lacking], 10))}</p>")
+    return f'<div class="row">{"".join(out)}</div>'
+
+
 def _dscp(check) -> str:
     out = []
-    for c in check.conditions:
-        if c.kind != "dscp":
-            continue
+    conds = [c for c in check.conditions if c.kind == "dscp"]
+    if len(conds) > DSCP_FIGURES:
+        return _dscp_envelope(conds)
+    for c in conds:
         ev = c.evidence
         if "deltas" in ev and "sup_r" in ev:
             out.append(_fig(plots.dscp_plot(ev["deltas"], ev["sup_r"], f"{c.id}: {c.status}"),
@@ -201,11 +373,57 @@ def _histograms(data) -> str:
         f"<p>No histogram for:</p><ul>{notes}</ul>" if notes else "")
 
 
+def _worst_final(sim, names) -> list[str]:
+    """``names`` ordered worst first by final distance to the equilibrium (NaN = stopped: worst)."""
+    fd = sim.final_distance()
+    order = {k: i for i, k in enumerate(names)}
+
+    def key(k):
+        v = fd.get(k)
+        if v is None:
+            return (2, 0.0, order[k])  # no equilibrium to reach (no MCLF): last
+        return (0, 0.0, order[k]) if math.isnan(v) else (1, -v, order[k])
+
+    return sorted(names, key=key)
+
+
+def _lowest(series) -> list[str]:
+    """Series names ordered by their minimum over time (NaN-only last)."""
+    def low(k):
+        y = np.asarray(series[k], dtype=float)
+        return float(np.nanmin(y)) if np.any(np.isfinite(y)) else math.inf
+
+    return sorted(series, key=low)
+
+
+def _series_fig(t, series, ylabel: str, title: str, caption: str, worst: list[str], why: str,
+                logy: bool = False, zero_line: bool = False) -> str:
+    """One curve per subsystem, or above MAX_CURVES a band over all and the worst few."""
+    if len(series) <= MAX_CURVES:
+        return _fig(plots.time_plot(t, series, ylabel, title, logy=logy, zero_line=zero_line), caption)
+    shown = {k: series[k] for k in worst[:WORST_SHOWN]}
+    svg = plots.band_plot(t, np.stack([np.asarray(v, dtype=float) for v in series.values()]), shown,
+                          ylabel, title, logy=logy, zero_line=zero_line)
+    return _fig(svg, f"{caption} {len(series)} subsystems: light grey = min–max over all of them, "
+                     f"grey = 5–95 %, dashed = median; drawn one by one: the {len(shown)} {why} "
+                     f"({', '.join(shown)}).")
+
+
+def _final_distances(fd: dict[str, float], worst: list[str]) -> str:
+    if len(fd) <= MAX_CURVES:
+        return ", ".join(f"{k}: {_num(v)}" for k, v in fd.items())
+    vals = np.array(list(fd.values()), dtype=float)
+    top = ", ".join(f"{k}: {_num(fd[k])}" for k in worst[:WORST_SHOWN] if k in fd)
+    nan = int(np.sum(np.isnan(vals)))
+    med = _num(float(np.nanmedian(vals))) if nan < vals.size else "—"
+    return (f"{len(fd)} subsystems, median {med}" + (f", {nan} NaN (stopped)" if nan else "")
+            + f"; the largest: {top} (all in result.json)")
+
+
 def _controllers(data) -> tuple[str, str]:
     model = data.model
-    discs, skipped = plots.disc_obstacles(model)
-    targets = _targets(model)
     planes, rest, rows = [], [], []
+    skipped: list[str] = []
     from certify.control.controllers import STATUS_NAMES
 
     for sim in data.simulations:
@@ -213,11 +431,21 @@ def _controllers(data) -> tuple[str, str]:
         s = sim.summary()
         t = sim.t
         name = sim.controller
+        worst = _worst_final(sim, list(per))
         paths = {k: d["xy"] for k, d in per.items() if "xy" in d}
         if paths and len(paths) == len(per):
+            # (obstacles and targets only when there is a plane to draw: O(N) sympy work)
+            discs, skipped = plots.disc_obstacles(model)
+            targets = _targets(model)
             labels = ("p_x", "p_y")
+            caption = f"{name}: paths (dots = start, crosses = target, grey discs = obstacles)."
+            if len(paths) > MAX_CURVES:
+                keep = worst[:WORST_SHOWN]
+                paths = {k: paths[k] for k in keep}
+                caption += (f" Drawn: the {len(keep)} of {len(per)} subsystems farthest from their "
+                            f"target at the end ({', '.join(keep)}).")
             planes.append(_fig(plots.plane_plot(paths, targets, discs, f"controller {name}", labels),
-                               f"{name}: paths (dots = start, crosses = target, grey discs = obstacles)."))
+                               caption))
         V = {k[2:-1]: v[0] for k, v in sim.monitors.items() if k.startswith("V[")}
         hs = {b.name: sim.monitors[f"h[{b.name}]"][0] for b in model.barriers
               if f"h[{b.name}]" in sim.monitors}
@@ -226,21 +454,23 @@ def _controllers(data) -> tuple[str, str]:
             mine = [hs[b.name] for b in model.barriers if b.subsystem == sub.name and b.name in hs]
             if mine:
                 minh[sub.name] = np.min(np.stack(mine), axis=0)
+        far = "farthest from their equilibrium at the end"
         figs = []
         if V:
-            figs.append(_fig(plots.time_plot(t, V, "V_i", f"{name}: V_i(t)", logy=True),
-                             "Lyapunov functionals."))
+            figs.append(_series_fig(t, V, "V_i", f"{name}: V_i(t)", "Lyapunov functionals.",
+                                    [k for k in worst if k in V], far, logy=True))
         if minh:
-            figs.append(_fig(plots.time_plot(t, minh, "min_k h_k", f"{name}: min_k h_k(t)", zero_line=True),
-                             "Safety: below the red line = inside an obstacle."))
-        figs.append(_fig(plots.time_plot(t, {k: d["unorm"] for k, d in per.items()}, "‖u_i‖",
-                                         f"{name}: ‖u_i(t)‖"), "Input size per subsystem."))
+            figs.append(_series_fig(t, minh, "min_k h_k", f"{name}: min_k h_k(t)",
+                                    "Safety: below the red line = inside an obstacle.", _lowest(minh),
+                                    "closest to an obstacle (lowest min_k h_k over time)", zero_line=True))
+        figs.append(_series_fig(t, {k: d["unorm"] for k, d in per.items()}, "‖u_i‖",
+                                f"{name}: ‖u_i(t)‖", "Input size per subsystem.", worst, far))
         figs.append(_fig(plots.status_plot(t, sim.trajectory.control_status[0], STATUS_NAMES,
                                            f"{name}: controller/QP status"),
                          f"status counts: {s.get('controller_status')}"))
         rest.append(f"<h3>controller {_e(name)}</h3><div class=\"row\">{''.join(figs)}</div>")
         steps = max(int(s["steps"]), 1)
-        fd = ", ".join(f"{k}: {_num(v)}" for k, v in s["final_distance"].items())
+        fd = _final_distances(s["final_distance"], worst)
         length = sum(d.get("length", 0.0) for d in per.values())
         turning = sum(d.get("turning", 0.0) for d in per.values())
         du = float(np.mean([d["du"] for d in per.values()]))
@@ -250,12 +480,19 @@ def _controllers(data) -> tuple[str, str]:
             f"<td>{_e(_num(s['max_input']))}</td><td>{_e(_num(du))}</td><td>{_e(_num(length))}</td>"
             f"<td>{_e(_num(turning))}</td><td>{_e(s['steps'])}</td><td>{_e(_num(s['wall_s']))}</td>"
             f"<td>{_e(_num(1e3 * float(s['wall_s']) / steps))}</td><td>{_e(s.get('status'))}</td></tr>")
-    table = ("<table><tr><th>controller</th><th>safe</th><th>min h</th><th>reached</th>"
-             "<th>final distance</th>"
-             "<th>max |u|</th><th>mean |Δu| per step (smoothness of input)</th><th>total path length</th>"
-             "<th>total turning [rad] (smoothness of path)</th><th>steps</th><th>wall [s]</th>"
-             "<th>ms per step</th><th>stop status</th></tr>" + "".join(rows) + "</table>") if rows else (
-        "<p>The model names no controllers in [simulation] controllers: nothing simulated.</p>")
+    if data.simulation_skipped:
+        names = ", ".join(model.simulation.controllers)
+        table = (f'<p id="simulation-skipped"><b>Closed loop not simulated.</b> '
+                 f"{_e(data.simulation_skipped)}. Controllers named in [simulation] controllers: "
+                 f"{_e(names)}.</p>")
+    elif rows:
+        table = ("<table><tr><th>controller</th><th>safe</th><th>min h</th><th>reached</th>"
+                 "<th>final distance</th>"
+                 "<th>max |u|</th><th>mean |Δu| per step (smoothness of input)</th><th>total path length</th>"
+                 "<th>total turning [rad] (smoothness of path)</th><th>steps</th><th>wall [s]</th>"
+                 "<th>ms per step</th><th>stop status</th></tr>" + "".join(rows) + "</table>")
+    else:
+        table = "<p>The model names no controllers in [simulation] controllers: nothing simulated.</p>"
     body = ""
     if planes:
         body += f'<div class="row">{"".join(planes)}</div>'
@@ -268,6 +505,15 @@ def _controllers(data) -> tuple[str, str]:
     return table, body
 
 
+def _margins_intro(data) -> str:
+    if data.model.families:
+        return ("<p>This model has families (<code>count = N</code> tables): its report draws no margin "
+                "histograms; why, per condition kind:</p>")
+    return (f"<p>Fresh histories drawn for this page (stream <code>seed, id/report</code>), at most\n"
+            f"{min(data.settings.samples, 2000)} per condition; margins normalised by the size of the "
+            "terms involved.</p>")
+
+
 def render_html(data) -> str:
     """The full page."""
     m, check = data.model, data.check
@@ -277,8 +523,10 @@ def render_html(data) -> str:
     inconc = [c.id for c in check.conditions if c.status == "inconclusive"]
     headline = (f"<p><b>{len(check.conditions)} conditions</b> — {_e(counts)}; "
                 f"exit code {check.exit_code}.</p>"
-                + (f"<p class=\"falsified\">Falsified: {_e(', '.join(failing))}</p>" if failing else "")
-                + (f"<p class=\"inconclusive\">Inconclusive: {_e(', '.join(inconc))}</p>" if inconc else ""))
+                + (f"<p class=\"falsified\">Falsified: {_e(_capped(failing, HEADLINE_CAP))}</p>"
+                   if failing else "")
+                + (f"<p class=\"inconclusive\">Inconclusive: {_e(_capped(inconc, HEADLINE_CAP))}</p>"
+                   if inconc else ""))
     legend = "".join(f'<li><span class="{k}">{k}</span>: {_e(v)}</li>' for k, v in _MEANING.items())
     ctable, cbody = _controllers(data)
     vers = "".join(f"<tr><td>{_e(k)}</td><td>{_e(v)}</td></tr>" for k, v in data.versions.items())
@@ -288,10 +536,7 @@ def render_html(data) -> str:
 <h1>certify report: {_e(m.name)}</h1><p>{_e(m.title)}</p>
 {headline}<ul>{legend}</ul>
 <h2 id="verdicts">Verdicts</h2>
-<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th><th>status</th>
-<th>evidence</th><th>worst margin</th></tr></thead><tbody>
-{_verdict_rows(check)}
-</tbody></table>
+{_verdicts(check)}
 <h2>Falsified and inconclusive conditions</h2>
 {_condition_sections(data)}
 <h2>Small-gain certificate</h2>
@@ -299,8 +544,7 @@ def render_html(data) -> str:
 <h2>DSCP curve r(δ)</h2>
 {_dscp(check)}
 <h2>Margins over the samples</h2>
-<p>Fresh histories drawn for this page (stream <code>seed, id/report</code>), at most
-{min(data.settings.samples, 2000)} per condition; margins normalised by the size of the terms involved.</p>
+{_margins_intro(data)}
 {_histograms(data)}
 <h2>Closed loop</h2>
 {ctable}
@@ -325,10 +569,35 @@ def render_markdown(data) -> str:
     lines = [f"# certify report: {data.model.name}", "", cell(data.model.title), "",
              "Conditions: " + ", ".join(f"{k} {v}" for k, v in check.summary.items())
              + f" (exit code {check.exit_code}); seed {data.settings.seed}, samples {data.settings.samples}.",
-             "", "| condition | paper reference | status | worst margin | message |", "|---|---|---|---|---|"]
-    for c in check.conditions:
+             ""]
+    rows = list(check.conditions)
+    if _many(check):
+        lines += [f"{len(rows)} conditions, summarised per condition kind (more than {MAX_TABLE_ROWS}); "
+                  "result.json has every condition with its evidence.", "",
+                  "| kind | paper reference | conditions | " + " | ".join(STATUSES)
+                  + " | worst margin | where |", "|---" * (5 + len(STATUSES)) + "|"]
+        for kind, k in _kinds(check).items():
+            lines.append(f"| {cell(kind)} | {cell(k['ref'])} | {k['n']} | "
+                         + " | ".join(f"**{k[s]}**" if k[s] and s in ("falsified", "inconclusive")
+                                      else str(k[s]) for s in STATUSES)
+                         + f" | {_num(k['worst'])} | {cell(k['where'] or '—')} |")
+        rows = _not_ok(check)
+        lines += ["", f"The {len(rows)} conditions not proved or passed"
+                  + (f" (the first {LIST_CAP} listed, falsified first):" if len(rows) > LIST_CAP else ":")
+                  if rows else "Every condition is proved or passed.", ""]
+    if rows or not _many(check):
+        lines += ["| condition | paper reference | status | worst margin | message |",
+                  "|---|---|---|---|---|"]
+    for c in rows[:LIST_CAP] if _many(check) else rows:
         lines.append(f"| {cell(c.id)} | {cell(c.ref)} | **{c.status}** | {_num(c.worst_margin)} | "
                      f"{cell(c.message)} |")
+    if _many(check) and len(rows) > LIST_CAP:
+        rest = rows[LIST_CAP:]
+        rf = sum(1 for c in rest if c.status == "falsified")
+        lines += ["", f"… and {len(rest)} more not listed ({rf} falsified, {len(rest) - rf} inconclusive; "
+                  f"the first: {cell(_capped([c.id for c in rest], 5))}): result.json has them."]
+    if data.simulation_skipped:
+        lines += ["", f"Closed loop not simulated: {cell(data.simulation_skipped)}."]
     if data.simulations:
         lines += ["", "| controller | safe | min h | reached | max input | steps | wall [s] | ms/step |",
                   "|---|---|---|---|---|---|---|---|"]

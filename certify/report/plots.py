@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -30,6 +31,7 @@ import sympy as sp
 
 __all__ = [
     "Disc",
+    "band_plot",
     "counterexample_plot",
     "disc_obstacles",
     "dscp_plot",
@@ -158,6 +160,42 @@ def time_plot(t: np.ndarray, series: Mapping[str, np.ndarray], ylabel: str, titl
     ax.grid(True, alpha=0.3)
     if len(series) > 1:
         ax.legend(loc="best", fontsize=8)
+    return to_svg(fig)
+
+
+def band_plot(t: np.ndarray, values: np.ndarray, shown: Mapping[str, np.ndarray], ylabel: str,
+              title: str, logy: bool = False, zero_line: bool = False) -> str:
+    """Many curves at once: their envelope, 5–95 % band and median, plus a few drawn individually.
+
+    ``values`` is ``(curves, len(t))`` (NaN where a history stopped, ignored per instant);
+    ``shown`` the curves drawn on top, by name.  The figure's size does not grow with the
+    number of curves, which is the point: a family of 10⁴ subsystems is one band.
+    """
+    fig, ax = _figure()
+    v = np.asarray(values, dtype=float)
+    if logy:
+        v = np.where(v > 0, v, np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN instants after every stop
+        lo, hi = np.nanmin(v, axis=0), np.nanmax(v, axis=0)
+        p5, p50, p95 = np.nanpercentile(v, [5.0, 50.0, 95.0], axis=0)
+    ax.fill_between(t, lo, hi, color="0.85", lw=0, label=f"min–max of {v.shape[0]}")
+    ax.fill_between(t, p5, p95, color="0.65", lw=0, label="5–95 %")
+    ax.plot(t, p50, color="0.3", lw=1.0, ls="--", label="median")
+    for k, (name, y) in enumerate(shown.items()):
+        y = np.asarray(y, dtype=float)
+        if logy:
+            y = np.where(y > 0, y, np.nan)
+        ax.plot(t, y, lw=1.2, color=_COLORS[k % len(_COLORS)], label=name)
+    if logy and np.any(np.isfinite(v)):
+        ax.set_yscale("log")
+    if zero_line:
+        ax.axhline(0.0, color="red", lw=0.8, ls="--")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=7)
     return to_svg(fig)
 
 
