@@ -19,10 +19,12 @@ null set), which the samplers, the search and the provers rely on.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import sympy as sp
+from sympy.printing.str import StrPrinter
 
 __all__ = [
     "THETA",
@@ -55,8 +57,17 @@ def _exact(v: object) -> sp.Expr:
     return sp.nsimplify(e) if e.has(sp.Float) else e
 
 
+#: printed exact instants/limits: every renamed family instance labels the same few τ, a, b
+_NUM_STR: dict[sp.Expr, str] = {}
+
+
 def _num_str(v: sp.Expr) -> str:
-    return sp.sstr(_exact(v)) if v != 0 else "0"
+    out = _NUM_STR.get(v) if isinstance(v, sp.Rational) else None
+    if out is None:
+        out = sp.sstr(_exact(v)) if v != 0 else "0"
+        if isinstance(v, sp.Rational) and len(_NUM_STR) < 4096:
+            _NUM_STR[v] = out
+    return out
 
 
 @dataclass(frozen=True)
@@ -101,7 +112,10 @@ class IntegralFeature:
     b: sp.Expr
 
     def label(self) -> str:
-        return f"∫[{_num_str(self.a)},{_num_str(self.b)}]({sp.sstr(self.integrand)})dθ"
+        return self._text(sp.sstr)
+
+    def _text(self, show: Callable[[sp.Expr], str]) -> str:
+        return f"∫[{_num_str(self.a)},{_num_str(self.b)}]({show(self.integrand)})dθ"
 
 
 @dataclass(frozen=True)
@@ -112,10 +126,60 @@ class DoubleIntegralFeature:
     tau: sp.Expr
 
     def label(self) -> str:
-        return f"∫∫[-{_num_str(self.tau)},0]({sp.sstr(self.integrand)})"
+        return self._text(sp.sstr)
+
+    def _text(self, show: Callable[[sp.Expr], str]) -> str:
+        return f"∫∫[-{_num_str(self.tau)},0]({show(self.integrand)})"
 
 
 Feature = StateFeature | DelayFeature | IntegralFeature | DoubleIntegralFeature
+
+_MARK = "\x00"  # cannot occur in a printed expression
+
+
+class _MarkedPrinter(StrPrinter):
+    """``sstr`` with chosen symbols printed as numbered marks (``\x00k\x00``).
+
+    The order of terms and factors still comes from the real symbols, so the text around
+    the marks is exactly what ``sstr`` prints.
+    """
+
+    def __init__(self, marks: Mapping[sp.Symbol, int]):
+        super().__init__()
+        self._marks = marks
+
+    def _print_Symbol(self, expr: sp.Symbol) -> str:
+        k = self._marks.get(expr)
+        return expr.name if k is None else f"{_MARK}{k}{_MARK}"
+
+
+def label_template(feat: IntegralFeature | DoubleIntegralFeature,
+                   slots: Sequence[sp.Symbol]) -> Callable[[Sequence[str]], str]:
+    """``names ↦`` the label of ``feat`` with symbol ``slots[k]`` renamed to ``names[k]``.
+
+    Valid for every renaming that orders the integrand's symbols as the slots are ordered
+    (printing orders terms by name): a family labels its 10⁴ renamed integrals without
+    printing each one (``sstr`` is most of the cost of interning a renamed integral).
+    """
+    if not isinstance(feat, IntegralFeature | DoubleIntegralFeature):
+        raise TypeError(f"only integral features have an integrand to print, got {feat!r}")
+    marks: dict[sp.Symbol, int] = {}
+    for k, s in enumerate(slots):
+        marks.setdefault(s, k)
+    text = feat._text(_MarkedPrinter(marks).doprint)
+    parts = text.split(_MARK)
+    lits, idx = parts[0::2], [int(k) for k in parts[1::2]]
+    if not idx:
+        return lambda names: text
+
+    def fill(names: Sequence[str]) -> str:
+        out = [lits[0]]
+        for j, k in enumerate(idx):
+            out.append(names[k])
+            out.append(lits[j + 1])
+        return "".join(out)
+
+    return fill
 
 
 @dataclass
@@ -134,6 +198,8 @@ class FeatureTable:
     # creation index of every symbol: `of`/`closure` sort a few symbols by it instead of
     # scanning the whole table (a family of 10⁴ subsystems has 10⁴+ features)
     _order: dict[sp.Symbol, int] = field(default_factory=dict)
+    # while a family's representative is parsed: every feature it interns, in call order
+    _trace: list[tuple[sp.Symbol, Feature]] | None = field(default=None, repr=False, compare=False)
 
     def add_state(self, name: str) -> sp.Symbol:
         sym = real_symbol(name)
@@ -144,22 +210,68 @@ class FeatureTable:
         self._order.setdefault(sym, len(self._order))
         return sym
 
-    def _intern(self, feat: Feature) -> sp.Symbol:
+    def _intern(self, feat: Feature, label: str | None = None) -> sp.Symbol:
         sym = self._by_feature.get(feat)
         if sym is None:
-            sym = real_symbol(feat.label())
+            sym = real_symbol(feat.label() if label is None else label)
             if sym in self._by_symbol:  # pragma: no cover - labels are canonical
-                raise RuntimeError(f"feature label collision: {feat.label()}")
+                raise RuntimeError(f"feature label collision: {sym.name}")
             self._by_feature[feat] = sym
             self._by_symbol[sym] = feat
             self._order[sym] = len(self._order)
+        if self._trace is not None:
+            self._trace.append((sym, feat))
         return sym
 
-    def intern(self, feat: Feature) -> sp.Symbol:
-        """The symbol of an already canonical feature (used when renaming family instances)."""
+    def intern(self, feat: Feature, label: str | None = None) -> sp.Symbol:
+        """The symbol of an already canonical feature (used when renaming family instances).
+
+        ``label``: ``feat.label()`` when the caller already knows it (a renamed family
+        instance fills in a template instead of printing the integrand again).
+        """
         if isinstance(feat, StateFeature):
             return self.states[feat.state]
-        return self._intern(feat)
+        return self._intern(feat, label)
+
+    def lookup(self, feat: Feature) -> sp.Symbol | None:
+        """The symbol of ``feat`` if it is interned already (nothing is created)."""
+        if isinstance(feat, StateFeature):
+            return self.states.get(feat.state)
+        return self._by_feature.get(feat)
+
+    @contextmanager
+    def tracing(self) -> Iterator[list[tuple[sp.Symbol, Feature]]]:
+        """Record every feature interned inside the block (hits too), in call order.
+
+        A family's representative is parsed inside this block: replaying the record,
+        renamed, interns instance ``i``'s features in the order parsing ``i`` would.
+        """
+        if self._trace is not None:  # pragma: no cover - the builder does not nest families
+            raise RuntimeError("feature tracing does not nest")
+        self._trace = []
+        try:
+            yield self._trace
+        finally:
+            self._trace = None
+
+    def size(self) -> int:
+        """How many symbols (states and features) the table holds: a mark for :meth:`withdraw`."""
+        return len(self._order)
+
+    def withdraw(self, mark: int) -> None:
+        """Forget the features created since :meth:`size` returned ``mark``.
+
+        The builder parses a family's representative ``r`` first, then re-interns its
+        features when instance ``r``'s turn comes, so that feature order is the order of
+        parsing every instance (1, 2, …) rather than ``r`` first.
+        """
+        late = [s for s, k in self._order.items() if k >= mark]
+        for sym in late:
+            if isinstance(self._by_symbol[sym], StateFeature):  # pragma: no cover
+                raise RuntimeError("cannot withdraw a state")
+            del self._order[sym]
+            feat = self._by_symbol.pop(sym)
+            del self._by_feature[feat]
 
     def point(self, state: str, instant: sp.Expr) -> sp.Symbol:
         """Symbol of ``φ_state(instant)`` (instant ≤ 0); ``instant = 0`` is the current state."""
