@@ -28,12 +28,14 @@ import sympy as sp
 from certify.errors import ModelError
 from certify.model.features import THETA, FeatureTable
 
-__all__ = ["FUNCTIONS", "ExprContext", "exact_number", "parse_constant", "parse_expr"]
+__all__ = ["FUNCTIONS", "ExprContext", "eval_tree", "exact_number", "parse_constant", "parse_expr",
+           "parse_tree"]
 
 MAX_LENGTH = 20_000
 MAX_DEPTH = 60
 MAX_EXPONENT = 64
 MAX_MAGNITUDE = sp.Integer(10) ** 300
+_MAX_MAGNITUDE_INT = 10**300
 
 
 def _min(*args: sp.Expr) -> sp.Expr:
@@ -146,14 +148,24 @@ class _Parser:
             raise ctx.fail(f"cannot parse {text!r}: {exc.msg}") from None
         except (RecursionError, MemoryError, ValueError):
             raise ctx.fail(f"cannot parse {text!r}: too deeply nested") from None
+        return self.tree(tree.body)
+
+    def tree(self, body: ast.expr) -> sp.Expr:
+        """Everything :meth:`parse` does after ``ast.parse``."""
         try:
-            out = self.node(tree.body, 0)
+            out = self.node(body, 0)
         except RecursionError:
-            raise ctx.fail("expression is too deeply nested") from None
+            raise self.ctx.fail("expression is too deeply nested") from None
         self._check_finite(out)
         return out
 
     def _check_finite(self, expr: sp.Expr) -> None:
+        if expr.is_Rational:
+            # a plain number (a family's initial "(-1)**{i}" for each instance): only its
+            # size can fail (|p/q| > 1e300, in integers), and the general walk costs ~10x this
+            if abs(expr.p) > _MAX_MAGNITUDE_INT * expr.q:
+                raise self.ctx.fail(f"number {sp.sstr(expr)[:40]}… is too large (limit 1e300)")
+            return
         if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
             raise self.ctx.fail("expression is not finite (division by zero or overflow)")
         if expr.has(sp.I) or (not expr.free_symbols and expr.is_real is False):
@@ -253,6 +265,11 @@ class _Parser:
         # Power: bound constant exponents so `2**10**10` cannot hang the loader.
         # (±1)**k is exact and cheap for any whole k (families alternate signs with (-1)**{i}).
         unit = left.is_Number and abs(left) == 1 and right.is_Integer
+        if unit and left.is_Integer:
+            # what sympy gives (no check below applies to ±1 ** whole), without its ~0.1 ms
+            # of assumption queries per distinct exponent: a family's initial = "(-1)**{i}"
+            # is evaluated for every instance
+            return sp.Integer(-1) if int(left) < 0 and int(right) % 2 else sp.Integer(1)
         if right.is_Number and abs(right) > MAX_EXPONENT and not unit:
             raise ctx.fail(f"exponent {sp.sstr(right)[:30]} is too large (limit {MAX_EXPONENT})")
         if not right.is_Number and not right.free_symbols:
@@ -389,6 +406,25 @@ class _Parser:
 def parse_expr(text: object, ctx: ExprContext) -> sp.Expr:
     """Parse one expression of the model language into sympy (see module docstring)."""
     return _Parser(ctx).parse(text)
+
+
+def parse_tree(text: str) -> ast.expr | None:
+    """The syntax tree of an expression string, or None if it does not parse (or is too long).
+
+    With :func:`eval_tree`, for expressions evaluated many times in different contexts
+    (a family's ``initial`` for each instance); :func:`parse_expr` gives the errors.
+    """
+    if not isinstance(text, str) or len(text) > MAX_LENGTH or not text.strip():
+        return None
+    try:
+        return ast.parse(text.strip(), mode="eval").body
+    except (SyntaxError, RecursionError, MemoryError, ValueError):
+        return None
+
+
+def eval_tree(tree: ast.expr, ctx: ExprContext) -> sp.Expr:
+    """:func:`parse_expr` of the text :func:`parse_tree` parsed into ``tree`` (same checks, result)."""
+    return _Parser(ctx).tree(tree)
 
 
 def parse_constant(
