@@ -32,23 +32,26 @@ name of the template (checked; otherwise each instance is parsed on its own).
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import sympy as sp
+from sympy.core.operations import LatticeOp
 
 from certify.errors import ModelError
 from certify.model.features import (
     DelayFeature,
     DoubleIntegralFeature,
+    Feature,
     FeatureTable,
     IntegralFeature,
     StateFeature,
+    label_template,
     real_symbol,
 )
 
-__all__ = ["FamilyInfo", "Renamer", "Template", "resolve_count"]
+__all__ = ["FamilyInfo", "RenameCache", "Renamer", "Template", "resolve_count"]
 
 _BRACE = re.compile(r"\{([^{}]*)\}")
 _PLACEHOLDER = re.compile(r"^\s*i\s*(?:([+-])\s*(\d+)\s*)?$")
@@ -100,6 +103,10 @@ class Template:
         self._offset_where: dict[int, str] = {}
         for key, value in self.table.items():
             self._scan(value, f"{where} field {key}", key)
+        # text → (format string, offsets): "x{i-1}" → ("x{}", (-1,)); see text()
+        self._formats: dict[str, tuple[str, tuple[int, ...]]] = {}
+        self._names: list[tuple[str, str, tuple[int, ...]]] | None = None  # see names_at
+        self._name_offsets: list[int] = []
         if not wrap:
             # every instance must stay in 1 … count: check the extreme ones once, here,
             # with the field the offending placeholder is in
@@ -168,7 +175,25 @@ class Template:
         return j
 
     def text(self, text: str, i: int, where: str) -> str:
-        return _BRACE.sub(lambda m: str(self.index(i, self._placeholder(m.group(1), where), where)), text)
+        """``text`` with its placeholders replaced for instance ``i``."""
+        fmt, offsets = self._compile(text, where)
+        if not offsets:
+            return text
+        return fmt.format(*[self.index(i, k, where) for k in offsets])
+
+    def _compile(self, text: str, where: str) -> tuple[str, tuple[int, ...]]:
+        """``text`` as a format string and the offsets of its placeholders, once per text.
+
+        A family expands the same few names for each of its (possibly 10⁴) instances, and
+        the regular-expression substitution was most of that cost.
+        """
+        compiled = self._formats.get(text)
+        if compiled is None:
+            lits = _BRACE.split(text)[0::2]  # split keeps the group: bodies at odd positions
+            compiled = ("{}".join(t.replace("{", "{{").replace("}", "}}") for t in lits),
+                        tuple(self._placeholder(m.group(1), where) for m in _BRACE.finditer(text)))
+            self._formats[text] = compiled
+        return compiled
 
     def expand(self, value: Any, i: int, where: str) -> Any:
         """The table value with every placeholder replaced for instance ``i``."""
@@ -194,8 +219,13 @@ class Template:
                 if k not in skip}
 
     def names_at(self, i: int) -> dict[str, str]:
-        """Generated token template → its name at instance ``i``."""
-        return {tok: self.text(tok, i, self.where) for tok in self.generated}
+        """Generated token template → its name at instance ``i`` (as :meth:`text` would give)."""
+        names = self._names
+        if names is None:
+            names = self._names = [(tok, *self._compile(tok, self.where)) for tok in sorted(self.generated)]
+            self._name_offsets = sorted({o for _, _, offs in names for o in offs})
+        at = {o: self.index(i, o, self.where) for o in self._name_offsets}
+        return {tok: fmt.format(*[at[o] for o in offs]) for tok, fmt, offs in names}
 
     def representative(self) -> int | None:
         """An index whose generated names are distinct and clash with no literal (or None)."""
@@ -245,71 +275,245 @@ class FamilyInfo:
         return self.template.renaming(self.representative, i)
 
 
+_PLAIN = real_symbol("_").assumptions0
+
+
+class _NoMirror(Exception):
+    """A node :func:`_builder` does not know how to rebuild without evaluating."""
+
+
+def _constructor(node: sp.Basic) -> Callable[[list], sp.Basic]:
+    """Rebuild a node of ``node``'s kind from new arguments, evaluating nothing."""
+    if type(node) is sp.Add or type(node) is sp.Mul:
+        cls, comm = type(node), node.is_commutative
+        return lambda args: cls._from_args(args, comm)
+    if type(node) is sp.Pow:
+        return lambda args: sp.Pow(*args, evaluate=False)
+    if isinstance(node, sp.Function | LatticeOp):
+        f = node.func
+        return lambda args: f(*args, evaluate=False)
+    raise _NoMirror(type(node).__name__)
+
+
+def _builder(node: sp.Basic, slots: Mapping[sp.Basic, int]) -> Callable[[Sequence], sp.Basic] | None:
+    """A function of new symbols ``images`` rebuilding ``node`` with ``slots[s]`` ↦ ``images[k]``.
+
+    ``None`` if ``node`` holds no slot symbol (it is reused as is).  Nothing is
+    re-evaluated: exact when ``node`` already is what evaluation gives for the new symbols
+    up to their names, i.e. when they are ordered as the old ones (see :class:`Renamer`).
+    """
+    if node.is_Symbol:
+        k = slots.get(node)
+        return None if k is None else (lambda images: images[k])
+    args = node.args
+    if not args:
+        return None
+    subs = [_builder(a, slots) for a in args]
+    if all(b is None for b in subs):
+        return None
+    ctor = _constructor(node)
+    parts = list(zip(subs, args))
+    return lambda images: ctor([a if b is None else b(images) for b, a in parts])
+
+
+_FIXED = ("fixed",)
+_MISSING = object()
+
+
+class RenameCache:
+    """What the renamers of one family's instances share (see :class:`Renamer`).
+
+    Valid for renamers whose mappings have the same *keys* (a family's names at its
+    representative): ``rules`` says how each symbol is renamed (or that it is not),
+    ``exprs`` an expression's free symbols and whether any is renamed, ``shapes`` the
+    result for one order of the new names (and how to rebuild it for other names),
+    ``labels`` label templates of renamed integrals.
+    """
+
+    def __init__(self) -> None:
+        self.rules: dict[sp.Basic, tuple] = {}
+        self.exprs: dict[sp.Basic, tuple[tuple[sp.Symbol, ...], bool]] = {}
+        self.shapes: dict[tuple[sp.Basic, tuple[int, ...]], tuple | None] = {}
+        self.labels: dict[tuple[Feature, tuple[int, ...]], Callable[[Sequence[str]], str]] = {}
+        self.plain: dict[sp.Basic, bool] = {}
+
+
 class Renamer:
     """Apply a name mapping to sympy expressions over a model's features (see module docstring).
 
     States map to states, point and integral features to the renamed features (interned
     in ``features``), local parameters ``SUB.k`` follow their subsystem, other symbols
     whose name is mapped (barrier names inside sliding functionals) are renamed; every
-    other symbol (parameters, ``s``, ``V``, θ) is left alone.
+    other symbol (parameters, ``s``, ``V``, θ) is left alone.  Integrands are renamed by
+    the same rules (a local parameter inside an integral follows its subsystem too).
+
+    Why it is fast: renaming is ``expr.xreplace(new symbols)``, which re-evaluates every
+    node (sympy sorts the arguments of ``Add``/``Mul`` by name and canonicalises signs by
+    comparing names), and a family renames the same few expressions 10⁴ times.  Evaluation
+    depends on the names only through how they compare, so instances whose new names are
+    *ordered* alike (ties included) get results of the same shape: the first such instance
+    pays ``xreplace``, the others rebuild its result with their own symbols put in
+    (:func:`_builder`, nothing re-evaluated).  Integral labels are filled in likewise
+    (:func:`~certify.model.features.label_template`).  Share one :class:`RenameCache`
+    across the instances of a family (``cache``); ``known`` gives the features of symbols
+    the table does not hold (a representative's features withdrawn until their turn).
     """
 
-    def __init__(self, features: FeatureTable, mapping: Mapping[str, str]):
+    def __init__(self, features: FeatureTable, mapping: Mapping[str, str], *,
+                 cache: RenameCache | None = None, known: Mapping[sp.Symbol, Feature] | None = None):
         self.features = features
         self.mapping = dict(mapping)
-        self._syms: dict[sp.Symbol, sp.Expr] = {}
+        self._syms: dict[sp.Basic, sp.Expr] = {}
+        self._cache = cache if cache is not None else RenameCache()
+        self._known = known or {}
 
     def name(self, s: str) -> str:
         return self.mapping.get(s, s)
 
-    def _symbol(self, sym: sp.Symbol) -> sp.Expr:
+    def replay(self, trace: Iterable[tuple[sp.Symbol, Feature]]) -> None:
+        """Intern the renamed features of ``trace`` in its order (see ``FeatureTable.tracing``)."""
+        for sym, feat in trace:
+            if self._symbol(sym) is sym:  # not renamed: it may still be withdrawn
+                self.features.intern(feat, sym.name)
+
+    def _rule(self, sym: sp.Basic) -> tuple:
+        """How ``sym`` is renamed: depends only on the mapping's keys (cached per family)."""
+        rule = self._cache.rules.get(sym)
+        if rule is not None:
+            return rule
+        keys = self.mapping
+        feat = self._known.get(sym)  # type: ignore[call-overload]
+        if feat is None and self.features.is_feature(sym):
+            feat = self.features.feature(sym)  # type: ignore[arg-type]
+        if isinstance(feat, StateFeature):
+            rule = ("state", feat.state) if feat.state in keys else _FIXED
+        elif isinstance(feat, DelayFeature):
+            rule = ("delay", feat) if feat.state in keys else _FIXED
+        elif isinstance(feat, IntegralFeature | DoubleIntegralFeature):
+            rule = _FIXED if self._leaves(feat.integrand)[1] else ("integral", feat)
+        elif feat is not None:  # pragma: no cover
+            raise TypeError(feat)
+        else:
+            name = sym.name  # type: ignore[attr-defined]
+            owner, dot, local = name.rpartition(".")
+            if dot and owner in keys:
+                rule = ("local", owner, local)
+            elif name in keys:
+                rule = ("name", name)
+            else:
+                rule = _FIXED
+        self._cache.rules[sym] = rule
+        return rule
+
+    def _symbol(self, sym: sp.Basic) -> sp.Basic:
         out = self._syms.get(sym)
         if out is not None:
             return out
-        ft = self.features
-        if ft.is_feature(sym):
-            feat = ft.feature(sym)
-            if isinstance(feat, StateFeature):
-                out = ft.states[self.name(feat.state)]
-            elif isinstance(feat, DelayFeature):
-                out = ft.intern(DelayFeature(self.name(feat.state), feat.tau))
-            elif isinstance(feat, IntegralFeature):
-                out = ft.intern(IntegralFeature(self.states(feat.integrand), feat.a, feat.b))
-            elif isinstance(feat, DoubleIntegralFeature):
-                out = ft.intern(DoubleIntegralFeature(self.states(feat.integrand), feat.tau))
-            else:  # pragma: no cover
-                raise TypeError(feat)
+        rule = self._rule(sym)
+        kind = rule[0]
+        m = self.mapping
+        if kind == "fixed":
+            out = sym
+        elif kind == "state":
+            out = self.features.states[m[rule[1]]]
+        elif kind == "delay":
+            feat = rule[1]
+            out = self.features.intern(DelayFeature(m[feat.state], feat.tau))
+        elif kind == "integral":
+            out = self._integral(sym, rule[1])  # type: ignore[arg-type]
+        elif kind == "local":
+            out = real_symbol(f"{m[rule[1]]}.{rule[2]}")
         else:
-            name = sym.name
-            owner, dot, local = name.rpartition(".")
-            if dot and owner in self.mapping:
-                out = real_symbol(f"{self.mapping[owner]}.{local}")
-            elif name in self.mapping:
-                out = real_symbol(self.mapping[name])
-            else:
-                out = sym
+            out = real_symbol(m[rule[1]])
         self._syms[sym] = out
         return out
 
+    def _integral(self, sym: sp.Symbol, feat: IntegralFeature | DoubleIntegralFeature) -> sp.Symbol:
+        q, images, order = self._rename(feat.integrand)
+        if q is feat.integrand:
+            new: Feature = feat
+        elif isinstance(feat, IntegralFeature):
+            new = IntegralFeature(q, feat.a, feat.b)
+        else:
+            new = DoubleIntegralFeature(q, feat.tau)
+        ft = self.features
+        if new is feat:
+            return ft.intern(new, sym.name)  # the representative's own (perhaps withdrawn) feature
+        if order is None or ft.lookup(new) is not None:
+            return ft.intern(new)
+        key = (feat, order)
+        fill = self._cache.labels.get(key)
+        names = [s.name for s in images]
+        if fill is None:
+            fill = label_template(new, images)  # type: ignore[arg-type]
+            if fill(names) != new.label():  # pragma: no cover - the printer is name-blind
+                raise RuntimeError(f"label template of {new.label()!r} does not reproduce it")
+            self._cache.labels[key] = fill
+        return ft.intern(new, fill(names))
+
+    def _order(self, images: Sequence[sp.Basic]) -> tuple[int, ...] | None:
+        """How the names compare (rank of each, ties equal), or None (not plain real symbols)."""
+        plain = self._cache.plain
+        for s in images:
+            ok = plain.get(s)
+            if ok is None:
+                ok = plain[s] = type(s) is sp.Symbol and s.assumptions0 == _PLAIN
+            if not ok:
+                return None
+        names = [s.name for s in images]  # type: ignore[attr-defined]
+        ranks = [0] * len(names)
+        rank, prev = -1, None
+        for k in sorted(range(len(names)), key=names.__getitem__):
+            if names[k] != prev:
+                rank, prev = rank + 1, names[k]
+            ranks[k] = rank
+        return tuple(ranks)
+
+    def _leaves(self, expr: sp.Basic) -> tuple[tuple[sp.Symbol, ...], bool]:
+        """``expr``'s free symbols (sorted by name) and whether none of them is renamed."""
+        info = self._cache.exprs.get(expr)
+        if info is None:
+            leaves = tuple(sorted(expr.free_symbols, key=str))
+            info = (leaves, all(self._rule(s) is _FIXED for s in leaves))
+            self._cache.exprs[expr] = info
+        return info
+
+    def _rename(self, expr: sp.Basic) -> tuple[sp.Basic, tuple, tuple[int, ...] | None]:
+        """The renamed ``expr``, its new symbols (one per sorted free symbol) and their order."""
+        leaves, static = self._leaves(expr)
+        if static:
+            return expr, leaves, None
+        images = tuple(self._symbol(s) for s in leaves)
+        if all(a is b for a, b in zip(images, leaves)):
+            return expr, images, None
+        order = self._order(images)
+        cache = self._cache
+        key = (expr, order)
+        shape = cache.shapes.get(key, _MISSING) if order is not None else None
+        if shape is not None and shape is not _MISSING:
+            build, out0, images0 = shape  # type: ignore[misc]
+            if build is None or all(a is b for a, b in zip(images, images0)):
+                return out0, images, order
+            return build(images), images, order
+        out = expr.xreplace({s: t for s, t in zip(leaves, images) if s is not t})
+        if shape is _MISSING:
+            slots: dict[sp.Basic, int] = {}
+            for k, t in enumerate(images):
+                slots.setdefault(t, k)
+            try:
+                cache.shapes[key] = (_builder(out, slots), out, images)
+            except _NoMirror:
+                cache.shapes[key] = None  # evaluate every instance of this one
+        return out, images, order
+
     def states(self, expr: sp.Expr) -> sp.Expr:
-        """Rename the state symbols of an integrand (``x(t+θ)``)."""
-        st = self.features.states
-        sub = {}
-        for s in expr.free_symbols:
-            n = self.mapping.get(s.name)
-            if n is not None and s.name in st:
-                sub[s] = st[n]
-        return expr.xreplace(sub) if sub else expr
+        """Rename the symbols of an integrand (states mean ``x(t+θ)``; local parameters follow)."""
+        return self._rename(expr)[0] if isinstance(expr, sp.Basic) else expr
 
     def expr(self, expr: sp.Expr) -> sp.Expr:
         if not isinstance(expr, sp.Basic):
             return expr
-        sub = {}
-        for s in expr.free_symbols:
-            t = self._symbol(s)  # type: ignore[arg-type]
-            if t is not s:
-                sub[s] = t
-        return expr.xreplace(sub) if sub else expr
+        return self._rename(expr)[0]
 
     def matrix(self, m: sp.ImmutableMatrix) -> sp.ImmutableMatrix:
         if not m.free_symbols:
