@@ -26,8 +26,17 @@ from typing import TYPE_CHECKING, Any
 import sympy as sp
 
 from certify.errors import ModelError
-from certify.model.expr import RESERVED, ExprContext, exact_number, parse_constant, parse_expr
-from certify.model.family import FamilyInfo, Renamer, Template, resolve_count
+from certify.model.expr import (
+    MAX_LENGTH,
+    RESERVED,
+    ExprContext,
+    eval_tree,
+    exact_number,
+    parse_constant,
+    parse_expr,
+    parse_tree,
+)
+from certify.model.family import FamilyInfo, RenameCache, Renamer, Template, resolve_count
 from certify.model.features import THETA, FeatureTable, IntegralFeature, real_symbol
 
 if TYPE_CHECKING:
@@ -320,6 +329,21 @@ class Model:
 
 
 # --------------------------------------------------------------------------- builder
+_BRACE = re.compile(r"\{([^{}]*)\}")  # a family placeholder, as in certify.model.family
+
+
+def _standalone(text: str, start: int, end: int) -> bool:
+    """Whether ``text[start:end]`` is a token of its own (not glued to a name or a number)."""
+    before = text[start - 1] if start else " "
+    after = text[end] if end < len(text) else " "
+    return not (before.isalnum() or before in "._" or after.isalnum() or after in "._")
+
+
+def _sentinel(offset: int) -> str:
+    """The name standing for placeholder ``{i+offset}`` (``__`` is in no user's name)."""
+    return f"__i{'m' if offset < 0 else 'p'}{abs(offset)}__"
+
+
 class _Builder:
     def __init__(self, spec: ModelSpec, source: str, overrides: Mapping[str, float]):
         self.spec = spec
@@ -328,6 +352,9 @@ class _Builder:
         self.features = FeatureTable()
         self.params: dict[str, sp.Symbol] = {}
         self.values: dict[sp.Symbol, sp.Expr] = {}
+        self._redo: dict[int, set[str]] = {}  # see _index_dependent
+        self._initial_plans: dict[int, Any] = {}  # see _initial_instance
+        self._barrier_pos: dict[str, int] | None = None  # see _rename_sliding
 
     def where(self, table: str, index: int | None = None, fld: str | None = None) -> str:
         loc = f"{self.source}: [{table}]" if index is None else f"{self.source}: [[{table}]] #{index + 1}"
@@ -537,31 +564,53 @@ class _Builder:
                 for i in range(1, tmpl.count + 1):
                     out.append(build_one(k, self._instance_spec(kind, k, spec, tmpl, i)))
             else:
-                rep = build_one(k, self._instance_spec(kind, k, spec, tmpl, r))
+                # Parse the representative, recording the features it interns; take the new
+                # ones out of the table again, and let every instance (r too, in its turn)
+                # intern its renamed features in that recorded order: the feature table is
+                # then ordered as if each instance had been parsed, 1, 2, … (and does not
+                # depend on the iteration order of sympy's free_symbols sets).
+                mark = self.features.size()
+                with self.features.tracing() as trace:
+                    rep = build_one(k, self._instance_spec(kind, k, spec, tmpl, r))
+                self.features.withdraw(mark)
+                known = dict(trace)
+                cache = RenameCache()
+                at_r = tmpl.names_at(r)
                 for i in range(1, tmpl.count + 1):
-                    if i == r:
-                        out.append(rep)
-                        continue
-                    out.append(rename(k, spec, tmpl, rep, r, i, Renamer(self.features, tmpl.renaming(r, i))))
+                    at_i = tmpl.names_at(i)
+                    R = Renamer(self.features, {at_r[t]: at_i[t] for t in at_r}, cache=cache, known=known)
+                    R.replay(trace)
+                    out.append(rep if i == r else rename(k, spec, tmpl, rep, r, i, R))
             names = tuple(getattr(x, "name", None) or x.subsystem for x in out[start:])
             self.family_infos.append(FamilyInfo(kind, k, tmpl.count, start, names, r, tmpl, arrays))
         return tuple(out)
 
     def _rename_subsystem(self, k, spec, tmpl, rep: Subsystem, r, i, R: Renamer) -> Subsystem:
         name = R.name(rep.name)
-        local = self.local_params(k, replace(spec, name=name,
-                                             parameters=self._instance_parameters(k, spec, tmpl, i)))
+        local = self._local_params(k, name, self._instance_parameters(k, spec, tmpl, i))
         states = tuple(R.name(x) for x in rep.states)
         # Fields evaluated to numbers while parsing: renaming cannot move a per-index value
-        # (or a numeric use of {i}) inside them, so those are evaluated for this instance.
-        redo = self._index_dependent(spec, tmpl)
-        inst = self._instance_spec("subsystem", k, spec, tmpl, i) if redo else None
-        eq = self._equilibrium(k, inst, local, len(states)) if "equilibrium" in redo else rep.equilibrium
+        # (or a numeric use of {i}) inside them, so those are evaluated for this instance
+        # (only those fields are expanded: the others hold no placeholder).
+        redo = self._index_dependent(k, spec)
+        n = len(states)
+
+        def expanded(fields: set[str]) -> SubsystemSpec:
+            return replace(spec, **{fld: tmpl.expand(getattr(spec, fld), i, f"{tmpl.where} field {fld}")
+                                    for fld in fields})
+
+        inst = expanded(redo - {"initial"}) if redo - {"initial"} else spec
+        eq = self._equilibrium(k, inst, local, n) if "equilibrium" in redo else rep.equilibrium
         bounds = (self._box(inst.input_bounds, rep.m, self.where("subsystem", k, "input_bounds"),
                             rep.inputs, local) if "input_bounds" in redo and inst.input_bounds is not None
                   else rep.input_bounds)
         region = (self._region(k, inst, local, eq, states) if "region" in redo else rep.region)
-        initial = (self._initial(k, inst, local, len(states)) if "initial" in redo else rep.initial)
+        initial = rep.initial
+        if "initial" in redo:
+            initial = self._initial_instance(k, spec, tmpl, i, local, n) if spec.initial is not None \
+                else None
+            if initial is None:
+                initial = self._initial(k, expanded(redo), local, n)
         return Subsystem(
             name=name, states=states, inputs=tuple(R.name(u) for u in rep.inputs),
             symbols=tuple(self.features.states[x] for x in states),
@@ -570,7 +619,70 @@ class _Builder:
             region_given=rep.region_given, initial=initial, parameters=local,
         )
 
-    def _index_dependent(self, spec: SubsystemSpec, tmpl: Template) -> set[str]:
+    def _initial_instance(self, k: int, spec: SubsystemSpec, tmpl: Template, i: int, local,
+                          n: int) -> tuple[sp.Expr, ...] | None:
+        """Instance ``i``'s initial history without expanding and parsing its text (or None).
+
+        ``initial = ["(-1)**({i}+1)"]`` uses the index as a number, so renaming cannot give
+        it and each instance's text was parsed (most of a large family's load time).  A
+        placeholder standing alone as a number token means the same as a name bound to that
+        number: the text is parsed once with names in their place, and each instance
+        evaluates that tree (the same checks, hence the same result).  None — the caller
+        parses the expanded text — when that does not apply or anything fails (so errors
+        are the ones parsing the text gives).
+        """
+        plan = self._initial_plans.get(k, False)
+        if plan is False:
+            plan = self._initial_plans[k] = self._initial_plan(spec, tmpl)
+        if plan is None:
+            return None
+        offsets, trees = plan
+        iw = self.where("subsystem", k, "initial")
+        names = {**self.params, **local,
+                 **{_sentinel(o): sp.Integer(tmpl.index(i, o, iw)) for o in offsets}}
+        hint = " (an initial history is an expression in theta)"
+        out = []
+        for j, (tree, raw) in enumerate(trees):
+            ctx = ExprContext(where=f"{iw}[{j}]", names=names, in_integrand=True, hint=hint)
+            try:
+                e = eval_tree(tree, ctx) if tree is not None else parse_expr(raw, ctx)
+            except ModelError:
+                return None
+            out.append(e.xreplace(self.values))
+        return tuple(out) if len(out) == n else None
+
+    def _initial_plan(self, spec: SubsystemSpec, tmpl: Template):
+        """(offsets, [(tree or None, raw entry)]) for :meth:`_initial_instance`, or None."""
+        raw = spec.initial
+        if not isinstance(raw, list | tuple):
+            return None
+        offsets: set[int] = set()
+        trees = []
+        for e in raw:
+            if not isinstance(e, str) or "{" not in e:
+                trees.append((None, e))
+                continue
+            found = list(_BRACE.finditer(e))
+            if any(not _standalone(e, m.start(), m.end()) for m in found) \
+                    or len(e) + len(found) * len(str(tmpl.count)) > MAX_LENGTH:
+                return None
+            text, at = [], 0
+            for m in found:
+                o = tmpl._placeholder(m.group(1), tmpl.where)
+                offsets.add(o)
+                text += [e[at:m.start()], _sentinel(o)]
+                at = m.end()
+            tree = parse_tree("".join([*text, e[at:]]))
+            if tree is None:
+                return None
+            trees.append((tree, e))
+        return sorted(offsets), trees
+
+    def _index_dependent(self, k: int, spec: SubsystemSpec) -> set[str]:
+        """The fields of subsystem family ``k`` that are numbers depending on the index (cached)."""
+        cache = self._redo
+        if k in cache:
+            return cache[k]
         arrays = {n for n, v in dict(spec.parameters).items() if isinstance(v, list | tuple)}
         out = set()
         for fld in ("equilibrium", "input_bounds", "region", "initial"):
@@ -582,6 +694,9 @@ class _Builder:
                 out.add(fld)
         if "equilibrium" in out:
             out.add("region")  # its default and its check depend on x*
+            if spec.initial is None:
+                out.add("initial")  # the default initial history is x*
+        cache[k] = out
         return out
 
     def _check_names(self, names, known, what, where) -> None:
@@ -611,7 +726,13 @@ class _Builder:
     def _rename_sliding(self, k, spec, tmpl, rep: Sliding, r, i, R: Renamer) -> Sliding:
         sub = R.name(rep.subsystem)
         self._check_names([sub], self.subs_by_name, "subsystem", self.where("sliding", k))
-        return Sliding(sub, R.expr(rep.U), tuple(R.name(b) for b in rep.barriers))
+        # in the model's barrier order, as parsing the instance lists them (a ring's last
+        # instance uses b{i+1} = b1, which comes before its own b{i})
+        pos = self._barrier_pos
+        if pos is None:
+            pos = self._barrier_pos = {b: j for j, b in enumerate(self.barrier_names)}
+        used = sorted((R.name(b) for b in rep.barriers), key=lambda b: pos.get(b, len(pos)))
+        return Sliding(sub, R.expr(rep.U), tuple(used))
 
     # -- helpers ------------------------------------------------------------
     def names(self, local: Mapping[str, sp.Symbol] | None = None, states: bool = True,
@@ -645,16 +766,19 @@ class _Builder:
         return expr
 
     def local_params(self, i: int, sub: SubsystemSpec) -> dict[str, sp.Symbol]:
+        return self._local_params(i, sub.name, sub.parameters)
+
+    def _local_params(self, i: int, name: str, params: Mapping[str, Any]) -> dict[str, sp.Symbol]:
         out = {}
-        for k, v in dict(sub.parameters).items():
+        for k, v in dict(params).items():
             w = self.where("subsystem", i, f"parameters.{k}")
             if not isinstance(k, str) or not _IDENT.match(k) or "__" in k or k in RESERVED:
                 raise ModelError(f"{k!r} is not a valid parameter name", w)
             if k in self.taken and not k in self.params:  # noqa: E713
                 raise ModelError(f"name {k!r} is already used by {self.taken[k]}", w)
-            sym = real_symbol(f"{sub.name}.{k}")
+            sym = real_symbol(f"{name}.{k}")
             out[k] = sym
-            key = f"{sub.name}.{k}"
+            key = f"{name}.{k}"
             val = self.overrides.get(key, v)
             self.values[sym] = exact_number(val, w)
         return out
