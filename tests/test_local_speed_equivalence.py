@@ -175,3 +175,23 @@ def test_deviation_and_trusted_histories_are_the_plain_ones():
     for idx in ([1], [0, 2]):
         got, ref = _deviation(h, idx, centre[:, : len(idx)]), _ref_deviation(h, idx, centre[:, : len(idx)])
         assert np.array_equal(got, ref)
+
+
+def test_smallest_per_cell_is_lexsorts_order():
+    """:func:`_smallest` picks what ``np.lexsort((key, value, cell))`` put first in each cell."""
+    rng = np.random.default_rng(0)
+    specials = np.array([-np.inf, np.inf, 0.0, -0.0, 1.0, 2.0, 2.0, 3.0])
+    for trial in range(200):
+        B = int(rng.integers(0, 200))
+        cell = rng.integers(0, 15, B)
+        value = rng.choice(specials, B) if trial % 2 else np.round(rng.normal(size=B), 1)
+        key = rng.integers(0, 6, B)  # repeated keys: ties go to the earlier row
+        r0 = np.nonzero(value < np.inf)[0]
+        order = r0[np.lexsort((key[r0], value[r0], cell[r0]))]
+        cs = cell[order]
+        first = np.r_[0, np.nonzero(cs[1:] != cs[:-1])[0] + 1] if order.size else order
+        ends = np.r_[first[1:], order.size]
+        for k, (c, rows) in enumerate(L._smallest(cell, value, key, 3)):
+            pos = first + k
+            pos = pos[pos < ends]
+            assert np.array_equal(c, cs[pos]) and np.array_equal(rows, order[pos])

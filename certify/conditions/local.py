@@ -714,6 +714,34 @@ def _hist_of(d: Mapping[str, np.ndarray], edges: np.ndarray, instants: Sequence[
     return _trusted(edges, d["left"], d["right"], {t: P[:, q] for q, t in enumerate(instants)})
 
 
+def _smallest(cell: np.ndarray, value: np.ndarray, key: np.ndarray, K: int
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per cell its ``K`` rows of smallest ``(value, key, row)`` among ``value < inf``.
+
+    Returns ``(cells, rows)`` per rank ``0 … K−1``: the order of
+    ``np.lexsort((key, value, cell))`` (ties in value by key, then by row), by segment
+    minima over the rows sorted by cell — a stable integer sort and a few passes per rank
+    instead of sorting the floats (``−inf`` is a value; ``-0.0`` ties ``0.0`` as in a
+    comparison sort)."""
+    r0 = np.nonzero(value < np.inf)[0]
+    if not r0.size:
+        return [(r0, r0)] * K
+    o = r0[np.argsort(cell[r0], kind="stable")]  # by cell, rows in order within a cell
+    cs = cell[o]
+    first = np.r_[0, np.nonzero(cs[1:] != cs[:-1])[0] + 1]
+    seg = np.repeat(np.arange(first.size), np.diff(np.r_[first, o.size]))
+    v, kk, at = value[o], key[o], np.arange(o.size)
+    out = []
+    for _ in range(K):
+        m = np.minimum.reduceat(v, first)
+        cand = v == m[seg]
+        cand &= kk == np.minimum.reduceat(np.where(cand, kk, _NOKEY), first)[seg]
+        pos = np.minimum.reduceat(np.where(cand, at, o.size), first)[m < np.inf]
+        out.append((cs[pos], o[pos]))
+        v[pos] = np.inf  # (v is this function's copy)
+    return out
+
+
 @dataclass
 class _Best:
     """The ``K`` smallest ``(value, key)`` per (instance, group) with their data; order-independent.
@@ -742,17 +770,8 @@ class _Best:
         out_k = np.full((N * G, K), _NOKEY, dtype=np.int64)
         out_d = {n: np.zeros((N * G, K, *a.shape[1:])) for n, a in [*data.items(), *flat.items()]}
         cell = inst * G + grp
-        keep = value < np.inf
-        if keep.any():
-            r0 = np.nonzero(keep)[0]
-            order = r0[np.lexsort((key[r0], value[r0], cell[r0]))]
-            cs = cell[order]
-            first = np.r_[0, np.nonzero(cs[1:] != cs[:-1])[0] + 1]
-            ends = np.r_[first[1:], order.size]
-            for k in range(K):
-                pos = first + k
-                pos = pos[pos < ends]
-                rows, c = order[pos], cs[pos]
+        for k, (c, rows) in enumerate(_smallest(cell, value, key, K)):
+            if rows.size:
                 out_v[c, k] = value[rows]
                 out_k[c, k] = key[rows]
                 for n, a in data.items():
