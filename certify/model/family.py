@@ -288,7 +288,17 @@ def _constructor(node: sp.Basic) -> Callable[[list], sp.Basic]:
         cls, comm = type(node), node.is_commutative
         return lambda args: cls._from_args(args, comm)
     if type(node) is sp.Pow:
-        return lambda args: sp.Pow(*args, evaluate=False)
+        # what Pow(b, e, evaluate=False) does, without its cache lookup (a miss per instance)
+        # and its checks: no constructor postprocessor applies to these argument types
+        comm = node.is_commutative
+        expr_new = sp.Expr.__new__
+
+        def power(args: list) -> sp.Basic:
+            obj = expr_new(sp.Pow, *args)
+            obj.is_commutative = comm
+            return obj
+
+        return power
     if isinstance(node, sp.Function | LatticeOp):
         f = node.func
         return lambda args: f(*args, evaluate=False)
@@ -332,10 +342,9 @@ class RenameCache:
 
     def __init__(self) -> None:
         self.rules: dict[sp.Basic, tuple] = {}
-        self.exprs: dict[sp.Basic, tuple[tuple[sp.Symbol, ...], bool]] = {}
+        self.exprs: dict[sp.Basic, tuple[tuple[sp.Symbol, ...], bool, bool]] = {}
         self.shapes: dict[tuple[sp.Basic, tuple[int, ...]], tuple | None] = {}
         self.labels: dict[tuple[Feature, tuple[int, ...]], Callable[[Sequence[str]], str]] = {}
-        self.plain: dict[sp.Basic, bool] = {}
 
 
 class Renamer:
@@ -451,15 +460,9 @@ class Renamer:
             self._cache.labels[key] = fill
         return ft.intern(new, fill(names))
 
-    def _order(self, images: Sequence[sp.Basic]) -> tuple[int, ...] | None:
-        """How the names compare (rank of each, ties equal), or None (not plain real symbols)."""
-        plain = self._cache.plain
-        for s in images:
-            ok = plain.get(s)
-            if ok is None:
-                ok = plain[s] = type(s) is sp.Symbol and s.assumptions0 == _PLAIN
-            if not ok:
-                return None
+    @staticmethod
+    def _order(images: Sequence[sp.Basic]) -> tuple[int, ...]:
+        """How the names compare: the rank of each (ties equal)."""
         names = [s.name for s in images]  # type: ignore[attr-defined]
         ranks = [0] * len(names)
         rank, prev = -1, None
@@ -469,24 +472,29 @@ class Renamer:
             ranks[k] = rank
         return tuple(ranks)
 
-    def _leaves(self, expr: sp.Basic) -> tuple[tuple[sp.Symbol, ...], bool]:
-        """``expr``'s free symbols (sorted by name) and whether none of them is renamed."""
+    def _leaves(self, expr: sp.Basic) -> tuple[tuple[sp.Symbol, ...], bool, bool]:
+        """``expr``'s free symbols (sorted by name), whether none is renamed, whether all are plain.
+
+        Plain: real symbols as :func:`real_symbol` makes them, so that they compare by name
+        alone.  Renamed symbols are made plain; other assumptions keep ``xreplace``.
+        """
         info = self._cache.exprs.get(expr)
         if info is None:
             leaves = tuple(sorted(expr.free_symbols, key=str))
-            info = (leaves, all(self._rule(s) is _FIXED for s in leaves))
+            info = (leaves, all(self._rule(s) is _FIXED for s in leaves),
+                    all(type(s) is sp.Symbol and s.assumptions0 == _PLAIN for s in leaves))
             self._cache.exprs[expr] = info
         return info
 
     def _rename(self, expr: sp.Basic) -> tuple[sp.Basic, tuple, tuple[int, ...] | None]:
         """The renamed ``expr``, its new symbols (one per sorted free symbol) and their order."""
-        leaves, static = self._leaves(expr)
+        leaves, static, plain = self._leaves(expr)
         if static:
             return expr, leaves, None
         images = tuple(self._symbol(s) for s in leaves)
         if all(a is b for a, b in zip(images, leaves)):
             return expr, images, None
-        order = self._order(images)
+        order = self._order(images) if plain else None
         cache = self._cache
         key = (expr, order)
         shape = cache.shapes.get(key, _MISSING) if order is not None else None
