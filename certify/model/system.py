@@ -15,10 +15,12 @@ Derived quantities (Lie derivatives, D⁺, a_i, b_i, ...) live in
 from __future__ import annotations
 
 import difflib
+import gc
 import hashlib
 import re
 from collections import ChainMap
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, replace
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
@@ -407,21 +409,18 @@ class _Builder:
         self.local_names: set[str] = set()
         for i, sub in enumerate(spec.subsystems):
             tmpl = self.templates["subsystem"][i]
+            w, ws = self.where("subsystem", i, "name"), self.where("subsystem", i, "states")
             for j in range(1, 1 + (tmpl.count if tmpl else 1)):
-                name = tmpl.text(sub.name, j, self.where("subsystem", i, "name")) \
-                    if tmpl and isinstance(sub.name, str) else sub.name
-                w = self.where("subsystem", i, "name")
+                name = tmpl.text(sub.name, j, w) if tmpl and isinstance(sub.name, str) else sub.name
                 self.ident(name, w, taken)
                 taken[name] = f"subsystem #{i + 1}" + (f" (instance {j})" if tmpl else "")
                 states = list(sub.states) if isinstance(sub.states, list | tuple) else None
                 if not states:
-                    raise ModelError(
-                        "must be a non-empty list of state names", self.where("subsystem", i, "states")
-                    )
+                    raise ModelError("must be a non-empty list of state names", ws)
                 for st in states:
                     if tmpl and isinstance(st, str):
-                        st = tmpl.text(st, j, self.where("subsystem", i, "states"))
-                    self.ident(st, self.where("subsystem", i, "states"), taken)
+                        st = tmpl.text(st, j, ws)
+                    self.ident(st, ws, taken)
                     taken[st] = f"a state of subsystem {name!r}"
                     self.features.add_state(st)
                 self.local_names.update(f"{name}.{k}" for k in dict(sub.parameters))
@@ -648,7 +647,7 @@ class _Builder:
                 e = eval_tree(tree, ctx) if tree is not None else parse_expr(raw, ctx)
             except ModelError:
                 return None
-            out.append(e.xreplace(self.values))
+            out.append(e if e.is_Number else e.xreplace(self.values))
         return tuple(out) if len(out) == n else None
 
     def _initial_plan(self, spec: SubsystemSpec, tmpl: Template):
@@ -1094,6 +1093,23 @@ def _positive(value: object, where: str) -> float:
     return v
 
 
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off while a model is built, as it was before afterwards.
+
+    Building a family of 10⁴ subsystems creates ~10⁶ long-lived sympy objects and no
+    garbage cycles; meanwhile the collector rescans the whole (sympy-sized) heap again and
+    again: ~20 % of the load time at p = 10⁴.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def build_model(
     spec: ModelSpec,
     *,
@@ -1106,7 +1122,8 @@ def build_model(
     ``overrides`` replaces parameter values (``--set NAME=VALUE``); local parameters
     of a subsystem are addressed as ``SUBSYSTEM.NAME``.
     """
-    model = _Builder(spec, source, overrides or {}).build()
+    with _collector_paused():
+        model = _Builder(spec, source, overrides or {}).build()
     if text is not None:
         object.__setattr__(model, "text", text)
     return model
