@@ -917,17 +917,20 @@ def _es_steps(objective, L, R, P, lo, hi, val, span, sigma, draws, iters, lam, r
         sg = (sigma[act][:, None] * span[act])[:, None]  # (A, 1, n)
         lo_a, hi_a = lo[act][:, None], hi[act][:, None]
         # x + σ·span·N, clipped to the box: the product in the proposal buffer, then in place
-        # (the same floats as the expression's temporaries)
+        # (the same floats as the expression's temporaries).  With a centre, offspring 0 is
+        # the centre step instead (written below, over the whole offspring): not computed
+        g0 = 0 if centre is None else 1
         props = []
         for X, N_, buf, s_, l_, h_ in ((L, nL, pbuf[0], sg[..., None], lo_a[..., None], hi_a[..., None]),
                                        (R, nR, pbuf[1], sg[..., None], lo_a[..., None], hi_a[..., None]),
                                        (P, nP, pbuf[2], sg[:, :, None, :], lo_a[:, :, None, :],
                                         hi_a[:, :, None, :])):
-            out = buf[:A]
-            np.multiply(s_, N_ if full else N_[act], out=out)
+            whole = buf[:A]
+            out = whole[:, g0:]
+            np.multiply(s_, N_[:, g0:] if full else N_[act, g0:], out=out)
             out += (X if full else X[act])[:, None]
             np.clip(out, l_, h_, out=out)
-            props.append(out)
+            props.append(whole)
         Lp, Rp, Pp = props
         if centre is not None:
             a_ = np.arange(A)
@@ -1514,11 +1517,13 @@ def _shell(L, R, P, c, lo, hi, target=None, inplace=False):
     if target is None:
         target = np.clip(nrm, lo, hi)
     t = np.where(nrm > 0, target / np.where(nrm > 0, nrm, 1.0), 0.0)
-    for d, cen in ((dL, cc), (dR, cc)):
-        d *= t[:, None, None]
+    for d, cen in ((dL, cc), (dR, cc), (dP, cp)):
+        if d.flags.c_contiguous:  # one factor per row over a row's n·P values (a faster loop)
+            d2 = d.reshape(d.shape[0], math.prod(d.shape[1:]))
+            d2 *= t[:, None]
+        else:
+            d *= t[:, None, None]
         d += cen
-    dP *= t[:, None, None]
-    dP += cp
     return dL, dR, dP
 
 
