@@ -1892,11 +1892,14 @@ def _small_gain(model: Model) -> ConditionResult:
 
     idx = {ly.subsystem: k for k, ly in enumerate(model.lyapunov)}
     labels = list(idx)
-    cache: dict[sp.Expr, sp.Rational | None] = {}
+    # a family's 10⁴ functionals share a few gain expressions: each is read (and made a
+    # Fraction) once
+    cache: dict[sp.Expr, Fraction | None] = {}
 
-    def coef(e: sp.Expr):
+    def coef(e: sp.Expr) -> Fraction | None:
         if e not in cache:
-            cache[e] = linear_coefficient(model.numeric(e))
+            c = linear_coefficient(model.numeric(e))
+            cache[e] = None if c is None else Fraction(int(c.p), int(c.q))
         return cache[e]
 
     rho, rows, cols, vals = [], [], [], []
@@ -1911,7 +1914,7 @@ def _small_gain(model: Model) -> ConditionResult:
                 f"falsified: ρ_{ly.subsystem}(s) ≡ 0 is not of class K, and ∫₀^∞ ζ(ρ(s)) ds "
                 "= 0 for every positive definite ζ, so item (iii) fails exactly",
                 {"violation": f"ρ_{ly.subsystem} ≡ 0"})
-        rho.append(Fraction(int(c.p), int(c.q)))
+        rho.append(c)
         for j, g in ly.gamma.items():
             cg = coef(g)
             if cg is None:
@@ -1920,7 +1923,7 @@ def _small_gain(model: Model) -> ConditionResult:
             if cg != 0:
                 rows.append(idx[ly.subsystem])
                 cols.append(idx[j])
-                vals.append(Fraction(int(cg.p), int(cg.q)))
+                vals.append(cg)
         if nonlinear:
             break
     if nonlinear:
@@ -1931,11 +1934,13 @@ def _small_gain(model: Model) -> ConditionResult:
     p = len(labels)
     # scipy.sparse holds no exact rationals: scale every gain by the common denominator D
     # (M_ij = γ̄_ij/ρ̃_j is invariant) so the matrix is an exact integer one.
-    D = math.lcm(*(v.denominator for v in [*rho, *vals]))
-    big = max((abs(v) * D for v in [*rho, *vals]), default=0)
+    distinct = {*rho, *vals}  # (lcm and max over the distinct values: the same numbers)
+    D = math.lcm(*(v.denominator for v in distinct))
+    big = max((abs(v) * D for v in distinct), default=0)
     if big < 2**62:
-        rho_in: list = [int(v * D) for v in rho]
-        data = np.array([int(v * D) for v in vals], dtype=np.int64)
+        scaled = {v: int(v * D) for v in distinct}
+        rho_in: list = [scaled[v] for v in rho]
+        data = np.array([scaled[v] for v in vals], dtype=np.int64)
         exact = "exact integers (gains × their common denominator)"
     else:  # pragma: no cover - huge denominators
         rho_in = list(rho)
