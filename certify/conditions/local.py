@@ -980,20 +980,31 @@ def _mapping(model: Model, st: Structure, k: int) -> dict[str, str]:
     return smap
 
 
-def _feature_names(model: Model, st: Structure, k: int, syms: Sequence[sp.Symbol]) -> list[str]:
-    """Feature labels in instance ``k``'s own names (for messages)."""
+def _rename_cache(st: Structure):
+    """A :class:`~certify.model.family.RenameCache` shared by the renamers of ``st``'s instances.
+
+    Their mappings (:func:`_mapping`) all have the representative's names as keys, which is
+    what the cache asks; without one every instance re-derived every rule and shape (the
+    labels in the bounds' messages took ~10 s at p = 10⁴)."""
+    from certify.model.family import RenameCache
+
+    return RenameCache()
+
+
+def _feature_names(model: Model, st: Structure, k: int, syms: Sequence[sp.Symbol], cache=None) -> list[str]:
+    """Feature labels in instance ``k``'s own names (messages; ``cache``: :func:`_rename_cache`)."""
     from certify.model.family import Renamer
 
-    R = Renamer(model.features, _mapping(model, st, k))
+    R = Renamer(model.features, _mapping(model, st, k), cache=cache)
     return [str(R.expr(s)) for s in syms]
 
 
-def _rename_cex(cex, model: Model, st: Structure, k: int):
+def _rename_cex(cex, model: Model, st: Structure, k: int, cache=None):
     """Counterexample keys in the instance's own names (states and feature labels)."""
     from certify.model.family import Renamer
 
     smap = _mapping(model, st, k)
-    R = Renamer(model.features, smap)
+    R = Renamer(model.features, smap, cache=cache)
     feats = {str(s): str(R.expr(s)) for s in st.nbhd.features.symbols()}
     return replace(
         cex,
@@ -1156,6 +1167,7 @@ class _Decrease:
             for r, k in enumerate(o["viol_inst"]):
                 viol.setdefault(int(k), []).append(r)
         budget = _Budget()
+        renames = _rename_cache(st)
         out = []
         for k, name in enumerate(st.instances):
             samples = int(o["valid"][k])
@@ -1191,7 +1203,7 @@ class _Decrease:
                                  min(re.hp_margin, worst if worst is not None else re.hp_margin),
                                  f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
                                  f"(tolerance {re.tolerance:.3g}) on a history of the neighbourhood "
-                                 f"({nb}); {re.detail}", _rename_cex(cex, model, st, k))
+                                 f"({nb}); {re.detail}", _rename_cex(cex, model, st, k, renames))
                     break
                 unconfirmed.append(re.detail)
             if res is None:
@@ -1356,6 +1368,7 @@ class _Bounds:
         pset = set(st.params)
         fsyms = [s for s in st.evaluator.features if s not in pset]
         budget = _Budget()
+        renames = _rename_cache(st)
         veq_mp: dict[bytes, sp.Expr] = {}
         out = []
         for k, name in enumerate(st.instances):
@@ -1402,7 +1415,7 @@ class _Bounds:
                         extra = ({"reevaluation": re.detail, "sup_norm": float(N_)} if q == "hi" else
                                  {"reevaluation": re.detail, "check": f"{label} ≥ 0"})
                         cex = history_counterexample(nbm, re.history, m, re.hp_margin, re.features, extra)
-                        cex = _rename_cex(cex, model, st, k)
+                        cex = _rename_cex(cex, model, st, k, renames)
                         msg = (f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} at ‖φ_i−x*‖ = "
                                f"{float(N_):.6g} ({re.detail})" if q == "hi" else
                                f"falsified: {label} = {re.hp_margin:.6g} < 0 ({re.detail})")
@@ -1416,7 +1429,7 @@ class _Bounds:
                     msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {_fmt(float(vals[0]))}")
                 else:
                     if names is None:
-                        names = _feature_names(model, st, k, fsyms)
+                        names = _feature_names(model, st, k, fsyms, renames)
                     at = _where(names, o["min_F"][k, c, 0])
                     msgs.append(f"min {label} = {_fmt(float(vals[0]))} at {at}")
             if res is None and unconfirmed:
@@ -1654,6 +1667,7 @@ class _DSCP:
         lt = st.terms
         per, iters = self.per(settings), self.iters(settings)
         budget = _Budget()
+        renames = _rename_cache(st)
         out = []
         for k, name in enumerate(st.instances):
             cv = o["curve"][k]
@@ -1697,7 +1711,7 @@ class _DSCP:
                 if re.violated:
                     cex = history_counterexample(nbm, re.history, curve[-1], re.hp_margin, re.features,
                                                  {"reevaluation": re.detail, "epsilon": eps, "sup_r": curve})
-                    cex = _rename_cex(cex, model, st, k)
+                    cex = _rename_cex(cex, model, st, k, renames)
                     out.append(result(
                         "falsified", total, -curve[-1],
                         f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < "
