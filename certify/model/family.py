@@ -27,6 +27,12 @@ placeholder at ``r`` is mapped to the one generated at ``i`` — states, feature
 names.  This is exact because textual expansion commutes with renaming when the
 representative's generated names are distinct from each other and from every literal
 name of the template (checked; otherwise each instance is parsed on its own).
+
+Renaming itself is kept cheap (a ring of 10⁴ loads in about a second): renamed results
+are rebuilt from one evaluated result per order of the new names (:class:`Renamer`),
+integral labels are filled into a template, and the representative's recorded feature
+interning is replayed per instance, so the model — feature order included — is the one
+parsing every instance gives (``tests/test_family_load_speed.py``).
 """
 
 from __future__ import annotations
