@@ -273,7 +273,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_arguments(p, optional=True)
     p.add_argument("--out", metavar="DIR", help="output directory (default ./certify-report/<model name>/)")
     p.add_argument("--samples", type=int, default=CheckSettings.samples,
-                   help=f"histories per condition (default {CheckSettings.samples})")
+                   help=f"histories per condition (default {CheckSettings.samples}); models with "
+                        "families: per subsystem neighbourhood for the locally checked conditions")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
     p.add_argument("--simulate", choices=("auto", "yes", "no"), default="auto",
                    help="simulate the model's [simulation] controllers: auto (default) does unless "

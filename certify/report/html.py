@@ -136,15 +136,34 @@ def _kind_table(check) -> str:
             + "\n</tbody></table>")
 
 
+def _checker_note(check) -> str:
+    """Which checker decided what (models with families: ``check_local_report``'s block)."""
+    ch = dict(check.extra).get("checker")
+    if not isinstance(ch, dict) or not ch.get("local"):
+        return ""
+    local = [k for k in ch["local"] if k != "mclf.small_gain"]
+    note = (f"<p>Checked as <code>certify check</code> checks a model with families, locally "
+            f"({_e(ch.get('local_conditions'))} conditions): {_e(', '.join(local))} from each "
+            "subsystem's neighbourhood (<code>--samples</code> histories per neighbourhood and "
+            "condition)" + (", mclf.small_gain exactly on the sparse gain matrix"
+                            if "mclf.small_gain" in ch["local"] else ""))
+    if ch.get("delegated_conditions"):
+        note += f", {_e(ch['delegated_conditions'])} by the full checker"
+    if ch.get("not_checked"):
+        note += f"; not checked: {_e(_capped(list(ch['not_checked']), HEADLINE_CAP))}"
+    return note + ".</p>\n"
+
+
 def _verdicts(check) -> str:
     """The verdict table: every condition, or (many conditions) a summary per kind and the rest."""
+    note = _checker_note(check)
     if not _many(check):
-        return ('<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th>'
+        return note + ('<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th>'
                 "<th>status</th>\n<th>evidence</th><th>worst margin</th></tr></thead><tbody>\n"
                 f"{_verdict_rows(check.conditions)}\n</tbody></table>")
     n = len(check.conditions)
     bad = _not_ok(check)
-    out = [f"<p>{n} conditions, summarised per condition kind (more than {MAX_TABLE_ROWS}); the "
+    out = [note + f"<p>{n} conditions, summarised per condition kind (more than {MAX_TABLE_ROWS}); the "
            "worst margin is the smallest over the kind's conditions. <code>result.json</code> has "
            "every condition with its evidence.</p>", _kind_table(check)]
     if not bad:
