@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from certify.conditions import lyapunov, small_gain
 from certify.conditions.base import CheckSettings
@@ -184,6 +185,29 @@ def test_bounds_definiteness_and_dscp_curve_evidence():
     curve = np.array(d.evidence["sup_r"])
     assert d.status == "passed" and curve.size == 9 and curve[-1] <= 1e-7 < curve[0]
     assert d.evidence["neighbourhood"] == ["n2", "n1", "n3"]
+
+
+def test_verdict_rules_are_the_full_checkers_functions():
+    """One implementation of each rule: local checking decides by lyapunov's array-level rules."""
+    from certify.conditions import local
+
+    for name in ("dscp_effort", "dscp_surrogate", "dscp_verdict", "dscp_epsilon_margin", "dscp_curve_text",
+                 "dscp_samples_per_shell", "bounds_checks", "bounds_check_scale", "bounds_radial_growth",
+                 "bounds_equilibrium_fails", "bounds_strata", "bounds_sphere_points", "relative_margin"):
+        assert getattr(local, name) is getattr(lyapunov, name), name
+    assert not hasattr(local, "_effort") and not hasattr(local, "_surrogate")
+    # known answers of the curve rule (Def. 5): falls by 10³ and not rising at the end — passed;
+    # bounded away over the last three shells — ε = ½ min of them; else neither
+    falls = [1.0 * 10.0 ** -k for k in range(9)]
+    assert lyapunov.dscp_verdict(falls).status == "passed"
+    assert lyapunov.dscp_verdict([0.0] * 9).status == "passed"
+    v = lyapunov.dscp_verdict([1.0] * 6 + [0.4, 0.5, 0.6])
+    assert v.status == "bounded" and v.epsilon == 0.2
+    assert lyapunov.dscp_verdict([1.0] * 8 + [np.inf]).epsilon == 0.5  # inf: b_i = 0 < a_i
+    assert lyapunov.dscp_verdict([1.0] * 6 + [0.01] * 3).status == "neither"
+    assert lyapunov.bounds_radial_growth([1.0, 1e6, 1e12]) and not lyapunov.bounds_radial_growth([1, 2, 3])
+    assert [q for _, q in lyapunov.bounds_checks(None, None)] == ["V", "V2"]
+    assert [q for _, q in lyapunov.bounds_checks(sp.Symbol("a"), sp.Symbol("b"))] == ["lo", "hi"]
 
 
 def test_same_model_from_another_path_gives_the_same_results(tmp_path):

@@ -84,6 +84,25 @@ from certify.conditions.base import (
     relative_violation,
     within_tolerance,
 )
+from certify.conditions.lyapunov import (
+    BOUNDS_RAYS,
+    BOUNDS_SHELLS,
+    BOUNDS_SPHERES,
+    DSCP_DELTAS,
+    bounds_check_scale,
+    bounds_checks,
+    bounds_equilibrium_fails,
+    bounds_radial_growth,
+    bounds_sphere_points,
+    bounds_strata,
+    dscp_curve_text,
+    dscp_effort,
+    dscp_epsilon_margin,
+    dscp_samples_per_shell,
+    dscp_surrogate,
+    dscp_verdict,
+    relative_margin,
+)
 from certify.errors import UsageError
 from certify.model.calculus import Derived, LyapunovTerms, lyapunov_terms
 from certify.model.family import FamilyInfo
@@ -379,14 +398,9 @@ def _kind_exprs(kind: str, cond) -> tuple[dict[str, sp.Expr], dict[str, Any]]:
     if kind == "dscp":
         return {"a": cond.a, "bn": cond.bnorm, "scale": lt.scale}, {}
     ex = {"V": lt.V, "V1": lt.V1, "V2": lt.V2, "vscale": sp.Abs(lt.V1) + sp.Abs(lt.V2)}
-    checks: list[tuple[str, str]] = []  # (label, quantity), in BoundsCondition.check's order
     if cond.alpha1 is not None:
         ex["lo"] = lt.V - cond.alpha1.xreplace({S: cond.x0norm})
-        checks.append(("V_i − α1(|φ_i(0)−x*|)", "lo"))
-    if cond.alpha2 is None or cond.alpha1 is None:
-        checks += [("V_i", "V"), ("V_i2", "V2")]
-    if cond.alpha2 is not None:
-        checks.append(("α2(‖φ_i−x*‖) − V_i", "hi"))
+    checks = bounds_checks(cond.alpha1, cond.alpha2)  # (label, quantity), BoundsCondition's order
     return ex, {"checks": tuple(checks), "alpha1": cond.alpha1, "alpha2": cond.alpha2,
                 "definite": cond.alpha1 is None or cond.alpha2 is None}
 
@@ -1096,8 +1110,7 @@ class _Decrease:
         valid = ok & _nonzero(st, moved, inst)
         finite = valid & np.isfinite(m)
         r = inst - i0
-        with np.errstate(all="ignore"):
-            rel = np.where(finite, m / np.maximum(np.abs(scale), 1e-300), np.inf)
+        rel = np.where(finite, relative_margin(m, scale), np.inf)
         return _Partial(
             {"valid": _count(N, r, valid), "nan": _count(N, r, valid & ~np.isfinite(m)),
              "projfail": _count(N, r, ~ok),
@@ -1129,8 +1142,7 @@ class _Decrease:
             def objective(L, R, P, rows):
                 hh = _hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
                 m, sc, _, ok, _ = _evaluate(st, hh, inst[rows], settings.nodes)
-                with np.errstate(all="ignore"):
-                    v = m / np.maximum(np.abs(sc), 1e-300)
+                v = relative_margin(m, sc)
                 return np.where(ok & _nonzero(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
 
             L, R, P, _ = _es(objective, d["left"], d["right"], d["points"], st.lo[inst], st.hi[inst],
@@ -1235,10 +1247,8 @@ class _Decrease:
 
 
 # --------------------------------------------------------------------------- mclf.bounds
-#: shells around x* of :meth:`BoundsCondition._samples`, spheres and rays of ``_definiteness``
-BOUNDS_SHELLS = (1e-3, 1e-1, 10.0)
-SPHERES = (1e-2, 1e-1, 1.0, 10.0, 1e3)
-RAYS = (1.0, 1e3, 1e6)
+# shells around x* (BoundsCondition._samples), spheres and rays (its _definiteness): the
+# full checker's constants, BOUNDS_SHELLS / BOUNDS_SPHERES / BOUNDS_RAYS
 
 
 class _Bounds:
@@ -1246,12 +1256,8 @@ class _Bounds:
 
     kind = "mclf.bounds"
 
-    @staticmethod
-    def strata(S: int) -> tuple[int, int]:
-        return S // 2, max(1, S // 6)
-
     def total(self, settings: CheckSettings) -> int:
-        n0, k = self.strata(settings.samples)
+        n0, k = bounds_strata(settings.samples)
         return n0 + len(BOUNDS_SHELLS) * k
 
     def _margins(self, st, hist, inst, settings):
@@ -1265,19 +1271,15 @@ class _Bounds:
                 with np.errstate(all="ignore"):
                     ms.append(np.asarray(st.aux["a2"]({s: a2in[s] for s in st.aux["a2"].features})["a2"],
                                          dtype=float) - o["V"])
-                scs.append(o["vscale"])
-            elif q == "V2":
-                ms.append(o["V2"])
-                scs.append(np.abs(o["V2"]))
             else:
                 ms.append(o[q])
-                scs.append(o["vscale"])
+            scs.append(bounds_check_scale(q, o))
         pset = set(st.params)
         F = np.array([cols[s] for s in st.evaluator.features if s not in pset]).T
         return np.array(ms), np.array(scs), F, nrm
 
     def reduce(self, st, h, inst, samp, units, settings, i0, N) -> _Partial:
-        n0, k = self.strata(settings.samples)
+        n0, k = bounds_strata(settings.samples)
         g = np.where(samp < n0, 0, 1 + (samp - n0) // k)
         rad = np.array([0.0, *BOUNDS_SHELLS])[g][:, None]
         shell = (g > 0)[:, None]
@@ -1314,7 +1316,7 @@ class _Bounds:
         out["veq"] = np.stack([o["V"], o["V1"], o["V2"]], axis=1)
         # V_i1 > 0 on spheres around x* (output coordinates), other own states free in the region
         rng = _block_rng(settings, st, "definite", ib)
-        kk = max(256, settings.samples // 20)
+        kk = bounds_sphere_points(settings.samples)
         outp = list(st.own_output)
         ev1 = st.aux["V1"]
         syms = [st.nbhd.features.states[s] for s in st.nbhd.states]
@@ -1326,11 +1328,11 @@ class _Bounds:
                                    X.shape[:2])
 
         lo, hi, xe = st.lo[sl][:, None, :], st.hi[sl][:, None, :], st.x_eq[sl][:, None, :]
-        nonfin = np.zeros((N, len(SPHERES)), bool)
-        bad_v = np.full((N, len(SPHERES), 3), np.inf)
-        bad_x = np.zeros((N, len(SPHERES), 3, n))
+        nonfin = np.zeros((N, len(BOUNDS_SPHERES)), bool)
+        bad_v = np.full((N, len(BOUNDS_SPHERES), 3), np.inf)
+        bad_x = np.zeros((N, len(BOUNDS_SPHERES), 3, n))
         worst_pd = np.full(N, np.inf)
-        for j, R in enumerate(SPHERES):
+        for j, R in enumerate(BOUNDS_SPHERES):
             d = rng.standard_normal((N, kk, len(outp)))
             d /= np.linalg.norm(d, axis=2, keepdims=True)
             X = lo + (hi - lo) * rng.random((N, kk, n))
@@ -1346,8 +1348,8 @@ class _Bounds:
                 worst_pd = np.minimum(worst_pd, (v / R**2).min(axis=1))
         d = rng.standard_normal((N, kk, len(outp)))
         d /= np.linalg.norm(d, axis=2, keepdims=True)
-        growth = np.zeros((N, len(RAYS)))
-        for j, R in enumerate(RAYS):
+        growth = np.zeros((N, len(BOUNDS_RAYS)))
+        for j, R in enumerate(BOUNDS_RAYS):
             X = np.repeat(xe, kk, axis=1)
             X[..., outp] = xe[..., outp] + R * d
             growth[:, j] = v1(X).min(axis=1)
@@ -1454,12 +1456,12 @@ class _Bounds:
                             veq_mp[keyb] = sp.sympify(nbm.numeric(lt.V)).xreplace(
                                 {s: sp.Float(mpmath.nstr(v, 45), 45) for s, v in vs.items()}).evalf(40)
                     v_eq, how = veq_mp[keyb], "40 digits"
-                if not v_eq.is_number or abs(float(v_eq)) > settings.abs_tol:
+                if bounds_equilibrium_fails(v_eq, settings):
                     res = result("falsified", 1, -abs(float(v_eq)) if v_eq.is_number else None,
                                  f"falsified: V_i(x*) = {v_eq} ≠ 0 at the constant equilibrium history "
                                  "(40-digit evaluation)", None, {"violation": f"V_i(x*) = {v_eq}"})
                 kk = int(o["kk"][k])
-                for j, R in enumerate(SPHERES):
+                for j, R in enumerate(BOUNDS_SPHERES):
                     if res is not None:
                         break
                     if o["sph_nonfinite"][k, j]:
@@ -1486,10 +1488,10 @@ class _Bounds:
                 if res is None:
                     g = o["growth"][k]
                     extra = [f"V_i(x*) = {float(v_eq):.3g}" + ("" if how == "float" else f" ({how})"),
-                             f"V_i1 > 0 on {kk}×{len(SPHERES)} points of spheres r = 1e-2…1e3 (min V_i1/r² = "
-                             f"{float(o['worst_pd'][k]):.3g})"]
-                    gt = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip(RAYS, g))
-                    if not all(math.isfinite(x) for x in g) or not (g[2] >= 10 * g[1] > 0):
+                             f"V_i1 > 0 on {kk}×{len(BOUNDS_SPHERES)} points of spheres r = 1e-2…1e3 "
+                             f"(min V_i1/r² = {float(o['worst_pd'][k]):.3g})"]
+                    gt = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip(BOUNDS_RAYS, g))
+                    if not bounds_radial_growth(g):
                         extra.append(f"inconclusive: min V_i1 along {kk} rays does not grow (R: min V_i1 = "
                                      f"{gt}); radial unboundedness not established")
                     else:
@@ -1540,21 +1542,6 @@ def _shell(L, R, P, c, lo, hi, target=None, inplace=False):
     return dL, dR, dP
 
 
-def _effort(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
-    """``r_i`` as :meth:`DSCPCondition.effort` (relative tolerance only; ``+inf`` where ``b_i = 0 < a_i``)."""
-    a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
-    a = np.where(np.isfinite(o["a"]), a, np.nan)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(a > 0, a / o["bn"], 0.0)
-    return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
-
-
-def _surrogate(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
-    """The smooth search objective of :meth:`DSCPCondition._surrogate`."""
-    with np.errstate(all="ignore"):
-        return o["a"] / (o["bn"] + settings.rel_tol * np.abs(o["scale"]) + 1e-300)
-
-
 class _DSCP:
     """Def. 5 by :class:`~certify.conditions.lyapunov.DSCPCondition`'s rules (class docstring)."""
 
@@ -1562,13 +1549,9 @@ class _DSCP:
 
     @staticmethod
     def per(settings: CheckSettings) -> int:
-        from certify.conditions.lyapunov import DSCP_DELTAS
-
-        return max(64, settings.samples // len(DSCP_DELTAS))
+        return dscp_samples_per_shell(settings)
 
     def total(self, settings: CheckSettings) -> int:
-        from certify.conditions.lyapunov import DSCP_DELTAS
-
         return self.per(settings) * len(DSCP_DELTAS)
 
     @staticmethod
@@ -1585,8 +1568,6 @@ class _DSCP:
         return o
 
     def reduce(self, st, h, inst, samp, units, settings, i0, N) -> _Partial:
-        from certify.conditions.lyapunov import DSCP_DELTAS
-
         per, G = self.per(settings), len(DSCP_DELTAS)
         g = samp // per
         d = np.asarray(DSCP_DELTAS)[g]
@@ -1598,19 +1579,17 @@ class _DSCP:
         L, R, P = _shell(d0["left"], d0["right"], d0["points"], st.x_eq[inst], d / 10, d, target,
                          inplace=True)
         o = self._eval(st, L, R, P, inst, settings)
-        r = _effort(o, settings)
+        r = dscp_effort(o, settings)
         rr = np.where(np.isnan(r), -np.inf, r)
         rel = inst - i0
         data = {"left": L, "right": R, "points": P}
         return _Partial({"nan": _count(N, rel, np.isnan(r)), "rows": _count(N, rel, np.ones(r.size, bool))},
                         {"rmax": _Best.rows(N, G, 1, rel, g, -rr, samp, data),
-                         "sur": _Best.rows(N, G, self.starts(settings), rel, g, -_surrogate(o, settings),
+                         "sur": _Best.rows(N, G, self.starts(settings), rel, g, -dscp_surrogate(o, settings),
                                            samp, data)})
 
     def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
         """Search every shell of the blocks ``items`` in one batch (each block its own stream)."""
-        from certify.conditions.lyapunov import DSCP_DELTAS
-
         deltas = np.asarray(DSCP_DELTAS)
         G = deltas.size
         curves = [-part.best["rmax"].value[:, :, 0] for _, part in items]  # empty shell: −inf
@@ -1634,7 +1613,7 @@ class _DSCP:
                 c, d = st.x_eq[inst], deltas[g]
 
                 def objective(L, R, P, rws):
-                    v = -_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
+                    v = -dscp_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
                     return np.where(np.isnan(v), np.inf, v)
 
                 def repair(L, R, P, rws):  # _es hands over arrays of its own
@@ -1642,7 +1621,7 @@ class _DSCP:
 
                 L, R, P, _ = _es(objective, data["left"], data["right"], data["points"], c - 2 * d[:, None],
                                  c + 2 * d[:, None], streams, iters, repair=repair, centre=c)
-                sr = _effort(self._eval(st, L, R, P, inst, settings), settings)
+                sr = dscp_effort(self._eval(st, L, R, P, inst, settings), settings)
                 sr = np.where(np.isnan(sr), -np.inf, sr)
                 # per (instance, shell), its best search end (first on ties), kept if strictly better
                 cell = inst * G + g
@@ -1660,7 +1639,6 @@ class _DSCP:
                 for cv, last, (_, part) in zip(curves, lasts, items)]
 
     def results(self, model, st, outs, settings) -> list[ConditionResult]:
-        from certify.conditions.lyapunov import DSCP_DELTAS
         from certify.conditions.reeval import reevaluate
 
         o = _concat(outs)
@@ -1680,29 +1658,26 @@ class _DSCP:
             def result(status, n_, worst_, message, cex=None, k=k, name=name, ev=ev):
                 return _result(st, self.kind, name, k, status, n_, worst_, message, cex, ev)
 
-            txt = ", ".join(f"{d:.0e}:{_fmt(c)}" for d, c in zip(DSCP_DELTAS, curve))
+            txt = dscp_curve_text(curve)
             if nan_total:
                 out.append(result("inconclusive", total, None, f"inconclusive: r_i is NaN on {nan_total} of "
                                   f"{total} histories; sup r(δ) = {txt}"))
                 continue
-            fin = cv[np.isfinite(cv)]
-            peak = float(fin.max()) if fin.size else math.inf
-            tail_ok = bool(np.all(np.isfinite(cv[-4:])))
-            if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
+            verdict = dscp_verdict(curve)  # DSCPCondition's rule on the curve
+            if verdict.status == "passed":
                 out.append(result("passed", total, -float(cv[-1]),
                                   f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] of the neighbourhood ({nb}) "
                                   f"falls towards 0 ({total} histories, {iters} search steps per shell): "
                                   f"{txt}"))
                 continue
-            head, tail = cv[:3].max(), cv[-3:].min()
-            if tail > 0 and tail >= 0.1 * head:
-                eps = 0.5 * float(tail) if math.isfinite(tail) else 1.0
+            if verdict.status == "bounded":
+                eps = verdict.epsilon
+                assert eps is not None
                 if not budget.take():
                     out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
                                       f"looks bounded away from 0; {budget.reason}"))
                     continue
-                margin = eps * st.exprs["bn"] - st.exprs["a"]  # < 0 ⇔ a_i > ε |b_i| ⇔ r_i > ε
-                scale = lt.scale + eps * st.exprs["bn"]
+                margin, scale = dscp_epsilon_margin(eps, st.exprs["a"], st.exprs["bn"], lt.scale)
                 nbm = _instance_model(st, k)
                 h = _hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
                              st.instants)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import importlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -38,10 +38,39 @@ from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
 from certify.search.project import Constraint, project
 
-__all__ = ["BoundsCondition", "DSCPCondition", "DecreaseCondition", "conditions", "local_search"]
+__all__ = [
+    "BOUNDS_RAYS",
+    "BOUNDS_SHELLS",
+    "BOUNDS_SPHERES",
+    "DSCP_DELTAS",
+    "BoundsCondition",
+    "DSCPCondition",
+    "DSCPVerdict",
+    "DecreaseCondition",
+    "bounds_check_scale",
+    "bounds_checks",
+    "bounds_equilibrium_fails",
+    "bounds_radial_growth",
+    "bounds_sphere_points",
+    "bounds_strata",
+    "conditions",
+    "dscp_curve_text",
+    "dscp_effort",
+    "dscp_epsilon_margin",
+    "dscp_samples_per_shell",
+    "dscp_surrogate",
+    "dscp_verdict",
+    "local_search",
+    "relative_margin",
+]
 
 #: DSCP shells ‖φ − x*‖ ∈ [δ/10, δ] for δ = 10⁰ … 10⁻⁸ (issue 3).
 DSCP_DELTAS = tuple(10.0 ** -k for k in range(9))
+#: bounds: sample shells ``|x − x*| ≤ r`` beside the region, spheres on which ``V_i1 > 0`` is
+#: checked, and the radii of the growth check along rays
+BOUNDS_SHELLS = (1e-3, 1e-1, 10.0)
+BOUNDS_SPHERES = (1e-2, 1e-1, 1.0, 10.0, 1e3)
+BOUNDS_RAYS = (1.0, 1e3, 1e6)
 
 
 def conditions(model: Model) -> list[Condition]:
@@ -52,6 +81,130 @@ def conditions(model: Model) -> list[Condition]:
         out.append(DecreaseCondition(model, ly.subsystem))
         out.append(DSCPCondition(model, ly.subsystem))
     return out
+
+
+# --------------------------------------------------------------------------- rules
+# The conditions' rules on evaluated arrays and curves.  The classes below and the local
+# checker (certify.conditions.local, which evaluates the same quantities on a subsystem's
+# neighbourhood for 10⁴ instances at once) both decide by these, so the two cannot drift.
+
+def relative_margin(m: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``m / max(|scale|, 10⁻³⁰⁰)``: the decrease margin relative to its terms (ranking, search)."""
+    with np.errstate(all="ignore"):
+        return m / np.maximum(np.abs(scale), 1e-300)
+
+
+def dscp_samples_per_shell(settings: CheckSettings) -> int:
+    """Histories sampled per DSCP shell (at least 64)."""
+    return max(64, settings.samples // len(DSCP_DELTAS))
+
+
+def dscp_effort(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
+    """``r_i = max(a_i, 0)/|b_i|`` from evaluated ``a``, ``bn = |b_i|`` and ``scale``.
+
+    ``+inf`` where ``b_i = 0 < a_i``; NaN stays NaN.  Relative tolerance only: on shells
+    down to 1e-8 the terms are ~δ², far below abs_tol, and an absolute floor would zero
+    r_i there (a false pass).  ``scale = 0`` ⇒ ``a_i = 0`` exactly.
+    """
+    a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
+    a = np.where(np.isfinite(o["a"]), a, np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(a > 0, a / o["bn"], 0.0)
+    return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
+
+
+def dscp_surrogate(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
+    """The smooth search objective for ``r_i``: ``a_i/(|b_i| + rel_tol·scale)`` (defined where
+    ``a_i ≤ 0`` too, and the relative ``a_i`` where ``b_i ≡ 0``)."""
+    with np.errstate(all="ignore"):
+        return o["a"] / (o["bn"] + settings.rel_tol * np.abs(o["scale"]) + 1e-300)
+
+
+@dataclass(frozen=True)
+class DSCPVerdict:
+    """What the curve ``δ ↦ sup r_i`` says (:func:`dscp_verdict`).
+
+    ``status``: ``"passed"`` (falls towards 0), ``"bounded"`` (bounded away from 0: falsified
+    once a history of the smallest shell re-evaluates with ``r_i > epsilon``) or
+    ``"neither"`` (inconclusive)."""
+
+    status: str
+    epsilon: float | None = None
+
+
+def dscp_verdict(curve: Sequence[float]) -> DSCPVerdict:
+    """Def. 5's rule on the sup-r curve over :data:`DSCP_DELTAS` (no NaN in it: that is inconclusive).
+
+    *passed* when the sup falls by ≥ 10³ from its peak to the smallest shell and does not
+    rise over the last four shells (``r = inf``, ``b_i = 0 < a_i``, in the small shells is a
+    failure; in large shells only it is not, Def. 5 being local); *bounded* when the sup
+    over each of the last three shells stays ≥ 1/10 of the largest over the first three and
+    is positive — then ``ε = ½ min(last three)`` (1 if that is infinite) admits no δ.
+    """
+    cv = np.asarray(curve, dtype=float)
+    fin = cv[np.isfinite(cv)]
+    peak = float(fin.max()) if fin.size else math.inf
+    tail_ok = bool(np.all(np.isfinite(cv[-4:])))
+    if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
+        return DSCPVerdict("passed")
+    head, tail = cv[:3].max(), cv[-3:].min()
+    if tail > 0 and tail >= 0.1 * head:
+        return DSCPVerdict("bounded", 0.5 * float(tail) if math.isfinite(tail) else 1.0)
+    return DSCPVerdict("neither")
+
+
+def dscp_epsilon_margin(eps: float, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
+    """``(ε|b_i| − a_i, scale + ε|b_i|)``: the margin (``< 0`` ⇔ ``r_i > ε``) a bounded-away
+    curve's worst history is re-evaluated with."""
+    return eps * bnorm - a, scale + eps * bnorm
+
+
+def dscp_curve_text(curve: Sequence[float]) -> str:
+    """``1e+00:…, 1e-01:…`` — the curve in messages."""
+    return ", ".join(f"{d:.0e}:{_fmt(c)}" for d, c in zip(DSCP_DELTAS, curve))
+
+
+def bounds_strata(samples: int) -> tuple[int, int]:
+    """Bounds samples: ``(in the region, per shell of BOUNDS_SHELLS)``."""
+    return samples // 2, max(1, samples // 6)
+
+
+def bounds_sphere_points(samples: int) -> int:
+    """Points per sphere (and rays) of the definiteness checks."""
+    return max(256, samples // 20)
+
+
+def bounds_checks(alpha1: sp.Expr | None, alpha2: sp.Expr | None) -> list[tuple[str, str]]:
+    """The sampled checks of Def. 4(i), in order: ``(label, quantity)``, each ``≥ 0``.
+
+    ``lo = V_i − α1(|φ_i(0)−x*|)`` with ``α1``; ``V`` and ``V2`` (Def. 2: ``V_i``, ``V_i2``
+    are ℝ₊-valued) unless both ``α1`` and ``α2`` are given; ``hi = α2(‖φ_i−x*‖) − V_i``
+    with ``α2``.  Scales: :func:`bounds_check_scale`."""
+    checks = []
+    if alpha1 is not None:
+        checks.append(("V_i − α1(|φ_i(0)−x*|)", "lo"))
+    if alpha2 is None or alpha1 is None:
+        checks += [("V_i", "V"), ("V_i2", "V2")]
+    if alpha2 is not None:
+        checks.append(("α2(‖φ_i−x*‖) − V_i", "hi"))
+    return checks
+
+
+def bounds_check_scale(quantity: str, o: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The tolerance scale of a check of :func:`bounds_checks`: ``|V_i2|`` for ``V2``, else
+    ``|V_i1| + |V_i2|`` (``o["vscale"]``)."""
+    return np.abs(o["V2"]) if quantity == "V2" else o["vscale"]
+
+
+def bounds_equilibrium_fails(v_eq: sp.Expr, settings: CheckSettings) -> bool:
+    """``V_i(x*) ≠ 0`` at the constant equilibrium history (not a number, or beyond abs_tol)."""
+    return not v_eq.is_number or abs(float(v_eq)) > settings.abs_tol
+
+
+def bounds_radial_growth(growth: Sequence[float]) -> bool:
+    """``min V_i1`` along rays at :data:`BOUNDS_RAYS` grows (≥ 10× from 10³ to 10⁶, positive):
+    evidence of radial unboundedness (a finite sample cannot prove it: else inconclusive)."""
+    return all(math.isfinite(x) for x in growth) and growth[2] >= 10 * growth[1] > 0
 
 
 # --------------------------------------------------------------------------- helpers
@@ -311,7 +464,7 @@ class DecreaseCondition(_LyapunovCondition):
         valid = nonzero
         nan = valid & ~np.isfinite(m)
         names = [str(s) for s in self.ev.features]
-        rel = np.where(valid & np.isfinite(m), m / np.maximum(np.abs(scale), 1e-300), np.inf)
+        rel = np.where(valid & np.isfinite(m), relative_margin(m, scale), np.inf)
         cands: list[_Candidate] = []
         viol = valid & relative_violation(m, scale, settings)
         for k in np.argsort(rel)[:5]:
@@ -346,7 +499,7 @@ class DecreaseCondition(_LyapunovCondition):
             def objective(h: History) -> np.ndarray:
                 mm, ss, _ = self.evaluate(h, settings.nodes)
                 bad = ~self._nonzero(h)
-                return np.where(bad, np.inf, mm / np.maximum(np.abs(ss), 1e-300))
+                return np.where(bad, np.inf, relative_margin(mm, ss))
 
             def repair(h: History) -> History:
                 if self.constraint is None:
@@ -453,20 +606,11 @@ class DSCPCondition(_LyapunovCondition):
     def effort(self, hist: History, settings: CheckSettings) -> np.ndarray:
         """``r_i`` on a batch (``+inf`` where ``b_i = 0 < a_i``; NaN stays NaN)."""
         F = evaluate_features(self.model, hist, list(self.ev.features), nodes=settings.nodes)
-        o = self.ev(F)
-        # Relative tolerance only: on shells down to 1e-8 the terms are ~δ², far below abs_tol,
-        # and an absolute floor would zero r_i there (a false pass).  scale = 0 ⇒ a_i = 0 exactly.
-        a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
-        a = np.where(np.isfinite(o["a"]), a, np.nan)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(a > 0, a / o["bn"], 0.0)
-        return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
+        return dscp_effort(self.ev(F), settings)
 
     def _surrogate(self, hist: History, settings: CheckSettings) -> np.ndarray:
         F = evaluate_features(self.model, hist, list(self.ev.features), nodes=settings.nodes)
-        o = self.ev(F)
-        with np.errstate(all="ignore"):
-            return o["a"] / (o["bn"] + settings.rel_tol * np.abs(o["scale"]) + 1e-300)
+        return dscp_surrogate(self.ev(F), settings)
 
     def _shell(self, hist: History, lo: float, hi: float, target: np.ndarray | None = None) -> History:
         """Rescale deviations from x* so ``‖φ − x*‖`` lies in ``[lo, hi]`` (``target`` if given)."""
@@ -550,7 +694,7 @@ class DSCPCondition(_LyapunovCondition):
         rng = settings.rng(self.id)
         n = len(model.states)
         unit = (self.x_star - 1.0, self.x_star + 1.0)
-        per = max(64, settings.samples // len(DSCP_DELTAS))
+        per = dscp_samples_per_shell(settings)
         curve, worst_h, nan_total, total = [], [], 0, 0
         iters = max(1, settings.search_iterations // 4) if settings.search else 0
         for d in DSCP_DELTAS:
@@ -580,27 +724,20 @@ class DSCPCondition(_LyapunovCondition):
             worst_h.append(best_h)
         ev = {"deltas": list(DSCP_DELTAS), "sup_r": curve, "samples_per_shell": per,
               "search_steps_per_shell": iters}
-        txt = ", ".join(f"{d:.0e}:{_fmt(c)}" for d, c in zip(DSCP_DELTAS, curve))
+        txt = dscp_curve_text(curve)
         if nan_total:
             return self._result("inconclusive", total, None,
                                 f"inconclusive: r_i is NaN on {nan_total} of {total} histories; "
                                 f"sup r(δ) = {txt}", None, ev)
-        cv = np.array(curve)
-        fin = cv[np.isfinite(cv)]
-        peak = float(fin.max()) if fin.size else math.inf
-        # r = inf (b_i = 0 < a_i) in the small shells is a failure; in large shells only it is not
-        # (Def. 5 is local), so the pass rule looks at the last four shells.
-        tail_ok = bool(np.all(np.isfinite(cv[-4:])))
-        if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
-            return self._result("passed", total, -float(cv[-1]),
+        verdict = dscp_verdict(curve)
+        if verdict.status == "passed":
+            return self._result("passed", total, -float(curve[-1]),
                                 f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] falls towards 0 "
                                 f"({total} histories, {iters} search steps per shell): {txt}", None, ev)
-        head, tail = cv[:3].max(), cv[-3:].min()
-        if tail > 0 and tail >= 0.1 * head:
-            eps = 0.5 * float(tail) if math.isfinite(tail) else 1.0
-            lt = self.terms
-            margin = eps * self.bnorm - lt.a  # < 0 ⇔ a_i > ε |b_i| ⇔ r_i > ε
-            scale = lt.scale + eps * self.bnorm
+        if verdict.status == "bounded":
+            eps = verdict.epsilon
+            assert eps is not None
+            margin, scale = dscp_epsilon_margin(eps, self.a, self.bnorm, self.terms.scale)
             # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
             re = reevaluate(model, margin, scale, worst_h[-1], replace(settings, abs_tol=0.0))
             if re.violated:
@@ -667,9 +804,9 @@ class BoundsCondition(_LyapunovCondition):
 
     def _samples(self, settings: CheckSettings, rng: np.random.Generator) -> History:
         model = self.model
-        h = [sample_histories(model, settings.samples // 2, rng)]
-        for r in (1e-3, 1e-1, 10.0):
-            k = max(1, settings.samples // 6)
+        n0, k = bounds_strata(settings.samples)
+        h = [sample_histories(model, n0, rng)]
+        for r in BOUNDS_SHELLS:
             h.append(sample_histories(model, k, rng, box=(self.x_star - r, self.x_star + r)))
         hs = [_with_instant_points(model, x) for x in h]
         keys = sorted(hs[0].points)
@@ -684,13 +821,14 @@ class BoundsCondition(_LyapunovCondition):
         o = self._eval(hist, settings)
         names = [str(s) for s in self.ev.features]
         lt = self.terms
-        checks: list[tuple[str, np.ndarray, sp.Expr, np.ndarray]] = []
+        exprs = {"V": lt.V, "V2": lt.V2}
         if self.alpha1 is not None:
-            checks.append(("V_i − α1(|φ_i(0)−x*|)", o["lo"], lt.V - self.alpha1.xreplace({S: self.x0norm}),
-                           o["vscale"]))
-        if self.alpha2 is None or self.alpha1 is None:
-            checks.append(("V_i", o["V"], lt.V, o["vscale"]))
-            checks.append(("V_i2", o["V2"], lt.V2, np.abs(o["V2"])))
+            exprs["lo"] = lt.V - self.alpha1.xreplace({S: self.x0norm})
+        checks: list[tuple[str, np.ndarray, sp.Expr, np.ndarray]] = [
+            (label, o[q], exprs[q], bounds_check_scale(q, o))
+            for label, q in bounds_checks(self.alpha1, self.alpha2)
+            if q != "hi"  # α2 − V_i is last (below): its re-evaluation composes α2 with ‖φ_i−x*‖
+        ]
         msgs, worst = [], math.inf
         unconfirmed: list[str] = []  # float violations the re-evaluation did not confirm
         for label, m, expr, sc in checks:
@@ -717,7 +855,7 @@ class BoundsCondition(_LyapunovCondition):
                 return self._result("inconclusive", hist.batch, None,
                                     "inconclusive: α2(‖φ_i−x*‖) − V_i is NaN/inf on some histories")
             worst = min(worst, float(m.min()))
-            bad = np.nonzero(relative_violation(m, o["vscale"], settings))[0]
+            bad = np.nonzero(relative_violation(m, bounds_check_scale("hi", o), settings))[0]
             for k in bad[np.argsort(m[bad])][:3]:
                 N = sp.Float(float(o["N"][k]), 30)  # the sup norm of a PC-linear history is exact
                 expr = self.alpha2.xreplace({S: N}) - lt.V
@@ -763,7 +901,7 @@ class BoundsCondition(_LyapunovCondition):
             vals = history_features_mp(model, eq, model.features.of(model.numeric(lt.V)))
             v_eq = sp.sympify(model.numeric(lt.V)).xreplace(
                 {s: sp.Float(mpmath.nstr(v, 45), 45) for s, v in vals.items()}).evalf(40)
-        if not v_eq.is_number or abs(float(v_eq)) > settings.abs_tol:
+        if bounds_equilibrium_fails(v_eq, settings):
             return self._result("falsified", 1, -abs(float(v_eq)) if v_eq.is_number else None,
                                 f"falsified: V_i(x*) = {v_eq} ≠ 0 at the constant equilibrium history "
                                 "(40-digit evaluation)", None, {"violation": f"V_i(x*) = {v_eq}"})
@@ -774,8 +912,8 @@ class BoundsCondition(_LyapunovCondition):
         out_pos = [self.sub.states.index(s) for s in self.sub.output]
         reg = [(float(model.numeric(lo)), float(model.numeric(hi))) for lo, hi in self.sub.region]
         xs_own = self.x_star[self.own_idx]
-        k = max(256, settings.samples // 20)
-        worst_pd, radii = math.inf, [1e-2, 1e-1, 1.0, 10.0, 1e3]
+        k = bounds_sphere_points(settings.samples)
+        worst_pd, radii = math.inf, BOUNDS_SPHERES
         for R in radii:
             d = rng.standard_normal((k, len(out_pos)))
             d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -804,15 +942,15 @@ class BoundsCondition(_LyapunovCondition):
         d = rng.standard_normal((k, len(out_pos)))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         growth = []
-        for R in (1.0, 1e3, 1e6):
+        for R in BOUNDS_RAYS:
             X = np.repeat(xs_own[None, :], k, axis=0)
             X[:, out_pos] = xs_own[out_pos] + R * d
             with np.errstate(all="ignore"):
                 growth.append(float(np.min(np.broadcast_to(np.asarray(fn(*X.T), dtype=float), (k,)))))
         msgs = [f"V_i(x*) = {float(v_eq):.3g}",
                 f"V_i1 > 0 on {k}×{len(radii)} points of spheres r = 1e-2…1e3 (min V_i1/r² = {worst_pd:.3g})"]
-        g = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip((1.0, 1e3, 1e6), growth))
-        if not all(math.isfinite(x) for x in growth) or not (growth[2] >= 10 * growth[1] > 0):
+        g = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip(BOUNDS_RAYS, growth))
+        if not bounds_radial_growth(growth):
             msgs.append(f"inconclusive: min V_i1 along {k} rays does not grow (R: min V_i1 = {g}); "
                         "radial unboundedness not established")
         else:
