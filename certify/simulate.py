@@ -34,6 +34,7 @@ from certify.model.features import (
 from certify.model.system import Model
 from certify.numeric.compile import evaluator, integrand_function
 from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, Trajectory, integrate
+from certify.numeric.history import integral_spec
 
 __all__ = ["REACH_TOLERANCE", "SimulationResult", "initial_history", "simulate"]
 
@@ -407,12 +408,8 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
                 delays.append(tau)
             plan.append(("d", delays.index(tau), index[feat.state]))
         else:
-            if isinstance(feat, IntegralFeature):
-                q, a, b = feat.integrand, float(feat.a), float(feat.b)
-            else:
-                assert isinstance(feat, DoubleIntegralFeature)
-                q = (THETA + feat.tau) * feat.integrand  # Fubini, as in evaluate_features
-                a, b = -float(feat.tau), 0.0
+            assert isinstance(feat, IntegralFeature | DoubleIntegralFeature)
+            q, a, b = integral_spec(feat)
             fn = integrand_function(model, q)
             states = model.states
 

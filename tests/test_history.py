@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy as sp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from scipy import integrate
 
 from certify.errors import UsageError
-from certify.model.features import THETA
+from certify.model.features import THETA, IntegralFeature
 from certify.model.loader import loads_model
 from certify.numeric.history import (
     FAMILIES,
@@ -193,3 +195,52 @@ def test_point_features_read_point_values_and_edges(model) -> None:
     h2 = sample_histories(model, 5, np.random.default_rng(6), family="piecewise-linear")
     k = int(np.argmin(np.abs(h2.edges + 0.3)))
     np.testing.assert_array_equal(evaluate_features(model, h2, [d])[0], h2.left[:, 1, k])
+
+
+# ---------------------------------------------------------------- moment quadrature
+_COEFFS = (sp.Integer(1), sp.Rational(-3, 2), THETA, THETA**2 - 1, sp.exp(sp.Rational(3, 2) * THETA),
+           sp.cos(2 * THETA), 1 / (2 - THETA))
+
+
+@st.composite
+def _poly_integrands(draw):
+    x, y = sp.symbols("x y", real=True)
+    terms = draw(st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2), st.sampled_from(_COEFFS)),
+                          min_size=1, max_size=4))
+    q = sum((c * x**i * y**j for i, j, c in terms), sp.Integer(0))
+    return q if q.free_symbols & {x, y} else q + x * y
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(q=_poly_integrands(), nodes=st.integers(2, 8), subdivide=st.integers(1, 3),
+       a=st.sampled_from([-1.0, -0.7, -0.25]), b=st.sampled_from([-0.1, 0.0]),
+       seed=st.integers(0, 2**32 - 1))
+def test_moment_quadrature_is_the_gauss_rule_on_state_polynomials(q, nodes, subdivide, a, b, seed) -> None:
+    """A state polynomial with θ coefficients is integrated by moments of the same Gauss rule:
+    the same number as interpolating every state at every node, up to rounding."""
+    from certify.numeric.compile import integrand_function
+    from certify.numeric.history import _gauss, _PolyIntegrand, _quadrature
+
+    m = loads_model(MODEL.replace("integral(theta*x**3, -1, -0.25)", f"integral({sp.sstr(q)}, {a}, {b})"))
+    fq = next(f for f in m.features._by_symbol.values()
+              if isinstance(f, IntegralFeature) and (float(f.a), float(f.b)) == (a, b))
+    hist = sample_histories(m, 300, np.random.default_rng(seed))
+    fn = integrand_function(m, fq.integrand)
+    poly = _PolyIntegrand.of(m, fq.integrand, fn.states)
+    assert poly is not None
+    x, w = _gauss(nodes)
+    idx = [m.states.index(s) for s in fn.states]
+    by_nodes = _quadrature(fn, hist, float(fq.a), float(fq.b), x, w, subdivide, idx)
+    by_moments = poly.integrate(hist, float(fq.a), float(fq.b), x, w, subdivide, idx)
+    # |values| ≤ 3 on the region, degree ≤ 4, ≤ 4 terms: rounding of either sum is ≪ 1e-11
+    np.testing.assert_allclose(by_moments, by_nodes, rtol=1e-13, atol=1e-11)
+
+
+def test_non_polynomial_integrands_keep_the_node_quadrature(model) -> None:
+    """sin(x)·y is not a state polynomial: no moment plan, and the value is still the Gauss rule."""
+    from certify.numeric.history import _PolyIntegrand
+
+    x, y = model.state_symbols
+    assert _PolyIntegrand.of(model, sp.sin(x) * y, ("x", "y")) is None
+    assert _PolyIntegrand.of(model, x**5, ("x",)) is None  # above POLY_DEGREE: nodes are cheaper
+    assert _PolyIntegrand.of(model, THETA * x**3, ("x",)) is not None

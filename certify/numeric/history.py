@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -37,6 +38,7 @@ __all__ = [
     "History",
     "default_edges",
     "evaluate_features",
+    "integral_spec",
     "region_box",
     "sample_histories",
 ]
@@ -274,28 +276,158 @@ def evaluate_features(
         elif isinstance(feat, DelayFeature):
             out[r] = hist.value_at(-float(feat.tau))[:, index[feat.state]]
         elif isinstance(feat, IntegralFeature | DoubleIntegralFeature):
-            if isinstance(feat, IntegralFeature):
-                q, a, b = feat.integrand, float(feat.a), float(feat.b)
-            else:
-                from certify.model.features import THETA
-
-                # ∫_{-τ}^0 ∫_s^0 q dθ ds = ∫_{-τ}^0 (θ + τ) q(φ(θ)) dθ  (Fubini)
-                q = (THETA + feat.tau) * feat.integrand
-                a, b = -float(feat.tau), 0.0
             # keyed by the feature symbol, which names its integrand uniquely (an srepr key
             # cost more than the quadrature on small batches)
             key = (type(feat), sym)
             if key not in cache:
-                cache[key] = (integrand_function(model, q), _exact_nodes(model, q))
-            fn, exact = cache[key]
+                q, a, b = integral_spec(feat)
+                fn = integrand_function(model, q)
+                cache[key] = (fn, _exact_nodes(model, q), _PolyIntegrand.of(model, q, fn.states), a, b)
+            fn, exact, poly, a, b = cache[key]
             # A polynomial integrand of degree d on linear pieces is integrated exactly
             # by ⌊d/2⌋+1 Gauss nodes; more nodes cost time and change only rounding.
             g = nodes if exact is None else min(nodes, exact)
             xg, wg = (x, w) if g == nodes else _gauss(g)
             used = [index[name] for name in fn.states]
-            out[r] = _quadrature(fn, hist, a, b, xg, wg, subdivide, used)
+            if poly is not None:
+                out[r] = poly.integrate(hist, a, b, xg, wg, subdivide, used)
+            else:
+                out[r] = _quadrature(fn, hist, a, b, xg, wg, subdivide, used)
         else:  # pragma: no cover
             raise TypeError(feat)
+    return out
+
+
+def integral_spec(feat: IntegralFeature | DoubleIntegralFeature) -> tuple[sp.Expr, float, float]:
+    """``(q, a, b)`` with the feature equal to ``∫_a^b q(φ(θ), θ) dθ``.
+
+    A double integral ``∫_{-τ}^0 ∫_s^0 q dθ ds`` is ``∫_{-τ}^0 (θ + τ) q(φ(θ)) dθ`` (Fubini).
+    """
+    if isinstance(feat, IntegralFeature):
+        return feat.integrand, float(feat.a), float(feat.b)
+    from certify.model.features import THETA
+
+    return (THETA + feat.tau) * feat.integrand, -float(feat.tau), 0.0
+
+
+#: Largest state degree, and most distinct end-value products, for the moment quadrature.
+POLY_DEGREE = 4
+POLY_PRODUCTS = 64
+
+
+@dataclass(frozen=True, eq=False)
+class _PolyIntegrand:
+    """An integrand polynomial in the states, ``q = Σ_k c_k(θ) Π_j x_j^{e_kj}``, integrated by moments.
+
+    On a linear piece ``x_j(θ) = (1 − s) L_j + s R_j`` (``s`` the piece's own coordinate), so
+    ``∫ c_k(θ) Π x_j^{e_kj} dθ`` is a polynomial in the end values ``L, R`` whose
+    coefficients are moments ``∫ c_k(θ) (1 − s)^{d−m} s^m dθ``.  The moments are taken by
+    the *same* Gauss–Legendre rule (nodes, pieces, subdivisions) as :func:`_quadrature`, so
+    the two give the same number up to rounding — the same rule, evaluated as a few products
+    of end values per piece instead of interpolating every state at every node.  On the
+    ring's ``e^{λθ} x²`` that is three products of ``(B, pieces)`` arrays instead of 96
+    node evaluations per history (≈ 6× faster; benchmarks/README.md).
+    """
+
+    terms: tuple[tuple[tuple[int, ...], Any], ...]  # (state positions with multiplicity, c(θ))
+    _plans: dict = field(default_factory=dict, repr=False)
+
+    @staticmethod
+    def of(model: Model, q: sp.Expr, states: Sequence[str]) -> _PolyIntegrand | None:
+        """The decomposition of ``q`` over ``states`` (``fn.states`` order), or None if ``q`` is not
+        a polynomial of degree ≤ :data:`POLY_DEGREE` in them with coefficients in ``θ`` alone."""
+        from certify.model.features import THETA
+
+        q = sp.sympify(q).xreplace(model.values)
+        syms = [model.features.states[s] for s in states]
+        if not syms or not q.is_polynomial(*syms):
+            return None
+        poly = sp.Poly(q, *syms)
+        terms = []
+        for monom, coeff in poly.terms():
+            if not coeff.free_symbols <= {THETA} or sum(monom) > POLY_DEGREE:
+                return None
+            f = sp.lambdify([THETA], coeff, modules="numpy")
+            factors = tuple(j for j, e in enumerate(monom) for _ in range(e))
+            terms.append((factors, f))
+        keys = {k for fac, _ in terms for k in _expansion(fac)}
+        return _PolyIntegrand(tuple(terms)) if len(keys) <= POLY_PRODUCTS else None
+
+    def _plan(self, edges: np.ndarray, a: float, b: float, x: np.ndarray, w: np.ndarray,
+              subdivide: int) -> tuple[np.ndarray, list[tuple[tuple[int, ...], tuple[int, ...], np.ndarray]]]:
+        """``(live pieces, [(L factors, R factors, weight per live piece)])`` for one rule (cached)."""
+        key = (edges.tobytes(), a, b, x.size, subdivide)
+        plan = self._plans.get(key)
+        if plan is not None:
+            return plan
+        lo = np.maximum(edges[:-1], a)
+        hi = np.minimum(edges[1:], b)
+        live = np.nonzero(hi > lo)[0]
+        ek, ek1 = edges[live][:, None], edges[live + 1][:, None]
+        acc: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+        with np.errstate(all="ignore"):
+            for part in range(subdivide):  # the pieces, parts and nodes of _quadrature
+                plo = lo[live] + (hi[live] - lo[live]) * part / subdivide
+                phi = lo[live] + (hi[live] - lo[live]) * (part + 1) / subdivide
+                half = 0.5 * (phi - plo)
+                theta = 0.5 * (phi + plo)[:, None] + half[:, None] * x[None, :]  # (P', G)
+                s = (theta - ek) / (ek1 - ek)
+                hw = half[:, None] * w[None, :]
+                for factors, c in self.terms:
+                    cw = hw * np.broadcast_to(np.asarray(c(theta), dtype=float), theta.shape)
+                    d = len(factors)
+                    mom = [(cw * (1 - s) ** (d - m) * s**m).sum(axis=1) for m in range(d + 1)]
+                    for k, count in _expansion(factors).items():
+                        acc[k] = acc.get(k, 0.0) + count * mom[len(k[1])]
+        plan = (live, [(lk, rk, np.asarray(v, dtype=float)) for (lk, rk), v in acc.items()])
+        self._plans[key] = plan
+        return plan
+
+    def integrate(self, hist: History, a: float, b: float, x: np.ndarray, w: np.ndarray,
+                  subdivide: int, used: Sequence[int]) -> np.ndarray:
+        """The Gauss–Legendre ``∫_a^b q dθ`` of :func:`_quadrature` for every history, by moments."""
+        live, prods = self._plan(hist.edges, a, b, x, w, subdivide)
+        B = hist.batch
+        total = np.zeros(B)
+        if not live.size or not B:
+            return total
+        # a contiguous run of pieces as a slice: fancy indexing the (B, n, P) arrays cost
+        # more than the whole quadrature
+        sl = slice(int(live[0]), int(live[-1]) + 1) if live[-1] - live[0] + 1 == live.size else live
+        for i in range(0, B, MOMENT_CHUNK):
+            rows = slice(i, i + MOMENT_CHUNK)
+            L = [np.ascontiguousarray(hist.left[rows, j, sl]) for j in used]  # (b, P') per state
+            R = [np.ascontiguousarray(hist.right[rows, j, sl]) for j in used]
+            t = total[rows]
+            with np.errstate(all="ignore"):
+                for lk, rk, wv in prods:
+                    ends = [L[j] for j in lk] + [R[j] for j in rk]
+                    if not ends:
+                        t += wv.sum()
+                        continue
+                    p = ends[0] if len(ends) == 1 else ends[0] * ends[1]
+                    for e in ends[2:]:
+                        p *= e
+                    t += p @ wv
+        return total
+
+
+#: Histories per moment-quadrature chunk: ``(chunk, pieces)`` end-value slices per state.
+MOMENT_CHUNK = 16384
+
+
+@functools.lru_cache(maxsize=256)
+def _expansion(factors: tuple[int, ...]) -> dict[tuple[tuple[int, ...], tuple[int, ...]], int]:
+    """``Π_t ((1 − s) L_{f_t} + s R_{f_t})`` as ``{(L factors, R factors): multiplicity}``.
+
+    The power of ``s`` of a product is its number of right-end factors; equal products from
+    different subsets (repeated factors) are merged with their multiplicity."""
+    out: dict[tuple[tuple[int, ...], tuple[int, ...]], int] = {}
+    d = len(factors)
+    for mask in range(1 << d):
+        lk = tuple(sorted(factors[t] for t in range(d) if not mask >> t & 1))
+        rk = tuple(sorted(factors[t] for t in range(d) if mask >> t & 1))
+        out[(lk, rk)] = out.get((lk, rk), 0) + 1
     return out
 
 
@@ -337,6 +469,7 @@ def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int,
     live = np.nonzero(hi > lo)[0]
     total = np.zeros(hist.batch)
     cols = list(used)
+    sl = slice(int(live[0]), int(live[-1]) + 1) if live.size and live[-1] - live[0] + 1 == live.size else live
     for part in range(subdivide):
         plo = lo[live] + (hi[live] - lo[live]) * part / subdivide
         phi = lo[live] + (hi[live] - lo[live]) * (part + 1) / subdivide
@@ -344,8 +477,8 @@ def _quadrature(fn, hist: History, a: float, b: float, x, w, subdivide: int,
         theta = 0.5 * (phi + plo)[:, None] + half[:, None] * x[None, :]  # (P', G)
         ek, ek1 = e[live][:, None], e[live + 1][:, None]
         frac = (theta - ek) / (ek1 - ek)  # (P', G)
-        L = hist.left[:, cols][:, :, live][..., None]
-        R = hist.right[:, cols][:, :, live][..., None]
+        L = hist.left[:, cols][:, :, sl][..., None]
+        R = hist.right[:, cols][:, :, sl][..., None]
         vals = L + (R - L) * frac[None, None]  # (B, n_used, P', G)
         q = fn({name: vals[:, j] for j, name in enumerate(fn.states)}, theta[None])
         q = np.broadcast_to(q, (hist.batch, *theta.shape))
