@@ -99,12 +99,7 @@ class History:
         for k, v in self.points.items():
             if abs(k - theta) <= 1e-12 * max(1.0, abs(theta)):
                 return v
-        e = self.edges
-        if theta >= 0.0:
-            return self.right[:, :, -1]
-        k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
-        w = (theta - e[k]) / (e[k + 1] - e[k])
-        return self.left[:, :, k] * (1 - w) + self.right[:, :, k] * w
+        return _piece_value(self.edges, self.left, self.right, theta)
 
     def sup_norm(self, center: np.ndarray | None = None) -> np.ndarray:
         """``‖φ − center‖ = sup_θ |φ(θ) − center|`` (Euclidean in Rⁿ), ``(B,)``."""
@@ -126,6 +121,15 @@ class History:
             thetas.append(t)
             vals.append(self.left[:, :, k:k + 1] * (1 - w) + self.right[:, :, k:k + 1] * w)
         return np.concatenate(thetas), np.concatenate(vals, axis=2)
+
+
+def _piece_value(e: np.ndarray, left: np.ndarray, right: np.ndarray, theta: float) -> np.ndarray:
+    """The right-continuous value of the linear pieces at ``θ`` (point values aside), ``(B, n)``."""
+    if theta >= 0.0:
+        return right[:, :, -1]
+    k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
+    w = (theta - e[k]) / (e[k + 1] - e[k])
+    return left[:, :, k] * (1 - w) + right[:, :, k] * w
 
 
 def default_edges(model: Model, pieces: int = 16) -> np.ndarray:
@@ -224,16 +228,9 @@ def sample_histories(
     left = np.concatenate(lefts)
     right = np.concatenate(rights)
     if any_points:
-        hist = History(e, left, right)
         for t0, blocks in point_blocks.items():
-            filled, start = [], 0
-            for blk, L in zip(blocks, lefts):
-                cnt = L.shape[0]
-                if blk is None:
-                    filled.append(hist[start:start + cnt].value_at(t0))
-                else:
-                    filled.append(blk)
-                start += cnt
+            filled = [_piece_value(e, L, R, t0) if blk is None else blk
+                      for blk, L, R in zip(blocks, lefts, rights)]
             pts[t0] = np.concatenate(filled)
     return History(e, left, right, pts)
 
