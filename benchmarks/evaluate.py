@@ -1,9 +1,11 @@
 """Batched evaluation of a_i and b_i of models/scalar_delay.toml on 10⁵ histories.
 
 Issue 2: "finishes in well under a second".  Prints histories/second for each stage
-(sampling, feature evaluation by quadrature, compiled evaluation) and end to end,
-and, in the same run, the baseline: plain ``sympy.lambdify`` of a_i and b_i
-without CSE, called once per history in a Python loop (on 10³ histories, scaled).
+(sampling, feature evaluation by quadrature — by moments, the integrand being a state
+polynomial — compiled evaluation) and end to end, and, in the same run, the baselines:
+plain ``sympy.lambdify`` of a_i and b_i without CSE, called once per history in a Python
+loop (on 10³ histories, scaled); the quadrature node by node (chunked: today's path for
+non-polynomial integrands) and unchunked with 6 nodes (the first core).
 
     python benchmarks/evaluate.py [--n 100000] [--seed 0]
 """
@@ -80,10 +82,18 @@ def main() -> None:
     fq = integrand_function(model, feat.integrand)
     xg, wg = H._gauss(6)
     chunk, H.CHUNK = H.CHUNK, 10**12
-    t_q6, q6 = _best(lambda: H._quadrature(fq, hist, float(feat.a), float(feat.b), xg, wg, 1,
-                                           model.states), args.repeat)
+    used = [model.states.index(s) for s in fq.states]
+    t_q6, q6 = _best(lambda: H._quadrature(fq, hist, float(feat.a), float(feat.b), xg, wg, 1, used),
+                     args.repeat)
     H.CHUNK = chunk
     assert np.allclose(q6, F[syms.index(integral)], rtol=1e-12, atol=1e-12)
+    # the same Gauss rule node by node, chunked: what evaluate_features does for integrands
+    # that are not polynomials in the states (polynomial ones go by moments)
+    exact = H._exact_nodes(model, feat.integrand)
+    xe, we = H._gauss(6 if exact is None else min(6, exact))
+    t_qn, qn = _best(lambda: H._quadrature(fq, hist, float(feat.a), float(feat.b), xe, we, 1, used),
+                     args.repeat)
+    assert np.allclose(qn, F[syms.index(integral)], rtol=1e-12, atol=1e-12)
     print("model: scalar_delay (k=1, r=0.1: ρ(V) brings in the integral), "
           f"features: {[str(s) for s in syms]}, n = {n}, seed = {args.seed}")
     print(f"{'stage':34s} {'seconds':>9s} {'histories/s':>14s}")
@@ -93,10 +103,12 @@ def main() -> None:
     print(f"{'baseline: per-history loop, a, b':34s} {t_loop_scaled:9.4f} {n / t_loop_scaled:14.3e}"
           f"   (measured on {m}, scaled)")
     print(f"{'baseline quadrature (6 nodes, unchunked)':34s} {t_q6:9.4f} {n / t_q6:14.3e}")
+    print(f"{'baseline quadrature (nodes, chunked)':34s} {t_qn:9.4f} {n / t_qn:14.3e}"
+          "   (the rule node by node: non-polynomial integrands)")
     print(f"{'baseline end to end (+ sampling, features)':34s} "
           f"{t_s + t_q6 + t_loop_scaled:9.4f}")
     print(f"speed-up: compiled evaluation {t_loop_scaled / t_e:.0f}x over the loop, "
-          f"quadrature {t_q6 / t_f:.1f}x over the previous core; "
+          f"quadrature {t_q6 / t_f:.1f}x over the previous core, {t_qn / t_f:.1f}x over nodes; "
           f"end to end under a second: {total < 1.0}")
 
 
