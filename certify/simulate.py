@@ -411,10 +411,12 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
             assert isinstance(feat, IntegralFeature | DoubleIntegralFeature)
             q, a, b = integral_spec(feat)
             fn = integrand_function(model, q)
-            states = model.states
+            # only the states the integrand reads: a dict of every state per call made a
+            # network's monitoring O(N²) per step
+            cols = tuple((s, index[s]) for s in fn.states)
 
-            def qf(xs, theta, fn=fn, states=states):
-                vals = {s: xs[:, j, :] for j, s in enumerate(states)}
+            def qf(xs, theta, fn=fn, cols=cols):
+                vals = {s: xs[:, j, :] for s, j in cols}
                 return np.broadcast_to(fn(vals, theta[None, :]), (xs.shape[0], theta.size))
 
             integrals.append(IntegralSpec(qf, a, b, name=str(sym),

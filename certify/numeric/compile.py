@@ -98,7 +98,10 @@ class Evaluator:
             if k == 0:
                 arr = np.zeros((*batch, r if c == 1 else c) if 1 in (r, c) else (*batch, r, c))
             else:
-                arr = np.ascontiguousarray(np.moveaxis(buf[pos:pos + k], 0, -1))
+                blk = buf[pos:pos + k]
+                # a transpose for the usual 1-D batch: np.moveaxis's axis normalisation cost
+                # ~18 µs per output, which dominated a network's simulation step
+                arr = np.ascontiguousarray(blk.T if blk.ndim == 2 else np.moveaxis(blk, 0, -1))
                 if r != 1 and c != 1:
                     arr = arr.reshape(*batch, r, c)
             pos += k
