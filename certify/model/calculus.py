@@ -48,8 +48,14 @@ def dplus(expr: sp.Expr, features: FeatureTable) -> sp.Expr:
 
 def _at(q: sp.Expr, instant: sp.Expr, features: FeatureTable) -> sp.Expr:
     """``q(φ(instant), instant)``: state symbols become point features at ``instant``."""
-    subs = {sym: features.point(name, instant) for name, sym in features.states.items()
-            if sym in q.free_symbols}
+    # over q's own symbols, not every state of the model: free_symbols per state made deriving
+    # a network O(N²) (≈ 0.18 s per subsystem at N = 10⁴)
+    subs = {}
+    for sym in q.free_symbols:
+        if features.is_feature(sym):
+            feat = features.feature(sym)
+            if isinstance(feat, StateFeature):
+                subs[sym] = features.point(feat.state, instant)
     subs[THETA] = instant
     return q.xreplace(subs)
 

@@ -36,17 +36,26 @@ _BARRIER = (("h", "h"), ("B", "B"), ("B1", "B1"), ("LfB1", "LfB1"), ("LgB1", "Lg
 _SLIDING = (("U", "U"), ("H", "H"), ("F", "F"), ("G", "G"), ("L", "L"))
 
 
-def quantities(model: Model) -> dict[str, sp.Expr | sp.ImmutableMatrix]:
-    """Every named derived quantity of a model (symbolic, parameters as symbols)."""
+def quantities(model: Model, names: Sequence[str] | None = None) -> dict[str, sp.Expr | sp.ImmutableMatrix]:
+    """The named derived quantities of a model (symbolic, parameters as symbols): all, or ``names``.
+
+    Only the requested ones are built: some are derived lazily (``scale``'s ``Abs`` terms cost
+    ~20 ms a functional), and a simulation asks for ``f``, ``g`` and ``V`` alone.  Unknown
+    names are left out (:func:`evaluator` reports them).
+    """
+    want = None if names is None else set(names)
     d = model.derived
     out: dict[str, sp.Expr | sp.ImmutableMatrix] = {}
     for sub in model.subsystems:
-        out[f"f[{sub.name}]"] = sp.ImmutableMatrix(sub.f)
-        out[f"g[{sub.name}]"] = sub.g
+        for key, val in ((f"f[{sub.name}]", None), (f"g[{sub.name}]", sub.g)):
+            if want is None or key in want:
+                out[key] = sp.ImmutableMatrix(sub.f) if val is None else val
     for table, terms in ((_LYAPUNOV, d.lyapunov), (_BARRIER, d.barriers), (_SLIDING, d.sliding)):
         for name, t in terms.items():
             for prefix, attr in table:
-                out[f"{prefix}[{name}]"] = getattr(t, attr)
+                key = f"{prefix}[{name}]"
+                if want is None or key in want:
+                    out[key] = getattr(t, attr)
     return out
 
 
@@ -167,11 +176,11 @@ def evaluator(model: Model, names: Sequence[str] | None = None) -> Evaluator:
     cache: dict = model.__dict__.setdefault("_evaluators", {})
     key = tuple(names) if names is not None else None
     if key not in cache:
-        q = quantities(model)
+        q = quantities(model, names)
         if names is not None:
             unknown = [n for n in names if n not in q]
             if unknown:
-                raise KeyError(f"unknown quantities {unknown}; known: {sorted(q)}")
+                raise KeyError(f"unknown quantities {unknown}; known: {sorted(quantities(model))}")
             q = {n: q[n] for n in names}
         cache[key] = compile_quantities(q, model.values, model.features.symbols())
     return cache[key]
@@ -182,7 +191,8 @@ def integrand_function(model: Model, integrand: sp.Expr):
     from certify.model.features import THETA
 
     q = sp.sympify(integrand).xreplace(model.values)
-    syms = [s for s in model.state_symbols if s in q.free_symbols]
+    free = q.free_symbols  # once: per state it cost ~0.17 s per integral at N = 10⁴
+    syms = [s for s in model.state_symbols if s in free]
     fn = sp.lambdify([*syms, THETA], q, modules="numpy", cse=True, dummify=True,
                      printer=_NumPyPrinter())
     names = [str(s) for s in syms]
