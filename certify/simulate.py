@@ -34,6 +34,7 @@ from certify.model.features import (
 from certify.model.system import Model
 from certify.numeric.compile import evaluator, integrand_function
 from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, Trajectory, integrate
+from certify.numeric.history import integral_spec
 
 __all__ = ["REACH_TOLERANCE", "SimulationResult", "initial_history", "simulate"]
 
@@ -407,17 +408,15 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
                 delays.append(tau)
             plan.append(("d", delays.index(tau), index[feat.state]))
         else:
-            if isinstance(feat, IntegralFeature):
-                q, a, b = feat.integrand, float(feat.a), float(feat.b)
-            else:
-                assert isinstance(feat, DoubleIntegralFeature)
-                q = (THETA + feat.tau) * feat.integrand  # Fubini, as in evaluate_features
-                a, b = -float(feat.tau), 0.0
+            assert isinstance(feat, IntegralFeature | DoubleIntegralFeature)
+            q, a, b = integral_spec(feat)
             fn = integrand_function(model, q)
-            states = model.states
+            # only the states the integrand reads: a dict of every state per call made a
+            # network's monitoring O(N²) per step
+            cols = tuple((s, index[s]) for s in fn.states)
 
-            def qf(xs, theta, fn=fn, states=states):
-                vals = {s: xs[:, j, :] for j, s in enumerate(states)}
+            def qf(xs, theta, fn=fn, cols=cols):
+                vals = {s: xs[:, j, :] for s, j in cols}
                 return np.broadcast_to(fn(vals, theta[None, :]), (xs.shape[0], theta.size))
 
             integrals.append(IntegralSpec(qf, a, b, name=str(sym),
