@@ -172,6 +172,12 @@ def test_fast_path_builds_the_model_parsing_every_instance_builds(monkeypatch, l
     assert _features(fast) == _features(slow)
 
 
+def test_feature_order_is_the_written_out_rings_in_every_process():
+    # known answer: tests/data/ring_explicit.toml is models/ring.toml at p = 8 table by table
+    fam, ring = load_model(RING), load_model(ROOT / "tests" / "data" / "ring_explicit.toml")
+    assert [s.name for s in fam.features.symbols()] == [s.name for s in ring.features.symbols()]
+
+
 @pytest.mark.parametrize("p", [8, 23, 120])
 def test_renamed_feature_labels_are_what_label_gives(p):
     m = load_model(RING, overrides={"p": p})
