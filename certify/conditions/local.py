@@ -618,15 +618,14 @@ def _outputs(st: Structure, hist: History, inst: np.ndarray, nodes: int
 
 def _evaluate(
     st: Structure, hist: History, inst: np.ndarray, nodes: int, project: bool = True
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, History]:
-    """Decrease: ``(margin, scale, features, converged, moved history)`` for rows of ``inst``."""
-    cols, fsyms = _columns(st, hist, inst, nodes, st.evaluator)
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, History]:
+    """Decrease: ``(margin, scale, converged, moved history)`` for rows of ``inst``."""
+    cols, _ = _columns(st, hist, inst, nodes, st.evaluator)
     ok = np.ones(hist.batch, dtype=bool)
     if project and st.jac is not None:
         ok, cols, hist = _project(st, hist, cols, inst, nodes)
     out = st.evaluator({s: cols[s] for s in st.evaluator.features})
-    Fm = np.array([cols[s] for s in fsyms]) if fsyms else np.zeros((0, hist.batch))
-    return out["m"], out["scale"], Fm, ok, hist
+    return out["m"], out["scale"], ok, hist
 
 
 def _project(st: Structure, hist: History, cols: dict, inst: np.ndarray, nodes: int,
@@ -1106,7 +1105,7 @@ class _Decrease:
 
     def reduce(self, st, h, inst, samp, units, settings, i0, N) -> _Partial:
         hist = _boxed(h, st.lo[inst], st.hi[inst])
-        m, scale, _, ok, moved = _evaluate(st, hist, inst, settings.nodes)
+        m, scale, ok, moved = _evaluate(st, hist, inst, settings.nodes)
         valid = ok & _nonzero(st, moved, inst)
         finite = valid & np.isfinite(m)
         r = inst - i0
@@ -1133,7 +1132,7 @@ class _Decrease:
         found: list[tuple[np.ndarray, dict]] = []  # (instances, history data) to confirm
         if inst.size:  # the kept samples, re-evaluated as they were stored (already on the set)
             h = _hist_of(d, st.edges, st.instants)
-            m, s, _, ok, _ = _evaluate(st, h, inst, settings.nodes, project=False)
+            m, s, ok, _ = _evaluate(st, h, inst, settings.nodes, project=False)
             v = np.nonzero(ok & relative_violation(m, s, settings))[0]
             found.append((inst[v], {n: a[v] for n, a in d.items()}))
         searching = bool(settings.search and inst.size)
@@ -1141,14 +1140,14 @@ class _Decrease:
 
             def objective(L, R, P, rows):
                 hh = _hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
-                m, sc, _, ok, _ = _evaluate(st, hh, inst[rows], settings.nodes)
+                m, sc, ok, _ = _evaluate(st, hh, inst[rows], settings.nodes)
                 v = relative_margin(m, sc)
                 return np.where(ok & _nonzero(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
 
             L, R, P, _ = _es(objective, d["left"], d["right"], d["points"], st.lo[inst], st.hi[inst],
                              streams, min(settings.search_iterations, SEARCH_STEPS), centre=st.x_eq[inst])
             best = _hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
-            m, s, _, ok, moved = _evaluate(st, best, inst, settings.nodes)
+            m, s, ok, moved = _evaluate(st, best, inst, settings.nodes)
             viol = ok & np.isfinite(m) & relative_violation(m, s, settings) & _nonzero(st, moved, inst)
             v = np.nonzero(viol)[0]
             found.append((inst[v], _hist_data(moved, st.instants, v)))
