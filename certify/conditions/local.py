@@ -1725,20 +1725,41 @@ def _by_block(units: Sequence[tuple[int, int]]) -> dict[int, list[int]]:
     return by_block
 
 
-def _in_process_map(task: _Task, jobs: Sequence[Any]) -> Iterator[Any]:
-    """``map(task, jobs)``, each block's histories drawn in a helper thread ahead of its turn.
+class _Lookahead:
+    """Calls ``fns[0], fns[1], …`` in order, each in a helper thread once the caller says so.
 
-    Drawing (:func:`~certify.numeric.history.sample_histories`) is a pure function of the
-    unit's seed: drawn one block ahead while the previous block is reduced and searched,
-    each unit gets the numbers it gets in turn, and the results are those of ``map``.
-    One more block's histories are held at a time (at most ``UNIT_INSTANCES ×
-    UNIT_SAMPLES`` rows)."""
+    :meth:`take` returns the next result (computed now if it was not started);
+    :meth:`ahead` starts the next one in the background.  Each call is a pure function of
+    its arguments (a unit's draw from its own seed), so where it runs changes nothing."""
+
+    def __init__(self, ex: ThreadPoolExecutor, fns: Sequence[Callable[[], Any]]):
+        self._ex, self._fns, self._next, self._pending = ex, fns, 0, None
+
+    def ahead(self) -> None:
+        if self._pending is None and self._next < len(self._fns):
+            self._pending = self._ex.submit(self._fns[self._next])
+            self._next += 1
+
+    def take(self) -> Any:
+        self.ahead()
+        fut, self._pending = self._pending, None
+        return fut.result()
+
+
+def _in_process_map(task: _Task, jobs: Sequence[Any]) -> Iterator[Any]:
+    """``map(task, jobs)``, the next block's histories drawn in a helper thread during a search.
+
+    :meth:`_Task.__call__` starts the next draw once a block is reduced (its histories
+    released), so it overlaps the block's search — the drawing temporaries never meet the
+    reduction's — and each unit gets the numbers it gets in turn
+    (:func:`~certify.numeric.history.sample_histories` from the unit's own seed): the
+    results are those of ``map``."""
     jobs = list(jobs)
-    per_job = [task.draws(job) for job in jobs]
-    flat = [d for ds in per_job for d in ds]
-    with _prefetch(lambda k: flat[k](), len(flat)) as drawn:
-        for job, ds in zip(jobs, per_job):
-            yield task(job, (next(drawn) for _ in ds))  # taken block by block
+    flat = [d for job in jobs for d in task.draws(job)]
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="certify-local-sample") as ex:
+        drawn = _Lookahead(ex, flat)
+        for job in jobs:
+            yield task(job, drawn)
 
 
 @dataclass(frozen=True, eq=False)
@@ -1765,8 +1786,8 @@ class _Task:
         return [functools.partial(_draw, st, self.settings, ib, sbs, total)
                 for ib, sbs in _by_block(units).items()]
 
-    def __call__(self, job, drawn: Iterable[Any] | None = None):
-        """The job's results; ``drawn`` the results of :meth:`draws` if the caller made them."""
+    def __call__(self, job, drawn: _Lookahead | None = None):
+        """The job's results; ``drawn`` gives :meth:`draws`' results if the caller makes them."""
         if job[0] == "finish":
             _, j, items = job
             st = self.sts[j]
@@ -1778,13 +1799,16 @@ class _Task:
         total = kind.total(self.settings)
         nsb = -(-total // UNIT_SAMPLES)
         by_block = _by_block(units)
-        draws = iter(drawn) if drawn is not None else (d() for d in self.draws(job))
+        draws = iter(self.draws(job))
         out, complete = [], []
         for ib, sbs in by_block.items():
             i0 = ib * UNIT_INSTANCES
             N = min(UNIT_INSTANCES, len(st.instances) - i0)
-            h, inst, samp, us = next(draws)
+            h, inst, samp, us = drawn.take() if drawn is not None else next(draws)()
             part = kind.reduce(st, h, inst, samp, us, self.settings, i0, N)
+            del h, us  # the block's histories: released before the next block is drawn
+            if drawn is not None:
+                drawn.ahead()
             if len(set(sbs)) == nsb:
                 complete.append((ib, part))
             else:
