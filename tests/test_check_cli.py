@@ -58,3 +58,14 @@ def test_bad_input_exit_2(tmp_path, args):
 
 def test_bad_samples_exit_2():
     assert main(["check", str(DATA / "dscp_holds.toml"), "--samples", "0", "--quiet"]) == 2
+
+
+def test_prove_on_a_large_family_is_refused_with_exit_2(tmp_path, capsys):
+    """--prove would derive every condition over the whole network: a clear error, not a hang."""
+    from certify.conditions.check_cmd import FAMILY_PROVE_MAX
+
+    p = FAMILY_PROVE_MAX + 1
+    code, doc = _run(tmp_path, ROOT / "models" / "ring.toml", "--set", f"p={p}", "--prove")
+    err = capsys.readouterr().err
+    assert code == 2 and doc is None
+    assert f"{p} subsystems" in err and "Run without --prove" in err and "Traceback" not in err

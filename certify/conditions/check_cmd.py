@@ -12,7 +12,9 @@ Models with families (``count = N`` tables) are checked locally
 ``mclf.decrease``, ``dscp`` and ``mclf.small_gain`` from each subsystem's neighbourhood
 (``--samples`` histories per subsystem and condition), in-process or with ``--workers`` /
 ``--scheduler`` on dask; barrier and sliding conditions by the full checker in-process.
-``--prove`` uses the full checker for every condition.
+``--prove`` uses the full checker for every condition, which derives every condition over
+the whole network: it is refused above :data:`FAMILY_PROVE_MAX` subsystems (the local check
+proves ``mclf.small_gain`` exactly without it).
 
 Prints a table (condition, status, worst margin, samples, message) on stdout; a
 progress bar on stderr when stderr is a terminal (``--quiet`` turns it off).  Exit
@@ -68,6 +70,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", metavar="URL", default=None,
                    help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
 
+
+#: --prove on a family model runs the full checker and the provers over the whole network
+#: (ring: 19 s at p = 8, 75 s at p = 50, growing faster than N): refused above this many subsystems
+FAMILY_PROVE_MAX = 64
 
 #: above this many conditions (a family of thousands) the table lists only the conditions that
 #: are not proved or passed, after a summary per kind; --json has every one
@@ -163,6 +169,12 @@ def run(args: argparse.Namespace) -> int:
     if dist and str(args.jobs).strip().lower() != "auto" and jobs > 1:
         raise UsageError("--jobs and --workers/--scheduler are two ways to parallelise: "
                          "use one of them")
+    if args.prove and model.families and len(model.subsystems) > FAMILY_PROVE_MAX:
+        raise UsageError(
+            f"--prove: this model's families have {len(model.subsystems)} subsystems; --prove runs the "
+            "full checker and the provers over the whole network (every condition derived over every "
+            f"subsystem), which is refused above {FAMILY_PROVE_MAX} subsystems. Run without --prove: "
+            "families are checked locally per neighbourhood and mclf.small_gain is proved exactly there")
     if dist and not model.families:
         raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
                          "this model has none: run without them")
