@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
+from _browser import probe_page
 
 from certify.conditions.base import CheckSettings
 from certify.model.loader import load_model
@@ -129,44 +128,10 @@ def test_svg_deterministic():
     assert a == b and a.startswith("<svg")
 
 
-_PROBE = """<script>
-window.__errors = [];
-window.addEventListener('error', e => window.__errors.push(String(e.message || e.type)), true);
-window.addEventListener('load', () => {
-  const svgs = [...document.querySelectorAll('svg')];
-  const empty = svgs.filter(s => { const r = s.getBoundingClientRect();
-    return !(r.width > 0 && r.height > 0 && s.querySelectorAll('path,use,rect,circle').length > 0); });
-  const imgs = [...document.querySelectorAll('img')].filter(i => !(i.naturalWidth > 0));
-  const rows = document.querySelectorAll('#verdict-table tbody tr').length;
-  const res = performance.getEntriesByType('resource').map(r => r.name);
-  const p = document.createElement('pre'); p.id = '__probe';
-  p.textContent = JSON.stringify({errors: window.__errors, svgs: svgs.length, empty: empty.length,
-                                  badimgs: imgs.length, rows: rows, fetches: res});
-  document.body.appendChild(p);
-});
-</script>"""
-
-
 @pytest.mark.browser
 def test_renders_in_headless_chromium(report, tmp_path):
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.skip("chromium is not installed (needed to render index.html headless)")
     data, out = report
-    page = (out / "index.html").read_text()
-    probed = tmp_path / "probed.html"
-    # the probe is injected into a copy only: the report itself has no script
-    probed.write_text(page.replace("<head>", "<head>" + _PROBE, 1))
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000", "--dump-dom",
-           probed.as_uri()]
-    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
-    m = re.search(r'<pre id="__probe">(.*?)</pre>', dom, re.S)
-    assert m, f"probe did not run; chromium output starts {dom[:300]!r}"
-    import html as _html
-
-    res = json.loads(_html.unescape(m.group(1)))
+    res = probe_page((out / "index.html").read_text(), tmp_path)
     assert res["errors"] == []
     assert res["fetches"] == []
     assert res["svgs"] >= 4 and res["empty"] == 0 and res["badimgs"] == 0

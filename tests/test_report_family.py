@@ -10,11 +10,10 @@ from __future__ import annotations
 import html
 import json
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
+from _browser import probe_page
 
 from certify.cli import main
 from certify.conditions.base import CheckReport, CheckSettings, ConditionResult
@@ -158,23 +157,6 @@ def test_many_subsystems_are_plotted_as_a_band(tmp_path):
     assert [len(s["final_distance"]) for s in doc["simulations"]] == [p, p]  # result.json: all
 
 
-_PROBE = """<script>
-window.__errors = [];
-window.addEventListener('error', e => window.__errors.push(String(e.message || e.type)), true);
-window.addEventListener('load', () => {
-  const svgs = [...document.querySelectorAll('svg')];
-  const empty = svgs.filter(s => { const r = s.getBoundingClientRect();
-    return !(r.width > 0 && r.height > 0 && s.querySelectorAll('path,use,rect,circle').length > 0); });
-  const p = document.createElement('pre'); p.id = '__probe';
-  p.textContent = JSON.stringify({errors: window.__errors, svgs: svgs.length, empty: empty.length,
-    kinds: document.querySelectorAll('#kind-table tbody tr').length,
-    rows: document.querySelectorAll('#verdict-table tbody tr').length,
-    fetches: performance.getEntriesByType('resource').map(r => r.name)});
-  document.body.appendChild(p);
-});
-</script>"""
-
-
 @pytest.fixture(scope="module")
 def large(tmp_path_factory):
     """p = 300 (901 conditions), few samples: simulations skipped by --simulate auto."""
@@ -196,20 +178,8 @@ def test_large_family_page_stays_small(large):
 
 @pytest.mark.browser
 def test_large_family_page_renders_in_headless_chromium(large):
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.skip("chromium is not installed (needed to render index.html headless)")
     tmp, _, doc, page, _ = large
-    probed = tmp / "probed.html"
-    probed.write_text(page.replace("<head>", "<head>" + _PROBE, 1))
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={tmp / 'profile'}", "--virtual-time-budget=5000", "--dump-dom",
-           probed.as_uri()]
-    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
-    m = re.search(r'<pre id="__probe">(.*?)</pre>', dom, re.S)
-    assert m, f"probe did not run; chromium output starts {dom[:300]!r}"
-    res = json.loads(html.unescape(m.group(1)))
+    res = probe_page(page, tmp)
     assert res["errors"] == [] and res["fetches"] == []
     assert res["svgs"] >= 1 and res["empty"] == 0
     assert res["kinds"] == 4

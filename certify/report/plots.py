@@ -150,7 +150,13 @@ def time_plot(t: np.ndarray, series: Mapping[str, np.ndarray], ylabel: str, titl
         if logy:
             y = np.where(y > 0, y, np.nan)
         ax.plot(t, y, lw=1.2, color=_COLORS[k % len(_COLORS)], label=name)
-    if logy and any(np.any(np.asarray(y) > 0) for y in series.values()):
+    positive = any(np.any(np.asarray(y) > 0) for y in series.values())
+    return _time_axes(fig, ax, ylabel, title, logy and positive, zero_line, 8 if len(series) > 1 else None)
+
+
+def _time_axes(fig, ax, ylabel: str, title: str, logy: bool, zero_line: bool, legend: int | None) -> str:
+    """The common finish of the plots against time (``legend``: its font size, None for none)."""
+    if logy:
         ax.set_yscale("log")
     if zero_line:
         ax.axhline(0.0, color="red", lw=0.8, ls="--")
@@ -158,8 +164,8 @@ def time_plot(t: np.ndarray, series: Mapping[str, np.ndarray], ylabel: str, titl
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    if len(series) > 1:
-        ax.legend(loc="best", fontsize=8)
+    if legend is not None:
+        ax.legend(loc="best", fontsize=legend)
     return to_svg(fig)
 
 
@@ -187,16 +193,7 @@ def band_plot(t: np.ndarray, values: np.ndarray, shown: Mapping[str, np.ndarray]
         if logy:
             y = np.where(y > 0, y, np.nan)
         ax.plot(t, y, lw=1.2, color=_COLORS[k % len(_COLORS)], label=name)
-    if logy and np.any(np.isfinite(v)):
-        ax.set_yscale("log")
-    if zero_line:
-        ax.axhline(0.0, color="red", lw=0.8, ls="--")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
-    return to_svg(fig)
+    return _time_axes(fig, ax, ylabel, title, logy and bool(np.any(np.isfinite(v))), zero_line, 7)
 
 
 def status_plot(t: np.ndarray, codes: np.ndarray, names: Mapping[int, str], title: str) -> str:
