@@ -34,7 +34,7 @@ from typing import Any
 from certify.conditions.base import CheckReport, CheckSettings
 from certify.errors import UsageError
 
-__all__ = ["add_arguments", "render_table", "run"]
+__all__ = ["add_arguments", "default_checker", "render_table", "run"]
 
 _STYLE = {"proved": "bold green", "passed": "green", "falsified": "bold red", "inconclusive": "yellow"}
 
@@ -129,6 +129,33 @@ def render_table(report: CheckReport, console) -> None:
     console.print(", ".join(f"{k}: {v}" for k, v in s.items()) + f"  → exit {report.exit_code}")
 
 
+def default_checker(model: Any, jobs: int = 1, workers: int | None = None, scheduler: str | None = None
+                    ) -> tuple[Any, dict[str, Any]]:
+    """``(checker, keyword arguments)`` that ``certify check`` runs on ``model`` without ``--prove``.
+
+    Models with families: :func:`certify.conditions.distributed.check_local_report` (the full
+    checker samples whole-network histories: O(N) per sample and condition, so O(N²) per family
+    and beyond reach at thousands of subsystems), in-process or on dask (``workers`` /
+    ``scheduler``); others: :func:`certify.conditions.registry.check_model` in ``jobs`` processes.
+    ``certify report`` calls this too, so the two commands cannot drift apart.
+    """
+    if model.families:
+        if jobs > 1:
+            raise UsageError(f"--jobs={jobs!r}: models with families are checked locally; use "
+                             "--workers N to run the local checking in N processes")
+        from functools import partial
+
+        from certify.conditions.distributed import check_local_report
+
+        return partial(check_local_report, workers=workers, scheduler=scheduler), {}
+    if workers is not None or scheduler is not None:
+        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
+                         "this model has none: run without them")
+    from certify.conditions.registry import check_model
+
+    return check_model, {"jobs": jobs}
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.markup import escape
@@ -180,17 +207,9 @@ def run(args: argparse.Namespace) -> int:
                          "this model has none: run without them")
     checker: Any = check_model
     if model.families and not args.prove:
-        # the full checker samples whole-network histories: O(N) per sample and condition, so
-        # O(N²) per family and beyond reach at thousands of subsystems (issue 9)
-        if jobs > 1:
-            raise UsageError(f"--jobs={args.jobs!r}: models with families are checked locally; use "
-                             "--workers N to run the local checking in N processes")
-        from functools import partial
+        from certify.conditions.distributed import executor_label
 
-        from certify.conditions.distributed import check_local_report, executor_label
-
-        checker = partial(check_local_report, workers=args.workers, scheduler=args.scheduler)
-        kw = {}
+        checker, kw = default_checker(model, jobs, args.workers, args.scheduler)
         where = executor_label(args.workers, args.scheduler)
         print(f"families: mclf.bounds/mclf.decrease/dscp/mclf.small_gain checked locally ({where}; "
               "--samples histories per subsystem neighbourhood); every other condition by the full "

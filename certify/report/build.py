@@ -161,28 +161,12 @@ def _family_margin_notes(model) -> dict[str, str]:
 
 def check_for_report(model, settings: CheckSettings, jobs: int = 1, workers: int | None = None,
                      scheduler: str | None = None) -> CheckReport:
-    """The check ``certify check`` runs on ``model`` (without ``--prove``), with its defaults.
+    """The check ``certify check`` runs on ``model`` (without ``--prove``), with its defaults
+    (:func:`certify.conditions.check_cmd.default_checker`: families locally per neighbourhood)."""
+    from certify.conditions.check_cmd import default_checker
 
-    Models with families: :func:`certify.conditions.distributed.check_local_report` (the
-    Lyapunov-side conditions per subsystem neighbourhood, in-process or on dask, the others by
-    the full checker), as ``certify check`` decides it (:mod:`certify.conditions.check_cmd`,
-    which has this logic inline in its ``run``); others:
-    :func:`certify.conditions.registry.check_model` in ``jobs`` processes.
-    """
-    dist = workers is not None or scheduler is not None
-    if model.families:
-        if jobs > 1:
-            raise UsageError(f"--jobs={jobs!r}: models with families are checked locally; use "
-                             "--workers N to run the local checking in N processes")
-        from certify.conditions.distributed import check_local_report
-
-        return check_local_report(model, settings, workers=workers, scheduler=scheduler)
-    if dist:
-        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
-                         "this model has none: run without them")
-    from certify.conditions.registry import check_model
-
-    return check_model(model, settings, jobs=jobs)
+    checker, kw = default_checker(model, jobs, workers, scheduler)
+    return checker(model, settings, **kw)
 
 
 def simulation_skip_reason(model, mode: str = "auto") -> str | None:
