@@ -64,9 +64,8 @@ The barrier and sliding conditions are not local: their domains are the product 
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -1717,51 +1716,6 @@ def _plan(st: Structure, total: int, chunk: int) -> tuple[list[list[tuple[int, i
     return [units[k : k + per] for k in range(0, len(units), per)], nsb
 
 
-def _by_block(units: Sequence[tuple[int, int]]) -> dict[int, list[int]]:
-    """A job's units as block → its sample units (in the job's order)."""
-    by_block: dict[int, list[int]] = {}
-    for ib, sb in units:
-        by_block.setdefault(ib, []).append(sb)
-    return by_block
-
-
-class _Lookahead:
-    """Calls ``fns[0], fns[1], …`` in order, each in a helper thread once the caller says so.
-
-    :meth:`take` returns the next result (computed now if it was not started);
-    :meth:`ahead` starts the next one in the background.  Each call is a pure function of
-    its arguments (a unit's draw from its own seed), so where it runs changes nothing."""
-
-    def __init__(self, ex: ThreadPoolExecutor, fns: Sequence[Callable[[], Any]]):
-        self._ex, self._fns, self._next, self._pending = ex, fns, 0, None
-
-    def ahead(self) -> None:
-        if self._pending is None and self._next < len(self._fns):
-            self._pending = self._ex.submit(self._fns[self._next])
-            self._next += 1
-
-    def take(self) -> Any:
-        self.ahead()
-        fut, self._pending = self._pending, None
-        return fut.result()
-
-
-def _in_process_map(task: _Task, jobs: Sequence[Any]) -> Iterator[Any]:
-    """``map(task, jobs)``, the next block's histories drawn in a helper thread during a search.
-
-    :meth:`_Task.__call__` starts the next draw once a block is reduced (its histories
-    released), so it overlaps the block's search — the drawing temporaries never meet the
-    reduction's — and each unit gets the numbers it gets in turn
-    (:func:`~certify.numeric.history.sample_histories` from the unit's own seed): the
-    results are those of ``map``."""
-    jobs = list(jobs)
-    flat = [d for job in jobs for d in task.draws(job)]
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="certify-local-sample") as ex:
-        drawn = _Lookahead(ex, flat)
-        for job in jobs:
-            yield task(job, drawn)
-
-
 @dataclass(frozen=True, eq=False)
 class _Task:
     """Picklable ``job → [(structure, block, finished, payload)]`` (for process or dask workers).
@@ -1776,18 +1730,7 @@ class _Task:
     sts: tuple[Structure, ...]
     settings: CheckSettings
 
-    def draws(self, job) -> list[Callable[[], Any]]:
-        """The draws of ``job``'s blocks, in :meth:`__call__`'s order (none for a finishing job)."""
-        if job[0] == "finish":
-            return []
-        _, j, units = job
-        st = self.sts[j]
-        total = _KINDS[st.kind].total(self.settings)
-        return [functools.partial(_draw, st, self.settings, ib, sbs, total)
-                for ib, sbs in _by_block(units).items()]
-
-    def __call__(self, job, drawn: _Lookahead | None = None):
-        """The job's results; ``drawn`` gives :meth:`draws`' results if the caller makes them."""
+    def __call__(self, job):
         if job[0] == "finish":
             _, j, items = job
             st = self.sts[j]
@@ -1798,17 +1741,15 @@ class _Task:
         kind = _KINDS[st.kind]
         total = kind.total(self.settings)
         nsb = -(-total // UNIT_SAMPLES)
-        by_block = _by_block(units)
-        draws = iter(self.draws(job))
+        by_block: dict[int, list[int]] = {}
+        for ib, sb in units:
+            by_block.setdefault(ib, []).append(sb)
         out, complete = [], []
         for ib, sbs in by_block.items():
             i0 = ib * UNIT_INSTANCES
             N = min(UNIT_INSTANCES, len(st.instances) - i0)
-            h, inst, samp, us = drawn.take() if drawn is not None else next(draws)()
+            h, inst, samp, us = _draw(st, self.settings, ib, sbs, total)
             part = kind.reduce(st, h, inst, samp, us, self.settings, i0, N)
-            del h, us  # the block's histories: released before the next block is drawn
-            if drawn is not None:
-                drawn.ahead()
             if len(set(sbs)) == nsb:
                 complete.append((ib, part))
             else:
@@ -1846,7 +1787,7 @@ def check_family_local(
         raise UsageError(f"kinds={list(kinds)!r}: {bad[0]!r} is not a local kind ({', '.join(LOCAL_KINDS)})")
     if not model.lyapunov:
         return []
-    mapper = map_chunks or _in_process_map
+    mapper = map_chunks or (lambda fn, xs: map(fn, xs))
     sts = tuple(st for kind in LOCAL_KINDS if kind in kinds and kind in _KINDS
                 for st in structures(model, kind))
     jobs: list[Any] = []
