@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from certify.conditions import local as L
-from certify.conditions.local import SIGMA_STOP, _deviation, _es, _rowmax, _shell, _trusted
+from certify.conditions.local import SIGMA_STOP, _es, _shell, _trusted
+from certify.conditions.lyapunov import deviation_norm as _deviation
+from certify.conditions.lyapunov import row_max as _rowmax
 from certify.numeric.history import History
 
 
@@ -175,6 +177,13 @@ def test_deviation_and_trusted_histories_are_the_plain_ones():
     for idx in ([1], [0, 2]):
         got, ref = _deviation(h, idx, centre[:, : len(idx)]), _ref_deviation(h, idx, centre[:, : len(idx)])
         assert np.array_equal(got, ref)
+        # one centre for every row: the full checker's lyapunov._deviation_norm as it was
+        c1 = centre[0, : len(idx)]
+        ends = [h.left[:, idx, :] - c1[None, :, None], h.right[:, idx, :] - c1[None, :, None]]
+        old = np.maximum(*(np.sqrt((e**2).sum(axis=1)).max(axis=1) for e in ends))
+        for v in h.points.values():
+            old = np.maximum(old, np.sqrt(((v[:, idx] - c1[None, :]) ** 2).sum(axis=1)))
+        assert np.array_equal(_deviation(h, idx, c1), old)
 
 
 def test_smallest_per_cell_is_lexsorts_order():

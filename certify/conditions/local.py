@@ -94,6 +94,7 @@ from certify.conditions.lyapunov import (
     bounds_radial_growth,
     bounds_sphere_points,
     bounds_strata,
+    deviation_norm,
     dscp_curve_text,
     dscp_effort,
     dscp_epsilon_margin,
@@ -101,6 +102,7 @@ from certify.conditions.lyapunov import (
     dscp_surrogate,
     dscp_verdict,
     relative_margin,
+    row_max,
 )
 from certify.errors import UsageError
 from certify.model.calculus import Derived, LyapunovTerms, lyapunov_terms
@@ -562,38 +564,9 @@ def _boxed(h: History, lo: np.ndarray, hi: np.ndarray) -> History:
                     {t: _box(span, lo, v) for t, v in h.points.items()})
 
 
-def _rowmax(a: np.ndarray) -> np.ndarray:
-    """``a.max(axis=1)`` of a 2-D array, by halving the columns.
-
-    numpy reduces a short row at a time (``(B, 2).max(axis=1)`` costs as much as 10⁶
-    elementwise maxima); elementwise maxima of column halves give the same values (a
-    maximum is exact, NaN propagates either way)."""
-    while a.shape[1] > 1:
-        h = a.shape[1] // 2
-        m = np.maximum(a[:, :h], a[:, h:2 * h])
-        if a.shape[1] % 2:
-            m[:, :1] = np.maximum(m[:, :1], a[:, 2 * h:])
-        a = m
-    return a[:, 0]
-
-
-def _deviation(hist: History, idx: Sequence[int], centre: np.ndarray) -> np.ndarray:
-    """``sup_θ |φ_S(θ) − c|`` over the states ``idx`` with a centre per row (pieces are linear).
-
-    The largest squared distance, then one square root (``√`` is monotone and correctly
-    rounded: the same value as the largest of the square roots)."""
-    idx = list(idx)
-    c = centre[:, :, None]
-    sq = [((e - c) ** 2).sum(axis=1) for e in (hist.left[:, idx, :], hist.right[:, idx, :])]
-    out = _rowmax(np.maximum(*sq))
-    for v in hist.points.values():
-        out = np.maximum(out, ((v[:, idx] - centre) ** 2).sum(axis=1))
-    return np.sqrt(out)
-
-
 def _nonzero(st: Structure, hist: History, inst: np.ndarray) -> np.ndarray:
     """Domain of (5): ``φ_i ≠ x_i*`` in the own output coordinates (on the whole history)."""
-    return _deviation(hist, st.own_output, st.x_star[inst]) > 0
+    return deviation_norm(hist, st.own_output, st.x_star[inst]) > 0
 
 
 def _columns(st: Structure, hist: History, inst: np.ndarray, nodes: int, ev: Evaluator
@@ -1264,7 +1237,7 @@ class _Bounds:
         nrm = np.zeros(hist.batch)
         for _, q in st.extra["checks"]:
             if q == "hi":
-                nrm = _deviation(hist, st.own_output, st.x_star[inst])
+                nrm = deviation_norm(hist, st.own_output, st.x_star[inst])
                 a2in = {S: nrm, **{p: st.param_values[inst, j] for j, p in enumerate(st.params)}}
                 with np.errstate(all="ignore"):
                     ms.append(np.asarray(st.aux["a2"]({s: a2in[s] for s in st.aux["a2"].features})["a2"],
@@ -1523,9 +1496,9 @@ def _shell(L, R, P, c, lo, hi, target=None, inplace=False):
     else:
         dL, dR, dP = L - cc, R - cc, P - cp
     # the largest squared norm of the pieces' ends and the point values (maxima are exact:
-    # one over both end arrays, by column halves — see _rowmax)
-    n2 = _rowmax(np.maximum(np.einsum("bnp,bnp->bp", dL, dL), np.einsum("bnp,bnp->bp", dR, dR)))
-    n2 = np.maximum(n2, _rowmax(np.einsum("btn,btn->bt", dP, dP)))
+    # one over both end arrays, by column halves — see row_max)
+    n2 = row_max(np.maximum(np.einsum("bnp,bnp->bp", dL, dL), np.einsum("bnp,bnp->bp", dR, dR)))
+    n2 = np.maximum(n2, row_max(np.einsum("btn,btn->bt", dP, dP)))
     nrm = np.sqrt(n2)
     if target is None:
         target = np.clip(nrm, lo, hi)

@@ -54,6 +54,7 @@ __all__ = [
     "bounds_sphere_points",
     "bounds_strata",
     "conditions",
+    "deviation_norm",
     "dscp_curve_text",
     "dscp_effort",
     "dscp_epsilon_margin",
@@ -62,6 +63,7 @@ __all__ = [
     "dscp_verdict",
     "local_search",
     "relative_margin",
+    "row_max",
 ]
 
 #: DSCP shells ‖φ − x*‖ ∈ [δ/10, δ] for δ = 10⁰ … 10⁻⁸ (issue 3).
@@ -87,6 +89,40 @@ def conditions(model: Model) -> list[Condition]:
 # The conditions' rules on evaluated arrays and curves.  The classes below and the local
 # checker (certify.conditions.local, which evaluates the same quantities on a subsystem's
 # neighbourhood for 10⁴ instances at once) both decide by these, so the two cannot drift.
+
+def row_max(a: np.ndarray) -> np.ndarray:
+    """``a.max(axis=1)`` of a 2-D array, by halving the columns.
+
+    numpy reduces a short row at a time (``(B, 2).max(axis=1)`` costs as much as 10⁶
+    elementwise maxima); elementwise maxima of column halves give the same values (a
+    maximum is exact, NaN propagates either way)."""
+    while a.shape[1] > 1:
+        h = a.shape[1] // 2
+        m = np.maximum(a[:, :h], a[:, h:2 * h])
+        if a.shape[1] % 2:
+            m[:, :1] = np.maximum(m[:, :1], a[:, 2 * h:])
+        a = m
+    return a[:, 0]
+
+
+def deviation_norm(hist: History, idx: Sequence[int], centre: np.ndarray) -> np.ndarray:
+    """``sup_θ |φ_S(θ) − c|`` (Euclidean over the states ``idx``, model order) of every history.
+
+    ``centre`` is ``(|S|,)`` or one per row, ``(B, |S|)``.  Pieces are linear, so the ends
+    and the point values suffice: the largest squared distance, then one square root (``√``
+    is monotone and correctly rounded — the value of the largest of the square roots).
+    ``> 0`` is the domain ``φ_i ≠ x_i*`` of (5); the bounds' ``α2`` and the DSCP shells
+    read the norm itself."""
+    idx = list(idx)
+    c = np.asarray(centre, dtype=float)
+    c = c if c.ndim == 2 else c[None, :]
+    c3 = c[:, :, None]
+    sq = [((e - c3) ** 2).sum(axis=1) for e in (hist.left[:, idx, :], hist.right[:, idx, :])]
+    out = row_max(np.maximum(*sq))
+    for v in hist.points.values():
+        out = np.maximum(out, ((v[:, idx] - c) ** 2).sum(axis=1))
+    return np.sqrt(out)
+
 
 def relative_margin(m: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """``m / max(|scale|, 10⁻³⁰⁰)``: the decrease margin relative to its terms (ranking, search)."""
@@ -242,14 +278,8 @@ def _where(names: list[str], F: np.ndarray, k: int, limit: int = 4) -> str:
 
 
 def _deviation_norm(model: Model, hist: History, states: tuple[str, ...], center: np.ndarray) -> np.ndarray:
-    """``sup_θ |φ_S(θ) − x*_S|`` over the given states (pieces are linear: ends suffice)."""
-    idx = [model.states.index(s) for s in states]
-    c = np.asarray(center, dtype=float)[None, :, None]
-    ends = [hist.left[:, idx, :] - c, hist.right[:, idx, :] - c]
-    out = np.maximum(*(np.sqrt((e**2).sum(axis=1)).max(axis=1) for e in ends))
-    for v in hist.points.values():
-        out = np.maximum(out, np.sqrt(((v[:, idx] - c[:, :, 0]) ** 2).sum(axis=1)))
-    return out
+    """``sup_θ |φ_S(θ) − x*_S|`` over the given states (:func:`deviation_norm`)."""
+    return deviation_norm(hist, [model.states.index(s) for s in states], center)
 
 
 def _equilibrium(model: Model) -> np.ndarray:
