@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from certify.control.controllers import STATUS_NAMES, Controller, make_controller
+from certify.control.controllers import (
+    STATUS_NAMES,
+    Controller,
+    StackedEvaluator,
+    canonical_form,
+    make_controller,
+)
 from certify.errors import UsageError
 from certify.model.features import (
     THETA,
@@ -32,8 +38,15 @@ from certify.model.features import (
     StateFeature,
 )
 from certify.model.system import Model
-from certify.numeric.compile import evaluator, integrand_function
-from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, Trajectory, integrate
+from certify.numeric.compile import _NumPyPrinter
+from certify.numeric.dde import (
+    DDEProblem,
+    IntegralGroup,
+    IntegralSpec,
+    SolverSettings,
+    Trajectory,
+    integrate,
+)
 from certify.numeric.history import integral_spec
 
 __all__ = ["REACH_TOLERANCE", "SimulationResult", "initial_history", "simulate"]
@@ -48,13 +61,16 @@ def initial_history(model: Model, perturb: np.ndarray | None = None) -> Callable
     ``perturb`` (B, n) adds a constant offset per history (Monte-Carlo batches).
     """
     exprs = [sp.sympify(e) for sub in model.subsystems for e in sub.initial]
-    fns = [sp.lambdify([THETA], e.evalf(17), modules="numpy") for e in exprs]
+    # one compiled function per distinct expression (a family's ξ is a handful of them)
+    distinct: dict[sp.Expr, int] = {}
+    which = np.array([distinct.setdefault(e, len(distinct)) for e in exprs], dtype=np.intp)
+    fns = [sp.lambdify([THETA], e.evalf(17), modules="numpy") for e in distinct]
     off = np.zeros((1, len(exprs))) if perturb is None else np.asarray(perturb, dtype=float)
 
     def history(theta: np.ndarray) -> np.ndarray:
         theta = np.asarray(theta, dtype=float)
         base = np.stack([np.broadcast_to(np.asarray(f(theta), dtype=float), theta.shape)
-                         for f in fns])  # (n, K)
+                         for f in fns])[which]  # (n, K)
         return base[None, :, :] + off[:, :, None]
 
     return history
@@ -392,11 +408,64 @@ def _saturation(res: SimulationResult, name: str, b: int, w: np.ndarray, stretch
     return frac
 
 
-def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
-    """Delays and integral specs the engine must supply, and how to assemble features."""
+def _integrand_groups(model: Model, specs: Sequence[tuple[sp.Expr, float, float]]):
+    """Integrands ``q`` over equal windows and of equal :func:`canonical_form`, grouped.
+
+    Returns ``[(a, b, fn, cols, positions)]``: ``fn`` is the group's one compiled
+    integrand, ``cols`` ``(g, k)`` the state (``-1``: θ) behind each of its arguments per
+    member, ``positions`` the members' places in ``specs``.  A ring's ``∫ e^{λθ} x_i²`` are
+    one group (one integrand call per window instead of one per subsystem).
+    """
+    index = {s: k for k, s in enumerate(model.state_symbols)}
+    groups: dict[tuple, list] = {}
+    for k, (q, a, b) in enumerate(specs):
+        canon, syms = canonical_form([sp.sympify(q).xreplace(model.values)])
+        cols = tuple(-1 if s == THETA else index[s] for s in syms)
+        key = (a, b, canon, tuple(c < 0 for c in cols))
+        groups.setdefault(key, [canon, syms, [], []])
+        groups[key][2].append(cols)
+        groups[key][3].append(k)
+    out = []
+    for (a, b, _, _), (canon, syms, cols, positions) in groups.items():
+        if canon and isinstance(canon[-1], tuple):
+            expr, args = canon[0], list(canon[-1])
+        else:
+            ph = {x.name: x for x in canon[0].free_symbols}
+            expr = canon[0]
+            args = [ph[f"_y{k:06d}"] for k in range(len(syms))]
+        fn = sp.lambdify(args, expr, modules="numpy", cse=True, dummify=True,
+                         printer=_NumPyPrinter())
+        out.append((a, b, fn, np.array(cols, dtype=np.intp).reshape(len(cols), len(syms)),
+                    positions))
+    return out
+
+
+def _group_q(fn, cols: np.ndarray):
+    """``q(xs (B, n, K), θ (K,)) → (B, g, K)`` of one integrand group (members: ``cols`` rows)."""
+    theta_at = [j for j in range(cols.shape[1]) if cols[0, j] < 0]
+
+    def q(xs, theta):
+        args = [theta[None, None, :] if j in theta_at else xs[:, cols[:, j], :]
+                for j in range(cols.shape[1])]
+        with np.errstate(all="ignore"):
+            v = fn(*args)
+        return np.broadcast_to(v, (xs.shape[0], cols.shape[0], theta.size))
+
+    return q
+
+
+def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
+    """Delays and integrals the engine must supply, and each feature's source row.
+
+    The features are read from one *source* array ``(n + len(delays)·n + k, B)``: the
+    current states, every delayed state, the integrals (:func:`_source`); ``rows[j]`` is
+    feature ``symbols[j]``'s row in it, so a consumer's features are one gather.
+    """
     index = {s: k for k, s in enumerate(model.states)}
+    n = len(model.states)
     delays: list[float] = []
-    integrals: list[IntegralSpec] = []
+    specs: list[tuple[sp.Expr, float, float]] = []
+    names: list[str] = []
     plan: list[tuple[str, int, int]] = []
     for sym in symbols:
         feat = model.features.feature(sym)
@@ -409,32 +478,30 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol]):
             plan.append(("d", delays.index(tau), index[feat.state]))
         else:
             assert isinstance(feat, IntegralFeature | DoubleIntegralFeature)
-            q, a, b = integral_spec(feat)
-            fn = integrand_function(model, q)
-            # only the states the integrand reads: a dict of every state per call made a
-            # network's monitoring O(N²) per step
-            cols = tuple((s, index[s]) for s in fn.states)
+            specs.append(integral_spec(feat))
+            names.append(str(sym))
+            plan.append(("i", len(specs) - 1, 0))
+    integrals: list[IntegralSpec | None] = [None] * len(specs)
+    groups = []
+    for a, b, fn, cols, positions in _integrand_groups(model, specs):
+        if len(positions) >= min_group:
+            groups.append(IntegralGroup(_group_q(fn, cols), a, b, tuple(positions)))
+        for r, k in enumerate(positions):
+            # the member alone (the engine's reference path, and the augmented method)
+            one = _group_q(fn, cols[r:r + 1])
+            integrals[k] = IntegralSpec(lambda xs, th, one=one: one(xs, th)[:, 0], a, b,
+                                        name=names[k], theta_free=not bool((cols[r] < 0).any()))
+    nd = len(delays)
+    base = {"x": 0, "d": n, "i": n + nd * n}
+    rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)
+                     for kind, i, j in plan], dtype=np.intp)
+    return tuple(delays), tuple(integrals), tuple(groups), plan, rows
 
-            def qf(xs, theta, fn=fn, cols=cols):
-                vals = {s: xs[:, j, :] for s, j in cols}
-                return np.broadcast_to(fn(vals, theta[None, :]), (xs.shape[0], theta.size))
 
-            integrals.append(IntegralSpec(qf, a, b, name=str(sym),
-                                          theta_free=THETA not in q.free_symbols))
-            plan.append(("i", len(integrals) - 1, 0))
-    return tuple(delays), tuple(integrals), plan
-
-
-def _assemble(plan, x, xd, aux) -> np.ndarray:
-    rows = []
-    for kind, i, j in plan:
-        if kind == "x":
-            rows.append(x[:, j])
-        elif kind == "d":
-            rows.append(xd[i][:, j])
-        else:
-            rows.append(aux[:, i])
-    return np.stack(rows) if rows else np.zeros((0, x.shape[0]))
+def _source(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> np.ndarray:
+    """States, delayed states and integrals as one ``(rows, B)`` array (see :func:`_feature_plan`)."""
+    B = x.shape[0]
+    return np.concatenate([x.T, xd.transpose(0, 2, 1).reshape(-1, B), aux.T], axis=0)
 
 
 def simulate(
@@ -448,6 +515,7 @@ def simulate(
     perturb: np.ndarray | None = None,
     history: Callable | None = None,
     stop_on_unsafe: bool = True,
+    stack_min: int | None = None,
 ) -> SimulationResult:
     """Simulate the closed loop of ``model`` under ``controller``.
 
@@ -455,6 +523,14 @@ def simulate(
     continuous feedback even when the model sets a sample period.  ``perturb`` (B, n)
     simulates a batch of initial histories ξ + offset at once; ``history`` replaces ξ
     entirely (``history(θ) → (B, n, K)``).
+
+    Subsystems alike at least ``stack_min`` others (default
+    :attr:`StackedEvaluator.MIN_GROUP`; a family's instances) are evaluated stacked —
+    ``f``, ``g``, monitors, integrands: one call per group — so a step costs O(N)
+    numpy work.  That reorders a few floating-point sums relative to the per-name
+    evaluator (≈ 1e-15 relative per evaluation); smaller groups use the per-name
+    evaluator and are bit for bit what they were.  ``stack_min`` applies to a
+    controller made here from its name too.
     """
     sim = model.simulation
     t_final = sim.t_final if t_final is None else t_final
@@ -462,35 +538,53 @@ def simulate(
     sample_period = sim.sample_period if sample_period is None else sample_period
     if sample_period == 0:
         sample_period = None  # continuous feedback, whatever the model says
-    ctrl = make_controller(model, controller) if isinstance(controller, str) else controller
-    dyn_names = [f"{q}[{s.name}]" for s in model.subsystems for q in ("f", "g")]
-    mon_names = ([f"V[{n}]" for n in model.derived.lyapunov]
-                 + [f"B[{b.name}]" for b in model.barriers] + [f"h[{b.name}]" for b in model.barriers])
+    ctrl = (make_controller(model, controller, **({} if stack_min is None or controller != "sontag"
+                                                   else {"stack_min": stack_min}))
+            if isinstance(controller, str) else controller)
+    subs = model.subsystems
+    lyap = list(model.derived.lyapunov)
+    bars = [b.name for b in model.barriers]
     # under the sliding law also U_i and ‖G_i‖ (recorded as "U[i]", "|G|[i]"): why a
     # subsystem stalls is read off them (diagnosis)
     sliding = list(model.derived.sliding) if ctrl.name == "sliding" else []
-    mon_names += [f"{q}[{s}]" for s in sliding for q in ("U", "G")]
-    dyn = evaluator(model, dyn_names)
-    mon = evaluator(model, mon_names) if mon_names else None
+    # f, g and the monitors of every subsystem, a family's instances stacked (one compiled
+    # call per group of alike subsystems: a step costs O(N) numpy work, no Python per subsystem)
+    min_group = StackedEvaluator.MIN_GROUP if stack_min is None else stack_min
+    dyn = StackedEvaluator(model, [(("f", "g"), [sub.name for sub in subs])], min_group=min_group)
+    # (in the order of the per-name evaluator the monitors had: V…, B…, h…, U, G per s)
+    mon_blocks = [(("V",), lyap), (("B",), bars), (("h",), bars), (("U", "G"), sliding)]
+    mon_blocks = [(qs, objs) for qs, objs in mon_blocks if objs]
+    mon = StackedEvaluator(model, mon_blocks, min_group=min_group) if mon_blocks else None
     order = model.features.symbols()
     need = set(dyn.features) | set(ctrl.features) | (set(mon.features) if mon else set())
     symbols = [s for s in order if s in need]
-    delays, integrals, plan = _feature_plan(model, symbols)
+    delays, integrals, groups, plan, rows = _feature_plan(model, symbols, min_group)
     pos = {s: k for k, s in enumerate(symbols)}
-    # one assembly plan per consumer: each builds exactly the feature rows it reads
-    plan_dyn = [plan[pos[s]] for s in dyn.features]
-    plan_ctrl = [plan[pos[s]] for s in ctrl.features]
-    plan_mon = [plan[pos[s]] for s in mon.features] if mon else []
-    subs = model.subsystems
+    # one gather per consumer: each reads exactly its feature rows of the source array
+    rows_ctrl = rows[[pos[s] for s in ctrl.features]] if ctrl.features else rows[:0]
+    dyn_call = dyn.bind(rows[[pos[s] for s in dyn.features]])
+    mon_call = mon.bind(rows[[pos[s] for s in mon.features]]) if mon else None
     n = len(model.states)
-    terms = []  # (f key, g key, state slice, input slice, n_i, m_i) per subsystem
+    terms = []  # (state slice, input slice) per subsystem
     kx = ku = 0
     for sub in subs:
-        terms.append((f"f[{sub.name}]", f"g[{sub.name}]", slice(kx, kx + sub.n),
-                      slice(ku, ku + sub.m), sub.n, sub.m))
+        terms.append((slice(kx, kx + sub.n), slice(ku, ku + sub.m)))
         kx += sub.n
         ku += sub.m
     m = ku
+    # g u: per (n_i, m_i) the state, g and input columns of all such subsystems
+    gu_groups: dict[tuple[int, int], list] = {}
+    gcols = dyn.columns["g"]
+    for sub, (sx, su) in zip(subs, terms):
+        if sub.m:
+            e = gu_groups.setdefault((sub.n, sub.m), [[], [], []])
+            e[0].append(range(sx.start, sx.stop))
+            e[1].append(range(gcols[sub.name].start, gcols[sub.name].stop))
+            e[2].append(range(su.start, su.stop))
+    gu = [(ni, mi, *(np.array(c, dtype=np.intp).reshape(len(c), -1) for c in cols))
+          for (ni, mi), cols in gu_groups.items()]
+    dyn_integrals = any(kind == "i" for kind, _, _ in (plan[pos[s]] for s in dyn.features))
+    ctrl_integrals = any(kind == "i" for kind, _, _ in (plan[pos[s]] for s in ctrl.features))
 
     last_dyn: list = [None, None, None, None]  # (x, xd, aux, values) of the last call
 
@@ -500,54 +594,62 @@ def simulate(
         if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
             vals = last_dyn[3]
         else:
-            vals = dyn(_assemble(plan_dyn, x, xd, aux))
+            vals = dyn_call(_source(x, xd, aux))
             last_dyn[:] = [x.copy(), xd, aux, vals]
-        out = np.empty_like(x)
+        f = vals["f"]
+        out = f.copy()
         B = x.shape[0]
-        for fk, gk, sx, su, ni, mi in terms:
-            fx = vals[fk]
-            if mi:
-                g = vals[gk].reshape(B, ni, mi)
-                fx = fx + np.einsum("bnm,bm->bn", g, u[:, su])
-            out[:, sx] = fx
+        for ni, mi, xc, gc, uc in gu:
+            g = vals["g"][:, gc].reshape(B, len(xc), ni, mi)
+            out[:, xc] = f[:, xc] + np.einsum("bsnm,bsm->bsn", g, u[:, uc])
         return out
 
     last_u: dict[str, np.ndarray] = {}
 
     def control(t, x, xd, aux):
-        res = ctrl(_assemble(plan_ctrl, x, xd, aux), last_u.get("u"))
+        res = ctrl(_source(x, xd, aux)[rows_ctrl], last_u.get("u"))
         last_u["u"] = res.u
         return res.u, res.status.astype(np.int64)
 
+    # the monitors as blocks: V of every functional, B and h of every barrier, one
+    # (B, k) array each (the engine records a block without a Python step per name)
+    v_names = tuple(f"V[{name}]" for name in lyap)
+    b_names = tuple(f"B[{name}]" for name in bars)
+    h_names = tuple(f"h[{name}]" for name in bars)
     last_mon: list = [None, None]  # (x it was computed for, values): stop() reuses monitor()'s
 
     def monitor(t, x, xd, aux, u):
-        if mon is None:
+        if mon_call is None:
             return {}
         if last_mon[0] is x:
             return last_mon[1]
-        vals = mon(_assemble(plan_mon, x, xd, aux))
+        vals = mon_call(_source(x, xd, aux))
+        out: dict = {}
+        if v_names:
+            out[v_names] = vals["V"]
+        if bars:
+            out[b_names] = vals["B"]
+            out[h_names] = vals["h"]
         for s in sliding:
-            G = vals.pop(f"G[{s}]")
-            vals[f"|G|[{s}]"] = np.sqrt(np.einsum("bm,bm->b", G, G))
-        last_mon[0], last_mon[1] = x, vals
-        return vals
-
-    barrier_h = [f"h[{b.name}]" for b in model.barriers]
+            out[f"U[{s}]"] = vals["U"][:, mon.columns["U"][s].start]
+            G = vals["G"][:, mon.columns["G"][s]]
+            out[f"|G|[{s}]"] = np.sqrt(np.einsum("bm,bm->b", G, G))
+        last_mon[0], last_mon[1] = x, out
+        return out
 
     def stop(t, x, xd, aux, u):
-        if not barrier_h:
+        if not bars:
             return np.zeros(x.shape[0], dtype=bool)
         vals = monitor(t, x, xd, aux, u)
-        return np.any(np.stack([vals[h] for h in barrier_h]) < 0, axis=0)
+        return np.any(vals[h_names] < 0, axis=1)
 
     hist = history if history is not None else initial_history(model, perturb)
     problem = DDEProblem(
-        n=n, rhs=rhs, history=hist, delays=delays, integrals=integrals, m=m,
+        n=n, rhs=rhs, history=hist, delays=delays, integrals=integrals,
+        integral_groups=groups, m=m,
         control=control if m else None, monitor=monitor if mon else None,
-        stop=stop if barrier_h else None,
-        integrals_in_rhs=any(kind == "i" for kind, _, _ in plan_dyn),
-        integrals_in_control=any(kind == "i" for kind, _, _ in plan_ctrl),
+        stop=stop if bars else None,
+        integrals_in_rhs=dyn_integrals, integrals_in_control=ctrl_integrals,
     )
     settings = SolverSettings(method=method, h=step, sample_period=sample_period,
                               stop_on_unsafe=stop_on_unsafe)
@@ -565,7 +667,7 @@ def simulate(
     inputs = tuple(f"{sub.name}.{u}" for sub in subs for u in sub.inputs)
     return SimulationResult(model.name, ctrl.name, traj, dict(traj.monitors), model.states, inputs,
                             wall, targets, out_idx,
-                            input_index={sub.name: t[3] for sub, t in zip(subs, terms)},
+                            input_index={sub.name: t[1] for sub, t in zip(subs, terms)},
                             input_limits=ctrl.input_limits(),
                             barrier_owner={b.name: b.subsystem for b in model.barriers})
 

@@ -14,7 +14,7 @@ an actuator would), 5 non-finite controller terms (the previous input was held).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,15 +25,183 @@ from certify.control.sliding_mode import SATURATED, SINGULAR, SlidingModeControl
 from certify.control.sontag import SontagController, sontag_input
 from certify.errors import UsageError
 from certify.model.system import Model
-from certify.numeric.compile import evaluator
+from certify.numeric.compile import _NumPyPrinter, evaluator, quantities
 
-__all__ = ["CONTROLLER_NAMES", "STATUS_NAMES", "ControlOutput", "Controller", "make_controller"]
+__all__ = ["CONTROLLER_NAMES", "STATUS_NAMES", "ControlOutput", "Controller", "StackedEvaluator",
+           "canonical_form", "make_controller"]
 
 CONTROLLER_NAMES = ("none", "sontag", "qp", "sliding")
 OK, QP_INFEASIBLE, QP_FALLBACK, SLIDING_SINGULAR, SLIDING_SATURATED, NONFINITE = range(6)
 STATUS_NAMES = {OK: "ok", QP_INFEASIBLE: "qp-infeasible", QP_FALLBACK: "qp-fallback",
                 SLIDING_SINGULAR: "sliding-singular", SLIDING_SATURATED: "saturated",
                 NONFINITE: "non-finite"}
+
+
+def canonical_form(exprs: Sequence[sp.Expr]) -> tuple[tuple, tuple[sp.Symbol, ...]]:
+    """``exprs`` with their free symbols renamed to placeholders, and the symbols renamed.
+
+    The placeholders ``_y000000, _y000001, …`` are given to the symbols in their sympy
+    order (name, then assumptions), so the renaming preserves every comparison sympy
+    sorts ``Add``/``Mul`` arguments by: the canonical expressions have the arguments in
+    the same order as the originals, and code printed from them performs the same
+    floating-point operations in the same order.  Two subsystems of a family whose
+    quantities have equal canonical forms are therefore evaluated, bit for bit, by one
+    compiled function on stacked inputs.  Symbols other than plain ``Symbol`` keep their
+    identity (such an expression only groups with itself).
+    """
+    free = set().union(*(e.free_symbols for e in exprs)) if exprs else set()
+    if any(type(s) is not sp.Symbol or s.name.startswith("_y") for s in free):
+        syms = tuple(sorted(free, key=sp.default_sort_key))
+        return (*exprs, syms), syms  # (the symbols make the form unique to them)
+    syms = tuple(sorted(free, key=lambda s: s._hashable_content()))
+    ren = {s: sp.Symbol(f"_y{k:06d}", **s.assumptions0) for k, s in enumerate(syms)}
+    return tuple(e.xreplace(ren) for e in exprs), syms
+
+
+@dataclass(frozen=True, eq=False)
+class _Group:
+    fn: object  # compiled canonical quantities of one member
+    idx: np.ndarray  # (k, g): feature row of each placeholder, per member
+    dest: tuple[tuple[str, np.ndarray], ...]  # per output element: (prefix, columns (g,))
+
+
+class StackedEvaluator:
+    """Per-object quantities ``q[o]`` (``f[i]``, ``a[i]``, ``V[i]``, …) for many objects at once.
+
+    ``blocks``: ``[(prefixes, objects), …]``, e.g. ``[(("f", "g"), subsystems)]``.  Objects
+    whose quantities have the same :func:`canonical_form` (a family's instances, up to
+    the few whose neighbours' names sort differently) are compiled once and evaluated on
+    stacked feature rows: one call per group instead of one expression per object, which
+    keeps a network's step O(N) with numpy, not Python, doing the N.
+
+    Call with ``F`` ``(len(features), B)``; returns per prefix a ``(B, width)`` array in
+    which object ``o``'s entries (a matrix row-major) are columns ``columns[prefix][o]``.
+    :meth:`bind` composes a row selection, so a caller holding a larger source array
+    skips building ``F``.  The arithmetic is each object's own compiled expression
+    (parameters substituted, common subexpressions eliminated per group): it equals
+    :class:`~certify.numeric.compile.Evaluator`'s up to the order in which cse shares
+    terms across objects (bit-identical on the models in ``tests/``).
+
+    (It belongs next to :class:`~certify.numeric.compile.Evaluator`; it lives here,
+    with its consumers, for now.)
+    """
+
+    #: groups smaller than this are evaluated by the model's per-name Evaluator instead
+    MIN_GROUP = 16
+
+    def __init__(self, model: Model, blocks: Sequence[tuple[Sequence[str], Sequence[str]]],
+                 *, min_group: int | None = None):
+        min_group = self.MIN_GROUP if min_group is None else max(1, int(min_group))
+        names = [f"{q}[{o}]" for qs, objs in blocks for o in objs for q in qs]
+        exprs = quantities(model, names)
+        unknown = [n for n in names if n not in exprs]
+        if unknown:
+            raise KeyError(f"unknown quantities {unknown[:5]}")
+        # features renamed to _f{k} (k: the model's feature order) with the parameters
+        # substituted, in one xreplace, exactly as compile_quantities does: sympy orders
+        # sums and products by those names, so the compiled code adds in the same order
+        order = model.features.symbols()
+        rename = {sym: sp.Symbol(f"_f{k}") for k, sym in enumerate(order)}
+        back = {v: k for k, v in rename.items()}
+        subs = {**model.values, **rename}
+        self.columns: dict[str, dict[str, slice]] = {}
+        self.width: dict[str, int] = {}
+        pending: dict[tuple, list] = {}  # key -> [canonical, members' symbols, members' columns]
+        for qs, objs in blocks:
+            for q in qs:
+                self.columns.setdefault(q, {})
+                self.width.setdefault(q, 0)
+            for o in objs:
+                flat: list[sp.Expr] = []
+                cols: list[tuple[str, int]] = []
+                for q in qs:
+                    e = exprs[f"{q}[{o}]"]
+                    elems = list(e) if isinstance(e, sp.MatrixBase) else [e]
+                    c0 = self.width[q]
+                    self.columns[q][o] = slice(c0, c0 + len(elems))
+                    self.width[q] = c0 + len(elems)
+                    flat.extend(sp.sympify(x).xreplace(subs) for x in elems)
+                    cols.extend((q, c0 + j) for j in range(len(elems)))
+                canon, syms = canonical_form(flat)
+                key = (tuple(q for q, _ in cols), canon)
+                entry = pending.setdefault(key, [canon, [], [], []])
+                entry[1].append(syms)
+                entry[2].append([c for _, c in cols])
+                entry[3].append([f"{q}[{o}]" for q in qs])
+        used = {s for entry in pending.values() for syms in entry[1] for s in syms}
+        missing = [s for s in used if s not in back]
+        if missing:
+            raise ValueError(f"unknown symbols in expressions: {sorted(map(str, missing))}")
+        rank = {s: int(s.name[2:]) for s in used}
+        feats = sorted(used, key=rank.__getitem__)
+        self.features: tuple[sp.Symbol, ...] = tuple(back[s] for s in feats)
+        pos = {s: k for k, s in enumerate(feats)}
+        groups = []
+        # objects alike fewer than min_group others: the model's own Evaluator (the same
+        # compiled code as any other consumer asking for these quantities — cse shares terms
+        # across objects there, which changes the order of some sums — so a model without
+        # large families is simulated bit for bit as before; stacking a few objects would
+        # not be faster anyway), in the order the blocks list them
+        single = [k for k, e in enumerate(pending.values()) if len(e[1]) < min_group]
+        entries = list(pending.values())
+        order_of: dict[str, int] = {n: k for k, n in enumerate(names)}
+        lone_names = sorted((n for k in single for member in entries[k][3] for n in member),
+                            key=order_of.__getitem__)
+        self._lone = None
+        if lone_names:
+            ev = evaluator(model, lone_names)
+            dest = []
+            for name in lone_names:
+                q, o = name[:name.index("[")], name[name.index("[") + 1:-1]
+                dest.append((name, q, self.columns[q][o]))
+            self._lone = (ev, np.array([pos[rename[f]] for f in ev.features], dtype=np.intp),
+                          tuple(dest))
+        for (prefixes, canon), (_, members, mcols, _) in pending.items():
+            if len(members) < min_group:
+                continue
+            if canon and isinstance(canon[-1], tuple):
+                # not canonicalised: its own symbols are the arguments
+                exprs_, args = list(canon[:-1]), list(canon[-1])
+            else:
+                ph = {x.name: x for e in canon for x in e.free_symbols}
+                exprs_ = list(canon)
+                args = [ph.get(f"_y{k:06d}", sp.Symbol(f"_y{k:06d}")) for k in range(len(members[0]))]
+            fn = sp.lambdify(args, exprs_, modules="numpy", cse=True, dummify=False,
+                             printer=_NumPyPrinter())
+            idx = np.array([[pos[s] for s in syms] for syms in members], dtype=np.intp).T
+            idx = idx.reshape(len(args), len(members))
+            colarr = np.array(mcols, dtype=np.intp).T  # (elements, g)
+            groups.append(_Group(fn, idx, tuple(zip(prefixes, colarr))))
+        self.groups: tuple[_Group, ...] = tuple(groups)
+        self._idx = (*(g.idx for g in self.groups),
+                     *((self._lone[1],) if self._lone is not None else ()))
+
+    def bind(self, rows: np.ndarray):
+        """``call(src)`` evaluating on ``F = src[rows]`` without forming ``F``."""
+        rows = np.asarray(rows, dtype=np.intp)
+        idx = tuple(rows[i] for i in self._idx)
+        return lambda src: self._run(src, idx)
+
+    def __call__(self, F: np.ndarray) -> dict[str, np.ndarray]:
+        F = np.asarray(F, dtype=float)
+        if F.ndim != 2 or F.shape[0] != len(self.features):
+            raise ValueError(f"expected features of shape ({len(self.features)}, B), got {F.shape}")
+        return self._run(F, self._idx)
+
+    def _run(self, src: np.ndarray, idxs) -> dict[str, np.ndarray]:
+        B = src.shape[1]
+        out = {q: np.empty((B, w)) for q, w in self.width.items()}
+        with np.errstate(all="ignore"):  # NaN/inf are reported by the consumers
+            for g, idx in zip(self.groups, idxs):
+                vals = g.fn(*src[idx])  # type: ignore[operator]
+                for v, (q, cols) in zip(vals, g.dest):
+                    out[q][:, cols] = v.T if np.ndim(v) == 2 else v
+        if self._lone is not None:
+            ev, _, dest = self._lone
+            vals = ev(src[idxs[-1]])
+            for name, q, cols in dest:
+                out[q][:, cols] = vals[name].reshape(B, -1)
+        return out
 
 
 @dataclass(frozen=True)
@@ -95,14 +263,14 @@ class Controller:
 class SontagModelController(Controller):
     name = "sontag"
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, stack_min: int | None = None):
         super().__init__(model)
-        self.inner = SontagController(model)
+        self.inner = SontagController(model, stack_min=stack_min)
         self.features = self.inner.features
 
     def __call__(self, F, u_prev=None):
         B = F.shape[1]
-        u = self._stack(self.inner(F), B)
+        u = self.inner.stacked(F)  # (B, m): every driven subsystem's (6), zero elsewhere
         bad = ~np.all(np.isfinite(u), axis=1)
         status = np.zeros(B, dtype=np.int8)
         if np.any(bad):
@@ -233,7 +401,7 @@ def make_controller(model: Model, name: str, **options) -> Controller:
     if name == "sontag":
         if not model.derived.lyapunov:
             raise UsageError(f"controller 'sontag' needs a [[lyapunov]] table in {model.source}")
-        return SontagModelController(model)
+        return SontagModelController(model, **options)
     if name == "qp":
         if not model.barriers:
             raise UsageError(f"controller 'qp' needs [[barrier]] tables in {model.source}")

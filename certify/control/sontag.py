@@ -23,7 +23,7 @@ from certify.model.system import Model
 from certify.numeric.compile import evaluator
 from certify.numeric.history import History, evaluate_features
 
-__all__ = ["SontagController", "sontag_gain", "sontag_input"]
+__all__ = ["SontagController", "sontag_gain", "sontag_input", "sontag_inputs"]
 
 
 def sontag_gain(a: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -68,42 +68,109 @@ def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = No
     return -mag[:, None] * np.where(live[:, None], direction, 0.0)
 
 
+def sontag_inputs(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (6) for many subsystems of one input dimension at once: ``a`` (B, S), ``b``
+    (B, S, m) → ``u`` (B, S, m).
+
+    The rows are stacked into one batch of :func:`sontag_input` (every operation in it
+    is per row), so subsystem ``s`` gets exactly the input ``sontag_input(a[:, s],
+    b[:, s])`` gives, bit for bit, in one call instead of ``S``.
+    """
+    b = np.asarray(b, dtype=float)
+    B, S, m = b.shape
+    a = np.asarray(a, dtype=float).reshape(B * S)
+    org = None if at_origin is None else np.asarray(at_origin).reshape(B * S)
+    return sontag_input(a, b.reshape(B * S, m), at_origin=org).reshape(B, S, m)
+
+
 class SontagController:
     """The distributed controller of Theorem 1 for every subsystem with an MCLF.
 
     ``features`` lists the feature symbols it reads; call it with a feature array
     ``F`` of shape ``(len(features), B)`` (or use :meth:`on_history`).  Returns
-    ``{subsystem: u (B, m_i)}``.  The formula ignores ``input_bounds``; pass
-    ``saturate=True`` to clip to the box (then (7) is no longer guaranteed, and
-    :meth:`decrease` tells by how much).
+    ``{subsystem: u (B, m_i)}``; :meth:`stacked` returns the model's whole input vector
+    (``(B, Σ m_i)``, zero for subsystems it does not drive).  The formula ignores
+    ``input_bounds``; pass ``saturate=True`` to clip to the box (then (7) is no longer
+    guaranteed, and :meth:`decrease` tells by how much).
+
+    ``𝔞_i, 𝔟_i, V_i`` come from one :class:`~certify.control.controllers.StackedEvaluator`
+    and (6) is applied to all subsystems of one input dimension in one
+    :func:`sontag_inputs` call: a family of 10⁴ subsystems costs a few numpy calls per
+    evaluation, not 10⁴ formula evaluations.
     """
 
-    def __init__(self, model: Model, *, saturate: bool = False):
+    def __init__(self, model: Model, *, saturate: bool = False, stack_min: int | None = None):
+        from certify.control.controllers import StackedEvaluator  # (it imports this module)
+
         self.model = model
         self.saturate = saturate
         self.subsystems = tuple(
             s.name for s in model.subsystems if s.name in model.derived.lyapunov and s.m > 0
         )
-        names = [f"{q}[{s}]" for s in self.subsystems for q in ("a", "b", "V")]
-        self._ev = evaluator(model, names)
-        self.features = self._ev.features
+        self._st = StackedEvaluator(model, [(("a", "b", "V"), self.subsystems)], min_group=stack_min)
+        self.features = self._st.features
+        # the model's input vector: subsystem -> its columns
+        self.slices: dict[str, slice] = {}
+        k = 0
+        for sub in model.subsystems:
+            self.slices[sub.name] = slice(k, k + sub.m)
+            k += sub.m
+        self.m = k
+        lo, hi = np.full(k, -np.inf), np.full(k, np.inf)
+        by_m: dict[int, list[str]] = {}
+        for name in self.subsystems:
+            sub = model.subsystem(name)
+            by_m.setdefault(sub.m, []).append(name)
+            if saturate and sub.input_bounds is not None:
+                lo[self.slices[name]] = [float(a) for a, _ in sub.input_bounds]
+                hi[self.slices[name]] = [float(b) for _, b in sub.input_bounds]
+        self._box = (lo, hi) if saturate and (np.isfinite(lo).any() or np.isfinite(hi).any()) else None
+        cols = self._st.columns
+        # per input dimension: columns of a, V (S,), of b (S, m), of u (S, m)
+        self._groups = [
+            (m, np.array([cols["a"][s].start for s in names], dtype=np.intp),
+             np.array([range(cols["b"][s].start, cols["b"][s].stop) for s in names],
+                      dtype=np.intp).reshape(len(names), m),
+             np.array([range(self.slices[s].start, self.slices[s].stop) for s in names],
+                      dtype=np.intp).reshape(len(names), m))
+            for m, names in by_m.items()]
+        self._ev_full = None
+
+    @property
+    def _ev(self):
+        """The per-quantity evaluator (``terms``/``decrease``), compiled when first asked."""
+        if self._ev_full is None:
+            names = [f"{q}[{s}]" for s in self.subsystems for q in ("a", "b", "V")]
+            self._ev_full = evaluator(self.model, names)
+        return self._ev_full
 
     def terms(self, F: np.ndarray | Mapping) -> dict[str, np.ndarray]:
         return self._ev(F)
 
-    def __call__(self, F: np.ndarray | Mapping) -> dict[str, np.ndarray]:
-        vals = self._ev(F)
-        out = {}
-        for s in self.subsystems:
+    def inputs(self, vals: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Eq. (6) from stacked ``a``, ``b``, ``V`` (:class:`StackedEvaluator` output): ``(B, m)``."""
+        a, b, V = vals["a"], vals["b"], vals["V"]
+        B = a.shape[0]
+        u = np.zeros((B, self.m))
+        for _m, ac, bc, uc in self._groups:
             # φ = 0 (V_i = 0 at the equilibrium) takes the "otherwise" branch of (6).
-            u = sontag_input(vals[f"a[{s}]"], vals[f"b[{s}]"], at_origin=vals[f"V[{s}]"] == 0)
-            sub = self.model.subsystem(s)
-            if self.saturate and sub.input_bounds is not None:
-                lo = np.array([float(lo) for lo, _ in sub.input_bounds])
-                hi = np.array([float(hi) for _, hi in sub.input_bounds])
-                u = np.clip(u, lo, hi)
-            out[s] = u
-        return out
+            u[:, uc] = sontag_inputs(a[:, ac], b[:, bc], at_origin=V[:, ac] == 0)
+        if self._box is not None:
+            u = np.clip(u, *self._box)
+        return u
+
+    def stacked(self, F: np.ndarray | Mapping) -> np.ndarray:
+        """The model's input vector ``(B, Σ m_i)`` (zero for subsystems without (6))."""
+        if isinstance(F, Mapping):
+            cols = [np.asarray(F[s], dtype=float) for s in self.features]
+            shape = np.broadcast_shapes(*(c.shape for c in cols)) if cols else (1,)
+            F = np.stack([np.broadcast_to(c, shape) for c in cols]) if cols else np.zeros((0, 1))
+            F = F.reshape(len(self.features), -1)
+        return self.inputs(self._st(F))
+
+    def __call__(self, F: np.ndarray | Mapping) -> dict[str, np.ndarray]:
+        u = self.stacked(F)
+        return {s: u[:, self.slices[s]] for s in self.subsystems}
 
     def on_history(self, hist: History) -> dict[str, np.ndarray]:
         return self(evaluate_features(self.model, hist, self.features))

@@ -52,6 +52,7 @@ from certify.numeric._dde_grid import propagated_breakpoints, segment_grid
 __all__ = [
     "DEFAULT_STEP",
     "DDEProblem",
+    "IntegralGroup",
     "IntegralSpec",
     "SolverSettings",
     "Trajectory",
@@ -111,6 +112,30 @@ class IntegralSpec:
 
 
 @dataclass(frozen=True)
+class IntegralGroup:
+    """Several integral features over one window, evaluated in one vectorised pass.
+
+    ``index`` lists positions in :attr:`DDEProblem.integrals` (all with limits ``a``,
+    ``b``); ``q(xs, theta)`` takes ``xs`` ``(B, n, K)`` and ``theta`` ``(K,)`` and returns
+    ``(B, len(index), K)``: member ``r``'s integrand values, which must be what
+    ``integrals[index[r]].q`` returns (the specs stay the reference; a group only saves
+    the per-integral Python work — a network of 10⁴ ``V_i2`` terms is one call, not 10⁴).
+    """
+
+    q: Callable[[FloatArray, FloatArray], FloatArray]
+    a: float
+    b: float
+    index: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        if not callable(self.q):
+            raise UsageError(f"IntegralGroup.q={self.q!r} must be callable q(xs, theta)")
+        object.__setattr__(self, "a", float(self.a))
+        object.__setattr__(self, "b", float(self.b))
+        object.__setattr__(self, "index", tuple(int(i) for i in self.index))
+
+
+@dataclass(frozen=True)
 class DDEProblem:
     """A batch of initial-value problems for eq. (1) in feature form.
 
@@ -124,7 +149,11 @@ class DDEProblem:
     * ``control(t, x, xd, aux) -> (u (B, m), status (B,) int)``; status 0 means fine,
       anything else (e.g. "QP infeasible") is recorded per node.
     * ``monitor(t, x, xd, aux, u) -> {name: (B,)}``: recorded at every node (``V_i``,
-      ``B_k``, ``h_k``); a non-finite value ends that member.
+      ``B_k``, ``h_k``); a non-finite value ends that member.  A key may also be a tuple
+      of ``k`` names with a ``(B, k)`` value: ``k`` monitors recorded as one block (a
+      network's ``V_i``, without a Python step per name and node).
+    * ``integral_groups``: :class:`IntegralGroup` s evaluating some of ``integrals`` in
+      one pass each (disjoint; the rest are evaluated one by one).
     * ``stop(t, x, xd, aux, u) -> (B,) bool``: "safety violated" (e.g. ``min h < 0``);
       ends that member with status ``unsafe at t=…``.
     * ``integrals_in_rhs`` / ``integrals_in_control``: set ``False`` when ``rhs`` /
@@ -139,6 +168,7 @@ class DDEProblem:
     delays: tuple[float, ...] = ()
     history_jumps: tuple[float, ...] = ()
     integrals: tuple[IntegralSpec, ...] = ()
+    integral_groups: tuple[IntegralGroup, ...] = ()
     m: int = 0
     control: ControlFn | None = None
     monitor: MonitorFn | None = None
@@ -170,6 +200,19 @@ class DDEProblem:
             if not isinstance(s, IntegralSpec):
                 raise UsageError(f"integrals must be IntegralSpec instances, got {s!r}")
         object.__setattr__(self, "integrals", integrals)
+        groups = tuple(self.integral_groups)
+        seen: set[int] = set()
+        for g in groups:
+            if not isinstance(g, IntegralGroup):
+                raise UsageError(f"integral_groups must be IntegralGroup instances, got {g!r}")
+            for i in g.index:
+                if not 0 <= i < len(integrals) or i in seen:
+                    raise UsageError(f"IntegralGroup index {i} is out of range or in two groups")
+                if (integrals[i].a, integrals[i].b) != (g.a, g.b):
+                    raise UsageError(f"IntegralGroup over [{g.a}, {g.b}] holds integral {i} over "
+                                     f"[{integrals[i].a}, {integrals[i].b}]")
+                seen.add(i)
+        object.__setattr__(self, "integral_groups", groups)
         jumps = tuple(sorted({float(j) for j in self.history_jumps}))
         lo = -self.max_delay
         for j in jumps:
@@ -559,6 +602,11 @@ class _Run:
                     "are not marked theta_free=True: use integral_method='quadrature'"
                 )
         self.k = len(p.integrals)
+        # integral groups (index arrays) and the integrals evaluated one by one
+        self._groups = [(g, np.asarray(g.index, dtype=np.intp)) for g in p.integral_groups
+                        if g.index]
+        grouped = {i for g in p.integral_groups for i in g.index}
+        self._singles = [i for i in range(self.k) if i not in grouped]
         self.nz = self.n + (self.k if self.augmented else 0)
         gx, gw = np.polynomial.legendre.leggauss(settings.quad_nodes)
         self.gx, self.gw = gx, gw
@@ -796,14 +844,32 @@ class _Run:
         # bits whatever the batch size
         return (qv * w[None, :]).sum(axis=1)
 
-    def _integrals(self, t: float, z: FloatArray) -> FloatArray:
-        """Every integral feature at a stage or node: ``(B, k)``."""
+    def _integrals(self, t: float, z: FloatArray, fine: bool = False) -> FloatArray:
+        """Every integral feature at a stage or node: ``(B, k)``.
+
+        An :class:`IntegralGroup` is one integrand call and one row-sum for all its
+        members (the same products and sums per member as :meth:`_quad`)."""
         wins: dict[tuple[float, float], Any] = {}
         out = np.empty((self.B, self.k))
-        for i, spec in enumerate(self.p.integrals):
+        for g, idx in self._groups:
+            key = (g.a, g.b)
+            if key not in wins:
+                wins[key] = self._window(g.a, g.b, t, z, fine)
+            win = wins[key]
+            if win is None:
+                out[:, idx] = 0.0
+                continue
+            xs, theta, w = win
+            qv = np.asarray(g.q(xs, theta), dtype=float)
+            if qv.shape != (self.B, idx.size, theta.size):
+                raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
+                                 f"(B, {idx.size}, K) = {(self.B, idx.size, theta.size)}")
+            out[:, idx] = (qv * w).sum(axis=2)
+        for i in self._singles:
+            spec = self.p.integrals[i]
             key = (spec.a, spec.b)
             if key not in wins:
-                wins[key] = self._window(spec.a, spec.b, t, z)
+                wins[key] = self._window(spec.a, spec.b, t, z, fine)
             out[:, i] = self._quad(spec, t, z, window=wins[key])
         return out
 
@@ -871,7 +937,14 @@ class _Run:
             raise UsageError(f"rhs returned shape {dx.shape}; expected (B, n) = {x.shape}")
         if self.augmented:
             dy = np.empty((self.B, self.k))
-            for i, spec in enumerate(self.p.integrals):
+            for g, idx in self._groups:
+                xb = self._point(t + g.b, side, t, z)
+                xa = self._point(t + g.a, side, t, z)
+                th = np.array([g.b, g.a])
+                qv = np.asarray(g.q(np.stack([xb, xa], axis=2), th), dtype=float)
+                dy[:, idx] = qv[:, :, 0] - qv[:, :, 1]
+            for i in self._singles:
+                spec = self.p.integrals[i]
                 xb = self._point(t + spec.b, side, t, z)
                 xa = self._point(t + spec.a, side, t, z)
                 th = np.array([spec.b, spec.a])
@@ -953,6 +1026,20 @@ class _Run:
         if self.p.monitor is not None:
             mon = self.p.monitor(t, x, xd, aux, u)
             for name, val in mon.items():
+                if isinstance(name, tuple):  # a block of len(name) monitors, (B, k)
+                    v = np.asarray(val, dtype=np.float64)
+                    if v.shape != (self.B, len(name)):
+                        raise UsageError(f"monitor block of {len(name)} names returned shape "
+                                         f"{v.shape}; expected {(self.B, len(name))}")
+                    if name not in self.MON:
+                        self.MON[name] = np.full((self.cap, self.B, len(name)), np.nan)
+                    self.MON[name][i] = v
+                    if not np.isfinite(v).all():
+                        bad = ~np.isfinite(v)
+                        for k in np.unique(np.argmax(bad, axis=1)[bad.any(axis=1)]):
+                            self._kill(bad.any(axis=1) & (np.argmax(bad, axis=1) == k), t,
+                                       f"monitor {name[k]!r} is not finite at t={t:.10g}")
+                    continue
                 v = _batch(val, np.float64, self.B)
                 if name not in self.MON:
                     self.MON[name] = np.full((self.cap, self.B), np.nan)
@@ -1053,7 +1140,7 @@ class _Run:
 
         z0 = x0
         if self.augmented:
-            y0 = np.stack([self._quad(s, 0.0, x0, fine=True) for s in self.p.integrals], axis=1)
+            y0 = self._integrals(0.0, x0, fine=True)
             z0 = np.concatenate([x0, y0], axis=1)
         with np.errstate(all="ignore"):
             self._check_state(z0, z0, 0.0)
@@ -1202,7 +1289,13 @@ class _Run:
         FL = self.FL[:N, :, :n].copy()
         U, CS = self.U[:N].copy(), self.CS[:N].copy()
         aux = self.Z[:N, :, n:].copy() if self.augmented else self.AUX[:N].copy()
-        MON = {k: v[:N].copy() for k, v in self.MON.items()}
+        MON: dict[str, FloatArray] = {}
+        for k, v in self.MON.items():
+            if isinstance(k, tuple):  # a block: one (N, B) view per name
+                blk = v[:N].copy()
+                MON.update((name, blk[:, :, j]) for j, name in enumerate(k))
+            else:
+                MON[k] = v[:N].copy()
         for b in np.nonzero(self.dead)[0]:
             j = self.stop_index[b]
             # the node where it stopped keeps its (last good) values for inspection of
