@@ -26,8 +26,8 @@ from certify.control.controllers import (
     STATUS_NAMES,
     Controller,
     StackedEvaluator,
-    canonical_form,
     make_controller,
+    structure,
 )
 from certify.errors import UsageError
 from certify.model.features import (
@@ -409,46 +409,37 @@ def _saturation(res: SimulationResult, name: str, b: int, w: np.ndarray, stretch
 
 
 def _integrand_groups(model: Model, specs: Sequence[tuple[sp.Expr, float, float]]):
-    """Integrands ``q`` over equal windows and of equal :func:`canonical_form`, grouped.
+    """Integrands ``q`` over equal windows and of equal :func:`structure`, grouped.
 
-    Returns ``[(a, b, fn, cols, positions)]``: ``fn`` is the group's one compiled
-    integrand, ``cols`` ``(g, k)`` the state (``-1``: θ) behind each of its arguments per
-    member, ``positions`` the members' places in ``specs``.  A ring's ``∫ e^{λθ} x_i²`` are
-    one group (one integrand call per window instead of one per subsystem).
+    Returns ``[(a, b, fn, cols, positions)]``: ``fn(*states, θ)`` is the group's one
+    compiled integrand (its first member's, compiled as ``integrand_function`` compiles
+    it), ``cols`` ``(g, k)`` the states behind its arguments per member, ``positions`` the
+    members' places in ``specs``.  A ring's ``∫ e^{λθ} x_i²`` are one group: one integrand
+    call per window instead of one per subsystem, and one compilation instead of 10⁴.
     """
     index = {s: k for k, s in enumerate(model.state_symbols)}
     groups: dict[tuple, list] = {}
     for k, (q, a, b) in enumerate(specs):
-        canon, syms = canonical_form([sp.sympify(q).xreplace(model.values)])
-        cols = tuple(-1 if s == THETA else index[s] for s in syms)
-        key = (a, b, canon, tuple(c < 0 for c in cols))
-        groups.setdefault(key, [canon, syms, [], []])
-        groups[key][2].append(cols)
-        groups[key][3].append(k)
+        q = sp.sympify(q)
+        sig, leaves = structure([q], index.__contains__)
+        entry = groups.setdefault((a, b, sig), [q, leaves, [], []])
+        entry[2].append([index[s] for s in leaves])
+        entry[3].append(k)
     out = []
-    for (a, b, _, _), (canon, syms, cols, positions) in groups.items():
-        if canon and isinstance(canon[-1], tuple):
-            expr, args = canon[0], list(canon[-1])
-        else:
-            ph = {x.name: x for x in canon[0].free_symbols}
-            expr = canon[0]
-            args = [ph[f"_y{k:06d}"] for k in range(len(syms))]
-        fn = sp.lambdify(args, expr, modules="numpy", cse=True, dummify=True,
-                         printer=_NumPyPrinter())
-        out.append((a, b, fn, np.array(cols, dtype=np.intp).reshape(len(cols), len(syms)),
+    for (a, b, _), (q, leaves, cols, positions) in groups.items():
+        fn = sp.lambdify([*leaves, THETA], q.xreplace(model.values), modules="numpy", cse=True,
+                         dummify=True, printer=_NumPyPrinter())
+        out.append((a, b, fn, np.array(cols, dtype=np.intp).reshape(len(cols), len(leaves)),
                     positions))
     return out
 
 
 def _group_q(fn, cols: np.ndarray):
     """``q(xs (B, n, K), θ (K,)) → (B, g, K)`` of one integrand group (members: ``cols`` rows)."""
-    theta_at = [j for j in range(cols.shape[1]) if cols[0, j] < 0]
 
     def q(xs, theta):
-        args = [theta[None, None, :] if j in theta_at else xs[:, cols[:, j], :]
-                for j in range(cols.shape[1])]
         with np.errstate(all="ignore"):
-            v = fn(*args)
+            v = fn(*(xs[:, cols[:, j], :] for j in range(cols.shape[1])), theta[None, None, :])
         return np.broadcast_to(v, (xs.shape[0], cols.shape[0], theta.size))
 
     return q
@@ -490,7 +481,7 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
             # the member alone (the engine's reference path, and the augmented method)
             one = _group_q(fn, cols[r:r + 1])
             integrals[k] = IntegralSpec(lambda xs, th, one=one: one(xs, th)[:, 0], a, b,
-                                        name=names[k], theta_free=not bool((cols[r] < 0).any()))
+                                        name=names[k], theta_free=THETA not in specs[k][0].free_symbols)
     nd = len(delays)
     base = {"x": 0, "d": n, "i": n + nd * n}
     rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)

@@ -28,7 +28,7 @@ from certify.model.system import Model
 from certify.numeric.compile import _NumPyPrinter, evaluator, quantities
 
 __all__ = ["CONTROLLER_NAMES", "STATUS_NAMES", "ControlOutput", "Controller", "StackedEvaluator",
-           "canonical_form", "make_controller"]
+           "make_controller", "structure"]
 
 CONTROLLER_NAMES = ("none", "sontag", "qp", "sliding")
 OK, QP_INFEASIBLE, QP_FALLBACK, SLIDING_SINGULAR, SLIDING_SATURATED, NONFINITE = range(6)
@@ -37,25 +37,36 @@ STATUS_NAMES = {OK: "ok", QP_INFEASIBLE: "qp-infeasible", QP_FALLBACK: "qp-fallb
                 NONFINITE: "non-finite"}
 
 
-def canonical_form(exprs: Sequence[sp.Expr]) -> tuple[tuple, tuple[sp.Symbol, ...]]:
-    """``exprs`` with their free symbols renamed to placeholders, and the symbols renamed.
+def structure(exprs: Sequence[sp.Basic], is_leaf) -> tuple[tuple, list[sp.Basic]]:
+    """The shape of ``exprs`` with their leaves numbered, and the leaves in that numbering.
 
-    The placeholders ``_y000000, _y000001, …`` are given to the symbols in their sympy
-    order (name, then assumptions), so the renaming preserves every comparison sympy
-    sorts ``Add``/``Mul`` arguments by: the canonical expressions have the arguments in
-    the same order as the originals, and code printed from them performs the same
-    floating-point operations in the same order.  Two subsystems of a family whose
-    quantities have equal canonical forms are therefore evaluated, bit for bit, by one
-    compiled function on stacked inputs.  Symbols other than plain ``Symbol`` keep their
-    identity (such an expression only groups with itself).
+    A preorder walk: every node as its head and number of arguments, numbers and other
+    atoms as themselves, a symbol for which ``is_leaf`` holds as ``("leaf", k)`` with
+    ``k`` its first appearance.  Two lists of expressions with equal structure are the
+    same expressions up to a one-to-one renaming of their leaves — stored arguments in
+    the same order — so code compiled from one of them evaluates the other when given the
+    other's leaves in the same numbering.  (No sympy expression is rebuilt: a walk costs
+    a fraction of the ``xreplace`` that substituting parameters into each of 10⁴
+    subsystems' ``𝔞_i`` would.)
     """
-    free = set().union(*(e.free_symbols for e in exprs)) if exprs else set()
-    if any(type(s) is not sp.Symbol or s.name.startswith("_y") for s in free):
-        syms = tuple(sorted(free, key=sp.default_sort_key))
-        return (*exprs, syms), syms  # (the symbols make the form unique to them)
-    syms = tuple(sorted(free, key=lambda s: s._hashable_content()))
-    ren = {s: sp.Symbol(f"_y{k:06d}", **s.assumptions0) for k, s in enumerate(syms)}
-    return tuple(e.xreplace(ren) for e in exprs), syms
+    sig: list = []
+    local: dict[sp.Basic, int] = {}
+    stack = list(reversed(exprs))
+    while stack:
+        e = stack.pop()
+        if e.is_Atom:
+            if e.is_Symbol and is_leaf(e):
+                k = local.get(e)
+                if k is None:
+                    k = local[e] = len(local)
+                sig.append(("leaf", k))
+            else:
+                sig.append((type(e), e._hashable_content()) if e.is_Number else e)
+        else:
+            args = e.args
+            sig.append((e.func, len(args)))
+            stack.extend(reversed(args))
+    return tuple(sig), list(local)
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,56 +108,46 @@ class StackedEvaluator:
         unknown = [n for n in names if n not in exprs]
         if unknown:
             raise KeyError(f"unknown quantities {unknown[:5]}")
-        # features renamed to _f{k} (k: the model's feature order) with the parameters
-        # substituted, in one xreplace, exactly as compile_quantities does: sympy orders
-        # sums and products by those names, so the compiled code adds in the same order
         order = model.features.symbols()
-        rename = {sym: sp.Symbol(f"_f{k}") for k, sym in enumerate(order)}
-        back = {v: k for k, v in rename.items()}
-        subs = {**model.values, **rename}
+        rank = {sym: k for k, sym in enumerate(order)}
         self.columns: dict[str, dict[str, slice]] = {}
         self.width: dict[str, int] = {}
-        pending: dict[tuple, list] = {}  # key -> [canonical, members' symbols, members' columns]
+        pending: dict[tuple, list] = {}  # key -> [flat exprs of the first, leaves, columns, names]
         for qs, objs in blocks:
             for q in qs:
                 self.columns.setdefault(q, {})
                 self.width.setdefault(q, 0)
             for o in objs:
-                flat: list[sp.Expr] = []
-                cols: list[tuple[str, int]] = []
+                flat: list[sp.Basic] = []
+                cols: list[int] = []
                 for q in qs:
                     e = exprs[f"{q}[{o}]"]
                     elems = list(e) if isinstance(e, sp.MatrixBase) else [e]
                     c0 = self.width[q]
                     self.columns[q][o] = slice(c0, c0 + len(elems))
                     self.width[q] = c0 + len(elems)
-                    flat.extend(sp.sympify(x).xreplace(subs) for x in elems)
-                    cols.extend((q, c0 + j) for j in range(len(elems)))
-                canon, syms = canonical_form(flat)
-                key = (tuple(q for q, _ in cols), canon)
-                entry = pending.setdefault(key, [canon, [], [], []])
-                entry[1].append(syms)
-                entry[2].append([c for _, c in cols])
+                    flat.extend(sp.sympify(x) for x in elems)
+                    cols.extend(range(c0, c0 + len(elems)))
+                sig, leaves = structure(flat, rank.__contains__)
+                key = (tuple(q for q in qs for _ in range(self.columns[q][o].stop
+                                                           - self.columns[q][o].start)), sig)
+                entry = pending.setdefault(key, [flat, [], [], []])
+                entry[1].append(leaves)
+                entry[2].append(cols)
                 entry[3].append([f"{q}[{o}]" for q in qs])
-        used = {s for entry in pending.values() for syms in entry[1] for s in syms}
-        missing = [s for s in used if s not in back]
-        if missing:
-            raise ValueError(f"unknown symbols in expressions: {sorted(map(str, missing))}")
-        rank = {s: int(s.name[2:]) for s in used}
-        feats = sorted(used, key=rank.__getitem__)
-        self.features: tuple[sp.Symbol, ...] = tuple(back[s] for s in feats)
-        pos = {s: k for k, s in enumerate(feats)}
+        used = {s for entry in pending.values() for leaves in entry[1] for s in leaves}
+        self.features: tuple[sp.Symbol, ...] = tuple(sorted(used, key=rank.__getitem__))
+        pos = {s: k for k, s in enumerate(self.features)}
         groups = []
         # objects alike fewer than min_group others: the model's own Evaluator (the same
         # compiled code as any other consumer asking for these quantities — cse shares terms
         # across objects there, which changes the order of some sums — so a model without
         # large families is simulated bit for bit as before; stacking a few objects would
         # not be faster anyway), in the order the blocks list them
-        single = [k for k, e in enumerate(pending.values()) if len(e[1]) < min_group]
         entries = list(pending.values())
         order_of: dict[str, int] = {n: k for k, n in enumerate(names)}
-        lone_names = sorted((n for k in single for member in entries[k][3] for n in member),
-                            key=order_of.__getitem__)
+        lone_names = sorted((n for e in entries if len(e[1]) < min_group for member in e[3]
+                             for n in member), key=order_of.__getitem__)
         self._lone = None
         if lone_names:
             ev = evaluator(model, lone_names)
@@ -154,22 +155,23 @@ class StackedEvaluator:
             for name in lone_names:
                 q, o = name[:name.index("[")], name[name.index("[") + 1:-1]
                 dest.append((name, q, self.columns[q][o]))
-            self._lone = (ev, np.array([pos[rename[f]] for f in ev.features], dtype=np.intp),
-                          tuple(dest))
-        for (prefixes, canon), (_, members, mcols, _) in pending.items():
+            self._lone = (ev, np.array([pos[f] for f in ev.features], dtype=np.intp), tuple(dest))
+        for (prefixes, _), (flat, members, mcols, _) in pending.items():
             if len(members) < min_group:
                 continue
-            if canon and isinstance(canon[-1], tuple):
-                # not canonicalised: its own symbols are the arguments
-                exprs_, args = list(canon[:-1]), list(canon[-1])
-            else:
-                ph = {x.name: x for e in canon for x in e.free_symbols}
-                exprs_ = list(canon)
-                args = [ph.get(f"_y{k:06d}", sp.Symbol(f"_y{k:06d}")) for k in range(len(members[0]))]
-            fn = sp.lambdify(args, exprs_, modules="numpy", cse=True, dummify=False,
-                             printer=_NumPyPrinter())
-            idx = np.array([[pos[s] for s in syms] for syms in members], dtype=np.intp).T
-            idx = idx.reshape(len(args), len(members))
+            # the first member's own expressions, compiled as compile_quantities compiles
+            # them (parameters substituted and features renamed _f{k} in one xreplace: sympy
+            # orders sums by those names), its leaves in their numbering as arguments
+            ren = {s: sp.Symbol(f"_f{rank[s]}") for s in members[0]}
+            subs = {**model.values, **ren}
+            body = [x.xreplace(subs) for x in flat]
+            stray = set().union(*(x.free_symbols for x in body)) - set(ren.values())
+            if stray:
+                raise ValueError(f"unknown symbols in expressions: {sorted(map(str, stray))}")
+            fn = sp.lambdify([ren[s] for s in members[0]], body, modules="numpy", cse=True,
+                             dummify=False, printer=_NumPyPrinter())
+            idx = np.array([[pos[s] for s in leaves] for leaves in members], dtype=np.intp).T
+            idx = idx.reshape(len(members[0]), len(members))
             colarr = np.array(mcols, dtype=np.intp).T  # (elements, g)
             groups.append(_Group(fn, idx, tuple(zip(prefixes, colarr))))
         self.groups: tuple[_Group, ...] = tuple(groups)

@@ -17,6 +17,7 @@ L_f B_k1 − D⁺B_k2``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import sympy as sp
@@ -31,7 +32,8 @@ from certify.model.features import (
 )
 from certify.model.system import VSYM, Model, S, real_symbol
 
-__all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "dplus", "lyapunov_terms"]
+__all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "derive_all", "dplus",
+           "lyapunov_terms"]
 
 
 def dplus(expr: sp.Expr, features: FeatureTable) -> sp.Expr:
@@ -175,8 +177,107 @@ def lyapunov_terms(model: Model, name: str) -> LyapunovTerms:
     return LyapunovTerms(ly.subsystem, V, ly.V1, ly.V2, LfV1, LgV1, DV2, rho, gsum, a)
 
 
+class _Deriver:
+    """Runs :func:`derive_all` once, when the first term beyond ``V_i`` is asked for."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.done: Derived | None = None
+
+    def full(self) -> Derived:
+        if self.done is None:
+            self.done = derive_all(self.model)
+        return self.done
+
+
+class _PendingLyapunov:
+    """A functional's terms before derivation: ``V = V1 + V2`` (as derived: the same
+    expression) at once; any other attribute derives the whole model (:class:`_Deriver`)."""
+
+    __slots__ = ("V", "V1", "V2", "_deriver", "subsystem")
+
+    def __init__(self, deriver: _Deriver, name: str):
+        ly = deriver.model.lyapunov_of(name)
+        self._deriver = deriver
+        self.subsystem = ly.subsystem
+        self.V1, self.V2 = ly.V1, ly.V2
+        self.V = ly.V1 + ly.V2
+
+    def _terms(self) -> LyapunovTerms:
+        return self._deriver.full().lyapunov[self.subsystem]
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("_"):  # (copy/pickle probing a half-built object)
+            raise AttributeError(attr)
+        return getattr(self._terms(), attr)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, _PendingLyapunov):
+            other = other._terms()
+        return self._terms() == other
+
+    __hash__ = None  # type: ignore[assignment]  (as the dataclass it stands for)
+
+
+class _Terms(Mapping):
+    """``Derived``'s per-name mappings, derived on demand (keys and order known up front).
+
+    Indexing gives the derived terms (deriving the model if it was not yet); iterating
+    ``items()``/``values()`` of the functionals gives them too once derived, and until
+    then stand-ins holding ``V_i`` that derive on any other attribute — which is how
+    :func:`~certify.numeric.compile.quantities` reads them."""
+
+    def __init__(self, deriver: _Deriver, kind: str, keys: list[str]):
+        self._deriver, self._kind = deriver, kind
+        self._keys = dict.fromkeys(keys)
+        self._pending: dict[str, _PendingLyapunov] = {}
+
+    def __getitem__(self, key: str):
+        if key not in self._keys:
+            raise KeyError(key)
+        return getattr(self._deriver.full(), self._kind)[key]
+
+    def _lazy(self, key: str):
+        d = self._deriver
+        if d.done is None and self._kind == "lyapunov":
+            p = self._pending.get(key)
+            if p is None:
+                p = self._pending[key] = _PendingLyapunov(d, key)
+            return p
+        return getattr(d.full(), self._kind)[key]
+
+    def items(self):  # type: ignore[override]
+        return [(k, self._lazy(k)) for k in self._keys]
+
+    def values(self):  # type: ignore[override]
+        return [self._lazy(k) for k in self._keys]
+
+    def __iter__(self):
+        return iter(self._keys)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._keys
+
+
 def derive(model: Model) -> Derived:
-    """All derived quantities, symbolic in parameters (use ``model.values`` to substitute)."""
+    """All derived quantities, symbolic in parameters (use ``model.values`` to substitute).
+
+    Derived when first needed: ``V_i`` (and the names of everything) at once, everything
+    else — :func:`derive_all`, in its order, so the feature table grows as it always did —
+    at the first access of any other term.  A simulation without a controller needs only
+    ``f``, ``g`` and ``V_i``: a family of 10⁴ subsystems is then not differentiated at all.
+    """
+    d = _Deriver(model)
+    return Derived(_Terms(d, "lyapunov", [ly.subsystem for ly in model.lyapunov]),  # type: ignore[arg-type]
+                   _Terms(d, "barriers", [b.name for b in model.barriers]),  # type: ignore[arg-type]
+                   _Terms(d, "sliding", [sl.subsystem for sl in model.sliding]))  # type: ignore[arg-type]
+
+
+def derive_all(model: Model) -> Derived:
+    """All derived quantities at once (what :func:`derive`'s terms are on first use)."""
     ft = model.features
     fvec = {sym: fx for sub in model.subsystems for sym, fx in zip(sub.symbols, sub.f)}
     lyap: dict[str, LyapunovTerms] = {}
