@@ -196,3 +196,15 @@ def test_per_step_python_work_does_not_grow_with_the_network(monkeypatch):
     small = _python_calls_during_integrate(200, monkeypatch)
     large = _python_calls_during_integrate(800, monkeypatch)
     assert large <= 1.25 * small, (small, large)
+
+
+@pytest.mark.parametrize("controller", ["none", "sontag"])
+def test_kept_quadrature_nodes_change_no_bit(controller, monkeypatch):
+    """The engine keeps the Hermite values at the Gauss nodes of whole stored intervals for
+    large networks (``NODE_CACHE_MIN``); forced on for the p = 8 ring, nothing changes."""
+    from certify.numeric import dde
+
+    ref = simulate(load_model(RING, overrides={"p": 8}), controller, t_final=3.0)
+    monkeypatch.setattr(dde._Run, "NODE_CACHE_MIN", 1)
+    kept = simulate(load_model(RING, overrides={"p": 8}), controller, t_final=3.0)
+    _same(kept, ref)

@@ -650,6 +650,7 @@ class _Run:
         self.sample_arr = np.asarray(self.samples, dtype=float)
 
         self.n_evals = 0
+        self._node_cache: tuple[FloatArray, NDArray] | None = None  # see _stored_values
         self._pcache: tuple = (None, -1, None)  # (s, N, x(s)) of the last interpolated point
         self._plan: _LookupPlan | None = None  # fixed-step RK4: delayed values in blocks
         self.dense: Callable[[FloatArray], FloatArray] | None = None
@@ -818,7 +819,7 @@ class _Run:
             edges = np.concatenate([[a2], T[j0 + 1 : j1], [b2]])
             nodes, w, piece = self._gl(edges)
             j = np.minimum(j0 + piece, N - 2)
-            parts_x.append(_hermite(self.T, self.Z, self.FR, self.FL, j, nodes)[:, :, : self.n])
+            parts_x.append(self._stored_values(edges, j, nodes))
             parts_s.append(nodes)
             parts_w.append(w)
         a3 = max(lo, tn)
@@ -831,6 +832,51 @@ class _Run:
             return None
         xs = np.concatenate(parts_x, axis=0).transpose(1, 2, 0)  # (B, n, K)
         return xs, np.concatenate(parts_s) - t, np.concatenate(parts_w)
+
+    #: states × batch from which interpolated quadrature nodes are kept (below: recomputed)
+    NODE_CACHE_MIN = 512
+
+    def _stored_values(self, edges: FloatArray, j: NDArray, nodes: FloatArray) -> FloatArray:
+        """The dense solution at Gauss nodes on stored intervals: ``(K, B, n)``.
+
+        The nodes of a whole stored interval ``[T_j, T_{j+1}]`` are the same at every stage
+        whose window covers it, and so are their Hermite values (nodes and values depend on
+        the stored ``T, Z, FR, FL`` of ``j, j+1`` alone): for a large network they are kept
+        in a ring of intervals instead of being re-interpolated at every stage — a
+        window of 50 intervals shifts by one per step.  The same numbers, bit for bit;
+        partial pieces at the window's ends are interpolated as before.
+        """
+        n = self.n
+        if self.B * n < self.NODE_CACHE_MIN:
+            return _hermite(self.T, self.Z, self.FR, self.FL, j, nodes)[:, :, :n]
+        g = self.gx.size
+        lo, hi = edges[:-1], edges[1:]
+        keep = hi - lo > 0
+        lo, hi = lo[keep], hi[keep]
+        jp = j[::g]  # the interval of each kept piece
+        T = self.T
+        full = (lo == T[jp]) & (hi == T[jp + 1])
+        cache = self._node_cache
+        R = 0 if cache is None else cache[0].shape[0]
+        fj = jp[full]
+        if fj.size == 0 or fj.size > R or (fj.size > 1 and np.unique(fj % R).size < fj.size):
+            return _hermite(self.T, self.Z, self.FR, self.FL, j, nodes)[:, :, :n]
+        vals, tags = cache
+        slots = fj % R
+        miss = tags[slots] != fj
+        if miss.any():
+            mj = fj[miss]
+            pos = (np.flatnonzero(full)[miss][:, None] * g + np.arange(g)).ravel()
+            new = _hermite(self.T, self.Z, self.FR, self.FL, np.repeat(mj, g), nodes[pos])
+            vals[slots[miss]] = new[:, :, :n].reshape(mj.size, g, self.B, n)
+            tags[slots[miss]] = mj
+        out = np.empty((nodes.size, self.B, n))
+        fpos = (np.flatnonzero(full)[:, None] * g + np.arange(g)).ravel()
+        out[fpos] = vals[slots].reshape(-1, self.B, n)
+        if not full.all():
+            ppos = (np.flatnonzero(~full)[:, None] * g + np.arange(g)).ravel()
+            out[ppos] = _hermite(self.T, self.Z, self.FR, self.FL, j[ppos], nodes[ppos])[:, :, :n]
+        return out
 
     def _quad(self, spec: IntegralSpec, t: float, z: FloatArray, fine: bool = False,
               window=None) -> FloatArray:
@@ -1112,6 +1158,11 @@ class _Run:
         self.st0 = np.zeros(B, dtype=np.int64)
         self.u_hold, self.st_hold = np.full((B, self.m), np.nan), self.st0
         self.aux_nan = np.full((B, self.k), np.nan)
+        if self.k and not self.augmented and B * self.n >= self.NODE_CACHE_MIN:
+            # intervals of the longest window (fixed step: its length / h, plus slack)
+            span = max((s.b - s.a for s in self.p.integrals), default=0.0)
+            R = 2 * math.ceil(span / self.h + 1e-9) + 8
+            self._node_cache = (np.empty((R, self.gx.size, B, self.n)), np.full(R, -1))
         self.aux_empty = np.zeros((B, 0))
 
         if self.s.method == "rk4":
