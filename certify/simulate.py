@@ -434,13 +434,14 @@ def _integrand_groups(model: Model, specs: Sequence[tuple[sp.Expr, float, float]
     return out
 
 
-def _group_q(fn, cols: np.ndarray):
+def _group_q(fn, cols: np.ndarray, sl: slice | None = None):
     """``q(xs (B, n, K), θ (K,)) → (B, g, K)`` of one integrand group (members: ``cols`` rows)."""
 
-    def q(xs, theta):
+    def q(xs, theta, sl=sl):
+        c = cols if sl is None else cols[sl]
         with np.errstate(all="ignore"):
-            v = fn(*(xs[:, cols[:, j], :] for j in range(cols.shape[1])), theta[None, None, :])
-        return np.broadcast_to(v, (xs.shape[0], cols.shape[0], theta.size))
+            v = fn(*(xs[:, c[:, j], :] for j in range(c.shape[1])), theta[None, None, :])
+        return np.broadcast_to(v, (xs.shape[0], c.shape[0], theta.size))
 
     return q
 
@@ -476,7 +477,8 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
     groups = []
     for a, b, fn, cols, positions in _integrand_groups(model, specs):
         if len(positions) >= min_group:
-            groups.append(IntegralGroup(_group_q(fn, cols), a, b, tuple(positions)))
+            gq = _group_q(fn, cols)
+            groups.append(IntegralGroup(gq, a, b, tuple(positions), q_rows=gq))
         for r, k in enumerate(positions):
             # the member alone (the engine's reference path, and the augmented method)
             one = _group_q(fn, cols[r:r + 1])

@@ -143,7 +143,10 @@ def _problem(grouped: bool, blocks: bool, lam: float):
     def gq(xs, th):
         return np.exp(lam * th)[None, None, :] * xs[:, [1, 2, 3, 4], :] ** 2
 
-    groups = (IntegralGroup(gq, -0.6, 0.0, (1, 2, 3, 4)),) if grouped else ()
+    def rows(xs, th, sl):
+        return gq(xs, th)[:, sl]
+
+    groups = (IntegralGroup(gq, -0.6, 0.0, (1, 2, 3, 4), q_rows=rows),) if grouped else ()
 
     def rhs(t, x, xd, aux, u):
         return -x + 0.3 * np.roll(xd[0], 1, axis=1) - 0.1 * aux
@@ -158,8 +161,14 @@ def _problem(grouped: bool, blocks: bool, lam: float):
                       integral_groups=groups, monitor=monitor)
 
 
+@pytest.mark.parametrize("chunk", [None, 1])
 @pytest.mark.parametrize("method", ["quadrature", "augmented"])
-def test_engine_integral_groups_and_monitor_blocks_are_the_per_item_paths(method):
+def test_engine_integral_groups_and_monitor_blocks_are_the_per_item_paths(method, chunk, monkeypatch):
+    """Grouped (in one piece, or chunk by chunk through ``q_rows``) = one by one, bit for bit."""
+    from certify.numeric import dde
+
+    if chunk is not None:
+        monkeypatch.setattr(dde._Run, "GROUP_CHUNK", chunk)
     s = SolverSettings(h=0.05, integral_method=method)
     lam = 0.7 if method == "quadrature" else 0.0
     ref = integrate(_problem(False, False, lam), 3.0, s)
@@ -199,12 +208,14 @@ def test_per_step_python_work_does_not_grow_with_the_network(monkeypatch):
 
 
 @pytest.mark.parametrize("controller", ["none", "sontag"])
-def test_kept_quadrature_nodes_change_no_bit(controller, monkeypatch):
+def test_kept_quadrature_nodes_and_chunks_change_no_bit(controller, monkeypatch):
     """The engine keeps the Hermite values at the Gauss nodes of whole stored intervals for
-    large networks (``NODE_CACHE_MIN``); forced on for the p = 8 ring, nothing changes."""
+    large networks (``NODE_CACHE_MIN``) and evaluates integral groups in chunks
+    (``GROUP_CHUNK``); forced on for the stacked p = 20 ring, nothing changes."""
     from certify.numeric import dde
 
-    ref = simulate(load_model(RING, overrides={"p": 8}), controller, t_final=3.0)
+    ref = simulate(load_model(RING, overrides={"p": 20}), controller, t_final=2.0, stack_min=1)
     monkeypatch.setattr(dde._Run, "NODE_CACHE_MIN", 1)
-    kept = simulate(load_model(RING, overrides={"p": 8}), controller, t_final=3.0)
+    monkeypatch.setattr(dde._Run, "GROUP_CHUNK", 300)  # a few members per chunk
+    kept = simulate(load_model(RING, overrides={"p": 20}), controller, t_final=2.0, stack_min=1)
     _same(kept, ref)

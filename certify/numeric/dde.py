@@ -126,10 +126,16 @@ class IntegralGroup:
     a: float
     b: float
     index: tuple[int, ...]
+    #: optional ``q_rows(xs, theta, sl) → (B, len(sl), K)``: ``q``'s members ``sl`` (a
+    #: slice) alone, so that a large group is evaluated in cache-sized chunks (the
+    #: temporaries of 10⁴ members × 150 nodes cost more than the arithmetic)
+    q_rows: Callable[[FloatArray, FloatArray, slice], FloatArray] | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.q):
             raise UsageError(f"IntegralGroup.q={self.q!r} must be callable q(xs, theta)")
+        if self.q_rows is not None and not callable(self.q_rows):
+            raise UsageError(f"IntegralGroup.q_rows={self.q_rows!r} must be callable or None")
         object.__setattr__(self, "a", float(self.a))
         object.__setattr__(self, "b", float(self.b))
         object.__setattr__(self, "index", tuple(int(i) for i in self.index))
@@ -833,6 +839,8 @@ class _Run:
         xs = np.concatenate(parts_x, axis=0).transpose(1, 2, 0)  # (B, n, K)
         return xs, np.concatenate(parts_s) - t, np.concatenate(parts_w)
 
+    #: values per chunk of an integral group's integrand (IntegralGroup.q_rows)
+    GROUP_CHUNK = 1 << 16
     #: states × batch from which interpolated quadrature nodes are kept (below: recomputed)
     NODE_CACHE_MIN = 512
 
@@ -906,11 +914,16 @@ class _Run:
                 out[:, idx] = 0.0
                 continue
             xs, theta, w = win
-            qv = np.asarray(g.q(xs, theta), dtype=float)
-            if qv.shape != (self.B, idx.size, theta.size):
-                raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
-                                 f"(B, {idx.size}, K) = {(self.B, idx.size, theta.size)}")
-            out[:, idx] = (qv * w).sum(axis=2)
+            step = idx.size if g.q_rows is None else max(1, self.GROUP_CHUNK // (self.B * theta.size))
+            for r0 in range(0, idx.size, step):
+                sl = slice(r0, min(r0 + step, idx.size))
+                qv = np.asarray(g.q(xs, theta) if step >= idx.size else g.q_rows(xs, theta, sl),
+                                dtype=float)
+                want = (self.B, sl.stop - sl.start, theta.size)
+                if qv.shape != want:
+                    raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
+                                     f"(B, members, K) = {want}")
+                out[:, idx[sl]] = (qv * w).sum(axis=2)  # per member: the same row sums
         for i in self._singles:
             spec = self.p.integrals[i]
             key = (spec.a, spec.b)
