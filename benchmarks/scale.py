@@ -20,10 +20,11 @@ allocation-heavy symbolic loading about twofold, so it is off by default for the
 ``--workers N`` runs the chunks — sampling and the per-block searches — on a dask
 LocalCluster of N processes on 127.0.0.1 (:func:`certify.conditions.distributed.dask_map`;
 its start-up is included, and the RSS is the parent's only).  Wall time is split into
-loading (family expansion) and checking; in-process, checking is split further per kind
-into sampling (draw + evaluate + reduce), search (the (1+λ) searches, bounds'
-definiteness checks) and results (re-evaluation, messages), plus ``mclf.small_gain`` and
-the building of the structures (derive once, compile once).  The growth exponent is the
+loading (family expansion) and checking; in-process, checking is split further into
+drawing (sample_histories and point values, all kinds together) and per kind into
+sampling (evaluate + reduce), search (the (1+λ) searches, bounds' definiteness checks)
+and results (re-evaluation, messages), plus ``mclf.small_gain`` and the building of the
+structures (derive once, compile once).  The growth exponent is the
 least-squares slope of log(time) against log(p).
 """
 
@@ -76,6 +77,8 @@ def _child(kind: str, size: int, samples: int, chunk: int, workers: int, trace: 
     for name, k in local._KINDS.items():
         for stage, meth in (("sampling", "reduce"), ("search", "finish"), ("results", "results")):
             setattr(k, meth, timed(f"{name} {stage}", getattr(k, meth)))
+    # drawing a block's histories runs before any kind's reduce: its own stage
+    local._draw = timed("drawing", local._draw)
     local._small_gain = timed("mclf.small_gain", local._small_gain)
     local.structures = timed("structures", local.structures)
     # restricted kinds (figures comparable with older runs): the rest is listed as not checked
