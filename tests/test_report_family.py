@@ -128,7 +128,9 @@ def test_simulation_skip_rules():
     small = load_model(RING, {"p": 8})
     big = load_model(RING, {"p": SIMULATE_AUTO_MAX_SUBSYSTEMS + 1})
     assert simulation_skip_reason(small) is None
-    assert "N²" in simulation_skip_reason(big) and simulation_skip_reason(big, "yes") is None
+    reason = simulation_skip_reason(big)
+    assert f"{SIMULATE_AUTO_MAX_SUBSYSTEMS + 1} subsystems" in reason and "O(N) per step" in reason
+    assert simulation_skip_reason(big, "yes") is None
     assert simulation_skip_reason(small, "no") == "--simulate no was given"
     with pytest.raises(UsageError, match="--simulate='sometimes'"):
         simulation_skip_reason(small, "sometimes")
@@ -159,7 +161,7 @@ def test_many_subsystems_are_plotted_as_a_band(tmp_path):
 
 @pytest.fixture(scope="module")
 def large(tmp_path_factory):
-    """p = 300 (901 conditions), few samples: simulations skipped by --simulate auto."""
+    """p = 300 (901 conditions), few samples, both controllers simulated (plotted as bands)."""
     tmp = tmp_path_factory.mktemp("large")
     return (tmp, *_report(tmp, "--set", "p=300", "--samples", "8"))
 
@@ -168,12 +170,16 @@ def test_large_family_page_stays_small(large):
     _, rc, doc, page, md = large
     assert rc in (0, 1, 3)
     assert len(doc["conditions"]) == 901  # result.json keeps every condition
-    assert len(page.encode()) < 400_000 and len(md.encode()) < 20_000
+    # ≈ 0.7 MB, most of it the four band plots (1001 instants each), whatever the number of
+    # subsystems; the same page without simulations was 77 kB
+    assert len(page.encode()) < 1_000_000 and len(md.encode()) < 20_000
     assert "<script" not in page.lower()
-    assert doc["simulations"] == [] and "300 subsystems" in doc["simulations_skipped"]["reason"]
-    assert "Closed loop not simulated." in page
+    assert len(doc["simulations"]) == 2 and not doc.get("simulations_skipped")
+    assert [len(s["final_distance"]) for s in doc["simulations"]] == [300, 300]
+    assert "Closed loop not simulated." not in page
     assert "This model has families" in page  # no histograms, and why
-    assert page.count("<svg") <= 2 + report_html.WORST_SHOWN  # DSCP envelope (+ the ones not passed)
+    # DSCP envelope (+ the ones not passed), and per controller V_i and ‖u_i‖ as bands
+    assert page.count("<svg") <= 2 + report_html.WORST_SHOWN + 2 * 2
 
 
 @pytest.mark.browser

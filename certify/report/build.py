@@ -13,11 +13,13 @@ Models with families (``count = N`` tables) are checked locally, as by ``certify
 as there): same seed ⇒ the same conditions as ``certify check --json``.  Their pages
 summarise the conditions per kind above :data:`~certify.conditions.check_cmd.MAX_TABLE_ROWS`
 conditions (result.json keeps every one) and have no margin histograms
-(:func:`margin_samples`).  The reference simulator's cost per step grows as N² for a
-family of N subsystems (every integral feature and the controller are evaluated over the
-whole network), so ``--simulate auto`` skips the simulations of family models with more
-than :data:`SIMULATE_AUTO_MAX_SUBSYSTEMS` subsystems and the page and result.json
-(``simulations_skipped``) say so; ``--simulate yes`` runs them anyway.
+(:func:`margin_samples`).  The reference simulator evaluates a family's alike subsystems
+stacked, so its cost grows as N (ring, none + sontag, 1000 steps: ≈ 17 s at N = 1000,
+≈ 2¼ min at N = 10⁴ on 2 cores, most of it deriving and integrating under sontag), and
+``--simulate auto`` skips the simulations of family models with more than
+:data:`SIMULATE_AUTO_MAX_SUBSYSTEMS` subsystems — beyond it they would take longer than the
+local check — and the page and result.json (``simulations_skipped``) say so;
+``--simulate yes`` runs them anyway.
 
 Without MODEL the paper's robots example shipped in the package (``certify/data/robots.toml``)
 is used.  Same seed ⇒ same ``result.json`` except the timing fields (``wall_s``, and
@@ -54,9 +56,11 @@ VERSION_PACKAGES = ("certify", "numpy", "scipy", "sympy", "cvxpy", "osqp", "clar
                     "python-flint", "mpmath", "matplotlib")
 #: at most this many fresh histories per condition for the margin histograms
 HISTOGRAM_SAMPLES = 2000
-#: ``--simulate auto`` simulates a family model only up to this many subsystems: the reference
-#: simulator's cost per step grows as N² (ring under none + sontag: ≈ 50 s at N = 100)
-SIMULATE_AUTO_MAX_SUBSYSTEMS = 200
+#: ``--simulate auto`` simulates a family model only up to this many subsystems.  The reference
+#: simulator's cost grows as N (ring, 1000 steps, 2 cores: none 0.4 + 2.8 s, sontag 3.9 + 9.4 s
+#: setup + integration at N = 1000; none 20 s, sontag 115 s in all at N = 10⁴): up to 2000 the
+#: report's simulations take about as long as its local check
+SIMULATE_AUTO_MAX_SUBSYSTEMS = 2000
 
 
 @dataclass
@@ -181,9 +185,9 @@ def simulation_skip_reason(model, mode: str = "auto") -> str | None:
     if model.families and n > SIMULATE_AUTO_MAX_SUBSYSTEMS:
         return (f"the model is a family of {n} subsystems, above the "
                 f"{SIMULATE_AUTO_MAX_SUBSYSTEMS} that --simulate auto simulates. The reference "
-                "simulator (certify.simulate) evaluates every integral feature over the whole "
-                "network's states and the controller subsystem by subsystem at every stage, so "
-                "its cost per step grows as N²; --simulate yes runs it anyway")
+                "simulator (certify.simulate) costs O(N) per step, but at this size its runs "
+                "(about 2 min per controller at N = 10⁴ under sontag) would outlast the local "
+                "check; --simulate yes runs it anyway")
     return None
 
 
