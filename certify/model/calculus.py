@@ -62,36 +62,14 @@ def _at(q: sp.Expr, instant: sp.Expr, features: FeatureTable) -> sp.Expr:
     return q.xreplace(subs)
 
 
-def _integral(features: FeatureTable, integrand: sp.Expr, a: sp.Expr, b: sp.Expr) -> sp.Expr:
-    """``features.integral(integrand, a, b)``, the same result, in time independent of N.
-
-    ``FeatureTable._split_constant`` splits ``c · q`` against θ and *every* state of the
-    model (a set of N symbols built per call, and ``as_independent`` over all of them):
-    deriving a family of 10⁴ subsystems spent ~110 s there.  Here the split is against the
-    integrand's own states and θ — symbols it does not contain cannot make a factor
-    dependent, so ``c`` and ``q`` are the same — and the canonical feature is interned.
-    (The fix belongs in ``features.py``: ``dep`` ∩ ``integrand.free_symbols``.)
-    """
-    integrand = sp.sympify(integrand)
-    if integrand == 0:
-        return sp.Integer(0)
-    integrand = sp.factor_terms(integrand)
-    dep = [s for s in integrand.free_symbols if s == THETA or (
-        features.is_feature(s) and isinstance(features.feature(s), StateFeature))]
-    if not dep:  # (as_independent of no symbols means something else: the table's own path)
-        return features.integral(integrand, a, b)
-    c, q = integrand.as_independent(*dep, as_Add=False)
-    return c * features.intern(IntegralFeature(q, a, b))
-
-
 def _dplus_feature(feat, features: FeatureTable) -> sp.Expr:
     if isinstance(feat, IntegralFeature):
         q, a, b = feat.integrand, feat.a, feat.b
         return (_at(q, b, features) - _at(q, a, features)
-                - _integral(features, sp.diff(q, THETA), a, b))
+                - features.integral(sp.diff(q, THETA), a, b))
     if isinstance(feat, DoubleIntegralFeature):
         q, tau = feat.integrand, feat.tau
-        return tau * _at(q, sp.Integer(0), features) - _integral(features, q, -tau, sp.Integer(0))
+        return tau * _at(q, sp.Integer(0), features) - features.integral(q, -tau, sp.Integer(0))
     kind = "a current state" if isinstance(feat, StateFeature) else "a point value"
     assert isinstance(feat, StateFeature | DelayFeature)
     raise ValueError(f"{feat.label()} is {kind}; it has no invariant derivative")

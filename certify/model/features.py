@@ -292,7 +292,12 @@ class FeatureTable:
         feature the search and the provers would treat as independent of it.
         """
         integrand = sp.factor_terms(sp.sympify(integrand))
-        dep = {THETA, *self.states.values()}
+        # against the integrand's own θ and states — symbols it does not contain cannot make a
+        # factor dependent — not a set of every state per call (~110 s deriving a 10⁴ ring)
+        dep = [s for s in integrand.free_symbols
+               if s is THETA or isinstance(self._by_symbol.get(s), StateFeature)]
+        if not dep:  # a constant integrand (as_independent of no symbols means something else)
+            return integrand, sp.Integer(1)
         c, q = integrand.as_independent(*dep, as_Add=False)
         return c, q
 
