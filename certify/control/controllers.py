@@ -212,6 +212,16 @@ class ControlOutput:
     status: np.ndarray  # (B,) int8
 
 
+def input_slices(model: Model) -> tuple[dict[str, slice], int]:
+    """Each subsystem's columns of the model's input vector (model order), and its length."""
+    slices: dict[str, slice] = {}
+    k = 0
+    for sub in model.subsystems:
+        slices[sub.name] = slice(k, k + sub.m)
+        k += sub.m
+    return slices, k
+
+
 class Controller:
     """Base: open loop (u = 0)."""
 
@@ -219,11 +229,7 @@ class Controller:
 
     def __init__(self, model: Model):
         self.model = model
-        self.slices: dict[str, slice] = {}
-        k = 0
-        for sub in model.subsystems:
-            self.slices[sub.name] = slice(k, k + sub.m)
-            k += sub.m
+        self.slices, k = input_slices(model)
         self.m = k
         self.features: tuple[sp.Symbol, ...] = ()
         # Actuator limits: the model's input_bounds, applied to every controller's output.

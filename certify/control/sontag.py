@@ -100,7 +100,7 @@ class SontagController:
     """
 
     def __init__(self, model: Model, *, saturate: bool = False, stack_min: int | None = None):
-        from certify.control.controllers import StackedEvaluator  # (it imports this module)
+        from certify.control.controllers import StackedEvaluator, input_slices  # (it imports us)
 
         self.model = model
         self.saturate = saturate
@@ -109,12 +109,7 @@ class SontagController:
         )
         self._st = StackedEvaluator(model, [(("a", "b", "V"), self.subsystems)], min_group=stack_min)
         self.features = self._st.features
-        # the model's input vector: subsystem -> its columns
-        self.slices: dict[str, slice] = {}
-        k = 0
-        for sub in model.subsystems:
-            self.slices[sub.name] = slice(k, k + sub.m)
-            k += sub.m
+        self.slices, k = input_slices(model)  # the model's input vector: subsystem -> columns
         self.m = k
         lo, hi = np.full(k, -np.inf), np.full(k, np.inf)
         by_m: dict[int, list[str]] = {}
