@@ -22,13 +22,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from certify.control.controllers import (
-    STATUS_NAMES,
-    Controller,
-    StackedEvaluator,
-    make_controller,
-    structure,
-)
+from certify.control.controllers import STATUS_NAMES, Controller, make_controller
 from certify.errors import UsageError
 from certify.model.features import (
     THETA,
@@ -38,7 +32,7 @@ from certify.model.features import (
     StateFeature,
 )
 from certify.model.system import Model
-from certify.numeric.compile import _NumPyPrinter
+from certify.numeric.compile import StackedEvaluator, lambdify_numpy, structure
 from certify.numeric.dde import (
     DDEProblem,
     IntegralGroup,
@@ -427,8 +421,7 @@ def _integrand_groups(model: Model, specs: Sequence[tuple[sp.Expr, float, float]
         entry[3].append(k)
     out = []
     for (a, b, _), (q, leaves, cols, positions) in groups.items():
-        fn = sp.lambdify([*leaves, THETA], q.xreplace(model.values), modules="numpy", cse=True,
-                         dummify=True, printer=_NumPyPrinter())
+        fn = lambdify_numpy([*leaves, THETA], q.xreplace(model.values), dummify=True)
         out.append((a, b, fn, np.array(cols, dtype=np.intp).reshape(len(cols), len(leaves)),
                     positions))
     return out

@@ -93,14 +93,15 @@ class SontagController:
     ``input_bounds``; pass ``saturate=True`` to clip to the box (then (7) is no longer
     guaranteed, and :meth:`decrease` tells by how much).
 
-    ``𝔞_i, 𝔟_i, V_i`` come from one :class:`~certify.control.controllers.StackedEvaluator`
+    ``𝔞_i, 𝔟_i, V_i`` come from one :class:`~certify.numeric.compile.StackedEvaluator`
     and (6) is applied to all subsystems of one input dimension in one
     :func:`sontag_inputs` call: a family of 10⁴ subsystems costs a few numpy calls per
     evaluation, not 10⁴ formula evaluations.
     """
 
     def __init__(self, model: Model, *, saturate: bool = False, stack_min: int | None = None):
-        from certify.control.controllers import StackedEvaluator, input_slices  # (it imports us)
+        from certify.control.controllers import input_slices  # (it imports this module)
+        from certify.numeric.compile import StackedEvaluator
 
         self.model = model
         self.saturate = saturate

@@ -25,7 +25,8 @@ from sympy.printing.numpy import NumPyPrinter
 
 from certify.model.system import Model
 
-__all__ = ["Evaluator", "compile_quantities", "evaluator", "integrand_function", "quantities"]
+__all__ = ["Evaluator", "StackedEvaluator", "compile_quantities", "evaluator", "integrand_function",
+           "lambdify_numpy", "quantities", "structure"]
 
 
 #: quantity prefix -> attribute of the derived terms (LyapunovTerms, BarrierTerms, SlidingTerms)
@@ -140,6 +141,13 @@ class _NumPyPrinter(NumPyPrinter):
         return str(expr.p) if abs(expr.p) <= 2**53 else repr(float(expr.p))
 
 
+def lambdify_numpy(args: Sequence[sp.Symbol], body, *, dummify: bool = False):
+    """The one way expressions are compiled: numpy, common subexpressions eliminated, the lean
+    printer (:class:`_NumPyPrinter`).  Every evaluator, integrand and stacked group uses it."""
+    return sp.lambdify(list(args), body, modules="numpy", cse=True, dummify=dummify,
+                       printer=_NumPyPrinter())
+
+
 def compile_quantities(
     exprs: Mapping[str, sp.Expr | sp.ImmutableMatrix],
     values: Mapping[sp.Symbol, sp.Expr],
@@ -166,8 +174,7 @@ def compile_quantities(
     if missing:
         raise ValueError(f"unknown symbols in expressions: {sorted(map(str, missing))}")
     feats = tuple(s for s in feature_order if rename[s] in used)
-    fn = sp.lambdify([rename[s] for s in feats], flat, modules="numpy", cse=True,
-                     dummify=False, printer=_NumPyPrinter())
+    fn = lambdify_numpy([rename[s] for s in feats], flat)
     return Evaluator(tuple(names), feats, tuple(shapes), fn)
 
 
@@ -193,8 +200,7 @@ def integrand_function(model: Model, integrand: sp.Expr):
     q = sp.sympify(integrand).xreplace(model.values)
     free = q.free_symbols  # once: per state it cost ~0.17 s per integral at N = 10⁴
     syms = [s for s in model.state_symbols if s in free]
-    fn = sp.lambdify([*syms, THETA], q, modules="numpy", cse=True, dummify=True,
-                     printer=_NumPyPrinter())
+    fn = lambdify_numpy([*syms, THETA], q, dummify=True)
     names = [str(s) for s in syms]
 
     def call(values: Mapping[str, np.ndarray], theta: np.ndarray) -> np.ndarray:
@@ -203,3 +209,169 @@ def integrand_function(model: Model, integrand: sp.Expr):
 
     call.states = tuple(names)  # the states it reads: callers interpolate only these
     return call
+
+
+def structure(exprs: Sequence[sp.Basic], is_leaf) -> tuple[tuple, list[sp.Basic]]:
+    """The shape of ``exprs`` with their leaves numbered, and the leaves in that numbering.
+
+    A preorder walk: every node as its head and number of arguments, numbers and other
+    atoms as themselves, a symbol for which ``is_leaf`` holds as ``("leaf", k)`` with
+    ``k`` its first appearance.  Two lists of expressions with equal structure are the
+    same expressions up to a one-to-one renaming of their leaves — stored arguments in
+    the same order — so code compiled from one of them evaluates the other when given the
+    other's leaves in the same numbering.  (No sympy expression is rebuilt: a walk costs
+    a fraction of the ``xreplace`` that substituting parameters into each of 10⁴
+    subsystems' ``𝔞_i`` would.)
+    """
+    sig: list = []
+    local: dict[sp.Basic, int] = {}
+    stack = list(reversed(exprs))
+    while stack:
+        e = stack.pop()
+        if e.is_Atom:
+            if e.is_Symbol and is_leaf(e):
+                k = local.get(e)
+                if k is None:
+                    k = local[e] = len(local)
+                sig.append(("leaf", k))
+            else:
+                sig.append((type(e), e._hashable_content()) if e.is_Number else e)
+        else:
+            args = e.args
+            sig.append((e.func, len(args)))
+            stack.extend(reversed(args))
+    return tuple(sig), list(local)
+
+
+@dataclass(frozen=True, eq=False)
+class _Group:
+    fn: object  # compiled canonical quantities of one member
+    idx: np.ndarray  # (k, g): feature row of each placeholder, per member
+    dest: tuple[tuple[str, np.ndarray], ...]  # per output element: (prefix, columns (g,))
+
+
+class StackedEvaluator:
+    """Per-object quantities ``q[o]`` (``f[i]``, ``a[i]``, ``V[i]``, …) for many objects at once.
+
+    ``blocks``: ``[(prefixes, objects), …]``, e.g. ``[(("f", "g"), subsystems)]``.  Objects
+    whose quantities have the same :func:`canonical_form` (a family's instances, up to
+    the few whose neighbours' names sort differently) are compiled once and evaluated on
+    stacked feature rows: one call per group instead of one expression per object, which
+    keeps a network's step O(N) with numpy, not Python, doing the N.
+
+    Call with ``F`` ``(len(features), B)``; returns per prefix a ``(B, width)`` array in
+    which object ``o``'s entries (a matrix row-major) are columns ``columns[prefix][o]``.
+    :meth:`bind` composes a row selection, so a caller holding a larger source array
+    skips building ``F``.  The arithmetic is each object's own compiled expression
+    (parameters substituted, common subexpressions eliminated per group): it equals
+    :class:`Evaluator`'s up to the order in which cse shares
+    terms across objects (bit-identical on the models in ``tests/``).
+
+    """
+
+    #: groups smaller than this are evaluated by the model's per-name Evaluator instead
+    MIN_GROUP = 16
+
+    def __init__(self, model: Model, blocks: Sequence[tuple[Sequence[str], Sequence[str]]],
+                 *, min_group: int | None = None):
+        min_group = self.MIN_GROUP if min_group is None else max(1, int(min_group))
+        names = [f"{q}[{o}]" for qs, objs in blocks for o in objs for q in qs]
+        exprs = quantities(model, names)
+        unknown = [n for n in names if n not in exprs]
+        if unknown:
+            raise KeyError(f"unknown quantities {unknown[:5]}")
+        order = model.features.symbols()
+        rank = {sym: k for k, sym in enumerate(order)}
+        self.columns: dict[str, dict[str, slice]] = {}
+        self.width: dict[str, int] = {}
+        pending: dict[tuple, list] = {}  # key -> [flat exprs of the first, leaves, columns, names]
+        for qs, objs in blocks:
+            for q in qs:
+                self.columns.setdefault(q, {})
+                self.width.setdefault(q, 0)
+            for o in objs:
+                flat: list[sp.Basic] = []
+                cols: list[int] = []
+                for q in qs:
+                    e = exprs[f"{q}[{o}]"]
+                    elems = list(e) if isinstance(e, sp.MatrixBase) else [e]
+                    c0 = self.width[q]
+                    self.columns[q][o] = slice(c0, c0 + len(elems))
+                    self.width[q] = c0 + len(elems)
+                    flat.extend(sp.sympify(x) for x in elems)
+                    cols.extend(range(c0, c0 + len(elems)))
+                sig, leaves = structure(flat, rank.__contains__)
+                key = (tuple(q for q in qs for _ in range(self.columns[q][o].stop
+                                                           - self.columns[q][o].start)), sig)
+                entry = pending.setdefault(key, [flat, [], [], []])
+                entry[1].append(leaves)
+                entry[2].append(cols)
+                entry[3].append([f"{q}[{o}]" for q in qs])
+        used = {s for entry in pending.values() for leaves in entry[1] for s in leaves}
+        self.features: tuple[sp.Symbol, ...] = tuple(sorted(used, key=rank.__getitem__))
+        pos = {s: k for k, s in enumerate(self.features)}
+        groups = []
+        # objects alike fewer than min_group others: the model's own Evaluator (the same
+        # compiled code as any other consumer asking for these quantities — cse shares terms
+        # across objects there, which changes the order of some sums — so a model without
+        # large families is simulated bit for bit as before; stacking a few objects would
+        # not be faster anyway), in the order the blocks list them
+        entries = list(pending.values())
+        order_of: dict[str, int] = {n: k for k, n in enumerate(names)}
+        lone_names = sorted((n for e in entries if len(e[1]) < min_group for member in e[3]
+                             for n in member), key=order_of.__getitem__)
+        self._lone = None
+        if lone_names:
+            ev = evaluator(model, lone_names)
+            dest = []
+            for name in lone_names:
+                q, o = name[:name.index("[")], name[name.index("[") + 1:-1]
+                dest.append((name, q, self.columns[q][o]))
+            self._lone = (ev, np.array([pos[f] for f in ev.features], dtype=np.intp), tuple(dest))
+        for (prefixes, _), (flat, members, mcols, _) in pending.items():
+            if len(members) < min_group:
+                continue
+            # the first member's own expressions, compiled as compile_quantities compiles
+            # them (parameters substituted and features renamed _f{k} in one xreplace: sympy
+            # orders sums by those names), its leaves in their numbering as arguments
+            ren = {s: sp.Symbol(f"_f{rank[s]}") for s in members[0]}
+            subs = {**model.values, **ren}
+            body = [x.xreplace(subs) for x in flat]
+            stray = set().union(*(x.free_symbols for x in body)) - set(ren.values())
+            if stray:
+                raise ValueError(f"unknown symbols in expressions: {sorted(map(str, stray))}")
+            fn = lambdify_numpy([ren[s] for s in members[0]], body)
+            idx = np.array([[pos[s] for s in leaves] for leaves in members], dtype=np.intp).T
+            idx = idx.reshape(len(members[0]), len(members))
+            colarr = np.array(mcols, dtype=np.intp).T  # (elements, g)
+            groups.append(_Group(fn, idx, tuple(zip(prefixes, colarr))))
+        self.groups: tuple[_Group, ...] = tuple(groups)
+        self._idx = (*(g.idx for g in self.groups),
+                     *((self._lone[1],) if self._lone is not None else ()))
+
+    def bind(self, rows: np.ndarray):
+        """``call(src)`` evaluating on ``F = src[rows]`` without forming ``F``."""
+        rows = np.asarray(rows, dtype=np.intp)
+        idx = tuple(rows[i] for i in self._idx)
+        return lambda src: self._run(src, idx)
+
+    def __call__(self, F: np.ndarray) -> dict[str, np.ndarray]:
+        F = np.asarray(F, dtype=float)
+        if F.ndim != 2 or F.shape[0] != len(self.features):
+            raise ValueError(f"expected features of shape ({len(self.features)}, B), got {F.shape}")
+        return self._run(F, self._idx)
+
+    def _run(self, src: np.ndarray, idxs) -> dict[str, np.ndarray]:
+        B = src.shape[1]
+        out = {q: np.empty((B, w)) for q, w in self.width.items()}
+        with np.errstate(all="ignore"):  # NaN/inf are reported by the consumers
+            for g, idx in zip(self.groups, idxs):
+                vals = g.fn(*src[idx])  # type: ignore[operator]
+                for v, (q, cols) in zip(vals, g.dest):
+                    out[q][:, cols] = v.T if np.ndim(v) == 2 else v
+        if self._lone is not None:
+            ev, _, dest = self._lone
+            vals = ev(src[idxs[-1]])
+            for name, q, cols in dest:
+                out[q][:, cols] = vals[name].reshape(B, -1)
+        return out
