@@ -205,10 +205,10 @@ _COEFFS = (sp.Integer(1), sp.Rational(-3, 2), THETA, THETA**2 - 1, sp.exp(sp.Rat
 @st.composite
 def _poly_integrands(draw):
     x, y = sp.symbols("x y", real=True)
-    terms = draw(st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2), st.sampled_from(_COEFFS)),
-                          min_size=1, max_size=4))
-    q = sum((c * x**i * y**j for i, j, c in terms), sp.Integer(0))
-    return q if q.free_symbols & {x, y} else q + x * y
+    d = draw(st.integers(1, 4))  # a form of one degree (mixed degrees keep the node rule)
+    terms = draw(st.lists(st.tuples(st.integers(0, d), st.sampled_from(_COEFFS)), min_size=1, max_size=4))
+    q = sum((c * x**i * y**(d - i) for i, c in terms), sp.Integer(0))
+    return q if q.free_symbols & {x, y} else x * y**(d - 1)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -216,7 +216,7 @@ def _poly_integrands(draw):
        a=st.sampled_from([-1.0, -0.7, -0.25]), b=st.sampled_from([-0.1, 0.0]),
        seed=st.integers(0, 2**32 - 1))
 def test_moment_quadrature_is_the_gauss_rule_on_state_polynomials(q, nodes, subdivide, a, b, seed) -> None:
-    """A state polynomial with θ coefficients is integrated by moments of the same Gauss rule:
+    """A form in the states with θ coefficients is integrated by moments of the same Gauss rule:
     the same number as interpolating every state at every node, up to rounding."""
     from certify.numeric.compile import integrand_function
     from certify.numeric.history import _gauss, _PolyIntegrand, _quadrature
@@ -244,3 +244,29 @@ def test_non_polynomial_integrands_keep_the_node_quadrature(model) -> None:
     assert _PolyIntegrand.of(model, sp.sin(x) * y, ("x", "y")) is None
     assert _PolyIntegrand.of(model, x**5, ("x",)) is None  # above POLY_DEGREE: nodes are cheaper
     assert _PolyIntegrand.of(model, THETA * x**3, ("x",)) is not None
+    assert _PolyIntegrand.of(model, (x - sp.Rational(3, 4)) ** 2, ("x",)) is None  # mixed degrees
+
+
+def test_integrals_next_to_an_offset_centre_keep_their_digits() -> None:
+    """∫ (x − c)² on histories within 1e-8 of c ≠ 0 (the robots' V_i2 next to x*): expanded into
+    x² − 2cx + c² by moments it lost every digit; the value must match the exact integral."""
+    m = loads_model(MODEL.replace("integral(theta*x**3, -1, -0.25)", "integral((x - 0.75)**2, -1, 0)"))
+    fsym = next(s for s, f in m.features._by_symbol.items()
+                if isinstance(f, IntegralFeature) and float(f.a) == -1.0 and float(f.b) == 0.0)
+    e = default_edges(m)
+    rng = np.random.default_rng(0)
+    dev = 1e-8 * rng.uniform(-1, 1, (50, 2, e.size))
+    L = np.empty((50, 2, e.size - 1))
+    L[:] = 0.0
+    L[:, 0] = 0.75 + dev[:, 0, :-1]
+    R = L.copy()
+    R[:, 0] = 0.75 + dev[:, 0, 1:]
+    hist = History(e, L, R)
+    got = evaluate_features(m, hist, [fsym])[0]
+    # exact: ∫ over each piece of the square of a linear function of the stored deviations
+    # (x − 0.75 is exact in floating point next to 0.75: Sterbenz)
+    d0, d1 = L[:, 0] - 0.75, R[:, 0] - 0.75
+    exact = (np.diff(e) * (d0**2 + d0 * d1 + d1**2) / 3).sum(axis=1)
+    # the node rule interpolates absolute values next to 0.75: ulp(0.75)/1e-8 ≈ 1e-8 relative
+    # is its own floor (4e-9 here); the expanded moments were off by a factor ~8
+    np.testing.assert_allclose(got, exact, rtol=1e-6)

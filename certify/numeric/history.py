@@ -314,7 +314,7 @@ POLY_PRODUCTS = 64
 
 @dataclass(frozen=True, eq=False)
 class _PolyIntegrand:
-    """An integrand polynomial in the states, ``q = Σ_k c_k(θ) Π_j x_j^{e_kj}``, integrated by moments.
+    """An integrand homogeneous in the states, ``q = Σ_k c_k(θ) Π_j x_j^{e_kj}``, integrated by moments.
 
     On a linear piece ``x_j(θ) = (1 − s) L_j + s R_j`` (``s`` the piece's own coordinate), so
     ``∫ c_k(θ) Π x_j^{e_kj} dθ`` is a polynomial in the end values ``L, R`` whose
@@ -332,7 +332,15 @@ class _PolyIntegrand:
     @staticmethod
     def of(model: Model, q: sp.Expr, states: Sequence[str]) -> _PolyIntegrand | None:
         """The decomposition of ``q`` over ``states`` (``fn.states`` order), or None if ``q`` is not
-        a polynomial of degree ≤ :data:`POLY_DEGREE` in them with coefficients in ``θ`` alone."""
+        a *homogeneous* polynomial of degree ≤ :data:`POLY_DEGREE` in them with coefficients in
+        ``θ`` alone.
+
+        Homogeneous only: expanding ``(x − c)²`` into ``x² − 2cx + c²`` sums terms of size
+        ``c²`` to a result of size ``(x − c)²``, so next to ``x = c`` the moments kept about
+        half the digits the node rule keeps (the robots' ``∫ (p − q)²`` at ``‖φ − x*‖ = 1e-8``:
+        relative error ~10, and a DSCP curve that rose again in its last shell).  A form of
+        one degree has no such cancellation beyond the node rule's own.
+        """
         from certify.model.features import THETA
 
         q = sp.sympify(q).xreplace(model.values)
@@ -340,6 +348,8 @@ class _PolyIntegrand:
         if not syms or not q.is_polynomial(*syms):
             return None
         poly = sp.Poly(q, *syms)
+        if len({sum(monom) for monom in poly.monoms()}) != 1:
+            return None  # mixed degrees: cancellation (above); the node rule evaluates q as written
         terms = []
         for monom, coeff in poly.terms():
             if not coeff.free_symbols <= {THETA} or sum(monom) > POLY_DEGREE:
