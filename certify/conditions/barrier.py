@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.conditions.base import (
     CheckSettings,
     Condition,
@@ -358,7 +359,7 @@ class BarrierDecrease(_BarrierCondition):
     """``mcbf.decrease[k]``: Def. 6(ii), eq. (8), non-strict with tolerance (DESIGN.md §1 item 11)."""
 
     kind = "mcbf.decrease"
-    ref = "Def. 6(ii), eq. (8)"
+    ref = catalogue.ref(kind)
     #: Gauss–Newton budget of the projection onto ``{L_gB1 = 0}`` (a row that converges does
     #: so quadratically in a few steps; the rest drift for the whole budget — 300 steps cost
     #: 6× as much on the robots and converged no more histories)
@@ -495,7 +496,7 @@ class BarrierBounds(_BarrierCondition):
     """
 
     kind = "mcbf.bounds"
-    ref = "Def. 6(i)"
+    ref = catalogue.ref(kind)
 
     def __init__(self, model: Model, name: str):
         super().__init__(model, name)

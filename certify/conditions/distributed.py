@@ -32,6 +32,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+from certify.conditions import catalogue
 from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
 from certify.conditions.local import LOCAL_KINDS, MapChunks, check_family_local
 from certify.errors import UsageError
@@ -165,18 +166,7 @@ def _rebuild(model: Model, ids: Sequence[str], by_id: Mapping[str, Any], built: 
 
 def _condition_ids(model: Model) -> list[str]:
     """The full checker's condition ids for ``model`` (DESIGN.md §1 table), in its order."""
-    ids: list[str] = []
-    for ly in model.lyapunov:
-        ids += [f"mclf.bounds[{ly.subsystem}]", f"mclf.decrease[{ly.subsystem}]", f"dscp[{ly.subsystem}]"]
-    if model.lyapunov:
-        ids.append("mclf.small_gain")
-    if model.barriers:
-        ids.append("mcbf.small_gain")
-    for bar in model.barriers:
-        ids += [f"mcbf.bounds[{bar.name}]", f"mcbf.decrease[{bar.name}]"]
-    for sl in model.sliding:
-        ids += [f"sliding.{k}[{sl.subsystem}]" for k in ("boundary", "manifold", "regularity")]
-    return ids
+    return catalogue.model_condition_ids(model)
 
 
 #: condition kinds of each full-checker group module (registry.GROUPS) that can be local

@@ -76,6 +76,7 @@ import numpy as np
 import scipy.sparse as sps
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.conditions.base import (
     CheckSettings,
     ConditionResult,
@@ -131,7 +132,7 @@ __all__ = [
 ]
 
 #: condition kinds this module decides (in the full checker's order for one subsystem)
-LOCAL_KINDS = ("mclf.bounds", "mclf.decrease", "dscp", "mclf.small_gain")
+LOCAL_KINDS = catalogue.LOCAL_KINDS
 #: what :func:`check_family_local` checks unless told otherwise (the kinds it covered first;
 #: :func:`certify.conditions.distributed.check_local_report` and the CLI pass LOCAL_KINDS)
 DEFAULT_KINDS = ("mclf.decrease", "mclf.small_gain")
@@ -153,8 +154,6 @@ FINISH_BLOCKS = 8
 #: instances per structure and kind whose float violations are re-evaluated (40-digit
 #: re-evaluation costs ~0.1 s each); further ones are reported inconclusive, saying so
 MAX_CONFIRM = 20
-REFS = {"mclf.bounds": "Def. 4(i)", "mclf.decrease": "Def. 4(ii), eq. (5)", "dscp": "Def. 5"}
-DECREASE_REF = REFS["mclf.decrease"]
 _NOKEY = np.iinfo(np.int64).max
 
 #: ``map_chunks(fn, chunks) -> iterable of results`` (e.g. a dask client's map + gather)
@@ -1034,7 +1033,7 @@ def _result(st: Structure, kind: str, name: str, k: int, status, n, worst, messa
             evidence=None) -> ConditionResult:
     ev = {**(evidence or {}), "neighbourhood": list(st.slots[k]), "structure": st.representative,
           "checker": "local"}
-    return ConditionResult(f"{kind}[{name}]", kind, REFS[kind], name, status, int(n),
+    return ConditionResult(f"{kind}[{name}]", kind, catalogue.ref(kind), name, status, int(n),
                            None if worst is None or not math.isfinite(worst) else float(worst),
                            message, cex, ev)
 

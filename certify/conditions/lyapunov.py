@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.conditions.base import (
     CheckSettings,
     Condition,
@@ -408,7 +409,7 @@ class DecreaseCondition(_LyapunovCondition):
     """
 
     kind = "mclf.decrease"
-    ref = "Def. 4(ii), eq. (5)"
+    ref = catalogue.ref(kind)
 
     def __init__(self, model: Model, subsystem: str):
         super().__init__(model, subsystem)
@@ -623,7 +624,7 @@ class DSCPCondition(_LyapunovCondition):
     """
 
     kind = "dscp"
-    ref = "Def. 5"
+    ref = catalogue.ref(kind)
 
     def __init__(self, model: Model, subsystem: str):
         super().__init__(model, subsystem)
@@ -804,7 +805,7 @@ class BoundsCondition(_LyapunovCondition):
     """
 
     kind = "mclf.bounds"
-    ref = "Def. 4(i)"
+    ref = catalogue.ref(kind)
 
     def __init__(self, model: Model, subsystem: str):
         super().__init__(model, subsystem)

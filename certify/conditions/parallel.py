@@ -22,6 +22,7 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
+from certify.conditions import catalogue
 from certify.conditions.base import CheckSettings, ConditionResult
 from certify.errors import UsageError
 from certify.model.system import Model
@@ -37,9 +38,8 @@ _WORKER: dict = {}
 def auto_jobs(model: Model) -> int:
     """``--jobs auto``: every core the process may use, for models with enough conditions.
 
-    The count is estimated from the model's tables (3 per Lyapunov functional, 2 per
-    barrier, 3 per sliding functional) without deriving anything.  Models with families
-    (``count = N``) keep 1: their scaling path is local checking and dask
+    The count comes from the model's tables and the catalogue, without deriving anything.
+    Models with families (``count = N``) keep 1: their scaling path is local checking and dask
     (:mod:`certify.conditions.distributed`), and pickling a network of thousands of
     subsystems to every worker would cost more than it saves."""
     if model.families:
@@ -48,7 +48,7 @@ def auto_jobs(model: Model) -> int:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         cores = os.cpu_count() or 1
-    n = 3 * len(model.lyapunov) + 2 * len(model.barriers) + 3 * len(model.sliding)
+    n = len(catalogue.model_condition_ids(model))
     return 1 if n < MIN_CONDITIONS_FOR_AUTO else max(1, min(cores, n))
 
 

@@ -42,6 +42,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from certify.conditions import catalogue
 from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
 from certify.model.system import Model
 
@@ -51,12 +52,7 @@ if TYPE_CHECKING:
 __all__ = ["GROUPS", "check_model", "conditions_for", "merge_proof", "prove_and_verify"]
 
 #: group modules, in report order
-GROUPS = (
-    "certify.conditions.lyapunov",
-    "certify.conditions.small_gain",
-    "certify.conditions.barrier",
-    "certify.conditions.sliding",
-)
+GROUPS = tuple(f"certify.conditions.{group}" for group in catalogue.GROUPS)
 
 #: ``progress(condition_id, index, total)`` before each condition; ``index == total`` at the end
 ProgressFn = Callable[[str, int, int], None]

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.integrate as si
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.conditions.barrier import (
     SampledCondition,
     _concat,
@@ -145,7 +146,7 @@ class SlidingBoundary(_SlidingCondition):
     """``sliding.boundary[i]``: Thm. 3, eq. (16) on ``∂S``."""
 
     kind = "sliding.boundary"
-    ref = "Thm. 3, eq. (16)"
+    ref = catalogue.ref(kind)
     search_hold_current = True
     empty_message = "no history on ∂S was found in the region (projection onto h = 0 failed)"
 
@@ -271,7 +272,7 @@ class SlidingManifold(_SlidingCondition):
     """``sliding.manifold[i]``: Thm. 3, eq. (17): ``{φ ∈ S : U_i = 0} ⊂ Int(S)``."""
 
     kind = "sliding.manifold"
-    ref = "Thm. 3, eq. (17)"
+    ref = catalogue.ref(kind)
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         model, U = self.model, self.terms.U
@@ -326,7 +327,7 @@ class SlidingRegularity(SlidingManifold):
     """``sliding.regularity[i]``: Thm. 3 assumes ``G_i(φ) ≠ 0`` on ``S`` so (15) is defined."""
 
     kind = "sliding.regularity"
-    ref = "Thm. 3 (G_i ≠ 0, eq. (15))"
+    ref = catalogue.ref(kind)
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         model, t = self.model, self.terms

@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.conditions.base import CheckSettings, Condition, ConditionResult
 from certify.model.system import Model, S
 from certify.prove.small_gain import search_small_gain_nonlinear, solve_small_gain
@@ -130,7 +131,7 @@ class LyapunovSmallGain(_SmallGain):
     """Def. 4(iii) on ``ρ_i, γ_ij`` (DESIGN.md correction 2: ``γ_ii`` folded into ``ρ_i``)."""
 
     kind = "mclf.small_gain"
-    ref = "Def. 4(iii)"
+    ref = catalogue.ref(kind)
     names = ("ρ", "γ")
 
     def __init__(self, model: Model):
@@ -143,7 +144,7 @@ class BarrierSmallGain(_SmallGain):
     """Def. 6(iii) on ``η_k, χ_kj`` (DESIGN.md correction 4: ``ω_i(η_i(s))``)."""
 
     kind = "mcbf.small_gain"
-    ref = "Def. 6(iii)"
+    ref = catalogue.ref(kind)
     names = ("η", "χ")
 
     def __init__(self, model: Model):

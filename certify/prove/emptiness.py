@@ -50,6 +50,7 @@ from typing import Any
 
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.errors import UsageError
 from certify.prove.exact import format_fraction
 from certify.prove.lift import LiftedBox, _sign, lift
@@ -67,7 +68,7 @@ METHOD = "interval_emptiness"
 MAX_BOXES = 50_000
 #: smallest box side, relative to the root box, before a box counts as undecided
 MIN_WIDTH = Fraction(1, 2**12)
-_REF = "Def. 6(ii), eq. (8)"
+_REF = catalogue.ref("mcbf.decrease")
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ from typing import Any
 
 import sympy as sp
 
+from certify.conditions import catalogue
 from certify.errors import UsageError
 from certify.prove.certificate import Claim, NotAttempted, ProofFile, write_proof
 from certify.prove.exact import format_fraction
@@ -44,18 +45,9 @@ EPSILON = Fraction(1, 1000)
 #: barrier proofs: max boxes of one interval cover
 MAX_BOXES = 200_000
 
-_REFS = {
-    "mclf.bounds": "Def. 4(i)", "mclf.decrease": "Def. 4(ii), eq. (5)",
-    "mclf.small_gain": "Def. 4(iii)", "dscp": "Def. 5", "mcbf.bounds": "Def. 6(i)",
-    "mcbf.decrease": "Def. 6(ii), eq. (8)", "mcbf.small_gain": "Def. 6(iii)",
-    "sliding.boundary": "Thm. 3, eq. (16)", "sliding.manifold": "Thm. 3, eq. (17)",
-    "sliding.regularity": "Thm. 3",
-}
-
-
 def _claim(kind: str, subject: str, **kw: Any) -> Claim:
-    cid = f"{kind}[{subject}]" if subject else kind
-    return Claim(id=cid, kind=kind, subject=subject, ref=_REFS[kind], **kw)
+    return Claim(id=catalogue.condition_id(kind, subject), kind=kind, subject=subject,
+                 ref=catalogue.ref(kind), **kw)
 
 
 def _small_gain(model, kind: str) -> Claim | NotAttempted:
