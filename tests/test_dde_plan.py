@@ -1,4 +1,4 @@
-"""The planned delayed values of fixed-step RK4 (certify.numeric.dde._LookupPlan).
+"""The planned delayed values of fixed-step RK4 (certify.numeric.dde._lookup.LookupPlan).
 
 The plan is a speed device only: it must give the pointwise path's values bit for bit,
 on uniform and non-uniform grids, several delays, declared history jumps (one-sided
@@ -11,8 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import certify.numeric.dde as dde
+from certify.errors import UsageError
 from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, integrate
+from certify.numeric.dde._lookup import LookupPlan
+from certify.numeric.dde._run import _Run
+from certify.numeric.dde._solution import Solution
 
 
 def _hist2(th):
@@ -68,7 +71,7 @@ CASES = {
 
 
 def _pointwise(monkeypatch):
-    monkeypatch.setattr(dde._Run, "_make_plan", lambda self, grid: None)
+    monkeypatch.setattr(_Run, "_make_plan", lambda self, grid: None)
 
 
 def _equal(a, b):
@@ -83,9 +86,9 @@ def test_planned_values_are_the_pointwise_values(monkeypatch, name, block, chunk
     problem, kw = CASES[name]
     t_final = 3.0
     if block is not None:  # a tiny block buffer: blocks end inside every delay window
-        monkeypatch.setattr(dde._LookupPlan, "BLOCK_ELEMENTS", block)
+        monkeypatch.setattr(LookupPlan, "BLOCK_ELEMENTS", block)
     if chunk is not None:  # classified a few events at a time, ends not at step ends
-        monkeypatch.setattr(dde._LookupPlan, "CHUNK", chunk)
+        monkeypatch.setattr(LookupPlan, "CHUNK", chunk)
     planned = integrate(problem, t_final, SolverSettings(**kw))
     with monkeypatch.context() as m:
         _pointwise(m)
@@ -103,7 +106,7 @@ def test_lean_stages_check_what_rhs_returns():
         calls.append(t)
         return -xd[0] if len(calls) == 1 else -xd[0][:, :1]  # right at node 0, then wrong
 
-    with pytest.raises(dde.UsageError, match="rhs returned shape"):
+    with pytest.raises(UsageError, match="rhs returned shape"):
         integrate(DDEProblem(n=2, rhs=rhs, history=_hist2, delays=(0.5,)), 1.0)
     assert len(calls) == 2  # the first stage already checks
 
@@ -111,7 +114,7 @@ def test_lean_stages_check_what_rhs_returns():
 def test_the_plan_serves_every_stage(monkeypatch):
     """One delay, default step: no delayed value is read pointwise, blocks of ~τ/h steps."""
     reads = []
-    monkeypatch.setattr(dde._Run, "_point", lambda self, *a: reads.append(a))
+    monkeypatch.setattr(Solution, "point", lambda self, *a: reads.append(a))
     problem, _ = CASES["two delays, default step"]
     tr = integrate(problem, 3.0)
     assert tr.ok and reads == []

@@ -21,6 +21,7 @@ from certify.control.sontag import sontag_input, sontag_inputs
 from certify.model.loader import load_model
 from certify.numeric.compile import evaluator
 from certify.numeric.dde import DDEProblem, IntegralGroup, IntegralSpec, SolverSettings, integrate
+from certify.numeric.dde._quadrature import Quadrature
 from certify.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -165,10 +166,8 @@ def _problem(grouped: bool, blocks: bool, lam: float):
 @pytest.mark.parametrize("method", ["quadrature", "augmented"])
 def test_engine_integral_groups_and_monitor_blocks_are_the_per_item_paths(method, chunk, monkeypatch):
     """Grouped (in one piece, or chunk by chunk through ``q_rows``) = one by one, bit for bit."""
-    from certify.numeric import dde
-
     if chunk is not None:
-        monkeypatch.setattr(dde._Run, "GROUP_CHUNK", chunk)
+        monkeypatch.setattr(Quadrature, "GROUP_CHUNK", chunk)
     s = SolverSettings(h=0.05, integral_method=method)
     lam = 0.7 if method == "quadrature" else 0.0
     ref = integrate(_problem(False, False, lam), 3.0, s)
@@ -212,10 +211,8 @@ def test_kept_quadrature_nodes_and_chunks_change_no_bit(controller, monkeypatch)
     """The engine keeps the Hermite values at the Gauss nodes of whole stored intervals for
     large networks (``NODE_CACHE_MIN``) and evaluates integral groups in chunks
     (``GROUP_CHUNK``); forced on for the stacked p = 20 ring, nothing changes."""
-    from certify.numeric import dde
-
     ref = simulate(load_model(RING, overrides={"p": 20}), controller, t_final=2.0, stack_min=1)
-    monkeypatch.setattr(dde._Run, "NODE_CACHE_MIN", 1)
-    monkeypatch.setattr(dde._Run, "GROUP_CHUNK", 300)  # a few members per chunk
+    monkeypatch.setattr(Quadrature, "NODE_CACHE_MIN", 1)
+    monkeypatch.setattr(Quadrature, "GROUP_CHUNK", 300)  # a few members per chunk
     kept = simulate(load_model(RING, overrides={"p": 20}), controller, t_final=2.0, stack_min=1)
     _same(kept, ref)
