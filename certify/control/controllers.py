@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from certify.control.inputs import input_slices
 from certify.control.qp import QPSettings, SafetyFilter, StatusLog
 from certify.control.sliding_mode import SATURATED, SINGULAR, SlidingModeController
 from certify.control.sontag import SontagController, sontag_input
@@ -41,16 +42,6 @@ STATUS_NAMES = {OK: "ok", QP_INFEASIBLE: "qp-infeasible", QP_FALLBACK: "qp-fallb
 class ControlOutput:
     u: np.ndarray  # (B, m_total), subsystems in model order
     status: np.ndarray  # (B,) int8
-
-
-def input_slices(model: Model) -> tuple[dict[str, slice], int]:
-    """Each subsystem's columns of the model's input vector (model order), and its length."""
-    slices: dict[str, slice] = {}
-    k = 0
-    for sub in model.subsystems:
-        slices[sub.name] = slice(k, k + sub.m)
-        k += sub.m
-    return slices, k
 
 
 class Controller:

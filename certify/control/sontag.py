@@ -19,8 +19,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from certify.control.inputs import input_slices
 from certify.model.system import Model
-from certify.numeric.compile import evaluator
+from certify.numeric.compile import StackedEvaluator, evaluator
 from certify.numeric.history import History, evaluate_features
 
 __all__ = ["SontagController", "sontag_gain", "sontag_input", "sontag_inputs"]
@@ -100,9 +101,6 @@ class SontagController:
     """
 
     def __init__(self, model: Model, *, saturate: bool = False, stack_min: int | None = None):
-        from certify.control.controllers import input_slices  # (it imports this module)
-        from certify.numeric.compile import StackedEvaluator
-
         self.model = model
         self.saturate = saturate
         self.subsystems = tuple(

@@ -23,6 +23,7 @@ import numpy as np
 import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
 
+from certify.model.features import THETA
 from certify.model.system import Model
 
 __all__ = ["Evaluator", "StackedEvaluator", "compile_quantities", "evaluator", "integrand_function",
@@ -195,8 +196,6 @@ def evaluator(model: Model, names: Sequence[str] | None = None) -> Evaluator:
 
 def integrand_function(model: Model, integrand: sp.Expr):
     """Compile an integrand ``q(x(t+θ), θ)`` to ``fn(states_dict, theta) -> array``."""
-    from certify.model.features import THETA
-
     q = sp.sympify(integrand).xreplace(model.values)
     free = q.free_symbols  # once: per state it cost ~0.17 s per integral at N = 10⁴
     syms = [s for s in model.state_symbols if s in free]

@@ -25,6 +25,7 @@ import sympy as sp
 
 from certify.errors import UsageError
 from certify.model.features import (
+    THETA,
     DelayFeature,
     DoubleIntegralFeature,
     IntegralFeature,
@@ -302,8 +303,6 @@ def integral_spec(feat: IntegralFeature | DoubleIntegralFeature) -> tuple[sp.Exp
     """
     if isinstance(feat, IntegralFeature):
         return feat.integrand, float(feat.a), float(feat.b)
-    from certify.model.features import THETA
-
     return (THETA + feat.tau) * feat.integrand, -float(feat.tau), 0.0
 
 
@@ -341,8 +340,6 @@ class _PolyIntegrand:
         relative error ~10, and a DSCP curve that rose again in its last shell).  A form of
         one degree has no such cancellation beyond the node rule's own.
         """
-        from certify.model.features import THETA
-
         q = sp.sympify(q).xreplace(model.values)
         syms = [model.features.states[s] for s in states]
         if not syms or not q.is_polynomial(*syms):
@@ -440,8 +437,6 @@ def _expansion(factors: tuple[int, ...]) -> dict[tuple[tuple[int, ...], tuple[in
 
 def _exact_nodes(model: Model, q: sp.Expr) -> int | None:
     """Gauss nodes that integrate ``q`` exactly on linear pieces, or None if not polynomial."""
-    from certify.model.features import THETA
-
     q = sp.sympify(q).xreplace(model.values)
     gens = [*model.state_symbols, THETA]
     if not q.is_polynomial(*gens):
