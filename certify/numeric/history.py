@@ -24,13 +24,7 @@ import numpy as np
 import sympy as sp
 
 from certify.errors import UsageError
-from certify.model.features import (
-    THETA,
-    DelayFeature,
-    DoubleIntegralFeature,
-    IntegralFeature,
-    StateFeature,
-)
+from certify.model.features import THETA, DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model
 from certify.numeric.compile import integrand_function
 
