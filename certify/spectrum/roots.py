@@ -37,7 +37,7 @@ class Root:
     """A characteristic root (Im λ ≥ 0 of a conjugate pair) and how it was found."""
 
     value: complex
-    residual: float       # |det Δ(λ)| relative to ‖Δ(λ)‖ⁿ, after Newton
+    residual: float       # σ_min(Δ(λ)) relative to the size of its terms, after Newton
     converged: bool
     from_discretization: complex
 
@@ -156,7 +156,7 @@ def char_matrix(data: NumericData, lam: complex) -> tuple[np.ndarray, np.ndarray
 
 def newton(data: NumericData, lam0: complex, tol: float = 1e-13,
            maxit: int = 60) -> tuple[complex, bool, float]:
-    """Newton on det Δ from ``lam0``: (λ, converged, relative residual σ_min(Δ)/‖Δ‖)."""
+    """Newton on det Δ from ``lam0``: (λ, converged, relative residual σ_min(Δ)/scale)."""
     lam = complex(lam0)
     ok = False
     for _ in range(maxit):
@@ -175,7 +175,10 @@ def newton(data: NumericData, lam0: complex, tol: float = 1e-13,
             break
     Dl, _ = char_matrix(data, lam)
     s = np.linalg.svd(Dl, compute_uv=False)
-    res = float(s[-1] / max(s[0], 1e-300))
+    # relative to the size of Δ's terms (σ_max alone is 1 for every scalar equation)
+    scale = 1.0 + abs(lam) + np.linalg.norm(data.A0, 2) + sum(
+        np.linalg.norm(A, 2) * abs(np.exp(-lam * tau)) for tau, A in data.delays)
+    res = float(s[-1] / scale) if np.isfinite(s[-1]) else math.inf
     return lam, ok and math.isfinite(lam.real) and math.isfinite(lam.imag), res
 
 
