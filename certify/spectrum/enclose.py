@@ -54,6 +54,7 @@ __all__ = [
     "check_unstable_root",
     "data_to_json",
     "enclose_root",
+    "encloses_unstable_root",
     "unstable_root_certificate",
     "verify_unstable_root",
 ]
@@ -386,6 +387,17 @@ def enclose_root(ch: Mapping[str, Any], lam: complex, prec: int = PREC) -> dict[
     The centre is ``lam`` and the null vector of Δ(lam) (floats: they only choose the box);
     radii from 1e-12 to 1e-6 (relative to 1 + |λ|) are tried in turn.
     """
+    got = _enclose(ch, lam, prec)
+    return None if got is None else got[0]
+
+
+def encloses_unstable_root(ch: Mapping[str, Any], lam: complex, prec: int = PREC) -> bool:
+    """Whether a root near ``lam`` is enclosed with Re λ > 0 on the whole enclosure."""
+    got = _enclose(ch, lam, prec)
+    return got is not None and bool(got[1].real > 0)
+
+
+def _enclose(ch: Mapping[str, Any], lam: complex, prec: int) -> tuple[dict[str, Any], acb] | None:
     num = _numeric_from_json(ch)
     D, _ = char_matrix(num, lam)
     _, _, vh = np.linalg.svd(D)
@@ -403,8 +415,9 @@ def enclose_root(ch: Mapping[str, Any], lam: complex, prec: int = PREC) -> dict[
             "rad": repr(float(f"{r * scale:.1e}")),
         }
         with _precision(prec):
-            if _krawczyk(arbc, enc) is not None:
-                return enc
+            ball = _krawczyk(arbc, enc)
+        if ball is not None:
+            return enc, ball
     return None
 
 

@@ -69,13 +69,16 @@ class Kernel:
     def numeric(self) -> Callable[[np.ndarray], np.ndarray]:
         """θ (array) ↦ A(θ) as an array of shape (len θ, n, n)."""
         n = self.A.rows
-        fn = sp.lambdify(THETA, self.A, modules="numpy")
+
+        entries = [[sp.lambdify(THETA, self.A[i, j], modules="numpy") for j in range(n)]
+                   for i in range(n)]
 
         def evaluate(theta: np.ndarray) -> np.ndarray:
             th = np.atleast_1d(np.asarray(theta, dtype=float))
             out = np.empty((th.size, n, n))
-            for q, t in enumerate(th):
-                out[q] = np.asarray(fn(t), dtype=float)
+            for i in range(n):
+                for j in range(n):
+                    out[:, i, j] = np.broadcast_to(entries[i][j](th), th.shape)  # constants too
             return out
 
         return evaluate

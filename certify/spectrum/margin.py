@@ -1,0 +1,191 @@
+"""The certified *unstable end* of a parameter range (a delay or a gain).
+
+For a parameter ``name`` on ``[lo, hi]`` the linearization's rightmost root is computed on
+a scan grid (:func:`~certify.spectrum.roots.rightmost_roots`, evidence only).  Every sign
+change of its real part between neighbouring grid values is a crossing; each is refined by
+bisection, keeping
+
+* on the unstable side, a value at which a root with ``Re λ > 0`` is *enclosed* (Krawczyk
+  in arb, :mod:`certify.spectrum.enclose`) — by linearized stability the equilibrium of the
+  nonlinear model is unstable there; the final one carries an ``unstable_root`` certificate;
+* on the stable side, the value with the spectrum's rightmost root in ``Re λ < 0`` — local
+  numerical evidence, *not* a certificate (the proved end needs a synthesized functional).
+
+Stability windows (two crossings, e.g. ``A0 = [[0, 1], [−2, 0.1]]``, ``A1 = [[0, 0], [1, 0]]``,
+stable only for ``τ ∈ (0.100174, 1.71785)``) come out as a stabilizing then a destabilizing
+crossing.  The scan can miss a window narrower than its step; ``scan`` says how fine it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from certify.errors import ModelError, UsageError
+from certify.model.loader import loads_model
+from certify.model.system import Model
+from certify.spectrum.enclose import data_to_json, encloses_unstable_root, unstable_root_certificate
+from certify.spectrum.linearize import CharacteristicData, linearize
+from certify.spectrum.roots import Root, rightmost_roots
+
+__all__ = ["Crossing", "MarginResult", "margin"]
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """Where the rightmost root crosses the imaginary axis between two parameter values."""
+
+    direction: str            # "destabilizing" (unstable above) or "stabilizing" (unstable below)
+    unstable_value: float     # certified: a root with Re λ > 0 enclosed here
+    stable_value: float       # evidence: the spectrum's rightmost root has Re λ < 0 here
+    unstable_root: complex
+    stable_root: complex
+    certificate: dict[str, Any] = field(repr=False)
+
+    @property
+    def estimate(self) -> float:
+        """The crossing by linear interpolation of Re λ between the two values."""
+        a, b = self.stable_value, self.unstable_value
+        ra, rb = self.stable_root.real, self.unstable_root.real
+        return a + (b - a) * (-ra) / (rb - ra) if rb != ra else (a + b) / 2
+
+    @property
+    def gap(self) -> float:
+        return abs(self.unstable_value - self.stable_value)
+
+
+@dataclass(frozen=True)
+class MarginResult:
+    param: str
+    lo: float
+    hi: float
+    tol: float
+    scan: tuple[tuple[float, complex | None], ...]   # (value, rightmost root)
+    crossings: tuple[Crossing, ...]
+
+    @property
+    def unstable_end(self) -> float | None:
+        """The certified unstable end above the first stable stretch (the margin's upper end)."""
+        for c in self.crossings:
+            if c.direction == "destabilizing":
+                return c.unstable_value
+        return None
+
+
+def _decimal(x: float) -> float:
+    """A short decimal near ``x``: certificates store parameter values as decimal strings."""
+    return float(f"{x:.12g}")
+
+
+class _Evaluator:
+    def __init__(self, model: Model, name: str, overrides: dict[str, float]):
+        if model.text is None:
+            raise UsageError("margin needs a model loaded from a file or text (model.text is None)")
+        names = {s.name for s in model.values}
+        if name not in names:
+            raise UsageError(f"param={name!r} is not a parameter of {model.source}; "
+                             f"known: {', '.join(sorted(names)) or 'none'}")
+        self.model, self.name, self.overrides = model, name, dict(overrides)
+        self.cache: dict[float, tuple[Model, CharacteristicData, list[Root]]] = {}
+
+    def at(self, value: float) -> tuple[Model, CharacteristicData, list[Root]]:
+        if value not in self.cache:
+            try:
+                m = loads_model(self.model.text, source=self.model.source,
+                                overrides={**self.overrides, self.name: value})
+            except ModelError as exc:
+                raise UsageError(f"{self.name}={value!r}: {exc} (raise delay_bound or narrow "
+                                 "--lo/--hi)") from None
+            data = linearize(m)
+            self.cache[value] = (m, data, rightmost_roots(data, count=4))
+        return self.cache[value]
+
+    def rightmost(self, value: float) -> Root | None:
+        roots = self.at(value)[2]
+        return roots[0] if roots else None
+
+    def enclosed_unstable(self, value: float) -> Root | None:
+        """The rightmost root if it has Re λ > 0 and a Krawczyk enclosure proves that."""
+        _, data, roots = self.at(value)
+        for r in roots:
+            if r.real <= 0:
+                return None
+            if encloses_unstable_root(data_to_json(data), r.value):
+                return r
+        return None
+
+
+def margin(model: Model, name: str, lo: float, hi: float, *, tol: float = 1e-5, scan: int = 41,
+           overrides: dict[str, float] | None = None) -> MarginResult:
+    """Scan ``name`` over ``[lo, hi]`` and bracket each crossing to ``tol`` (module docstring).
+
+    ``overrides``: the other ``--set`` values the model is loaded with.
+    """
+    if not (lo < hi):
+        raise UsageError(f"need lo < hi, got lo={lo!r}, hi={hi!r}")
+    if not tol > 0:
+        raise UsageError(f"tol={tol!r} must be positive")
+    if not (isinstance(scan, int) and scan >= 2):
+        raise UsageError(f"scan={scan!r} must be an integer ≥ 2")
+    ev = _Evaluator(model, name, overrides or {})
+    grid = [_decimal(lo + (hi - lo) * k / (scan - 1)) for k in range(scan)]
+    roots = [ev.rightmost(v) for v in grid]
+    crossings: list[Crossing] = []
+    for k in range(scan - 1):
+        r0, r1 = roots[k], roots[k + 1]
+        if r0 is None or r1 is None or (r0.real < 0) == (r1.real < 0):
+            continue
+        # the unstable side's grid values, nearest first: a root exactly on the axis at the
+        # nearest one (b = 3 in ẋ = −2x + b x(t−1) − x(t−2)) cannot be enclosed in Re λ > 0
+        if r0.real < 0:
+            stable, direction = grid[k], "destabilizing"
+            side = [v for v, r in zip(grid[k + 1:], roots[k + 1:]) if r is not None][:3]
+        else:
+            stable, direction = grid[k + 1], "stabilizing"
+            side = [v for v, r in zip(grid[k::-1], roots[k::-1]) if r is not None][:3]
+        c = _bisect(ev, stable, side, direction, tol)
+        if c is not None:
+            crossings.append(c)
+    return MarginResult(name, lo, hi, tol, tuple((v, r.value if r else None) for v, r in zip(grid, roots)),
+                        tuple(crossings))
+
+
+def _bisect(ev: _Evaluator, stable: float, side: list[float], direction: str,
+            tol: float) -> Crossing | None:
+    """Shrink [stable, unstable] to ``tol``; the unstable end is enclosed at every step.
+
+    ``side``: candidate unstable values, nearest first; the first with an enclosure starts.
+    """
+    u_root, unstable = None, stable
+    for unstable in side:
+        u_root = ev.enclosed_unstable(unstable)
+        if u_root is not None:
+            break
+    s_root = ev.rightmost(stable)
+    if u_root is None or s_root is None or s_root.real >= 0:
+        return None  # the scan's sign change is not confirmed by an enclosure
+    while abs(unstable - stable) > tol:
+        mid = _decimal((stable + unstable) / 2)
+        moved = False
+        for _ in range(4):
+            if mid in (stable, unstable):
+                break
+            r = ev.enclosed_unstable(mid)
+            if r is not None:
+                unstable, u_root, moved = mid, r, True
+                break
+            rm = ev.rightmost(mid)
+            if rm is not None and rm.real < 0:
+                stable, s_root, moved = mid, rm, True
+                break
+            # neither enclosed nor numerically stable: a root on the axis at this very value
+            # (b = 3 above); move towards the unstable end rather than call it stable
+            mid = _decimal(mid + (unstable - mid) / 3)
+        if not moved:
+            break
+    m, data, _ = ev.at(unstable)
+    cert = unstable_root_certificate(data, u_root.value, model=m, parameter=(ev.name, unstable),
+                                     overrides=ev.overrides)
+    if cert is None:  # pragma: no cover - the same enclosure just succeeded
+        return None
+    return Crossing(direction, unstable, stable, u_root.value, s_root.value, cert)
