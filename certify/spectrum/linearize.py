@@ -197,6 +197,11 @@ def _check_smooth(expr: sp.Expr, point: dict, where: str) -> None:
             raise ModelError("f uses a piecewise expression; certify does not linearize it", where)
 
 
+def _short(value: sp.Expr) -> str:
+    text = sp.sstr(value)
+    return text if len(text) <= 40 else f"{float(value):.6g}"
+
+
 def _finite(value: sp.Expr, what: str, where: str) -> sp.Expr:
     value = sp.nsimplify(value) if value.has(sp.Float) else sp.simplify(value)
     if value.has(sp.nan, sp.zoo, sp.oo, -sp.oo) or not value.is_real:
@@ -236,7 +241,7 @@ def linearize(model: Model) -> CharacteristicData:
         if r != 0:
             raise ModelError(
                 f"x* = ({', '.join(sp.sstr(eq_of[s]) for s in states)}) is not an equilibrium of the "
-                f"open loop (u = 0): f[{states[i]}](x*) = {sp.sstr(r)} ≠ 0; give the subsystem's "
+                f"open loop (u = 0): f[{states[i]}](x*) = {_short(r)} ≠ 0; give the subsystem's "
                 "equilibrium = [...]", where)
     A0 = sp.zeros(n, n)
     delays: dict[sp.Expr, sp.Matrix] = {}
