@@ -28,7 +28,7 @@ from certify.spectrum.enclose import data_to_json, encloses_unstable_root, unsta
 from certify.spectrum.linearize import CharacteristicData, linearize
 from certify.spectrum.roots import Root, rightmost_roots
 
-__all__ = ["Crossing", "MarginResult", "margin"]
+__all__ = ["Crossing", "MarginResult", "margin", "nearest_crossing"]
 
 
 @dataclass(frozen=True)
@@ -189,3 +189,9 @@ def _bisect(ev: _Evaluator, stable: float, side: list[float], direction: str,
     if cert is None:  # pragma: no cover - the same enclosure just succeeded
         return None
     return Crossing(direction, unstable, stable, u_root.value, s_root.value, cert)
+
+
+def nearest_crossing(result: MarginResult, direction: str, near: float) -> Crossing | None:
+    """The crossing of ``direction`` whose unstable end is nearest ``near`` (a published value)."""
+    found = [c for c in result.crossings if c.direction == direction]
+    return min(found, key=lambda c: abs(c.unstable_value - near), default=None)
