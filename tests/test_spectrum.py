@@ -153,7 +153,7 @@ def _hayes_margins(a: float, b: float, tau: float) -> tuple[float, float, float]
     return 1 - alpha, -beta - alpha, math.sqrt(xi ** 2 + alpha ** 2) + beta
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@settings(deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 @given(a=st.floats(-1.5, 3.0), b=st.floats(-3.0, 3.0), tau=st.floats(0.1, 3.0))
 def test_stability_verdict_agrees_with_hayes(a, b, tau):
     g = _hayes_margins(a, b, tau)
