@@ -33,6 +33,7 @@ from certify.spectrum.enclose import (
     check_unstable_root,
     data_to_json,
     encloses_unstable_root,
+    stability_verdict,
     unstable_root_certificate,
     verify_unstable_root,
 )
@@ -160,12 +161,12 @@ def test_stability_verdict_agrees_with_hayes(a, b, tau):
     assume(min(abs(x) for x in g) > 0.05 and abs(b) > 1e-3)
     stable = all(x > 0 for x in g)
     data = linearize(_scalar(-a, b, tau))
-    top = rightmost_roots(data, count=3)[0]
-    if stable:
-        assert top.real < 0
-    else:
-        assert top.real > 0
-        assert encloses_unstable_root(data_to_json(data), top.value)
+    roots = rightmost_roots(data, count=3)
+    verdict, cert = stability_verdict(data, roots)
+    assert verdict == ("stable" if stable else "unstable")
+    if not stable:
+        assert verify_unstable_root(cert)
+        assert encloses_unstable_root(data_to_json(data), roots[0].value)
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ from rich.table import Table
 from certify.cli import add_model_arguments, load_from_args
 from certify.errors import UsageError
 from certify.model.loader import parse_overrides
-from certify.spectrum.enclose import data_to_json, enclose_root, unstable_root_certificate
+from certify.spectrum.enclose import data_to_json, enclose_root, stability_verdict
 from certify.spectrum.linearize import linearize
 from certify.spectrum.roots import default_N, rightmost_roots
 
@@ -68,16 +68,13 @@ def run(args: argparse.Namespace) -> int:
         table.add_row(str(k), f"{r.real:+.10f}", f"{r.value.imag:.10f}", f"{r.residual:.1e}", status)
         rows.append({"re": r.real, "im": r.value.imag, "residual": r.residual, "enclosed": enc is not None})
     console.print(table)
-    cert = None
-    unstable = [r for r in roots if r.real > 0]
-    if unstable and ch is not None:
-        cert = unstable_root_certificate(data, unstable[0].value, model=model,
-                                         overrides=parse_overrides(args.overrides))
-    if cert is not None:
+    verdict, cert = stability_verdict(data, roots, model=model,
+                                      overrides=parse_overrides(args.overrides))
+    if verdict == "unstable":
         console.print(f"[red]unstable[/red]: a root with Re λ ≥ {cert['real_part_lower']} is enclosed "
                       "(Krawczyk, arb) — by linearized stability the equilibrium is unstable")
         code = 1
-    elif roots and roots[0].real < 0:
+    elif verdict == "stable":
         console.print("every listed root has Re λ < 0 (numerical evidence: no proof of stability)")
         code = 0
     else:

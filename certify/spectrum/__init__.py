@@ -7,14 +7,30 @@
 * :mod:`~certify.spectrum.margin` — the certified unstable end of a parameter range.
 """
 
+from certify.spectrum.enclose import (
+    SCHEMA,
+    check_unstable_root,
+    stability_verdict,
+    unstable_root_certificate,
+    verify_unstable_root,
+)
 from certify.spectrum.linearize import CharacteristicData, Kernel, characteristic_data, linearize
+from certify.spectrum.margin import Crossing, MarginResult, margin
 from certify.spectrum.roots import Root, rightmost_roots
 
 __all__ = [
+    "SCHEMA",
     "CharacteristicData",
+    "Crossing",
     "Kernel",
+    "MarginResult",
     "Root",
     "characteristic_data",
+    "check_unstable_root",
     "linearize",
+    "margin",
     "rightmost_roots",
+    "stability_verdict",
+    "unstable_root_certificate",
+    "verify_unstable_root",
 ]

@@ -55,6 +55,7 @@ __all__ = [
     "data_to_json",
     "enclose_root",
     "encloses_unstable_root",
+    "stability_verdict",
     "unstable_root_certificate",
     "verify_unstable_root",
 ]
@@ -475,3 +476,24 @@ def unstable_root_certificate(
         return None
     cert["real_part_lower"] = root.real.lower().str(8)
     return cert
+
+
+def stability_verdict(data: CharacteristicData, roots: list, *, model: Any = None,
+                      overrides: Mapping[str, float] | None = None) -> tuple[str, dict[str, Any] | None]:
+    """``("unstable", certificate)`` when a listed root with Re λ > 0 is enclosed (a proof);
+    ``("stable", None)`` when every listed root has Re λ < 0 (numerical evidence only: the
+    list is the discretization's rightmost roots, not a proof that none lies further right);
+    ``("inconclusive", None)`` otherwise (a root on or near the axis, an enclosure failed,
+    or kernels without closed-form integrals, which enclosures do not support).
+    """
+    for r in roots:
+        if r.real <= 0:
+            break
+        if not all(k.poly_exp for k in data.kernels):
+            return "inconclusive", None
+        cert = unstable_root_certificate(data, r.value, model=model, overrides=overrides)
+        if cert is not None:
+            return "unstable", cert
+    if roots and roots[0].real < 0:
+        return "stable", None
+    return "inconclusive", None
