@@ -66,7 +66,7 @@ def _lambert(a: float, b: float, tau: float, k: int) -> complex:
 
 
 @pytest.mark.parametrize("a,b,tau", [(0.0, -1.0, 1.65), (-2.0, 1.0, 1.0), (0.5, -1.5, 0.7),
-                                     (-1.0, -2.0, 2.0), (1.0, 0.5, 1.0)])
+                                     (-1.0, -2.0, 2.0), (1.0, 0.5, 1.0), (0.5, -30.0, 2.0)])
 def test_scalar_roots_match_lambert_w(a, b, tau):
     roots = rightmost_roots(linearize(_scalar(a, b, tau)), count=5)
     # the rightmost root is on the principal branch

@@ -26,7 +26,7 @@ from certify.model.loader import loads_model
 from certify.model.system import Model
 from certify.spectrum.enclose import data_to_json, encloses_unstable_root, unstable_root_certificate
 from certify.spectrum.linearize import CharacteristicData, linearize
-from certify.spectrum.roots import Root, rightmost_roots
+from certify.spectrum.roots import Root, rightmost_roots, track_roots
 
 __all__ = ["Crossing", "MarginResult", "margin", "nearest_crossing"]
 
@@ -87,6 +87,9 @@ class _Evaluator:
                              f"known: {', '.join(sorted(names)) or 'none'}")
         self.model, self.name, self.overrides = model, name, dict(overrides)
         self.cache: dict[float, tuple[Model, CharacteristicData, list[Root]]] = {}
+        #: inside a bracket: roots are continued from these (the bracket ends' roots), not
+        #: recomputed by a full discretization per bisection step
+        self.seeds: list[complex] | None = None
 
     def at(self, value: float) -> tuple[Model, CharacteristicData, list[Root]]:
         if value not in self.cache:
@@ -97,7 +100,9 @@ class _Evaluator:
                 raise UsageError(f"{self.name}={value!r}: {exc} (raise delay_bound or narrow "
                                  "--lo/--hi)") from None
             data = linearize(m)
-            self.cache[value] = (m, data, rightmost_roots(data, count=4))
+            roots = (rightmost_roots(data, count=4) if self.seeds is None
+                     else track_roots(data, self.seeds, count=4))
+            self.cache[value] = (m, data, roots)
         return self.cache[value]
 
     def rightmost(self, value: float) -> Root | None:
@@ -164,6 +169,16 @@ def _bisect(ev: _Evaluator, stable: float, side: list[float], direction: str,
     s_root = ev.rightmost(stable)
     if u_root is None or s_root is None or s_root.real >= 0:
         return None  # the scan's sign change is not confirmed by an enclosure
+    ev.seeds = [r.value for v in (stable, unstable) for r in ev.at(v)[2]]
+    try:
+        return _shrink(ev, stable, unstable, s_root, u_root, direction, tol)
+    finally:
+        ev.seeds = None
+
+
+def _shrink(ev: _Evaluator, stable: float, unstable: float, s_root: Root, u_root: Root,
+            direction: str, tol: float) -> Crossing | None:
+    """Bisection inside a scan bracket; roots are continued from the bracket ends' roots."""
     while abs(unstable - stable) > tol:
         mid = _decimal((stable + unstable) / 2)
         moved = False

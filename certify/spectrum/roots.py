@@ -26,7 +26,7 @@ import scipy.linalg
 
 from certify.spectrum.linearize import CharacteristicData, NumericData
 
-__all__ = ["QUAD_NODES", "Root", "char_matrix", "discretize", "newton", "rightmost_roots"]
+__all__ = ["QUAD_NODES", "Root", "char_matrix", "discretize", "newton", "rightmost_roots", "track_roots"]
 
 #: Gauss–Legendre nodes for kernels without a closed-form integral
 QUAD_NODES = 64
@@ -182,9 +182,28 @@ def newton(data: NumericData, lam0: complex, tol: float = 1e-13,
     return lam, ok and math.isfinite(lam.real) and math.isfinite(lam.imag), res
 
 
+def unstable_radius(data: NumericData) -> float:
+    """R with every root in Re λ ≥ 0 inside |λ| ≤ R: there ‖e^{−λτ}‖ ≤ 1 and ‖e^{λθ}‖ ≤ 1
+    (θ ≤ 0), so ``λv = A0 v + …`` gives |λ| ≤ ‖A0‖ + Σ‖A_k‖ + Σ∫‖A(θ)‖dθ (2-norms)."""
+    R = np.linalg.norm(data.A0, 2) + sum(np.linalg.norm(A, 2) for _, A in data.delays)
+    for a, b, K, _ in data.kernels:
+        g, w = np.polynomial.legendre.leggauss(QUAD_NODES)
+        th = (b - a) / 2.0 * g + (a + b) / 2.0
+        R += float(np.sum(w * (b - a) / 2.0 * np.array([np.linalg.norm(M, 2) for M in K(th)])))
+    return float(R)
+
+
 def default_N(data: CharacteristicData | NumericData) -> int:
-    """Collocation degree: enough for the roots with |Im λ|·τ_max up to a few tens."""
-    return 40 if data.tau_max > 0 else 0
+    """Collocation degree: 40, or more when roots in Re λ ≥ 0 may have |λ|·τ_max large.
+
+    Such roots lie in |λ| ≤ R (:func:`unstable_radius`); Chebyshev interpolation of e^{λθ}
+    on an interval of length τ_max needs about |λ|τ_max/2 points (π per wavelength) plus a
+    few tens for accuracy, so N = 0.75·R·τ_max + 20 leaves a factor 1.5; at most 160.
+    """
+    num = data if isinstance(data, NumericData) else data.numeric()
+    if num.tau_max == 0:
+        return 0
+    return int(min(160, max(40, math.ceil(0.75 * unstable_radius(num) * num.tau_max) + 20)))
 
 
 def rightmost_roots(data: CharacteristicData, count: int = 6, N: int | None = None) -> list[Root]:
@@ -201,14 +220,19 @@ def rightmost_roots(data: CharacteristicData, count: int = 6, N: int | None = No
         roots = [Root(complex(v), 0.0, True, complex(v)) for v in ev if v.imag >= -1e-14]
         roots.sort(key=lambda r: (-r.real, -abs(r.value.imag)))
         return roots[:count]
-    N = N or default_N(num)
+    N = N or default_N(num)  # the float copy: kernels are compiled once
     ev = scipy.linalg.eigvals(discretize(num, N))
     ev = ev[np.isfinite(ev)]
     ev = ev[ev.imag >= -1e-9]
     ev = ev[np.argsort(-ev.real)]
+    return _refine(num, [complex(v) for v in ev[: max(4 * count, count + 2 * n)]], count)
+
+
+def _refine(num: NumericData, seeds: list[complex], count: int) -> list[Root]:
+    """Newton from each seed; drop the non-converged and those that wandered, merge duplicates."""
     out: list[Root] = []
-    for v in ev[: max(4 * count, count + 2 * n)]:
-        lam, ok, res = newton(num, complex(v))
+    for v in seeds:
+        lam, ok, res = newton(num, v)
         if not ok or abs(lam - v) > 0.1 * (1.0 + abs(v)):
             continue
         if lam.imag < 0:
@@ -217,6 +241,12 @@ def rightmost_roots(data: CharacteristicData, count: int = 6, N: int | None = No
             lam = complex(lam.real, 0.0)
         if any(abs(lam - r.value) <= 1e-8 * (1.0 + abs(lam)) for r in out):
             continue
-        out.append(Root(complex(lam), res, ok, complex(v)))
+        out.append(Root(complex(lam), res, ok, v))
     out.sort(key=lambda r: (-r.real, -abs(r.value.imag)))
     return out[:count]
+
+
+def track_roots(data: CharacteristicData, seeds: list[complex], count: int = 6) -> list[Root]:
+    """Roots continued by Newton from ``seeds`` (roots at a nearby parameter value): no
+    discretization, so only the seeded roots are found — continuation, not a spectrum."""
+    return _refine(data.numeric(), [complex(s) for s in seeds], count)
