@@ -24,10 +24,10 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 from scipy.special import lambertw
 
-from certify.errors import ModelError
+from certify.errors import ModelError, UsageError
 from certify.model import load_model, loads_model
 from certify.model.features import THETA
-from certify.spectrum import characteristic_data, linearize, rightmost_roots
+from certify.spectrum import characteristic_data, linearize, margin, rightmost_roots
 from certify.spectrum.enclose import (
     SCHEMA,
     check_unstable_root,
@@ -253,3 +253,24 @@ def test_margin_command(tmp_path):
     (c,) = json.loads(out.read_text())
     assert verify_unstable_root(c)
     assert 0 <= float(c["parameter"]["value"]) - math.pi / 2 <= 1e-3
+
+
+def test_family_model_certificate_keeps_integer_overrides():
+    # a ring of p = 3 (a family's count is an integer parameter) with a destabilizing gain
+    m = load_model(ROOT / "models/ring.toml", overrides={"p": 3, "a": -0.5})
+    data = linearize(m)
+    assert data.n == 3
+    verdict, cert = stability_verdict(data, rightmost_roots(data, 2), model=m,
+                                      overrides={"p": 3, "a": -0.5})
+    assert verdict == "unstable" and cert["model"]["overrides"] == {"p": "3", "a": "-0.5"}
+    assert verify_unstable_root(json.loads(json.dumps(cert)))
+
+
+def test_margin_usage_errors():
+    m = load_model(ROOT / "models/delay_margin.toml")
+    with pytest.raises(UsageError, match="not a parameter"):
+        margin(m, "nope", 1.0, 2.0)
+    with pytest.raises(UsageError, match="lo < hi"):
+        margin(m, "tau", 2.0, 1.0)
+    with pytest.raises(UsageError, match="delay_bound"):
+        margin(m, "tau", 1.0, 3.0, scan=3)

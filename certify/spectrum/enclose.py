@@ -370,9 +370,14 @@ def verify_unstable_root(cert: Mapping[str, Any]) -> bool:
     return check_unstable_root(cert)[0]
 
 
-def _decimal_value(s: object) -> float:
-    """A stored decimal parameter value; its float's shortest repr must be the string itself,
-    so that the loader's exact reading (``Rational(repr(float))``) is this decimal."""
+def _decimal_value(s: object) -> float | int:
+    """A stored parameter value: an integer (a family's count must stay one), or a decimal
+    whose float's shortest repr is the string itself, so that the loader's exact reading
+    (``Rational(repr(float))``) is this decimal."""
+    if isinstance(s, str) and re.fullmatch(r"-?\d+", s):
+        if str(int(s)) != s:
+            raise ValueError(f"{s!r} is not a canonical integer")
+        return int(s)
     if not isinstance(s, str) or not _DECIMAL.match(s):
         raise ValueError(f"expected a decimal string, got {s!r}")
     x = float(s)
@@ -422,6 +427,13 @@ def _enclose(ch: Mapping[str, Any], lam: complex, prec: int) -> tuple[dict[str, 
     return None
 
 
+def _value_str(v: float | int) -> str:
+    """How a parameter value is stored (read back by :func:`_decimal_value`)."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise UsageError(f"parameter value {v!r} must be a finite number")
+    return str(v) if isinstance(v, int) else repr(float(v))
+
+
 def _numeric_from_json(ch: Mapping[str, Any]):
     """Float data for Newton/SVD from the JSON (used only to choose the box)."""
     def f(s):
@@ -467,10 +479,10 @@ def unstable_root_certificate(
             raise UsageError("the model was not loaded from text; pass model=None")
         cert["model"] = {"source": model.source, "sha256": hashlib.sha256(model.text.encode()).hexdigest(),
                          "text": model.text,
-                         "overrides": {k: repr(float(v)) for k, v in (overrides or {}).items()
+                         "overrides": {k: _value_str(v) for k, v in (overrides or {}).items()
                                        if parameter is None or k != parameter[0]}}
     if parameter is not None:
-        cert["parameter"] = {"name": parameter[0], "value": repr(float(parameter[1]))}
+        cert["parameter"] = {"name": parameter[0], "value": _value_str(parameter[1])}
     ok, _, root = _check(cert)
     if not ok or root is None:
         return None
