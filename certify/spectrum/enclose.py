@@ -2,8 +2,9 @@
 
 A root of ``Δ(λ) = λI − A0 − Σ A_k e^{−λτ_k} − Σ ∫_a^b A(θ) e^{λθ} dθ`` is enclosed by
 the Krawczyk operator of the nonlinear eigenvalue problem ``Δ(λ) v = 0``, ``v_p = 1``
-(unknowns λ and ``v_j``, ``j ≠ p``; Rump, "Computational error bounds for multiple or
-nearly multiple eigenvalues", LAA 324, 2001, §2, applied to Δ).  With ``z̃`` the centre of
+(unknowns λ and ``v_j``, ``j ≠ p``: the standard verification of an eigenpair, cf. Rump,
+"Computational error bounds for multiple or nearly multiple eigenvalues", Linear Algebra
+Appl. 324, 2001, here applied to the nonlinear matrix function Δ).  With ``z̃`` the centre of
 a box ``X`` of complex balls, ``Y`` any matrix and ``J`` the Jacobian
 ``[Δ'(λ) v | Δ(λ)_{:, j≠p}]``,
 
@@ -12,9 +13,9 @@ a box ``X`` of complex balls, ``Y`` any matrix and ``J`` the Jacobian
 and ``K(X) ⊂ int X`` proves that ``X`` holds exactly one zero (Krawczyk 1969; Moore's
 existence test).  If moreover ``Re λ > 0`` on ``K(X)``'s λ-component, the linear DDE has a
 root in the open right half plane, so its zero solution is unstable — and, by the
-principle of linearized stability for retarded FDEs (Hale & Verduyn Lunel 1993, §10.1,
-Thm. 1.1 and its instability counterpart, Diekmann et al., "Delay Equations", 1995,
-Ch. VII), so is the equilibrium of the nonlinear model.
+principle of linearized stability for retarded FDEs with f of class C¹ near x* (Hale &
+Verduyn Lunel 1993, Ch. 10; Diekmann et al., "Delay Equations", 1995, Ch. VII), so is the
+equilibrium of the nonlinear model.
 
 All of this runs in python-flint ``acb`` ball arithmetic from the stored data: rational
 entries ``"p/q"`` or arb balls ``"[m +/- r]"``; distributed kernels must be

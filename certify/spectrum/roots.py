@@ -24,12 +24,16 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from certify.errors import UsageError
 from certify.spectrum.linearize import CharacteristicData, NumericData
 
-__all__ = ["QUAD_NODES", "Root", "char_matrix", "discretize", "newton", "rightmost_roots", "track_roots"]
+__all__ = ["MAX_SIZE", "QUAD_NODES", "Root", "char_matrix", "default_N", "discretize", "newton",
+           "rightmost_roots", "track_roots", "unstable_radius"]
 
 #: Gauss–Legendre nodes for kernels without a closed-form integral
 QUAD_NODES = 64
+#: the largest discretized generator solved densely (O(size³) work)
+MAX_SIZE = 4000
 
 
 @dataclass(frozen=True)
@@ -221,6 +225,11 @@ def rightmost_roots(data: CharacteristicData, count: int = 6, N: int | None = No
         roots.sort(key=lambda r: (-r.real, -abs(r.value.imag)))
         return roots[:count]
     N = N or default_N(num)  # the float copy: kernels are compiled once
+    if n * (N + 1) > MAX_SIZE:
+        raise UsageError(
+            f"the discretized generator would have size n(N+1) = {n}·{N + 1} = {n * (N + 1)} > "
+            f"{MAX_SIZE} (dense eigenvalues); linearize a smaller instance (e.g. --set p=… for a "
+            "family) or pass a smaller N")
     ev = scipy.linalg.eigvals(discretize(num, N))
     ev = ev[np.isfinite(ev)]
     ev = ev[ev.imag >= -1e-9]
