@@ -411,7 +411,8 @@ def _enclose(ch: Mapping[str, Any], lam: complex, prec: int) -> tuple[dict[str, 
     v = vh[-1].conj()
     p = int(np.argmax(np.abs(v)))
     v = v / v[p]
-    arbc = _ArbChar(ch)
+    with _precision(prec):  # the data's balls at the working precision, as the verifier reads them
+        arbc = _ArbChar(ch)
     scale = 1.0 + abs(lam)
     for r in (1e-12, 1e-10, 1e-8, 1e-6):
         enc = {
