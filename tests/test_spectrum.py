@@ -274,3 +274,28 @@ def test_margin_usage_errors():
         margin(m, "tau", 2.0, 1.0)
     with pytest.raises(UsageError, match="delay_bound"):
         margin(m, "tau", 1.0, 3.0, scan=3)
+
+
+def test_poly_exp_kernel_closed_form_quadrature_and_certificate():
+    # ẋ = x + 3∫_{−1}^0 θ² e^{2θ} x(t+θ) dθ − x(t − 0.5): closed-form integrals (m = 2,
+    # rate 2) against Gauss–Legendre on the same kernel, and an arb certificate for the real
+    # root in (0, ∞) (Δ(0) = −3∫θ²e^{2θ} < 0, Δ(λ) → ∞)
+    text = SCALAR.format(a=1, b=-1, tau=0.5).replace(
+        'f = ["a*x + b*delay(x, tau)"]',
+        'f = ["a*x + b*delay(x, tau) + 3*integral(theta**2*exp(2*theta)*x, -1, 0)"]')
+    m = loads_model(text, source="<kernel>")
+    data = linearize(m)
+    (k,) = data.kernels
+    assert k.terms == [[[(3, 2, 2)]]]
+    num = data.numeric()
+    quad = type(num)(num.A0, num.delays, tuple((a, b, K, None) for a, b, K, _ in num.kernels))
+    r = rightmost_roots(data, 1)[0]
+    for lam in (r.value, 0.7 + 2.0j, -0.3 + 0.1j):
+        D1, P1 = char_matrix(num, lam)
+        D2, P2 = char_matrix(quad, lam)
+        assert abs(D1 - D2).max() < 1e-12 and abs(P1 - P2).max() < 1e-12
+    verdict, cert = stability_verdict(data, rightmost_roots(data, 3), model=m)
+    assert verdict == "unstable" and verify_unstable_root(cert)
+    bad = copy.deepcopy(cert)
+    bad["characteristic"]["kernels"][0]["terms"][0][0][0]["rate"] = "3"
+    assert not verify_unstable_root(bad)
