@@ -18,8 +18,8 @@ from rich.console import Console
 from rich.table import Table
 
 from certify.cli import add_model_arguments, load_from_args
-from certify.errors import UsageError
-from certify.model.loader import parse_overrides
+from certify.errors import ModelError, UsageError
+from certify.model.loader import loads_model, parse_overrides
 from certify.spectrum.margin import margin
 
 __all__ = ["add_arguments", "run"]
@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", required=True, help="the parameter to vary (a delay or a gain)")
     p.add_argument("--lo", type=float, default=None, help="lower end of the scan (default: value/4)")
     p.add_argument("--hi", type=float, default=None,
-                   help="upper end of the scan (default 4·value; a delay must stay ≤ delay_bound)")
+                   help="upper end of the scan (default 4·value, for a delay at most delay_bound)")
     p.add_argument("--tol", type=float, default=1e-5, help="bracket width (default 1e-5)")
     p.add_argument("--scan", type=int, default=41, help="scan grid points (default 41)")
     p.add_argument("--plot", metavar="OUT.png", help="plot the rightmost Re λ over the scan")
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--param {args.param!r} is not a parameter of {model.source}")
     value = float(model.values[sym])
     lo = args.lo if args.lo is not None else value / 4
-    hi = args.hi if args.hi is not None else (4 * value if value > 0 else 1.0)
+    hi = args.hi if args.hi is not None else _default_hi(model, args.param, value, overrides)
     res = margin(model, args.param, lo, hi, tol=args.tol, scan=args.scan, overrides=overrides)
     console = Console()
     table = Table(title=f"{model.title}: crossings of {args.param} on [{lo:g}, {hi:g}]")
@@ -68,6 +68,16 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         _plot(res, args.plot, model.title)
     return 0 if res.crossings else 3
+
+
+def _default_hi(model, name: str, value: float, overrides: dict) -> float:
+    """4·value, or the delay bound Δ when the parameter is a delay that 4·value would exceed."""
+    hi = 4 * value if value > 0 else 1.0
+    try:
+        loads_model(model.text, source=model.source, overrides={**overrides, name: hi})
+    except ModelError:
+        hi = min(hi, float(model.delta))
+    return hi
 
 
 def _plot(res, path: str, title: str) -> None:
