@@ -241,8 +241,11 @@ def test_spectrum_command(tmp_path, capsys):
                 "--certificate", str(out), "--plot", str(png)]) == 1
     assert verify_unstable_root(json.loads(out.read_text()))
     assert png.stat().st_size > 1000
-    assert run([str(ROOT / "models/delay_margin.toml"), "--count", "3"]) == 0
+    js = tmp_path / "s.json"
+    assert run([str(ROOT / "models/delay_margin.toml"), "--count", "3", "--json", str(js)]) == 0
     assert "Re λ" in capsys.readouterr().out
+    doc = json.loads(js.read_text())
+    assert doc["verdict"] == "stable" and doc["certificate"] is None and len(doc["roots"]) == 3
 
 
 def test_margin_command(tmp_path):

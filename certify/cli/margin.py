@@ -66,7 +66,9 @@ def run(args: argparse.Namespace) -> int:
         with open(args.certificate, "w", encoding="utf-8") as fh:
             json.dump([c.certificate for c in res.crossings], fh, indent=1)
     if args.plot:
-        _plot(res, args.plot, model.title)
+        from certify.spectrum.plots import plot_margin  # matplotlib only when a plot is asked for
+
+        plot_margin(res, args.plot, model.title)
     return 0 if res.crossings else 3
 
 
@@ -78,23 +80,3 @@ def _default_hi(model, name: str, value: float, overrides: dict) -> float:
     except ModelError:
         hi = min(hi, float(model.delta))
     return hi
-
-
-def _plot(res, path: str, title: str) -> None:
-    import matplotlib  # heavy optional dependency: imported only when a plot is asked for
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pts = [(v, r.real) for v, r in res.scan if r is not None]
-    fig, ax = plt.subplots(figsize=(5.5, 3.5))
-    ax.plot([p[0] for p in pts], [p[1] for p in pts], ".-", lw=1)
-    ax.axhline(0.0, color="0.5", lw=0.8)
-    for c in res.crossings:
-        ax.axvline(c.unstable_value, color="tab:red", lw=0.8, ls="--")
-    ax.set_xlabel(res.param)
-    ax.set_ylabel("max Re λ")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -7,6 +7,7 @@
 * :mod:`~certify.spectrum.margin` — the certified unstable end of a parameter range.
 """
 
+from certify.spectrum.analysis import SpectrumResult, analyze
 from certify.spectrum.enclose import (
     SCHEMA,
     check_unstable_root,
@@ -25,6 +26,8 @@ __all__ = [
     "Kernel",
     "MarginResult",
     "Root",
+    "SpectrumResult",
+    "analyze",
     "characteristic_data",
     "check_unstable_root",
     "linearize",
