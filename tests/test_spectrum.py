@@ -302,3 +302,16 @@ def test_poly_exp_kernel_closed_form_quadrature_and_certificate():
     bad = copy.deepcopy(cert)
     bad["characteristic"]["kernels"][0]["terms"][0][0][0]["rate"] = "3"
     assert not verify_unstable_root(bad)
+
+
+def test_irrational_entries_are_stored_as_arb_balls():
+    # sqrt(2) in A0 and e·e^{θ} in a kernel: balls "[m +/- r]" in the data, re-derived equal
+    text = SCALAR.format(a=1, b=-1.5, tau=1).replace(
+        'states = ["x"]\nf = ["a*x + b*delay(x, tau)"]',
+        'states = ["x", "y"]\nf = ["y", "sqrt(2)*x + b*delay(y, 1) + integral(exp(theta + 1)*x, -1, 0)"]')
+    m = loads_model(text)
+    data = linearize(m)
+    verdict, cert = stability_verdict(data, rightmost_roots(data, 3), model=m)
+    assert verdict == "unstable"
+    assert cert["characteristic"]["A0"][1][0].startswith("[1.41421356237309504880")
+    assert verify_unstable_root(cert)

@@ -148,7 +148,7 @@ def _num_str(e: sp.Expr) -> str:
         ball = arb_evaluator(e, [])()
     if not ball.is_finite():
         raise UsageError(f"cannot enclose the constant {sp.sstr(e)} in arb")
-    return ball.str(radius=True, more=True)
+    return ball.str(40, radius=True)
 
 
 def _arb(s: object) -> arb:
