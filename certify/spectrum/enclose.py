@@ -362,7 +362,8 @@ def _check(cert: Mapping[str, Any]) -> tuple[bool, str, acb | None]:
             if not lam.real > 0:
                 return False, f"the enclosed root {lam} is not shown to have Re λ > 0", None
         return True, f"a root λ ∈ {lam.str(5, radius=True)} with Re λ > 0 (Krawczyk, arb)", lam
-    except (CertifyError, KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+    except (CertifyError, KeyError, TypeError, ValueError, IndexError, AttributeError,
+            ZeroDivisionError, OverflowError) as exc:
         return False, f"malformed certificate: {exc}", None
 
 
