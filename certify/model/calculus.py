@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
@@ -29,8 +30,12 @@ from certify.model.features import (
     FeatureTable,
     IntegralFeature,
     StateFeature,
+    real_symbol,
 )
-from certify.model.system import VSYM, Model, S, real_symbol
+from certify.model.parts import VSYM, S
+
+if TYPE_CHECKING:  # for annotations only: Model.derived calls derive, so system imports this module
+    from certify.model.system import Model
 
 __all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "derive_all", "dplus",
            "lyapunov_terms"]

@@ -17,15 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from certify.errors import ModelError
-from certify.model.system import (
-    BarrierSpec,
-    LyapunovSpec,
-    Model,
-    ModelSpec,
-    SlidingSpec,
-    SubsystemSpec,
-    build_model,
-)
+from certify.model.spec import BarrierSpec, LyapunovSpec, ModelSpec, SlidingSpec, SubsystemSpec
+from certify.model.system import Model, build_model
 
 if sys.version_info >= (3, 11):
     import tomllib
