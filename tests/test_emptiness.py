@@ -23,8 +23,8 @@ from certify.conditions.barrier import BarrierDecrease
 from certify.conditions.base import CheckSettings
 from certify.model.loader import load_model, loads_model
 from certify.prove import ProofFile, verify_claim, verify_proof, write_proof
-from certify.prove.certificate import Claim, NotAttempted, parse_proof
 from certify.prove.emptiness import emptiness_target, prove_barrier_decrease
+from certify.prove.proof_file import Claim, NotAttempted, parse_proof
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -315,7 +315,7 @@ def _entries_robot(m, name, p):
 
 
 def test_proof_file_text_is_the_same_document_with_one_line_trees(proved_doc):
-    from certify.prove.certificate import dumps_proof
+    from certify.prove.proof_file import dumps_proof
 
     proof = parse_proof(proved_doc)
     text = dumps_proof(proof)

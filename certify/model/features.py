@@ -288,7 +288,7 @@ class FeatureTable:
 
         Pulling ``c`` out of the integral makes ``∫ c q`` and ``c ∫ q`` the *same*
         feature: the Leibniz rule turns ``∫ e^{λθ} x²`` into ``... − ∫ λ e^{λθ} x²``,
-        which must be ``− λ · (that integral)`` (issue 2's known answer), not a new
+        which must be ``− λ · (that integral)`` (a known answer), not a new
         feature the search and the provers would treat as independent of it.
         """
         integrand = sp.factor_terms(sp.sympify(integrand))

@@ -24,6 +24,8 @@ from fractions import Fraction
 import sympy
 from flint import arb, ctx, fmpq
 
+from certify.errors import UsageError
+
 __all__ = [
     "SMOOTH_HEADS",
     "Compiled",
@@ -490,8 +492,6 @@ class Compiled:
 
 
 def _unsupported(e: sympy.Basic, what: str) -> Exception:
-    from certify.errors import UsageError
-
     return UsageError(f"cannot enclose {e!r}: {what} is not supported; supported are "
                       f"{SUPPORTED}. Rewrite the margin with these or extend _arb_eval.")
 
@@ -519,8 +519,6 @@ def arb_evaluator(expr: sympy.Expr, symbols: Sequence[sympy.Symbol]) -> Callable
         if len(balls) == 1 and isinstance(balls[0], (list, tuple)):
             balls = tuple(balls[0])
         if len(balls) != compiled.n_inputs:
-            from certify.errors import UsageError
-
             raise UsageError(f"expected {compiled.n_inputs} balls, got {len(balls)}")
         ivs = []
         for b in balls:

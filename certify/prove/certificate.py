@@ -1,16 +1,4 @@
-"""The ``certify-proof/1`` file: write, read, validate, and re-check (issue 8; DESIGN.md §2).
-
-A proof file is one JSON document::
-
-    {"format": "certify-proof/1", "certify_version": "...",
-     "model": {"name", "source", "sha256", "text", "overrides"},
-     "claims": [{"id", "kind", "subject", "ref", "method", "verdict", "statement",
-                 "region", "certificate", "reason", "seconds", "notes"}, ...],
-     "not_attempted": [{"id", "reason"}, ...]}
-
-``verdict`` is ``proved`` (a certificate is stored and :func:`verify_proof` re-checks it),
-``not_proved`` (attempted; the reason says why it failed — *not* a falsification) or
-``falsified`` (only for an exact small-gain counterexample vector ``s``).
+"""Re-checking a ``certify-proof/1`` file (:mod:`certify.prove.proof_file`; DESIGN.md §2).
 
 **What verify trusts.**  Nothing but the model *text*: its sha256 must match the stored
 hash; it is re-parsed with :func:`certify.model.loader.loads_model` and the stored
@@ -28,231 +16,63 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Literal
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
 
 import sympy as sp
 
 from certify.errors import CertifyError, ProofFileError, UsageError
-from certify.prove.exact import format_fraction
+from certify.model.features import THETA, DelayFeature, IntegralFeature, StateFeature
+from certify.model.loader import loads_model
+from certify.prove.emptiness import check_claim
+from certify.prove.exact import format_fraction, parse_fraction
+from certify.prove.interval import verify_interval
+from certify.prove.lift import (
+    barrier_bounds_target,
+    constant_sign,
+    decrease_target,
+    mcbf_small_gain_gains,
+    mclf_small_gain_gains,
+    state_box,
+)
+from certify.prove.proof_file import (
+    FORMAT,
+    METHODS,
+    VERDICTS,
+    Claim,
+    NotAttempted,
+    ProofFile,
+    dumps_proof,
+    parse_claim,
+    parse_proof,
+    read_proof,
+    write_proof,
+)
+from certify.prove.small_gain import verify_small_gain, verify_small_gain_counterexample
+from certify.prove.sos import verify_sos
 
+# the file format is re-exported: reading, writing and re-checking a proof from one place
 __all__ = [
     "FORMAT",
     "METHODS",
+    "VERDICTS",
     "Claim",
     "ClaimCheck",
     "NotAttempted",
     "ProofFile",
     "VerifyReport",
+    "dumps_proof",
     "load_model_of",
     "parse_claim",
+    "parse_proof",
     "read_proof",
     "verify_claim",
     "verify_proof",
     "write_proof",
 ]
 
-FORMAT = "certify-proof/1"
-Verdict = Literal["proved", "not_proved", "falsified"]
-VERDICTS = ("proved", "not_proved", "falsified")
-#: method -> what it is (the verify dispatch below has one branch per method)
-METHODS = {
-    "small_gain_linear": "rational small-gain vector ζ, exact (Def. 4(iii)/6(iii))",
-    "sos_putinar_v1": "rational Gram matrices and monomial bases, exact identity + LDLᵀ",
-    "interval_cover": "bisection cover of a box with arb enclosures (+ exact identities)",
-    "interval_emptiness": ("bisection cover of a box ∩ {h_k >= 0} showing Σ N_j² > 0 for the "
-                           "numerators of L_gB1 (arb), so {L_gB1 = 0} ∩ Int(S) = ∅"),
-    "lifted_counterexample": "a piecewise-constant history whose exact margin is negative",
-    "none": "not proved",
-}
 
-
-@dataclass(frozen=True)
-class Claim:
-    """One condition's entry in a proof file."""
-
-    id: str
-    kind: str
-    subject: str
-    ref: str
-    method: str
-    verdict: Verdict
-    statement: str
-    region: Mapping[str, Any]
-    certificate: Mapping[str, Any] | None
-    reason: str = ""
-    seconds: float = 0.0
-    notes: tuple[str, ...] = field(default_factory=tuple)
-
-    def __post_init__(self) -> None:
-        if self.verdict not in VERDICTS:
-            raise ProofFileError(f"claim {self.id!r}: verdict={self.verdict!r} must be one of {VERDICTS}")
-        if self.method not in METHODS:
-            raise ProofFileError(f"claim {self.id!r}: method={self.method!r} must be one of "
-                                 f"{sorted(METHODS)}")
-        if self.verdict == "proved" and (self.certificate is None or self.method == "none"):
-            raise ProofFileError(f"claim {self.id!r} says proved but has no certificate/method")
-
-    def to_json(self) -> dict[str, Any]:
-        return {"id": self.id, "kind": self.kind, "subject": self.subject, "ref": self.ref,
-                "method": self.method, "verdict": self.verdict, "statement": self.statement,
-                "region": dict(self.region), "certificate": self.certificate,
-                "reason": self.reason, "seconds": round(self.seconds, 4),
-                "notes": list(self.notes)}
-
-
-@dataclass(frozen=True)
-class NotAttempted:
-    id: str
-    reason: str
-
-    def to_json(self) -> dict[str, str]:
-        return {"id": self.id, "reason": self.reason}
-
-
-@dataclass(frozen=True)
-class ProofFile:
-    """A ``certify-proof/1`` document (see the module docstring)."""
-
-    model_name: str
-    model_source: str
-    model_sha256: str
-    model_text: str
-    overrides: Mapping[str, int | float]
-    claims: tuple[Claim, ...]
-    not_attempted: tuple[NotAttempted, ...] = ()
-    certify_version: str = ""
-
-    def __post_init__(self) -> None:
-        ids = [c.id for c in self.claims]
-        if len(set(ids)) != len(ids):
-            raise ProofFileError(f"duplicate claim ids in {ids}")
-
-    def claim(self, cid: str) -> Claim:
-        for c in self.claims:
-            if c.id == cid:
-                return c
-        raise KeyError(cid)
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "format": FORMAT,
-            "certify_version": self.certify_version,
-            "model": {"name": self.model_name, "source": self.model_source,
-                      "sha256": self.model_sha256, "overrides": dict(self.overrides),
-                      "text": self.model_text},
-            "summary": {v: sum(c.verdict == v for c in self.claims) for v in VERDICTS}
-            | {"not_attempted": len(self.not_attempted)},
-            "claims": [c.to_json() for c in self.claims],
-            "not_attempted": [n.to_json() for n in self.not_attempted],
-        }
-
-
-def dumps_proof(proof: ProofFile) -> str:
-    """The file's text: indented JSON, except that each interval cover's bisection tree is
-    written on one line (hundreds of nested leaves, where indentation would dominate the
-    file's size).  Same JSON document either way."""
-    doc = proof.to_json()
-    trees: list[Any] = []
-
-    def lift_trees(node: Any) -> Any:  # a copy: the claims' own certificates stay untouched
-        if isinstance(node, dict):
-            out = {}
-            for k, v in node.items():
-                if k == "tree" and isinstance(v, dict):
-                    trees.append(v)
-                    out[k] = f"\x00tree{len(trees) - 1}\x00"
-                else:
-                    out[k] = lift_trees(v)
-            return out
-        if isinstance(node, list):
-            return [lift_trees(v) for v in node]
-        return node
-
-    doc["claims"] = [{**c, "certificate": lift_trees(c.get("certificate"))} for c in doc["claims"]]
-    text = json.dumps(doc, indent=1, ensure_ascii=False)
-    for i, t in enumerate(trees):
-        text = text.replace(json.dumps(f"\x00tree{i}\x00"),
-                            json.dumps(t, ensure_ascii=False, separators=(",", ":")), 1)
-    return text + "\n"
-
-
-def write_proof(proof: ProofFile, path: str | Path) -> Path:
-    """Write ``proof`` as JSON (creating parent folders); returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(dumps_proof(proof), encoding="utf-8")
-    return path
-
-
-def _need(d: Mapping[str, Any], key: str, typ: type | tuple[type, ...], where: str) -> Any:
-    if key not in d:
-        raise ProofFileError(f"{where}: missing field {key!r}")
-    v = d[key]
-    if not isinstance(v, typ):
-        raise ProofFileError(f"{where}: field {key!r} has type {type(v).__name__}")
-    return v
-
-
-def parse_claim(c: object, where: str = "claim") -> Claim:
-    """Validate one decoded claim object (as in a proof file's ``claims`` list)."""
-    w = where
-    if not isinstance(c, dict):
-        raise ProofFileError(f"{w}: must be an object")
-    cert = c.get("certificate")
-    if cert is not None and not isinstance(cert, dict):
-        raise ProofFileError(f"{w}: certificate must be an object or null")
-    return Claim(
-        id=_need(c, "id", str, w), kind=_need(c, "kind", str, w),
-        subject=_need(c, "subject", str, w), ref=_need(c, "ref", str, w),
-        method=_need(c, "method", str, w), verdict=_need(c, "verdict", str, w),
-        statement=_need(c, "statement", str, w), region=_need(c, "region", dict, w),
-        certificate=cert, reason=str(c.get("reason", "")),
-        seconds=float(c.get("seconds", 0.0)), notes=tuple(map(str, c.get("notes", []))))
-
-
-def parse_proof(doc: object, where: str = "proof file") -> ProofFile:
-    """Validate a decoded JSON document; :class:`ProofFileError` says what is wrong."""
-    if not isinstance(doc, dict):
-        raise ProofFileError(f"{where}: must be a JSON object")
-    if doc.get("format") != FORMAT:
-        raise ProofFileError(f"{where}: format must be {FORMAT!r} (found {doc.get('format')!r}); "
-                             "regenerate it with `certify prove MODEL --out FILE`")
-    m = _need(doc, "model", dict, where)
-    name = _need(m, "name", str, f"{where}: model")
-    source = _need(m, "source", str, f"{where}: model")
-    digest = _need(m, "sha256", str, f"{where}: model")
-    text = _need(m, "text", str, f"{where}: model")
-    overrides = _need(m, "overrides", dict, f"{where}: model")
-    for k, v in overrides.items():
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ProofFileError(f"{where}: model.overrides[{k!r}] must be a number")
-    claims = [parse_claim(c, f"{where}: claims[{i}]")
-              for i, c in enumerate(_need(doc, "claims", list, where))]
-    na = []
-    for i, n in enumerate(doc.get("not_attempted", [])):
-        if not isinstance(n, dict):
-            raise ProofFileError(f"{where}: not_attempted[{i}] must be an object")
-        na.append(NotAttempted(str(n.get("id", "")), str(n.get("reason", ""))))
-    return ProofFile(name, source, digest, text, overrides, tuple(claims), tuple(na),
-                     str(doc.get("certify_version", "")))
-
-
-def read_proof(path: str | Path) -> ProofFile:
-    """Read and validate a proof file (:class:`ProofFileError` if malformed)."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ProofFileError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ProofFileError(f"{path}: not a readable JSON proof file: {exc}") from None
-    return parse_proof(doc, str(path))
-
-
-# --------------------------------------------------------------------------- verification
 @dataclass(frozen=True)
 class ClaimCheck:
     id: str
@@ -280,8 +100,6 @@ class VerifyReport:
 
 def load_model_of(proof: ProofFile):
     """Re-parse the stored model text (after checking its hash) with the stored overrides."""
-    from certify.model.loader import loads_model
-
     digest = hashlib.sha256(proof.model_text.encode()).hexdigest()
     if digest != proof.model_sha256:
         raise ProofFileError(f"the stored model text has sha256 {digest}, not the stored "
@@ -296,9 +114,6 @@ def _gains_matrix(gains) -> tuple[list[str], list[list[str]]]:
 
 
 def _check_small_gain(model, claim: Claim) -> tuple[bool, str]:
-    from certify.prove.lift import mcbf_small_gain_gains, mclf_small_gain_gains
-    from certify.prove.small_gain import verify_small_gain
-
     gains = (mclf_small_gain_gains if claim.kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
     if isinstance(gains, str):
         return False, f"the model's gains are not linear any more: {gains}"
@@ -310,9 +125,6 @@ def _check_small_gain(model, claim: Claim) -> tuple[bool, str]:
 
 
 def _check_sos(model, claim: Claim) -> tuple[bool, str]:
-    from certify.prove.lift import decrease_target
-    from certify.prove.sos import verify_sos
-
     if claim.kind != "mclf.decrease":
         return False, f"method sos_putinar_v1 is not defined for {claim.kind}"
     target = decrease_target(model, claim.subject)
@@ -339,9 +151,6 @@ def _identity(expr: sp.Expr) -> bool:
 
 
 def _check_interval(model, claim: Claim) -> tuple[bool, str]:
-    from certify.prove.interval import verify_interval
-    from certify.prove.lift import barrier_bounds_target
-
     if claim.kind != "mcbf.bounds":
         return False, f"method interval_cover is not defined for {claim.kind}"
     target = barrier_bounds_target(model, claim.subject)
@@ -367,13 +176,11 @@ def _check_interval(model, claim: Claim) -> tuple[bool, str]:
         if not isinstance(proof, dict):
             raise ProofFileError(f"claim {claim.id}: certificate.{key}.cover must be an object")
         # the region must be the target's: same root box (or larger), same excluded disc
-        from certify.prove.exact import parse_fraction as pf
-
         box = proof.get("box")
         if not isinstance(box, list) or len(box) != len(target.box):
             return False, f"{key}: cover box has the wrong dimension"
         for (lo, hi), (tlo, thi) in zip(box, target.box):
-            if not (pf(lo, "box") <= tlo and thi <= pf(hi, "box")):
+            if not (parse_fraction(lo, "box") <= tlo and thi <= parse_fraction(hi, "box")):
                 return False, f"{key}: cover box {box} does not contain the region"
         ex = proof.get("exclude")
         want = {k: v for k, v in (target.excluded or {}).items() if k != "contains"}
@@ -391,11 +198,6 @@ def _check_interval(model, claim: Claim) -> tuple[bool, str]:
 def _check_lifted_cex(model, claim: Claim) -> tuple[bool, str]:
     """Re-evaluate a falsifying history exactly: its features are recomputed from the
     stored pieces and point values (not read from the file)."""
-    from fractions import Fraction
-
-    from certify.model.features import THETA, DelayFeature, IntegralFeature, StateFeature
-    from certify.prove.lift import _sign, decrease_target
-
     target = decrease_target(model, claim.subject)
     if isinstance(target, str):
         return False, f"the condition cannot be re-derived: {target}"
@@ -405,7 +207,6 @@ def _check_lifted_cex(model, claim: Claim) -> tuple[bool, str]:
         raise ProofFileError("certificate.history must be an object")
     pieces = {n: sp.Rational(str(Fraction(v))) for n, v in hist["pieces"].items()}
     points = {str(Fraction(k)): v for k, v in hist["points"].items()}
-    from certify.prove.lift import state_box
 
     box = state_box(model)
     ft = model.features
@@ -435,15 +236,12 @@ def _check_lifted_cex(model, claim: Claim) -> tuple[bool, str]:
     if any(sp.expand(e.xreplace(vals)) != 0 for e in target.equalities):
         return False, "the history is not on {b_i = 0}"
     m = target.margin.xreplace(vals)
-    if _sign(m) != -1:
+    if constant_sign(m) != -1:
         return False, f"the margin there is {m}, not certainly negative"
     return True, f"exact: -a_i = {m} < 0 at the stored PC history"
 
 
 def _check_sg_cex(model, claim: Claim) -> tuple[bool, str]:
-    from certify.prove.lift import mcbf_small_gain_gains, mclf_small_gain_gains
-    from certify.prove.small_gain import verify_small_gain_counterexample
-
     gains = (mclf_small_gain_gains if claim.kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
     if isinstance(gains, str):
         return False, gains
@@ -459,8 +257,6 @@ def _canon(obj: Any) -> str:
 
 
 def _check_emptiness(model, claim: Claim) -> tuple[bool, str]:
-    from certify.prove.emptiness import check_claim
-
     return check_claim(model, claim)
 
 

@@ -43,6 +43,7 @@ it reports the condition **proved** (:class:`certify.conditions.barrier.BarrierD
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from fractions import Fraction
@@ -51,9 +52,11 @@ from typing import Any
 import sympy as sp
 
 from certify.conditions import catalogue
-from certify.errors import UsageError
-from certify.prove.exact import format_fraction
-from certify.prove.lift import LiftedBox, _sign, lift
+from certify.errors import ProofFileError, UsageError
+from certify.prove.exact import format_fraction, parse_fraction
+from certify.prove.interval import prove_positive, verify_interval
+from certify.prove.lift import LiftedBox, constant_sign, lift
+from certify.prove.proof_file import Claim, NotAttempted
 
 __all__ = [
     "METHOD",
@@ -172,7 +175,7 @@ def emptiness_target(model, name: str) -> EmptinessTarget | str:
             if any(f == g for g, _ in guarded) or f in unguarded:
                 continue
             if not f.free_symbols:
-                if _sign(f) in (1, -1):
+                if constant_sign(f) in (1, -1):
                     guarded.append((f, "a nonzero constant"))
                 else:
                     return f"a denominator of L_gB1 has the constant factor {f}, not certainly nonzero"
@@ -226,11 +229,8 @@ def _candidate_zero(t: EmptinessTarget, box) -> str:
 
 def prove_barrier_decrease(model, name: str, *, max_boxes: int = MAX_BOXES):
     """The ``certify-proof/1`` claim for ``mcbf.decrease[name]`` (a
-    :class:`~certify.prove.certificate.Claim`, or ``NotAttempted`` when the argument does
+    :class:`~certify.prove.proof_file.Claim`, or ``NotAttempted`` when the argument does
     not apply: bounded inputs, no input, ``L_gB1 ≡ 0``)."""
-    from certify.prove.certificate import Claim, NotAttempted
-    from certify.prove.interval import prove_positive
-
     cid = f"mcbf.decrease[{name}]"
     t0 = time.perf_counter()
     target = emptiness_target(model, name)
@@ -263,17 +263,11 @@ def prove_barrier_decrease(model, name: str, *, max_boxes: int = MAX_BOXES):
 
 def check_claim(model, claim) -> tuple[bool, str]:
     """Re-check an ``interval_emptiness`` claim against ``model`` (module docstring, step 3)."""
-    from certify.errors import ProofFileError
-    from certify.prove.exact import parse_fraction
-    from certify.prove.interval import verify_interval
-
     if claim.kind != "mcbf.decrease":
         return False, f"method {METHOD} is not defined for {claim.kind}"
     target = emptiness_target(model, claim.subject)
     if isinstance(target, str):
         return False, f"the condition cannot be re-derived as an emptiness target: {target}"
-    import json
-
     canon = lambda o: json.dumps(o, sort_keys=True, ensure_ascii=False)  # noqa: E731
     if canon(dict(claim.region)) != canon(target.region_json()):
         return False, ("the stated region (numerators, denominators, factors, constraint or box) "

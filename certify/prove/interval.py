@@ -1,4 +1,4 @@
-"""Rigorous interval branch-and-bound covers for non-polynomial margins (issue 8).
+"""Rigorous interval branch-and-bound covers for non-polynomial margins (DESIGN.md §2).
 
 A margin ``m`` (a sympy expression over lifted features, DESIGN §1) must be positive —
 or non-negative — on a box of feature space, possibly minus a ball around the
@@ -19,8 +19,8 @@ region, absent when no ball is given.  With a ``constraint`` ``g`` the claim is 
 the points of the box with ``g(x) ≥ 0``: a box on which the natural enclosure of ``g`` is
 certainly negative (upper bound < 0) is a leaf ``outside`` — the verifier recomputes that
 enclosure too.  (Used to prove that a set ``{N = 0} ∩ {g ≥ 0}`` is empty, by proving
-``Σ N_j² > 0`` there: :mod:`certify.prove.emptiness`.)  This is the "region minus a ball of stated radius"
-option of the issue.  The alternative, a *normalised* margin such as ``m/‖x‖²``, is a
+``Σ N_j² > 0`` there: :mod:`certify.prove.emptiness`.)  The region is the box minus a ball
+of stated radius.  The alternative, a *normalised* margin such as ``m/‖x‖²``, is a
 different expression: the caller builds it, and the proof names the expression it proves
 (``srepr``), so the proof states which one was used.
 
@@ -52,15 +52,21 @@ from flint import ctx, fmpq
 
 from certify.errors import ProofFileError, UsageError
 from certify.prove._arb_eval import (
-    Compiled,
     Interval,
     arb_evaluator,
-    compile_interval,
     exact_to_fmpq,
     hull_ball,
-    point_interval,
-    rational_interval,
     to_fmpq,
+)
+from certify.prove.enclosure import (
+    Encloser,
+    ExcludedBall,
+    box_inside_ball,
+    certifies,
+    enclosure_json,
+    parse_q,
+    point_outside_ball,
+    q_str,
 )
 
 __all__ = [
@@ -76,170 +82,6 @@ PROOF_VERSION = 1
 CEX_PREC = 256  # bits for re-evaluating a candidate counterexample
 
 Verdict = Literal["proved", "falsified", "inconclusive"]
-
-
-def _q_str(q: fmpq) -> str:
-    return str(q.p) if q.q == 1 else f"{q.p}/{q.q}"
-
-
-def _parse_q(s: object, where: str) -> fmpq:
-    if not isinstance(s, (str, int)) or isinstance(s, bool):
-        raise ProofFileError(f"{where}: expected a rational string like '3/4', got {s!r}")
-    try:
-        return to_fmpq(str(s))
-    except (ValueError, ZeroDivisionError) as exc:
-        raise ProofFileError(f"{where}: {s!r} is not a rational: {exc}") from None
-
-
-# --------------------------------------------------------------------------- the ball
-
-
-@dataclass(frozen=True)
-class ExcludedBall:
-    """The closed ball ``{x : ‖x − center‖ ≤ radius}`` left out of the proved region.
-
-    ``center`` maps each symbol (or its name) to an exact rational; ``norm`` is ``"inf"``
-    (max-norm, a cube) or ``"2"`` (Euclidean).  A box is excluded only when it lies
-    entirely inside the ball, which is decided exactly: for the max-norm edge by edge, for
-    the Euclidean norm by its farthest corner.
-    """
-
-    center: Mapping[Any, Any]
-    radius: Any
-    norm: Literal["inf", "2"] = "inf"
-
-    def __post_init__(self) -> None:
-        if self.norm not in ("inf", "2"):
-            raise UsageError(f"norm={self.norm!r} must be 'inf' or '2'")
-        try:
-            r = to_fmpq(self.radius)
-        except (TypeError, ValueError) as exc:
-            raise UsageError(f"radius={self.radius!r} must be an exact number: {exc}") from None
-        if r < 0:
-            raise UsageError(f"radius={self.radius!r} must be non-negative")
-
-    def resolved(self, symbols: Sequence[sympy.Symbol]) -> tuple[tuple[fmpq, ...], fmpq]:
-        names = {str(k): v for k, v in self.center.items()}
-        unknown = set(names) - {str(s) for s in symbols}
-        if unknown:
-            raise UsageError(f"excluded-ball centre names {sorted(unknown)} are not box "
-                             f"symbols {[str(s) for s in symbols]}")
-        try:
-            c = tuple(to_fmpq(names.get(str(s), 0)) for s in symbols)
-        except (TypeError, ValueError) as exc:
-            raise UsageError(f"excluded-ball centre {self.center!r}: {exc}") from None
-        return c, to_fmpq(self.radius)
-
-
-def _box_inside_ball(box: Sequence[tuple[fmpq, fmpq]], c: Sequence[fmpq], r: fmpq,
-                     norm: str) -> bool:
-    if norm == "inf":
-        return all(ci - r <= lo and hi <= ci + r for (lo, hi), ci in zip(box, c))
-    total = fmpq(0)
-    for (lo, hi), ci in zip(box, c):
-        d = max(abs(lo - ci), abs(hi - ci))
-        total += d * d
-    return total <= r * r
-
-
-def _point_outside_ball(p: Sequence[fmpq], c: Sequence[fmpq], r: fmpq, norm: str) -> bool:
-    if norm == "inf":
-        return any(abs(pi - ci) > r for pi, ci in zip(p, c))
-    return sum(((pi - ci) * (pi - ci) for pi, ci in zip(p, c)), fmpq(0)) > r * r
-
-
-# --------------------------------------------------------------------------- enclosures
-
-
-class _Encloser:
-    """Natural and centred enclosures of one expression over boxes of rationals."""
-
-    def __init__(self, expr: sympy.Expr, symbols: Sequence[sympy.Symbol], centered: bool):
-        self.symbols = tuple(symbols)
-        self.f: Compiled = compile_interval(expr, self.symbols)
-        self.grad: list[Compiled] | None = None
-        if centered and self.f.smooth:
-            try:
-                grads = [compile_interval(sympy.diff(expr, s), self.symbols)
-                         for s in self.symbols]
-            except UsageError:
-                grads = None  # e.g. a derivative sympy writes with an unsupported head
-            if grads is not None and all(g.smooth for g in grads):
-                self.grad = grads
-
-    def natural(self, box: Sequence[tuple[fmpq, fmpq]]) -> Interval | None:
-        return self.f([rational_interval(lo, hi) for lo, hi in box])
-
-    def gradient(self, box: Sequence[tuple[fmpq, fmpq]]) -> list[Interval] | None:
-        if self.grad is None:
-            return None
-        ivs = [rational_interval(lo, hi) for lo, hi in box]
-        out = []
-        for g in self.grad:
-            v = g(ivs)
-            if v is None:
-                return None
-            out.append(v)
-        return out
-
-    def centered(self, box: Sequence[tuple[fmpq, fmpq]],
-                 grad: list[Interval] | None = None) -> Interval | None:
-        """Mean-value form; call only when the natural enclosure is finite on ``box``."""
-        if grad is None:
-            grad = self.gradient(box)
-        if grad is None:
-            return None
-        mids = [(lo + hi) / 2 for lo, hi in box]
-        acc = self.f([point_interval(m) for m in mids])
-        if acc is None:
-            return None
-        for (lo, hi), m, g in zip(box, mids, grad):
-            d = rational_interval(lo - m, hi - m)
-            ps = (g[0] * d[0], g[0] * d[1], g[1] * d[0], g[1] * d[1])
-            term = (min(p.lower() for p in ps), max(p.upper() for p in ps))
-            acc = ((acc[0] + term[0]).lower(), (acc[1] + term[1]).upper())
-        return acc
-
-    def at_point(self, p: Sequence[fmpq]) -> Interval | None:
-        return self.f([point_interval(x) for x in p])
-
-
-def _certifies(iv: Interval | None, nonneg: bool) -> bool:
-    if iv is None:
-        return False
-    return bool(iv[0] >= 0) if nonneg else bool(iv[0] > 0)
-
-
-#: significant decimal digits of a stored enclosure's ends
-ENCLOSURE_DIGITS = 8
-
-
-def _decimal_out(q: fmpq, up: bool) -> str:
-    """``q`` rounded outward (down, or ``up``) to ``ENCLOSURE_DIGITS`` significant decimal
-    digits, as an exact decimal string ``"<int>e<exp>"`` (``Fraction`` parses it)."""
-    if q == 0:
-        return "0"
-    f = Fraction(int(q.p), int(q.q))
-    a = abs(f)
-    e = len(str(a.numerator)) - len(str(a.denominator))  # 10^(e-1) < a < 10^(e+1)
-    if Fraction(10) ** e > a:
-        e -= 1
-    shift = ENCLOSURE_DIGITS - 1 - e
-    scaled = f * Fraction(10) ** shift
-    m = -((-scaled.numerator) // scaled.denominator) if up else scaled.numerator // scaled.denominator
-    exp = -shift
-    while m % 10 == 0:  # m ≠ 0 here: q ≠ 0 has a nonzero leading digit
-        m //= 10
-        exp += 1
-    return f"{m}e{exp}" if exp else str(m)
-
-
-def _enc_json(iv: Interval) -> dict[str, str]:
-    """A stored enclosure: ``[lo, hi]`` rounded outward to short decimals.  It contains the
-    arb enclosure (so it is a true bound, which the verifier re-checks) and keeps its sign
-    information: ``lo > 0``, ``lo = 0`` and ``hi < 0`` survive the rounding."""
-    lo, hi = exact_to_fmpq(iv[0]), exact_to_fmpq(iv[1])
-    return {"lo": _decimal_out(lo, up=False), "hi": _decimal_out(hi, up=True)}
 
 
 # --------------------------------------------------------------------------- the proof
@@ -284,7 +126,7 @@ class IntervalProof:
     @property
     def statement(self) -> str:
         rel = "≥ 0" if self.parameters["nonneg"] else "> 0"
-        box = " × ".join(f"[{_q_str(lo)}, {_q_str(hi)}]" for lo, hi in self.box)
+        box = " × ".join(f"[{q_str(lo)}, {q_str(hi)}]" for lo, hi in self.box)
         names = ", ".join(str(s) for s in self.symbols)
         s = f"m({names}) {rel} for all ({names}) in {box}"
         if self.exclude is not None:
@@ -305,7 +147,7 @@ class IntervalProof:
             "expr": sympy.srepr(self.expr),
             "expr_str": str(self.expr),
             "symbols": [str(s) for s in self.symbols],
-            "box": [[_q_str(lo), _q_str(hi)] for lo, hi in self.box],
+            "box": [[q_str(lo), q_str(hi)] for lo, hi in self.box],
             "exclude": self.exclude,
             **({} if self.constraint is None else {"constraint": {
                 "expr": sympy.srepr(self.constraint), "expr_str": str(self.constraint),
@@ -315,7 +157,7 @@ class IntervalProof:
                             "exact midpoints; leaves enclosed with python-flint arb"),
             "tree": self.tree,
             "counterexample": self.counterexample,
-            "undecided": [[[_q_str(lo), _q_str(hi)] for lo, hi in b] for b in self.undecided],
+            "undecided": [[[q_str(lo), q_str(hi)] for lo, hi in b] for b in self.undecided],
             "stats": self.stats,
         }
 
@@ -428,26 +270,26 @@ def prove_positive(
     ball = excl.resolved(symbols) if excl is not None else None
     exclude_json = None
     if excl is not None and ball is not None:
-        exclude_json = {"center": {str(s): _q_str(c) for s, c in zip(symbols, ball[0])},
-                        "radius": _q_str(ball[1]), "norm": excl.norm}
+        exclude_json = {"center": {str(s): q_str(c) for s, c in zip(symbols, ball[0])},
+                        "radius": q_str(ball[1]), "norm": excl.norm}
     parameters = {"nonneg": bool(nonneg), "prec": prec, "max_boxes": max_boxes,
-                  "min_width": _q_str(mw), "min_width_is_relative": True,
+                  "min_width": q_str(mw), "min_width_is_relative": True,
                   "time_limit": time_limit, "centered": bool(centered), "split": split}
     if constraint is not None or stop_at_undecided or dive:
         parameters.update(stop_at_undecided=bool(stop_at_undecided), dive=bool(dive))
 
     with ctx.workprec(prec):
         # the gradient serves the centred form and the smear rule; compile it for either
-        enc = _Encloser(expr, symbols, centered or split == "smear")
-        genc = None if constraint is None else _Encloser(constraint, symbols, centered=False)
+        enc = Encloser(expr, symbols, centered or split == "smear")
+        genc = None if constraint is None else Encloser(constraint, symbols, centered=False)
         return _search(expr, symbols, root, enc, ball, exclude_json, excl, bool(nonneg),
                        max_boxes, mw, time_limit, split, parameters, bool(centered),
                        genc, constraint, bool(stop_at_undecided), bool(dive))
 
 
-def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonneg,
+def _search(expr, symbols, root, enc: Encloser, ball, exclude_json, excl, nonneg,
             max_boxes, mw, time_limit, split, parameters, use_centered,
-            genc: _Encloser | None = None, constraint: sympy.Expr | None = None,
+            genc: Encloser | None = None, constraint: sympy.Expr | None = None,
             stop_at_undecided: bool = False, dive: bool = False) -> IntervalProof:
     t0 = time.perf_counter()
     root_w = [hi - lo for lo, hi in root]
@@ -487,19 +329,19 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
             break
         _key, _c, bx, node = heapq.heappop(heap)
         processed += 1
-        if ball is not None and _box_inside_ball(bx, ball[0], ball[1], norm):
+        if ball is not None and box_inside_ball(bx, ball[0], ball[1], norm):
             node["leaf"] = "excluded"
             excluded += 1
             continue
         if genc is not None:
             gv = genc.natural(bx)
             if gv is not None and gv[1] < 0:
-                node.update(leaf="outside", constraint_enclosure=_enc_json(gv))
+                node.update(leaf="outside", constraint_enclosure=enclosure_json(gv))
                 outside += 1
                 continue
         nat = enc.natural(bx)
-        if _certifies(nat, nonneg):
-            node.update(leaf="certified", method="natural", enclosure=_enc_json(nat))
+        if certifies(nat, nonneg):
+            node.update(leaf="certified", method="natural", enclosure=enclosure_json(nat))
             certified += 1
             methods["natural"] += 1
             continue
@@ -509,8 +351,8 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
         best = nat
         if nat is not None and grad is not None and use_centered:
             cen = enc.centered(bx, grad)
-            if _certifies(cen, nonneg):
-                node.update(leaf="certified", method="centered", enclosure=_enc_json(cen))
+            if certifies(cen, nonneg):
+                node.update(leaf="certified", method="centered", enclosure=enclosure_json(cen))
                 certified += 1
                 methods["centered"] += 1
                 continue
@@ -540,7 +382,7 @@ def _search(expr, symbols, root, enc: _Encloser, ball, exclude_json, excl, nonne
         right = (*bx[:d], (at, hi), *bx[d + 1:])
         lchild: dict[str, Any] = {}
         rchild: dict[str, Any] = {}
-        node["split"] = {"dim": d, "var": str(symbols[d]), "at": _q_str(at)}
+        node["split"] = {"dim": d, "var": str(symbols[d]), "at": q_str(at)}
         node["children"] = [lchild, rchild]
         # best-first: the box whose enclosure reaches lowest is examined first, so a
         # counterexample surfaces early; the float is an ordering heuristic only.
@@ -576,8 +418,8 @@ def _split_dim(bx, root_w, grad: list[Interval] | None) -> int:
     return best
 
 
-def _find_counterexample(enc: _Encloser, bx, ball, norm,
-                         genc: _Encloser | None = None) -> dict[str, Any] | None:
+def _find_counterexample(enc: Encloser, bx, ball, norm,
+                         genc: Encloser | None = None) -> dict[str, Any] | None:
     """A rational point of ``bx`` outside the excluded ball (and with the constraint
     certainly ≥ 0) where ``m`` is certainly < 0 at high precision: the midpoint first, then
     (for up to 8 dimensions) the corners."""
@@ -589,7 +431,7 @@ def _find_counterexample(enc: _Encloser, bx, ball, norm,
                                     for i, (lo, hi) in enumerate(bx)))
     with ctx.workprec(CEX_PREC):
         for p in candidates:
-            if ball is not None and not _point_outside_ball(p, ball[0], ball[1], norm):
+            if ball is not None and not point_outside_ball(p, ball[0], ball[1], norm):
                 continue
             if genc is not None:
                 gv = genc.at_point(p)
@@ -597,8 +439,8 @@ def _find_counterexample(enc: _Encloser, bx, ball, norm,
                     continue
             v = enc.at_point(p)
             if v is not None and v[1] < 0:
-                return {"point": {str(s): _q_str(x) for s, x in zip(enc.symbols, p)},
-                        "value": _enc_json(v), "prec": CEX_PREC}
+                return {"point": {str(s): q_str(x) for s, x in zip(enc.symbols, p)},
+                        "value": enclosure_json(v), "prec": CEX_PREC}
     return None
 
 
@@ -667,7 +509,7 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
     box = data["box"]
     if not isinstance(box, list) or len(box) != len(symbols):
         return False, "root box has the wrong number of sides"
-    root = tuple((_parse_q(a, "box"), _parse_q(b, "box")) for a, b in box)
+    root = tuple((parse_q(a, "box"), parse_q(b, "box")) for a, b in box)
     if any(not lo <= hi for lo, hi in root):
         return False, "root box has a side with lo > hi"
     params = data["parameters"]
@@ -688,8 +530,8 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
             center = ex["center"]
             if norm not in ("inf", "2") or set(center) != {str(s) for s in symbols}:
                 return False, "excluded ball must name every symbol and norm 'inf' or '2'"
-            ball = (tuple(_parse_q(center[str(s)], "exclude.center") for s in symbols),
-                    _parse_q(ex["radius"], "exclude.radius"))
+            ball = (tuple(parse_q(center[str(s)], "exclude.center") for s in symbols),
+                    parse_q(ex["radius"], "exclude.radius"))
         except (KeyError, TypeError):
             return False, "excluded ball is malformed"
         if ball[1] < 0:
@@ -712,9 +554,9 @@ def verify_interval(proof_json: str | Mapping[str, Any], expr: sympy.Expr,
 def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg,
                  constraint=None) -> tuple[bool, str]:
     # the gradient (n more compiled expressions) is built only if a leaf uses the centred form
-    enc = _Encloser(expr, symbols, centered=False)
-    cenc: _Encloser | None = None
-    genc = None if constraint is None else _Encloser(constraint, symbols, centered=False)
+    enc = Encloser(expr, symbols, centered=False)
+    cenc: Encloser | None = None
+    genc = None if constraint is None else Encloser(constraint, symbols, centered=False)
     n = len(symbols)
     stack = [(tree, root, "root")]
     leaves = excluded = outside = 0
@@ -729,18 +571,18 @@ def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg,
             d = sp.get("dim")
             if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d < n:
                 return False, f"node {path}: split dimension {d!r} out of range"
-            at = _parse_q(sp.get("at"), f"node {path}")
+            at = parse_q(sp.get("at"), f"node {path}")
             lo, hi = bx[d]
             if not lo < at < hi:
-                return False, (f"node {path}: split point {_q_str(at)} is not strictly "
-                               f"inside [{_q_str(lo)}, {_q_str(hi)}]")
+                return False, (f"node {path}: split point {q_str(at)} is not strictly "
+                               f"inside [{q_str(lo)}, {q_str(hi)}]")
             stack.append((ch[1], (*bx[:d], (at, hi), *bx[d + 1:]), path + ".1"))
             stack.append((ch[0], (*bx[:d], (lo, at), *bx[d + 1:]), path + ".0"))
             continue
         kind = node.get("leaf")
         leaves += 1
         if kind == "excluded":
-            if ball is None or not _box_inside_ball(bx, ball[0], ball[1], norm):
+            if ball is None or not box_inside_ball(bx, ball[0], ball[1], norm):
                 return False, f"leaf {path} is marked excluded but is not inside the ball"
             excluded += 1
         elif kind == "outside":
@@ -751,7 +593,7 @@ def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg,
                 return False, (f"leaf {path} is marked outside the constraint set, but the "
                                f"recomputed enclosure of g is not < 0 ({got})")
             bad = _stored_enclosure(node, "constraint_enclosure", gv, path)
-            if bad is None and not _parse_q(node["constraint_enclosure"]["hi"], path) < 0:
+            if bad is None and not parse_q(node["constraint_enclosure"]["hi"], path) < 0:
                 bad = f"leaf {path}: the stored enclosure of g does not show g < 0"
             if bad is not None:
                 return False, bad
@@ -762,7 +604,7 @@ def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg,
                 iv = enc.natural(bx)
             elif method == "centered":
                 if cenc is None:
-                    cenc = _Encloser(expr, symbols, centered=True)
+                    cenc = Encloser(expr, symbols, centered=True)
                 if cenc.grad is None:
                     return False, (f"leaf {path}: the centred form is not valid for this "
                                    "expression (non-smooth heads)")
@@ -770,13 +612,13 @@ def _verify_tree(tree, expr, symbols, root, ball, norm, nonneg,
                 iv = cenc.centered(bx) if cenc.natural(bx) is not None else None
             else:
                 return False, f"leaf {path}: unknown enclosure method {method!r}"
-            if not _certifies(iv, nonneg):
+            if not certifies(iv, nonneg):
                 rel = "≥ 0" if nonneg else "> 0"
                 got = "undefined/non-finite" if iv is None else f"lower bound {iv[0]}"
                 return False, f"leaf {path}: recomputed enclosure is not {rel} ({got})"
             bad = _stored_enclosure(node, "enclosure", iv, path)
             if bad is None:
-                slo = _parse_q(node["enclosure"]["lo"], path)
+                slo = parse_q(node["enclosure"]["lo"], path)
                 if not (slo >= 0 if nonneg else slo > 0):
                     bad = f"leaf {path}: the stored enclosure does not certify the leaf"
             if bad is not None:
@@ -798,11 +640,11 @@ def _stored_enclosure(node: Mapping[str, Any], key: str, iv: Interval, path: str
     st = node.get(key)
     if not isinstance(st, Mapping) or "lo" not in st or "hi" not in st:
         return f"leaf {path}: the stored {key} (lo/hi) is missing"
-    lo, hi = _parse_q(st["lo"], f"leaf {path}.{key}"), _parse_q(st["hi"], f"leaf {path}.{key}")
+    lo, hi = parse_q(st["lo"], f"leaf {path}.{key}"), parse_q(st["hi"], f"leaf {path}.{key}")
     rlo, rhi = exact_to_fmpq(iv[0]), exact_to_fmpq(iv[1])
     if not (lo <= rlo and rhi <= hi):
-        return (f"leaf {path}: the stored {key} [{_q_str(lo)}, {_q_str(hi)}] does not contain the "
-                f"recomputed one [{_q_str(rlo)}, {_q_str(rhi)}]")
+        return (f"leaf {path}: the stored {key} [{q_str(lo)}, {q_str(hi)}] does not contain the "
+                f"recomputed one [{q_str(rlo)}, {q_str(rhi)}]")
     return None
 
 
@@ -812,18 +654,18 @@ def _verify_cex(cex, expr, symbols, root, ball, norm, constraint=None) -> tuple[
     pt = cex["point"]
     if set(pt) != {str(s) for s in symbols}:
         return False, "counterexample must give every symbol"
-    p = tuple(_parse_q(pt[str(s)], "counterexample") for s in symbols)
+    p = tuple(parse_q(pt[str(s)], "counterexample") for s in symbols)
     if not all(lo <= x <= hi for x, (lo, hi) in zip(p, root)):
         return False, "counterexample lies outside the root box"
-    if ball is not None and not _point_outside_ball(p, ball[0], ball[1], norm):
+    if ball is not None and not point_outside_ball(p, ball[0], ball[1], norm):
         return False, "counterexample lies in the excluded ball"
     cprec = cex.get("prec", CEX_PREC)
     if not isinstance(cprec, int) or not 16 <= cprec <= 100_000:
         return False, "counterexample precision must be bits in [16, 1e5]"
-    enc = _Encloser(expr, symbols, centered=False)
+    enc = Encloser(expr, symbols, centered=False)
     with ctx.workprec(cprec):
         if constraint is not None:
-            gv = _Encloser(constraint, symbols, centered=False).at_point(p)
+            gv = Encloser(constraint, symbols, centered=False).at_point(p)
             if gv is None or not gv[0] >= 0:
                 return False, "the counterexample is not certainly in the constraint set g ≥ 0"
         v = enc.at_point(p)

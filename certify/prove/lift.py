@@ -1,4 +1,4 @@
-"""Lifting history conditions to boxes of feature space (issue 8; DESIGN.md §1).
+"""Lifting history conditions to boxes of feature space (DESIGN.md §1).
 
 Every margin of DESIGN.md §1's table is an expression over *features* of a history:
 current states ``x = φ(0)``, point values ``φ(−τ)`` and integral terms.  Over PC
@@ -26,11 +26,13 @@ file can never be checked against a weaker statement than the one it was made fo
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
+import numpy as np
 import sympy as sp
 from flint import ctx, fmpq
 
@@ -42,7 +44,9 @@ from certify.model.features import (
     IntegralFeature,
     StateFeature,
 )
-from certify.model.system import Model, S
+from certify.model.parts import S
+from certify.model.system import Model
+from certify.numeric.history import History
 from certify.prove._arb_eval import compile_interval, exact_to_fmpq, rational_interval
 from certify.prove.exact import format_fraction
 
@@ -52,6 +56,7 @@ __all__ = [
     "FeatureRange",
     "LiftedBox",
     "barrier_bounds_target",
+    "constant_sign",
     "counterexample_history",
     "decrease_target",
     "enclose",
@@ -114,8 +119,6 @@ def enclose(expr: sp.Expr, box: Sequence[tuple[sp.Symbol, Fraction, Fraction]],
 
 def _round_out(lo: Fraction, hi: Fraction, den: int = 10**6) -> tuple[Fraction, Fraction]:
     """Widen ``[lo, hi]`` to endpoints with denominator ``den`` (sound: outward)."""
-    import math
-
     return (Fraction(math.floor(lo * den), den) if lo.denominator > den else lo,
             Fraction(math.ceil(hi * den), den) if hi.denominator > den else hi)
 
@@ -360,11 +363,9 @@ def _disc_of(h: sp.Expr, variables: Sequence[sp.Symbol]) -> tuple[list[Fraction]
 
 def _sqrt_up(x: Fraction, den: int = 10**6) -> Fraction:
     """A rational ≥ √x with denominator ``den`` (exact integer square root)."""
-    from math import isqrt
-
     # ceil(√(x)·den) = ceil(√(x·den²))
     t = x * den * den
-    r = isqrt(t.numerator // t.denominator)
+    r = math.isqrt(t.numerator // t.denominator)
     while Fraction(r * r) < t:
         r += 1
     return Fraction(r, den)
@@ -412,7 +413,7 @@ def box_json(box: Mapping[sp.Symbol, tuple[Fraction, Fraction]]) -> dict[str, li
 
 
 # --------------------------------------------------------------------------- counterexamples
-def _sign(e: sp.Expr) -> int | None:
+def constant_sign(e: sp.Expr) -> int | None:
     """Exact/rigorous sign of a real constant: rationals exactly, others by arb (None if
     the enclosure contains 0)."""
     e = sp.sympify(e)
@@ -434,8 +435,6 @@ def lifted_counterexample(model: Model, margin: sp.Expr, equalities: Sequence[sp
     the returned candidate is re-evaluated exactly (sympy rationals; arb for irrational
     constants) before it is returned, so ``margin`` in the result is a rigorous sign.
     """
-    import numpy as np
-
     ft = model.features
     exprs = [margin, *equalities]
     syms = []
@@ -497,7 +496,7 @@ def lifted_counterexample(model: Model, margin: sp.Expr, equalities: Sequence[sp
         if any(sp.expand(e.xreplace(vals)) != 0 for e in equalities):
             continue
         m_val = margin.xreplace(vals)
-        if _sign(m_val) != -1:
+        if constant_sign(m_val) != -1:
             continue
         w = dict(zip(inner_states, combo[len(points):]))
         pts: dict[str, dict[str, str]] = {}
@@ -521,10 +520,6 @@ def lifted_counterexample(model: Model, margin: sp.Expr, equalities: Sequence[sp
 def counterexample_history(model: Model, cex: Mapping[str, Any]):
     """The :class:`~certify.numeric.history.History` (batch 1) of a lifted counterexample,
     for the checker to re-evaluate independently."""
-    import numpy as np
-
-    from certify.numeric.history import History
-
     delta = float(model.delta)
     piece = np.array([[float(Fraction(cex["history"]["pieces"][n])) for n in model.states]])
     pts = {}

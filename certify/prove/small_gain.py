@@ -33,12 +33,15 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Literal
 
+import flint
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.optimize import brentq, linprog
 
 from certify.errors import ProofFileError, UsageError
 from certify.prove.exact import format_fraction, parse_fraction, to_fraction
+from certify.prove.solvers import solve_in_turn
 
 __all__ = [
     "NonlinearSmallGainResult",
@@ -296,6 +299,7 @@ def _spectral_radius(M: sp.csr_matrix, notes: list[str]) -> float:
 
 def _lp_zeta(g: _Gains, M: sp.csr_matrix, notes: list[str]) -> np.ndarray | None:
     """LP: maximise ``t`` s.t. ``(I − M)ᵀ ζ ≥ t``, ``ζ ≥ t``, ``Σ ζ = 1``, ``t ≤ 1``."""
+    # cvxpy takes about a second to import: only a command that solves the LP loads it
     import cvxpy as cp
 
     p = g.p
@@ -304,16 +308,7 @@ def _lp_zeta(g: _Gains, M: sp.csr_matrix, notes: list[str]) -> np.ndarray | None
     A = (sp.identity(p, format="csr") - M).T.tocsr()
     cons = [A @ zeta >= t, zeta >= t, cp.sum(zeta) == 1, t <= 1]
     prob = cp.Problem(cp.Maximize(t), cons)
-    for solver in ("CLARABEL", "SCS", "HIGHS"):
-        if solver not in cp.installed_solvers():
-            continue
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                prob.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            notes.append(f"LP solver {solver} failed: {exc}")
-            continue
+    for solver in solve_in_turn(prob, ("CLARABEL", "SCS", "HIGHS"), notes, "LP"):
         if prob.status in ("optimal", "optimal_inaccurate") and zeta.value is not None:
             notes.append(f"LP ({solver}, {prob.status}): max min-slack t = {float(t.value):.3g}")
             if float(t.value) <= 0:
@@ -341,8 +336,6 @@ def _linear_zeta(g: _Gains, M: sp.csr_matrix, notes: list[str]) -> np.ndarray | 
 
 def _exact_linear_zeta(g: _Gains) -> list[Fraction] | None:
     """Exact rational solution of ``(I − Mᵀ) ζ = 1`` scaled by ``ρ̃`` (python-flint)."""
-    import flint
-
     p = g.p
     # column j of (I - M)^T zeta = 1 reads zeta_j - sum_i zeta_i gamma_ij/rho_t_j = 1;
     # multiply by rho_t_j to stay in small integers-over-rationals.
@@ -379,8 +372,6 @@ def _perron_candidates(M: sp.csr_matrix) -> list[np.ndarray]:
 
 def _lp_s(M: sp.csr_matrix) -> np.ndarray | None:
     """LP feasibility (HiGHS vertex): ``s ≥ 0``, ``Σ s = 1``, ``(M − I) s ≥ 0``."""
-    from scipy.optimize import linprog
-
     p = M.shape[0]
     A_ub = (sp.identity(p, format="csr") - M).tocsr()
     res = linprog(
@@ -397,8 +388,6 @@ def _lp_s(M: sp.csr_matrix) -> np.ndarray | None:
 
 def _exact_null_s(g: _Gains) -> list[list[Fraction]]:
     """Exact null-space vectors of ``diag(ρ̃)(I − M)`` (for ``ρ(M) = 1`` exactly)."""
-    import flint
-
     p = g.p
     A = flint.fmpq_mat(p, p)
     for i in range(p):
@@ -599,8 +588,6 @@ class NonlinearSmallGainResult:
 
 def _invert_k(f: Callable[[float], float], y: float, xtol: float) -> float:
     """Solve ``f(x) = y`` for an increasing ``f`` with ``f(0) = 0`` by bracketing + brentq."""
-    from scipy.optimize import brentq
-
     if y == 0:
         return 0.0
     hi = max(y, 1e-12)

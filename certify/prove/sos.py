@@ -1,6 +1,6 @@
 """Sum-of-squares proofs of polynomial non-negativity, with exact rational certificates.
 
-Used for the margins of (5)/(8) lifted to polynomials over features (issue 8): a margin
+Used for the margins of (5)/(8) lifted to polynomials over features (DESIGN.md §2): a margin
 ``m`` must be ``≥ 0`` on a box of features, possibly only on the set ``{b_i = 0}`` of
 eq. (5)/(8) (DESIGN.md §1: with ``U_i = Rᵐ`` the infimum bites only there).
 
@@ -32,15 +32,16 @@ certificates, never create false ones, because the exact check decides.
 from __future__ import annotations
 
 import itertools
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
+import flint
 import numpy as np
 import scipy.sparse as sp
 import sympy
+from scipy.optimize import linprog
 
 from certify.errors import ProofFileError, UsageError
 from certify.prove.exact import (
@@ -57,6 +58,7 @@ from certify.prove.exact import (
     poly_to_terms,
     to_fraction,
 )
+from certify.prove.solvers import solve_in_turn
 
 __all__ = [
     "CERT_KIND",
@@ -213,8 +215,6 @@ def _newton_basis(target: PolyDict, n: int, d0: int) -> list[tuple[int, ...]]:
     Reznick: for ``target = Σ q_i²`` every monomial of every ``q_i`` lies in ½N(target).
     Valid only without multipliers (cancellation against ``σ_j g_j`` would break it).
     """
-    from scipy.optimize import linprog
-
     if not target:
         return []
     if n == 0:
@@ -310,6 +310,7 @@ class _Problem:
 
 def _solve_sdp(prob: _Problem, solver: str, notes: list[str]) -> tuple[np.ndarray, float] | None:
     """Float SDP: max t s.t. A u = b/s, Q_b ⪰ t·I, t ≤ 1.  Returns (u unscaled, t)."""
+    # cvxpy takes about a second to import: only a command that solves the SDP loads it
     import cvxpy as cp
 
     b = np.array([float(x) for x in prob.b()])
@@ -339,16 +340,7 @@ def _solve_sdp(prob: _Problem, solver: str, notes: list[str]) -> tuple[np.ndarra
     cons += [A @ u == b / scale, t <= 1]
     problem = cp.Problem(cp.Maximize(t) if grams else cp.Minimize(0), cons)
     order = [solver.upper()] + [s for s in ("CLARABEL", "SCS") if s != solver.upper()]
-    for name in order:
-        if name not in cp.installed_solvers():
-            continue
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                problem.solve(solver=name)
-        except cp.error.SolverError as exc:
-            notes.append(f"SDP solver {name} failed: {exc}")
-            continue
+    for name in solve_in_turn(problem, order, notes, "SDP"):
         notes.append(f"SDP {name}: {problem.status}, t={t.value if grams else 'n/a'}")
         if problem.status in ("optimal", "optimal_inaccurate") and u.value is not None:
             uv = np.asarray(u.value, dtype=float) * scale
@@ -387,8 +379,6 @@ def _project_exact(prob: _Problem, u: list[Fraction]) -> list[Fraction] | None:
             else:
                 y[i] = r[i] / d
     else:
-        import flint
-
         M = flint.fmpq_mat(m, m + 1)
         for (i, k), v in aat.items():
             if v != 0:
