@@ -35,7 +35,7 @@ from certify.model.expr import (
 )
 from certify.model.family import FamilyInfo, RenameCache, Renamer, Template, resolve_count
 from certify.model.features import THETA, FeatureTable, IntegralFeature, real_symbol
-from certify.model.parts import VSYM, Barrier, Lyapunov, S, Sliding, Subsystem
+from certify.model.parts import VSYM, Barrier, Lyapunov, S, Sliding, Subsystem, barrier_symbol
 from certify.model.spec import (
     BarrierSpec,
     ComparisonSpec,
@@ -697,7 +697,7 @@ class _Builder:
             raise ModelError(
                 f"subsystem {sub.name!r} has no [[lyapunov]] table, so V is undefined", w
             )
-        bsyms = {b.name: real_symbol(b.name) for b in barriers}
+        bsyms = {b.name: barrier_symbol(b.name) for b in barriers}
         U = self.expr(sl.U, w, local=sub.parameters, history=False, states=False,
                       extra={"V": VSYM, **bsyms},
                       hint=" (U is an expression in V, barrier names and parameters)")

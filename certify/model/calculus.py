@@ -30,9 +30,8 @@ from certify.model.features import (
     FeatureTable,
     IntegralFeature,
     StateFeature,
-    real_symbol,
 )
-from certify.model.parts import VSYM, S
+from certify.model.parts import VSYM, S, barrier_symbol
 
 if TYPE_CHECKING:  # for annotations only: Model.derived calls derive, so system imports this module
     from certify.model.system import Model
@@ -308,7 +307,7 @@ def derive_all(model: Model) -> Derived:
     for sl in model.sliding:
         sub = model.subsystem(sl.subsystem)
         lt = lyap[sl.subsystem]
-        bsyms = {name: real_symbol(name) for name in sl.barriers}
+        bsyms = {name: barrier_symbol(name) for name in sl.barriers}
         subs = {VSYM: lt.V, **{bsyms[n]: bars[n].B for n in sl.barriers}}
         U = sl.U.xreplace(subs)
         dpsi_dV = sp.diff(sl.U, VSYM).xreplace(subs)

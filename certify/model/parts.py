@@ -25,12 +25,18 @@ __all__ = [
     "Sliding",
     "SlidingConfig",
     "Subsystem",
+    "barrier_symbol",
 ]
 
 #: The argument of gain functions ``ρ, γ, η, χ, α``.
 S = real_symbol("s")
 #: Stands for the subsystem's ``V_i`` inside a sliding functional ``U_i = ψ_i(V_i, B)``.
 VSYM = real_symbol("V")
+
+
+def barrier_symbol(name: str) -> sp.Symbol:
+    """The symbol standing for barrier ``B_k`` (by name) inside a sliding functional (eq. 12)."""
+    return real_symbol(name)
 
 
 @dataclass(frozen=True)
