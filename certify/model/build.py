@@ -67,6 +67,8 @@ def _sentinel(offset: int) -> str:
 
 
 class _Builder:
+    """One spec's parse: the feature table, parameters and names taken grow as tables are read."""
+
     def __init__(self, spec: ModelSpec, source: str, overrides: Mapping[str, float]):
         self.spec = spec
         self.source = source
