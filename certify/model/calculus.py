@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
@@ -30,7 +31,10 @@ from certify.model.features import (
     IntegralFeature,
     StateFeature,
 )
-from certify.model.system import VSYM, Model, S, real_symbol
+from certify.model.parts import VSYM, S, barrier_symbol
+
+if TYPE_CHECKING:  # for annotations only: Model.derived calls derive, so system imports this module
+    from certify.model.system import Model
 
 __all__ = ["BarrierTerms", "Derived", "LyapunovTerms", "SlidingTerms", "derive", "derive_all", "dplus",
            "lyapunov_terms"]
@@ -303,7 +307,7 @@ def derive_all(model: Model) -> Derived:
     for sl in model.sliding:
         sub = model.subsystem(sl.subsystem)
         lt = lyap[sl.subsystem]
-        bsyms = {name: real_symbol(name) for name in sl.barriers}
+        bsyms = {name: barrier_symbol(name) for name in sl.barriers}
         subs = {VSYM: lt.V, **{bsyms[n]: bars[n].B for n in sl.barriers}}
         U = sl.U.xreplace(subs)
         dpsi_dV = sp.diff(sl.U, VSYM).xreplace(subs)
