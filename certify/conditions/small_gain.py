@@ -8,8 +8,12 @@ DESIGN.md correction 4: Def. 6(iii)'s ``ω_i(ρ_i(s))`` reads ``ω_i(η_i(s))``)
   exactly by :func:`certify.prove.small_gain.solve_small_gain` (LP with cvxpy, ζ rounded
   to rationals and re-checked exactly; a violating ``s`` checked exactly) — *proved* with
   the rational ζ and the spectral radius, or *falsified* with the violating ``s``.
-* **Nonlinear gains**: :func:`certify.prove.small_gain.search_small_gain_nonlinear`
-  searches rays and scales of the positive orthant; never *proved*.
+* **Nonlinear gains**: :func:`certify.search.small_gain.search_small_gain`, a branch and
+  bound with arb interval bounds over every direction of the positive orthant and the
+  magnitudes ``‖s‖∞ ∈ S_RANGE``: *falsified* with a violating ``s`` (certain in arb,
+  re-evaluated by a 50-digit inverse), *passed* when every box is bounded away from
+  violation (rigorous on that range; the tails are not searched, so never *proved*), or
+  *inconclusive* with the fraction covered when the box budget runs out.
 * A decay gain that is identically zero (``ρ_i ≡ 0``) is not of class K, and item (iii)'s
   ``∫_0^∞ ζ_i(ρ_i(s)) ds = ∞`` cannot hold for a positive definite ``ζ_i`` (``ζ_i(0) = 0``):
   that is an exact falsification.
@@ -17,17 +21,22 @@ DESIGN.md correction 4: Def. 6(iii)'s ``ω_i(ρ_i(s))`` reads ``ω_i(η_i(s))``)
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import sympy as sp
 
 from certify.conditions import catalogue
 from certify.conditions.base import CheckSettings, Condition, ConditionResult
+from certify.errors import UsageError
 from certify.model.system import Model, S
-from certify.prove.small_gain import search_small_gain_nonlinear, solve_small_gain
+from certify.prove.small_gain import solve_small_gain
+from certify.search.small_gain import search_small_gain
 
-__all__ = ["BarrierSmallGain", "LyapunovSmallGain", "conditions", "linear_coefficient"]
+__all__ = ["S_RANGE", "BarrierSmallGain", "LyapunovSmallGain", "conditions", "linear_coefficient"]
+
+#: magnitudes ‖s‖∞ the nonlinear search covers; outside it nothing is claimed
+S_RANGE = (1e-6, 1e6)
 
 
 def conditions(model: Model) -> list[Condition]:
@@ -105,26 +114,21 @@ class _SmallGain(Condition):
         return self._result("inconclusive", 0, None, f"inconclusive: {r.message}", ev)
 
     def _nonlinear(self, settings: CheckSettings) -> ConditionResult:
-        p = len(self.labels)
-
-        def fn(e: sp.Expr) -> Callable[[float], float] | None:
-            if sp.simplify(e) == 0:
-                return None
-            f = sp.lambdify([S], e, "math")
-            return lambda x: float(f(x))
-
-        rho_fns = [fn(d) for d in self.decay]
-        gam = [[fn(self.coupling[i][j]) for j in range(p)] for i in range(p)]
         try:
-            r = search_small_gain_nonlinear(rho_fns, gam, p, settings.rng(self.id), tol=1e-9)
-        except (ValueError, ArithmeticError, OverflowError) as exc:
+            r = search_small_gain(self.decay, self.coupling, s_range=S_RANGE, tol=1e-9)
+        except (UsageError, ValueError, ArithmeticError, OverflowError) as exc:
             return self._result("inconclusive", 0, None, f"inconclusive: gain evaluation failed: {exc}")
         ev = {"gains": "nonlinear", "worst_ratio": r.worst_ratio, "worst_s": list(r.worst_s),
-              "order": list(self.labels)}
-        worst = 1.0 - r.worst_ratio if np.isfinite(r.worst_ratio) else None
+              "order": list(self.labels),
+              "search": {"method": "branch and bound, arb intervals", "s_range": list(r.s_range),
+                         "boxes": r.boxes, "covered": r.covered, "bound": r.bound}}
+        if r.status == "passed" and r.bound is not None:
+            worst = 1.0 - r.bound
+        else:
+            worst = 1.0 - r.worst_ratio if np.isfinite(r.worst_ratio) else None
         if r.status == "falsified":
             ev["violation"] = {"s": list(r.worst_s)}
-        return self._result(r.status, r.n_evaluated, worst, f"{r.status}: {r.message}", ev)
+        return self._result(r.status, r.boxes, worst, f"{r.status}: {r.message}", ev)
 
 
 class LyapunovSmallGain(_SmallGain):

@@ -1,0 +1,392 @@
+"""Complete search of the nonlinear small-gain condition, Def. 4(iii) / Def. 6(iii).
+
+Reading (as :mod:`certify.conditions.small_gain` reads item (iii)): with
+``A_i = ρ_i − γ_ii`` (DESIGN.md correction 2 folds a diagonal gain into the decay) and
+``Γ_i(r) = Σ_{j≠i} γ_ij(r_j)``, item (iii) fails at ``s ≥ 0, s ≠ 0`` iff
+``Γ_i(A⁻¹(s)) ≥ s_i`` for every ``i`` — then ``ζᵀΓ(A⁻¹(s)) ≥ ζᵀs`` for every ``ζ > 0``.
+So the quantity deciding it is the ratio
+
+    R(s) = min_{i: s_i > 0} Γ_i(A⁻¹(s)) / s_i,     violated iff R(s) ≥ 1.
+
+*Parametrisation without an inverse.*  Put ``r = A⁻¹(s)``, i.e. ``s_i = A_i(r_i)``; then
+``R = min_i Γ_i(r) / A_i(r_i)`` needs no inversion, and both sides are enclosed directly
+with arb intervals (:func:`certify.prove._arb_eval.compile_interval`).  Directions of
+``r`` are the ``p`` facets ``{r : r_k = ‖r‖∞}`` of the positive orthant's max-norm
+sphere (the simplex of directions, in the chart where each facet is a box
+``u ∈ [0, 1]^{p−1}``) and magnitudes the natural log ``t = ln ‖r‖∞``: a point of facet ``k``
+is ``r_k = e^t``, ``r_j = u_j e^t``.
+
+*Range.*  ``[r_lo, r_hi]`` is chosen with ``A_j(r_lo) ≤ s_lo`` and ``A_j(r_hi) ≥ s_hi`` for
+every ``j``, both checked in arb.  For any ``s`` with ``‖s‖∞ = s_k ∈ [s_lo, s_hi]`` the
+intermediate value theorem (``A_j`` continuous, ``A_j(0) = 0``) gives a preimage with
+``r_k ∈ [r_lo, r_hi]`` and every ``r_j ∈ [0, r_hi]``, so ``‖r‖∞ ∈ [r_lo, r_hi]``: the boxes
+cover every such ``s``.  With ``A_i`` increasing (class K, which Def. 4(iii) needs for
+``A⁻¹`` to exist) that preimage is ``A⁻¹(s)``.  Outside ``‖s‖∞ ∈ [s_lo, s_hi]`` nothing is
+claimed.
+
+*Branch and bound.*  A box is *decided* when some ``i`` has
+``sup Γ_i(R) < inf A_i(R_i)`` on it (then ``R < 1`` on the whole box, rigorously).  An
+undecided box has its midpoint evaluated, as point intervals: if every ``i`` has
+``inf Γ_i / sup A_i ≥ 1 + tol`` the violation is certain; it is re-evaluated independently
+(``s = A(r)`` rounded to floats, ``A⁻¹(s)`` solved again by bisection in 50-digit mpmath)
+before it is reported.  Otherwise the box is bisected, largest enclosure of ``R`` first.
+Every box decided → *passed* on the stated range (rigorous there, not a proof of item
+(iii), whose tails are unbounded); budget exhausted → *inconclusive* with the fraction of
+the parameter volume decided.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import mpmath
+import sympy as sp
+from flint import arb
+
+from certify.errors import UsageError
+from certify.model.system import S
+from certify.prove._arb_eval import Compiled, Interval, compile_interval
+
+__all__ = ["GainSearchResult", "search_small_gain"]
+
+_ZERO = arb(0)
+
+
+@dataclass(frozen=True)
+class GainSearchResult:
+    """Outcome of :func:`search_small_gain` — never *proved* (the tails are not searched).
+
+    ``worst_ratio``/``worst_s``: the largest ``R(s)`` at the evaluated midpoints and its
+    ``s``; ``bound``: a rigorous upper bound of ``R`` over the whole range when *passed*
+    (the largest enclosure among the decided boxes); ``covered``: the fraction of the
+    (direction, log-magnitude) volume decided; ``boxes``: boxes evaluated.
+    """
+
+    status: Literal["passed", "falsified", "inconclusive"]
+    message: str
+    worst_ratio: float
+    worst_s: tuple[float, ...]
+    boxes: int
+    covered: float
+    s_range: tuple[float, float]
+    bound: float | None = None
+
+
+@dataclass
+class _Box:
+    k: int  # facet: r_k = ‖r‖∞ = e^t
+    t: tuple[float, float]
+    u: tuple[tuple[float, float], ...]  # r_j / r_k for j ≠ k, in index order
+
+    def volume(self) -> float:
+        v = self.t[1] - self.t[0]
+        for a, b in self.u:
+            v *= b - a
+        return v
+
+
+class _Gain:
+    """One gain ``f(s)`` as an interval function, tight where ``f`` is shown increasing.
+
+    Class-K gains are increasing, and then ``f([lo, hi]) = [f(lo), f(hi)]`` — two point
+    evaluations, without the overestimation of the natural interval extension (which for
+    ``s²/(1+s)`` divides by the low end and multiplies by the high one).  Monotonicity is
+    not assumed: ``f' ≥ 0`` is proved in arb on ``[x0, x1]`` by bisection first, and outside
+    that interval (or if the proof fails) the natural extension is used, so the enclosure
+    is rigorous either way.
+    """
+
+    def __init__(self, expr: sp.Expr, x0: float, x1: float):
+        self.f = compile_interval(expr, [S])
+        self.mono: tuple[arb, arb] | None = None
+        try:
+            # factored: the raw quotient rule (u'v − uv')/v² cancels in interval arithmetic
+            df = compile_interval(sp.factor(sp.together(sp.diff(expr, S))), [S])
+        except UsageError:  # a head the interval evaluator lacks: natural extension only
+            return
+        if _increasing_on(df, x0, x1):
+            self.mono = (arb(x0), arb(x1))
+
+    def __call__(self, iv: Interval) -> Interval | None:
+        lo, hi = iv
+        if self.mono is None or hi > self.mono[1]:
+            return self.f([iv])
+        x0 = self.mono[0]
+        if lo >= x0:
+            a, b = self.f([(lo, lo)]), self.f([(hi, hi)])
+            return None if a is None or b is None else (a[0], b[1])
+        low = self.f([(lo, hi if hi < x0 else x0)])
+        if hi <= x0 or low is None:
+            return low
+        b = self.f([(hi, hi)])
+        return None if b is None else (min(low[0], b[0]), max(low[1], b[1]))
+
+
+def _increasing_on(df: Compiled, x0: float, x1: float, budget: int = 4000) -> bool:
+    """``f' ≥ 0`` on ``[x0, x1]`` (0 < x0 < x1), proved by arb enclosures of ``f'`` on a
+    geometric bisection of the interval (at most ``budget`` pieces)."""
+    stack = [(x0, x1)]
+    n = 0
+    while stack:
+        a, b = stack.pop()
+        n += 1
+        if n > budget:
+            return False
+        v = df([(arb(a), arb(b))])
+        if v is not None and v[0] >= 0:
+            continue
+        m = math.sqrt(a * b) if b > 4 * a else 0.5 * (a + b)
+        if not a < m < b:
+            return False
+        stack += [(a, m), (m, b)]
+    return True
+
+
+class _Gains:
+    """The compiled ``A_i`` and ``γ_ij`` (``j ≠ i``) of a network, as interval functions of ``s``."""
+
+    def __init__(self, decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.Expr]]):
+        p = len(decay)
+        self.p = p
+        self.a_expr = [sp.sympify(decay[i]) - sp.sympify(coupling[i][i]) for i in range(p)]
+        self.g_expr = [[(j, sp.sympify(coupling[i][j])) for j in range(p)
+                        if j != i and sp.sympify(coupling[i][j]) != 0] for i in range(p)]
+        self.a: list[Compiled | _Gain] = [compile_interval(e, [S]) for e in self.a_expr]
+        self.g: list[list[tuple[int, Compiled | _Gain]]] = []
+
+    def tighten(self, x0: float, x1: float) -> None:
+        """Use monotone enclosures where ``f' ≥ 0`` is proved on ``[x0, x1]``."""
+        self.a = [_Gain(e, x0, x1) for e in self.a_expr]
+        self.g = [[(j, _Gain(e, x0, x1)) for j, e in row] for row in self.g_expr]
+
+    def eval_a(self, i: int, iv: Interval) -> Interval | None:
+        f = self.a[i]
+        return f([iv]) if isinstance(f, Compiled) else f(iv)
+
+    def gamma(self, i: int, r: Sequence[Interval]) -> Interval | None:
+        lo, hi = _ZERO, _ZERO
+        for j, f in self.g[i]:
+            v = f([r[j]]) if isinstance(f, Compiled) else f(r[j])
+            if v is None:
+                return None
+            lo, hi = (lo + v[0]).lower(), (hi + v[1]).upper()
+        return (lo, hi)
+
+
+def _point(x: float) -> Interval:
+    b = arb(x)
+    return (b, b)
+
+
+def _r_intervals(box: _Box, p: int) -> list[Interval]:
+    e0 = arb(box.t[0]).exp().lower()
+    e1 = arb(box.t[1]).exp().upper()
+    out: list[Interval] = []
+    it = iter(box.u)
+    for j in range(p):
+        if j == box.k:
+            out.append((e0, e1))
+        else:
+            a, b = next(it)
+            out.append(((arb(a) * e0).lower(), (arb(b) * e1).upper()))
+    return out
+
+
+def _midpoint(box: _Box, p: int) -> list[float]:
+    rk = math.exp(0.5 * (box.t[0] + box.t[1]))
+    it = iter(box.u)
+    return [rk if j == box.k else 0.5 * sum(next(it)) * rk for j in range(p)]
+
+
+def _score(g: _Gains, r: Sequence[Interval]) -> tuple[bool, float]:
+    """(decided, an upper bound of R on the box as a float for the search order)."""
+    best = math.inf
+    for i in range(g.p):
+        a = g.eval_a(i, r[i])
+        gi = g.gamma(i, r)
+        if a is None or gi is None or not a[0] > 0:
+            continue
+        if gi[1] < a[0]:
+            return True, float((gi[1] / a[0]).upper())
+        best = min(best, float((gi[1] / a[0]).upper()))
+    return False, best
+
+
+def _point_ratio(g: _Gains, r: Sequence[float]) -> tuple[float, float, list[float]] | None:
+    """(certain lower bound of R, its float value, s = A(r)) at a point, or None if undefined."""
+    ivs = [_point(x) for x in r]
+    lo_all, mid_all, s = math.inf, math.inf, []
+    for i in range(g.p):
+        a = g.eval_a(i, ivs[i])
+        gi = g.gamma(i, ivs)
+        if a is None or gi is None:
+            return None
+        s.append(float(a[0].union(a[1]).mid()))
+        if not a[0] > 0:
+            continue
+        lo_all = min(lo_all, float((gi[0] / a[1]).lower()))
+        mid_all = min(mid_all, float(gi[0].union(gi[1]).mid() / a[0].union(a[1]).mid()))
+    return lo_all, mid_all, s
+
+
+def _reevaluate(g: _Gains, s: Sequence[float], tol: float) -> float | None:
+    """``R(s)`` by the inverse, independently of the search: ``A_j⁻¹(s_j)`` by bisection
+    in 50-digit mpmath (``A_j`` continuous with ``A_j(0) = 0``), then ``Γ_i(r)/s_i``."""
+    with mpmath.workdps(50):
+        a_fns = [sp.lambdify([S], e, "mpmath") for e in g.a_expr]
+        r = []
+        for j, sj in enumerate(s):
+            y = mpmath.mpf(sj)
+            if y <= 0:
+                r.append(mpmath.mpf(0))
+                continue
+            lo, hi = mpmath.mpf(0), max(y, mpmath.mpf(1))
+            for _ in range(2000):
+                if a_fns[j](hi) >= y:
+                    break
+                hi *= 2
+            else:
+                return None
+            for _ in range(200):  # 2^-200 of the bracket: far below 50 digits
+                mid = (lo + hi) / 2
+                if a_fns[j](mid) < y:
+                    lo = mid
+                else:
+                    hi = mid
+            r.append((lo + hi) / 2)
+        ratios = []
+        for i in range(g.p):
+            if s[i] <= 0:
+                continue
+            tot = mpmath.mpf(0)
+            for j, e in g.g_expr[i]:
+                tot += sp.lambdify([S], e, "mpmath")(r[j])
+            ratios.append(tot / mpmath.mpf(s[i]))
+        return float(min(ratios)) if ratios else None
+
+
+def _range(g: _Gains, s_lo: float, s_hi: float) -> tuple[float, float] | str:
+    """``[r_lo, r_hi]`` with ``A_j(r_lo) ≤ s_lo`` and ``A_j(r_hi) ≥ s_hi`` for all ``j`` (arb),
+    or the reason there is none."""
+    r_lo = s_lo
+    for _ in range(3000):
+        vals = [g.eval_a(j, _point(r_lo)) for j in range(g.p)]
+        if all(v is not None and v[1] <= s_lo for v in vals):
+            break
+        r_lo /= 2
+        if r_lo == 0:
+            break
+    else:
+        r_lo = 0.0
+    if r_lo == 0:
+        return f"A_i = ρ_i − γ_ii does not fall to {s_lo:g} at any r > 0 (it is not of class K)"
+    r_hi = s_hi
+    while r_hi < 1e300:
+        vals = [g.eval_a(j, _point(r_hi)) for j in range(g.p)]
+        if all(v is not None and v[0] >= s_hi for v in vals):
+            return r_lo, r_hi
+        r_hi *= 2
+    bad = [i for i in range(g.p) if (v := g.eval_a(i, _point(1e300))) is None or not v[0] >= s_hi]
+    return (f"A_{bad[0] + 1} = {g.a_expr[bad[0]]} stays below {s_hi:g} (or is undefined) up to "
+            "r = 1e300: its inverse A⁻¹(s) is not defined on the range searched; item (iii) needs "
+            "A_i of class K∞ there")
+
+
+def _split(box: _Box) -> tuple[_Box, _Box]:
+    widths = [box.t[1] - box.t[0]] + [b - a for a, b in box.u]
+    d = max(range(len(widths)), key=widths.__getitem__)
+    if d == 0:
+        m = 0.5 * (box.t[0] + box.t[1])
+        return _Box(box.k, (box.t[0], m), box.u), _Box(box.k, (m, box.t[1]), box.u)
+    a, b = box.u[d - 1]
+    m = 0.5 * (a + b)
+    lo = (*box.u[: d - 1], (a, m), *box.u[d:])
+    hi = (*box.u[: d - 1], (m, b), *box.u[d:])
+    return _Box(box.k, box.t, lo), _Box(box.k, box.t, hi)
+
+
+def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.Expr]], *,
+                      s_range: tuple[float, float] = (1e-6, 1e6), max_boxes: int = 20000,
+                      tol: float = 1e-9) -> GainSearchResult:
+    """Branch and bound of Def. 4(iii)/6(iii) over every ``s ≥ 0`` with ``‖s‖∞`` in ``s_range``.
+
+    ``decay``: ``(p,)`` gains ``ρ_i(s)`` (or ``η_k``); ``coupling``: ``p × p`` gains
+    ``γ_ij(s)`` (``0`` where absent; the diagonal is folded into the decay).  Expressions
+    in :data:`~certify.model.system.S` with parameters substituted.  See the module
+    docstring for what *passed*, *falsified* and *inconclusive* state.
+    """
+    p = len(decay)
+    if p == 0 or len(coupling) != p or any(len(row) != p for row in coupling):
+        raise UsageError(f"need p={p} decay gains and a {p} x {p} coupling table (0 where absent)")
+    s_lo, s_hi = float(s_range[0]), float(s_range[1])
+    if not (0 < s_lo < s_hi < math.inf):
+        raise UsageError(f"s_range={s_range!r} must satisfy 0 < lo < hi < inf")
+    if max_boxes < 1:
+        raise UsageError(f"max_boxes={max_boxes!r} must be positive")
+    g = _Gains(decay, coupling)
+    rng = (s_lo, s_hi)
+    where = f"‖s‖∞ ∈ [{s_lo:g}, {s_hi:g}]"
+    found = _range(g, s_lo, s_hi)
+    if isinstance(found, str):
+        return GainSearchResult("inconclusive", found, math.nan, (), 0, 0.0, rng)
+    r_lo, r_hi = found
+    g.tighten(r_lo * 1e-9, r_hi * 1.01)
+    t0 = math.log(r_lo) - 1e-9  # e^t0 ≤ r_lo and e^t1 ≥ r_hi despite rounding of log
+    t1 = math.log(r_hi) + 1e-9
+    total = p * (t1 - t0)
+    heap: list[tuple[float, int, _Box]] = []
+    worst, worst_s = -math.inf, [math.nan] * p
+    bound = -math.inf
+    covered = 0.0
+    n = 0
+    pending = [_Box(k, (t0, t1), tuple((0.0, 1.0) for _ in range(p - 1))) for k in range(p)]
+    while pending:
+        for box in pending:
+            n += 1
+            decided, score = _score(g, _r_intervals(box, p))
+            if decided:
+                covered += box.volume()
+                bound = max(bound, score)
+                continue
+            pt = _point_ratio(g, _midpoint(box, p))
+            if pt is not None:
+                lo, mid, s = pt
+                if mid > worst:
+                    worst, worst_s = mid, s
+                if lo >= 1 + tol:
+                    again = _reevaluate(g, s, tol)
+                    if again is not None and again >= 1 + tol:
+                        return GainSearchResult(
+                            "falsified",
+                            f"at s = {s} every component has Γ_i(A⁻¹(s)) ≥ s_i (min ratio "
+                            f"{again:.9g}; certain in arb at r = A⁻¹(s) = {_midpoint(box, p)}, and "
+                            "re-evaluated by a 50-digit inverse), so ζᵀΓ(A⁻¹(s)) ≥ ζᵀs for every "
+                            f"ζ > 0; found by branch and bound after {n} boxes",
+                            again, tuple(s), n, covered / total, rng)
+            heapq.heappush(heap, (-score, n, box))
+        pending = []
+        if heap and n < max_boxes:
+            pending = list(_split(heapq.heappop(heap)[2]))
+    if heap:
+        frac = covered / total
+        return GainSearchResult(
+            "inconclusive",
+            f"budget of {max_boxes} boxes exhausted: {100 * frac:.4g}% of the (direction, log "
+            f"magnitude) volume of {where} bounded away from violation, no confirmed violation "
+            f"found; largest ratio min_i Γ_i(A⁻¹(s))/s_i seen {worst:.9g} at s = {worst_s}",
+            worst, tuple(worst_s), n, frac, rng)
+    mono = ("A_i = ρ_i − γ_ii proved increasing on the r searched, so the preimage is A⁻¹(s)"
+            if all(isinstance(a, _Gain) and a.mono is not None for a in g.a)
+            else "A_i = ρ_i − γ_ii read as increasing (class K; not proved here), so A⁻¹ is its inverse")
+    return GainSearchResult(
+        "passed",
+        f"branch and bound over {n} boxes of (direction on the simplex, log ‖s‖∞) bounds "
+        f"min_i Γ_i(A⁻¹(s))/s_i ≤ {bound:.6g} < 1 for every s ≥ 0 with {where}, rigorously "
+        f"(arb interval arithmetic; {mono}); "
+        f"largest ratio at an evaluated point {worst:.6g} at s = {worst_s}. Outside that range "
+        "nothing is claimed, so this is not a proof of item (iii)",
+        worst, tuple(worst_s), n, 1.0, rng, bound)
