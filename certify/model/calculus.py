@@ -162,7 +162,9 @@ def lyapunov_terms(model: Model, name: str) -> LyapunovTerms:
     ft = model.features
     sub = model.subsystem(ly.subsystem)
     grad = _grad(ly.V1, sub.symbols)
-    LfV1 = sp.expand((grad * sp.ImmutableMatrix(sub.f))[0, 0]) if sub.n else sp.Integer(0)
+    # polynomial expansion only: exp(a + b) → exp(a)·exp(b) overflows to inf·0 = NaN
+    LfV1 = (sp.expand((grad * sp.ImmutableMatrix(sub.f))[0, 0], power_exp=False, power_base=False,
+                      log=False) if sub.n else sp.Integer(0))
     LgV1 = sp.ImmutableMatrix(grad * sub.g) if sub.m else sp.ImmutableMatrix.zeros(1, 0)
     DV2 = dplus(ly.V2, ft)
     V = ly.V1 + ly.V2

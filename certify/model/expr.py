@@ -8,7 +8,7 @@ it occurred.
 
 Grammar: numbers; names (parameters, states, ``theta``, ``pi`` and whatever the
 context allows); ``+ - * / **`` and unary ``+ -``; calls of
-``sin cos tan exp log sqrt abs tanh atan2 min max`` and of the history operators
+``sin cos tan exp log sqrt cbrt real_root abs tanh atan2 min max`` and of the history operators
 ``delay(x, tau)``, ``integral(q, a, b)``, ``double_integral(q, tau)``.
 
 Decimal literals become exact rationals (``0.1`` is ``1/10``), so proofs work with
@@ -28,14 +28,72 @@ import sympy as sp
 from certify.errors import ModelError
 from certify.model.features import THETA, FeatureTable
 
-__all__ = ["FUNCTIONS", "ExprContext", "eval_tree", "exact_number", "parse_constant", "parse_expr",
-           "parse_tree"]
+__all__ = ["FUNCTIONS", "ExprContext", "RealRoot", "eval_tree", "exact_number", "parse_constant",
+           "parse_expr", "parse_tree"]
 
 MAX_LENGTH = 20_000
 MAX_DEPTH = 60
 MAX_EXPONENT = 64
 MAX_MAGNITUDE = sp.Integer(10) ** 300
 _MAX_MAGNITUDE_INT = 10**300
+
+
+class RealRoot(sp.Function):
+    """``real_root(x, n)``: the real ``n``-th root of ``x`` for odd ``n`` (``−2`` for ``(−8, 3)``).
+
+    sympy's ``x**(1/n)`` is the principal root, complex for ``x < 0``; this is the reading a
+    model usually means.  Numbers evaluate exactly; ``d/dx = root^(1−n)/n``; numpy and
+    mpmath print it as ``sign(x)·|x|^(1/n)``.
+    """
+
+    nargs = 2
+
+    @classmethod
+    def eval(cls, x: sp.Expr, n: sp.Expr) -> sp.Expr | None:
+        if not (n.is_Integer and n > 0 and n % 2 == 1):
+            raise ValueError(f"real_root(x, n) needs an odd positive integer n, got {n}")
+        if n == 1:
+            return x
+        if x.is_Number:
+            return sp.real_root(x, n)
+        if x.is_nonnegative:
+            return x ** sp.Rational(1, int(n))
+        return None
+
+    def fdiff(self, argindex: int = 1) -> sp.Expr:
+        if argindex != 1:
+            raise sp.ArgumentIndexError(self, argindex)
+        n = self.args[1]
+        return self ** (1 - n) / n
+
+    def _eval_is_real(self) -> bool | None:
+        return self.args[0].is_real
+
+    def _print_signed(self, printer, sign: str, absf: str) -> str:
+        x = printer._print(self.args[0])
+        return (f"({printer._module_format(sign)}({x})*{printer._module_format(absf)}({x})"
+                f"**(1/{int(self.args[1])}))")
+
+    def _numpycode(self, printer) -> str:
+        return self._print_signed(printer, "numpy.sign", "numpy.abs")
+
+    def _mpmathcode(self, printer) -> str:
+        return self._print_signed(printer, "mpmath.sign", "mpmath.fabs")
+
+    def _pythoncode(self, printer) -> str:
+        x = printer._print(self.args[0])
+        return f"{printer._module_format('math.copysign')}(abs({x})**(1/{int(self.args[1])}), {x})"
+
+
+def _real_root(x: sp.Expr, n: sp.Expr) -> sp.Expr:
+    if not (n.is_Integer and n > 0 and n % 2 == 1):
+        raise ValueError(f"the root index n={n} must be an odd positive integer (the real root "
+                         "of a negative number exists only for odd n)")
+    return RealRoot(x, n)
+
+
+def _cbrt(x: sp.Expr) -> sp.Expr:
+    return RealRoot(x, sp.Integer(3))
 
 
 def _min(*args: sp.Expr) -> sp.Expr:
@@ -54,6 +112,8 @@ FUNCTIONS: dict[str, tuple[Callable[..., sp.Expr], tuple[int, ...]]] = {
     "exp": (sp.exp, (1,)),
     "log": (sp.log, (1,)),
     "sqrt": (sp.sqrt, (1,)),
+    "cbrt": (_cbrt, (1,)),
+    "real_root": (_real_root, (2,)),
     "abs": (sp.Abs, (1,)),
     "tanh": (sp.tanh, (1,)),
     "atan2": (sp.atan2, (2,)),
@@ -121,6 +181,20 @@ class _ConstantNames(Mapping):
 
     def __len__(self) -> int:
         return sum(1 for _ in self)
+
+
+def _odd_root_of_signed(node: sp.Pow, constants: Mapping[sp.Symbol, sp.Expr]) -> bool:
+    """``b**(p/q)`` with odd ``q > 1`` and a base not known to be nonnegative: real for every
+    real ``b`` in the real-root reading, complex for ``b < 0`` in sympy's (principal) one.
+    (Even ``q`` has no real value for ``b < 0`` in either reading: NaN, which is never a pass.)"""
+    base, ex = node.args
+    if not (ex.is_Rational and not ex.is_Integer and ex.q % 2 == 1):
+        return False
+    base = base.xreplace(dict(constants)) if constants else base
+    if not base.free_symbols:
+        return bool(base.is_negative)
+    # a parameter without a value yet (and no state) is checked once it has one
+    return bool(base.free_symbols - set(constants)) and base.is_nonnegative is not True
 
 
 def _did_you_mean(name: str, options: list[str]) -> str:
@@ -192,7 +266,23 @@ class _Parser:
                     raise self.ctx.fail(
                         f"constant {sp.sstr(node)[:40]} is not a finite number below 1e300"
                     )
+                if node.is_real is False or abs(val.imag) > 1e-12 * max(1.0, abs(val.real)):
+                    raise self.ctx.fail(
+                        f"constant {sp.sstr(node)[:40]} is not real ({val:.6g}): a fractional "
+                        "power of a negative number is sympy's principal (complex) root; for the real "
+                        "root write real_root(b, n) with odd n, e.g. cbrt(-8) = real_root(-8, 3) = -2"
+                    )
                 continue
+            if node.is_Pow and _odd_root_of_signed(node, self.ctx.constants):
+                base, ex = node.args
+                raise self.ctx.fail(
+                    f"{sp.sstr(node)[:60]}: {sp.sstr(base)[:40]} can be negative, and a power "
+                    f"{sp.sstr(ex)} of a negative number is the principal complex root, not a "
+                    f"real number; write real_root({sp.sstr(base)[:40]}, {ex.q})"
+                    f"{'' if ex.p == 1 else f'**{ex.p}'} for the real root (cbrt(x) = "
+                    f"real_root(x, 3)), or abs({sp.sstr(base)[:40]})**"
+                    f"({sp.sstr(ex)}) if the base is meant nonnegative"
+                )
             stack.extend(node.args)
 
     def node(self, n: ast.AST, depth: int) -> sp.Expr:
@@ -314,7 +404,10 @@ class _Parser:
         if len(n.args) not in arities:
             raise ctx.fail(f"{fname}() takes {arities[0]} argument(s), got {len(n.args)}")
         args = [self.node(a, depth + 1) for a in n.args]
-        return fn(*args)
+        try:
+            return fn(*args)
+        except ValueError as exc:
+            raise ctx.fail(f"{fname}(...): {exc}") from None
 
     # --- history operators -------------------------------------------------
     def _constant(self, n: ast.AST, what: str, depth: int) -> sp.Expr:

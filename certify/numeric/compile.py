@@ -95,7 +95,7 @@ class Evaluator:
             # the input and no per-output broadcast/stack is needed
             buf = np.empty((len(flat), *batch))
             for k, v in enumerate(flat):
-                buf[k] = v
+                buf[k] = _real(v)
         out: dict[str, np.ndarray] = {}
         pos = 0
         for name, shape in zip(self.names, self.shapes):
@@ -117,6 +117,14 @@ class Evaluator:
             pos += k
             out[name] = arr
         return out
+
+
+def _real(v):
+    """A complex value is NaN unless its imaginary part is exactly 0: never cast silently."""
+    if np.iscomplexobj(v):
+        v = np.asarray(v)
+        return np.where(v.imag == 0, v.real, np.nan)
+    return v
 
 
 class _NumPyPrinter(NumPyPrinter):
@@ -368,6 +376,7 @@ class StackedEvaluator:
             for g, idx in zip(self.groups, idxs):
                 vals = g.fn(*src[idx])  # type: ignore[operator]
                 for v, (q, cols) in zip(vals, g.dest):
+                    v = _real(v)
                     out[q][:, cols] = v.T if np.ndim(v) == 2 else v
         if self._lone is not None:
             ev, _, dest = self._lone
