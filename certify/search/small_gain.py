@@ -38,6 +38,7 @@ the parameter volume decided.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -90,39 +91,57 @@ class _Box:
 
 
 class _Gain:
-    """One gain ``f(s)`` as an interval function, tight where ``f`` is shown increasing.
+    """One gain ``f(s)`` as an interval function of float endpoints, tight where ``f`` is
+    shown increasing.
 
     Class-K gains are increasing, and then ``f([lo, hi]) = [f(lo), f(hi)]`` — two point
-    evaluations, without the overestimation of the natural interval extension (which for
-    ``s²/(1+s)`` divides by the low end and multiplies by the high one).  Monotonicity is
-    not assumed: ``f' ≥ 0`` is proved in arb on ``[x0, x1]`` by bisection first, and outside
-    that interval (or if the proof fails) the natural extension is used, so the enclosure
-    is rigorous either way.
+    evaluations (cached: neighbouring boxes share their endpoints), without the
+    overestimation of the natural interval extension (which for ``s²/(1+s)`` divides by the
+    low end and multiplies by the high one).  Monotonicity is not assumed: ``f' ≥ 0`` is
+    proved in arb on ``[x0, x1]`` by bisection (:meth:`prove_increasing`), and outside that
+    interval (or if the proof fails) the natural extension is used, so the enclosure is
+    rigorous either way.
     """
 
-    def __init__(self, expr: sp.Expr, x0: float, x1: float):
+    def __init__(self, expr: sp.Expr):
+        self.expr = expr
         self.f = compile_interval(expr, [S])
-        self.mono: tuple[arb, arb] | None = None
+        self.mono: tuple[float, float] | None = None
+        self._cache: dict[float, Interval | None] = {}
+        try:
+            fl = sp.lambdify([S], expr, "math")
+        except (TypeError, ValueError, NameError):  # pragma: no cover - a head math lacks
+            fl = None
+        self.float = fl
+
+    def prove_increasing(self, x0: float, x1: float) -> None:
         try:
             # factored: the raw quotient rule (u'v − uv')/v² cancels in interval arithmetic
-            df = compile_interval(sp.factor(sp.together(sp.diff(expr, S))), [S])
+            df = compile_interval(sp.factor(sp.together(sp.diff(self.expr, S))), [S])
         except UsageError:  # a head the interval evaluator lacks: natural extension only
             return
         if _increasing_on(df, x0, x1):
-            self.mono = (arb(x0), arb(x1))
+            self.mono = (x0, x1)
 
-    def __call__(self, iv: Interval) -> Interval | None:
-        lo, hi = iv
-        if self.mono is None or hi > self.mono[1]:
-            return self.f([iv])
-        x0 = self.mono[0]
+    def point(self, x: float) -> Interval | None:
+        hit = self._cache.get(x, False)
+        if hit is False:
+            b = arb(x)
+            hit = self._cache[x] = self.f([(b, b)])
+        return hit  # type: ignore[return-value]
+
+    def __call__(self, lo: float, hi: float) -> Interval | None:
+        mono = self.mono
+        if mono is None or hi > mono[1]:
+            return self.f([(arb(lo), arb(hi))])
+        x0 = mono[0]
         if lo >= x0:
-            a, b = self.f([(lo, lo)]), self.f([(hi, hi)])
+            a, b = self.point(lo), self.point(hi)
             return None if a is None or b is None else (a[0], b[1])
-        low = self.f([(lo, hi if hi < x0 else x0)])
+        low = self.f([(arb(lo), arb(min(hi, x0)))])
         if hi <= x0 or low is None:
             return low
-        b = self.f([(hi, hi)])
+        b = self.point(hi)
         return None if b is None else (min(low[0], b[0]), max(low[1], b[1]))
 
 
@@ -153,46 +172,68 @@ class _Gains:
         p = len(decay)
         self.p = p
         self.a_expr = [sp.sympify(decay[i]) - sp.sympify(coupling[i][i]) for i in range(p)]
-        self.g_expr = [[(j, sp.sympify(coupling[i][j])) for j in range(p)
-                        if j != i and sp.sympify(coupling[i][j]) != 0] for i in range(p)]
-        self.a: list[Compiled | _Gain] = [compile_interval(e, [S]) for e in self.a_expr]
-        self.g: list[list[tuple[int, Compiled | _Gain]]] = []
+        self.a = [_Gain(e) for e in self.a_expr]
+        self.g = [[(j, _Gain(sp.sympify(coupling[i][j]))) for j in range(p)
+                   if j != i and sp.sympify(coupling[i][j]) != 0] for i in range(p)]
+
+    @property
+    def g_expr(self) -> list[list[tuple[int, sp.Expr]]]:
+        return [[(j, f.expr) for j, f in row] for row in self.g]
 
     def tighten(self, x0: float, x1: float) -> None:
         """Use monotone enclosures where ``f' ≥ 0`` is proved on ``[x0, x1]``."""
-        self.a = [_Gain(e, x0, x1) for e in self.a_expr]
-        self.g = [[(j, _Gain(e, x0, x1)) for j, e in row] for row in self.g_expr]
+        for f in [*self.a, *(f for row in self.g for _, f in row)]:
+            f.prove_increasing(x0, x1)
 
-    def eval_a(self, i: int, iv: Interval) -> Interval | None:
-        f = self.a[i]
-        return f([iv]) if isinstance(f, Compiled) else f(iv)
-
-    def gamma(self, i: int, r: Sequence[Interval]) -> Interval | None:
+    def gamma(self, i: int, r: Sequence[tuple[float, float]]) -> Interval | None:
         lo, hi = _ZERO, _ZERO
         for j, f in self.g[i]:
-            v = f([r[j]]) if isinstance(f, Compiled) else f(r[j])
+            v = f(*r[j])
             if v is None:
                 return None
             lo, hi = (lo + v[0]).lower(), (hi + v[1]).upper()
         return (lo, hi)
 
+    def float_ratio(self, r: Sequence[float]) -> float:
+        """``R`` at a point in floats (a screen only; NaN when a float evaluation fails)."""
+        out = math.inf
+        try:
+            for i in range(self.p):
+                a = self.a[i].float(r[i])  # type: ignore[misc]
+                if a > 0:
+                    out = min(out, sum(f.float(r[j]) for j, f in self.g[i]) / a)  # type: ignore[misc]
+        except (TypeError, ValueError, ArithmeticError):
+            return math.nan
+        return out
 
-def _point(x: float) -> Interval:
-    b = arb(x)
-    return (b, b)
+
+_EXP_CACHE: dict[float, tuple[float, float]] = {}
 
 
-def _r_intervals(box: _Box, p: int) -> list[Interval]:
-    e0 = arb(box.t[0]).exp().lower()
-    e1 = arb(box.t[1]).exp().upper()
-    out: list[Interval] = []
+def _exp_bounds(t: float) -> tuple[float, float]:
+    """Floats ``lo ≤ e^t ≤ hi`` (arb's enclosure, rounded outward to doubles)."""
+    hit = _EXP_CACHE.get(t)
+    if hit is None:
+        e = arb(t).exp()
+        hit = (math.nextafter(float(e.lower()), 0.0), math.nextafter(float(e.upper()), math.inf))
+        if len(_EXP_CACHE) < 100_000:
+            _EXP_CACHE[t] = hit
+    return hit
+
+
+def _r_intervals(box: _Box, p: int) -> list[tuple[float, float]]:
+    """Float intervals containing ``r_j`` on the box (products rounded outward by one ulp)."""
+    e0 = _exp_bounds(box.t[0])[0]
+    e1 = _exp_bounds(box.t[1])[1]
+    out: list[tuple[float, float]] = []
     it = iter(box.u)
     for j in range(p):
         if j == box.k:
             out.append((e0, e1))
         else:
             a, b = next(it)
-            out.append(((arb(a) * e0).lower(), (arb(b) * e1).upper()))
+            out.append((math.nextafter(a * e0, 0.0) if a > 0 else 0.0,
+                        math.nextafter(b * e1, math.inf)))
     return out
 
 
@@ -202,13 +243,15 @@ def _midpoint(box: _Box, p: int) -> list[float]:
     return [rk if j == box.k else 0.5 * sum(next(it)) * rk for j in range(p)]
 
 
-def _score(g: _Gains, r: Sequence[Interval]) -> tuple[bool, float]:
+def _score(g: _Gains, r: Sequence[tuple[float, float]]) -> tuple[bool, float]:
     """(decided, an upper bound of R on the box as a float for the search order)."""
     best = math.inf
     for i in range(g.p):
-        a = g.eval_a(i, r[i])
+        a = g.a[i](*r[i])
+        if a is None or not a[0] > 0:
+            continue
         gi = g.gamma(i, r)
-        if a is None or gi is None or not a[0] > 0:
+        if gi is None:
             continue
         if gi[1] < a[0]:
             return True, float((gi[1] / a[0]).upper())
@@ -218,11 +261,11 @@ def _score(g: _Gains, r: Sequence[Interval]) -> tuple[bool, float]:
 
 def _point_ratio(g: _Gains, r: Sequence[float]) -> tuple[float, float, list[float]] | None:
     """(certain lower bound of R, its float value, s = A(r)) at a point, or None if undefined."""
-    ivs = [_point(x) for x in r]
     lo_all, mid_all, s = math.inf, math.inf, []
+    pts = [(x, x) for x in r]
     for i in range(g.p):
-        a = g.eval_a(i, ivs[i])
-        gi = g.gamma(i, ivs)
+        a = g.a[i].point(r[i])
+        gi = g.gamma(i, pts)
         if a is None or gi is None:
             return None
         s.append(float(a[0].union(a[1]).mid()))
@@ -274,7 +317,7 @@ def _range(g: _Gains, s_lo: float, s_hi: float) -> tuple[float, float] | str:
     or the reason there is none."""
     r_lo = s_lo
     for _ in range(3000):
-        vals = [g.eval_a(j, _point(r_lo)) for j in range(g.p)]
+        vals = [g.a[j].point(r_lo) for j in range(g.p)]
         if all(v is not None and v[1] <= s_lo for v in vals):
             break
         r_lo /= 2
@@ -286,19 +329,24 @@ def _range(g: _Gains, s_lo: float, s_hi: float) -> tuple[float, float] | str:
         return f"A_i = ρ_i − γ_ii does not fall to {s_lo:g} at any r > 0 (it is not of class K)"
     r_hi = s_hi
     while r_hi < 1e300:
-        vals = [g.eval_a(j, _point(r_hi)) for j in range(g.p)]
+        vals = [g.a[j].point(r_hi) for j in range(g.p)]
         if all(v is not None and v[0] >= s_hi for v in vals):
             return r_lo, r_hi
         r_hi *= 2
-    bad = [i for i in range(g.p) if (v := g.eval_a(i, _point(1e300))) is None or not v[0] >= s_hi]
+    bad = [i for i in range(g.p) if (v := g.a[i].point(1e300)) is None or not v[0] >= s_hi]
     return (f"A_{bad[0] + 1} = {g.a_expr[bad[0]]} stays below {s_hi:g} (or is undefined) up to "
             "r = 1e300: its inverse A⁻¹(s) is not defined on the range searched; item (iii) needs "
             "A_i of class K∞ there")
 
 
-def _split(box: _Box) -> tuple[_Box, _Box]:
+def _widest(box: _Box) -> int:
+    """The dimension to bisect: the widest, log magnitude ``t`` against the ``u`` fractions."""
     widths = [box.t[1] - box.t[0]] + [b - a for a, b in box.u]
-    d = max(range(len(widths)), key=widths.__getitem__)
+    return max(range(len(widths)), key=widths.__getitem__)
+
+
+def _split(box: _Box, d: int) -> tuple[_Box, _Box]:
+    """Bisect ``box`` in dimension ``d`` (0: log magnitude ``t``, ``1 + j``: the ``j``-th ``u``)."""
     if d == 0:
         m = 0.5 * (box.t[0] + box.t[1])
         return _Box(box.k, (box.t[0], m), box.u), _Box(box.k, (m, box.t[1]), box.u)
@@ -343,16 +391,27 @@ def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.E
     bound = -math.inf
     covered = 0.0
     n = 0
-    pending = [_Box(k, (t0, t1), tuple((0.0, 1.0) for _ in range(p - 1))) for k in range(p)]
+
+    def evaluate(box: _Box) -> tuple[_Box, bool, float]:
+        nonlocal n
+        n += 1
+        return (box, *_score(g, _r_intervals(box, p)))
+
+    order = itertools.count()
+    pending = [evaluate(_Box(k, (t0, t1), tuple((0.0, 1.0) for _ in range(p - 1))))
+               for k in range(p)]
     while pending:
-        for box in pending:
-            n += 1
-            decided, score = _score(g, _r_intervals(box, p))
+        for box, decided, score in pending:
             if decided:
                 covered += box.volume()
                 bound = max(bound, score)
                 continue
-            pt = _point_ratio(g, _midpoint(box, p))
+            mid_r = _midpoint(box, p)
+            screen = g.float_ratio(mid_r)
+            # arb at the midpoint only when floats see (nearly) a violation or fail
+            pt = _point_ratio(g, mid_r) if not screen < 1 - 1e-6 else None
+            if pt is None and screen > worst:
+                worst, worst_s = screen, [g.a[j].float(x) for j, x in enumerate(mid_r)]
             if pt is not None:
                 lo, mid, s = pt
                 if mid > worst:
@@ -367,10 +426,11 @@ def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.E
                             "re-evaluated by a 50-digit inverse), so ζᵀΓ(A⁻¹(s)) ≥ ζᵀs for every "
                             f"ζ > 0; found by branch and bound after {n} boxes",
                             again, tuple(s), n, covered / total, rng)
-            heapq.heappush(heap, (-score, n, box))
+            heapq.heappush(heap, (-score, next(order), box))
         pending = []
         if heap and n < max_boxes:
-            pending = list(_split(heapq.heappop(heap)[2]))
+            parent = heapq.heappop(heap)[2]
+            pending = [evaluate(kid) for kid in _split(parent, _widest(parent))]
     if heap:
         frac = covered / total
         return GainSearchResult(
@@ -380,7 +440,7 @@ def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.E
             f"found; largest ratio min_i Γ_i(A⁻¹(s))/s_i seen {worst:.9g} at s = {worst_s}",
             worst, tuple(worst_s), n, frac, rng)
     mono = ("A_i = ρ_i − γ_ii proved increasing on the r searched, so the preimage is A⁻¹(s)"
-            if all(isinstance(a, _Gain) and a.mono is not None for a in g.a)
+            if all(a.mono is not None for a in g.a)
             else "A_i = ρ_i − γ_ii read as increasing (class K; not proved here), so A⁻¹ is its inverse")
     return GainSearchResult(
         "passed",

@@ -1,0 +1,190 @@
+"""Thin defects: hand-derived models whose violation (or near-violation) hides where random
+sampling never lands, each with the verdict a referee expects (DESIGN.md §2: a false
+condition must come out *falsified*, never *passed*; a true one must never be *falsified*).
+
+One row of :data:`DEFECTS` per model file in ``tests/data/thin/``; the file's header derives
+by hand why its condition is false (or true) and where the violation sits.  Every row is
+checked on 5 seeds at 1,000 samples and at the default 20,000 (``slow``).  Add a class by
+adding rows (and model files), not test functions.
+
+Classes:
+
+* ``a`` — nonlinear small gain (Def. 4(iii)) violated only on a thin cone of directions
+  (angular width ~10⁻³): random rays × scales miss it; the branch and bound of
+  :mod:`certify.search.small_gain` must find it.
+* ``b`` — nonlinear small gain that holds, with a thin cone where the ratio comes within
+  ~10⁻³ of 1: must be *passed* (rigorously bounded below 1 on the stated range).
+* ``c`` — ``exp(−(x−c)²/w²)``: expanded into a product of exponentials it overflows to
+  inf / inf·0 = NaN exactly where eq. (5) fails; must be *falsified*, not inconclusive.
+* ``d`` — complex powers: a non-real constant or an odd root of a base that can be negative
+  is a ModelError at load naming the file, table and field; the real root written as the
+  error suggests (``cbrt``) is evaluated as the real root.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+import sympy as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from certify.conditions.base import CheckSettings
+from certify.conditions.registry import conditions_for
+from certify.errors import ModelError
+from certify.model.loader import load_model
+from certify.model.system import S
+from certify.numeric.compile import compile_quantities
+from certify.search.small_gain import search_small_gain
+
+THIN = Path(__file__).resolve().parent / "data" / "thin"
+SEEDS = (0, 1, 2, 3, 4)
+
+
+@dataclass(frozen=True)
+class Defect:
+    """One hand-derived model: ``expected`` is the verdict of ``condition`` (or
+    ``"model_error"``, then ``error`` lists fragments the message must contain)."""
+
+    name: str
+    cls: str
+    condition: str
+    expected: str
+    why: str
+    error: tuple[str, ...] = ()
+
+    @property
+    def path(self) -> Path:
+        return THIN / f"{self.name}.toml"
+
+
+DEFECTS: tuple[Defect, ...] = (
+    Defect("sg_thin_interior", "a", "mclf.small_gain", "falsified",
+           "ρ = s, γ_12 = s, γ_21 = 1.002·2s²/(1+s²): violated iff s_1 ≤ s_2 ≤ 1.002·s_1·h(s_1), "
+           "h(s) = 2s/(1+s²) — directions s_2/s_1 ∈ [1, 1.002·h(s_1)], ≤ 2·10⁻³ wide, only near "
+           "|s| = 1 (interior of the simplex)"),
+    Defect("sg_thin_face", "a", "mclf.small_gain", "falsified",
+           "p = 3: violated only for s_3/s_1 ∈ [0.0030, 0.0040] (3·10⁻³ from the face s_3 = 0) "
+           "and s_2/s_1 in a 10⁻³-wide window, near |s| = 1"),
+    Defect("sg_thin_true", "b", "mclf.small_gain", "passed",
+           "as sg_thin_interior with 1.002 → 0.998: s_1 ≤ s_2 ≤ 0.998·s_1·h(s_1) < s_1 is empty, "
+           "ratio ≈ 0.998 on a 10⁻³-wide cone"),
+    Defect("sg_thin_face_true", "b", "mclf.small_gain", "passed",
+           "as sg_thin_face with b = 0.0015 < 0.00301 = the s_3/s_1 the violation needs; the "
+           "1–2 loop alone reaches a·c·h ≈ 0.997 next to the face s_3 = 0"),
+    Defect("exp_bump", "c", "mclf.decrease[s1]", "falsified",
+           "a = x²(−1.9 + 4·exp(−(x−1)²/0.05²)) > 0 for |x − 1| < 0.043; expanded, exp(800x) "
+           "overflows there"),
+    Defect("exp_bump_left", "c", "mclf.decrease[s1]", "falsified",
+           "a = x²(−1.9 + 6·exp(−(x+1.2)²/0.04²)) > 0 for |x + 1.2| < 0.043; expanded, "
+           "exp(−1500x)·exp(−625x²) = inf·0 there"),
+    Defect("cplx_const", "d", "", "model_error",
+           "(−8)^(1/3) = 1 + i√3 (principal root); dropping the imaginary part made (5) pass",
+           ("cplx_const.toml", "[[subsystem]] #1", "field f[0]", "not real", "real_root")),
+    Defect("cplx_root", "d", "", "model_error",
+           "min(x, 0)**(1/3) is complex for x < 0 (half the region)",
+           ("cplx_root.toml", "[[subsystem]] #1", "field f[0]", "can be negative", "cbrt")),
+    Defect("cbrt_left", "d", "mclf.decrease[s1]", "falsified",
+           "ẋ = −x + 2·cbrt(min(x, 0)): a = −1.9x² + 4|x|^{4/3} > 0 for every x ∈ [−2, 0)"),
+)
+
+
+def _rows():
+    for d in DEFECTS:
+        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000")
+        yield pytest.param(d, 20_000, id=f"{d.cls}-{d.name}-20000", marks=pytest.mark.slow)
+
+
+def _condition(model, cid: str):
+    found = [c for c in conditions_for(model) if c.id == cid]
+    assert found, f"{cid} not among {[c.id for c in conditions_for(model)]}"
+    return found[0]
+
+
+def _check_small_gain_witness(model, s: list[float]) -> None:
+    """Independent, exact: with every ``ρ_i = s`` and no ``γ_ii`` (true of these models),
+    ``A⁻¹(s) = s``, so a violation is ``Σ_j γ_ij(s_j) ≥ s_i`` for all ``i`` in rationals."""
+    lyap = model.lyapunov
+    names = [ly.subsystem for ly in lyap]
+    sq = [sp.Rational(Fraction(v)) for v in s]
+    for i, ly in enumerate(lyap):
+        assert sp.simplify(model.numeric(ly.rho) - S) == 0
+        gi = sum((model.numeric(g).subs(S, sq[names.index(j)]) for j, g in ly.gamma.items()),
+                 sp.Integer(0))
+        assert gi >= sq[i], (i, gi, sq[i])
+
+
+@pytest.mark.parametrize(("defect", "samples"), list(_rows()))
+def test_thin_defect_verdict(defect: Defect, samples: int) -> None:
+    if defect.expected == "model_error":
+        with pytest.raises(ModelError) as err:
+            load_model(defect.path)
+        for frag in defect.error:
+            assert frag in str(err.value), (frag, str(err.value))
+        return
+    model = load_model(defect.path)
+    cond = _condition(model, defect.condition)
+    for seed in SEEDS:
+        r = cond.check(CheckSettings(samples=samples, seed=seed))
+        assert r.status == defect.expected, (defect.name, seed, samples, r.message)
+        if defect.cls == "a":
+            _check_small_gain_witness(model, r.evidence["violation"]["s"])
+        if defect.cls == "b":
+            assert r.evidence["search"]["bound"] < 1 and r.evidence["search"]["covered"] == 1.0
+
+
+def test_complex_values_become_nan_not_real_parts() -> None:
+    """The compiled evaluator never casts complex → float: a nonzero imaginary part is NaN."""
+    x = sp.Symbol("x", real=True)
+    ev = compile_quantities({"q": x * (1 + sp.I), "r": 2 * x}, {}, [x])
+    out = ev({x: [1.0, -2.0]})
+    assert all(v != v for v in out["q"])
+    assert list(out["r"]) == [2.0, -4.0]
+
+
+# ----------------------------------------------------------------------------- property
+def _cycle(p: int, star: list[float], mag: float, factor: float):
+    """``ρ_i = s``, ``γ_{i,i+1}(s) = k_i·2s²a/(a² + s²)`` with ``a = mag·star_{i+1}`` (class K,
+    ``≤ k_i s`` with equality only at ``s = a``) and ``k_i = factor·star_i/star_{i+1}``.
+
+    At ``s = mag·star`` every ``Γ_i(s)/s_i = factor``: a violation planted there when
+    ``factor > 1``.  With ``factor < 1``, ``s_i ≤ Γ_i(s) ≤ k_i s_{i+1}`` around the cycle gives
+    ``s_1 ≤ factor^p s_1``, impossible for ``s ≠ 0``: the condition holds with margin."""
+    q = [sp.Rational(Fraction(v).limit_denominator(10**6)) for v in star]
+    m = sp.Rational(Fraction(mag).limit_denominator(10**6))
+    f = sp.Rational(Fraction(factor).limit_denominator(10**6))
+    decay = [S] * p
+    coupling = [[sp.Integer(0)] * p for _ in range(p)]
+    for i in range(p):
+        j = (i + 1) % p
+        a = m * q[j]
+        coupling[i][j] = f * q[i] / q[j] * 2 * S**2 * a / (a**2 + S**2)
+    return decay, coupling, [m * v for v in q]
+
+
+@settings(max_examples=8, deadline=None)
+@given(p=st.integers(2, 3), star=st.lists(st.floats(0.05, 1.0), min_size=3, max_size=3),
+       mag=st.floats(1e-3, 1e3), eps=st.floats(1e-3, 1e-2))
+def test_branch_and_bound_finds_a_planted_violation(p, star, mag, eps) -> None:
+    decay, coupling, _ = _cycle(p, star[:p], mag, 1 + eps)
+    r = search_small_gain(decay, coupling)
+    assert r.status == "falsified", r.message
+    # independent exact re-check of the reported s (A = id): Γ_i(s) ≥ s_i for all i
+    sq = [sp.Rational(Fraction(v)) for v in r.worst_s]
+    for i in range(p):
+        gi = sum((coupling[i][j].subs(S, sq[j]) for j in range(p)), sp.Integer(0))
+        assert gi >= sq[i]
+
+
+@settings(max_examples=8, deadline=None)
+@given(p=st.integers(2, 3), star=st.lists(st.floats(0.05, 1.0), min_size=3, max_size=3),
+       mag=st.floats(1e-3, 1e3), eps=st.floats(0.01, 0.3))
+def test_branch_and_bound_never_falsifies_a_true_small_gain(p, star, mag, eps) -> None:
+    decay, coupling, _ = _cycle(p, star[:p], mag, 1 - eps)
+    r = search_small_gain(decay, coupling)
+    assert r.status != "falsified", r.message
+    if r.status == "passed":
+        assert r.bound is not None and r.bound < 1
