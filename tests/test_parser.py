@@ -11,15 +11,18 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import mpmath
+import numpy as np
 import pytest
 import sympy as sp
 from hypothesis import given
 from hypothesis import strategies as st
 
 from certify.errors import ModelError
-from certify.model.expr import ExprContext, parse_expr
+from certify.model.expr import ExprContext, RealRoot, parse_expr
 from certify.model.features import THETA, FeatureTable
 from certify.model.loader import loads_model
+from certify.numeric.compile import lambdify_numpy
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALAR = (ROOT / "models" / "scalar_delay.toml").read_text()
@@ -220,3 +223,54 @@ def test_fuzz_parse_expr_raises_only_model_error(text: str) -> None:
         assert str(exc).startswith("m.toml: ")
         return
     assert isinstance(out, sp.Expr)
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("(-8)**(1/3)*x", "not real"),  # principal root 1 + i√3, not −2
+        ("x - (-1)**(2/5)", "not real"),
+        ("x**(1/3)", "x can be negative"),
+        ("(x - y)**(2/3)", "can be negative"),
+        ("min(x, 0)**(1/5)", "can be negative"),
+        ("real_root(x, 2)", "odd positive integer"),
+        ("real_root(x, y)", "odd positive integer"),
+        ("cbrt(x, 3)", "takes 1 argument"),
+    ],
+)
+def test_complex_powers_are_model_errors_naming_the_field(text: str, fragment: str) -> None:
+    with pytest.raises(ModelError) as err:
+        parse_expr(text, _ctx())
+    assert fragment in str(err.value), str(err.value)
+    assert str(err.value).startswith("m.toml: [[subsystem]] #1 field f[0]: ")
+
+
+def test_odd_root_error_names_the_real_root_fix() -> None:
+    with pytest.raises(ModelError, match=r"real_root\(x, 3\)\*\*2 for the real root.*cbrt"):
+        parse_expr("x**(2/3)", _ctx())
+
+
+def test_real_roots_and_nonnegative_bases_parse() -> None:
+    ctx = _ctx()
+    x = ctx.names["x"]
+    assert parse_expr("cbrt(-8)", ctx) == -2
+    assert parse_expr("real_root(-32, 5)", ctx) == -2
+    assert parse_expr("cbrt(x)", ctx) == RealRoot(x, 3)
+    assert parse_expr("cbrt(x**2 + 1)", ctx) == (x**2 + 1) ** sp.Rational(1, 3)  # nonnegative base
+    assert parse_expr("abs(x)**(1/3)", ctx) == sp.Abs(x) ** sp.Rational(1, 3)
+    assert parse_expr("a**(1/3)*x", ctx) == sp.Symbol("a", real=True) ** sp.Rational(1, 3) * x
+    assert parse_expr("sqrt(x)", ctx) == sp.sqrt(x)  # even roots of negatives are NaN, not complex
+    assert parse_expr("8**(1/3)*x", ctx) == 2 * x
+
+
+def test_real_root_evaluates_and_differentiates_as_the_real_root() -> None:
+    x = sp.Symbol("x", real=True)
+    r = parse_expr("cbrt(x)", _ctx())
+    r = r.xreplace({r.args[0]: x})
+    assert list(lambdify_numpy([x], r)(np.array([-8.0, 0.0, 27.0]))) == [-2.0, 0.0, 3.0]
+    assert float(sp.lambdify([x], r, "mpmath")(mpmath.mpf(-8))) == pytest.approx(-2.0, abs=1e-15)
+    assert sp.lambdify([x], r, "math")(-8.0) == pytest.approx(-2.0)
+    assert float(r.subs(x, sp.Float(-8.0)).evalf()) == pytest.approx(-2.0)
+    d = sp.diff(r, x)  # (1/3) x^(-2/3), real for x < 0
+    assert float(d.subs(x, -8)) == pytest.approx(1 / 12)
+    assert lambdify_numpy([x], d)(np.array([-8.0]))[0] == pytest.approx(1 / 12)

@@ -6,12 +6,14 @@ from fractions import Fraction
 from pathlib import Path
 
 import pytest
+import sympy as sp
 
 from certify.conditions.base import CheckSettings
-from certify.conditions.small_gain import LyapunovSmallGain, linear_coefficient
+from certify.conditions.small_gain import S_RANGE, LyapunovSmallGain, linear_coefficient
 from certify.model.loader import load_model
 from certify.model.system import S
 from certify.prove.small_gain import verify_small_gain_counterexample
+from certify.search.small_gain import search_small_gain
 
 NET = Path(__file__).resolve().parent / "data" / "network_passes.toml"
 ST = CheckSettings(samples=200)
@@ -60,3 +62,40 @@ def test_linear_coefficient():
     assert linear_coefficient(3 * S / 4) == Fraction(3, 4)
     assert linear_coefficient(S**2) is None
     assert linear_coefficient(S + 1) is None
+
+
+# ----------------------------------------------------------------------------- nonlinear search
+_C = sp.Rational(998, 1000)
+_THIN_TRUE = ([S, S], [[0, S], [_C * 2 * S**2 / (1 + S**2), 0]])
+
+
+def test_nonlinear_passed_states_the_range_and_box_count():
+    m = load_model(NET)
+    cond = LyapunovSmallGain(m)
+    cond.decay, cond.coupling = (S, S), ((0, S**2 / (1 + S)), (S / 2, 0))
+    r = cond.check(ST)
+    assert r.status == "passed", r.message
+    search = r.evidence["search"]
+    assert search["s_range"] == list(S_RANGE) and search["boxes"] == r.samples > 0
+    assert search["covered"] == 1.0 and search["bound"] < 1
+    assert "nothing is claimed" in r.message and "rigorously" in r.message
+
+
+def test_nonlinear_budget_exhausted_is_inconclusive_not_passed():
+    r = search_small_gain(*_THIN_TRUE, max_boxes=50)
+    assert r.status == "inconclusive" and r.covered < 1
+    assert "budget of 50 boxes exhausted" in r.message and "%" in r.message
+
+
+def test_nonlinear_bounded_decay_is_inconclusive():
+    # ρ = s/(1+s) < 1: A⁻¹(s) does not exist for s ≥ 1, so item (iii) cannot be read there
+    r = search_small_gain([S / (1 + S), S], [[0, S / 4], [S / 4, 0]])
+    assert r.status == "inconclusive" and "stays below" in r.message
+
+
+def test_nonlinear_violation_at_large_magnitude_found():
+    # γ_12 = s²: Γ(A⁻¹(s)) ≥ s once s_2² ≥ s_1 and s_1/2 ≥ s_2, i.e. only for |s| ≳ 4
+    r = search_small_gain([S, S], [[0, S**2], [S / 2, 0]])
+    assert r.status == "falsified"
+    s1, s2 = r.worst_s
+    assert s2**2 >= s1 and s1 / 2 >= s2
