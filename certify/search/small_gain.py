@@ -269,8 +269,10 @@ def _point_ratio(g: _Gains, r: Sequence[float]) -> tuple[float, float, list[floa
         if a is None or gi is None:
             return None
         s.append(float(a[0].union(a[1]).mid()))
-        if not a[0] > 0:
+        if a[1] <= 0:  # s_i = 0: Γ_i ≥ 0 = s_i holds, component i cannot save the point
             continue
+        if not a[0] > 0:  # sign of s_i uncertain: no certain violation here
+            return -math.inf, -math.inf, s
         lo_all = min(lo_all, float((gi[0] / a[1]).lower()))
         mid_all = min(mid_all, float(gi[0].union(gi[1]).mid() / a[0].union(a[1]).mid()))
     return lo_all, mid_all, s
@@ -431,6 +433,13 @@ def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.E
         if heap and n < max_boxes:
             parent = heapq.heappop(heap)[2]
             pending = [evaluate(kid) for kid in _split(parent, _widest(parent))]
+    if worst == -math.inf:  # every box decided at once: report the ratio at r = (1, …, 1)
+        ones = [1.0] * p
+        worst = g.float_ratio(ones)
+        if math.isfinite(worst):
+            worst_s = [g.a[j].float(1.0) for j in range(p)]  # type: ignore[misc]
+        else:
+            worst, worst_s = math.nan, []
     if heap:
         frac = covered / total
         return GainSearchResult(
