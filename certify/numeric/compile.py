@@ -95,7 +95,7 @@ class Evaluator:
             # the input and no per-output broadcast/stack is needed
             buf = np.empty((len(flat), *batch))
             for k, v in enumerate(flat):
-                buf[k] = _real(v)
+                buf[k] = v
         out: dict[str, np.ndarray] = {}
         pos = 0
         for name, shape in zip(self.names, self.shapes):
@@ -117,14 +117,6 @@ class Evaluator:
             pos += k
             out[name] = arr
         return out
-
-
-def _real(v):
-    """A complex value is NaN unless its imaginary part is exactly 0: never cast silently."""
-    if np.iscomplexobj(v):
-        v = np.asarray(v)
-        return np.where(v.imag == 0, v.real, np.nan)
-    return v
 
 
 class _NumPyPrinter(NumPyPrinter):
@@ -151,9 +143,38 @@ class _NumPyPrinter(NumPyPrinter):
 
 def lambdify_numpy(args: Sequence[sp.Symbol], body, *, dummify: bool = False):
     """The one way expressions are compiled: numpy, common subexpressions eliminated, the lean
-    printer (:class:`_NumPyPrinter`).  Every evaluator, integrand and stacked group uses it."""
-    return sp.lambdify(list(args), body, modules="numpy", cse=True, dummify=dummify,
-                       printer=_NumPyPrinter())
+    printer (:class:`_NumPyPrinter`).  Every evaluator, integrand and stacked group uses it.
+
+    Float inputs give complex values only through a non-real constant (``I``, a fractional
+    power of a negative number); such a body is wrapped so that a value with a nonzero
+    imaginary part becomes NaN instead of being cast to its real part."""
+    fn = sp.lambdify(list(args), body, modules="numpy", cse=True, dummify=dummify,
+                     printer=_NumPyPrinter())
+    return _real_valued(fn) if _may_be_complex(body) else fn
+
+
+def _may_be_complex(body) -> bool:
+    items = body if isinstance(body, list | tuple) else [body]
+    for e in items:
+        e = sp.sympify(e)
+        if e.has(sp.I) or any(p.base.is_Number and p.base.is_negative and not p.exp.is_Integer
+                              for p in e.atoms(sp.Pow)):
+            return True
+    return False
+
+
+def _real_valued(fn):
+    def real(v):
+        if np.iscomplexobj(v):
+            v = np.asarray(v)
+            return np.where(v.imag == 0, v.real, np.nan)
+        return v
+
+    def call(*a):
+        out = fn(*a)
+        return [real(v) for v in out] if isinstance(out, list | tuple) else real(out)
+
+    return call
 
 
 def compile_quantities(
@@ -376,7 +397,6 @@ class StackedEvaluator:
             for g, idx in zip(self.groups, idxs):
                 vals = g.fn(*src[idx])  # type: ignore[operator]
                 for v, (q, cols) in zip(vals, g.dest):
-                    v = _real(v)
                     out[q][:, cols] = v.T if np.ndim(v) == 2 else v
         if self._lone is not None:
             ev, _, dest = self._lone
