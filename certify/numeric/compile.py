@@ -144,9 +144,38 @@ class _NumPyPrinter(NumPyPrinter):
 
 def lambdify_numpy(args: Sequence[sp.Symbol], body, *, dummify: bool = False):
     """The one way expressions are compiled: numpy, common subexpressions eliminated, the lean
-    printer (:class:`_NumPyPrinter`).  Every evaluator, integrand and stacked group uses it."""
-    return sp.lambdify(list(args), body, modules="numpy", cse=True, dummify=dummify,
-                       printer=_NumPyPrinter())
+    printer (:class:`_NumPyPrinter`).  Every evaluator, integrand and stacked group uses it.
+
+    Float inputs give complex values only through a non-real constant (``I``, a fractional
+    power of a negative number); such a body is wrapped so that a value with a nonzero
+    imaginary part becomes NaN instead of being cast to its real part."""
+    fn = sp.lambdify(list(args), body, modules="numpy", cse=True, dummify=dummify,
+                     printer=_NumPyPrinter())
+    return _real_valued(fn) if _may_be_complex(body) else fn
+
+
+def _may_be_complex(body) -> bool:
+    items = body if isinstance(body, list | tuple) else [body]
+    for e in items:
+        e = sp.sympify(e)
+        if e.has(sp.I) or any(p.base.is_Number and p.base.is_negative and not p.exp.is_Integer
+                              for p in e.atoms(sp.Pow)):
+            return True
+    return False
+
+
+def _real_valued(fn):
+    def real(v):
+        if np.iscomplexobj(v):
+            v = np.asarray(v)
+            return np.where(v.imag == 0, v.real, np.nan)
+        return v
+
+    def call(*a):
+        out = fn(*a)
+        return [real(v) for v in out] if isinstance(out, list | tuple) else real(out)
+
+    return call
 
 
 def compile_quantities(
