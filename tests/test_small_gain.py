@@ -8,17 +8,19 @@ from fractions import Fraction
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import sympy
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from certify.errors import ProofFileError, UsageError
+from certify.model.parts import S
 from certify.prove.exact import parse_fraction
 from certify.prove.small_gain import (
-    search_small_gain_nonlinear,
     solve_small_gain,
     verify_small_gain,
     verify_small_gain_counterexample,
 )
+from certify.search.small_gain import search_small_gain
 
 
 def _radius(rho, gamma) -> float:
@@ -203,36 +205,28 @@ def test_property_proved_iff_radius_below_one(problem):
 
 
 # ----------------------------------------------------------------------------- nonlinear
-def _lin(c):
-    return lambda s: c * s
-
-
+# Known answers for the branch and bound of certify.search.small_gain (gains in S = s).
 def test_nonlinear_search_linear_gains_agree():
-    rng = np.random.default_rng(1)
-    for c, status in ((0.8, "passed"), (1.2, "falsified")):
-        res = search_small_gain_nonlinear([_lin(1.0), _lin(1.0)], [[None, _lin(c)], [_lin(c), None]], 2, rng)
+    for c, status in ((sympy.Rational(4, 5), "passed"), (sympy.Rational(6, 5), "falsified")):
+        res = search_small_gain([S, S], [[0, c * S], [c * S, 0]])
         assert res.status == status, res.message
-        assert res.worst_ratio == pytest.approx(c, rel=1e-6)
+        if status == "passed":
+            assert res.bound is not None and float(c) - 1e-6 <= res.bound < 1
+        else:
+            assert res.worst_ratio >= 1
 
 
 def test_nonlinear_quadratic_gain_falsified_at_large_scale():
     # gamma(s) = s^2, rho(s) = s: Gamma(A^-1(s)) = (s_2^2, s_1^2) >= s for s = (c, c), c >= 1.
-    res = search_small_gain_nonlinear(
-        [_lin(1.0)] * 2,
-        [[None, lambda s: s * s], [lambda s: s * s, None]],
-        2,
-        np.random.default_rng(0),
-    )
-    assert res.status == "falsified"
+    res = search_small_gain([S, S], [[0, S**2], [S**2, 0]])
+    assert res.status == "falsified", res.message
     assert min(res.worst_s) >= 1 - 1e-9
 
 
-def test_nonlinear_saturating_gain_passes_and_is_seeded():
-    sat = lambda s: 0.4 * s / (1 + s)  # noqa: E731
-    args = ([_lin(1.0)] * 3, [[None if i == j else sat for j in range(3)] for i in range(3)], 3)
-    a = search_small_gain_nonlinear(*args, np.random.default_rng(7), n_rays=30)
-    b = search_small_gain_nonlinear(*args, np.random.default_rng(7), n_rays=30)
-    assert a.status == "passed" and "Not a proof" in a.message
-    assert a.worst_ratio < 1 and a == b
-    # sup of min_i Gamma_i(s)/s_i is 2 * 0.4 = 0.8, approached as s -> 0 along the diagonal
-    assert 0.79 < a.worst_ratio < 0.8
+def test_nonlinear_saturating_gain_passes_with_the_sup_as_bound():
+    # sup over s of min_i Gamma_i(s)/s_i is 2 * 0.4 = 0.8, approached as s -> 0 on the diagonal
+    sat = sympy.Rational(2, 5) * S / (1 + S)
+    res = search_small_gain([S] * 3, [[0 if i == j else sat for j in range(3)] for i in range(3)])
+    assert res.status == "passed", res.message
+    assert res.bound is not None and 0.79 < res.bound < 1
+    assert res == search_small_gain([S] * 3, [[0 if i == j else sat for j in range(3)] for i in range(3)])

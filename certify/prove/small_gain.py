@@ -37,16 +37,14 @@ import flint
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.optimize import brentq, linprog
+from scipy.optimize import linprog
 
 from certify.errors import ProofFileError, UsageError
 from certify.prove.exact import format_fraction, parse_fraction, to_fraction
 from certify.prove.solvers import solve_in_turn
 
 __all__ = [
-    "NonlinearSmallGainResult",
     "SmallGainResult",
-    "search_small_gain_nonlinear",
     "solve_small_gain",
     "verify_small_gain",
     "verify_small_gain_counterexample",
@@ -563,153 +561,3 @@ def verify_small_gain_counterexample(
     if g is None:
         return True, reason or "rho_tilde <= 0"
     return _check_s(g, vec)
-
-
-# --------------------------------------------------------------------------- nonlinear
-@dataclass(frozen=True)
-class NonlinearSmallGainResult:
-    """Outcome of :func:`search_small_gain_nonlinear` — never *proved*.
-
-    ``worst_ratio`` is the largest, over the sampled ``s``, of
-    ``min_{i: s_i > 0} Γ_i(A⁻¹(s)) / s_i``; item (iii) fails at ``s`` iff this is ``≥ 1``
-    (then ``Γ(A⁻¹(s)) ≥ s`` and ``ζᵀΓ(A⁻¹(s)) ≥ ζᵀs`` for every ``ζ > 0``).
-    """
-
-    status: Literal["passed", "falsified", "inconclusive"]
-    message: str
-    worst_ratio: float
-    worst_s: tuple[float, ...]
-    n_evaluated: int
-
-    def __post_init__(self) -> None:
-        if self.status not in ("passed", "falsified", "inconclusive"):
-            raise UsageError(f"status={self.status!r} must be passed, falsified or inconclusive")
-
-
-def _invert_k(f: Callable[[float], float], y: float, xtol: float) -> float:
-    """Solve ``f(x) = y`` for an increasing ``f`` with ``f(0) = 0`` by bracketing + brentq."""
-    if y == 0:
-        return 0.0
-    hi = max(y, 1e-12)
-    for _ in range(400):
-        v = f(hi)
-        if not math.isfinite(v):
-            raise ValueError(f"gain returned {v} at {hi}")
-        if v >= y:
-            break
-        hi *= 2.0
-    else:
-        raise ValueError(f"could not bracket the inverse at {y}: gain is bounded below it")
-    return float(
-        brentq(lambda x: f(x) - y, 0.0, hi, xtol=xtol, rtol=4 * np.finfo(float).eps, maxiter=500)
-    )
-
-
-def search_small_gain_nonlinear(
-    rho_fns: Sequence[Callable[[float], float]],
-    gamma_fns: Sequence[Sequence[Callable[[float], float] | None]],
-    p: int,
-    rng: np.random.Generator,
-    *,
-    n_rays: int = 200,
-    scales: Sequence[float] | None = None,
-    n_refine: int = 200,
-    tol: float = 1e-9,
-) -> NonlinearSmallGainResult:
-    """Search for a violation of Def. 4(iii)/6(iii) with nonlinear class-K gains.
-
-    ``A_i(s) = ρ_i(s) − γ_ii(s)`` (diagonal folded, DESIGN.md correction 2) is inverted
-    numerically; ``Γ_i(r) = Σ_{j≠i} γ_ij(r_j)``.  Rays: the coordinate axes' complement
-    (all-ones), ``p`` near-axis rays and ``n_rays`` Dirichlet directions from ``rng``;
-    scales log-spaced ``1e-3 … 1e3`` by default; then ``n_refine`` random local
-    perturbations of the worst point.  A candidate with ratio ``≥ 1 + tol`` is re-evaluated
-    with a 1000× tighter inverse before being reported *falsified*; ratios within ``tol``
-    of 1 are *inconclusive*; otherwise *passed* on the stated sample.
-    """
-    if p <= 0 or len(rho_fns) != p or len(gamma_fns) != p or any(len(r) != p for r in gamma_fns):
-        raise UsageError(
-            f"need p={p} rho_fns and a {p} x {p} gamma_fns table (None for zero gains)"
-        )
-    if not isinstance(rng, np.random.Generator):
-        raise UsageError("rng must be a numpy Generator, e.g. numpy.random.default_rng(seed)")
-    sc = np.logspace(-3, 3, 13) if scales is None else np.asarray(scales, dtype=float)
-    if np.any(~np.isfinite(sc)) or np.any(sc <= 0):
-        raise UsageError(f"scales={list(sc)!r} must be positive and finite")
-
-    def a_fn(i: int) -> Callable[[float], float]:
-        gi = gamma_fns[i][i]
-        return (lambda x: rho_fns[i](x) - gi(x)) if gi is not None else rho_fns[i]
-
-    afns = [a_fn(i) for i in range(p)]
-
-    def ratio(s: np.ndarray, xtol: float) -> float:
-        r = [_invert_k(afns[j], float(s[j]), xtol) for j in range(p)]
-        vals = []
-        for i in range(p):
-            if s[i] <= 0:
-                continue
-            gi = sum(
-                gamma_fns[i][j](r[j]) for j in range(p) if j != i and gamma_fns[i][j] is not None
-            )
-            vals.append(gi / s[i])
-        out = min(vals)
-        if not math.isfinite(out):
-            raise ValueError(f"non-finite ratio at s={s.tolist()}")
-        return out
-
-    dirs = [np.ones(p)]
-    for i in range(p):
-        d = np.full(p, 1e-3)
-        d[i] = 1.0
-        dirs.append(d)
-    dirs += list(rng.dirichlet(np.ones(p), size=n_rays))
-    worst, worst_s, n = -math.inf, np.ones(p), 0
-    try:
-        for d in dirs:
-            for c in sc:
-                s = c * d / np.max(d)
-                r = ratio(s, 1e-12)
-                n += 1
-                if r > worst:
-                    worst, worst_s = r, s
-        for _ in range(n_refine):
-            s = worst_s * np.exp(rng.normal(0.0, 0.3, size=p))
-            r = ratio(s, 1e-12)
-            n += 1
-            if r > worst:
-                worst, worst_s = r, s
-        if worst >= 1 + tol:
-            r2 = ratio(worst_s, 1e-15)
-            if r2 >= 1 + tol:
-                return NonlinearSmallGainResult(
-                    "falsified",
-                    f"at s={worst_s.tolist()} every component has Gamma_i(A^-1(s)) >= s_i "
-                    f"(min ratio {r2:.9g}, re-evaluated with a tighter inverse), so "
-                    "zeta^T Gamma(A^-1(s)) >= zeta^T s for every zeta > 0",
-                    r2,
-                    tuple(worst_s.tolist()),
-                    n,
-                )
-            worst = r2
-    except (ValueError, ArithmeticError) as exc:
-        return NonlinearSmallGainResult(
-            "inconclusive", f"gain evaluation failed: {exc}", worst, tuple(worst_s.tolist()), n
-        )
-    if worst > 1 - tol:
-        return NonlinearSmallGainResult(
-            "inconclusive",
-            f"worst ratio {worst:.12g} is within tol={tol} of 1",
-            worst,
-            tuple(worst_s.tolist()),
-            n,
-        )
-    return NonlinearSmallGainResult(
-        "passed",
-        f"no violating s among {n} samples (rays x scales "
-        f"{float(sc.min()):.3g}..{float(sc.max()):.3g} "
-        f"+ local refinement); worst ratio min_i Gamma_i(A^-1(s))/s_i = {worst:.6g} < 1 at "
-        f"s={worst_s.tolist()}. Not a proof.",
-        worst,
-        tuple(worst_s.tolist()),
-        n,
-    )
