@@ -48,8 +48,9 @@ def _child(kind: str, size: int, samples: int, chunk: int, workers: int, trace: 
     import tracemalloc
 
     sys.path.insert(0, str(ROOT))
-    from certify.conditions import distributed, local
+    from certify.conditions import distributed
     from certify.conditions.base import CheckSettings
+    from certify.conditions.local import plan as local
     from certify.model.loader import load_model
 
     if trace:
@@ -74,12 +75,12 @@ def _child(kind: str, size: int, samples: int, chunk: int, workers: int, trace: 
         return run
 
     # in-process time per stage (with --workers the stages run in the workers: not seen here)
-    for name, k in local._KINDS.items():
+    for name, k in local.REDUCERS.items():
         for stage, meth in (("sampling", "reduce"), ("search", "finish"), ("results", "results")):
             setattr(k, meth, timed(f"{name} {stage}", getattr(k, meth)))
     # drawing a block's histories runs before any kind's reduce: its own stage
-    local._draw = timed("drawing", local._draw)
-    local._small_gain = timed("mclf.small_gain", local._small_gain)
+    local.draw_units = timed("drawing", local.draw_units)
+    local.small_gain_result = timed("mclf.small_gain", local.small_gain_result)
     local.structures = timed("structures", local.structures)
     # restricted kinds (figures comparable with older runs): the rest is listed as not checked
     rep = distributed.check_local_report(model, settings, workers=workers or None, chunk=chunk,

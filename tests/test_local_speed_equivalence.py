@@ -12,15 +12,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from certify.conditions import local as L
-from certify.conditions.local import SIGMA_STOP, _es, _shell, _trusted
+from certify.conditions.local.arrays import smallest as _smallest
+from certify.conditions.local.arrays import trusted_history as _trusted
+from certify.conditions.local.dscp import to_shell as _shell
+from certify.conditions.local.es import LAMBDA, SIGMA_STOP
+from certify.conditions.local.es import evolve as _es
 from certify.conditions.lyapunov import deviation_norm as _deviation
 from certify.conditions.lyapunov import row_max as _rowmax
 from certify.numeric.history import History
 
 
-def _ref_es(objective, L_, R, P, lo, hi, streams, iters, lam=L.LAMBDA, repair=None, centre=None):
-    """:func:`certify.conditions.local._es` before its buffers (one temporary per operation)."""
+def _ref_es(objective, L_, R, P, lo, hi, streams, iters, lam=LAMBDA, repair=None, centre=None):
+    """:func:`certify.conditions.local.es.evolve` before its buffers (one temporary per operation)."""
     B = L_.shape[0]
     rows0 = np.arange(B)
     L_, R, P = repair(L_, R, P, rows0) if repair is not None else (L_.copy(), R.copy(), P.copy())
@@ -139,7 +142,7 @@ def test_search_explores_exactly_as_before(with_repair, objective):
                   repair=repair_old if with_repair else None)
     for a, b in zip(new, old):
         assert np.array_equal(a, b)
-    assert np.array_equal(L._es(objective(c), L0, R0, P0, lo, hi, streams(), 0)[0], L0)  # no steps
+    assert np.array_equal(_es(objective(c), L0, R0, P0, lo, hi, streams(), 0)[0], L0)  # no steps
 
 
 def test_shell_in_place_and_row_maxima_are_the_plain_floats():
@@ -200,7 +203,7 @@ def test_smallest_per_cell_is_lexsorts_order():
         cs = cell[order]
         first = np.r_[0, np.nonzero(cs[1:] != cs[:-1])[0] + 1] if order.size else order
         ends = np.r_[first[1:], order.size]
-        for k, (c, rows) in enumerate(L._smallest(cell, value, key, 3)):
+        for k, (c, rows) in enumerate(_smallest(cell, value, key, 3)):
             pos = first + k
             pos = pos[pos < ends]
             assert np.array_equal(c, cs[pos]) and np.array_equal(rows, order[pos])

@@ -1,0 +1,190 @@
+"""``mclf.decrease[i]`` (Def. 4(ii), eq. (5)) checked locally."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from certify.conditions.base import (
+    CheckSettings,
+    ConditionResult,
+    history_counterexample,
+    relative_violation,
+    within_tolerance,
+)
+from certify.conditions.local.arrays import (
+    KEEP,
+    UNIT_INSTANCES,
+    Best,
+    Partial,
+    boxed,
+    count_rows,
+    evaluate_margin,
+    fmt,
+    hist_data,
+    hist_of,
+    nonzero_rows,
+)
+from certify.conditions.local.common import (
+    Budget,
+    block_rng,
+    concat,
+    instance_model,
+    instance_result,
+    rename_cache,
+    rename_cex,
+)
+from certify.conditions.local.es import SEARCH_STEPS, evolve
+from certify.conditions.lyapunov import (
+    relative_margin,
+)
+from certify.conditions.reeval import reevaluate
+
+
+# --------------------------------------------------------------------------- mclf.decrease
+class Decrease:
+    """Def. 4(ii), eq. (5), with :class:`~certify.conditions.lyapunov.DecreaseCondition`'s margin."""
+
+    kind = "mclf.decrease"
+
+    def total(self, settings: CheckSettings) -> int:
+        return settings.samples
+
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> Partial:
+        hist = boxed(h, st.lo[inst], st.hi[inst])
+        m, scale, ok, moved = evaluate_margin(st, hist, inst, settings.nodes)
+        valid = ok & nonzero_rows(st, moved, inst)
+        finite = valid & np.isfinite(m)
+        r = inst - i0
+        rel = np.where(finite, relative_margin(m, scale), np.inf)
+        return Partial(
+            {"valid": count_rows(N, r, valid), "nan": count_rows(N, r, valid & ~np.isfinite(m)),
+             "projfail": count_rows(N, r, ~ok),
+             "equal": count_rows(N, r, valid & within_tolerance(m, scale, settings))},
+            {"worst": Best.rows(N, 1, 1, r, 0, np.where(finite, m, np.inf), samp, {}),
+             "cand": Best.rows(N, 1, KEEP, r, 0, rel, samp, hist_data(moved, st.instants))},
+        )
+
+    def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
+        """Re-check the kept samples and search from them, for the blocks ``items`` at once."""
+        ds, insts, streams = [], [], []
+        for ib, part in items:
+            cand = part.best["cand"]
+            ii, kk = np.nonzero(cand.value[:, 0, :] < np.inf)
+            ds.append({n: a[:, 0][ii, kk] for n, a in cand.data.items()})
+            insts.append(ii + ib * UNIT_INSTANCES)
+            streams.append((block_rng(settings, st, "search", ib), ii.size))
+        d = {n: np.concatenate([x[n] for x in ds]) for n in ("left", "right", "points")}
+        inst = np.concatenate(insts)
+        found: list[tuple[np.ndarray, dict]] = []  # (instances, history data) to confirm
+        if inst.size:  # the kept samples, re-evaluated as they were stored (already on the set)
+            h = hist_of(d, st.edges, st.instants)
+            m, s, ok, _ = evaluate_margin(st, h, inst, settings.nodes, project=False)
+            v = np.nonzero(ok & relative_violation(m, s, settings))[0]
+            found.append((inst[v], {n: a[v] for n, a in d.items()}))
+        searching = bool(settings.search and inst.size)
+        if searching:
+
+            def objective(L, R, P, rows):
+                hh = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+                m, sc, ok, _ = evaluate_margin(st, hh, inst[rows], settings.nodes)
+                v = relative_margin(m, sc)
+                return np.where(ok & nonzero_rows(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
+
+            L, R, P, _ = evolve(objective, d["left"], d["right"], d["points"], st.lo[inst], st.hi[inst],
+                                streams, min(settings.search_iterations, SEARCH_STEPS), centre=st.x_eq[inst])
+            best = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+            m, s, ok, moved = evaluate_margin(st, best, inst, settings.nodes)
+            viol = ok & np.isfinite(m) & relative_violation(m, s, settings) & nonzero_rows(st, moved, inst)
+            v = np.nonzero(viol)[0]
+            found.append((inst[v], hist_data(moved, st.instants, v)))
+        vi = np.concatenate([f[0] for f in found]) if found else np.zeros(0, np.int64)
+        order = np.argsort(vi, kind="stable")  # per instance: sampled first, then searched
+        vi = vi[order]
+        vd = {n: np.concatenate([f[1][n] for f in found])[order] for n in ("left", "right", "points")} \
+            if found else {}
+        outs = []
+        for ib, part in items:
+            i0 = ib * UNIT_INSTANCES
+            N = part.counts["valid"].size
+            sel = (vi >= i0) & (vi < i0 + N)
+            mine = inst[(inst >= i0) & (inst < i0 + N)] - i0
+            outs.append({
+                "valid": part.counts["valid"], "nan": part.counts["nan"], "projfail": part.counts["projfail"],
+                "equal": part.counts["equal"], "worst": part.best["worst"].value[:, 0, 0],
+                "wrel": part.best["cand"].value[:, 0, 0],
+                "searched": (np.bincount(mine, minlength=N).astype(np.int64) if searching
+                             else np.zeros(N, np.int64)),
+                "viol_inst": vi[sel], **{f"viol_{n}": a[sel] for n, a in vd.items()}})
+        return outs
+
+    def results(self, model, st, outs, settings) -> list[ConditionResult]:
+        o = concat(outs)
+        viol = {}
+        if o["viol_inst"].size:
+            for r, k in enumerate(o["viol_inst"]):
+                viol.setdefault(int(k), []).append(r)
+        budget = Budget()
+        renames = rename_cache(st)
+        out = []
+        for k, name in enumerate(st.instances):
+            samples = int(o["valid"][k])
+            worst = float(o["worst"][k]) if np.isfinite(o["worst"][k]) else None
+            nb = ", ".join(st.slots[k])
+            ev = {"domain": st.domain, "samples": samples, "search_starts": int(o["searched"][k]),
+                  "search": "conditions.local (1+λ)-ES, batched over an instance block",
+                  "equality_cases": int(o["equal"][k]), "projection_failures": int(o["projfail"][k])}
+
+            def result(status, n, worst_, message, cex=None, k=k, name=name, ev=ev):
+                return instance_result(st, self.kind, name, k, status, n, worst_, message, cex, ev)
+
+            res = None
+            unconfirmed = []
+            rows = viol.get(k, [])[:4]
+            if rows and not budget.take():
+                unconfirmed.append(budget.reason)
+                rows = []
+            for r in rows:
+                h = hist_of({n: o[f"viol_{n}"][[r]] for n in ("left", "right", "points")}, st.edges,
+                            st.instants)
+                nbm = instance_model(st, k)
+                own_syms = [nbm.features.states[s] for s in st.own_states]
+                re = reevaluate(nbm, st.margin, st.scale, h, settings, constraint=st.constraint,
+                                variables=own_syms if st.constraint else ())
+                if re.violated:
+                    cex = history_counterexample(nbm, re.history, float(re.fine_margin), re.hp_margin,
+                                                 re.features, {"reevaluation": re.detail})
+                    on = " on {b_i = 0}" if st.constraint else ""
+                    res = result("falsified", samples,
+                                 min(re.hp_margin, worst if worst is not None else re.hp_margin),
+                                 f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
+                                 f"(tolerance {re.tolerance:.3g}) on a history of the neighbourhood "
+                                 f"({nb}); {re.detail}", rename_cex(cex, model, st, k, renames))
+                    break
+                unconfirmed.append(re.detail)
+            if res is None:
+                pf = int(o["projfail"][k])
+                proj = (f" ({pf} samples whose projection onto {{b_i = 0}} did not converge were dropped)"
+                        if pf else "")
+                if unconfirmed:
+                    res = result("inconclusive", samples, worst, "inconclusive: float violations not "
+                                 f"confirmed by independent re-evaluation: {unconfirmed[0]}")
+                elif o["nan"][k]:
+                    res = result("inconclusive", samples, worst, f"inconclusive: margin is NaN/inf on "
+                                 f"{int(o['nan'][k])} of {samples} histories (NaN is never a pass)")
+                elif samples == 0:
+                    res = result("inconclusive", 0, None,
+                                 f"inconclusive: no sample reached the domain {st.domain}{proj}")
+                else:
+                    eq = int(o["equal"][k])
+                    note = (f"; note: equality within tolerance on {eq} nonzero histories — the non-strict "
+                            "form of (5) is checked (DESIGN.md §1 item 11)" if eq else "")
+                    search = (f" + {int(o['searched'][k])} local searches × "
+                              f"{min(settings.search_iterations, SEARCH_STEPS)} steps"
+                              if settings.search and o["searched"][k] else "")
+                    res = result("passed", samples, worst,
+                                 f"passed: {samples} histories of the neighbourhood ({nb}) on {st.domain}"
+                                 f"{search}; worst margin {fmt(worst)}; worst relative margin m/scale = "
+                                 f"{fmt(float(o['wrel'][k]))}{proj}{note}")
+            out.append(res)
+        return out
+

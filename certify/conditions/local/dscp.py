@@ -1,0 +1,240 @@
+"""``dscp[i]`` (Def. 5) checked locally."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from certify.conditions.base import (
+    CheckSettings,
+    ConditionResult,
+    history_counterexample,
+)
+from certify.conditions.local.arrays import (
+    KEEP,
+    UNIT_INSTANCES,
+    Best,
+    Partial,
+    boxed,
+    count_rows,
+    hist_data,
+    hist_of,
+    outputs,
+)
+from certify.conditions.local.common import (
+    Budget,
+    block_rng,
+    concat,
+    instance_model,
+    instance_result,
+    rename_cache,
+    rename_cex,
+)
+from certify.conditions.local.es import SEARCH_STEPS, evolve
+from certify.conditions.lyapunov import (
+    DSCP_DELTAS,
+    dscp_curve_text,
+    dscp_effort,
+    dscp_epsilon_margin,
+    dscp_samples_per_shell,
+    dscp_surrogate,
+    dscp_verdict,
+    row_max,
+)
+from certify.conditions.reeval import reevaluate
+
+
+# --------------------------------------------------------------------------- dscp
+def to_shell(L, R, P, c, lo, hi, target=None, inplace=False):
+    """Rescale deviations from ``c`` (``(B, n)``) so ``‖φ − c‖ ∈ [lo, hi]`` (``target`` if given).
+
+    :meth:`DSCPCondition._shell` with a centre per row, on the arrays of a batch (this runs
+    on every sample and every search proposal): ``inplace`` overwrites ``L``, ``R``, ``P``
+    (fresh arrays of the caller's) instead of allocating deviation arrays — the same floats."""
+    cc, cp = c[:, :, None], c[:, None, :]
+    if inplace:
+        L -= cc
+        R -= cc
+        P -= cp
+        dL, dR, dP = L, R, P
+    else:
+        dL, dR, dP = L - cc, R - cc, P - cp
+    # the largest squared norm of the pieces' ends and the point values (maxima are exact:
+    # one over both end arrays, by column halves — see row_max)
+    n2 = row_max(np.maximum(np.einsum("bnp,bnp->bp", dL, dL), np.einsum("bnp,bnp->bp", dR, dR)))
+    n2 = np.maximum(n2, row_max(np.einsum("btn,btn->bt", dP, dP)))
+    nrm = np.sqrt(n2)
+    if target is None:
+        target = np.clip(nrm, lo, hi)
+    t = np.where(nrm > 0, target / np.where(nrm > 0, nrm, 1.0), 0.0)
+    for d, cen in ((dL, cc), (dR, cc), (dP, cp)):
+        if d.flags.c_contiguous:  # one factor per row over a row's n·P values (a faster loop)
+            d2 = d.reshape(d.shape[0], math.prod(d.shape[1:]))
+            d2 *= t[:, None]
+        else:
+            d *= t[:, None, None]
+        d += cen
+    return dL, dR, dP
+
+
+class DSCP:
+    """Def. 5 by :class:`~certify.conditions.lyapunov.DSCPCondition`'s rules (class docstring)."""
+
+    kind = "dscp"
+
+    @staticmethod
+    def per(settings: CheckSettings) -> int:
+        return dscp_samples_per_shell(settings)
+
+    def total(self, settings: CheckSettings) -> int:
+        return self.per(settings) * len(DSCP_DELTAS)
+
+    @staticmethod
+    def starts(settings: CheckSettings) -> int:
+        return min(KEEP, max(1, settings.search_starts // 4))
+
+    @staticmethod
+    def iters(settings: CheckSettings) -> int:
+        return max(1, min(settings.search_iterations, SEARCH_STEPS) // 4) if settings.search else 0
+
+    def _eval(self, st, L, R, P, inst, settings):
+        h = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+        o, _ = outputs(st, h, inst, settings.nodes)
+        return o
+
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> Partial:
+        per, G = self.per(settings), len(DSCP_DELTAS)
+        g = samp // per
+        d = np.asarray(DSCP_DELTAS)[g]
+        base = boxed(h, st.x_eq[inst] - 1.0, st.x_eq[inst] + 1.0)
+        # log-uniform radius in [δ/10, δ]: each unit's generator continues after its histories
+        u = np.concatenate([rg.random(size) for rg, size in units])
+        target = d * 10.0 ** (-u)
+        d0 = hist_data(base, st.instants)  # fresh arrays (the boxed batch's), rescaled in place
+        L, R, P = to_shell(d0["left"], d0["right"], d0["points"], st.x_eq[inst], d / 10, d, target,
+                           inplace=True)
+        o = self._eval(st, L, R, P, inst, settings)
+        r = dscp_effort(o, settings)
+        rr = np.where(np.isnan(r), -np.inf, r)
+        rel = inst - i0
+        data = {"left": L, "right": R, "points": P}
+        return Partial({"nan": count_rows(N, rel, np.isnan(r)),
+                        "rows": count_rows(N, rel, np.ones(r.size, bool))},
+                       {"rmax": Best.rows(N, G, 1, rel, g, -rr, samp, data),
+                        "sur": Best.rows(N, G, self.starts(settings), rel, g, -dscp_surrogate(o, settings),
+                                         samp, data)})
+
+    def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
+        """Search every shell of the blocks ``items`` in one batch (each block its own stream)."""
+        deltas = np.asarray(DSCP_DELTAS)
+        G = deltas.size
+        curves = [-part.best["rmax"].value[:, :, 0] for _, part in items]  # empty shell: −inf
+        lasts = [{n: a[:, -1, 0].copy() for n, a in part.best["rmax"].data.items()} for _, part in items]
+        iters = self.iters(settings)
+        if iters:
+            rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []  # (instance, shell, slot, block)
+            streams = []
+            for b, (ib, part) in enumerate(items):
+                ii, gg, kk = np.nonzero(part.best["sur"].value < np.inf)
+                rows.append((ii, gg, kk, b))
+                streams.append((block_rng(settings, st, "search", ib), ii.size))
+            blk = np.concatenate([np.full(r[0].size, r[3]) for r in rows])
+            if blk.size:
+                loc = np.concatenate([r[0] for r in rows])  # instance within its block
+                g = np.concatenate([r[1] for r in rows])
+                inst = loc + np.asarray([items[b][0] for b in range(len(items))])[blk] * UNIT_INSTANCES
+                data = {n: np.concatenate([items[b][1].best["sur"].data[n][ii, gg, kk]
+                                           for ii, gg, kk, b in rows])
+                        for n in ("left", "right", "points")}
+                c, d = st.x_eq[inst], deltas[g]
+
+                def objective(L, R, P, rws):
+                    v = -dscp_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
+                    return np.where(np.isnan(v), np.inf, v)
+
+                def repair(L, R, P, rws):  # evolve hands over arrays of its own
+                    return to_shell(L, R, P, c[rws], d[rws] / 10, d[rws], inplace=True)
+
+                L, R, P, _ = evolve(objective, data["left"], data["right"], data["points"],
+                                    c - 2 * d[:, None], c + 2 * d[:, None], streams, iters, repair=repair,
+                                    centre=c)
+                sr = dscp_effort(self._eval(st, L, R, P, inst, settings), settings)
+                sr = np.where(np.isnan(sr), -np.inf, sr)
+                # per (instance, shell), its best search end (first on ties), kept if strictly better
+                cell = inst * G + g
+                order = np.lexsort((np.arange(cell.size), -sr, cell))
+                first = order[np.r_[True, cell[order][1:] != cell[order][:-1]]]
+                for r in first:
+                    b, i, gi = int(blk[r]), int(loc[r]), int(g[r])
+                    if sr[r] > curves[b][i, gi]:
+                        curves[b][i, gi] = sr[r]
+                        if gi == G - 1:
+                            for n, a in (("left", L), ("right", R), ("points", P)):
+                                lasts[b][n][i] = a[r]
+        return [{"curve": cv, "nan": part.counts["nan"], "rows": part.counts["rows"],
+                 **{f"last_{n}": a for n, a in last.items()}}
+                for cv, last, (_, part) in zip(curves, lasts, items)]
+
+    def results(self, model, st, outs, settings) -> list[ConditionResult]:
+        o = concat(outs)
+        lt = st.terms
+        per, iters = self.per(settings), self.iters(settings)
+        budget = Budget()
+        renames = rename_cache(st)
+        out = []
+        for k, name in enumerate(st.instances):
+            cv = o["curve"][k]
+            curve = [float(x) for x in cv]
+            total, nan_total = int(o["rows"][k]), int(o["nan"][k])
+            nb = ", ".join(st.slots[k])
+            ev = {"deltas": list(DSCP_DELTAS), "sup_r": curve, "samples_per_shell": per,
+                  "search_steps_per_shell": iters}
+
+            def result(status, n_, worst_, message, cex=None, k=k, name=name, ev=ev):
+                return instance_result(st, self.kind, name, k, status, n_, worst_, message, cex, ev)
+
+            txt = dscp_curve_text(curve)
+            if nan_total:
+                out.append(result("inconclusive", total, None, f"inconclusive: r_i is NaN on {nan_total} of "
+                                  f"{total} histories; sup r(δ) = {txt}"))
+                continue
+            verdict = dscp_verdict(curve)  # DSCPCondition's rule on the curve
+            if verdict.status == "passed":
+                out.append(result("passed", total, -float(cv[-1]),
+                                  f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] of the neighbourhood ({nb}) "
+                                  f"falls towards 0 ({total} histories, {iters} search steps per shell): "
+                                  f"{txt}"))
+                continue
+            if verdict.status == "bounded":
+                eps = verdict.epsilon
+                assert eps is not None
+                if not budget.take():
+                    out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
+                                      f"looks bounded away from 0; {budget.reason}"))
+                    continue
+                margin, scale = dscp_epsilon_margin(eps, st.exprs["a"], st.exprs["bn"], lt.scale)
+                nbm = instance_model(st, k)
+                h = hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
+                            st.instants)
+                # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
+                re = reevaluate(nbm, margin, scale, h, replace(settings, abs_tol=0.0))
+                if re.violated:
+                    cex = history_counterexample(nbm, re.history, curve[-1], re.hp_margin, re.features,
+                                                 {"reevaluation": re.detail, "epsilon": eps, "sup_r": curve})
+                    cex = rename_cex(cex, model, st, k, renames)
+                    out.append(result(
+                        "falsified", total, -curve[-1],
+                        f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < "
+                        f"a_i); for ε = {eps:.3g} no δ works — at ‖φ‖ ≤ 1e-8 a history of the neighbourhood "
+                        f"({nb}) needs |u| > ε ({re.detail})", cex))
+                    continue
+                out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
+                                  "looks bounded away from 0 but the worst history was not confirmed "
+                                  f"({re.detail})"))
+                continue
+            out.append(result("inconclusive", total, -curve[-1], "inconclusive: sup r_i(δ) neither falls by "
+                              f"10³ nor stays bounded away from 0: {txt}"))
+        return out
+
