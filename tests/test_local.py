@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from certify.conditions import lyapunov, small_gain
+from certify.conditions import lyapunov, rules, small_gain
 from certify.conditions.base import CheckSettings
 from certify.conditions.local import LOCAL_KINDS, check_family_local, structures
 from certify.model.loader import load_model, loads_model
@@ -188,7 +188,7 @@ def test_bounds_definiteness_and_dscp_curve_evidence():
 
 
 def test_verdict_rules_are_the_full_checkers_functions():
-    """One implementation of each rule: local checking decides by lyapunov's array-level rules."""
+    """One implementation of each rule: local checking decides by the full checker's array-level rules."""
     from certify.conditions.local import bounds, decrease, dscp, structure
 
     parts = (bounds, decrease, dscp, structure)
@@ -197,20 +197,20 @@ def test_verdict_rules_are_the_full_checkers_functions():
                  "bounds_equilibrium_fails", "bounds_strata", "bounds_sphere_points", "relative_margin"):
         users = [m for m in parts if hasattr(m, name)]
         assert users, name
-        assert all(getattr(m, name) is getattr(lyapunov, name) for m in users), name
+        assert all(getattr(m, name) is getattr(rules, name) for m in users), name
     assert not any(hasattr(m, "_effort") or hasattr(m, "_surrogate") for m in parts)
     # known answers of the curve rule (Def. 5): falls by 10³ and not rising at the end — passed;
     # bounded away over the last three shells — ε = ½ min of them; else neither
     falls = [1.0 * 10.0 ** -k for k in range(9)]
-    assert lyapunov.dscp_verdict(falls).status == "passed"
-    assert lyapunov.dscp_verdict([0.0] * 9).status == "passed"
-    v = lyapunov.dscp_verdict([1.0] * 6 + [0.4, 0.5, 0.6])
+    assert rules.dscp_verdict(falls).status == "passed"
+    assert rules.dscp_verdict([0.0] * 9).status == "passed"
+    v = rules.dscp_verdict([1.0] * 6 + [0.4, 0.5, 0.6])
     assert v.status == "bounded" and v.epsilon == 0.2
-    assert lyapunov.dscp_verdict([1.0] * 8 + [np.inf]).epsilon == 0.5  # inf: b_i = 0 < a_i
-    assert lyapunov.dscp_verdict([1.0] * 6 + [0.01] * 3).status == "neither"
-    assert lyapunov.bounds_radial_growth([1.0, 1e6, 1e12]) and not lyapunov.bounds_radial_growth([1, 2, 3])
-    assert [q for _, q in lyapunov.bounds_checks(None, None)] == ["V", "V2"]
-    assert [q for _, q in lyapunov.bounds_checks(sp.Symbol("a"), sp.Symbol("b"))] == ["lo", "hi"]
+    assert rules.dscp_verdict([1.0] * 8 + [np.inf]).epsilon == 0.5  # inf: b_i = 0 < a_i
+    assert rules.dscp_verdict([1.0] * 6 + [0.01] * 3).status == "neither"
+    assert rules.bounds_radial_growth([1.0, 1e6, 1e12]) and not rules.bounds_radial_growth([1, 2, 3])
+    assert [q for _, q in rules.bounds_checks(None, None)] == ["V", "V2"]
+    assert [q for _, q in rules.bounds_checks(sp.Symbol("a"), sp.Symbol("b"))] == ["lo", "hi"]
 
 
 def test_same_model_from_another_path_gives_the_same_results(tmp_path):

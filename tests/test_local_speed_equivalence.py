@@ -17,8 +17,8 @@ from certify.conditions.local.arrays import trusted_history as _trusted
 from certify.conditions.local.dscp import to_shell as _shell
 from certify.conditions.local.es import LAMBDA, SIGMA_STOP
 from certify.conditions.local.es import evolve as _es
-from certify.conditions.lyapunov import deviation_norm as _deviation
-from certify.conditions.lyapunov import row_max as _rowmax
+from certify.conditions.rules import deviation_norm as _deviation
+from certify.conditions.rules import row_max as _rowmax
 from certify.numeric.history import History
 
 

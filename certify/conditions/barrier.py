@@ -46,6 +46,7 @@ from certify.conditions.base import (
     relative_violation,
 )
 from certify.conditions.reeval import reevaluate
+from certify.conditions.rules import is_zero
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features, region_box, sample_histories
@@ -322,9 +323,7 @@ def _counterexample(model: Model, h: History, margin: float, re_margin: float, f
 
 # --------------------------------------------------------------------------- conditions
 def _numeric_zero(model: Model, M: sp.ImmutableMatrix) -> bool:
-    from certify.conditions.lyapunov import _is_zero  # random points first, simplify only if needed
-
-    return all(_is_zero(model, e) for e in M)
+    return all(is_zero(model, e) for e in M)  # random points first, simplify only if needed
 
 
 class _BarrierCondition(SampledCondition):

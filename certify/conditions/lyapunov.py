@@ -16,11 +16,10 @@ tolerance on a nonzero history is reported as a note, never as a failure.
 
 from __future__ import annotations
 
-import importlib
 import math
-from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
+import mpmath
 import numpy as np
 import sympy as sp
 
@@ -33,47 +32,38 @@ from certify.conditions.base import (
     relative_violation,
     within_tolerance,
 )
-from certify.conditions.reeval import reevaluate
+from certify.conditions.reeval import history_features_mp, reevaluate
+from certify.conditions.rules import (
+    BOUNDS_RAYS,
+    BOUNDS_SHELLS,
+    BOUNDS_SPHERES,
+    DSCP_DELTAS,
+    bounds_check_scale,
+    bounds_checks,
+    bounds_equilibrium_fails,
+    bounds_radial_growth,
+    bounds_sphere_points,
+    bounds_strata,
+    deviation_norm,
+    dscp_curve_text,
+    dscp_effort,
+    dscp_epsilon_margin,
+    dscp_samples_per_shell,
+    dscp_surrogate,
+    dscp_verdict,
+    fmt,
+    is_zero,
+    relative_margin,
+    where_text,
+)
 from certify.model.system import Model, S, Subsystem
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
+from certify.search.evolution import local_search
+from certify.search.optimize import minimize_margin
 from certify.search.project import Constraint, project
 
-__all__ = [
-    "BOUNDS_RAYS",
-    "BOUNDS_SHELLS",
-    "BOUNDS_SPHERES",
-    "DSCP_DELTAS",
-    "BoundsCondition",
-    "DSCPCondition",
-    "DSCPVerdict",
-    "DecreaseCondition",
-    "bounds_check_scale",
-    "bounds_checks",
-    "bounds_equilibrium_fails",
-    "bounds_radial_growth",
-    "bounds_sphere_points",
-    "bounds_strata",
-    "conditions",
-    "deviation_norm",
-    "dscp_curve_text",
-    "dscp_effort",
-    "dscp_epsilon_margin",
-    "dscp_samples_per_shell",
-    "dscp_surrogate",
-    "dscp_verdict",
-    "local_search",
-    "relative_margin",
-    "row_max",
-]
-
-#: DSCP shells ‖φ − x*‖ ∈ [δ/10, δ] for δ = 10⁰ … 10⁻⁸ (issue 3).
-DSCP_DELTAS = tuple(10.0 ** -k for k in range(9))
-#: bounds: sample shells ``|x − x*| ≤ r`` beside the region, spheres on which ``V_i1 > 0`` is
-#: checked, and the radii of the growth check along rays
-BOUNDS_SHELLS = (1e-3, 1e-1, 10.0)
-BOUNDS_SPHERES = (1e-2, 1e-1, 1.0, 10.0, 1e3)
-BOUNDS_RAYS = (1.0, 1e3, 1e6)
+__all__ = ["BoundsCondition", "DSCPCondition", "DecreaseCondition", "conditions"]
 
 
 def conditions(model: Model) -> list[Condition]:
@@ -86,198 +76,7 @@ def conditions(model: Model) -> list[Condition]:
     return out
 
 
-# --------------------------------------------------------------------------- rules
-# The conditions' rules on evaluated arrays and curves.  The classes below and the local
-# checker (certify.conditions.local, which evaluates the same quantities on a subsystem's
-# neighbourhood for 10⁴ instances at once) both decide by these, so the two cannot drift.
-
-def row_max(a: np.ndarray) -> np.ndarray:
-    """``a.max(axis=1)`` of a 2-D array, by halving the columns.
-
-    numpy reduces a short row at a time (``(B, 2).max(axis=1)`` costs as much as 10⁶
-    elementwise maxima); elementwise maxima of column halves give the same values (a
-    maximum is exact, NaN propagates either way)."""
-    while a.shape[1] > 1:
-        h = a.shape[1] // 2
-        m = np.maximum(a[:, :h], a[:, h:2 * h])
-        if a.shape[1] % 2:
-            m[:, :1] = np.maximum(m[:, :1], a[:, 2 * h:])
-        a = m
-    return a[:, 0]
-
-
-def deviation_norm(hist: History, idx: Sequence[int], centre: np.ndarray) -> np.ndarray:
-    """``sup_θ |φ_S(θ) − c|`` (Euclidean over the states ``idx``, model order) of every history.
-
-    ``centre`` is ``(|S|,)`` or one per row, ``(B, |S|)``.  Pieces are linear, so the ends
-    and the point values suffice: the largest squared distance, then one square root (``√``
-    is monotone and correctly rounded — the value of the largest of the square roots).
-    ``> 0`` is the domain ``φ_i ≠ x_i*`` of (5); the bounds' ``α2`` and the DSCP shells
-    read the norm itself."""
-    idx = list(idx)
-    c = np.asarray(centre, dtype=float)
-    c = c if c.ndim == 2 else c[None, :]
-    c3 = c[:, :, None]
-    sq = [((e - c3) ** 2).sum(axis=1) for e in (hist.left[:, idx, :], hist.right[:, idx, :])]
-    out = row_max(np.maximum(*sq))
-    for v in hist.points.values():
-        out = np.maximum(out, ((v[:, idx] - c) ** 2).sum(axis=1))
-    return np.sqrt(out)
-
-
-def relative_margin(m: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """``m / max(|scale|, 10⁻³⁰⁰)``: the decrease margin relative to its terms (ranking, search)."""
-    with np.errstate(all="ignore"):
-        return m / np.maximum(np.abs(scale), 1e-300)
-
-
-def dscp_samples_per_shell(settings: CheckSettings) -> int:
-    """Histories sampled per DSCP shell (at least 64)."""
-    return max(64, settings.samples // len(DSCP_DELTAS))
-
-
-def dscp_effort(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
-    """``r_i = max(a_i, 0)/|b_i|`` from evaluated ``a``, ``bn = |b_i|`` and ``scale``.
-
-    ``+inf`` where ``b_i = 0 < a_i``; NaN stays NaN.  Relative tolerance only: on shells
-    down to 1e-8 the terms are ~δ², far below abs_tol, and an absolute floor would zero
-    r_i there (a false pass).  ``scale = 0`` ⇒ ``a_i = 0`` exactly.
-    """
-    a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
-    a = np.where(np.isfinite(o["a"]), a, np.nan)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(a > 0, a / o["bn"], 0.0)
-    return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
-
-
-def dscp_surrogate(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndarray:
-    """The smooth search objective for ``r_i``: ``a_i/(|b_i| + rel_tol·scale)`` (defined where
-    ``a_i ≤ 0`` too, and the relative ``a_i`` where ``b_i ≡ 0``)."""
-    with np.errstate(all="ignore"):
-        return o["a"] / (o["bn"] + settings.rel_tol * np.abs(o["scale"]) + 1e-300)
-
-
-@dataclass(frozen=True)
-class DSCPVerdict:
-    """What the curve ``δ ↦ sup r_i`` says (:func:`dscp_verdict`).
-
-    ``status``: ``"passed"`` (falls towards 0), ``"bounded"`` (bounded away from 0: falsified
-    once a history of the smallest shell re-evaluates with ``r_i > epsilon``) or
-    ``"neither"`` (inconclusive)."""
-
-    status: str
-    epsilon: float | None = None
-
-
-def dscp_verdict(curve: Sequence[float]) -> DSCPVerdict:
-    """Def. 5's rule on the sup-r curve over :data:`DSCP_DELTAS` (no NaN in it: that is inconclusive).
-
-    *passed* when the sup falls by ≥ 10³ from its peak to the smallest shell and does not
-    rise over the last four shells (``r = inf``, ``b_i = 0 < a_i``, in the small shells is a
-    failure; in large shells only it is not, Def. 5 being local); *bounded* when the sup
-    over each of the last three shells stays ≥ 1/10 of the largest over the first three and
-    is positive — then ``ε = ½ min(last three)`` (1 if that is infinite) admits no δ.
-    """
-    cv = np.asarray(curve, dtype=float)
-    fin = cv[np.isfinite(cv)]
-    peak = float(fin.max()) if fin.size else math.inf
-    tail_ok = bool(np.all(np.isfinite(cv[-4:])))
-    if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
-        return DSCPVerdict("passed")
-    head, tail = cv[:3].max(), cv[-3:].min()
-    if tail > 0 and tail >= 0.1 * head:
-        return DSCPVerdict("bounded", 0.5 * float(tail) if math.isfinite(tail) else 1.0)
-    return DSCPVerdict("neither")
-
-
-def dscp_epsilon_margin(eps: float, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
-    """``(ε|b_i| − a_i, scale + ε|b_i|)``: the margin (``< 0`` ⇔ ``r_i > ε``) a bounded-away
-    curve's worst history is re-evaluated with."""
-    return eps * bnorm - a, scale + eps * bnorm
-
-
-def dscp_curve_text(curve: Sequence[float]) -> str:
-    """``1e+00:…, 1e-01:…`` — the curve in messages."""
-    return ", ".join(f"{d:.0e}:{_fmt(c)}" for d, c in zip(DSCP_DELTAS, curve))
-
-
-def bounds_strata(samples: int) -> tuple[int, int]:
-    """Bounds samples: ``(in the region, per shell of BOUNDS_SHELLS)``."""
-    return samples // 2, max(1, samples // 6)
-
-
-def bounds_sphere_points(samples: int) -> int:
-    """Points per sphere (and rays) of the definiteness checks."""
-    return max(256, samples // 20)
-
-
-def bounds_checks(alpha1: sp.Expr | None, alpha2: sp.Expr | None) -> list[tuple[str, str]]:
-    """The sampled checks of Def. 4(i), in order: ``(label, quantity)``, each ``≥ 0``.
-
-    ``lo = V_i − α1(|φ_i(0)−x*|)`` with ``α1``; ``V`` and ``V2`` (Def. 2: ``V_i``, ``V_i2``
-    are ℝ₊-valued) unless both ``α1`` and ``α2`` are given; ``hi = α2(‖φ_i−x*‖) − V_i``
-    with ``α2``.  Scales: :func:`bounds_check_scale`."""
-    checks = []
-    if alpha1 is not None:
-        checks.append(("V_i − α1(|φ_i(0)−x*|)", "lo"))
-    if alpha2 is None or alpha1 is None:
-        checks += [("V_i", "V"), ("V_i2", "V2")]
-    if alpha2 is not None:
-        checks.append(("α2(‖φ_i−x*‖) − V_i", "hi"))
-    return checks
-
-
-def bounds_check_scale(quantity: str, o: Mapping[str, np.ndarray]) -> np.ndarray:
-    """The tolerance scale of a check of :func:`bounds_checks`: ``|V_i2|`` for ``V2``, else
-    ``|V_i1| + |V_i2|`` (``o["vscale"]``)."""
-    return np.abs(o["V2"]) if quantity == "V2" else o["vscale"]
-
-
-def bounds_equilibrium_fails(v_eq: sp.Expr, settings: CheckSettings) -> bool:
-    """``V_i(x*) ≠ 0`` at the constant equilibrium history (not a number, or beyond abs_tol)."""
-    return not v_eq.is_number or abs(float(v_eq)) > settings.abs_tol
-
-
-def bounds_radial_growth(growth: Sequence[float]) -> bool:
-    """``min V_i1`` along rays at :data:`BOUNDS_RAYS` grows (≥ 10× from 10³ to 10⁶, positive):
-    evidence of radial unboundedness (a finite sample cannot prove it: else inconclusive)."""
-    return all(math.isfinite(x) for x in growth) and growth[2] >= 10 * growth[1] > 0
-
-
 # --------------------------------------------------------------------------- helpers
-def _is_zero(model: Model, e: sp.Expr) -> bool:
-    """``e ≡ 0`` after substituting parameters.  A nonzero value at any point proves it is
-    not (so random points decide most cases cheaply); only otherwise ``simplify`` decides."""
-    e = sp.sympify(e)
-    for _ in range(8):  # parameter values may refer to other parameters
-        new = e.xreplace(model.values)
-        if new == e:
-            break
-        e = new
-    if e == 0:
-        return True
-    syms = sorted(e.free_symbols, key=str)
-    try:
-        fn = sp.lambdify(syms, e, "math")
-        rng = np.random.default_rng(12345)
-        for _ in range(3):
-            v = complex(fn(*rng.uniform(-1.7, 2.3, len(syms))))
-            if math.isfinite(abs(v)) and abs(v) > 1e-9:
-                return False
-    except (ValueError, ZeroDivisionError, OverflowError, TypeError, NameError):
-        pass
-    return sp.simplify(e) == 0
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.3g}" if math.isfinite(x) else str(x)
-
-
-def _where(names: list[str], F: np.ndarray, k: int, limit: int = 4) -> str:
-    parts = [f"{n}={_fmt(float(F[r, k]))}" for r, n in enumerate(names[:limit])]
-    return ", ".join(parts) + (", …" if len(names) > limit else "")
-
-
 def _deviation_norm(model: Model, hist: History, states: tuple[str, ...], center: np.ndarray) -> np.ndarray:
     """``sup_θ |φ_S(θ) − x*_S|`` over the given states (:func:`deviation_norm`)."""
     return deviation_norm(hist, [model.states.index(s) for s in states], center)
@@ -295,75 +94,6 @@ def _with_instant_points(model: Model, hist: History) -> History:
         if not any(abs(k - t) <= 1e-12 for k in pts):
             pts[t] = hist.value_at(t).copy()
     return History(hist.edges, hist.left, hist.right, pts)
-
-
-def _search_impl() -> Callable | None:
-    """The shared optimiser of ``certify.search.optimize`` when it exists (part B), else ``None``."""
-    try:
-        mod = importlib.import_module("certify.search.optimize")
-    except ModuleNotFoundError as exc:
-        if exc.name != "certify.search.optimize":
-            raise
-        return None
-    return getattr(mod, "minimize_margin", None)
-
-
-def local_search(
-    objective: Callable[[History], np.ndarray],
-    starts: History,
-    rng: np.random.Generator,
-    box: tuple[np.ndarray, np.ndarray],
-    iterations: int,
-    *,
-    offspring: int = 8,
-    repair: Callable[[History], History] | None = None,
-) -> tuple[History, np.ndarray]:
-    """Minimise ``objective`` from each start by a (1+λ) evolution strategy on the history arrays.
-
-    Moves the pieces' end values and the independent point values (PC histories), clipped
-    to ``box``; ``repair`` maps proposals back into the domain (e.g. projection onto
-    ``{b_i = 0}`` or rescaling into a DSCP shell).  Step sizes adapt by the 1/5 rule.
-    Deterministic for a given ``rng``.  Returns the best history per start and its value.
-    """
-    lo, hi = (np.asarray(b, dtype=float) for b in box)
-    span = (hi - lo)[None, :, None]
-    S0 = starts.batch
-    cur = starts if repair is None else repair(starts)
-    val = np.asarray(objective(cur), dtype=float)
-    val = np.where(np.isnan(val), np.inf, val)
-    sigma = np.full(S0, 0.1)
-    keys = sorted(cur.points)
-    for _ in range(iterations):
-        rep = np.repeat(np.arange(S0), offspring)
-        sg = sigma[rep][:, None, None]
-        L = cur.left[rep] + sg * span * rng.standard_normal(cur.left[rep].shape)
-        R = cur.right[rep] + sg * span * rng.standard_normal(cur.right[rep].shape)
-        pts = {}
-        for k in keys:
-            p = cur.points[k][rep]
-            pts[k] = np.clip(p + sg[:, :, 0] * span[:, :, 0] * rng.standard_normal(p.shape), lo, hi)
-        L = np.clip(L, lo[None, :, None], hi[None, :, None])
-        R = np.clip(R, lo[None, :, None], hi[None, :, None])
-        prop = History(cur.edges, L, R, pts)
-        if repair is not None:
-            prop = repair(prop)
-        pv = np.asarray(objective(prop), dtype=float).reshape(S0, offspring)
-        pv = np.where(np.isnan(pv), np.inf, pv)
-        best = pv.argmin(axis=1)
-        bv = pv[np.arange(S0), best]
-        better = bv < val
-        idx = np.arange(S0) * offspring + best
-        if better.any():
-            take = np.where(better, idx, -1)
-            sel = [int(t) if t >= 0 else None for t in take]
-            newL = np.stack([prop.left[s] if s is not None else cur.left[i] for i, s in enumerate(sel)])
-            newR = np.stack([prop.right[s] if s is not None else cur.right[i] for i, s in enumerate(sel)])
-            newP = {k: np.stack([prop.points[k][s] if s is not None else cur.points[k][i]
-                                 for i, s in enumerate(sel)]) for k in keys}
-            cur = History(cur.edges, newL, newR, newP)
-            val = np.where(better, bv, val)
-        sigma = np.clip(np.where(better, sigma * 1.5, sigma * 0.8), 1e-9, 0.5)
-    return cur, val
 
 
 @dataclass(frozen=True)
@@ -415,7 +145,7 @@ class DecreaseCondition(_LyapunovCondition):
         super().__init__(model, subsystem)
         lt = self.terms
         b = [lt.LgV1[0, k] for k in range(lt.LgV1.shape[1])]
-        nz = [k for k, bk in enumerate(b) if not _is_zero(model, bk)]
+        nz = [k for k, bk in enumerate(b) if not is_zero(model, bk)]
         bounds = self.sub.input_bounds
         support = sp.Integer(0)
         extra_scale = sp.Integer(0)
@@ -540,15 +270,15 @@ class DecreaseCondition(_LyapunovCondition):
                 hp.points[0.0][~conv] = np.nan
                 return hp
 
-            shared = _search_impl()
             cur_only = self.constraint is None or all(
                 s in set(model.state_symbols)
                 for e in self.constraint_exprs for s in model.numeric(e).free_symbols)
-            if shared is not None and cur_only:
-                # part B's optimiser; on {b_i = 0} with b_i a function of φ(0) only, holding
-                # φ(0) keeps the search on the set while the rest of the history moves.
-                best, bval = shared(model, objective, starts, box, iterations=settings.search_iterations,
-                                    rng=rng, hold_current=self.constraint is not None)
+            if cur_only:
+                # on {b_i = 0} with b_i a function of φ(0) only, holding φ(0) keeps the
+                # search on the set while the rest of the history moves
+                best, bval = minimize_margin(model, objective, starts, box,
+                                             iterations=settings.search_iterations, rng=rng,
+                                             hold_current=self.constraint is not None)
                 self._search_used = "certify.search.optimize.minimize_margin"
             else:
                 best, bval = local_search(objective, starts, rng, box, settings.search_iterations,
@@ -563,7 +293,7 @@ class DecreaseCondition(_LyapunovCondition):
         finite = valid & np.isfinite(m)
         worst = float(m[finite].min()) if finite.any() else None
         kw = int(np.argmin(np.where(finite, m, np.inf))) if finite.any() else None
-        where = f" at {_where(names, F, kw)}" if kw is not None else ""
+        where = f" at {where_text(names, F[:, kw])}" if kw is not None else ""
         unconfirmed = list(early_unconfirmed)  # sampled violations not confirmed stay on record
         for c in [c for c in cands if id(c) not in tried][:6]:
             re = reevaluate(model, self.m_expr, self.scale_expr, c.hist, settings,
@@ -603,8 +333,8 @@ class DecreaseCondition(_LyapunovCondition):
                                 f"inconclusive: no sample reached the domain {self.domain}{proj}", None, ev)
         return self._result("passed", samples, worst,
                             f"passed: {samples} histories on {self.domain}{search}; worst margin "
-                            f"{_fmt(worst)}{where}; worst relative margin m/scale = {_fmt(wrel)} at "
-                            f"{_where(names, F, krel)}{proj}{note}", None, ev)
+                            f"{fmt(worst)}{where}; worst relative margin m/scale = {fmt(wrel)} at "
+                            f"{where_text(names, F[:, krel])}{proj}{note}", None, ev)
 
 
 # --------------------------------------------------------------------------- DSCP
@@ -712,7 +442,7 @@ class DSCPCondition(_LyapunovCondition):
         if not re.violated:
             return None
         norms = [float(_deviation_norm(self.model, x, self.model.states, c)[0]) for x in seq]
-        txt = ", ".join(f"{n:.1e}:{_fmt(v)}" for n, v in zip(norms, r))
+        txt = ", ".join(f"{n:.1e}:{fmt(v)}" for n, v in zip(norms, r))
         cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,
                                      {"reevaluation": re.detail, "epsilon": eps, "ray_norm_r": txt})
         return self._result("falsified", len(seq), re.hp_margin,
@@ -879,7 +609,7 @@ class BoundsCondition(_LyapunovCondition):
                                         f"({re.detail})", cex)
                 unconfirmed.append(f"{label} = {float(m[k]):.3g} ({re.detail})")
             k = int(np.argmin(m))
-            msgs.append(f"min {label} = {_fmt(float(m[k]))} at {_where(names, o['F'], k)}")
+            msgs.append(f"min {label} = {fmt(float(m[k]))} at {where_text(names, o['F'][:, k])}")
         if self.alpha2 is not None:
             m = o["hi"]
             if not np.all(np.isfinite(m)):
@@ -898,7 +628,7 @@ class BoundsCondition(_LyapunovCondition):
                                         f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} "
                                         f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail})", cex)
                 unconfirmed.append(f"α2(‖φ_i−x*‖) − V_i = {float(m[k]):.3g} ({re.detail})")
-            msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {_fmt(float(m.min()))}")
+            msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {fmt(float(m.min()))}")
         if unconfirmed:  # a sampled violation that is neither confirmed nor explained: not a pass
             return self._result("inconclusive", hist.batch, worst,
                                 "inconclusive: float violations not confirmed by independent "
@@ -924,10 +654,6 @@ class BoundsCondition(_LyapunovCondition):
         P = default_edges(model).size - 1
         c = np.repeat(self.x_star[None, :, None], P, axis=2)
         eq = History(default_edges(model), c, c)
-        import mpmath
-
-        from certify.conditions.reeval import history_features_mp
-
         with mpmath.workdps(45):
             vals = history_features_mp(model, eq, model.features.of(model.numeric(lt.V)))
             v_eq = sp.sympify(model.numeric(lt.V)).xreplace(

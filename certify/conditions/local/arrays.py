@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -10,7 +9,7 @@ import numpy as np
 import sympy as sp
 
 from certify.conditions.local.structure import Structure
-from certify.conditions.lyapunov import (
+from certify.conditions.rules import (
     deviation_norm,
 )
 from certify.numeric.compile import Evaluator
@@ -28,10 +27,6 @@ NOKEY = np.iinfo(np.int64).max
 # --------------------------------------------------------------------------- evaluation
 def salt(text: str) -> int:
     return sum((i + 1) * ord(c) for i, c in enumerate(text)) % (2**32)
-
-
-def fmt(x: float) -> str:
-    return f"{x:.3g}" if math.isfinite(x) else str(x)
 
 
 def trusted_history(edges: np.ndarray, left: np.ndarray, right: np.ndarray,

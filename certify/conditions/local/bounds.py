@@ -22,7 +22,6 @@ from certify.conditions.local.arrays import (
     Partial,
     boxed,
     count_rows,
-    fmt,
     hist_data,
     hist_of,
     outputs,
@@ -38,9 +37,9 @@ from certify.conditions.local.common import (
     instance_result,
     rename_cache,
     rename_cex,
-    where_text,
 )
-from certify.conditions.lyapunov import (
+from certify.conditions.reeval import history_features_mp, reevaluate
+from certify.conditions.rules import (
     BOUNDS_RAYS,
     BOUNDS_SHELLS,
     BOUNDS_SPHERES,
@@ -50,8 +49,9 @@ from certify.conditions.lyapunov import (
     bounds_sphere_points,
     bounds_strata,
     deviation_norm,
+    fmt,
+    where_text,
 )
-from certify.conditions.reeval import history_features_mp, reevaluate
 from certify.model.system import S
 from certify.numeric.history import History
 

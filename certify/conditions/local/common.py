@@ -17,7 +17,6 @@ from certify.conditions.base import (
 from certify.conditions.local.arrays import (
     UNIT_INSTANCES,
     UNIT_SAMPLES,
-    fmt,
     salt,
     trusted_history,
     with_points,
@@ -88,12 +87,6 @@ def rename_cex(cex, model: Model, st: Structure, k: int, cache=None):
             "note": "states outside the neighbourhood do not enter this margin",
         },
     )
-
-
-def where_text(names: Sequence[str], vals: np.ndarray, limit: int = 4) -> str:
-    """As ``lyapunov``'s ``_where``: the first few features of a history."""
-    parts = [f"{n}={fmt(float(v))}" for n, v in zip(names[:limit], vals[:limit])]
-    return ", ".join(parts) + (", …" if len(names) > limit else "")
 
 
 def concat(outs: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:

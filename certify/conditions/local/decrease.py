@@ -19,7 +19,6 @@ from certify.conditions.local.arrays import (
     boxed,
     count_rows,
     evaluate_margin,
-    fmt,
     hist_data,
     hist_of,
     nonzero_rows,
@@ -34,10 +33,11 @@ from certify.conditions.local.common import (
     rename_cex,
 )
 from certify.conditions.local.es import SEARCH_STEPS, evolve
-from certify.conditions.lyapunov import (
+from certify.conditions.reeval import reevaluate
+from certify.conditions.rules import (
+    fmt,
     relative_margin,
 )
-from certify.conditions.reeval import reevaluate
 
 
 # --------------------------------------------------------------------------- mclf.decrease

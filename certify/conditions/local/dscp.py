@@ -33,7 +33,8 @@ from certify.conditions.local.common import (
     rename_cex,
 )
 from certify.conditions.local.es import SEARCH_STEPS, evolve
-from certify.conditions.lyapunov import (
+from certify.conditions.reeval import reevaluate
+from certify.conditions.rules import (
     DSCP_DELTAS,
     dscp_curve_text,
     dscp_effort,
@@ -43,7 +44,6 @@ from certify.conditions.lyapunov import (
     dscp_verdict,
     row_max,
 )
-from certify.conditions.reeval import reevaluate
 
 
 # --------------------------------------------------------------------------- dscp

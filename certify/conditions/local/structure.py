@@ -10,7 +10,7 @@ import numpy as np
 import sympy as sp
 
 from certify.conditions import lyapunov
-from certify.conditions.lyapunov import (
+from certify.conditions.rules import (
     bounds_checks,
 )
 from certify.errors import UsageError
