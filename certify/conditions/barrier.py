@@ -30,6 +30,7 @@ A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| +
 
 from __future__ import annotations
 
+import json
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -47,6 +48,7 @@ from certify.conditions.base import (
 )
 from certify.conditions.reeval import reevaluate
 from certify.conditions.rules import is_zero
+from certify.errors import CertifyError
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features, region_box, sample_histories
@@ -443,9 +445,7 @@ class BarrierDecrease(_BarrierCondition):
 
     def _prove_empty(self, res: ConditionResult) -> ConditionResult:
         """Sampling found ``{L_gB1 = 0} ∩ Int(S)`` empty: prove it (module docstring)."""
-        import json
-
-        from certify.errors import CertifyError
+        # the provers load flint: only when sampling found the set empty
         from certify.prove.certificate import Claim, parse_claim, verify_claim
         from certify.prove.emptiness import prove_barrier_decrease
 

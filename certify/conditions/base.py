@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from certify.errors import UsageError
+from certify.numeric.history import History
 
 if TYPE_CHECKING:
     from certify.model.system import Model
-    from certify.numeric.history import History
 
 __all__ = [
     "STATUSES",
@@ -264,8 +264,6 @@ def history_counterexample(
     repeated θ), which determines the history exactly; point values that differ from
     the pieces (PC histories may differ on a null set) go to ``points`` keyed by θ.
     """
-    from certify.numeric.history import History
-
     if hist.batch != 1:
         raise UsageError(f"a counterexample is one history; got a batch of {hist.batch}")
     theta: list[float] = []

@@ -32,8 +32,9 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from certify.conditions import catalogue
+from certify.conditions import catalogue, small_gain
 from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
+from certify.conditions.groups import MODULES, conditions_for
 from certify.conditions.local import LOCAL_KINDS, MapChunks, check_family_local
 from certify.errors import UsageError
 from certify.model.system import Model
@@ -158,8 +159,6 @@ def _rebuild(model: Model, ids: Sequence[str], by_id: Mapping[str, Any], built: 
     lost = [i for i in ids if i not in by_id and i not in built]
     if not lost:
         return []
-    from certify.conditions.registry import conditions_for
-
     lost_ids = set(lost)
     return [c for c in conditions_for(model) if c.id in lost_ids]
 
@@ -169,25 +168,20 @@ def _condition_ids(model: Model) -> list[str]:
     return catalogue.model_condition_ids(model)
 
 
-#: condition kinds of each full-checker group module (registry.GROUPS) that can be local
+#: condition kinds of each full-checker group module (groups.MODULES) that can be local
 _LYAPUNOV_KINDS = frozenset({"mclf.bounds", "mclf.decrease", "dscp"})
 
 
 def delegated_conditions(model: Model, local: Sequence[str] = LOCAL_KINDS) -> list[Condition]:
     """The full checker's conditions of ``model`` whose kind is not in ``local``, in its order.
 
-    Built group by group (:data:`certify.conditions.registry.GROUPS`) without constructing
+    Built group by group (:data:`certify.conditions.groups.MODULES`) without constructing
     the local ones: the Lyapunov group is skipped when all its kinds are local, and of the
     small-gain group only ``mcbf.small_gain`` is built when ``mclf.small_gain`` is local.
     """
-    import importlib
-
-    from certify.conditions import small_gain
-    from certify.conditions.registry import GROUPS
-
     local = set(local)
     out: list[Condition] = []
-    for name in GROUPS:
+    for name, mod in MODULES.items():
         if name == "certify.conditions.lyapunov" and _LYAPUNOV_KINDS <= local:
             continue
         if name == "certify.conditions.small_gain":
@@ -195,12 +189,6 @@ def delegated_conditions(model: Model, local: Sequence[str] = LOCAL_KINDS) -> li
                 out.append(small_gain.LyapunovSmallGain(model))
             if model.barriers:
                 out.append(small_gain.BarrierSmallGain(model))
-            continue
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:  # as conditions_for: only a missing group is skipped
-            if exc.name != name:
-                raise
             continue
         out.extend(c for c in mod.conditions(model) if c.kind not in local)
     return out

@@ -24,6 +24,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 from certify.conditions import catalogue
 from certify.conditions.base import CheckSettings, ConditionResult
+from certify.conditions.groups import conditions_for
 from certify.errors import UsageError
 from certify.model.system import Model
 
@@ -81,8 +82,6 @@ def _init(blob: bytes, settings: CheckSettings) -> None:
 
 def _conditions():
     if _WORKER["conds"] is None:
-        from certify.conditions.registry import conditions_for
-
         _WORKER["conds"] = conditions_for(_WORKER["model"])
     return _WORKER["conds"]
 

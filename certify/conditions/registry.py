@@ -1,11 +1,8 @@
 """The registry: every condition a model gives the ingredients for, and checking them all.
 
-Group modules each expose ``conditions(model) -> list[Condition]``; the Lyapunov-side and
-small-gain groups always exist, the barrier and sliding groups (another workstream) are
-used as soon as their modules exist.  Only a missing *group module* is skipped — an
-import error inside one (a bug) propagates.
+The conditions come from the group modules (:mod:`certify.conditions.groups`).
 
-``check_model(..., prove=True)`` (``certify check --prove``, issue 8) also runs the
+``check_model(..., prove=True)`` (``certify check --prove``) also runs the
 provers (:func:`certify.prove.prove_model`), re-verifies the resulting proof document
 exactly in the same run (:func:`certify.prove.verify_proof`, on the document as it would
 be read back from disk) and merges the claims into the results, DESIGN.md §2:
@@ -35,15 +32,22 @@ be read back from disk) and merges the claims into the results, DESIGN.md §2:
 
 from __future__ import annotations
 
-import importlib
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from certify.conditions import catalogue
-from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
+from certify.conditions import parallel
+from certify.conditions.base import (
+    CheckReport,
+    CheckSettings,
+    Condition,
+    ConditionResult,
+    history_counterexample,
+)
+from certify.conditions.groups import GROUPS, conditions_for
+from certify.conditions.reeval import reevaluate
 from certify.model.system import Model
 
 if TYPE_CHECKING:
@@ -51,29 +55,8 @@ if TYPE_CHECKING:
 
 __all__ = ["GROUPS", "check_model", "conditions_for", "merge_proof", "prove_and_verify"]
 
-#: group modules, in report order
-GROUPS = tuple(f"certify.conditions.{group}" for group in catalogue.GROUPS)
-
 #: ``progress(condition_id, index, total)`` before each condition; ``index == total`` at the end
 ProgressFn = Callable[[str, int, int], None]
-
-
-def conditions_for(model: Model) -> list[Condition]:
-    """Every checkable condition of ``model`` (DESIGN.md §1 table), in a stable order."""
-    out: list[Condition] = []
-    for name in GROUPS:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        out.extend(mod.conditions(model))
-    ids = [c.id for c in out]
-    dup = {i for i in ids if ids.count(i) > 1}
-    if dup:  # pragma: no cover - a group bug
-        raise RuntimeError(f"duplicate condition ids {sorted(dup)}")
-    return out
 
 
 def check_model(
@@ -105,9 +88,7 @@ def check_model(
         raise ValueError(f"jobs={jobs!r} must be a positive integer")
     results: list[ConditionResult] = []
     if jobs >= 2:
-        from certify.conditions.parallel import check_in_workers
-
-        results = check_in_workers(model, settings, jobs, progress)
+        results = parallel.check_in_workers(model, settings, jobs, progress)
         conds = conditions_for(model) if prove else []
     else:
         conds = conditions_for(model)
@@ -141,6 +122,7 @@ def prove_and_verify(
     else from its JSON serialisation — so a claim counts only if the *file* re-checks.
     Returns ``(proof, {claim id: check}, path or None)``.
     """
+    # the provers load flint: only when proving
     from certify.prove import parse_proof, prove_model, read_proof, verify_proof, write_proof
 
     proof = prove_model(model, overrides=dict(overrides or {}))
@@ -274,9 +256,7 @@ def _merge_falsified(model: Model, cond: Condition, res: ConditionResult, claim:
                                f"(exact; {check.reason}); sampling said: {res.message}")
     if claim.method != "lifted_counterexample" or not hasattr(cond, "margin_expr"):
         return replace(res, evidence={**res.evidence, "proof": {**pev, "note": "not re-evaluable here"}})
-    from certify.conditions.base import history_counterexample
-    from certify.conditions.reeval import reevaluate
-    from certify.prove.lift import counterexample_history
+    from certify.prove.lift import counterexample_history  # the provers load flint: only when proving
 
     hist = counterexample_history(model, dict(claim.certificate or {}))
     mexpr, sexpr = _exprs(cond)

@@ -28,6 +28,7 @@ import numpy as np
 from hypothesis import HealthCheck, Phase, given, seed, settings, target
 
 from certify.conditions.base import CheckSettings, ConditionResult, relative_violation
+from certify.conditions.groups import conditions_for
 from certify.errors import UsageError
 from certify.model.system import Model
 from certify.numeric.history import History
@@ -76,8 +77,6 @@ class FuzzReport:
 def fuzzable_conditions(model: Model) -> list:
     """Registered conditions with ``prepare``, ``margin`` and ``margin_expr`` (barrier,
     sliding.boundary, mclf.decrease, dscp)."""
-    from certify.conditions.registry import conditions_for
-
     conds = conditions_for(model)
     return [c for c in conds if callable(getattr(c, "prepare", None))
             and callable(getattr(c, "margin", None)) and _implements(c)]

@@ -33,7 +33,7 @@ import scipy.optimize as so
 
 from certify.errors import UsageError
 from certify.model.system import Model
-from certify.numeric.history import History
+from certify.numeric.history import History, region_box
 
 __all__ = ["HistoryParametrisation", "minimize_margin"]
 
@@ -175,8 +175,6 @@ def minimize_margin(
         raise UsageError(f"iterations={iterations!r} must be a positive integer")
     if method not in ("auto", "L-BFGS-B", "Nelder-Mead"):
         raise UsageError(f"method={method!r} must be 'auto', 'L-BFGS-B' or 'Nelder-Mead'")
-    from certify.numeric.history import region_box
-
     lo, hi = region_box(model) if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
     instants = tuple(sorted({float(t) for t in model.features.instants()}))
     par = HistoryParametrisation(starts.edges, starts.n, instants, shape, lo, hi, hold_current)
