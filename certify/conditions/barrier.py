@@ -43,11 +43,20 @@ from certify.conditions.base import (
     CheckSettings,
     Condition,
     ConditionResult,
-    Counterexample,
+    history_counterexample,
     relative_violation,
 )
 from certify.conditions.reeval import reevaluate
 from certify.conditions.rules import is_zero
+from certify.conditions.verdict import (
+    SAMPLED_WORDS,
+    Findings,
+    confirm_first,
+    decide,
+    equality_cases,
+    finite_scale,
+    violations,
+)
 from certify.errors import CertifyError
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
@@ -55,11 +64,13 @@ from certify.numeric.history import History, evaluate_features, region_box, samp
 from certify.search.optimize import minimize_margin
 from certify.search.project import Constraint, project
 
-__all__ = ["BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions", "interior_samples",
-           "shared_interior_samples"]
+__all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "concat_histories", "conditions",
+           "in_box", "interior_samples", "shared_interior_samples"]
 
 #: Log-spaced distances to ``∂S`` used for near-boundary samples and limit checks.
 LOG_DIST = (-8.0, 0.0)
+#: counterexamples of the barrier and sliding conditions list this many values per piece
+GRID = 8
 
 
 # --------------------------------------------------------------------------- sampling
@@ -67,7 +78,7 @@ def _h_all(model: Model) -> dict[str, sp.Expr]:
     return {b.name: b.h for b in model.barriers}
 
 
-def _in_box(x: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+def in_box(x: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     return np.all((x >= box[0]) & (x <= box[1]), axis=1)
 
 
@@ -115,13 +126,13 @@ def interior_samples(
                          box=box, max_step=span, tol=1e-12, max_iter=60)
             moved, conv = pr.history, pr.converged
             out = ev(evaluate_features(model, moved, ev.features))
-            good = conv & inside(out, moved.batch) & _in_box(moved.value_at(0.0), box)
+            good = conv & inside(out, moved.batch) & in_box(moved.value_at(0.0), box)
             if good.any():
                 parts.append(moved[np.nonzero(good)[0]])
     parts = [p for p in parts if p.batch]
     if not parts:
         return draws[:0]
-    return _concat(parts)
+    return concat_histories(parts)
 
 
 #: :func:`shared_interior_samples` results per (model, seed, n) — see there.
@@ -149,7 +160,7 @@ def shared_interior_samples(model: Model, n: int, seed: int) -> History:
     return hist
 
 
-def _concat(parts: list[History]) -> History:
+def concat_histories(parts: list[History]) -> History:
     """Concatenate batches on the same edge grid (point values filled from the pieces)."""
     keys = sorted(set().union(*(p.points for p in parts)))
     return History(
@@ -234,7 +245,7 @@ class SampledCondition(Condition):
                                           rng=rng, hold_current=self.search_hold_current)
                 bm, bs = self.margin(best, nodes=settings.nodes)
                 searched = best.batch
-                hist = _concat([hist, best])
+                hist = concat_histories([hist, best])
                 m, s = np.concatenate([m, bm]), np.concatenate([s, bs])
         return self.decide(hist, m, s, settings, searched)
 
@@ -244,40 +255,37 @@ class SampledCondition(Condition):
 
     def decide(self, hist: History, m: np.ndarray, s: np.ndarray, settings: CheckSettings,
                searched: int) -> ConditionResult:
+        """The verdict of :mod:`certify.conditions.verdict` on the margins of ``hist``.
+
+        ``+inf`` is a margin that holds by an argument (outside the domain, or off the set
+        the condition bites on); ``−inf`` with a non-finite scale is undefined, like NaN.
+        """
         total = hist.batch
         nan = np.isnan(m) | (np.isinf(m) & (m < 0) & ~np.isfinite(s))
-        bad = relative_violation(np.where(nan, 0.0, m), np.where(np.isfinite(s), s, 0.0), settings)
+        bad = violations(np.where(nan, 0.0, m), s, settings)
         evidence: dict = {"samples": total - searched, "search_results": searched}
-        if bad.any():
+        n_bad = int(bad.sum())
+        if n_bad:
             with np.errstate(all="ignore"):
-                norm = np.where(bad, m / (1.0 + np.abs(np.where(np.isfinite(s), s, 0.0))), np.inf)
-            for idx in np.argsort(norm, kind="stable")[:5]:
-                if not bad[idx]:
-                    break
-                res = self._reevaluate(hist[int(idx)], settings, float(m[idx]))
-                if res is not None:
-                    return res
-            return self._result("inconclusive", total, float(np.min(m[bad])),
-                                f"{int(bad.sum())} sampled violations did not survive independent "
-                                "re-evaluation (finer quadrature, higher precision)", evidence)
-        if nan.any():
-            return self._result("inconclusive", total, _finite_min(m),
-                                f"margin undefined (NaN/overflow) on {int(nan.sum())} of {total} "
-                                "histories of the domain; NaN is never a pass", evidence)
+                norm = np.where(bad, m / (1.0 + np.abs(finite_scale(s))), np.inf)
+            order = [int(i) for i in np.argsort(norm, kind="stable")[:min(5, n_bad)]]
+            res, _ = confirm_first(order, lambda i: (self._reevaluate(hist[i], settings, float(m[i])), ""))
+            if res is not None:
+                return res
         worst = _finite_min(m)
-        where = ""
+        where, at = "", None
         if worst is not None:
-            i = int(np.nanargmin(np.where(np.isfinite(m), m, np.inf)))
-            where = f" at φ(0) = {np.array2string(hist.value_at(0.0)[i], precision=4)}"
-            evidence["worst_current_state"] = hist.value_at(0.0)[i].tolist()
-        inf_all = worst is None
-        msg = (f"no violation in {total - searched} samples and {searched} local searches; "
-               + ("margin +inf on every sample (holds by the argument stated)" if inf_all
-                  else f"worst margin {worst:.6g}{where}"))
-        tight = np.isfinite(m) & (np.abs(m) <= settings.abs_tol + settings.rel_tol * np.abs(s) + 1e-12)
-        if tight.any():
-            msg += f"; note: equality (margin 0 within tolerance) on {int(tight.sum())} histories"
-        return self._result("passed", total, worst, msg, evidence)
+            at = hist.value_at(0.0)[int(np.nanargmin(np.where(np.isfinite(m), m, np.inf)))]
+            where = f" at φ(0) = {np.array2string(at, precision=4)}"
+        passed = (f"no violation in {total - searched} samples and {searched} local searches; "
+                  + ("margin +inf on every sample (holds by the argument stated)" if worst is None
+                     else f"worst margin {worst:.6g}{where}"))
+        status, message = decide(
+            Findings(total, int(nan.sum()), n_bad, (), int(equality_cases(m, s, settings).sum())),
+            SAMPLED_WORDS, passed=passed, empty=self.empty_message)
+        if status == "passed" and at is not None:
+            evidence["worst_current_state"] = at.tolist()
+        return self._result(status, total, float(np.min(m[bad])) if n_bad else worst, message, evidence)
 
     def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
         mexpr, sexpr = self.margin_expr()
@@ -289,9 +297,9 @@ class SampledCondition(Condition):
                        variables=variables)
         if not r.violated:
             return None
-        ce = _counterexample(self.model, r.history, found, r.hp_margin, r.features,
-                             {"detail": r.detail, "fine_margin": r.fine_margin,
-                              "tolerance": r.tolerance, **self.extra_info(r.history)})
+        ce = history_counterexample(self.model, r.history, found, r.hp_margin, r.features,
+                                    {"detail": r.detail, "fine_margin": r.fine_margin,
+                                     "tolerance": r.tolerance, **self.extra_info(r.history)}, per_piece=GRID)
         return self._result("falsified", 1, r.hp_margin,
                             f"violated: margin {r.hp_margin:.6g} < −{r.tolerance:.3g} at "
                             f"φ(0) = {np.array2string(r.history.value_at(0.0)[0], precision=6)}; "
@@ -310,17 +318,6 @@ class SampledCondition(Condition):
 def _finite_min(m: np.ndarray) -> float | None:
     f = m[np.isfinite(m)]
     return float(f.min()) if f.size else None
-
-
-def _counterexample(model: Model, h: History, margin: float, re_margin: float, features: dict,
-                    extra: dict) -> Counterexample:
-    theta, vals = h.grid()
-    states = {s: vals[0, j].tolist() for j, s in enumerate(model.states)}
-    pts = {}
-    for t, v in h.points.items():
-        pts[repr(float(t))] = {s: float(v[0, j]) for j, s in enumerate(model.states)}
-    return Counterexample(theta=theta.tolist(), states=states, margin=margin,
-                          reevaluated_margin=re_margin, features=features, points=pts, extra=extra)
 
 
 # --------------------------------------------------------------------------- conditions
@@ -420,7 +417,7 @@ class BarrierDecrease(_BarrierCondition):
             hist = self.prepare(hist)
             # projection may leave Int(S) or the region; keep only the domain
             out = self.ev(evaluate_features(self.model, hist, self.ev.features))
-            keep = self._interior_mask(out, hist.batch) & _in_box(hist.value_at(0.0), self.box)
+            keep = self._interior_mask(out, hist.batch) & in_box(hist.value_at(0.0), self.box)
             hist = hist[np.nonzero(keep)[0]] if keep.any() else hist[:0]
         return hist
 
@@ -576,9 +573,10 @@ class BarrierBounds(_BarrierCondition):
                                       "h = 1e-1 to h = 1e-10 on every sequence tried"})
         stalled = abs(inv_last - inv_prev) <= 1e-3 * abs(inv_last)
         if stalled and r > 0.5:
-            ce = _counterexample(self.model, hlast, -abs(inv_last), -abs(inv_last), {},
-                                 {"h": 1e-10, "inv_B": inv_last,
-                                  "detail": "1/B stays away from 0 as h → 0 (limit failure)"})
+            ce = history_counterexample(self.model, hlast, -abs(inv_last), -abs(inv_last), {},
+                                        {"h": 1e-10, "inv_B": inv_last,
+                                         "detail": "1/B stays away from 0 as h → 0 (limit failure)"},
+                                        per_piece=GRID)
             return self._result("falsified", res.samples, -abs(inv_last),
                                 f"1/B does not tend to 0 at ∂S: 1/B = {inv_last:.6g} at h = 1e-10 "
                                 f"and {inv_prev:.6g} at h = 1e-9 (Def. 6(i) needs 1/B ≤ α_2(h) → 0)",

@@ -257,15 +257,26 @@ def history_counterexample(
     reevaluated_margin: float,
     features: Mapping[str, float],
     extra: Mapping[str, Any] | None = None,
+    *,
+    per_piece: int | None = None,
 ) -> Counterexample:
     """A :class:`Counterexample` from a single-history batch.
 
     ``theta``/``states`` list the ends of every linear piece (a jump shows as a
     repeated θ), which determines the history exactly; point values that differ from
     the pieces (PC histories may differ on a null set) go to ``points`` keyed by θ.
+    With ``per_piece``, ``theta``/``states`` are instead ``per_piece`` evenly spaced
+    values on every piece (ends included, :meth:`History.grid`, the layout a plot reads)
+    and ``points`` holds every point value.
     """
     if hist.batch != 1:
         raise UsageError(f"a counterexample is one history; got a batch of {hist.batch}")
+    if per_piece is not None:
+        grid, gv = hist.grid(per_piece)
+        pts = {repr(float(t)): {s: float(v[0, j]) for j, s in enumerate(model.states)}
+               for t, v in hist.points.items()}
+        return Counterexample(grid.tolist(), {s: gv[0, j].tolist() for j, s in enumerate(model.states)},
+                              margin, reevaluated_margin, features, pts, dict(extra or {}))
     theta: list[float] = []
     vals: list[np.ndarray] = []
     for k in range(hist.edges.size - 1):

@@ -30,7 +30,6 @@ from certify.conditions.base import (
     ConditionResult,
     history_counterexample,
     relative_violation,
-    within_tolerance,
 )
 from certify.conditions.reeval import history_features_mp, reevaluate
 from certify.conditions.rules import (
@@ -44,6 +43,7 @@ from certify.conditions.rules import (
     bounds_radial_growth,
     bounds_sphere_points,
     bounds_strata,
+    decrease_falsified_text,
     deviation_norm,
     dscp_curve_text,
     dscp_effort,
@@ -55,6 +55,14 @@ from certify.conditions.rules import (
     is_zero,
     relative_margin,
     where_text,
+)
+from certify.conditions.verdict import (
+    LYAPUNOV_WORDS,
+    Findings,
+    confirm_first,
+    decide,
+    equality_cases,
+    violations,
 )
 from certify.model.system import Model, S, Subsystem
 from certify.numeric.compile import compile_quantities
@@ -192,19 +200,29 @@ class DecreaseCondition(_LyapunovCondition):
         m, s, _ = self.evaluate(hist, nodes)
         return np.asarray(m, dtype=float), np.asarray(s, dtype=float)
 
-    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
-        """Falsified with a re-evaluated counterexample, or ``None`` if it does not survive."""
+    def _confirm(self, h: History, settings: CheckSettings, found: float):
+        """Re-evaluate one history: ``(reevaluation, counterexample)`` if it confirms a violation
+        in the domain (``φ_i ≠ x_i*``), else ``(None, what the re-evaluation found)``."""
         re = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
                         constraint=self.constraint_exprs,
                         variables=self.constraint.variables if self.constraint else ())
         if not re.violated or not self._nonzero(re.history)[0]:
-            return None
+            return None, re.detail
         cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,
                                      {"reevaluation": re.detail, "state_40_digits": re.hp_state})
-        on = " on {b_i = 0}" if self.constraint else ""
-        return self._result("falsified", 1, re.hp_margin,
-                            f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
-                            f"(tolerance {re.tolerance:.3g}); {re.detail}", cex, {"domain": self.domain})
+        return (re, cex), re.detail
+
+    def _falsified(self, re, cex, samples: int, worst: float, where: str, evidence: dict) -> ConditionResult:
+        return self._result("falsified", samples, worst,
+                            decrease_falsified_text(re, self.constraint is not None, where), cex, evidence)
+
+    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+        """Falsified with a re-evaluated counterexample, or ``None`` if it does not survive."""
+        hit, _ = self._confirm(h, settings, found)
+        if hit is None:
+            return None
+        re, cex = hit
+        return self._falsified(re, cex, 1, re.hp_margin, "", {"domain": self.domain})
 
     def _onto(self, hist: History, settings: CheckSettings) -> tuple[History, np.ndarray]:
         if self.constraint is None:
@@ -227,32 +245,25 @@ class DecreaseCondition(_LyapunovCondition):
         names = [str(s) for s in self.ev.features]
         rel = np.where(valid & np.isfinite(m), relative_margin(m, scale), np.inf)
         cands: list[_Candidate] = []
-        viol = valid & relative_violation(m, scale, settings)
+        viol = valid & violations(m, scale, settings)
         for k in np.argsort(rel)[:5]:
             if viol[k]:
                 cands.append(_Candidate(hist[int(k)], float(m[k])))
         searched = 0
         tried: set[int] = set()
-        early_unconfirmed: list[str] = []
+        early_unconfirmed: list[str] = []  # sampled violations not confirmed stay on record
         if settings.search and cands:
             # a sampled violation that re-evaluates settles it; the search could only find a
             # worse one (the message says none ran)
-            for c in cands[:6]:
-                tried.add(id(c))
-                re = reevaluate(model, self.m_expr, self.scale_expr, c.hist, settings,
-                                constraint=self.constraint_exprs,
-                                variables=self.constraint.variables if self.constraint else ())
-                if re.violated and self._nonzero(re.history)[0]:
-                    cex = history_counterexample(model, re.history, c.margin, re.hp_margin, re.features,
-                                                 {"reevaluation": re.detail, "state_40_digits": re.hp_state})
-                    on = " on {b_i = 0}" if self.constraint else ""
-                    return self._result(
-                        "falsified", int(valid.sum()), c.margin,
-                        f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
-                        f"(tolerance {re.tolerance:.3g}) at a sampled history (no local search ran); "
-                        f"{re.detail}", cex,
-                        {"domain": self.domain, "samples": int(valid.sum()), "search_starts": 0})
-                early_unconfirmed.append(f"{c.margin:.3g} ({re.detail})")
+            first = cands[:6]
+            tried.update(id(c) for c in first)
+            hit, early_unconfirmed = confirm_first(first, lambda c: self._attempt(c, settings))
+            if hit is not None:
+                c, re, cex = hit
+                n_valid = int(valid.sum())
+                return self._falsified(re, cex, n_valid, c.margin,
+                                       " at a sampled history (no local search ran)",
+                                       {"domain": self.domain, "samples": n_valid, "search_starts": 0})
         if settings.search and hist.batch:
             starts = hist[np.argsort(rel)[: settings.search_starts]]
             searched = starts.batch
@@ -286,7 +297,7 @@ class DecreaseCondition(_LyapunovCondition):
                 self._search_used = "lyapunov.local_search (projection after every step)"
             bm, bs, _ = self.evaluate(best, settings.nodes)
             for k in np.argsort(bval):
-                if np.isfinite(bm[k]) and relative_violation(bm[k:k + 1], bs[k:k + 1], settings)[0]:
+                if np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]:
                     cands.append(_Candidate(best[int(k)], float(bm[k])))
             cands.sort(key=lambda c: c.margin)
         samples = int(valid.sum())
@@ -294,47 +305,34 @@ class DecreaseCondition(_LyapunovCondition):
         worst = float(m[finite].min()) if finite.any() else None
         kw = int(np.argmin(np.where(finite, m, np.inf))) if finite.any() else None
         where = f" at {where_text(names, F[:, kw])}" if kw is not None else ""
-        unconfirmed = list(early_unconfirmed)  # sampled violations not confirmed stay on record
-        for c in [c for c in cands if id(c) not in tried][:6]:
-            re = reevaluate(model, self.m_expr, self.scale_expr, c.hist, settings,
-                            constraint=self.constraint_exprs,
-                            variables=self.constraint.variables if self.constraint else ())
-            if re.violated:
-                cex = history_counterexample(model, re.history, c.margin, re.hp_margin, re.features,
-                                             {"reevaluation": re.detail, "state_40_digits": re.hp_state})
-                on = " on {b_i = 0}" if self.constraint else ""
-                return self._result(
-                    "falsified", samples, min(c.margin, worst if worst is not None else c.margin),
-                    f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
-                    f"(tolerance {re.tolerance:.3g}); {re.detail}", cex,
-                    {"domain": self.domain, "samples": samples, "search_starts": searched})
-            unconfirmed.append(f"{c.margin:.3g} ({re.detail})")
+        hit, later = confirm_first([c for c in cands if id(c) not in tried][:6],
+                                   lambda c: self._attempt(c, settings))
+        if hit is not None:
+            c, re, cex = hit
+            return self._falsified(re, cex, samples, min(c.margin, worst if worst is not None else c.margin),
+                                   "", {"domain": self.domain, "samples": samples, "search_starts": searched})
+        unconfirmed = early_unconfirmed + later
         search = f" + {searched} local searches × {settings.search_iterations} steps" if searched else ""
         proj = (f" ({n_proj_fail} samples whose projection onto {{b_i = 0}} did not converge were "
                 "dropped)" if n_proj_fail else "")
-        eq = int((valid & within_tolerance(m, scale, settings)).sum())
-        note = (f"; note: equality within tolerance on {eq} nonzero histories — the non-strict form "
-                "of (5) is checked (DESIGN.md §1 item 11)" if eq else "")
+        eq = int((valid & equality_cases(m, scale, settings)).sum())
         ev = {"domain": self.domain, "samples": samples, "search_starts": searched,
               "search": getattr(self, "_search_used", None),
               "equality_cases": eq, "projection_failures": n_proj_fail}
         krel = int(np.argmin(rel)) if hist.batch else 0
         wrel = float(rel[krel]) if hist.batch else math.nan
-        if unconfirmed:
-            return self._result("inconclusive", samples, worst,
-                                "inconclusive: float violations not confirmed by independent "
-                                f"re-evaluation: {'; '.join(unconfirmed[:2])}", None, ev)
-        if nan.any():
-            return self._result("inconclusive", samples, worst,
-                                f"inconclusive: margin is NaN/inf on {int(nan.sum())} of {samples} "
-                                "histories (NaN is never a pass)", None, ev)
-        if samples == 0:
-            return self._result("inconclusive", 0, None,
-                                f"inconclusive: no sample reached the domain {self.domain}{proj}", None, ev)
-        return self._result("passed", samples, worst,
-                            f"passed: {samples} histories on {self.domain}{search}; worst margin "
-                            f"{fmt(worst)}{where}; worst relative margin m/scale = {fmt(wrel)} at "
-                            f"{where_text(names, F[:, krel])}{proj}{note}", None, ev)
+        status, message = decide(
+            Findings(samples, int(nan.sum()), len(unconfirmed), tuple(unconfirmed), eq), LYAPUNOV_WORDS,
+            empty=f"inconclusive: no sample reached the domain {self.domain}{proj}",
+            passed=(f"passed: {samples} histories on {self.domain}{search}; worst margin "
+                    f"{fmt(worst)}{where}; worst relative margin m/scale = {fmt(wrel)} at "
+                    f"{where_text(names, F[:, krel])}{proj}" if worst is not None else ""))
+        return self._result(status, samples, worst if samples else None, message, None, ev)
+
+    def _attempt(self, c: _Candidate, settings: CheckSettings):
+        """:func:`confirm_first`'s step: ``((candidate, reevaluation, counterexample), detail)``."""
+        hit, detail = self._confirm(c.hist, settings, c.margin)
+        return (None if hit is None else (c, *hit)), f"{c.margin:.3g} ({detail})"
 
 
 # --------------------------------------------------------------------------- DSCP

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -216,3 +217,10 @@ def where_text(names: Sequence[str], vals: np.ndarray, limit: int = 4) -> str:
     parts = [f"{n}={fmt(float(v))}" for n, v in zip(names[:limit], vals[:limit])]
     return ", ".join(parts) + (", …" if len(names) > limit else "")
 
+
+
+def decrease_falsified_text(re: Any, on_set: bool, where: str = "") -> str:
+    """The message of a confirmed violation of eq. (5) (``re``: the re-evaluation)."""
+    on = " on {b_i = 0}" if on_set else ""
+    return (f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
+            f"(tolerance {re.tolerance:.3g}){where}; {re.detail}")

@@ -28,13 +28,13 @@ import sympy as sp
 
 from certify.conditions import catalogue
 from certify.conditions.barrier import (
+    GRID,
     SampledCondition,
-    _concat,
-    _counterexample,
-    _in_box,
+    concat_histories,
+    in_box,
     interior_samples,
 )
-from certify.conditions.base import CheckSettings, Condition, ConditionResult
+from certify.conditions.base import CheckSettings, Condition, ConditionResult, history_counterexample
 from certify.conditions.reeval import reevaluate
 from certify.model.features import (
     THETA,
@@ -101,7 +101,7 @@ class _SlidingCondition(SampledCondition):
     def in_S(self, hist: History, tol: float = 1e-12) -> np.ndarray:
         h = self.h_values(hist)
         ok = np.all(np.isfinite(h) & (h >= -tol * (1 + np.abs(h))), axis=1)
-        return ok & _in_box(hist.value_at(0.0), self.box)
+        return ok & in_box(hist.value_at(0.0), self.box)
 
     #: Gauss–Newton budget of the projections onto ``{U_i = 0}`` and ``{G_i = 0}`` (stated in
     #: the messages; converging rows converge in a few steps, the others drift for all of it)
@@ -122,7 +122,7 @@ class _SlidingCondition(SampledCondition):
             if keep.any():
                 parts.append(p.history[np.nonzero(keep)[0]])
         parts = [p for p in parts if p.batch]
-        return _concat(parts) if parts else inner
+        return concat_histories(parts) if parts else inner
 
     def shared_s_samples(self, settings: CheckSettings) -> History:
         """:meth:`s_samples` from one stream per ``(model, seed, n)``, shared by every
@@ -210,7 +210,7 @@ class SlidingBoundary(_SlidingCondition):
             keep = p.converged & self.in_S(p.history)
             if keep.any():
                 parts.append(p.history[np.nonzero(keep)[0]])
-        return _concat(parts) if parts else hist[:0]
+        return concat_histories(parts) if parts else hist[:0]
 
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         if not self.hs:
@@ -232,7 +232,7 @@ class SlidingBoundary(_SlidingCondition):
             keep = p.converged & self.in_S(p.history)
             if keep.any():
                 parts.append(p.history[np.nonzero(keep)[0]])
-        return _concat(parts) if parts else inner[:0]
+        return concat_histories(parts) if parts else inner[:0]
 
     def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
         # ∂S is the same for every subsystem's (16): one stated sample of it per (model, seed, n)
@@ -286,7 +286,7 @@ class SlidingManifold(_SlidingCondition):
         # joint roots U = 0 = h_j, from the samples and from the roots found
         names = list(self.hs)
         for name in names:
-            start = _concat([base[: min(base.batch, 400)], roots]) if roots.batch else base
+            start = concat_histories([base[: min(base.batch, 400)], roots]) if roots.batch else base
             q = project(model, Constraint.build(model, [U, self.hs[name]]), start,
                         max_iter=self.PROJECTION_STEPS)
             cand = np.nonzero(q.converged & self.in_S(q.history))[0]
@@ -295,9 +295,9 @@ class SlidingManifold(_SlidingCondition):
                                constraint=[U], variables=self._vars(U))
                 if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25:
                     hist = r.history
-                    ce = _counterexample(model, hist, 0.0, r.hp_margin, r.features,
-                                         {"U_residual": r.constraint_residual, "barrier": name,
-                                          "detail": r.detail})
+                    ce = history_counterexample(model, hist, 0.0, r.hp_margin, r.features,
+                                                {"U_residual": r.constraint_residual, "barrier": name,
+                                                 "detail": r.detail}, per_piece=GRID)
                     return self._result(
                         "falsified", base.batch, 0.0,
                         f"U = 0 on ∂S: at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
@@ -351,9 +351,9 @@ class SlidingRegularity(SlidingManifold):
                                variables=self._vars(sum(cons, sp.Integer(0))))
                 if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25 * (1 + abs(r.scale)):
                     hist = r.history
-                    ce = _counterexample(model, hist, 0.0, -abs(r.hp_margin), r.features,
-                                         {"G_norm": r.hp_margin, "H_norm_g_norm": r.scale,
-                                          "detail": r.detail})
+                    ce = history_counterexample(model, hist, 0.0, -abs(r.hp_margin), r.features,
+                                                {"G_norm": r.hp_margin, "H_norm_g_norm": r.scale,
+                                                 "detail": r.detail}, per_piece=GRID)
                     return self._result(
                         "falsified", base.batch, 0.0,
                         f"G_i = 0 at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "

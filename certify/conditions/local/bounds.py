@@ -13,7 +13,6 @@ from certify.conditions.base import (
     CheckSettings,
     ConditionResult,
     history_counterexample,
-    relative_violation,
 )
 from certify.conditions.local.arrays import (
     KEEP,
@@ -52,6 +51,7 @@ from certify.conditions.rules import (
     fmt,
     where_text,
 )
+from certify.conditions.verdict import violations
 from certify.model.system import S
 from certify.numeric.history import History
 
@@ -201,7 +201,7 @@ class Bounds:
                 worst = min(worst, float(vals[0]))
                 for j in range(KEEP):
                     m, sc = float(vals[j]), float(o["min_scale"][k, c, j])
-                    if not (m < math.inf and relative_violation(np.array([m]), np.array([sc]), settings)[0]):
+                    if not (m < math.inf and violations(np.array([m]), np.array([sc]), settings)[0]):
                         continue
                     if confirm is None:
                         confirm = budget.take()

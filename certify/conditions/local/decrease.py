@@ -8,8 +8,6 @@ from certify.conditions.base import (
     CheckSettings,
     ConditionResult,
     history_counterexample,
-    relative_violation,
-    within_tolerance,
 )
 from certify.conditions.local.arrays import (
     KEEP,
@@ -35,8 +33,17 @@ from certify.conditions.local.common import (
 from certify.conditions.local.es import SEARCH_STEPS, evolve
 from certify.conditions.reeval import reevaluate
 from certify.conditions.rules import (
+    decrease_falsified_text,
     fmt,
     relative_margin,
+)
+from certify.conditions.verdict import (
+    LYAPUNOV_WORDS,
+    Findings,
+    confirm_first,
+    decide,
+    equality_cases,
+    violations,
 )
 
 
@@ -59,7 +66,7 @@ class Decrease:
         return Partial(
             {"valid": count_rows(N, r, valid), "nan": count_rows(N, r, valid & ~np.isfinite(m)),
              "projfail": count_rows(N, r, ~ok),
-             "equal": count_rows(N, r, valid & within_tolerance(m, scale, settings))},
+             "equal": count_rows(N, r, valid & equality_cases(m, scale, settings))},
             {"worst": Best.rows(N, 1, 1, r, 0, np.where(finite, m, np.inf), samp, {}),
              "cand": Best.rows(N, 1, KEEP, r, 0, rel, samp, hist_data(moved, st.instants))},
         )
@@ -79,7 +86,7 @@ class Decrease:
         if inst.size:  # the kept samples, re-evaluated as they were stored (already on the set)
             h = hist_of(d, st.edges, st.instants)
             m, s, ok, _ = evaluate_margin(st, h, inst, settings.nodes, project=False)
-            v = np.nonzero(ok & relative_violation(m, s, settings))[0]
+            v = np.nonzero(ok & violations(m, s, settings))[0]
             found.append((inst[v], {n: a[v] for n, a in d.items()}))
         searching = bool(settings.search and inst.size)
         if searching:
@@ -94,7 +101,7 @@ class Decrease:
                                 streams, min(settings.search_iterations, SEARCH_STEPS), centre=st.x_eq[inst])
             best = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
             m, s, ok, moved = evaluate_margin(st, best, inst, settings.nodes)
-            viol = ok & np.isfinite(m) & relative_violation(m, s, settings) & nonzero_rows(st, moved, inst)
+            viol = ok & np.isfinite(m) & violations(m, s, settings) & nonzero_rows(st, moved, inst)
             v = np.nonzero(viol)[0]
             found.append((inst[v], hist_data(moved, st.instants, v)))
         vi = np.concatenate([f[0] for f in found]) if found else np.zeros(0, np.int64)
@@ -137,54 +144,46 @@ class Decrease:
             def result(status, n, worst_, message, cex=None, k=k, name=name, ev=ev):
                 return instance_result(st, self.kind, name, k, status, n, worst_, message, cex, ev)
 
-            res = None
-            unconfirmed = []
+            unconfirmed: list[str] = []
             rows = viol.get(k, [])[:4]
             if rows and not budget.take():
                 unconfirmed.append(budget.reason)
                 rows = []
-            for r in rows:
+            nbm = instance_model(st, k) if rows else None
+
+            def attempt(r, nbm=nbm, k=k, samples=samples, worst=worst, nb=nb, result=result):
                 h = hist_of({n: o[f"viol_{n}"][[r]] for n in ("left", "right", "points")}, st.edges,
                             st.instants)
-                nbm = instance_model(st, k)
                 own_syms = [nbm.features.states[s] for s in st.own_states]
                 re = reevaluate(nbm, st.margin, st.scale, h, settings, constraint=st.constraint,
                                 variables=own_syms if st.constraint else ())
-                if re.violated:
-                    cex = history_counterexample(nbm, re.history, float(re.fine_margin), re.hp_margin,
-                                                 re.features, {"reevaluation": re.detail})
-                    on = " on {b_i = 0}" if st.constraint else ""
-                    res = result("falsified", samples,
-                                 min(re.hp_margin, worst if worst is not None else re.hp_margin),
-                                 f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
-                                 f"(tolerance {re.tolerance:.3g}) on a history of the neighbourhood "
-                                 f"({nb}); {re.detail}", rename_cex(cex, model, st, k, renames))
-                    break
-                unconfirmed.append(re.detail)
+                if not re.violated:
+                    return None, re.detail
+                cex = history_counterexample(nbm, re.history, float(re.fine_margin), re.hp_margin,
+                                             re.features, {"reevaluation": re.detail})
+                low = min(re.hp_margin, worst if worst is not None else re.hp_margin)
+                text = decrease_falsified_text(re, bool(st.constraint),
+                                               f" on a history of the neighbourhood ({nb})")
+                cex = rename_cex(cex, model, st, k, renames)
+                return result("falsified", samples, low, text, cex), re.detail
+
+            res, details = confirm_first(rows, attempt)
             if res is None:
+                unconfirmed += details
                 pf = int(o["projfail"][k])
                 proj = (f" ({pf} samples whose projection onto {{b_i = 0}} did not converge were dropped)"
                         if pf else "")
-                if unconfirmed:
-                    res = result("inconclusive", samples, worst, "inconclusive: float violations not "
-                                 f"confirmed by independent re-evaluation: {unconfirmed[0]}")
-                elif o["nan"][k]:
-                    res = result("inconclusive", samples, worst, f"inconclusive: margin is NaN/inf on "
-                                 f"{int(o['nan'][k])} of {samples} histories (NaN is never a pass)")
-                elif samples == 0:
-                    res = result("inconclusive", 0, None,
-                                 f"inconclusive: no sample reached the domain {st.domain}{proj}")
-                else:
-                    eq = int(o["equal"][k])
-                    note = (f"; note: equality within tolerance on {eq} nonzero histories — the non-strict "
-                            "form of (5) is checked (DESIGN.md §1 item 11)" if eq else "")
-                    search = (f" + {int(o['searched'][k])} local searches × "
-                              f"{min(settings.search_iterations, SEARCH_STEPS)} steps"
-                              if settings.search and o["searched"][k] else "")
-                    res = result("passed", samples, worst,
-                                 f"passed: {samples} histories of the neighbourhood ({nb}) on {st.domain}"
-                                 f"{search}; worst margin {fmt(worst)}; worst relative margin m/scale = "
-                                 f"{fmt(float(o['wrel'][k]))}{proj}{note}")
+                search = (f" + {int(o['searched'][k])} local searches × "
+                          f"{min(settings.search_iterations, SEARCH_STEPS)} steps"
+                          if settings.search and o["searched"][k] else "")
+                status, message = decide(
+                    Findings(samples, int(o["nan"][k]), len(unconfirmed), tuple(unconfirmed),
+                             int(o["equal"][k])),
+                    LYAPUNOV_WORDS, empty=f"inconclusive: no sample reached the domain {st.domain}{proj}",
+                    passed=(f"passed: {samples} histories of the neighbourhood ({nb}) on {st.domain}"
+                            f"{search}; worst margin {fmt(worst)}; worst relative margin m/scale = "
+                            f"{fmt(float(o['wrel'][k]))}{proj}" if worst is not None else ""))
+                res = result(status, samples, worst if samples else None, message)
             out.append(res)
         return out
 
