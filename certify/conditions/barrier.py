@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import weakref
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import sympy as sp
@@ -43,6 +43,7 @@ from certify.conditions.base import (
     CheckSettings,
     Condition,
     ConditionResult,
+    MarginCondition,
     history_counterexample,
     relative_violation,
 )
@@ -172,39 +173,17 @@ def concat_histories(parts: list[History]) -> History:
 
 
 # --------------------------------------------------------------------------- base
-@dataclass(frozen=True)
-class _Found:
-    margin: np.ndarray
-    scale: np.ndarray
-    hist: History
+class SampledCondition(MarginCondition):
+    """A margin condition (:class:`~certify.conditions.base.MarginCondition`) decided by
+    sampling its domain, adversarial search and re-evaluation.
 
-
-class SampledCondition(Condition):
-    """A condition decided by sampling its domain, adversarial search and re-evaluation.
-
-    Subclasses provide :meth:`domain_samples` (histories of the domain, already on any
-    constraint set), :meth:`margin` (vectorised ``(margin, scale)``; ``+inf`` where the
-    condition holds by an argument, NaN where undefined) and the sympy ``margin_expr``/
-    ``scale_expr`` used for re-evaluation.  :mod:`certify.search.fuzz` drives the same
-    :meth:`prepare` + :meth:`margin` pair with hypothesis.
+    Subclasses implement the protocol's hooks: :meth:`domain_samples` (histories of the
+    domain, already on any constraint set), :meth:`margin` (``+inf`` where the condition
+    holds by an argument, NaN where undefined) and :meth:`margin_expr` for re-evaluation;
+    :mod:`certify.search.fuzz` drives the same :meth:`prepare` + :meth:`margin` pair.
     """
 
     model: Model
-    constraint_exprs: tuple[sp.Expr, ...] = ()
-
-    # -- hooks ----------------------------------------------------------------
-    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
-        raise NotImplementedError
-
-    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
-
-    def prepare(self, hist: History) -> History:
-        """Move arbitrary histories into the domain (projection); drop those that fail."""
-        return hist
-
-    def margin_expr(self) -> tuple[sp.Expr, sp.Expr]:
-        raise NotImplementedError
 
     search_hold_current: bool = False
     empty_message: str = "no histories of the domain were found in the region"
@@ -269,7 +248,7 @@ class SampledCondition(Condition):
             with np.errstate(all="ignore"):
                 norm = np.where(bad, m / (1.0 + np.abs(finite_scale(s))), np.inf)
             order = [int(i) for i in np.argsort(norm, kind="stable")[:min(5, n_bad)]]
-            res, _ = confirm_first(order, lambda i: (self._reevaluate(hist[i], settings, float(m[i])), ""))
+            res, _ = confirm_first(order, lambda i: (self.confirm(hist[i], settings, float(m[i])), ""))
             if res is not None:
                 return res
         worst = _finite_min(m)
@@ -287,7 +266,7 @@ class SampledCondition(Condition):
             evidence["worst_current_state"] = at.tolist()
         return self._result(status, total, float(np.min(m[bad])) if n_bad else worst, message, evidence)
 
-    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+    def confirm(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
         mexpr, sexpr = self.margin_expr()
         variables = ()
         if self.constraint_exprs:

@@ -37,6 +37,7 @@ __all__ = [
     "Condition",
     "ConditionResult",
     "Counterexample",
+    "MarginCondition",
     "Progress",
     "Status",
     "combine_exit_code",
@@ -209,6 +210,46 @@ class Condition(ABC):
     @abstractmethod
     def check(self, settings: CheckSettings) -> ConditionResult:
         """Decide the condition with evidence (see the module docstring for the words)."""
+
+
+class MarginCondition(Condition):
+    """A condition read as a margin ``m(φ) ≥ 0`` on a domain of histories (DESIGN.md §1).
+
+    The pipeline every checker runs — sample the domain, evaluate the margin, search for a
+    worse history, re-evaluate the worst independently, decide
+    (:mod:`certify.conditions.verdict`) — and the fuzzer (:mod:`certify.search.fuzz`)
+    drive these hooks; the full checker's groups (Lyapunov, barrier, sliding) implement
+    them, and the local checker evaluates the same conditions' margins on neighbourhoods.
+
+    * :meth:`domain_samples` — ``n`` histories of the domain (on any constraint set);
+    * :meth:`prepare` — arbitrary histories moved into the domain (those that fail dropped);
+    * :meth:`in_domain` — which histories of a batch lie in the domain;
+    * :meth:`margin` — vectorised ``(margin, scale)`` on histories of the domain;
+    * :meth:`margin_expr` — the same as sympy expressions, for re-evaluation;
+    * :meth:`confirm` — the falsified result if re-evaluation confirms a violation at a
+      history, else ``None``.
+    """
+
+    #: the constraint set the condition bites on (``{b_i = 0}``, ``{L_gB1 = 0}``; () if none)
+    constraint_exprs: tuple[Any, ...] = ()
+
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        raise NotImplementedError
+
+    def prepare(self, hist: History) -> History:
+        return hist
+
+    def in_domain(self, hist: History) -> np.ndarray:
+        return np.ones(hist.batch, dtype=bool)
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def margin_expr(self) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+    def confirm(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+        raise NotImplementedError
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from certify.conditions.base import (
     CheckSettings,
     Condition,
     ConditionResult,
+    MarginCondition,
     history_counterexample,
     relative_violation,
 )
@@ -110,7 +111,7 @@ class _Candidate:
     margin: float
 
 
-class _LyapunovCondition(Condition):
+class _LyapunovCondition(MarginCondition):
     subject_kind = "subsystem"
 
     def __init__(self, model: Model, subsystem: str):
@@ -127,7 +128,7 @@ class _LyapunovCondition(Condition):
         return ConditionResult(self.id, self.kind, self.ref, self.subject, status, int(samples),
                                None if worst is None else float(worst), message, cex, evidence or {})
 
-    def _nonzero(self, hist: History) -> np.ndarray:
+    def in_domain(self, hist: History) -> np.ndarray:
         """Domain of (5): ``φ_i ≠ x_i*`` in the output coordinates (on the whole history)."""
         return _deviation_norm(self.model, hist, self.sub.output, self.x_star[self.out_idx]) > 0
 
@@ -193,20 +194,24 @@ class DecreaseCondition(_LyapunovCondition):
         if self.constraint is not None:
             pr = project(self.model, self.constraint, h)
             h = pr.history[np.nonzero(pr.converged)[0]]
-        return h[np.nonzero(self._nonzero(h))[0]] if h.batch else h
+        return h[np.nonzero(self.in_domain(h))[0]] if h.batch else h
+
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        """Histories of the region moved into the domain of (5) (:meth:`prepare`)."""
+        return self.prepare(sample_histories(self.model, n, rng, box=region_box(self.model)))
 
     def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
         """Vectorised ``(margin, scale)`` on histories already in the domain (:meth:`prepare`)."""
         m, s, _ = self.evaluate(hist, nodes)
         return np.asarray(m, dtype=float), np.asarray(s, dtype=float)
 
-    def _confirm(self, h: History, settings: CheckSettings, found: float):
+    def _reevaluated(self, h: History, settings: CheckSettings, found: float):
         """Re-evaluate one history: ``(reevaluation, counterexample)`` if it confirms a violation
         in the domain (``φ_i ≠ x_i*``), else ``(None, what the re-evaluation found)``."""
         re = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
                         constraint=self.constraint_exprs,
                         variables=self.constraint.variables if self.constraint else ())
-        if not re.violated or not self._nonzero(re.history)[0]:
+        if not re.violated or not self.in_domain(re.history)[0]:
             return None, re.detail
         cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,
                                      {"reevaluation": re.detail, "state_40_digits": re.hp_state})
@@ -216,9 +221,9 @@ class DecreaseCondition(_LyapunovCondition):
         return self._result("falsified", samples, worst,
                             decrease_falsified_text(re, self.constraint is not None, where), cex, evidence)
 
-    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+    def confirm(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
         """Falsified with a re-evaluated counterexample, or ``None`` if it does not survive."""
-        hit, _ = self._confirm(h, settings, found)
+        hit, _ = self._reevaluated(h, settings, found)
         if hit is None:
             return None
         re, cex = hit
@@ -239,7 +244,7 @@ class DecreaseCondition(_LyapunovCondition):
         hist = hist[np.nonzero(ok)[0]]
         n_proj_fail = int((~ok).sum())
         m, scale, F = self.evaluate(hist, settings.nodes)
-        nonzero = self._nonzero(hist)
+        nonzero = self.in_domain(hist)
         valid = nonzero
         nan = valid & ~np.isfinite(m)
         names = [str(s) for s in self.ev.features]
@@ -270,7 +275,7 @@ class DecreaseCondition(_LyapunovCondition):
 
             def objective(h: History) -> np.ndarray:
                 mm, ss, _ = self.evaluate(h, settings.nodes)
-                bad = ~self._nonzero(h)
+                bad = ~self.in_domain(h)
                 return np.where(bad, np.inf, relative_margin(mm, ss))
 
             def repair(h: History) -> History:
@@ -331,7 +336,7 @@ class DecreaseCondition(_LyapunovCondition):
 
     def _attempt(self, c: _Candidate, settings: CheckSettings):
         """:func:`confirm_first`'s step: ``((candidate, reevaluation, counterexample), detail)``."""
-        hit, detail = self._confirm(c.hist, settings, c.margin)
+        hit, detail = self._reevaluated(c.hist, settings, c.margin)
         return (None if hit is None else (c, *hit)), f"{c.margin:.3g} ({detail})"
 
 
@@ -386,7 +391,7 @@ class DSCPCondition(_LyapunovCondition):
     # -- the fuzz protocol (certify.search.fuzz) -----------------------------------------
     #: effort level and shell of the fuzzable finite form of Def. 5: ``r_i(φ) ≤ FUZZ_EPSILON``
     #: for ``‖φ − x*‖ ∈ [δ/10, δ]``, ``δ = FUZZ_DELTA``.  A violation there is *not* by itself a
-    #: falsification of Def. 5 (some smaller δ might work): :meth:`_reevaluate` requires the
+    #: falsification of Def. 5 (some smaller δ might work): :meth:`confirm` requires the
     #: same limit evidence as :meth:`check` — along the ray ``x* + λ(φ − x*)``,
     #: ``λ = 1 … 10⁻⁴``, ``r_i > ε`` at every step, re-evaluated at the smallest.
     FUZZ_EPSILON = 1e-2
@@ -423,7 +428,7 @@ class DSCPCondition(_LyapunovCondition):
 
     _rel_tol = CheckSettings.rel_tol
 
-    def _reevaluate(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+    def confirm(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
         c = self.x_star
         eps = self.FUZZ_EPSILON
         seq = []

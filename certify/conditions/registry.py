@@ -44,6 +44,7 @@ from certify.conditions.base import (
     CheckSettings,
     Condition,
     ConditionResult,
+    MarginCondition,
     history_counterexample,
 )
 from certify.conditions.groups import GROUPS, conditions_for
@@ -263,10 +264,7 @@ def _merge_falsified(model: Model, cond: Condition, res: ConditionResult, claim:
     cons = tuple(getattr(cond, "constraint_exprs", ()))
     variables = _constraint_variables(model, cond, cons)
     re = reevaluate(model, mexpr, sexpr, hist, settings, constraint=cons, variables=variables)
-    in_domain = True
-    nonzero = getattr(cond, "_nonzero", None)
-    if callable(nonzero):
-        in_domain = bool(nonzero(re.history)[0])
+    in_domain = bool(cond.in_domain(re.history)[0]) if isinstance(cond, MarginCondition) else True
     pev["reevaluation"] = re.detail
     if re.violated and in_domain:
         cex = history_counterexample(model, re.history, float(re.fine_margin), re.hp_margin, re.features,

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from hypothesis import HealthCheck, Phase, given, seed, settings, target
 
-from certify.conditions.base import CheckSettings, ConditionResult, relative_violation
+from certify.conditions.base import CheckSettings, ConditionResult, MarginCondition, relative_violation
 from certify.conditions.groups import conditions_for
 from certify.errors import UsageError
 from certify.model.system import Model
@@ -78,8 +78,7 @@ def fuzzable_conditions(model: Model) -> list:
     """Registered conditions with ``prepare``, ``margin`` and ``margin_expr`` (barrier,
     sliding.boundary, mclf.decrease, dscp)."""
     conds = conditions_for(model)
-    return [c for c in conds if callable(getattr(c, "prepare", None))
-            and callable(getattr(c, "margin", None)) and _implements(c)]
+    return [c for c in conds if isinstance(c, MarginCondition) and _implements(c)]
 
 
 def _implements(c) -> bool:
@@ -135,7 +134,7 @@ def _fuzz_one(model: Model, cond, *, examples: int | None, deadline: float, seed
         try:
             run()
         except _Violation:
-            res = cond._reevaluate(state["bad"], check, state["bad_m"])
+            res = cond.confirm(state["bad"], check, state["bad_m"])
             if res is not None:
                 return _outcome(cond, total, rounds, state, res)
             note = "a violation was found but did not survive re-evaluation"
