@@ -15,15 +15,15 @@ import pytest
 from certify.conditions.local.arrays import smallest as _smallest
 from certify.conditions.local.arrays import trusted_history as _trusted
 from certify.conditions.local.dscp import to_shell as _shell
-from certify.conditions.local.es import LAMBDA, SIGMA_STOP
-from certify.conditions.local.es import evolve as _es
 from certify.conditions.rules import deviation_norm as _deviation
 from certify.conditions.rules import row_max as _rowmax
 from certify.numeric.history import History
+from certify.search.batched import LAMBDA, SIGMA_STOP
+from certify.search.batched import evolve as _es
 
 
 def _ref_es(objective, L_, R, P, lo, hi, streams, iters, lam=LAMBDA, repair=None, centre=None):
-    """:func:`certify.conditions.local.es.evolve` before its buffers (one temporary per operation)."""
+    """:func:`certify.search.batched.evolve` before its buffers (one temporary per operation)."""
     B = L_.shape[0]
     rows0 = np.arange(B)
     L_, R, P = repair(L_, R, P, rows0) if repair is not None else (L_.copy(), R.copy(), P.copy())

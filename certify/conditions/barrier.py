@@ -62,7 +62,7 @@ from certify.errors import CertifyError
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features, region_box, sample_histories
-from certify.search.optimize import minimize_margin
+from certify.search.engine import Minimize, falsify
 from certify.search.project import Constraint, project
 
 __all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "concat_histories", "conditions",
@@ -219,9 +219,9 @@ class SampledCondition(MarginCondition):
             order = np.argsort(norm, kind="stable")[: settings.search_starts]
             order = order[np.isfinite(norm[order])]
             if order.size:
-                best, _ = minimize_margin(self.model, self._normalised(settings.nodes), hist[order],
-                                          self.box, iterations=settings.search_iterations,
-                                          rng=rng, hold_current=self.search_hold_current)
+                best, _ = falsify(self._normalised(settings.nodes), hist[order],
+                                  Minimize(self.model, self.box, hold_current=self.search_hold_current),
+                                  iterations=settings.search_iterations, rng=rng)
                 bm, bs = self.margin(best, nodes=settings.nodes)
                 searched = best.batch
                 hist = concat_histories([hist, best])

@@ -68,8 +68,7 @@ from certify.conditions.verdict import (
 from certify.model.system import Model, S, Subsystem
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
-from certify.search.evolution import local_search
-from certify.search.optimize import minimize_margin
+from certify.search.engine import Engine, Evolution, Minimize, falsify
 from certify.search.project import Constraint, project
 
 __all__ = ["BoundsCondition", "DSCPCondition", "DecreaseCondition", "conditions"]
@@ -292,14 +291,12 @@ class DecreaseCondition(_LyapunovCondition):
             if cur_only:
                 # on {b_i = 0} with b_i a function of φ(0) only, holding φ(0) keeps the
                 # search on the set while the rest of the history moves
-                best, bval = minimize_margin(model, objective, starts, box,
-                                             iterations=settings.search_iterations, rng=rng,
-                                             hold_current=self.constraint is not None)
+                engine: Engine = Minimize(model, box, hold_current=self.constraint is not None)
                 self._search_used = "certify.search.optimize.minimize_margin"
             else:
-                best, bval = local_search(objective, starts, rng, box, settings.search_iterations,
-                                          repair=repair)
+                engine = Evolution(box, repair=repair)
                 self._search_used = "lyapunov.local_search (projection after every step)"
+            best, bval = falsify(objective, starts, engine, iterations=settings.search_iterations, rng=rng)
             bm, bs, _ = self.evaluate(best, settings.nodes)
             for k in np.argsort(bval):
                 if np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]:
@@ -477,8 +474,9 @@ class DSCPCondition(_LyapunovCondition):
                 surrogate = self._surrogate(hist, settings)
                 starts = hist[np.argsort(-surrogate)[: max(1, settings.search_starts // 4)]]
                 span = (self.x_star - 2 * d, self.x_star + 2 * d)
-                sh, _ = local_search(lambda h: -self._surrogate(h, settings), starts, rng, span, iters,
-                                     repair=lambda h, d=d: self._shell(h, d / 10, d))
+                sh, _ = falsify(lambda h: -self._surrogate(h, settings), starts,
+                                Evolution(span, repair=lambda h, d=d: self._shell(h, d / 10, d)),
+                                iterations=iters, rng=rng)
                 sr = self.effort(sh, settings)
                 sr = np.where(np.isnan(sr), -np.inf, sr)
                 k = int(np.argmax(sr))

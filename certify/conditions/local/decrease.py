@@ -30,7 +30,6 @@ from certify.conditions.local.common import (
     rename_cache,
     rename_cex,
 )
-from certify.conditions.local.es import SEARCH_STEPS, evolve
 from certify.conditions.reeval import reevaluate
 from certify.conditions.rules import (
     decrease_falsified_text,
@@ -45,6 +44,8 @@ from certify.conditions.verdict import (
     equality_cases,
     violations,
 )
+from certify.search.batched import SEARCH_STEPS
+from certify.search.engine import BatchedEvolution, falsify
 
 
 # --------------------------------------------------------------------------- mclf.decrease
@@ -97,8 +98,9 @@ class Decrease:
                 v = relative_margin(m, sc)
                 return np.where(ok & nonzero_rows(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
 
-            L, R, P, _ = evolve(objective, d["left"], d["right"], d["points"], st.lo[inst], st.hi[inst],
-                                streams, min(settings.search_iterations, SEARCH_STEPS), centre=st.x_eq[inst])
+            (L, R, P), _ = falsify(objective, (d["left"], d["right"], d["points"]),
+                                   BatchedEvolution(st.lo[inst], st.hi[inst], streams, centre=st.x_eq[inst]),
+                                   iterations=min(settings.search_iterations, SEARCH_STEPS))
             best = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
             m, s, ok, moved = evaluate_margin(st, best, inst, settings.nodes)
             viol = ok & np.isfinite(m) & violations(m, s, settings) & nonzero_rows(st, moved, inst)

@@ -32,7 +32,6 @@ from certify.conditions.local.common import (
     rename_cache,
     rename_cex,
 )
-from certify.conditions.local.es import SEARCH_STEPS, evolve
 from certify.conditions.reeval import reevaluate
 from certify.conditions.rules import (
     DSCP_DELTAS,
@@ -44,6 +43,8 @@ from certify.conditions.rules import (
     dscp_verdict,
     row_max,
 )
+from certify.search.batched import SEARCH_STEPS
+from certify.search.engine import BatchedEvolution, falsify
 
 
 # --------------------------------------------------------------------------- dscp
@@ -154,12 +155,13 @@ class DSCP:
                     v = -dscp_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
                     return np.where(np.isnan(v), np.inf, v)
 
-                def repair(L, R, P, rws):  # evolve hands over arrays of its own
+                def repair(L, R, P, rws):  # the search hands over arrays of its own
                     return to_shell(L, R, P, c[rws], d[rws] / 10, d[rws], inplace=True)
 
-                L, R, P, _ = evolve(objective, data["left"], data["right"], data["points"],
-                                    c - 2 * d[:, None], c + 2 * d[:, None], streams, iters, repair=repair,
-                                    centre=c)
+                engine = BatchedEvolution(c - 2 * d[:, None], c + 2 * d[:, None], streams, repair=repair,
+                                          centre=c)
+                (L, R, P), _ = falsify(objective, (data["left"], data["right"], data["points"]), engine,
+                                       iterations=iters)
                 sr = dscp_effort(self._eval(st, L, R, P, inst, settings), settings)
                 sr = np.where(np.isnan(sr), -np.inf, sr)
                 # per (instance, shell), its best search end (first on ties), kept if strictly better

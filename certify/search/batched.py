@@ -1,4 +1,8 @@
-"""The local search: a batched (1+λ) evolution strategy on history arrays, one box per row."""
+"""A batched (1+λ) evolution strategy on history arrays, one box per row.
+
+The local checker's search (:mod:`certify.conditions.local`): thousands of instances'
+starts move at once, each block of rows drawing from its own generator.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-#: the local search: KEEP starts × LAMBDA offspring per instance for at most SEARCH_STEPS
+#: the local checker's search: KEEP starts × LAMBDA offspring per instance for at most SEARCH_STEPS
 #: steps (``settings.search_iterations`` if fewer; DSCP: a quarter per shell, as the full
 #: checker's).  The full checker runs 16 L-BFGS-B starts per condition, far beyond a
 #: per-instance budget at 10⁴ instances; a start stops once its step size falls below
@@ -25,7 +29,7 @@ def evolve(objective, L, R, P, lo, hi, streams, iters: int, lam: int = LAMBDA, r
     ``objective(L, R, P, rows)`` gives a value per row (``rows`` index the starts);
     ``repair(L, R, P, rows)`` maps proposals back into the domain (it may work in place:
     the arrays it is given are this function's own).  Step sizes follow the
-    1/5 rule as :func:`certify.conditions.lyapunov.local_search`; a row whose step size has
+    1/5 rule as :func:`certify.search.evolution.local_search`; a row whose step size has
     shrunk below ``SIGMA_STOP`` (about 45 failures in a row) has converged and is no longer
     evaluated.  ``streams`` are ``(generator, rows)`` for consecutive row ranges (instance
     blocks): each range draws its perturbations from its own generator, for every row
