@@ -189,16 +189,16 @@ def test_bounds_definiteness_and_dscp_curve_evidence():
 
 def test_verdict_rules_are_the_full_checkers_functions():
     """One implementation of each rule: local checking decides by the full checker's array-level rules."""
-    from certify.conditions.local import bounds, decrease, dscp, structure
+    from certify.conditions.local import bounds, decrease, dscp
 
-    parts = (bounds, decrease, dscp, structure)
+    # the local kinds read the rules through the full checker's module, and keep no copies
+    assert bounds.rules is rules and decrease.rules is rules and dscp.rules is rules
     for name in ("dscp_effort", "dscp_surrogate", "dscp_verdict", "dscp_epsilon_margin", "dscp_curve_text",
                  "dscp_samples_per_shell", "bounds_checks", "bounds_check_scale", "bounds_radial_growth",
                  "bounds_equilibrium_fails", "bounds_strata", "bounds_sphere_points", "relative_margin"):
-        users = [m for m in parts if hasattr(m, name)]
-        assert users, name
-        assert all(getattr(m, name) is getattr(rules, name) for m in users), name
-    assert not any(hasattr(m, "_effort") or hasattr(m, "_surrogate") for m in parts)
+        assert getattr(rules, name) is getattr(lyapunov, name, getattr(rules, name)), name
+        assert not any(hasattr(m, name) for m in (bounds, decrease, dscp)), name
+    assert not any(hasattr(m, "_effort") or hasattr(m, "_surrogate") for m in (bounds, decrease, dscp))
     # known answers of the curve rule (Def. 5): falls by 10³ and not rising at the end — passed;
     # bounded away over the last three shells — ε = ½ min of them; else neither
     falls = [1.0 * 10.0 ** -k for k in range(9)]

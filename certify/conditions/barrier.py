@@ -308,8 +308,7 @@ class _BarrierCondition(SampledCondition):
     subject_kind = "barrier"
 
     def __init__(self, model: Model, name: str):
-        self.model = model
-        self.subject = name
+        super().__init__(model, name)
         self.terms = model.derived.barriers[name]
         self.others = _h_all(model)
 

@@ -233,6 +233,10 @@ class MarginCondition(Condition):
     #: the constraint set the condition bites on (``{b_i = 0}``, ``{L_gB1 = 0}``; () if none)
     constraint_exprs: tuple[Any, ...] = ()
 
+    def __init__(self, model: Model, subject: str):
+        self.model = model
+        self.subject = subject
+
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         raise NotImplementedError
 

@@ -114,8 +114,7 @@ class _LyapunovCondition(MarginCondition):
     subject_kind = "subsystem"
 
     def __init__(self, model: Model, subsystem: str):
-        self.model = model
-        self.subject = subsystem
+        super().__init__(model, subsystem)
         self.sub: Subsystem = model.subsystem(subsystem)
         self.terms = model.derived.lyapunov[subsystem]
         self.x_star = _equilibrium(model)

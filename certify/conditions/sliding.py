@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import weakref
+from collections.abc import Iterable
 from dataclasses import replace
 
 import numpy as np
@@ -84,8 +85,7 @@ class _SlidingCondition(SampledCondition):
     subject_kind = "subsystem"
 
     def __init__(self, model: Model, sub: str):
-        self.model = model
-        self.subject = sub
+        super().__init__(model, sub)
         self.terms = model.derived.sliding[sub]
         self.hs = {b.name: b.h for b in model.barriers}
         self.evh = compile_quantities({k: e for k, e in self.hs.items()}, model.values,
@@ -204,13 +204,18 @@ class SlidingBoundary(_SlidingCondition):
         return out
 
     def prepare(self, hist: History) -> History:
+        parts = self._onto_pieces((h, hist) for h in self.hs.values())
+        return concat_histories(parts) if parts else hist[:0]
+
+    def _onto_pieces(self, pieces: Iterable[tuple[sp.Expr, History]]) -> list[History]:
+        """Each batch projected onto its piece ``h = 0`` of ``∂S``, kept where it converged in ``S``."""
         parts = []
-        for h in self.hs.values():
+        for h, hist in pieces:
             p = project(self.model, Constraint.build(self.model, [h]), hist)
             keep = p.converged & self.in_S(p.history)
             if keep.any():
                 parts.append(p.history[np.nonzero(keep)[0]])
-        return concat_histories(parts) if parts else hist[:0]
+        return parts
 
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         if not self.hs:
@@ -224,14 +229,7 @@ class SlidingBoundary(_SlidingCondition):
         400 000 for the robots' 20 barriers)."""
         names = list(self.hs)
         chunks = np.array_split(np.arange(inner.batch), len(names))
-        parts = []
-        for name, idx in zip(names, chunks):
-            if not idx.size:
-                continue
-            p = project(self.model, Constraint.build(self.model, [self.hs[name]]), inner[idx])
-            keep = p.converged & self.in_S(p.history)
-            if keep.any():
-                parts.append(p.history[np.nonzero(keep)[0]])
+        parts = self._onto_pieces((self.hs[name], inner[idx]) for name, idx in zip(names, chunks) if idx.size)
         return concat_histories(parts) if parts else inner[:0]
 
     def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:

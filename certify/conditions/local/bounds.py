@@ -9,49 +9,10 @@ import mpmath
 import numpy as np
 import sympy as sp
 
-from certify.conditions.base import (
-    CheckSettings,
-    ConditionResult,
-    history_counterexample,
-)
-from certify.conditions.local.arrays import (
-    KEEP,
-    UNIT_INSTANCES,
-    Best,
-    Partial,
-    boxed,
-    count_rows,
-    hist_data,
-    hist_of,
-    outputs,
-    with_points,
-)
-from certify.conditions.local.common import (
-    Budget,
-    block_rng,
-    concat,
-    feature_names,
-    instance_model,
-    instance_names,
-    instance_result,
-    rename_cache,
-    rename_cex,
-)
+from certify.conditions import rules, verdict
+from certify.conditions.base import CheckSettings, ConditionResult, history_counterexample
+from certify.conditions.local import arrays, common
 from certify.conditions.reeval import history_features_mp, reevaluate
-from certify.conditions.rules import (
-    BOUNDS_RAYS,
-    BOUNDS_SHELLS,
-    BOUNDS_SPHERES,
-    bounds_check_scale,
-    bounds_equilibrium_fails,
-    bounds_radial_growth,
-    bounds_sphere_points,
-    bounds_strata,
-    deviation_norm,
-    fmt,
-    where_text,
-)
-from certify.conditions.verdict import violations
 from certify.model.system import S
 from certify.numeric.history import History
 
@@ -66,43 +27,43 @@ class Bounds:
     kind = "mclf.bounds"
 
     def total(self, settings: CheckSettings) -> int:
-        n0, k = bounds_strata(settings.samples)
-        return n0 + len(BOUNDS_SHELLS) * k
+        n0, k = rules.bounds_strata(settings.samples)
+        return n0 + len(rules.BOUNDS_SHELLS) * k
 
     def _margins(self, st, hist, inst, settings):
-        o, cols = outputs(st, hist, inst, settings.nodes)
+        o, cols = arrays.outputs(st, hist, inst, settings.nodes)
         ms, scs = [], []
         nrm = np.zeros(hist.batch)
         for _, q in st.extra["checks"]:
             if q == "hi":
-                nrm = deviation_norm(hist, st.own_output, st.x_star[inst])
+                nrm = rules.deviation_norm(hist, st.own_output, st.x_star[inst])
                 a2in = {S: nrm, **{p: st.param_values[inst, j] for j, p in enumerate(st.params)}}
                 with np.errstate(all="ignore"):
                     ms.append(np.asarray(st.aux["a2"]({s: a2in[s] for s in st.aux["a2"].features})["a2"],
                                          dtype=float) - o["V"])
             else:
                 ms.append(o[q])
-            scs.append(bounds_check_scale(q, o))
+            scs.append(rules.bounds_check_scale(q, o))
         pset = set(st.params)
         F = np.array([cols[s] for s in st.evaluator.features if s not in pset]).T
         return np.array(ms), np.array(scs), F, nrm
 
-    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> Partial:
-        n0, k = bounds_strata(settings.samples)
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> arrays.Partial:
+        n0, k = rules.bounds_strata(settings.samples)
         g = np.where(samp < n0, 0, 1 + (samp - n0) // k)
-        rad = np.array([0.0, *BOUNDS_SHELLS])[g][:, None]
+        rad = np.array([0.0, *rules.BOUNDS_SHELLS])[g][:, None]
         shell = (g > 0)[:, None]
         lo = np.where(shell, st.x_eq[inst] - rad, st.lo[inst])
         hi = np.where(shell, st.x_eq[inst] + rad, st.hi[inst])
-        hist = boxed(h, lo, hi)
+        hist = arrays.boxed(h, lo, hi)
         M, SC, F, nrm = self._margins(st, hist, inst, settings)
         C, B = M.shape
         r = inst - i0
-        data = {**hist_data(hist, st.instants), "F": F, "norm": nrm}
-        best = Best.rows(N, C, KEEP, np.tile(r, C), np.repeat(np.arange(C), B), M.ravel(),
+        data = {**arrays.hist_data(hist, st.instants), "F": F, "norm": nrm}
+        best = arrays.Best.rows(N, C, arrays.KEEP, np.tile(r, C), np.repeat(np.arange(C), B), M.ravel(),
                          np.tile(samp, C), data, src=np.tile(np.arange(B), C), flat={"scale": SC.ravel()})
-        return Partial({"rows": count_rows(N, r, np.ones(B, bool)),
-                        "nonfinite": count_rows(N, np.tile(r, C), ~np.isfinite(M.ravel()),
+        return arrays.Partial({"rows": arrays.count_rows(N, r, np.ones(B, bool)),
+                        "nonfinite": arrays.count_rows(N, np.tile(r, C), ~np.isfinite(M.ravel()),
                                                 np.repeat(np.arange(C), B), C)},
                        {"min": best})
 
@@ -110,7 +71,7 @@ class Bounds:
         return [self._finish(st, part, settings, ib) for ib, part in items]
 
     def _finish(self, st, part, settings, ib) -> dict[str, np.ndarray]:
-        i0, N = ib * UNIT_INSTANCES, part.counts["rows"].size
+        i0, N = ib * arrays.UNIT_INSTANCES, part.counts["rows"].size
         out = {"rows": part.counts["rows"], "nonfinite": part.counts["nonfinite"], **{
             f"min_{n}": a for n, a in {"value": part.best["min"].value, **part.best["min"].data}.items()}}
         if not st.extra["definite"]:
@@ -120,12 +81,12 @@ class Bounds:
         # V_i(x*) at the constant equilibrium history (floats; 40 digits in the parent if needed)
         P = st.edges.size - 1
         c = np.repeat(st.x_eq[sl][:, :, None], P, axis=2)
-        o, _ = outputs(st, with_points(History(st.edges, c, c), st.instants), np.arange(i0, i0 + N),
-                       settings.nodes)
+        eq = arrays.with_points(History(st.edges, c, c), st.instants)
+        o, _ = arrays.outputs(st, eq, np.arange(i0, i0 + N), settings.nodes)
         out["veq"] = np.stack([o["V"], o["V1"], o["V2"]], axis=1)
         # V_i1 > 0 on spheres around x* (output coordinates), other own states free in the region
-        rng = block_rng(settings, st, "definite", ib)
-        kk = bounds_sphere_points(settings.samples)
+        rng = common.block_rng(settings, st, "definite", ib)
+        kk = rules.bounds_sphere_points(settings.samples)
         outp = list(st.own_output)
         ev1 = st.aux["V1"]
         syms = [st.nbhd.features.states[s] for s in st.nbhd.states]
@@ -137,11 +98,11 @@ class Bounds:
                                    X.shape[:2])
 
         lo, hi, xe = st.lo[sl][:, None, :], st.hi[sl][:, None, :], st.x_eq[sl][:, None, :]
-        nonfin = np.zeros((N, len(BOUNDS_SPHERES)), bool)
-        bad_v = np.full((N, len(BOUNDS_SPHERES), 3), np.inf)
-        bad_x = np.zeros((N, len(BOUNDS_SPHERES), 3, n))
+        nonfin = np.zeros((N, len(rules.BOUNDS_SPHERES)), bool)
+        bad_v = np.full((N, len(rules.BOUNDS_SPHERES), 3), np.inf)
+        bad_x = np.zeros((N, len(rules.BOUNDS_SPHERES), 3, n))
         worst_pd = np.full(N, np.inf)
-        for j, R in enumerate(BOUNDS_SPHERES):
+        for j, R in enumerate(rules.BOUNDS_SPHERES):
             d = rng.standard_normal((N, kk, len(outp)))
             d /= np.linalg.norm(d, axis=2, keepdims=True)
             X = lo + (hi - lo) * rng.random((N, kk, n))
@@ -157,8 +118,8 @@ class Bounds:
                 worst_pd = np.minimum(worst_pd, (v / R**2).min(axis=1))
         d = rng.standard_normal((N, kk, len(outp)))
         d /= np.linalg.norm(d, axis=2, keepdims=True)
-        growth = np.zeros((N, len(BOUNDS_RAYS)))
-        for j, R in enumerate(BOUNDS_RAYS):
+        growth = np.zeros((N, len(rules.BOUNDS_RAYS)))
+        for j, R in enumerate(rules.BOUNDS_RAYS):
             X = np.repeat(xe, kk, axis=1)
             X[..., outp] = xe[..., outp] + R * d
             growth[:, j] = v1(X).min(axis=1)
@@ -167,22 +128,22 @@ class Bounds:
         return out
 
     def results(self, model, st, outs, settings) -> list[ConditionResult]:
-        o = concat(outs)
+        o = common.concat(outs)
         lt = st.terms
         checks = st.extra["checks"]
         alpha1, alpha2 = st.extra["alpha1"], st.extra["alpha2"]
         vscale = sp.Abs(lt.V1) + sp.Abs(lt.V2)
         pset = set(st.params)
         fsyms = [s for s in st.evaluator.features if s not in pset]
-        budget = Budget()
-        renames = rename_cache(st)
+        budget = common.Budget()
+        renames = common.rename_cache(st)
         veq_mp: dict[bytes, sp.Expr] = {}
         out = []
         for k, name in enumerate(st.instances):
             n = int(o["rows"][k])
 
             def result(status, n_, worst_, message, cex=None, evidence=None, k=k, name=name, n=n):
-                return instance_result(st, self.kind, name, k, status, n_, worst_, message, cex,
+                return common.instance_result(st, self.kind, name, k, status, n_, worst_, message, cex,
                                        {"samples": n, **(evidence or {})})
 
             res = None
@@ -199,17 +160,17 @@ class Bounds:
                     break
                 vals = o["min_value"][k, c]
                 worst = min(worst, float(vals[0]))
-                for j in range(KEEP):
+                for j in range(arrays.KEEP):
                     m, sc = float(vals[j]), float(o["min_scale"][k, c, j])
-                    if not (m < math.inf and violations(np.array([m]), np.array([sc]), settings)[0]):
+                    if not (m < math.inf and verdict.violations(np.array([m]), np.array([sc]), settings)[0]):
                         continue
                     if confirm is None:
                         confirm = budget.take()
                     if not confirm:
                         unconfirmed.append(f"{label} = {m:.3g} ({budget.reason})")
                         break
-                    nbm = instance_model(st, k)
-                    h = hist_of({x: o[f"min_{x}"][[k], c, j] for x in ("left", "right", "points")},
+                    nbm = common.instance_model(st, k)
+                    h = arrays.hist_of({x: o[f"min_{x}"][[k], c, j] for x in ("left", "right", "points")},
                                 st.edges, st.instants)
                     if q == "hi":
                         # the sup norm of a PC-linear history is exact
@@ -222,7 +183,7 @@ class Bounds:
                         extra = ({"reevaluation": re.detail, "sup_norm": float(N_)} if q == "hi" else
                                  {"reevaluation": re.detail, "check": f"{label} ≥ 0"})
                         cex = history_counterexample(nbm, re.history, m, re.hp_margin, re.features, extra)
-                        cex = rename_cex(cex, model, st, k, renames)
+                        cex = common.rename_cex(cex, model, st, k, renames)
                         msg = (f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} at ‖φ_i−x*‖ = "
                                f"{float(N_):.6g} ({re.detail})" if q == "hi" else
                                f"falsified: {label} = {re.hp_margin:.6g} < 0 ({re.detail})")
@@ -233,12 +194,12 @@ class Bounds:
                 if res is not None:
                     break
                 if q == "hi":
-                    msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {fmt(float(vals[0]))}")
+                    msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {rules.fmt(float(vals[0]))}")
                 else:
                     if names is None:
-                        names = feature_names(model, st, k, fsyms, renames)
-                    at = where_text(names, o["min_F"][k, c, 0])
-                    msgs.append(f"min {label} = {fmt(float(vals[0]))} at {at}")
+                        names = common.feature_names(model, st, k, fsyms, renames)
+                    at = rules.where_text(names, o["min_F"][k, c, 0])
+                    msgs.append(f"min {label} = {rules.fmt(float(vals[0]))} at {at}")
             if res is None and unconfirmed:
                 res = result("inconclusive", n, worst, "inconclusive: float violations not confirmed by "
                              f"independent re-evaluation: {'; '.join(unconfirmed[:2])}")
@@ -252,7 +213,7 @@ class Bounds:
                 else:
                     keyb = np.concatenate([st.x_eq[k], st.param_values[k]]).tobytes()
                     if keyb not in veq_mp:
-                        nbm = instance_model(st, k)
+                        nbm = common.instance_model(st, k)
                         P = st.edges.size - 1
                         c_ = np.repeat(st.x_eq[[k]][:, :, None], P, axis=2)
                         eq = History(st.edges, c_, c_)
@@ -261,12 +222,12 @@ class Bounds:
                             veq_mp[keyb] = sp.sympify(nbm.numeric(lt.V)).xreplace(
                                 {s: sp.Float(mpmath.nstr(v, 45), 45) for s, v in vs.items()}).evalf(40)
                     v_eq, how = veq_mp[keyb], "40 digits"
-                if bounds_equilibrium_fails(v_eq, settings):
+                if rules.bounds_equilibrium_fails(v_eq, settings):
                     res = result("falsified", 1, -abs(float(v_eq)) if v_eq.is_number else None,
                                  f"falsified: V_i(x*) = {v_eq} ≠ 0 at the constant equilibrium history "
                                  "(40-digit evaluation)", None, {"violation": f"V_i(x*) = {v_eq}"})
                 kk = int(o["kk"][k])
-                for j, R in enumerate(BOUNDS_SPHERES):
+                for j, R in enumerate(rules.BOUNDS_SPHERES):
                     if res is not None:
                         break
                     if o["sph_nonfinite"][k, j]:
@@ -276,13 +237,13 @@ class Bounds:
                     for q_ in range(3):
                         if not o["sph_bad_v"][k, j, q_] <= 0:
                             continue
-                        nbm = instance_model(st, k)
+                        nbm = common.instance_model(st, k)
                         own = [nbm.features.states[s] for s in st.nbhd.states]
                         X = o["sph_bad_x"][k, j, q_]
                         at = {s: sp.Float(float(X[i]), 30) for i, s in enumerate(own)}
                         exact = nbm.numeric(lt.V1).xreplace(at).evalf(30)
                         if exact.is_number and exact <= 0:
-                            smap = instance_names(model, st, k)
+                            smap = common.instance_names(model, st, k)
                             pt = {smap.get(str(s), str(s)): float(X[i]) for i, s in enumerate(own)}
                             res = result("falsified", kk, float(exact),
                                          f"falsified: V_i1 = {float(exact):.6g} ≤ 0 at x = {pt} ≠ x* "
@@ -293,10 +254,10 @@ class Bounds:
                 if res is None:
                     g = o["growth"][k]
                     extra = [f"V_i(x*) = {float(v_eq):.3g}" + ("" if how == "float" else f" ({how})"),
-                             f"V_i1 > 0 on {kk}×{len(BOUNDS_SPHERES)} points of spheres r = 1e-2…1e3 "
+                             f"V_i1 > 0 on {kk}×{len(rules.BOUNDS_SPHERES)} points of spheres r = 1e-2…1e3 "
                              f"(min V_i1/r² = {float(o['worst_pd'][k]):.3g})"]
-                    gt = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip(BOUNDS_RAYS, g))
-                    if not bounds_radial_growth(g):
+                    gt = ", ".join(f"{R:.0e}:{v:.3g}" for R, v in zip(rules.BOUNDS_RAYS, g))
+                    if not rules.bounds_radial_growth(g):
                         extra.append(f"inconclusive: min V_i1 along {kk} rays does not grow (R: min V_i1 = "
                                      f"{gt}); radial unboundedness not established")
                     else:

@@ -4,46 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from certify.conditions.base import (
-    CheckSettings,
-    ConditionResult,
-    history_counterexample,
-)
-from certify.conditions.local.arrays import (
-    KEEP,
-    UNIT_INSTANCES,
-    Best,
-    Partial,
-    boxed,
-    count_rows,
-    evaluate_margin,
-    hist_data,
-    hist_of,
-    nonzero_rows,
-)
-from certify.conditions.local.common import (
-    Budget,
-    block_rng,
-    concat,
-    instance_model,
-    instance_result,
-    rename_cache,
-    rename_cex,
-)
+from certify.conditions import rules, verdict
+from certify.conditions.base import CheckSettings, ConditionResult, history_counterexample
+from certify.conditions.local import arrays, common
 from certify.conditions.reeval import reevaluate
-from certify.conditions.rules import (
-    decrease_falsified_text,
-    fmt,
-    relative_margin,
-)
-from certify.conditions.verdict import (
-    LYAPUNOV_WORDS,
-    Findings,
-    confirm_first,
-    decide,
-    equality_cases,
-    violations,
-)
 from certify.search.batched import SEARCH_STEPS
 from certify.search.engine import BatchedEvolution, falsify
 
@@ -57,19 +21,20 @@ class Decrease:
     def total(self, settings: CheckSettings) -> int:
         return settings.samples
 
-    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> Partial:
-        hist = boxed(h, st.lo[inst], st.hi[inst])
-        m, scale, ok, moved = evaluate_margin(st, hist, inst, settings.nodes)
-        valid = ok & nonzero_rows(st, moved, inst)
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> arrays.Partial:
+        hist = arrays.boxed(h, st.lo[inst], st.hi[inst])
+        m, scale, ok, moved = arrays.evaluate_margin(st, hist, inst, settings.nodes)
+        valid = ok & arrays.nonzero_rows(st, moved, inst)
         finite = valid & np.isfinite(m)
         r = inst - i0
-        rel = np.where(finite, relative_margin(m, scale), np.inf)
-        return Partial(
-            {"valid": count_rows(N, r, valid), "nan": count_rows(N, r, valid & ~np.isfinite(m)),
-             "projfail": count_rows(N, r, ~ok),
-             "equal": count_rows(N, r, valid & equality_cases(m, scale, settings))},
-            {"worst": Best.rows(N, 1, 1, r, 0, np.where(finite, m, np.inf), samp, {}),
-             "cand": Best.rows(N, 1, KEEP, r, 0, rel, samp, hist_data(moved, st.instants))},
+        rel = np.where(finite, rules.relative_margin(m, scale), np.inf)
+        return arrays.Partial(
+            {"valid": arrays.count_rows(N, r, valid), "nan": arrays.count_rows(N, r, valid & ~np.isfinite(m)),
+             "projfail": arrays.count_rows(N, r, ~ok),
+             "equal": arrays.count_rows(N, r, valid & verdict.equality_cases(m, scale, settings))},
+            {"worst": arrays.Best.rows(N, 1, 1, r, 0, np.where(finite, m, np.inf), samp, {}),
+             "cand": arrays.Best.rows(N, 1, arrays.KEEP, r, 0, rel, samp,
+                                      arrays.hist_data(moved, st.instants))},
         )
 
     def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
@@ -79,33 +44,34 @@ class Decrease:
             cand = part.best["cand"]
             ii, kk = np.nonzero(cand.value[:, 0, :] < np.inf)
             ds.append({n: a[:, 0][ii, kk] for n, a in cand.data.items()})
-            insts.append(ii + ib * UNIT_INSTANCES)
-            streams.append((block_rng(settings, st, "search", ib), ii.size))
+            insts.append(ii + ib * arrays.UNIT_INSTANCES)
+            streams.append((common.block_rng(settings, st, "search", ib), ii.size))
         d = {n: np.concatenate([x[n] for x in ds]) for n in ("left", "right", "points")}
         inst = np.concatenate(insts)
         found: list[tuple[np.ndarray, dict]] = []  # (instances, history data) to confirm
         if inst.size:  # the kept samples, re-evaluated as they were stored (already on the set)
-            h = hist_of(d, st.edges, st.instants)
-            m, s, ok, _ = evaluate_margin(st, h, inst, settings.nodes, project=False)
-            v = np.nonzero(ok & violations(m, s, settings))[0]
+            h = arrays.hist_of(d, st.edges, st.instants)
+            m, s, ok, _ = arrays.evaluate_margin(st, h, inst, settings.nodes, project=False)
+            v = np.nonzero(ok & verdict.violations(m, s, settings))[0]
             found.append((inst[v], {n: a[v] for n, a in d.items()}))
         searching = bool(settings.search and inst.size)
         if searching:
 
             def objective(L, R, P, rows):
-                hh = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
-                m, sc, ok, _ = evaluate_margin(st, hh, inst[rows], settings.nodes)
-                v = relative_margin(m, sc)
-                return np.where(ok & nonzero_rows(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
+                hh = arrays.hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+                m, sc, ok, _ = arrays.evaluate_margin(st, hh, inst[rows], settings.nodes)
+                v = rules.relative_margin(m, sc)
+                return np.where(ok & arrays.nonzero_rows(st, hh, inst[rows]) & np.isfinite(v), v, np.inf)
 
             (L, R, P), _ = falsify(objective, (d["left"], d["right"], d["points"]),
                                    BatchedEvolution(st.lo[inst], st.hi[inst], streams, centre=st.x_eq[inst]),
                                    iterations=min(settings.search_iterations, SEARCH_STEPS))
-            best = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
-            m, s, ok, moved = evaluate_margin(st, best, inst, settings.nodes)
-            viol = ok & np.isfinite(m) & violations(m, s, settings) & nonzero_rows(st, moved, inst)
+            best = arrays.hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+            m, s, ok, moved = arrays.evaluate_margin(st, best, inst, settings.nodes)
+            viol = (ok & np.isfinite(m) & verdict.violations(m, s, settings)
+                    & arrays.nonzero_rows(st, moved, inst))
             v = np.nonzero(viol)[0]
-            found.append((inst[v], hist_data(moved, st.instants, v)))
+            found.append((inst[v], arrays.hist_data(moved, st.instants, v)))
         vi = np.concatenate([f[0] for f in found]) if found else np.zeros(0, np.int64)
         order = np.argsort(vi, kind="stable")  # per instance: sampled first, then searched
         vi = vi[order]
@@ -113,7 +79,7 @@ class Decrease:
             if found else {}
         outs = []
         for ib, part in items:
-            i0 = ib * UNIT_INSTANCES
+            i0 = ib * arrays.UNIT_INSTANCES
             N = part.counts["valid"].size
             sel = (vi >= i0) & (vi < i0 + N)
             mine = inst[(inst >= i0) & (inst < i0 + N)] - i0
@@ -127,13 +93,13 @@ class Decrease:
         return outs
 
     def results(self, model, st, outs, settings) -> list[ConditionResult]:
-        o = concat(outs)
+        o = common.concat(outs)
         viol = {}
         if o["viol_inst"].size:
             for r, k in enumerate(o["viol_inst"]):
                 viol.setdefault(int(k), []).append(r)
-        budget = Budget()
-        renames = rename_cache(st)
+        budget = common.Budget()
+        renames = common.rename_cache(st)
         out = []
         for k, name in enumerate(st.instances):
             samples = int(o["valid"][k])
@@ -144,17 +110,17 @@ class Decrease:
                   "equality_cases": int(o["equal"][k]), "projection_failures": int(o["projfail"][k])}
 
             def result(status, n, worst_, message, cex=None, k=k, name=name, ev=ev):
-                return instance_result(st, self.kind, name, k, status, n, worst_, message, cex, ev)
+                return common.instance_result(st, self.kind, name, k, status, n, worst_, message, cex, ev)
 
             unconfirmed: list[str] = []
             rows = viol.get(k, [])[:4]
             if rows and not budget.take():
                 unconfirmed.append(budget.reason)
                 rows = []
-            nbm = instance_model(st, k) if rows else None
+            nbm = common.instance_model(st, k) if rows else None
 
             def attempt(r, nbm=nbm, k=k, samples=samples, worst=worst, nb=nb, result=result):
-                h = hist_of({n: o[f"viol_{n}"][[r]] for n in ("left", "right", "points")}, st.edges,
+                h = arrays.hist_of({n: o[f"viol_{n}"][[r]] for n in ("left", "right", "points")}, st.edges,
                             st.instants)
                 own_syms = [nbm.features.states[s] for s in st.own_states]
                 re = reevaluate(nbm, st.margin, st.scale, h, settings, constraint=st.constraint,
@@ -164,12 +130,12 @@ class Decrease:
                 cex = history_counterexample(nbm, re.history, float(re.fine_margin), re.hp_margin,
                                              re.features, {"reevaluation": re.detail})
                 low = min(re.hp_margin, worst if worst is not None else re.hp_margin)
-                text = decrease_falsified_text(re, bool(st.constraint),
+                text = rules.decrease_falsified_text(re, bool(st.constraint),
                                                f" on a history of the neighbourhood ({nb})")
-                cex = rename_cex(cex, model, st, k, renames)
+                cex = common.rename_cex(cex, model, st, k, renames)
                 return result("falsified", samples, low, text, cex), re.detail
 
-            res, details = confirm_first(rows, attempt)
+            res, details = verdict.confirm_first(rows, attempt)
             if res is None:
                 unconfirmed += details
                 pf = int(o["projfail"][k])
@@ -178,13 +144,14 @@ class Decrease:
                 search = (f" + {int(o['searched'][k])} local searches × "
                           f"{min(settings.search_iterations, SEARCH_STEPS)} steps"
                           if settings.search and o["searched"][k] else "")
-                status, message = decide(
-                    Findings(samples, int(o["nan"][k]), len(unconfirmed), tuple(unconfirmed),
+                status, message = verdict.decide(
+                    verdict.Findings(samples, int(o["nan"][k]), len(unconfirmed), tuple(unconfirmed),
                              int(o["equal"][k])),
-                    LYAPUNOV_WORDS, empty=f"inconclusive: no sample reached the domain {st.domain}{proj}",
+                    verdict.LYAPUNOV_WORDS,
+                    empty=f"inconclusive: no sample reached the domain {st.domain}{proj}",
                     passed=(f"passed: {samples} histories of the neighbourhood ({nb}) on {st.domain}"
-                            f"{search}; worst margin {fmt(worst)}; worst relative margin m/scale = "
-                            f"{fmt(float(o['wrel'][k]))}{proj}" if worst is not None else ""))
+                            f"{search}; worst margin {rules.fmt(worst)}; worst relative margin m/scale = "
+                            f"{rules.fmt(float(o['wrel'][k]))}{proj}" if worst is not None else ""))
                 res = result(status, samples, worst if samples else None, message)
             out.append(res)
         return out

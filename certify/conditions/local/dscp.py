@@ -7,42 +7,14 @@ from dataclasses import replace
 
 import numpy as np
 
+from certify.conditions import rules
 from certify.conditions.base import (
     CheckSettings,
     ConditionResult,
     history_counterexample,
 )
-from certify.conditions.local.arrays import (
-    KEEP,
-    UNIT_INSTANCES,
-    Best,
-    Partial,
-    boxed,
-    count_rows,
-    hist_data,
-    hist_of,
-    outputs,
-)
-from certify.conditions.local.common import (
-    Budget,
-    block_rng,
-    concat,
-    instance_model,
-    instance_result,
-    rename_cache,
-    rename_cex,
-)
+from certify.conditions.local import arrays, common
 from certify.conditions.reeval import reevaluate
-from certify.conditions.rules import (
-    DSCP_DELTAS,
-    dscp_curve_text,
-    dscp_effort,
-    dscp_epsilon_margin,
-    dscp_samples_per_shell,
-    dscp_surrogate,
-    dscp_verdict,
-    row_max,
-)
 from certify.search.batched import SEARCH_STEPS
 from certify.search.engine import BatchedEvolution, falsify
 
@@ -64,8 +36,8 @@ def to_shell(L, R, P, c, lo, hi, target=None, inplace=False):
         dL, dR, dP = L - cc, R - cc, P - cp
     # the largest squared norm of the pieces' ends and the point values (maxima are exact:
     # one over both end arrays, by column halves — see row_max)
-    n2 = row_max(np.maximum(np.einsum("bnp,bnp->bp", dL, dL), np.einsum("bnp,bnp->bp", dR, dR)))
-    n2 = np.maximum(n2, row_max(np.einsum("btn,btn->bt", dP, dP)))
+    n2 = rules.row_max(np.maximum(np.einsum("bnp,bnp->bp", dL, dL), np.einsum("bnp,bnp->bp", dR, dR)))
+    n2 = np.maximum(n2, rules.row_max(np.einsum("btn,btn->bt", dP, dP)))
     nrm = np.sqrt(n2)
     if target is None:
         target = np.clip(nrm, lo, hi)
@@ -87,49 +59,49 @@ class DSCP:
 
     @staticmethod
     def per(settings: CheckSettings) -> int:
-        return dscp_samples_per_shell(settings)
+        return rules.dscp_samples_per_shell(settings)
 
     def total(self, settings: CheckSettings) -> int:
-        return self.per(settings) * len(DSCP_DELTAS)
+        return self.per(settings) * len(rules.DSCP_DELTAS)
 
     @staticmethod
     def starts(settings: CheckSettings) -> int:
-        return min(KEEP, max(1, settings.search_starts // 4))
+        return min(arrays.KEEP, max(1, settings.search_starts // 4))
 
     @staticmethod
     def iters(settings: CheckSettings) -> int:
         return max(1, min(settings.search_iterations, SEARCH_STEPS) // 4) if settings.search else 0
 
     def _eval(self, st, L, R, P, inst, settings):
-        h = hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
-        o, _ = outputs(st, h, inst, settings.nodes)
+        h = arrays.hist_of({"left": L, "right": R, "points": P}, st.edges, st.instants)
+        o, _ = arrays.outputs(st, h, inst, settings.nodes)
         return o
 
-    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> Partial:
-        per, G = self.per(settings), len(DSCP_DELTAS)
+    def reduce(self, st, h, inst, samp, units, settings, i0, N) -> arrays.Partial:
+        per, G = self.per(settings), len(rules.DSCP_DELTAS)
         g = samp // per
-        d = np.asarray(DSCP_DELTAS)[g]
-        base = boxed(h, st.x_eq[inst] - 1.0, st.x_eq[inst] + 1.0)
+        d = np.asarray(rules.DSCP_DELTAS)[g]
+        base = arrays.boxed(h, st.x_eq[inst] - 1.0, st.x_eq[inst] + 1.0)
         # log-uniform radius in [δ/10, δ]: each unit's generator continues after its histories
         u = np.concatenate([rg.random(size) for rg, size in units])
         target = d * 10.0 ** (-u)
-        d0 = hist_data(base, st.instants)  # fresh arrays (the boxed batch's), rescaled in place
+        d0 = arrays.hist_data(base, st.instants)  # fresh arrays (the boxed batch's), rescaled in place
         L, R, P = to_shell(d0["left"], d0["right"], d0["points"], st.x_eq[inst], d / 10, d, target,
                            inplace=True)
         o = self._eval(st, L, R, P, inst, settings)
-        r = dscp_effort(o, settings)
+        r = rules.dscp_effort(o, settings)
         rr = np.where(np.isnan(r), -np.inf, r)
         rel = inst - i0
         data = {"left": L, "right": R, "points": P}
-        return Partial({"nan": count_rows(N, rel, np.isnan(r)),
-                        "rows": count_rows(N, rel, np.ones(r.size, bool))},
-                       {"rmax": Best.rows(N, G, 1, rel, g, -rr, samp, data),
-                        "sur": Best.rows(N, G, self.starts(settings), rel, g, -dscp_surrogate(o, settings),
-                                         samp, data)})
+        return arrays.Partial({"nan": arrays.count_rows(N, rel, np.isnan(r)),
+                        "rows": arrays.count_rows(N, rel, np.ones(r.size, bool))},
+                       {"rmax": arrays.Best.rows(N, G, 1, rel, g, -rr, samp, data),
+                        "sur": arrays.Best.rows(N, G, self.starts(settings), rel, g,
+                                                -rules.dscp_surrogate(o, settings), samp, data)})
 
     def finish(self, st, items, settings) -> list[dict[str, np.ndarray]]:
         """Search every shell of the blocks ``items`` in one batch (each block its own stream)."""
-        deltas = np.asarray(DSCP_DELTAS)
+        deltas = np.asarray(rules.DSCP_DELTAS)
         G = deltas.size
         curves = [-part.best["rmax"].value[:, :, 0] for _, part in items]  # empty shell: −inf
         lasts = [{n: a[:, -1, 0].copy() for n, a in part.best["rmax"].data.items()} for _, part in items]
@@ -140,19 +112,19 @@ class DSCP:
             for b, (ib, part) in enumerate(items):
                 ii, gg, kk = np.nonzero(part.best["sur"].value < np.inf)
                 rows.append((ii, gg, kk, b))
-                streams.append((block_rng(settings, st, "search", ib), ii.size))
+                streams.append((common.block_rng(settings, st, "search", ib), ii.size))
             blk = np.concatenate([np.full(r[0].size, r[3]) for r in rows])
             if blk.size:
                 loc = np.concatenate([r[0] for r in rows])  # instance within its block
                 g = np.concatenate([r[1] for r in rows])
-                inst = loc + np.asarray([items[b][0] for b in range(len(items))])[blk] * UNIT_INSTANCES
+                inst = loc + np.asarray([items[b][0] for b in range(len(items))])[blk] * arrays.UNIT_INSTANCES
                 data = {n: np.concatenate([items[b][1].best["sur"].data[n][ii, gg, kk]
                                            for ii, gg, kk, b in rows])
                         for n in ("left", "right", "points")}
                 c, d = st.x_eq[inst], deltas[g]
 
                 def objective(L, R, P, rws):
-                    v = -dscp_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
+                    v = -rules.dscp_surrogate(self._eval(st, L, R, P, inst[rws], settings), settings)
                     return np.where(np.isnan(v), np.inf, v)
 
                 def repair(L, R, P, rws):  # the search hands over arrays of its own
@@ -162,7 +134,7 @@ class DSCP:
                                           centre=c)
                 (L, R, P), _ = falsify(objective, (data["left"], data["right"], data["points"]), engine,
                                        iterations=iters)
-                sr = dscp_effort(self._eval(st, L, R, P, inst, settings), settings)
+                sr = rules.dscp_effort(self._eval(st, L, R, P, inst, settings), settings)
                 sr = np.where(np.isnan(sr), -np.inf, sr)
                 # per (instance, shell), its best search end (first on ties), kept if strictly better
                 cell = inst * G + g
@@ -180,29 +152,29 @@ class DSCP:
                 for cv, last, (_, part) in zip(curves, lasts, items)]
 
     def results(self, model, st, outs, settings) -> list[ConditionResult]:
-        o = concat(outs)
+        o = common.concat(outs)
         lt = st.terms
         per, iters = self.per(settings), self.iters(settings)
-        budget = Budget()
-        renames = rename_cache(st)
+        budget = common.Budget()
+        renames = common.rename_cache(st)
         out = []
         for k, name in enumerate(st.instances):
             cv = o["curve"][k]
             curve = [float(x) for x in cv]
             total, nan_total = int(o["rows"][k]), int(o["nan"][k])
             nb = ", ".join(st.slots[k])
-            ev = {"deltas": list(DSCP_DELTAS), "sup_r": curve, "samples_per_shell": per,
+            ev = {"deltas": list(rules.DSCP_DELTAS), "sup_r": curve, "samples_per_shell": per,
                   "search_steps_per_shell": iters}
 
             def result(status, n_, worst_, message, cex=None, k=k, name=name, ev=ev):
-                return instance_result(st, self.kind, name, k, status, n_, worst_, message, cex, ev)
+                return common.instance_result(st, self.kind, name, k, status, n_, worst_, message, cex, ev)
 
-            txt = dscp_curve_text(curve)
+            txt = rules.dscp_curve_text(curve)
             if nan_total:
                 out.append(result("inconclusive", total, None, f"inconclusive: r_i is NaN on {nan_total} of "
                                   f"{total} histories; sup r(δ) = {txt}"))
                 continue
-            verdict = dscp_verdict(curve)  # DSCPCondition's rule on the curve
+            verdict = rules.dscp_verdict(curve)  # DSCPCondition's rule on the curve
             if verdict.status == "passed":
                 out.append(result("passed", total, -float(cv[-1]),
                                   f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] of the neighbourhood ({nb}) "
@@ -216,16 +188,16 @@ class DSCP:
                     out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
                                       f"looks bounded away from 0; {budget.reason}"))
                     continue
-                margin, scale = dscp_epsilon_margin(eps, st.exprs["a"], st.exprs["bn"], lt.scale)
-                nbm = instance_model(st, k)
-                h = hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
+                margin, scale = rules.dscp_epsilon_margin(eps, st.exprs["a"], st.exprs["bn"], lt.scale)
+                nbm = common.instance_model(st, k)
+                h = arrays.hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
                             st.instants)
                 # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
                 re = reevaluate(nbm, margin, scale, h, replace(settings, abs_tol=0.0))
                 if re.violated:
                     cex = history_counterexample(nbm, re.history, curve[-1], re.hp_margin, re.features,
                                                  {"reevaluation": re.detail, "epsilon": eps, "sup_r": curve})
-                    cex = rename_cex(cex, model, st, k, renames)
+                    cex = common.rename_cex(cex, model, st, k, renames)
                     out.append(result(
                         "falsified", total, -curve[-1],
                         f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < "
