@@ -1,4 +1,4 @@
-"""Local checking of families on a dask.distributed cluster (issue 9, ``certify check --workers N``).
+"""Local checking of families on a dask.distributed cluster (``certify check --workers N``).
 
 :func:`certify.conditions.local.check_family_local` draws its samples in fixed seeded
 units and reduces them exactly and order-independently, so *where* the chunks run does

@@ -51,7 +51,7 @@ Kinds (:data:`LOCAL_KINDS`), each with the full checker's rules:
   state ``φ_i(0)``, a point value independent of the other features) or with the exact
   support function of the input box.
 * ``dscp[i]`` — ``sup r_i`` on the shells ``‖φ − x*‖ ∈ [δ/10, δ]``, ``δ = 10⁰ … 10⁻⁸``
-  (:data:`~certify.conditions.lyapunov.DSCP_DELTAS`), samples plus a search per shell;
+  (:data:`~certify.conditions.rules.DSCP_DELTAS`), samples plus a search per shell;
   the norm is over the neighbourhood's states (DESIGN.md correction 3 reads the ball on
   the whole ``φ``; ``r_i`` depends only on the neighbourhood ``N`` and ``‖φ_N‖ ≤ ‖φ‖``, so
   the ball's image is the neighbourhood's ball and ``sup r_i → 0`` is the same statement).
