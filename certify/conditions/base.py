@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from certify.errors import UsageError
+from certify.numeric.history import History
 
 if TYPE_CHECKING:
     from certify.model.system import Model
-    from certify.numeric.history import History
 
 __all__ = [
     "STATUSES",
@@ -37,6 +37,7 @@ __all__ = [
     "Condition",
     "ConditionResult",
     "Counterexample",
+    "MarginCondition",
     "Progress",
     "Status",
     "combine_exit_code",
@@ -211,6 +212,50 @@ class Condition(ABC):
         """Decide the condition with evidence (see the module docstring for the words)."""
 
 
+class MarginCondition(Condition):
+    """A condition read as a margin ``m(φ) ≥ 0`` on a domain of histories (DESIGN.md §1).
+
+    The pipeline every checker runs — sample the domain, evaluate the margin, search for a
+    worse history, re-evaluate the worst independently, decide
+    (:mod:`certify.conditions.verdict`) — and the fuzzer (:mod:`certify.search.fuzz`)
+    drive these hooks; the full checker's groups (Lyapunov, barrier, sliding) implement
+    them, and the local checker evaluates the same conditions' margins on neighbourhoods.
+
+    * :meth:`domain_samples` — ``n`` histories of the domain (on any constraint set);
+    * :meth:`prepare` — arbitrary histories moved into the domain (those that fail dropped);
+    * :meth:`in_domain` — which histories of a batch lie in the domain;
+    * :meth:`margin` — vectorised ``(margin, scale)`` on histories of the domain;
+    * :meth:`margin_expr` — the same as sympy expressions, for re-evaluation;
+    * :meth:`confirm` — the falsified result if re-evaluation confirms a violation at a
+      history, else ``None``.
+    """
+
+    #: the constraint set the condition bites on (``{b_i = 0}``, ``{L_gB1 = 0}``; () if none)
+    constraint_exprs: tuple[Any, ...] = ()
+
+    def __init__(self, model: Model, subject: str):
+        self.model = model
+        self.subject = subject
+
+    def domain_samples(self, n: int, rng: np.random.Generator) -> History:
+        raise NotImplementedError
+
+    def prepare(self, hist: History) -> History:
+        return hist
+
+    def in_domain(self, hist: History) -> np.ndarray:
+        return np.ones(hist.batch, dtype=bool)
+
+    def margin(self, hist: History, *, nodes: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def margin_expr(self) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+    def confirm(self, h: History, settings: CheckSettings, found: float) -> ConditionResult | None:
+        raise NotImplementedError
+
+
 @dataclass(frozen=True)
 class CheckReport:
     """All results for one model: the ``certify-result/1`` document."""
@@ -257,17 +302,26 @@ def history_counterexample(
     reevaluated_margin: float,
     features: Mapping[str, float],
     extra: Mapping[str, Any] | None = None,
+    *,
+    per_piece: int | None = None,
 ) -> Counterexample:
     """A :class:`Counterexample` from a single-history batch.
 
     ``theta``/``states`` list the ends of every linear piece (a jump shows as a
     repeated θ), which determines the history exactly; point values that differ from
     the pieces (PC histories may differ on a null set) go to ``points`` keyed by θ.
+    With ``per_piece``, ``theta``/``states`` are instead ``per_piece`` evenly spaced
+    values on every piece (ends included, :meth:`History.grid`, the layout a plot reads)
+    and ``points`` holds every point value.
     """
-    from certify.numeric.history import History
-
     if hist.batch != 1:
         raise UsageError(f"a counterexample is one history; got a batch of {hist.batch}")
+    if per_piece is not None:
+        grid, gv = hist.grid(per_piece)
+        pts = {repr(float(t)): {s: float(v[0, j]) for j, s in enumerate(model.states)}
+               for t, v in hist.points.items()}
+        return Counterexample(grid.tolist(), {s: gv[0, j].tolist() for j, s in enumerate(model.states)},
+                              margin, reevaluated_margin, features, pts, dict(extra or {}))
     theta: list[float] = []
     vals: list[np.ndarray] = []
     for k in range(hist.edges.size - 1):
