@@ -1,0 +1,540 @@
+"""Falsification in feature space: what PC histories with values in the region can reach.
+
+Every margin is a function of finitely many features of a history (DESIGN.md §1): point
+values at feature instants and integrals ``I_m = ∫_{a_m}^{b_m} F_m(θ, φ(θ)) dθ``.  For PC
+histories with values in the region box ``R``:
+
+* point values at distinct instants are free in ``R`` (a PC function can be changed on a
+  null set), independently of each other and of the integrals;
+* the vector ``I`` ranges over the convex set ``K = ∫ co F(θ, R) dθ`` (Lyapunov's convexity
+  theorem; the Aumann integral of the pointwise range), whose support function is
+  ``h_K(c) = ∫ max_{v ∈ R} Σ_m c_m 1[a_m ≤ θ ≤ b_m] F_m(θ, v) dθ``.
+
+:class:`FeatureSpace` discretises this on a fine grid of θ-cells (histories constant on
+each cell, values from a candidate set of the box: its vertices, centre and a lattice),
+so every point it considers is reached by a concrete history.  :meth:`FeatureSpace.minimise`
+searches a margin ``m(p, I)`` over ``R^P × K`` by Frank–Wolfe — the linear minimisation
+oracle over ``K`` is the cell-wise maximiser of the support function, so iterates are
+convex combinations of extreme points, each a bang-bang history — and
+:meth:`FeatureSpace.realize` turns a combination into *one* PC history by interleaving
+the extreme histories on sub-cells (Lyapunov's theorem made concrete), refining the
+interleaving until the history's features match the target.  Narrow windows of θ where
+a weight dips are resolved by the grid (its resolution is stated), not by luck.
+
+The realized history is an ordinary history: callers evaluate and re-evaluate it
+independently like any sampled one, so a "falsified" found here needs no trust in this
+module.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from certify.model.features import DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
+from certify.model.system import Model
+from certify.numeric.compile import compile_quantities, integrand_function
+from certify.numeric.history import History, evaluate_features, integral_spec, region_box
+
+__all__ = ["Atom", "FeatureSpace", "SearchResult"]
+
+#: Gauss–Legendre nodes per θ-cell for the cell integrals of the integrands
+_NODES = 3
+#: a cell is split when an integrand varies across it by more than this part of its range
+_SPREAD = 0.02
+
+
+def _merge_close(e: np.ndarray, delta: float, keep: set[float]) -> np.ndarray:
+    """Sorted unique edges without near-duplicates (the cuts in ``keep`` win)."""
+    e = np.unique(e)
+    out = [e[0]]
+    for x in e[1:]:
+        if x - out[-1] > 1e-9 * max(1.0, delta):
+            out.append(x)
+        elif x in keep:
+            out[-1] = x
+    out[-1] = 0.0
+    return np.asarray(out)
+
+
+@dataclass(frozen=True)
+class Atom:
+    """One extreme history of the discretised achievable set: a candidate index per θ-cell."""
+
+    choice: np.ndarray  # (cells,) int
+    value: np.ndarray  # (k,) its integral features
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The best point found: point values, the combination of atoms, and its margin."""
+
+    points: np.ndarray  # (P,)
+    weights: np.ndarray  # (L,)
+    atoms: tuple[Atom, ...]
+    integrals: np.ndarray  # (k,) = Σ weights · atom values
+    margin: float
+
+
+class FeatureSpace:
+    """The features of some expressions, and what histories with values in the region reach.
+
+    ``symbols`` are feature symbols of ``model`` (point values and single or double
+    integrals; default: all of them); ``cells`` θ-cells of equal width on ``[-Δ, 0]`` (split further at every
+    integration limit and feature instant) set the resolution of narrow windows.
+    """
+
+    def __init__(self, model: Model, symbols: Sequence[sp.Symbol] | None = None, *, cells: int = 2048,
+                 refine: int = 4, lattice: int = 5, max_candidates: int = 512,
+                 rng: np.random.Generator | None = None):
+        self.model = model
+        self.symbols = list(model.features.symbols() if symbols is None else symbols)
+        lo, hi = region_box(model)
+        self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
+        index = {s: k for k, s in enumerate(model.states)}
+        self.point_rows: list[int] = []
+        self.point_of: list[tuple[int, float]] = []  # (state index, instant)
+        self.integral_rows: list[int] = []
+        integrals: list[tuple[Callable, tuple[str, ...], float, float]] = []
+        for r, sym in enumerate(self.symbols):
+            feat = model.features.feature(sym)
+            if isinstance(feat, StateFeature):
+                self.point_rows.append(r)
+                self.point_of.append((index[feat.state], 0.0))
+            elif isinstance(feat, DelayFeature):
+                self.point_rows.append(r)
+                self.point_of.append((index[feat.state], -float(feat.tau)))
+            elif isinstance(feat, IntegralFeature | DoubleIntegralFeature):
+                q, a, b = integral_spec(feat)
+                fn = integrand_function(model, q)
+                self.integral_rows.append(r)
+                integrals.append((fn, tuple(fn.states), float(a), float(b)))
+            else:  # pragma: no cover
+                raise TypeError(feat)
+        self.k = len(integrals)
+        delta = float(model.delta)
+        cuts = {-delta, 0.0} | {a for *_, a, _ in integrals} | {b for *_, b in integrals}
+        cuts |= {t for _, t in self.point_of}
+        self.edges = _merge_close(np.concatenate([np.linspace(-delta, 0.0, cells + 1),
+                                                  np.clip(sorted(cuts), -delta, 0.0)]), delta, cuts)
+        #: the states the integrands read (the others do not move any integral)
+        self.states = sorted({index[s] for _, sts, *_ in integrals for s in sts})
+        self.candidates = self._candidates(lattice, max_candidates, rng or np.random.default_rng(0))
+        self._integrals = integrals
+        for _ in range(refine):
+            if not self._refine():
+                break
+        self.contrib = self._contributions(integrals)  # (k, C, cells)
+
+    # ------------------------------------------------------------------ discretisation
+    @property
+    def resolution(self) -> float:
+        """The widest θ-cell: windows narrower than this are averaged, not resolved."""
+        return float(np.diff(self.edges).max())
+
+    @property
+    def finest(self) -> float:
+        """The narrowest θ-cell (where refinement resolved a window)."""
+        return float(np.diff(self.edges).min())
+
+    def _refine(self) -> bool:
+        """Split cells across which some integrand varies by more than _SPREAD of its range."""
+        x, _ = np.polynomial.legendre.leggauss(_NODES)
+        e0, e1 = self.edges[:-1], self.edges[1:]
+        theta = np.concatenate([e0[:, None], ((e0 + e1) / 2)[:, None] + ((e1 - e0) / 2)[:, None] * x,
+                                e1[:, None]], axis=1)  # ends and nodes
+        split = np.zeros(e0.size, bool)
+        names = [self.model.states[j] for j in self.states]
+        C = len(self.candidates)
+        for fn, sts, a, b in self._integrals:
+            vals = {n: np.broadcast_to(self.candidates[:, j][:, None, None], (C, *theta.shape))
+                    for j, n in enumerate(names) if n in sts}
+            with np.errstate(all="ignore"):
+                F = np.broadcast_to(np.asarray(fn(vals, np.broadcast_to(theta[None], (C, *theta.shape))),
+                                               float), (C, *theta.shape))
+            inside = (e0 >= a - 1e-15) & (e1 <= b + 1e-15)
+            if not inside.any():
+                continue
+            rng_ = np.nanmax(F[:, inside]) - np.nanmin(F[:, inside])
+            if not np.isfinite(rng_) or rng_ <= 0:
+                continue
+            spread = (np.nanmax(F, axis=2) - np.nanmin(F, axis=2)).max(axis=0)
+            split |= inside & (spread > _SPREAD * rng_)
+        if not split.any():
+            return False
+        new = [e0[split] + q * (e1[split] - e0[split]) for q in (0.25, 0.5, 0.75)]
+        self.edges = np.unique(np.concatenate([self.edges, *new]))
+        return True
+
+    def _candidates(self, lattice: int, cap: int, rng: np.random.Generator) -> np.ndarray:
+        """Values the integrand states take on a cell: vertices, centre, a lattice of the box."""
+        d = len(self.states)
+        lo, hi = self.lo[self.states], self.hi[self.states]
+        if d == 0:
+            return np.zeros((1, 0))
+        pts: list[np.ndarray] = []
+        if lattice ** d <= cap:
+            axes = [np.linspace(lo[j], hi[j], lattice) for j in range(d)]
+            pts.append(np.array(list(itertools.product(*axes))))
+        else:
+            if 2 ** d <= cap // 2:
+                pts.append(np.array(list(itertools.product(*zip(lo, hi)))))
+            pts.append(((lo + hi) / 2)[None, :])
+            left = cap - sum(len(p) for p in pts)
+            if left > 0:
+                pts.append(lo + (hi - lo) * rng.random((left, d)))
+        return np.unique(np.concatenate(pts), axis=0)
+
+    def _contributions(self, integrals) -> np.ndarray:
+        """``∫_cell F_m(θ, v_c) dθ`` for every integral m, candidate c and cell."""
+        x, w = np.polynomial.legendre.leggauss(_NODES)
+        e0, e1 = self.edges[:-1], self.edges[1:]
+        half = (e1 - e0) / 2
+        theta = ((e0 + e1) / 2)[:, None] + half[:, None] * x[None, :]  # (cells, nodes)
+        C = len(self.candidates)
+        out = np.zeros((self.k, C, e0.size))
+        names = [self.model.states[j] for j in self.states]
+        for m, (fn, sts, a, b) in enumerate(integrals):
+            inside = (e0 >= a - 1e-15) & (e1 <= b + 1e-15)  # the cuts make cells nest in [a, b]
+            th = theta[inside]
+            vals = {n: np.broadcast_to(self.candidates[:, j][:, None, None], (C, *th.shape))
+                    for j, n in enumerate(names) if n in sts}
+            with np.errstate(all="ignore"):
+                F = np.asarray(fn(vals, np.broadcast_to(th[None], (C, *th.shape))), float)
+            F = np.broadcast_to(F, (C, *th.shape))
+            out[m][:, inside] = (F * w[None, None, :]).sum(axis=2) * half[inside][None, :]
+        return out
+
+    # ------------------------------------------------------------------ the achievable set
+    def extreme(self, c: np.ndarray) -> Atom:
+        """The extreme point of the achievable set in direction ``c``: argmax ``c · I``."""
+        score = np.tensordot(np.asarray(c, float), self.contrib, axes=(0, 0))  # (C, cells)
+        choice = np.argmax(score, axis=0)
+        value = self.contrib[:, choice, np.arange(choice.size)].sum(axis=1)
+        return Atom(choice, value)
+
+    def support(self, c: np.ndarray) -> float:
+        """``h_K(c)`` of the discretised set (a lower bound of the true support function)."""
+        return float(np.asarray(c, float) @ self.extreme(c).value)
+
+    # ------------------------------------------------------------------ search
+    def features(self, p: np.ndarray, integrals: np.ndarray) -> np.ndarray:
+        """Feature matrix ``(len(symbols), B)`` from point values ``(B, P)`` and integrals ``(B, k)``."""
+        F = np.empty((len(self.symbols), p.shape[0]))
+        F[self.point_rows] = p.T
+        F[self.integral_rows] = integrals.T
+        return F
+
+    def minimise(self, margin: Callable[[np.ndarray], np.ndarray], rng: np.random.Generator, *,
+                 starts: int = 16, iterations: int = 40,
+                 start_points: np.ndarray | None = None) -> SearchResult:
+        """Minimise ``margin(features (len(symbols), B)) -> (B,)`` over the achievable set.
+
+        Frank–Wolfe in the integrals (oracle :meth:`extreme`), projected steps in the point
+        values (the box), a joint line search per step; ``starts`` starts from random
+        extreme points and point values (``start_points``, ``(S, P)``, adds given ones).
+        NaN margins count as +∞ (never a minimum): NaN is decided by the caller.
+        """
+        P, k = len(self.point_rows), self.k
+        plo = np.array([self.lo[j] for j, _ in self.point_of])
+        phi = np.array([self.hi[j] for j, _ in self.point_of])
+
+        def value(p: np.ndarray, integ: np.ndarray) -> np.ndarray:
+            with np.errstate(all="ignore"):
+                m = np.asarray(margin(self.features(p, integ)), float)
+            return np.where(np.isnan(m), np.inf, m)
+
+        p0 = plo + (phi - plo) * rng.random((starts, P))
+        if start_points is not None:
+            p0 = np.concatenate([np.clip(start_points, plo, phi), p0])
+        S = p0.shape[0]
+        atoms = [[self.extreme(rng.standard_normal(k) if k else np.zeros(0))] for _ in range(S)]
+        weights = [np.ones(1) for _ in range(S)]
+        p = p0.copy()
+        integ = np.array([a[0].value for a in atoms]).reshape(S, k)
+        cur = value(p, integ)
+        pspan = np.where(phi > plo, phi - plo, 1.0)
+        ispan = np.array([max(self.support(e) + self.support(-e), 1e-12) for e in np.eye(k)]) if k else \
+            np.zeros(0)
+        gammas = np.array([0.0, 1 / 64, 1 / 16, 1 / 4, 1 / 2, 1.0])
+        etas = np.array([0.0, 1e-3, 1e-2, 1e-1, 0.5])
+        for _ in range(iterations):
+            # central differences in every coordinate, all starts in one batch
+            h = np.concatenate([1e-6 * pspan, 1e-6 * ispan])
+            base = np.concatenate([p, integ], axis=1)  # (S, P + k)
+            pert = np.concatenate([base[:, None, :] + np.diag(h)[None], base[:, None, :] - np.diag(h)[None]],
+                                  axis=1).reshape(-1, P + k)
+            vals = value(pert[:, :P], pert[:, P:]).reshape(S, 2, P + k)
+            grad = (vals[:, 0] - vals[:, 1]) / (2 * h)
+            grad = np.where(np.isfinite(grad), grad, 0.0)
+            new_atoms = [self.extreme(-grad[s, P:]) if k else None for s in range(S)]
+            s_int = np.array([a.value for a in new_atoms]).reshape(S, k) if k else integ
+            trial_p = np.clip(p[:, None, :] - etas[None, :, None] * (grad[:, None, :P] * pspan ** 2),
+                              plo, phi)  # (S, E, P)
+            tp = np.repeat(trial_p, gammas.size, axis=1)  # (S, E·G, P)
+            ti = integ[:, None, :] + np.tile(gammas, etas.size)[None, :, None] * (s_int - integ)[:, None, :]
+            nt = tp.shape[1]
+            tv = value(tp.reshape(S * nt, P), ti.reshape(S * nt, k)).reshape(S, nt)
+            best = np.argmin(tv, axis=1)
+            improved = tv[np.arange(S), best] < cur - 1e-15 * np.maximum(1.0, np.abs(cur))
+            if not improved.any():
+                break
+            for s in np.flatnonzero(improved):
+                g = np.tile(gammas, etas.size)[best[s]]
+                p[s] = tp[s, best[s]]
+                if k and g > 0:
+                    atoms[s].append(new_atoms[s])
+                    weights[s] = np.append(weights[s] * (1 - g), g)
+                    integ[s] = ti[s, best[s]]
+                cur[s] = tv[s, best[s]]
+        s = int(np.argmin(cur))
+        keep = weights[s] > 0
+        at = tuple(a for a, kp in zip(atoms[s], keep) if kp)
+        wt = weights[s][keep]
+        return SearchResult(p[s].copy(), wt / wt.sum(), at, integ[s].copy(), float(cur[s]))
+
+    # ------------------------------------------------------------------ realization
+    def _reduce(self, weights: np.ndarray, atoms: Sequence[Atom]) -> tuple[np.ndarray, list[Atom]]:
+        """Carathéodory: the same combination with at most ``k + 1`` atoms."""
+        w, at = np.asarray(weights, float).copy(), list(atoms)
+        while len(at) > self.k + 1:
+            A = np.vstack([np.array([a.value for a in at]).T, np.ones(len(at))])  # (k+1, L)
+            z = np.linalg.svd(A)[2][-1]  # A z = 0
+            if not np.any(z > 0):
+                z = -z
+            t = np.min(w[z > 0] / z[z > 0])
+            w = w - t * z
+            drop = int(np.argmin(np.where(z > 0, w, np.inf)))
+            w = np.delete(w, drop)
+            at.pop(drop)
+            w = np.clip(w, 0.0, None)
+        return w / w.sum(), at
+
+    def realize(self, result: SearchResult, *, rel_tol: float = 1e-6, max_pieces: int = 20_000) -> History:
+        """One PC history (batch 1) with the result's point values and (nearly) its integrals.
+
+        Cells where every atom takes the same value merge into runs; each run holds the
+        atoms interleaved in sub-blocks of widths ∝ their weights, repeated ``reps`` times,
+        with ``reps`` doubled until the history's integrals match the target to ``rel_tol``
+        of the achievable range (or ``max_pieces`` is reached: the history is returned
+        anyway, and the caller's evaluation of it is what counts).
+        """
+        n = len(self.model.states)
+        centre = (self.lo + self.hi) / 2
+        w, atoms = self._reduce(result.weights, result.atoms) if self.k else (np.ones(1), [])
+        reps = 1
+        while True:
+            hist = self._interleave(w, atoms, reps, centre, n)
+            hist = self._with_points(hist, result.points)
+            if not self.k:
+                return hist
+            got = evaluate_features(self.model, hist, [self.symbols[r] for r in self.integral_rows], nodes=8)
+            span = np.array([max(self.support(e) + self.support(-e), 1e-300) for e in np.eye(self.k)])
+            err = np.max(np.abs(got[:, 0] - result.integrals) / span)
+            if err <= rel_tol or hist.edges.size - 1 >= max_pieces:
+                return hist
+            reps *= 2
+
+    def _interleave(self, w: np.ndarray, atoms: Sequence[Atom], reps: int, centre: np.ndarray,
+                    n: int) -> History:
+        cells = self.edges.size - 1
+        if atoms:
+            choices = np.array([a.choice for a in atoms])  # (L, cells)
+            change = np.any(choices[:, 1:] != choices[:, :-1], axis=0)
+            starts = np.concatenate([[0], np.flatnonzero(change) + 1])
+        else:
+            choices, starts = np.zeros((1, cells), int), np.array([0])
+            w = np.ones(1)
+        ends = np.concatenate([starts[1:], [cells]])
+        edges: list[float] = [float(self.edges[0])]
+        values: list[np.ndarray] = []
+        frac = np.concatenate([[0.0], np.cumsum(w)])
+        for s, e in zip(starts, ends):
+            t0, t1 = self.edges[s], self.edges[e]
+            # runs wider than the resolution keep the interleaving as fine as the reps say;
+            # the atoms' values are constant on a run by construction
+            for r in range(reps):
+                a0 = t0 + (t1 - t0) * r / reps
+                a1 = t0 + (t1 - t0) * (r + 1) / reps
+                for l in range(len(w)):
+                    if w[l] <= 0:
+                        continue
+                    edges.append(float(a0 + (a1 - a0) * frac[l + 1]))
+                    v = centre.copy()
+                    if self.states:
+                        v[self.states] = self.candidates[choices[l, s]]
+                    values.append(v)
+        e = np.array(edges)
+        keep = np.concatenate([[True], np.diff(e) > 0])
+        e = e[keep]
+        vals = np.array(values)[keep[1:]]
+        e[-1] = 0.0
+        arr = vals.T[None, :, :]  # (1, n, pieces)
+        return History(e, arr, arr.copy())
+
+    def _with_points(self, hist: History, p: np.ndarray) -> History:
+        pts: dict[float, np.ndarray] = {}
+        for (j, t), v in zip(self.point_of, p):
+            if t not in pts:
+                pts[t] = hist.value_at(t).copy() if t not in hist.points else hist.points[t].copy()
+            pts[t][0, j] = v
+        return History(hist.edges, hist.left, hist.right, {**hist.points, **pts})
+
+
+# --------------------------------------------------------------------------- thin sets
+def branches(model: Model, exprs: Sequence[sp.Expr], *, limit: int = 32) -> list[tuple[sp.Expr, ...]]:
+    """``{e_1 = 0, …, e_r = 0}`` as a union of branches, one factor of each ``e_k`` per branch.
+
+    Each ``e_k`` (parameters substituted) is put over a common denominator and its numerator
+    factored over the rationals; a zero of the denominator is not a zero of ``e_k``.  Factors
+    that cannot vanish (constants) are dropped.  More than ``limit`` branches: the unfactored
+    set, one branch (the caller says so).
+    """
+    per: list[list[sp.Expr]] = []
+    for e in exprs:
+        num = sp.fraction(sp.together(model.numeric(e)))[0]
+        try:
+            _, fl = sp.factor_list(sp.expand(num, power_exp=False, log=False, deep=False))
+            fs = [f for f, _ in fl if f.free_symbols]
+        except (sp.PolynomialError, sp.GeneratorsNeeded, NotImplementedError, ValueError):
+            fs = [num]
+        per.append(fs or [num])
+    out: list[tuple[sp.Expr, ...]] = []
+    for combo in itertools.product(*per):
+        b = tuple(dict.fromkeys(combo))
+        if b not in out:
+            out.append(b)
+        if len(out) > limit:
+            return [tuple(sp.sympify(e) for e in exprs)]
+    return out
+
+
+def _eliminate(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symbol]
+               ) -> dict[sp.Symbol, sp.Expr] | None:
+    """Solve each factor of a branch for a point value it is linear in (distinct ones), or ``None``."""
+    sol: dict[sp.Symbol, sp.Expr] = {}
+    for f in branch:
+        f = model.numeric(f).xreplace(sol)
+        for v in points:
+            if v in sol or v not in f.free_symbols:
+                continue
+            try:
+                poly = sp.Poly(f, v)
+            except sp.PolynomialError:
+                continue
+            if poly.degree() != 1:
+                continue
+            c1, c0 = poly.all_coeffs()
+            if c1.free_symbols:  # c1 could vanish: the branch would need splitting again
+                continue
+            sol = {k: e.xreplace({v: -c0 / c1}) for k, e in sol.items()}
+            sol[v] = -c0 / c1
+            break
+        else:
+            return None
+    return sol
+
+
+def falsify(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator, *,
+            constraint: Sequence[sp.Expr] = (), domain: Callable[[History], np.ndarray] | None = None,
+            starts: int = 16, iterations: int = 40, keep: int = 4) -> tuple[History | None, dict]:
+    """Search ``margin/scale`` over the achievable feature set, on every branch of ``constraint = 0``.
+
+    Returns up to ``keep`` realized candidate histories (the lowest margins found, one per
+    branch and start, realized as PC histories; ``None`` if nothing was found) and the
+    evidence: branches searched, which were searched in feature space and which not (a factor
+    not solvable for a point value), the grid's resolution.  The candidates are not verdicts:
+    the caller evaluates, projects and re-evaluates them like sampled histories.
+    """
+    feats = model.features
+    m = model.numeric(margin_expr)
+    s = model.numeric(scale_expr)
+    base_syms = [x for x in feats.symbols() if x in (m.free_symbols | s.free_symbols)]
+    bs = branches(model, constraint) if constraint else [()]
+    found: list[tuple[float, History]] = []
+    evidence: dict = {"branches": [], "skipped": []}
+    resolution = finest = None
+    for br in bs:
+        used = set(base_syms).union(*(model.numeric(f).free_symbols for f in br)) if br else set(base_syms)
+        syms = [x for x in feats.symbols() if x in used]
+        points = [x for x in syms if isinstance(feats.feature(x), StateFeature | DelayFeature)]
+        sol = _eliminate(model, br, points) if br else {}
+        label = " ∧ ".join(f"{sp.sstr(f)} = 0" for f in br) if br else "(no constraint)"
+        if sol is None:
+            evidence["skipped"].append(f"{label}: no factor solvable for a point value")
+            continue
+        fs = FeatureSpace(model, syms, rng=rng)
+        resolution, finest = fs.resolution, fs.finest
+        on = _OnBranch(model, fs, m, s, sol)
+        objective = on.objective
+        res = fs.minimise(objective, rng, starts=starts, iterations=iterations)
+        evidence["branches"].append(label)
+        if not np.isfinite(res.margin):
+            continue
+        F2, _ = on.complete(fs.features(res.points[None, :], res.integrals[None, :]))
+        pts = F2[fs.point_rows, 0]
+        hist = fs.realize(SearchResult(pts, res.weights, res.atoms, res.integrals, res.margin))
+        if domain is not None and not bool(domain(hist)[0]):
+            continue
+        found.append((res.margin, hist))
+    evidence["resolution"] = resolution
+    evidence["finest_cell"] = finest
+    if not found:
+        return None, evidence
+    found.sort(key=lambda t: t[0])
+    hs = [h for _, h in found[:keep]]
+    return _stack(hs), evidence
+
+
+class _OnBranch:
+    """A margin on one branch: the eliminated point values computed from the others."""
+
+    def __init__(self, model: Model, fs: FeatureSpace, m: sp.Expr, s: sp.Expr,
+                 sol: dict[sp.Symbol, sp.Expr]):
+
+        exprs = {"m": m, "s": s, **{f"e{k}": e for k, e in enumerate(sol.values())}}
+        self.ev = compile_quantities(exprs, {}, fs.symbols)
+        self.row = {x: k for k, x in enumerate(fs.symbols)}
+        self.elim = [self.row[v] for v in sol]
+        idx = {st: j for j, st in enumerate(model.states)}
+        self.box = [(fs.lo[idx[model.features.feature(v).state]], fs.hi[idx[model.features.feature(v).state]])
+                    for v in sol]
+
+    def _eval(self, F: np.ndarray) -> dict[str, np.ndarray]:
+        return self.ev({x: F[self.row[x]] for x in self.ev.features})
+
+    def complete(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Features with the eliminated rows filled in, and where those lie in the region."""
+        F = F.copy()
+        out = self._eval(F)
+        ok = np.ones(F.shape[1], bool)
+        for k, r in enumerate(self.elim):
+            F[r] = out[f"e{k}"]
+            ok &= (self.box[k][0] <= F[r]) & (F[r] <= self.box[k][1])
+        return F, ok
+
+    def objective(self, F: np.ndarray) -> np.ndarray:
+        """``margin/|scale|`` on the branch (+∞ where an eliminated value leaves the region)."""
+        F2, ok = self.complete(F)
+        out = self._eval(F2)
+        return np.where(ok, out["m"] / np.maximum(np.abs(out["s"]), 1e-300), np.inf)
+
+
+def _stack(hs: Sequence[History]) -> History:
+    """One batch of single histories on the union of their edges (values unchanged)."""
+    edges = np.unique(np.concatenate([h.edges for h in hs]))
+    mids = (edges[:-1] + edges[1:]) / 2
+    left = np.stack([_values_at(h, edges[:-1], mids) for h in hs])
+    insts = sorted({t for h in hs for t in h.points})
+    pts = {t: np.concatenate([h.value_at(t) for h in hs]) for t in insts}
+    return History(edges, left, left.copy(), pts)
+
+
+def _values_at(h: History, starts: np.ndarray, mids: np.ndarray) -> np.ndarray:
+    """The (piecewise-constant) history's values on pieces ``[starts, …)``: ``(n, P)``."""
+    k = np.clip(np.searchsorted(h.edges, mids, side="right") - 1, 0, h.edges.size - 2)
+    return h.left[0][:, k]
