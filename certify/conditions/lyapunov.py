@@ -69,6 +69,7 @@ from certify.model.system import Model, S, Subsystem
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
 from certify.search.engine import Engine, Evolution, Minimize, falsify
+from certify.search.feature_space import FS_ITERATIONS, feature_space_text, search_feature_space
 from certify.search.project import Constraint, project
 
 __all__ = ["BoundsCondition", "DSCPCondition", "DecreaseCondition", "conditions"]
@@ -108,6 +109,7 @@ def _with_instant_points(model: Model, hist: History) -> History:
 class _Candidate:
     hist: History
     margin: float
+    source: str = ""  # what found it, when not the samples or the history search
 
 
 class _LyapunovCondition(MarginCondition):
@@ -236,6 +238,7 @@ class DecreaseCondition(_LyapunovCondition):
     def check(self, settings: CheckSettings) -> ConditionResult:
         model = self.model
         rng = settings.rng(self.id)
+        self._fs_evidence: dict | None = None
         box = region_box(model)
         hist = _with_instant_points(model, sample_histories(model, settings.samples, rng, box=box))
         hist, ok = self._onto(hist, settings)
@@ -300,6 +303,7 @@ class DecreaseCondition(_LyapunovCondition):
             for k in np.argsort(bval):
                 if np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]:
                     cands.append(_Candidate(best[int(k)], float(bm[k])))
+            cands += self._feature_space(settings)
             cands.sort(key=lambda c: c.margin)
         samples = int(valid.sum())
         finite = valid & np.isfinite(m)
@@ -310,8 +314,12 @@ class DecreaseCondition(_LyapunovCondition):
                                    lambda c: self._attempt(c, settings))
         if hit is not None:
             c, re, cex = hit
+            ev_f = {"domain": self.domain, "samples": samples, "search_starts": searched}
+            if c.source:
+                ev_f["found_by"] = c.source
+                ev_f["feature_space"] = self._fs_evidence
             return self._falsified(re, cex, samples, min(c.margin, worst if worst is not None else c.margin),
-                                   "", {"domain": self.domain, "samples": samples, "search_starts": searched})
+                                   f" (found by the {c.source})" if c.source else "", ev_f)
         unconfirmed = early_unconfirmed + later
         search = f" + {searched} local searches × {settings.search_iterations} steps" if searched else ""
         proj = (f" ({n_proj_fail} samples whose projection onto {{b_i = 0}} did not converge were "
@@ -320,6 +328,9 @@ class DecreaseCondition(_LyapunovCondition):
         ev = {"domain": self.domain, "samples": samples, "search_starts": searched,
               "search": getattr(self, "_search_used", None),
               "equality_cases": eq, "projection_failures": n_proj_fail}
+        if getattr(self, "_fs_evidence", None) is not None:
+            ev["feature_space"] = self._fs_evidence
+            search += feature_space_text(self._fs_evidence)
         krel = int(np.argmin(rel)) if hist.batch else 0
         wrel = float(rel[krel]) if hist.batch else math.nan
         status, message = decide(
@@ -329,6 +340,31 @@ class DecreaseCondition(_LyapunovCondition):
                     f"{fmt(worst)}{where}; worst relative margin m/scale = {fmt(wrel)} at "
                     f"{where_text(names, F[:, krel])}{proj}" if worst is not None else ""))
         return self._result(status, samples, worst if samples else None, message, None, ev)
+
+    def _feature_space(self, settings: CheckSettings) -> list[_Candidate]:
+        """Candidates from the search over the achievable feature set, on every branch of
+        ``{b_i = 0}`` (:func:`certify.search.feature_space.search_feature_space`), moved onto
+        the set exactly as sampled histories are; its evidence goes to ``_fs_evidence``."""
+        rng = settings.rng(self.id + "/feature-space")
+        try:
+            hist, evidence = search_feature_space(
+                self.model, self.m_expr, self.scale_expr, rng, constraint=self.constraint_exprs,
+                domain=self.in_domain, starts=settings.search_starts,
+                iterations=min(FS_ITERATIONS, settings.search_iterations))
+        except (ArithmeticError, ValueError, TypeError, NotImplementedError, sp.PolynomialError) as exc:
+            # the sampled histories and the history search still decide; the evidence says so
+            self._fs_evidence = {"error": f"{type(exc).__name__}: {exc}"[:300]}
+            return []
+        self._fs_evidence = evidence
+        if hist is None:
+            return []
+        hist, ok = self._onto(hist, settings)
+        hist = hist[np.nonzero(ok)[0]]
+        if not hist.batch:
+            return []
+        m, s, _ = self.evaluate(hist, settings.nodes)
+        bad = violations(m, s, settings) & self.in_domain(hist)
+        return [_Candidate(hist[int(k)], float(m[k]), "feature-space search") for k in np.flatnonzero(bad)]
 
     def _attempt(self, c: _Candidate, settings: CheckSettings):
         """:func:`confirm_first`'s step: ``((candidate, reevaluation, counterexample), detail)``."""

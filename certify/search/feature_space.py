@@ -40,7 +40,11 @@ from certify.model.system import Model
 from certify.numeric.compile import compile_quantities, integrand_function
 from certify.numeric.history import History, evaluate_features, integral_spec, region_box
 
-__all__ = ["Atom", "FeatureSpace", "SearchResult"]
+__all__ = ["FS_ITERATIONS", "Atom", "FeatureSpace", "SearchResult", "branches", "feature_space_text",
+           "search_feature_space"]
+
+#: Frank–Wolfe steps per start (a step costs one batched evaluation of every start)
+FS_ITERATIONS = 40
 
 #: Gauss–Legendre nodes per θ-cell for the cell integrals of the integrands
 _NODES = 3
@@ -439,7 +443,7 @@ def _eliminate(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symb
     return sol
 
 
-def falsify(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator, *,
+def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator, *,
             constraint: Sequence[sp.Expr] = (), domain: Callable[[History], np.ndarray] | None = None,
             starts: int = 16, iterations: int = 40, keep: int = 4) -> tuple[History | None, dict]:
     """Search ``margin/scale`` over the achievable feature set, on every branch of ``constraint = 0``.
@@ -522,6 +526,23 @@ class _OnBranch:
         F2, ok = self.complete(F)
         out = self._eval(F2)
         return np.where(ok, out["m"] / np.maximum(np.abs(out["s"]), 1e-300), np.inf)
+
+
+def feature_space_text(evidence: dict) -> str:
+    """A clause for a condition's message: what the feature-space search covered."""
+    if "error" in evidence:
+        return f"; the feature-space search failed ({evidence['error']})"
+    br = evidence.get("branches", [])
+    skipped = evidence.get("skipped", [])
+    res = evidence.get("resolution")
+    on = f"{len(br)} branch{'es' if len(br) != 1 else ''} of the constraint" if br != ["(no constraint)"] \
+        else "the achievable feature set"
+    text = f" + a feature-space search on {on}"
+    if res is not None:
+        text += f" (θ-cells ≤ {res:.2g} wide, ≥ {evidence.get('finest_cell', res):.2g} where a weight varies)"
+    if skipped:
+        text += f"; not searched in feature space: {'; '.join(skipped)}"
+    return text
 
 
 def _stack(hs: Sequence[History]) -> History:
