@@ -9,19 +9,21 @@ controller's status.  It stops a history when a state blows up or when some
 
 Nothing here re-derives an expression: ``f``, ``g``, the controllers and the monitors
 all come from the one compiled evaluator per quantity set of the model.
+
+The module can be called: ``certify.simulate(model, "qp")`` is :func:`simulate`.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import sympy as sp
 
+from certify._public import callable_module
 from certify.control.controllers import STATUS_NAMES, Controller, make_controller
 from certify.errors import UsageError
 from certify.model.features import (
@@ -161,9 +163,10 @@ class SimulationResult:
         """``.csv`` (t, states, inputs, V_i, h_k; first history) or ``.npz`` (everything)."""
         tr = self.trajectory
         if path.endswith(".npz"):
-            np.savez_compressed(path, t=tr.t, x=tr.x, u=tr.u, control_status=tr.control_status,
-                                states=np.array(self.states), inputs=np.array(self.inputs),
-                                **{k: v for k, v in self.monitors.items()})
+            arrays: dict[str, Any] = {"t": tr.t, "x": tr.x, "u": tr.u, "control_status": tr.control_status,
+                                      "states": np.array(self.states), "inputs": np.array(self.inputs),
+                                      **self.monitors}
+            np.savez_compressed(path, **arrays)
             return
         if not path.endswith(".csv"):
             raise UsageError(f"--out {path!r}: use a .csv or .npz file name")
@@ -490,6 +493,24 @@ def _source(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> np.ndarray:
     return np.concatenate([x.T, xd.transpose(0, 2, 1).reshape(-1, B), aux.T], axis=0)
 
 
+def _check_arguments(model: object, controller: object, t_final: object, step: object,
+                     sample_period: object, method: object) -> None:
+    """:func:`simulate`'s arguments, each named with its value when it is wrong."""
+    if not isinstance(model, Model):
+        raise UsageError(f"model={model!r} must be a Model (certify.load_model or certify.loads_model)")
+    if not isinstance(controller, str | Controller):
+        raise UsageError(f"controller={controller!r} must be a controller name or a Controller")
+    for name, v, zero_ok in (("t_final", t_final, False), ("step", step, False),
+                             ("sample_period", sample_period, True)):
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) \
+                or v < 0 or (v == 0 and not zero_ok):
+            raise UsageError(f"{name}={v!r} must be a {'non-negative' if zero_ok else 'positive'} number")
+    if method not in ("rk4", "adaptive"):
+        raise UsageError(f"method={method!r} must be 'rk4' or 'adaptive'")
+
+
 def simulate(
     model: Model,
     controller: str | Controller = "none",
@@ -497,7 +518,7 @@ def simulate(
     t_final: float | None = None,
     step: float | None = None,
     sample_period: float | None = None,
-    method: str = "rk4",
+    method: Literal["rk4", "adaptive"] = "rk4",
     perturb: np.ndarray | None = None,
     history: Callable | None = None,
     stop_on_unsafe: bool = True,
@@ -517,7 +538,32 @@ def simulate(
     evaluator (≈ 1e-15 relative per evaluation); smaller groups use the per-name
     evaluator and are bit for bit what they were.  ``stack_min`` applies to a
     controller made here from its name too.
+
+    Parameters
+    ----------
+    model : Model
+        The network of eq. (1), from :func:`certify.load_model`.
+    controller : {"none", "sontag", "qp", "sliding"} or Controller
+        Theorem 1's universal formula (6), the QP filter (11), the sliding-mode law (15).
+    t_final, step, sample_period : float, optional
+        Horizon, integration step (positive) and zero-order-hold period (non-negative).
+    method : {"rk4", "adaptive"}
+        The integrator of :mod:`certify.numeric.dde`.
+
+    Returns
+    -------
+    SimulationResult
+        The trajectory with the monitors; ``.summary()`` (safe, reached, ``min_h``, …),
+        ``.write(path)`` (``.csv`` or ``.npz``).
+
+    Examples
+    --------
+    >>> import certify
+    >>> run = certify.simulate(certify.load_model("models/scalar_delay.toml"), "sontag")
+    >>> run.summary()["reached"]
+    True
     """
+    _check_arguments(model, controller, t_final, step, sample_period, method)
     sim = model.simulation
     t_final = sim.t_final if t_final is None else t_final
     step = sim.step if step is None else step
@@ -658,60 +704,4 @@ def simulate(
                             barrier_owner={b.name: b.subsystem for b in model.barriers})
 
 
-# --------------------------------------------------------------------------- CLI
-def add_arguments(p) -> None:
-    from certify.cli import add_model_arguments
-
-    add_model_arguments(p)
-    p.add_argument("--controller", choices=("none", "sontag", "qp", "sliding"), default=None,
-                   help="default: the first of the model's [simulation] controllers, else none")
-    p.add_argument("--t-final", type=float, default=None)
-    p.add_argument("--step", type=float, default=None)
-    p.add_argument("--sample-period", type=float, default=None,
-                   help="zero-order-hold control at this period (default: the model's "
-                        "[simulation] sample_period, else continuous; 0: continuous)")
-    p.add_argument("--method", choices=("rk4", "adaptive"), default="rk4")
-    p.add_argument("--out", default=None, help="write the trajectory (.csv or .npz)")
-    p.add_argument("--json", default=None, help="write the summary as JSON")
-
-
-def run(args) -> int:
-    from rich.console import Console
-    from rich.markup import escape
-
-    from certify.cli import load_from_args
-
-    model = load_from_args(args)
-    name = args.controller or (model.simulation.controllers[0] if model.simulation.controllers
-                               else "none")
-    for what in ("t_final", "step", "sample_period"):
-        v = getattr(args, what)
-        if what == "sample_period" and v == 0:
-            continue  # continuous feedback
-        if v is not None and not (v > 0 and np.isfinite(v)):
-            raise UsageError(f"--{what.replace('_', '-')}={v!r} must be a positive number")
-    res = simulate(model, name, t_final=args.t_final, step=args.step,
-                   sample_period=args.sample_period, method=args.method)
-    summ = res.summary()
-    con = Console()
-    con.print(f"[bold]{model.name}[/bold] under [bold]{name}[/bold]: status {summ['status']}, "
-              f"{summ['steps']} steps in {summ['wall_s']:.2f} s")
-    if summ["safe"] is not None:
-        con.print(f"safe: {summ['safe']}  (min h = {summ['min_h']:.4g})")
-    con.print(f"reached (within {REACH_TOLERANCE}): {summ['reached']}  final distance: "
-              + ", ".join(f"{k} {v:.3g}" for k, v in summ["final_distance"].items()))
-    con.print(f"max |u| = {summ['max_input']:.4g}; controller status: {summ['controller_status']}")
-    for sub, d in summ["diagnosis"].items():
-        if d["reached"]:
-            continue
-        con.print(f"[bold]{escape(sub)}[/bold] not within {REACH_TOLERANCE} of its target "
-                  f"(distance {d['distance']:.3g}): {escape(d['cause'])}", highlight=False)
-        for f in d["findings"]:
-            con.print(f"  - {escape(f)}", highlight=False)
-    if args.out:
-        res.write(args.out)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(summ, fh, indent=2, default=float)
-    ok = res.trajectory.ok and (summ["safe"] is not False)
-    return 0 if ok else 1
+callable_module(__name__, simulate)

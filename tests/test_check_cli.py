@@ -62,7 +62,7 @@ def test_bad_samples_exit_2():
 
 def test_prove_on_a_large_family_is_refused_with_exit_2(tmp_path, capsys):
     """--prove would derive every condition over the whole network: a clear error, not a hang."""
-    from certify.conditions.check_cmd import FAMILY_PROVE_MAX
+    from certify._api import FAMILY_PROVE_MAX
 
     p = FAMILY_PROVE_MAX + 1
     code, doc = _run(tmp_path, ROOT / "models" / "ring.toml", "--set", f"p={p}", "--prove")

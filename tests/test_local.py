@@ -246,7 +246,7 @@ def test_cli_checks_a_family_locally(tmp_path, capsys):
 
 def test_cli_summarises_a_large_family_per_kind(capsys):
     from certify.cli import main
-    from certify.conditions.check_cmd import MAX_TABLE_ROWS
+    from certify.report.limits import MAX_TABLE_ROWS
 
     p = MAX_TABLE_ROWS // 3 + 1  # 3p + 1 conditions: more than a table shows
     assert main(["check", str(RING), "--set", f"p={p}", "--samples", "300", "--quiet"]) == 0

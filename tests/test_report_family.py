@@ -17,7 +17,6 @@ from _browser import probe_page
 
 from certify.cli import main
 from certify.conditions.base import CheckReport, CheckSettings, ConditionResult
-from certify.conditions.check_cmd import MAX_TABLE_ROWS
 from certify.errors import UsageError
 from certify.model.loader import load_model
 from certify.report import html as report_html
@@ -27,6 +26,7 @@ from certify.report.build import (
     check_for_report,
     simulation_skip_reason,
 )
+from certify.report.limits import MAX_TABLE_ROWS
 
 RING = str(Path(__file__).parent.parent / "models" / "ring.toml")
 EXPLICIT = str(Path(__file__).parent / "data" / "ring_explicit.toml")

@@ -27,7 +27,7 @@ from certify.conditions.base import CheckSettings, ConditionResult
 from certify.errors import UsageError
 from certify.model.system import Model
 
-__all__ = ["add_jobs_argument", "auto_jobs", "check_in_workers", "parse_jobs"]
+__all__ = ["auto_jobs", "check_in_workers"]
 
 #: below this many conditions, starting workers (imports + derivation) costs more than it saves
 MIN_CONDITIONS_FOR_AUTO = 12
@@ -50,27 +50,6 @@ def auto_jobs(model: Model) -> int:
         cores = os.cpu_count() or 1
     n = len(catalogue.model_condition_ids(model))
     return 1 if n < MIN_CONDITIONS_FOR_AUTO else max(1, min(cores, n))
-
-
-def add_jobs_argument(p) -> None:
-    """``--jobs N|auto`` on a command that checks conditions (check, report)."""
-    p.add_argument("--jobs", default="auto", metavar="N",
-                   help="check the conditions in N worker processes (the same results for every N); "
-                        f"default auto: one per available core for models with ≥ {MIN_CONDITIONS_FOR_AUTO} "
-                        "conditions and no families, else 1")
-
-
-def parse_jobs(value: object, model: Model) -> int:
-    """``--jobs``: a positive integer, or ``auto`` (:func:`auto_jobs`); else a UsageError."""
-    if str(value).strip().lower() == "auto":
-        return auto_jobs(model)
-    try:
-        jobs = int(str(value))
-    except ValueError:
-        jobs = 0
-    if jobs < 1:
-        raise UsageError(f"--jobs={value!r} must be a positive integer or 'auto'")
-    return jobs
 
 
 def _init(blob: bytes, settings: CheckSettings) -> None:

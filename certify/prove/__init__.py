@@ -1,10 +1,12 @@
-"""certify.prove: lifting to feature space, exact provers and the proof file (issue 8).
+"""certify.prove: lifting to feature space, exact provers and the proof file.
 
-``certify prove`` (:func:`prove_model`) writes a ``certify-proof/1`` file;
-``certify verify`` (:func:`verify_proof`) re-checks it with exact rationals and arb
-enclosures only.
+:func:`prove` (``certify prove``) returns a ``certify-proof/1`` document;
+:func:`verify_proof` (``certify verify``) re-checks it with exact rationals and arb
+enclosures only.  The package itself can be called: ``certify.prove(model)`` is
+:func:`certify.prove.model.prove`.
 """
 
+from certify._public import callable_module
 from certify.prove.certificate import (
     FORMAT,
     Claim,
@@ -27,7 +29,7 @@ from certify.prove.interval import (
     verify_interval,
 )
 from certify.prove.lift import FeatureRange, LiftedBox, lift, state_box
-from certify.prove.prove_cmd import prove_condition, prove_model
+from certify.prove.model import prove, prove_condition, prove_model
 from certify.prove.small_gain import solve_small_gain, verify_small_gain
 from certify.prove.sos import prove_nonnegative, verify_sos
 
@@ -46,6 +48,7 @@ __all__ = [
     "lift",
     "parse_claim",
     "parse_proof",
+    "prove",
     "prove_condition",
     "prove_model",
     "prove_nonnegative",
@@ -60,3 +63,5 @@ __all__ = [
     "verify_sos",
     "write_proof",
 ]
+
+callable_module(__name__, prove)

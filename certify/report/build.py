@@ -1,8 +1,8 @@
-"""``certify report [MODEL] [--out DIR] [--samples N] [--seed S] [--simulate auto|yes|no]``.
+"""The report: :func:`write_report` (``certify.write_report``, ``certify report``).
 
-Checks the model with the checker ``certify check`` uses for it (:func:`check_for_report`),
+Checks the model with the checker ``certify check`` uses for it (:func:`certify.check`),
 simulates the closed loop under every controller in the model's ``[simulation]
-controllers`` and writes to ``DIR`` (default ``./certify-report/<model name>/``):
+controllers`` and writes to a directory (``certify report``: ``./certify-report/<model name>/``):
 
 * ``index.html`` — one self-contained page (inline SVG, no scripts, no fetches),
 * ``result.json`` — the ``certify-result/1`` document plus a ``simulations`` list,
@@ -11,7 +11,7 @@ controllers`` and writes to ``DIR`` (default ``./certify-report/<model name>/``)
 Models with families (``count = N`` tables) are checked locally, as by ``certify check``
 (:func:`certify.conditions.distributed.check_local_report`, ``--workers``/``--scheduler``
 as there): same seed ⇒ the same conditions as ``certify check --json``.  Their pages
-summarise the conditions per kind above :data:`~certify.conditions.check_cmd.MAX_TABLE_ROWS`
+summarise the conditions per kind above :data:`~certify.report.limits.MAX_TABLE_ROWS`
 conditions (result.json keeps every one) and have no margin histograms
 (:func:`margin_samples`).  The reference simulator evaluates a family's alike subsystems
 stacked, so its cost grows as N (ring, none + sontag, 1000 steps: ≈ 17 s at N = 1000,
@@ -21,35 +21,42 @@ stacked, so its cost grows as N (ring, none + sontag, 1000 steps: ≈ 17 s at N 
 local check — and the page and result.json (``simulations_skipped``) say so;
 ``--simulate yes`` runs them anyway.
 
-Without MODEL the paper's robots example shipped in the package (``certify/data/robots.toml``)
-is used.  Same seed ⇒ same ``result.json`` except the timing fields (``wall_s``, and
-``timing`` for family models).  Exit code: that of ``certify check`` (0 all proved/passed,
-1 falsified, 3 inconclusive).
+Without a model the paper's robots example shipped in the package (``certify/data/robots.toml``,
+:func:`default_model_path`) is used.  Same seed ⇒ same ``result.json`` except the timing fields
+(``wall_s``, and ``timing`` for family models).
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib.metadata
 import importlib.resources
 import json
+import os
 import platform
-import shlex
-import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from certify.conditions.base import CheckReport, CheckSettings
+from certify import __version__
+from certify._api import check as run_check
+from certify._public import need_instance, need_path
+from certify.conditions.base import CheckReport, CheckSettings, _jsonable
+from certify.conditions.distributed import _condition_ids
+from certify.conditions.local import LOCAL_KINDS
+from certify.conditions.registry import conditions_for
 from certify.errors import UsageError
+from certify.model.loader import load_model
+from certify.model.system import Model
+from certify.report.html import render_html, render_markdown
+from certify.simulate import simulate as run_simulation
 
-__all__ = ["SIMULATE_AUTO_MAX_SUBSYSTEMS", "ReportData", "add_arguments", "build_report",
-           "check_for_report", "default_model_path", "margin_samples", "result_document", "run",
-           "simulation_skip_reason", "versions"]
+__all__ = ["SIMULATE_AUTO_MAX_SUBSYSTEMS", "ReportData", "build_report", "check_for_report",
+           "default_model_path", "margin_samples", "result_document", "simulation_skip_reason", "versions",
+           "write_report"]
 
 #: packages whose versions the page records
 VERSION_PACKAGES = ("certify", "numpy", "scipy", "sympy", "cvxpy", "osqp", "clarabel", "scs",
@@ -94,8 +101,6 @@ def versions() -> dict[str, str]:
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             if name == "certify":
-                from certify import __version__
-
                 out[name] = __version__
             else:
                 out[name] = "not installed"
@@ -117,17 +122,15 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
     """
     if model.families:
         return {}, _family_margin_notes(model)
-    from certify.conditions.registry import conditions_for
-
     n = min(settings.samples, HISTOGRAM_SAMPLES)
     margins: dict[str, np.ndarray] = {}
     notes: dict[str, str] = {}
     for cond in conditions_for(model):
-        dom, mar = getattr(cond, "domain_samples", None), getattr(cond, "margin", None)
+        dom, mar, prep = (getattr(cond, k, None) for k in ("domain_samples", "margin", "prepare"))
         try:
-            if dom is None or mar is None:
+            if dom is None or mar is None or prep is None:
                 raise NotImplementedError
-            hist = cond.prepare(dom(n, settings.rng(cond.id + "/report")))
+            hist = prep(dom(n, settings.rng(cond.id + "/report")))
             m, s = mar(hist, nodes=settings.nodes)
             with np.errstate(all="ignore"):
                 margins[cond.id] = np.asarray(m / (1.0 + np.abs(s)), dtype=float)
@@ -140,9 +143,6 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
 
 
 def _family_margin_notes(model) -> dict[str, str]:
-    from certify.conditions.distributed import _condition_ids
-    from certify.conditions.local import LOCAL_KINDS
-
     counts: dict[str, int] = {}
     for cid in _condition_ids(model):
         kind = cid.split("[", 1)[0]
@@ -165,12 +165,9 @@ def _family_margin_notes(model) -> dict[str, str]:
 
 def check_for_report(model, settings: CheckSettings, jobs: int = 1, workers: int | None = None,
                      scheduler: str | None = None) -> CheckReport:
-    """The check ``certify check`` runs on ``model`` (without ``--prove``), with its defaults
-    (:func:`certify.conditions.check_cmd.default_checker`: families locally per neighbourhood)."""
-    from certify.conditions.check_cmd import default_checker
-
-    checker, kw = default_checker(model, jobs, workers, scheduler)
-    return checker(model, settings, **kw)
+    """The check ``certify check`` runs on ``model`` (without ``--prove``): :func:`certify.check`
+    (families locally per neighbourhood)."""
+    return run_check(model, settings, jobs=jobs, workers=workers, scheduler=scheduler)
 
 
 def simulation_skip_reason(model, mode: str = "auto") -> str | None:
@@ -198,8 +195,6 @@ def result_document(check: CheckReport, simulations: Sequence[Any],
     ``skipped``: why the ``controllers`` were not simulated (recorded as
     ``simulations_skipped``; absent when nothing was skipped).
     """
-    from certify.conditions.base import _jsonable
-
     doc = check.to_json()
     keys = ("controller", "safe", "min_h", "reached", "final_distance", "max_input", "steps", "wall_s")
     doc["simulations"] = []
@@ -220,8 +215,6 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
                  scheduler: str | None = None) -> ReportData:
     """Check (unless ``check`` is given; :func:`check_for_report`), simulate (unless given;
     ``simulate`` as ``--simulate``, see :func:`simulation_skip_reason`) and write the three files."""
-    from certify.report.html import render_html, render_markdown
-
     # (before the check: a bad --simulate must not wait for it)
     skipped = simulation_skip_reason(model, simulate) if simulations is None else None
     timings: dict[str, float] = {}
@@ -232,8 +225,6 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     if simulations is None:
         simulations = []
         if skipped is None:
-            from certify.simulate import simulate as run_simulation
-
             for name in model.simulation.controllers:
                 t1 = time.perf_counter()
                 simulations.append(run_simulation(model, name))
@@ -255,70 +246,69 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     return data
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from certify.cli import add_model_arguments
+def write_report(
+    model: Model | str | os.PathLike[str] | None,
+    out_dir: str | os.PathLike[str],
+    settings: CheckSettings | None = None,
+    *,
+    overrides: Mapping[str, float] | None = None,
+    jobs: int = 1,
+    simulate: str = "auto",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    command: str | None = None,
+) -> ReportData:
+    """Check, simulate and write ``index.html``, ``result.json`` and ``summary.md`` to ``out_dir``.
 
-    add_model_arguments(p, optional=True)
-    p.add_argument("--out", metavar="DIR", help="output directory (default ./certify-report/<model name>/)")
-    p.add_argument("--samples", type=int, default=CheckSettings.samples,
-                   help=f"histories per condition (default {CheckSettings.samples}); models with "
-                        "families: per subsystem neighbourhood for the locally checked conditions")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
-    p.add_argument("--simulate", choices=("auto", "yes", "no"), default="auto",
-                   help="simulate the model's [simulation] controllers: auto (default) does unless "
-                        f"the model is a family of more than {SIMULATE_AUTO_MAX_SUBSYSTEMS} subsystems "
-                        "(the simulator's cost per step grows as N² there; the page says so), yes "
-                        "always, no never")
-    from certify.conditions.parallel import add_jobs_argument
+    The check is :func:`certify.check`'s (every condition of DESIGN.md §1, Def. 4–6 and
+    Thm. 3); the closed loop is simulated under each of the model's ``[simulation]
+    controllers`` (eq. (6), (11), (15)).
 
-    add_jobs_argument(p)
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="families: run the local checking on a dask LocalCluster of N workers on "
-                        "127.0.0.1, as certify check --workers (the same results; needs certify[dask])")
-    p.add_argument("--scheduler", metavar="URL", default=None,
-                   help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
+    Parameters
+    ----------
+    model : Model, path or None
+        A model, or a model file (loaded with ``overrides``); ``None``: the paper's robots
+        example shipped in the package (:func:`default_model_path`).
+    out_dir : path
+        Created if missing.
+    settings : CheckSettings, optional
+        Samples and seed of the check (default ``CheckSettings()``).
+    jobs, workers, scheduler
+        As in :func:`certify.check`.
+    simulate : {"auto", "yes", "no"}
+        ``auto`` skips the simulations of families above :data:`SIMULATE_AUTO_MAX_SUBSYSTEMS`
+        subsystems (the page says so).
+    command : str, optional
+        The command line recorded on the page (default: this call, spelled in Python).
 
+    Returns
+    -------
+    ReportData
+        ``.check`` (the :class:`CheckReport`), ``.simulations``, ``.timings``, …
 
-def _command(args: argparse.Namespace) -> str:
-    parts = ["certify", "report"]
-    if args.model:
-        parts.append(args.model)
-    for o in args.overrides:
-        parts += ["--set", o]
-    if args.out:
-        parts += ["--out", args.out]
-    parts += ["--samples", str(args.samples), "--seed", str(args.seed)]
-    if getattr(args, "simulate", "auto") != "auto":
-        parts += ["--simulate", args.simulate]
-    return shlex.join(parts)
-
-
-def run(args: argparse.Namespace) -> int:
-    from certify.model.loader import load_model, parse_overrides
-
-    if args.samples is None or args.samples < 1:
-        raise UsageError(f"--samples={args.samples!r} must be a positive integer")
-    if args.seed < 0:
-        raise UsageError(f"--seed={args.seed!r} must be a non-negative integer")
-    path = args.model or str(default_model_path())
-    model = load_model(path, overrides=parse_overrides(args.overrides))
-    out = Path(args.out) if args.out else Path("certify-report") / model.name
+    Examples
+    --------
+    >>> import certify
+    >>> data = certify.write_report("models/scalar_delay.toml", "certify-report/scalar_delay",
+    ...                             certify.CheckSettings(samples=2000))
+    >>> data.check.exit_code
+    0
+    """
+    settings = CheckSettings() if settings is None else settings
+    need_instance("settings", settings, CheckSettings, "a CheckSettings or None")
+    out = need_path("out_dir", out_dir)
     if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {str(out)!r} exists and is not a directory")
-    settings = CheckSettings(samples=args.samples, seed=args.seed)
-    from certify.conditions.parallel import parse_jobs
-
-    workers, scheduler = getattr(args, "workers", None), getattr(args, "scheduler", None)
-    if (workers is not None or scheduler is not None) and str(args.jobs).strip().lower() != "auto" \
-            and parse_jobs(args.jobs, model) > 1:
-        raise UsageError("--jobs and --workers/--scheduler are two ways to parallelise: use one of them")
-    data = build_report(model, out, settings, _command(args), jobs=parse_jobs(args.jobs, model),
-                        simulate=getattr(args, "simulate", "auto"), workers=workers, scheduler=scheduler)
-    s = data.check.summary
-    print(f"certify report: {out}/index.html, result.json, summary.md — "
-          + ", ".join(f"{k}: {v}" for k, v in s.items()))
-    if data.simulation_skipped:
-        print(f"certify report: closed loop not simulated: {data.simulation_skipped}", file=sys.stderr)
-    print("certify report: stage times " + ", ".join(f"{k} {v:.1f} s" for k, v in data.timings.items()),
-          file=sys.stderr)
-    return data.check.exit_code
+        raise UsageError(f"out_dir={str(out)!r} exists and is not a directory")
+    if isinstance(model, Model):
+        if overrides:
+            raise UsageError(f"overrides={dict(overrides)!r} apply to a model file; this model is "
+                             "loaded already")
+        spelled = repr(model.source)
+    else:
+        path = default_model_path() if model is None else need_path("model", model)
+        model = load_model(path, overrides=overrides)
+        spelled = repr(str(path))
+    if command is None:
+        command = f"certify.write_report({spelled}, {str(out)!r}, {settings!r})"
+    return build_report(model, out, settings, command, jobs=jobs, simulate=simulate, workers=workers,
+                        scheduler=scheduler)

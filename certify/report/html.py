@@ -6,7 +6,7 @@ script and nothing is fetched.  Every model-derived string goes through
 inconclusive), shown exactly as the checker returned them.
 
 Large models (families of thousands of subsystems) keep the page small and complete in
-what matters: above :data:`~certify.conditions.check_cmd.MAX_TABLE_ROWS` conditions the
+what matters: above :data:`~certify.report.limits.MAX_TABLE_ROWS` conditions the
 verdict table summarises per condition kind (counts per verdict, worst margin and where)
 and lists every condition not proved or passed individually, falsified first, up to
 :data:`LIST_CAP` ("and K more" beyond, result.json has every one); above
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from certify.conditions.base import STATUSES
-from certify.conditions.check_cmd import MAX_TABLE_ROWS
 from certify.report import plots
+from certify.report.limits import MAX_TABLE_ROWS
 
 __all__ = ["LIST_CAP", "MAX_CURVES", "SECTION_CAP", "WORST_SHOWN", "render_html", "render_markdown"]
 

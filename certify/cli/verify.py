@@ -1,9 +1,9 @@
-"""``certify verify PROOF`` — re-check a ``certify-proof/1`` file (issue 8, DESIGN.md §2).
+"""``certify verify PROOF`` — re-check a ``certify-proof/1`` file (DESIGN.md §2).
 
 No solver and no floating point in any decision: the model is rebuilt from the text
 stored in the file (its sha256 must match), the margins re-derived symbolically, and
 each ``proved`` claim re-checked with exact rationals and arb enclosures
-(:func:`certify.prove.certificate.verify_proof`).
+(:func:`certify.verify`).
 
 Stored falsifications (exact counterexample histories, small-gain vectors ``s``) are
 re-checked too.  Exit codes: 0 iff every ``proved`` claim holds (vacuously, with none: the output says so),
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from certify.prove.certificate import read_proof, verify_proof
+from certify._api import verify
 
 __all__ = ["add_arguments", "run"]
 
@@ -26,8 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    proof = read_proof(args.proof)
-    report = verify_proof(proof)
+    report = verify(args.proof)
     if not report.model_ok:
         print(f"FAIL  model: {report.model_reason}")
     for c in report.checks:

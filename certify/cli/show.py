@@ -9,14 +9,13 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from certify.cli.args import add_model_arguments, load_from_args
 from certify.model.system import Model
 
 __all__ = ["add_arguments", "render", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from certify.cli import add_model_arguments
-
     add_model_arguments(p)
     p.add_argument("--numeric", action="store_true",
                    help="substitute parameter values into the derived expressions")
@@ -83,8 +82,6 @@ def render(model: Model, console: Console, numeric: bool = False) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from certify.cli import load_from_args
-
     model = load_from_args(args)
     render(model, Console(), numeric=args.numeric)
     return 0

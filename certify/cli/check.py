@@ -7,13 +7,13 @@ domain is reported as "proved on REGION" next to the sampling status; a prover
 counterexample counts only after the checker's own re-evaluation confirms it.
 ``--proof-out PATH`` writes the proof file (default: not written).
 
-Models with families (``count = N`` tables) are checked locally
-(:func:`certify.conditions.distributed.check_local_report`): ``mclf.bounds``,
+The checker is :func:`certify.check`'s choice.  Models with families (``count = N`` tables)
+are checked locally (:func:`certify.conditions.distributed.check_local_report`): ``mclf.bounds``,
 ``mclf.decrease``, ``dscp`` and ``mclf.small_gain`` from each subsystem's neighbourhood
 (``--samples`` histories per subsystem and condition), in-process or with ``--workers`` /
 ``--scheduler`` on dask; barrier and sliding conditions by the full checker in-process.
 ``--prove`` uses the full checker for every condition, which derives every condition over
-the whole network: it is refused above :data:`FAMILY_PROVE_MAX` subsystems (the local check
+the whole network: it is refused above :data:`certify._api.FAMILY_PROVE_MAX` subsystems (the local check
 proves ``mclf.small_gain`` exactly without it).
 
 Prints a table (condition, status, worst margin, samples, message) on stdout; a
@@ -31,24 +31,38 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from certify.conditions.base import CheckReport, CheckSettings
-from certify.errors import UsageError
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
-__all__ = ["add_arguments", "default_checker", "render_table", "run"]
+from certify._api import check
+from certify.cli.args import (
+    add_dask_arguments,
+    add_jobs_argument,
+    add_model_arguments,
+    add_sampling_arguments,
+    check_parallel_flags,
+    check_sampling,
+    load_from_args,
+    parse_jobs,
+)
+from certify.conditions.base import CheckReport, CheckSettings
+from certify.conditions.distributed import executor_label
+from certify.errors import UsageError
+from certify.model.loader import parse_overrides
+from certify.report.limits import MAX_TABLE_ROWS
+
+__all__ = ["add_arguments", "render_table", "run"]
 
 _STYLE = {"proved": "bold green", "passed": "green", "falsified": "bold red", "inconclusive": "yellow"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from certify.cli import add_model_arguments
-
     add_model_arguments(p)
-    p.add_argument("--samples", type=int, default=CheckSettings.samples,
-                   help=f"histories per condition (default {CheckSettings.samples}); the barrier "
-                        "conditions share one sample of Int(S), the sliding.boundary ones one sample "
-                        "of ∂S split evenly over its pieces h_k = 0; models with families: per "
-                        "subsystem neighbourhood for the locally checked conditions")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0); same seed ⇒ same result")
+    add_sampling_arguments(p, "the barrier conditions share one sample of Int(S), the sliding.boundary "
+                              "ones one sample of ∂S split evenly over its pieces h_k = 0; models with "
+                              "families: per subsystem neighbourhood for the locally checked conditions")
     p.add_argument("--json", metavar="PATH", help="write the certify-result/1 document here")
     p.add_argument("--no-search", action="store_true",
                    help=f"sampling only, no local search (default: {CheckSettings.search_starts} starts × "
@@ -60,29 +74,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "proved where a verified claim covers the whole domain")
     p.add_argument("--proof-out", metavar="PATH", default=None,
                    help="with --prove: write the certify-proof/1 file here (default: not written)")
-    from certify.conditions.parallel import add_jobs_argument
-
     add_jobs_argument(p)
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="families: run the local checking (sampling and search of mclf.bounds, "
-                        "mclf.decrease, dscp) on a dask LocalCluster of N workers on 127.0.0.1; the "
-                        "other conditions run in-process (needs certify[dask])")
-    p.add_argument("--scheduler", metavar="URL", default=None,
-                   help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
+    add_dask_arguments(p, "families: run the local checking (sampling and search of mclf.bounds, "
+                          "mclf.decrease, dscp) on a dask LocalCluster of N workers on 127.0.0.1; the "
+                          "other conditions run in-process (needs certify[dask])")
 
 
-#: --prove on a family model runs the full checker and the provers over the whole network
-#: (ring: 19 s at p = 8, 75 s at p = 50, growing faster than N): refused above this many subsystems
-FAMILY_PROVE_MAX = 64
-
-#: above this many conditions (a family of thousands) the table lists only the conditions that
-#: are not proved or passed, after a summary per kind; --json has every one
-MAX_TABLE_ROWS = 200
-
-
-def _kind_summary(report: CheckReport, console) -> None:
-    from rich.table import Table
-
+def _kind_summary(report: CheckReport, console: Console) -> None:
     kinds: dict[str, dict[str, Any]] = {}
     for c in report.conditions:
         k = kinds.setdefault(c.kind, {"n": 0, "worst": None, **{s: 0 for s in _STYLE}})
@@ -100,10 +98,7 @@ def _kind_summary(report: CheckReport, console) -> None:
     console.print(t)
 
 
-def render_table(report: CheckReport, console) -> None:
-    from rich.markup import escape
-    from rich.table import Table
-
+def render_table(report: CheckReport, console: Console) -> None:
     rows = list(report.conditions)
     many = len(rows) > MAX_TABLE_ROWS
     if many:
@@ -129,94 +124,35 @@ def render_table(report: CheckReport, console) -> None:
     console.print(", ".join(f"{k}: {v}" for k, v in s.items()) + f"  → exit {report.exit_code}")
 
 
-def default_checker(model: Any, jobs: int = 1, workers: int | None = None, scheduler: str | None = None
-                    ) -> tuple[Any, dict[str, Any]]:
-    """``(checker, keyword arguments)`` that ``certify check`` runs on ``model`` without ``--prove``.
-
-    Models with families: :func:`certify.conditions.distributed.check_local_report` (the full
-    checker samples whole-network histories: O(N) per sample and condition, so O(N²) per family
-    and beyond reach at thousands of subsystems), in-process or on dask (``workers`` /
-    ``scheduler``); others: :func:`certify.conditions.registry.check_model` in ``jobs`` processes.
-    ``certify report`` calls this too, so the two commands cannot drift apart.
-    """
-    if model.families:
-        if jobs > 1:
-            raise UsageError(f"--jobs={jobs!r}: models with families are checked locally; use "
-                             "--workers N to run the local checking in N processes")
-        from functools import partial
-
-        from certify.conditions.distributed import check_local_report
-
-        return partial(check_local_report, workers=workers, scheduler=scheduler), {}
-    if workers is not None or scheduler is not None:
-        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
-                         "this model has none: run without them")
-    from certify.conditions.registry import check_model
-
-    return check_model, {"jobs": jobs}
+def _out_dir_exists(flag: str, path: str) -> None:
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path!r}: directory {str(parent)!r} does not exist")
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.markup import escape
-
-    from certify.cli import load_from_args
-    from certify.conditions.registry import check_model
-
-    if args.samples is None or args.samples < 1:
-        raise UsageError(f"--samples={args.samples!r} must be a positive integer")
-    if args.seed < 0:
-        raise UsageError(f"--seed={args.seed!r} must be a non-negative integer")
+    check_sampling(args)
     if args.json:
-        parent = Path(args.json).resolve().parent
-        if not parent.is_dir():
-            raise UsageError(f"--json {args.json!r}: directory {str(parent)!r} does not exist")
+        _out_dir_exists("--json", args.json)
     if args.proof_out and not args.prove:
         raise UsageError("--proof-out needs --prove")
     if args.proof_out:
-        parent = Path(args.proof_out).resolve().parent
-        if not parent.is_dir():
-            raise UsageError(f"--proof-out {args.proof_out!r}: directory {str(parent)!r} does not exist")
+        _out_dir_exists("--proof-out", args.proof_out)
     model = load_from_args(args)
-    from certify.conditions.parallel import parse_jobs
-
     jobs = parse_jobs(args.jobs, model)
     if args.prove and model.text is None:
         raise UsageError("--prove needs a model file (its text is stored in the proof)")
-    from certify.model.loader import parse_overrides
-
-    kw = {"prove": bool(args.prove), "proof_out": args.proof_out,
-          "overrides": parse_overrides(args.overrides), "jobs": jobs}
+    check_parallel_flags(args, jobs)
     settings = CheckSettings(samples=args.samples, seed=args.seed, search=not args.no_search)
-    show_progress = not args.quiet and sys.stderr.isatty()
-    dist = getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None
-    if dist and args.prove:
-        raise UsageError("--workers/--scheduler cannot be combined with --prove yet; "
-                         "run --prove without them")
-    if dist and str(args.jobs).strip().lower() != "auto" and jobs > 1:
-        raise UsageError("--jobs and --workers/--scheduler are two ways to parallelise: "
-                         "use one of them")
-    if args.prove and model.families and len(model.subsystems) > FAMILY_PROVE_MAX:
-        raise UsageError(
-            f"--prove: this model's families have {len(model.subsystems)} subsystems; --prove runs the "
-            "full checker and the provers over the whole network (every condition derived over every "
-            f"subsystem), which is refused above {FAMILY_PROVE_MAX} subsystems. Run without --prove: "
-            "families are checked locally per neighbourhood and mclf.small_gain is proved exactly there")
-    if dist and not model.families:
-        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
-                         "this model has none: run without them")
-    checker: Any = check_model
+    kw: dict[str, Any] = {"jobs": jobs, "prove": bool(args.prove), "workers": args.workers,
+                          "scheduler": args.scheduler, "proof_out": args.proof_out,
+                          "overrides": parse_overrides(args.overrides)}
     if model.families and not args.prove:
-        from certify.conditions.distributed import executor_label
-
-        checker, kw = default_checker(model, jobs, args.workers, args.scheduler)
         where = executor_label(args.workers, args.scheduler)
         print(f"families: mclf.bounds/mclf.decrease/dscp/mclf.small_gain checked locally ({where}; "
               "--samples histories per subsystem neighbourhood); every other condition by the full "
               "checker in-process", file=sys.stderr)
-    if show_progress:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
+    if not args.quiet and sys.stderr.isatty():
         cols = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                 TimeElapsedColumn())
         with Progress(*cols, console=Console(stderr=True), transient=True) as bar:
@@ -226,9 +162,9 @@ def run(args: argparse.Namespace) -> int:
                 desc = escape(f"checking {cid}") if cid else "done"
                 bar.update(task, total=n, completed=k, description=desc)
 
-            report = checker(model, settings, progress=progress, **kw)
+            report = check(model, settings, progress=progress, **kw)
     else:
-        report = checker(model, settings, **kw)
+        report = check(model, settings, **kw)
     render_table(report, Console(width=max(Console().width, 160)))
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_json(), indent=2, ensure_ascii=False) + "\n")

@@ -1,8 +1,8 @@
-"""``certify prove MODEL [--out proofs/NAME.json] [--set NAME=VALUE]`` (issue 8).
+"""Prove a model's conditions exactly: the ``certify-proof/1`` document (DESIGN.md §2).
 
-Tries every condition it has a method for, writes one ``certify-proof/1`` file
-(:mod:`certify.prove.certificate`) and prints one line per condition.  Which conditions
-are attempted, and how (DESIGN.md §1–§2):
+:func:`prove` (``certify.prove(model)``, and ``certify prove MODEL``) tries every condition it
+has a method for and returns one proof document (:mod:`certify.prove.certificate`).  Which
+conditions are attempted, and how (DESIGN.md §1–§2):
 
 * ``mclf.small_gain`` / ``mcbf.small_gain`` (Def. 4(iii), Def. 6(iii) with correction 4):
   when every gain is linear (detected symbolically, :func:`~certify.prove.lift.linear_coefficient`)
@@ -17,33 +17,45 @@ are attempted, and how (DESIGN.md §1–§2):
   ``{L_gB1 = 0} ∩ Int(S) ∩ region = ∅`` (:mod:`certify.prove.emptiness`), so (8) holds
   trivially there.
 
-Everything else is listed under ``not_attempted`` with the reason.  Exit code 0 when the
-file was written (whatever was proved), 2 on bad input.
+Everything else is listed under ``not_attempted`` with the reason.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
+import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from fractions import Fraction
-from pathlib import Path
 from typing import Any
 
 import sympy as sp
 
+from certify import __version__
+from certify._public import need_bool, need_instance, need_path
 from certify.conditions import catalogue
 from certify.errors import UsageError
-from certify.prove.certificate import Claim, NotAttempted, ProofFile, write_proof
-from certify.prove.exact import format_fraction
+from certify.model.system import Model
+from certify.prove.certificate import Claim, NotAttempted, ProofFile, _identity, write_proof
+from certify.prove.emptiness import prove_barrier_decrease
+from certify.prove.exact import format_fraction, poly_from_sympy
+from certify.prove.interval import ExcludedBall, prove_positive
+from certify.prove.lift import (
+    barrier_bounds_target,
+    decrease_target,
+    lifted_counterexample,
+    mcbf_small_gain_gains,
+    mclf_small_gain_gains,
+)
+from certify.prove.small_gain import solve_small_gain
+from certify.prove.sos import SOSCertificate, prove_nonnegative
 
-__all__ = ["add_arguments", "prove_condition", "prove_model", "run"]
+__all__ = ["EPSILON", "MAX_BOXES", "prove", "prove_condition", "prove_model"]
 
 #: ε of the strict decrease certificate −a_i ≥ ε‖z‖² (exact)
 EPSILON = Fraction(1, 1000)
 #: barrier proofs: max boxes of one interval cover
 MAX_BOXES = 200_000
+
 
 def _claim(kind: str, subject: str, **kw: Any) -> Claim:
     return Claim(id=catalogue.condition_id(kind, subject), kind=kind, subject=subject,
@@ -51,9 +63,6 @@ def _claim(kind: str, subject: str, **kw: Any) -> Claim:
 
 
 def _small_gain(model, kind: str) -> Claim | NotAttempted:
-    from certify.prove.lift import mcbf_small_gain_gains, mclf_small_gain_gains
-    from certify.prove.small_gain import solve_small_gain
-
     t0 = time.perf_counter()
     gains = (mclf_small_gain_gains if kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
     if isinstance(gains, str):
@@ -78,9 +87,6 @@ def _small_gain(model, kind: str) -> Claim | NotAttempted:
 
 
 def _decrease(model, subsystem: str) -> Claim | NotAttempted:
-    from certify.prove.lift import decrease_target
-    from certify.prove.sos import SOSCertificate, prove_nonnegative
-
     kind = "mclf.decrease"
     cid = f"{kind}[{subsystem}]"
     t0 = time.perf_counter()
@@ -90,8 +96,6 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
         return NotAttempted(cid, f"the margin cannot be lifted: {exc}")
     if isinstance(target, str):
         return NotAttempted(cid, target)
-    from certify.prove.exact import poly_from_sympy
-
     try:
         for e in (target.margin, *target.equalities):
             poly_from_sympy(e, target.lifted.variables)
@@ -123,8 +127,6 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
                           seconds=time.perf_counter() - t0,
                           notes=(*target.lifted.notes, *res.notes))
         attempts.append(f"{label}: {res.reason}")
-    from certify.prove.lift import lifted_counterexample
-
     cex = lifted_counterexample(model, target.margin, target.equalities)
     if cex is not None:
         return _claim(kind, subsystem, method="lifted_counterexample", verdict="falsified",
@@ -141,10 +143,6 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
 
 
 def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
-    from certify.prove.certificate import _identity
-    from certify.prove.interval import ExcludedBall, prove_positive
-    from certify.prove.lift import barrier_bounds_target
-
     kind = "mcbf.bounds"
     cid = f"{kind}[{name}]"
     t0 = time.perf_counter()
@@ -184,8 +182,6 @@ def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
 
 
 def _barrier_decrease(model, name: str) -> Claim | NotAttempted:
-    from certify.prove.emptiness import prove_barrier_decrease
-
     return prove_barrier_decrease(model, name)
 
 
@@ -213,13 +209,14 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
     ``overrides`` must be the ``--set`` values the model was loaded with: they are stored
     so that ``certify verify`` rebuilds the same model from the stored text.
     """
-    from certify import __version__
-
     claims: list[Claim] = []
     skipped: list[NotAttempted] = []
 
     def add(r: Claim | NotAttempted) -> None:
-        (claims if isinstance(r, Claim) else skipped).append(r)
+        if isinstance(r, Claim):
+            claims.append(r)
+        else:
+            skipped.append(r)
         if progress is not None:
             progress(r)
 
@@ -249,33 +246,56 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
                      tuple(claims), tuple(skipped), __version__)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from certify.cli import add_model_arguments
+def prove(
+    model: Model,
+    *,
+    out: str | os.PathLike[str] | None = None,
+    overrides: Mapping[str, float] | None = None,
+    barriers: bool = True,
+    progress: Callable[[Claim | NotAttempted], None] | None = None,
+) -> ProofFile:
+    """Prove what can be proved exactly about ``model``: a ``certify-proof/1`` document.
 
-    add_model_arguments(p)
-    p.add_argument("--out", metavar="FILE", help="proof file to write (default proofs/NAME.json)")
-    p.add_argument("--no-barriers", action="store_true", help="skip the interval covers of mcbf.bounds")
+    Small gain (Def. 4(iii), 6(iii)) by exact rational vectors, ``mclf.decrease`` (eq. (5))
+    by SOS, ``mcbf.bounds`` (Def. 6(i)) by interval covers, ``mcbf.decrease`` (eq. (8)) by
+    emptiness of ``{L_gB1 = 0}`` (module docstring); everything else is listed, with the
+    reason, under ``not_attempted``.
 
+    Parameters
+    ----------
+    model : Model
+        Loaded from text (:func:`certify.load_model`, :func:`certify.loads_model`): the text
+        is stored in the proof.
+    out : path, optional
+        Also write the document there (parent folders are created).
+    overrides : mapping, optional
+        The parameter values ``model`` was loaded with, stored so that :func:`certify.verify`
+        rebuilds the same model.
+    barriers : bool
+        ``False`` skips the interval covers of ``mcbf.bounds`` (the slowest proofs).
+    progress : callable, optional
+        Called with each claim (or ``NotAttempted``) as it is decided.
 
-def run(args: argparse.Namespace) -> int:
-    from certify.cli import load_from_args
-    from certify.model.loader import parse_overrides
+    Returns
+    -------
+    ProofFile
+        ``.claims`` (``.id``, ``.verdict``, ``.method``, ``.reason``) and ``.not_attempted``;
+        :func:`certify.verify` re-checks it.
 
-    model = load_from_args(args)
+    Examples
+    --------
+    >>> import certify
+    >>> proof = certify.prove(certify.load_model("models/scalar_delay.toml"))
+    >>> [c.id for c in proof.claims if c.verdict == "proved"]
+    ['mclf.decrease[s1]', 'mclf.small_gain']
+    """
+    need_instance("model", model, Model, "a Model (certify.load_model or certify.loads_model)")
+    need_bool("barriers", barriers)
     if model.text is None:
-        raise UsageError("certify prove needs a model file (its text is stored in the proof)")
-    overrides = parse_overrides(args.overrides)
-
-    def show(r: Claim | NotAttempted) -> None:
-        if isinstance(r, Claim):
-            print(f"{r.id:32s} {r.verdict:11s} {r.method:18s} {r.seconds:7.2f}s  {r.reason[:120]}")
-            sys.stdout.flush()
-
-    proof = prove_model(model, overrides=overrides, barriers=not args.no_barriers, progress=show)
-    out = Path(args.out) if args.out else Path("proofs") / f"{model.name}.json"
-    write_proof(proof, out)
-    n = sum(c.verdict == "proved" for c in proof.claims)
-    print(f"wrote {out}: {n} proved, {len(proof.claims) - n} attempted but not proved, "
-          f"{len(proof.not_attempted)} not attempted (see the file)")
-    return 0
-
+        raise UsageError(f"model={model.name!r} must be loaded from text (certify.load_model or "
+                         "certify.loads_model): its text is stored in the proof")
+    path = None if out is None else need_path("out", out)
+    proof = prove_model(model, overrides=overrides, barriers=barriers, progress=progress)
+    if path is not None:
+        write_proof(proof, path)
+    return proof

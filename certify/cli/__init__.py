@@ -1,8 +1,11 @@
 """The ``certify`` command line.
 
-Subcommands are registered in :data:`COMMANDS` as ``module:function`` pairs and
-imported lazily, so ``certify show`` does not pay for cvxpy.  Each module provides
-``add_arguments(parser)`` and ``run(args) -> int``.
+One module per command (``certify.cli.check``, …), registered in :data:`COMMANDS` and
+imported only when that command is selected, so ``certify --help`` and ``certify show`` do
+not pay for the checkers and solvers.  Each provides ``add_arguments(parser)`` and
+``run(args) -> int``; :mod:`certify.cli.args` holds the arguments several commands share.
+The commands call the library's public functions (``certify.check``, …) and print; nothing
+in the library imports this package.
 
 Exit codes: 0 success (every checked condition proved or passed), 1 something was
 falsified (or a proof failed to verify), 2 bad input or usage, 3 nothing falsified
@@ -16,45 +19,30 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from certify import __version__
 from certify.errors import CertifyError
 
-__all__ = ["COMMANDS", "main"]
+__all__ = ["COMMANDS", "build_parser", "main"]
 
 #: name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "show": ("certify.model.show", "print a model and its derived quantities (a_i, b_i, D⁺V, …)"),
-    "prove": ("certify.prove.prove_cmd", "prove conditions exactly and write a certify-proof/1 file"),
-    "verify": ("certify.prove.verify_cmd", "re-check a proof file exactly (no solver, no floats)"),
-    "check": ("certify.conditions.check_cmd", "check every condition of a model (proved/passed/falsified)"),
-    "fuzz": ("certify.search.fuzz_cmd", "hypothesis-driven search for violations (barrier, sliding)"),
-    "simulate": ("certify.simulate", "simulate the closed loop (controllers none, sontag, qp, sliding)"),
-    "report": ("certify.report.build", "check, simulate and write an HTML/JSON/Markdown report"),
+    "show": ("certify.cli.show", "print a model and its derived quantities (a_i, b_i, D⁺V, …)"),
+    "prove": ("certify.cli.prove", "prove conditions exactly and write a certify-proof/1 file"),
+    "verify": ("certify.cli.verify", "re-check a proof file exactly (no solver, no floats)"),
+    "check": ("certify.cli.check", "check every condition of a model (proved/passed/falsified)"),
+    "fuzz": ("certify.cli.fuzz", "hypothesis-driven search for violations (barrier, sliding)"),
+    "simulate": ("certify.cli.simulate", "simulate the closed loop (controllers none, sontag, qp, sliding)"),
+    "report": ("certify.cli.report", "check, simulate and write an HTML/JSON/Markdown report"),
 }
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's own exit code is also 2
+    def error(self, message: str) -> NoReturn:  # argparse's own exit code is also 2
         self.print_usage(sys.stderr)
         print(f"certify: error: {message}", file=sys.stderr)
         raise SystemExit(2)
-
-
-def add_model_arguments(p: argparse.ArgumentParser, optional: bool = False) -> None:
-    """MODEL plus the repeatable ``--set NAME=VALUE`` every model command takes."""
-    if optional:
-        p.add_argument("model", nargs="?", help="model file (.toml)")
-    else:
-        p.add_argument("model", help="model file (.toml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a parameter (repeatable)")
-
-
-def load_from_args(args: argparse.Namespace):
-    from certify.model.loader import load_model, parse_overrides
-
-    return load_model(args.model, overrides=parse_overrides(args.overrides))
 
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:

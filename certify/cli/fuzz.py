@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from certify.cli import add_model_arguments, load_from_args
+from certify.cli.args import add_model_arguments, load_from_args
+from certify.search.fuzz import fuzz
 
 __all__ = ["add_arguments", "run"]
 
@@ -20,8 +21,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from certify.search.fuzz import fuzz
-
     model = load_from_args(args)
     rep = fuzz(model, seconds=args.seconds, examples=args.examples, seed=args.seed)
     for o in rep.outcomes:

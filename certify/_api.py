@@ -1,0 +1,181 @@
+"""The public :func:`check` and :func:`verify` (re-exported as ``certify.check``, ``certify.verify``).
+
+:func:`check` is the one place that chooses how a model is checked, so ``certify check``,
+``certify report`` and Python callers get the same documents for the same seed: models with
+families (``count = N`` tables) are checked locally per subsystem neighbourhood
+(:func:`certify.conditions.distributed.check_local_report`), everything else — and every model
+with ``prove=True`` — by the full checker (:func:`certify.conditions.registry.check_model`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from functools import partial
+from typing import Any
+
+from certify._public import (
+    need_bool,
+    need_instance,
+    need_optional_positive_int,
+    need_optional_str,
+    need_path,
+    need_positive_int,
+)
+from certify.conditions.base import CheckReport, CheckSettings
+from certify.conditions.distributed import check_local_report
+from certify.conditions.registry import check_model
+from certify.errors import UsageError
+from certify.model.system import Model
+from certify.prove.certificate import ProofFile, VerifyReport, read_proof, verify_proof
+
+__all__ = ["FAMILY_PROVE_MAX", "check", "verify"]
+
+#: ``prove=True`` on a family model runs the full checker and the provers over the whole network
+#: (ring: 19 s at p = 8, 75 s at p = 50, growing faster than N): refused above this many subsystems
+FAMILY_PROVE_MAX = 64
+
+#: ``progress(condition_id, done, total)``
+ProgressFn = Callable[[str, int, int], None]
+
+
+def _checker(model: Model, jobs: int, workers: int | None, scheduler: str | None
+             ) -> tuple[Callable[..., CheckReport], dict[str, Any]]:
+    """``(checker, keyword arguments)`` for ``model`` without proofs (module docstring).
+
+    The full checker samples whole-network histories: O(N) per sample and condition, so O(N²)
+    per family and beyond reach at thousands of subsystems — hence the local checker there.
+    """
+    if model.families:
+        if jobs > 1:
+            raise UsageError(f"--jobs={jobs!r}: models with families are checked locally; use "
+                             "--workers N to run the local checking in N processes")
+        return partial(check_local_report, workers=workers, scheduler=scheduler), {}
+    if workers is not None or scheduler is not None:
+        raise UsageError("--workers/--scheduler apply to models with families (count = N tables); "
+                         "this model has none: run without them")
+    return check_model, {"jobs": jobs}
+
+
+def check(
+    model: Model,
+    settings: CheckSettings | None = None,
+    *,
+    jobs: int = 1,
+    prove: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: ProgressFn | None = None,
+    proof_out: str | os.PathLike[str] | None = None,
+    overrides: Mapping[str, float] | None = None,
+) -> CheckReport:
+    """Check every condition of ``model`` (the table of DESIGN.md §1: Def. 4–6, Thm. 3).
+
+    Parameters
+    ----------
+    model : Model
+        From :func:`certify.load_model` or :func:`certify.loads_model`.
+    settings : CheckSettings, optional
+        Samples, seed, tolerances (default ``CheckSettings()``).  Same settings ⇒ the same report.
+    jobs : int
+        Worker processes for a model without families (the same report for every value).
+    prove : bool
+        Also run the provers, re-verify the proof exactly and mark a condition ``proved`` where a
+        verified claim covers its whole domain (the full checker; refused for families of more
+        than :data:`FAMILY_PROVE_MAX` subsystems).
+    workers, scheduler : int or str, optional
+        Models with families: run the local checking on a dask ``LocalCluster`` of ``workers``
+        processes, or on the scheduler at ``scheduler`` (``tcp://HOST:PORT``).
+    progress : callable, optional
+        ``progress(condition_id, done, total)`` after each condition.
+    proof_out : path, optional
+        With ``prove=True``: write the ``certify-proof/1`` file here.
+    overrides : mapping, optional
+        With ``prove=True``: the parameter values the model was loaded with, stored in the proof
+        so that :func:`verify` rebuilds the same model.
+
+    Returns
+    -------
+    CheckReport
+        One :class:`ConditionResult` per condition; ``.exit_code`` (0 proved/passed, 1 falsified,
+        3 inconclusive) and ``.to_json()`` (the ``certify-result/1`` document).
+
+    Examples
+    --------
+    >>> import certify
+    >>> model = certify.load_model("models/scalar_delay.toml")
+    >>> report = certify.check(model, certify.CheckSettings(samples=2000, seed=1))
+    >>> report.summary["falsified"]
+    0
+    """
+    need_instance("model", model, Model, "a Model (certify.load_model or certify.loads_model)")
+    settings = CheckSettings() if settings is None else settings
+    need_instance("settings", settings, CheckSettings, "a CheckSettings or None")
+    jobs = need_positive_int("jobs", jobs)
+    prove = need_bool("prove", prove)
+    workers = need_optional_positive_int("workers", workers)
+    scheduler = need_optional_str("scheduler", scheduler)
+    if proof_out is not None:
+        proof_out = need_path("proof_out", proof_out)
+        if not prove:
+            raise UsageError(f"proof_out={str(proof_out)!r} needs prove=True")
+    if prove and model.text is None:
+        raise UsageError("prove=True needs a model loaded from text (load_model or loads_model): "
+                         "its text is stored in the proof")
+    dist = workers is not None or scheduler is not None
+    if dist and prove:
+        raise UsageError("--workers/--scheduler cannot be combined with --prove yet; "
+                         "run --prove without them")
+    if dist and model.families and jobs > 1:
+        raise UsageError("--jobs and --workers/--scheduler are two ways to parallelise: "
+                         "use one of them")
+    if prove and model.families and len(model.subsystems) > FAMILY_PROVE_MAX:
+        raise UsageError(
+            f"--prove: this model's families have {len(model.subsystems)} subsystems; --prove runs the "
+            "full checker and the provers over the whole network (every condition derived over every "
+            f"subsystem), which is refused above {FAMILY_PROVE_MAX} subsystems. Run without --prove: "
+            "families are checked locally per neighbourhood and mclf.small_gain is proved exactly there")
+    if prove:
+        checker: Callable[..., CheckReport] = check_model
+        kw: dict[str, Any] = {"prove": True, "proof_out": proof_out, "overrides": dict(overrides or {}),
+                              "jobs": jobs}
+    else:
+        checker, kw = _checker(model, jobs, workers, scheduler)
+    if progress is not None:
+        kw["progress"] = progress
+    return checker(model, settings, **kw)
+
+
+def verify(proof: ProofFile | str | os.PathLike[str]) -> VerifyReport:
+    """Re-check a ``certify-proof/1`` document exactly (DESIGN.md §2): no solver, no floats.
+
+    The model is rebuilt from the text stored in the proof (its sha256 must match) and every
+    ``proved`` claim, and every stored counterexample, is re-checked with exact rationals and
+    arb enclosures (:func:`certify.prove.verify_proof`).
+
+    Parameters
+    ----------
+    proof : ProofFile or path
+        A document from :func:`certify.prove`, or the path of a proof file.
+
+    Returns
+    -------
+    VerifyReport
+        ``.ok`` (every proved claim holds; vacuously with none), ``.checks`` (one
+        ``ClaimCheck`` per claim: ``.id``, ``.ok``, ``.reason``), ``.exit_code``.
+
+    Raises
+    ------
+    ProofFileError
+        The file is missing or malformed (not: a proof that fails to check).
+
+    Examples
+    --------
+    >>> import certify
+    >>> proof = certify.prove(certify.load_model("models/scalar_delay.toml"))
+    >>> certify.verify(proof).ok
+    True
+    """
+    if not isinstance(proof, ProofFile):
+        proof = read_proof(need_path("proof", proof))
+    return verify_proof(proof)
