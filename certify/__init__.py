@@ -84,34 +84,28 @@ __all__ = [
     "write_report",
 ]
 
-#: public name -> (module, attribute; ``None``: the module itself).  Imported on first use:
-#: the checkers, provers and plotting stack double ``import certify`` (and ``certify --help``).
-#: ``prove`` and ``simulate`` are a package and a module that can be called
-#: (:func:`certify._public.callable_module`), so every import form of them keeps working.
-_LAZY: dict[str, tuple[str, str | None]] = {
-    "check": ("certify._api", "check"),
-    "verify": ("certify._api", "verify"),
-    "CheckReport": ("certify.conditions.base", "CheckReport"),
-    "CheckSettings": ("certify.conditions.base", "CheckSettings"),
-    "ConditionResult": ("certify.conditions.base", "ConditionResult"),
-    "Counterexample": ("certify.conditions.base", "Counterexample"),
-    "prove": ("certify.prove", None),
-    "simulate": ("certify.simulate", None),
-    "SimulationResult": ("certify.simulate", "SimulationResult"),
-    "write_report": ("certify.report.build", "write_report"),
-    "strategies": ("certify.strategies", None),
+#: module -> the public names it provides, imported on first use: the checkers, provers and
+#: plotting stack would double ``import certify`` (and ``certify --help``).  ``prove``,
+#: ``simulate`` and ``strategies`` are the package / modules themselves; the first two can be
+#: called (:func:`certify._public.callable_module`), so every import form of them keeps working.
+_LAZY_MODULES = {
+    "certify._api": ("check", "verify"),
+    "certify.conditions.base": ("CheckReport", "CheckSettings", "ConditionResult", "Counterexample"),
+    "certify.report.build": ("write_report",),
+    "certify.simulate": ("SimulationResult",),
 }
+_LAZY = {name: module for module, names in _LAZY_MODULES.items() for name in names}
+_MODULES = {"prove": "certify.prove", "simulate": "certify.simulate", "strategies": "certify.strategies"}
 
 if not TYPE_CHECKING:
 
     def __getattr__(name: str) -> Any:
-        try:
-            module, attr = _LAZY[name]
-        except KeyError:
-            raise AttributeError(f"module 'certify' has no attribute {name!r}") from None
-        value = importlib.import_module(module)
-        if attr is not None:
-            value = getattr(value, attr)
+        if name in _MODULES:
+            value = importlib.import_module(_MODULES[name])
+        elif name in _LAZY:
+            value = getattr(importlib.import_module(_LAZY[name]), name)
+        else:
+            raise AttributeError(f"module 'certify' has no attribute {name!r}")
         globals()[name] = value
         return value
 

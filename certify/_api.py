@@ -105,8 +105,10 @@ def check(
     >>> import certify
     >>> model = certify.load_model("models/scalar_delay.toml")
     >>> report = certify.check(model, certify.CheckSettings(samples=2000, seed=1))
-    >>> report.summary["falsified"]
-    0
+    >>> [(c.id, c.status) for c in report.conditions][-1]
+    ('mclf.small_gain', 'falsified')
+    >>> report.exit_code
+    1
     """
     need_instance("model", model, Model, "a Model (certify.load_model or certify.loads_model)")
     settings = CheckSettings() if settings is None else settings

@@ -47,7 +47,7 @@ from certify.numeric.history import integral_spec
 
 __all__ = ["REACH_TOLERANCE", "SimulationResult", "initial_history", "simulate"]
 
-#: A robot "reached" its target when its output is within this distance (issue 5).
+#: A robot "reached" its target when its output is within this distance.
 REACH_TOLERANCE = 0.05
 
 
@@ -74,7 +74,7 @@ def initial_history(model: Model, perturb: np.ndarray | None = None) -> Callable
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """A closed-loop run: the trajectory and the headline numbers of issue 5/7."""
+    """A closed-loop run: the trajectory and the headline numbers (safe, reached, min h, max |u|)."""
 
     model: str
     controller: str

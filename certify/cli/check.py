@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     kw: dict[str, Any] = {"jobs": jobs, "prove": bool(args.prove), "workers": args.workers,
                           "scheduler": args.scheduler, "proof_out": args.proof_out,
                           "overrides": parse_overrides(args.overrides)}
-    if model.families and not args.prove:
+    if model.families and not args.prove and jobs == 1:  # (jobs > 1: certify.check refuses it)
         where = executor_label(args.workers, args.scheduler)
         print(f"families: mclf.bounds/mclf.decrease/dscp/mclf.small_gain checked locally ({where}; "
               "--samples histories per subsystem neighbourhood); every other condition by the full "

@@ -13,16 +13,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from certify.cli.args import (
-    add_dask_arguments,
-    add_jobs_argument,
-    add_model_arguments,
-    add_sampling_arguments,
-    check_parallel_flags,
-    check_sampling,
-    parse_jobs,
-)
+from certify.cli import args as common
 from certify.conditions.base import CheckSettings
+from certify.errors import UsageError
 from certify.model.loader import load_model, parse_overrides
 from certify.report.build import SIMULATE_AUTO_MAX_SUBSYSTEMS, default_model_path, write_report
 
@@ -30,17 +23,17 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_model_arguments(p, optional=True)
+    common.add_model_arguments(p, optional=True)
     p.add_argument("--out", metavar="DIR", help="output directory (default ./certify-report/<model name>/)")
-    add_sampling_arguments(p, "models with families: per subsystem neighbourhood for the locally "
+    common.add_sampling_arguments(p, "models with families: per subsystem neighbourhood for the locally "
                               "checked conditions")
     p.add_argument("--simulate", choices=("auto", "yes", "no"), default="auto",
                    help="simulate the model's [simulation] controllers: auto (default) does unless "
                         f"the model is a family of more than {SIMULATE_AUTO_MAX_SUBSYSTEMS} subsystems "
                         "(the simulator's cost per step grows as N² there; the page says so), yes "
                         "always, no never")
-    add_jobs_argument(p)
-    add_dask_arguments(p, "families: run the local checking on a dask LocalCluster of N workers on "
+    common.add_jobs_argument(p)
+    common.add_dask_arguments(p, "families: run the local checking on a dask LocalCluster of N workers on "
                           "127.0.0.1, as certify check --workers (the same results; needs certify[dask])")
 
 
@@ -59,11 +52,13 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    check_sampling(args)
+    common.check_sampling(args)
     model = load_model(args.model or default_model_path(), overrides=parse_overrides(args.overrides))
     out = Path(args.out) if args.out else Path("certify-report") / model.name
-    jobs = parse_jobs(args.jobs, model)
-    check_parallel_flags(args, jobs)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {str(out)!r} exists and is not a directory")
+    jobs = common.parse_jobs(args.jobs, model)
+    common.check_parallel_flags(args, jobs)
     data = write_report(model, out, CheckSettings(samples=args.samples, seed=args.seed), jobs=jobs,
                         simulate=args.simulate, workers=args.workers, scheduler=args.scheduler,
                         command=_command(args))

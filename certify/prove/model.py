@@ -287,7 +287,7 @@ def prove(
     >>> import certify
     >>> proof = certify.prove(certify.load_model("models/scalar_delay.toml"))
     >>> [c.id for c in proof.claims if c.verdict == "proved"]
-    ['mclf.decrease[s1]', 'mclf.small_gain']
+    ['mclf.decrease[s1]']
     """
     need_instance("model", model, Model, "a Model (certify.load_model or certify.loads_model)")
     need_bool("barriers", barriers)

@@ -190,7 +190,7 @@ def simulation_skip_reason(model, mode: str = "auto") -> str | None:
 
 def result_document(check: CheckReport, simulations: Sequence[Any],
                     skipped: str | None = None, controllers: Sequence[str] = ()) -> dict[str, Any]:
-    """``certify-result/1`` plus ``simulations`` (the issue-7 fields of each summary).
+    """``certify-result/1`` plus ``simulations`` (the headline fields of each run's summary).
 
     ``skipped``: why the ``controllers`` were not simulated (recorded as
     ``simulations_skipped``; absent when nothing was skipped).
@@ -291,8 +291,8 @@ def write_report(
     >>> import certify
     >>> data = certify.write_report("models/scalar_delay.toml", "certify-report/scalar_delay",
     ...                             certify.CheckSettings(samples=2000))
-    >>> data.check.exit_code
-    0
+    >>> data.check.exit_code  # scalar_delay's ρ ≡ 0 fails Def. 4(iii)
+    1
     """
     settings = CheckSettings() if settings is None else settings
     need_instance("settings", settings, CheckSettings, "a CheckSettings or None")
