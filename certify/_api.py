@@ -9,9 +9,11 @@ with ``prove=True`` — by the full checker (:func:`certify.conditions.registry.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable, Mapping
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 from certify._public import (
@@ -27,7 +29,9 @@ from certify.conditions.distributed import check_local_report
 from certify.conditions.registry import check_model
 from certify.errors import UsageError
 from certify.model.system import Model
-from certify.prove.certificate import ProofFile, VerifyReport, read_proof, verify_proof
+from certify.prove.certificate import ClaimCheck, ProofFile, VerifyReport, read_proof, verify_proof
+from certify.spectrum.enclose import KIND as UNSTABLE_ROOT
+from certify.spectrum.enclose import check_unstable_root
 
 __all__ = ["FAMILY_PROVE_MAX", "check", "verify"]
 
@@ -153,7 +157,9 @@ def verify(proof: ProofFile | str | os.PathLike[str]) -> VerifyReport:
 
     The model is rebuilt from the text stored in the proof (its sha256 must match) and every
     ``proved`` claim, and every stored counterexample, is re-checked with exact rationals and
-    arb enclosures (:func:`certify.prove.verify_proof`).
+    arb enclosures (:func:`certify.prove.verify_proof`).  A file of ``unstable_root``
+    certificates (``certify spectrum --certificate``, ``certify margin --certificate``) has
+    each root enclosure re-checked in arb (:func:`certify.spectrum.enclose.check_unstable_root`).
 
     Parameters
     ----------
@@ -179,5 +185,33 @@ def verify(proof: ProofFile | str | os.PathLike[str]) -> VerifyReport:
     True
     """
     if not isinstance(proof, ProofFile):
-        proof = read_proof(need_path("proof", proof))
+        path = need_path("proof", proof)
+        roots = _unstable_roots(path)
+        if roots is not None:
+            return _verify_unstable_roots(roots)
+        proof = read_proof(path)
     return verify_proof(proof)
+
+
+def _unstable_roots(path: Path) -> list[Any] | None:
+    """The ``unstable_root`` certificates of a file (one, or a list), or ``None`` if it holds none."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None  # read_proof says what is wrong with it
+    docs = doc if isinstance(doc, list) else [doc]
+    if docs and all(isinstance(d, dict) and d.get("kind") == UNSTABLE_ROOT for d in docs):
+        return docs
+    return None
+
+
+def _verify_unstable_roots(docs: list[Any]) -> VerifyReport:
+    """Each enclosure of a characteristic root with Re λ > 0 re-checked in arb (no floats)."""
+    checks = []
+    for k, d in enumerate(docs):
+        ok, reason = check_unstable_root(d)
+        par = d.get("parameter") or {}
+        label = (f"unstable_root[{par.get('name', k)}={par.get('value', '?')}]" if par
+                 else f"unstable_root[{k}]")
+        checks.append(ClaimCheck(label, "unstable", ok, reason))
+    return VerifyReport(tuple(checks), True, "the certificates carry their own model data")

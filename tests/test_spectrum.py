@@ -9,9 +9,7 @@ Verduyn Lunel 1993, Thm. A.5).
 
 from __future__ import annotations
 
-import argparse
 import copy
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -24,6 +22,7 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 from scipy.special import lambertw
 
+from certify.cli import main
 from certify.errors import ModelError, UsageError
 from certify.model import load_model, loads_model
 from certify.model.features import THETA
@@ -220,15 +219,8 @@ def test_data_certificate_without_model():
 
 
 def _cli(name: str):
-    path = ROOT / "certify" / "cli" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"_certify_cli_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-
     def run(argv: list[str]) -> int:
-        p = argparse.ArgumentParser()
-        mod.add_arguments(p)
-        return mod.run(p.parse_args(argv))
+        return main([name, *argv])
 
     return run
 
@@ -315,3 +307,16 @@ def test_irrational_entries_are_stored_as_arb_balls():
     assert verdict == "unstable"
     assert cert["characteristic"]["A0"][1][0].startswith("[1.41421356237309504880")
     assert verify_unstable_root(cert)
+
+
+def test_certify_verify_rechecks_unstable_root_files(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert main(["margin", str(ROOT / "models/delay_margin.toml"), "--param", "tau", "--lo", "1", "--hi", "2",
+                 "--scan", "3", "--tol", "1e-3", "--certificate", str(out)]) == 0
+    assert main(["verify", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    doc[0]["parameter"]["value"] = "1.5"  # a stable delay: the stored data is not its linearization
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["verify", str(bad)]) == 1
+    assert "FAIL" in capsys.readouterr().out

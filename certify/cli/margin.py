@@ -17,7 +17,7 @@ import json
 from rich.console import Console
 from rich.table import Table
 
-from certify.cli import add_model_arguments, load_from_args
+from certify.cli.args import add_model_arguments, load_from_args
 from certify.errors import ModelError, UsageError
 from certify.model.loader import loads_model, parse_overrides
 from certify.spectrum.margin import margin

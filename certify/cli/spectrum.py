@@ -20,7 +20,7 @@ import json
 from rich.console import Console
 from rich.table import Table
 
-from certify.cli import add_model_arguments, load_from_args
+from certify.cli.args import add_model_arguments, load_from_args
 from certify.errors import UsageError
 from certify.model.loader import parse_overrides
 from certify.spectrum.analysis import analyze

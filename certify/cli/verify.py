@@ -21,7 +21,8 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("proof", help="proof file (certify-proof/1 JSON), e.g. proofs/robots.json")
+    p.add_argument("proof", help="proof file (certify-proof/1 JSON, e.g. proofs/robots.json) or a file of "
+                                 "unstable_root certificates (certify spectrum/margin --certificate)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only failures and the summary")
 
 
