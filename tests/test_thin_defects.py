@@ -19,6 +19,13 @@ Classes:
 * ``d`` — complex powers: a non-real constant or an odd root of a base that can be negative
   is a ModelError at load naming the file, table and field; the real root written as the
   error suggests (``cbrt``) is evaluated as the real root.
+* ``e`` — eq. (5) violated only by histories concentrated on a narrow window of θ (width
+  ~10⁻³ of the delay interval), where an integral's weight changes fast or next to θ = 0 in a
+  double integral: histories of 16 linear pieces cannot put mass there; the search over the
+  achievable feature set (:mod:`certify.search.feature_space`) must find it.
+* ``f`` — eq. (5) violated on one branch of ``{b_i = 0}`` only, when ``b_i`` factors through a
+  delayed state: Gauss–Newton from random starts lands on the other branch; each factor's
+  zero set must be searched on its own.
 """
 
 from __future__ import annotations
@@ -89,6 +96,20 @@ DEFECTS: tuple[Defect, ...] = (
            ("cplx_root.toml", "[[subsystem]] #1", "field f[0]", "can be negative", "cbrt")),
     Defect("cbrt_left", "d", "mclf.decrease[s1]", "falsified",
            "ẋ = −x + 2·cbrt(min(x, 0)): a = −1.9x² + 4|x|^{4/3} > 0 for every x ∈ [−2, 0)"),
+    Defect("sg_atan2_jump", "a", "mclf.small_gain", "falsified",
+           "γ_21 jumps down by 0.34π across atan2's cut at s = 1 while its derivative stays > 0: "
+           "violated at s = (0.98, 1.0); a monotone enclosure across the jump hid it"),
+    Defect("window_bump", "e", "mclf.decrease[s1]", "falsified",
+           "w = e^θ(1 + 10·tri((θ + 0.4)/10⁻³)): x = 0 on the bump's rising side, |x| = 1 on its "
+           "falling side and x(0) = x(−1) = 0 give a ≈ 10·e^{−0.4} > 0"),
+    Defect("window_double", "e", "mclf.decrease[s1]", "falsified",
+           "V2 = ∫∫ x², r = 1.001: a = ∫ (r(θ + 1) − 1) x² dθ > 0 at x(0) = 0 iff x's mass is in "
+           "θ > 1/r − 1 ≈ −10⁻³, next to θ = 0"),
+    Defect("branch_delayed_gain", "f", "mclf.decrease[s1]", "falsified",
+           "b = 2x·x(t−τ): on the branch x(t−τ) = 0, x ≠ 0, a = 2.1x² > 0; on x = 0, a = 0"),
+    Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
+           "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
+           "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
 )
 
 

@@ -96,7 +96,11 @@ class _SmallGain(Condition):
         return self._nonlinear(settings)
 
     def _linear(self, rho, gamma) -> ConditionResult:
-        r = solve_small_gain(rho, gamma)
+        try:
+            r = solve_small_gain(rho, gamma)
+        except UsageError as exc:  # e.g. a negative gain: not of class K, so (iii) cannot be read
+            return self._result("inconclusive", 0, None, f"inconclusive: {exc}",
+                                {"gains": "linear", "order": list(self.labels)})
         ev = {"certificate": r.to_dict(), "spectral_radius": r.spectral_radius, "gains": "linear",
               "order": list(self.labels)}
         if r.status == "proved":

@@ -115,12 +115,17 @@ class _Gain:
         self.float = fl
 
     def prove_increasing(self, x0: float, x1: float) -> None:
+        # f' ≥ 0 shows f increasing only where f is continuous: atan2 jumps across its cut
+        # with a derivative that shows no trace of it, and a pole (1/0, tan) is caught by
+        # requiring a finite enclosure of f itself on every piece (_increasing_on)
+        if self.expr.has(sp.atan2):
+            return
         try:
             # factored: the raw quotient rule (u'v − uv')/v² cancels in interval arithmetic
             df = compile_interval(sp.factor(sp.together(sp.diff(self.expr, S))), [S])
         except UsageError:  # a head the interval evaluator lacks: natural extension only
             return
-        if _increasing_on(df, x0, x1):
+        if _increasing_on(df, x0, x1, self.f):
             self.mono = (x0, x1)
 
     def point(self, x: float) -> Interval | None:
@@ -145,9 +150,10 @@ class _Gain:
         return None if b is None else (min(low[0], b[0]), max(low[1], b[1]))
 
 
-def _increasing_on(df: Compiled, x0: float, x1: float, budget: int = 4000) -> bool:
+def _increasing_on(df: Compiled, x0: float, x1: float, f: Compiled, budget: int = 4000) -> bool:
     """``f' ≥ 0`` on ``[x0, x1]`` (0 < x0 < x1), proved by arb enclosures of ``f'`` on a
-    geometric bisection of the interval (at most ``budget`` pieces)."""
+    geometric bisection of the interval (at most ``budget`` pieces), each piece also with a
+    finite enclosure of ``f`` (so ``f`` has no pole there and the mean-value argument holds)."""
     stack = [(x0, x1)]
     n = 0
     while stack:
@@ -156,7 +162,7 @@ def _increasing_on(df: Compiled, x0: float, x1: float, budget: int = 4000) -> bo
         if n > budget:
             return False
         v = df([(arb(a), arb(b))])
-        if v is not None and v[0] >= 0:
+        if v is not None and v[0] >= 0 and f([(arb(a), arb(b))]) is not None:
             continue
         m = math.sqrt(a * b) if b > 4 * a else 0.5 * (a + b)
         if not a < m < b:
@@ -448,9 +454,18 @@ def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.E
             f"magnitude) volume of {where} bounded away from violation, no confirmed violation "
             f"found; largest ratio min_i Γ_i(A⁻¹(s))/s_i seen {worst:.9g} at s = {worst_s}",
             worst, tuple(worst_s), n, frac, rng)
-    mono = ("A_i = ρ_i − γ_ii proved increasing on the r searched, so the preimage is A⁻¹(s)"
-            if all(a.mono is not None for a in g.a)
-            else "A_i = ρ_i − γ_ii read as increasing (class K; not proved here), so A⁻¹ is its inverse")
+    unproved = [i for i, a in enumerate(g.a) if a.mono is None]
+    if unproved:
+        # the bound is rigorous for the preimages searched, but A⁻¹ is the inverse of a class-K
+        # A_i: without A_i increasing the condition's own terms are not what was bounded
+        return GainSearchResult(
+            "inconclusive",
+            f"branch and bound over {n} boxes bounds min_i Γ_i(r)/A_i(r_i) ≤ {bound:.6g} < 1 on the "
+            f"preimages of {where}, but A_i = ρ_i − γ_ii could not be proved increasing for "
+            f"i = {', '.join(str(i) for i in unproved)} (class K is needed for A⁻¹ to exist), so "
+            "nothing is concluded",
+            worst, tuple(worst_s), n, 1.0, rng, bound)
+    mono = "A_i = ρ_i − γ_ii proved increasing on the r searched, so the preimage is A⁻¹(s)"
     return GainSearchResult(
         "passed",
         f"branch and bound over {n} boxes of (direction on the simplex, log ‖s‖∞) bounds "
