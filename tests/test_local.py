@@ -18,6 +18,7 @@ import sympy as sp
 
 from certify.conditions import lyapunov, rules, small_gain
 from certify.conditions.base import CheckSettings
+from certify.conditions.implied import dscp_from_decrease
 from certify.conditions.local import LOCAL_KINDS, check_family_local, structures
 from certify.model.loader import load_model, loads_model
 
@@ -29,9 +30,13 @@ RING = ROOT / "models" / "ring.toml"
 # default: w scales V_i2, r is ρ̄_i, k enters the input gain g_i = k_i + x_i².
 #   w_i = −1: V_i2 < 0 — Def. 4(i) fails at i; V_i < 0 then enters a_{i±1} through
 #             −γ̄ V_i, and (5) fails at i±1 on {x_{i±1} = 0} when φ_{i±1}, φ_{i∓2} ≈ 0;
+#             (5) fails at i too (a_i = (ρ̄_i − λ)V_i2 + … > 0 on {x_i = 0} once V_i2 < 0).  At
+#             each of the three, the ray λψ of a counterexample ψ on {x_j = 0} keeps b_j = 0 < a_j
+#             (a_j a form of degree 2), so r_j = +∞ in every ball: Def. 5 fails there as well;
 #   k_i = 0:  b_i = 2x_i³ vanishes faster than a_i: Def. 5 fails at i only ({b_i = 0} is still
 #             {x_i = 0}, so (5) holds);
-#   r_i = 2:  ρ̄_i > λ: on {x_i = 0}, a_i = (ρ̄_i − λ)V_i2 − … > 0, (5) fails at i only.
+#   r_i = 2:  ρ̄_i > λ: on {x_i = 0}, a_i = (ρ̄_i − λ)V_i2 − … > 0, (5) fails at i only, and
+#             with it Def. 5 at i (r_i = +∞ along the ray of that counterexample, as for w).
 DEFECTS = '''format = "certify/1"
 [model]
 name = "ring_defects"
@@ -65,21 +70,24 @@ gamma = { "n{i-1}" = "gbar*s", "n{i+1}" = "gbar*s" }
 #: (planted defect, the conditions that must fail — every other one passes or is proved)
 PLANTED = [
     ({}, set()),
-    ({"n3.w": -1}, {"mclf.bounds[n3]", "mclf.decrease[n2]", "mclf.decrease[n3]", "mclf.decrease[n4]"}),
+    ({"n3.w": -1}, {"mclf.bounds[n3]", "mclf.decrease[n2]", "mclf.decrease[n3]", "mclf.decrease[n4]",
+                    "dscp[n2]", "dscp[n3]", "dscp[n4]"}),
     ({"n3.k": 0}, {"dscp[n3]"}),
-    ({"n3.r": 2}, {"mclf.decrease[n3]"}),
+    ({"n3.r": 2}, {"mclf.decrease[n3]", "dscp[n3]"}),
 ]
 
 
 def _full(model, settings):
-    """The full checker on the (explicit) model: its Lyapunov-side and small-gain conditions."""
+    """The full checker on the (explicit) model: its Lyapunov-side and small-gain conditions,
+    with the step both checkers end on (Def. 5 re-examined where (5) fails on {b_i = 0})."""
     conds = [*lyapunov.conditions(model),
              *(c for c in small_gain.conditions(model) if c.kind == "mclf.small_gain")]
-    return {c.id: c.check(settings) for c in conds}
+    return {r.id: r for r in dscp_from_decrease(model, [c.check(settings) for c in conds], settings)}
 
 
 def _local(model, settings):
-    return {r.id: r for r in check_family_local(model, settings, kinds=LOCAL_KINDS)}
+    res = check_family_local(model, settings, kinds=LOCAL_KINDS)
+    return {r.id: r for r in dscp_from_decrease(model, res, settings)}
 
 
 @pytest.mark.parametrize(("overrides", "failing"), PLANTED, ids=["none", "w3", "k3", "r3"])

@@ -16,6 +16,7 @@ The ``certify-result/1`` JSON document is :meth:`CheckReport.to_json`.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -43,6 +44,7 @@ __all__ = [
     "combine_exit_code",
     "history_counterexample",
     "relative_violation",
+    "stream",
     "within_tolerance",
 ]
 
@@ -94,8 +96,23 @@ class CheckSettings:
 
     def rng(self, salt: str) -> np.random.Generator:
         """A generator for one condition: same seed and id ⇒ same stream, whatever else runs."""
-        digest = sum((i + 1) * ord(c) for i, c in enumerate(salt)) % (2**32)
-        return np.random.default_rng([self.seed, digest])
+        return stream(self.seed, salt)
+
+
+def _key_words(key: str) -> list[int]:
+    # a cryptographic digest of the key's bytes: distinct keys get unrelated entropy words
+    digest = hashlib.blake2b(key.encode("utf-8"), digest_size=16).digest()
+    return [int.from_bytes(digest[k:k + 4], "little") for k in range(0, 16, 4)]
+
+
+def stream(seed: int, key: str, *indices: int) -> np.random.Generator:
+    """The random stream of ``key`` (a condition id, or a sampling unit's name) under ``seed``.
+
+    ``numpy.random.SeedSequence`` over the seed, a BLAKE2b digest of the key's bytes and any
+    block ``indices``: the same arguments give the same stream in every process, and distinct
+    keys give independent streams.
+    """
+    return np.random.default_rng(np.random.SeedSequence([int(seed), *_key_words(key), *map(int, indices)]))
 
 
 def relative_violation(margin: np.ndarray, scale: np.ndarray, settings: CheckSettings) -> np.ndarray:

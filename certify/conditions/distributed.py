@@ -35,6 +35,7 @@ from typing import Any
 from certify.conditions import catalogue, small_gain
 from certify.conditions.base import CheckReport, CheckSettings, Condition, ConditionResult
 from certify.conditions.groups import MODULES, conditions_for
+from certify.conditions.implied import dscp_from_decrease
 from certify.conditions.local import LOCAL_KINDS, MapChunks, check_family_local
 from certify.errors import UsageError
 from certify.model.system import Model
@@ -248,7 +249,8 @@ def check_local_report(
                 progress(f"full checker: {cond.id}", k, len(todo))
             delegated[cond.id] = cond.check(settings)
     t_full = time.perf_counter() - t1
-    results = tuple(by_id.get(i) or delegated[i] for i in ids if i in by_id or i in delegated)
+    results = tuple(dscp_from_decrease(model, [by_id.get(i) or delegated[i] for i in ids
+                                               if i in by_id or i in delegated], settings))
     not_checked = [i for i in ids if i not in by_id and i not in delegated]
     checker: dict[str, Any] = {
         "local": sorted({r.kind for r in local}),

@@ -48,6 +48,7 @@ from certify.conditions.base import (
     history_counterexample,
 )
 from certify.conditions.groups import GROUPS, conditions_for
+from certify.conditions.implied import dscp_from_decrease
 from certify.conditions.reeval import reevaluate
 from certify.model.system import Model
 
@@ -109,6 +110,7 @@ def check_model(
                                             "reason": c.reason} for c in checks.values()}}
     if progress is not None:
         progress("", len(results), len(results))
+    results = dscp_from_decrease(model, results, settings)
     return CheckReport(model=model.name, seed=settings.seed, conditions=tuple(results),
                        certify_version=__version__, extra=extra)
 

@@ -25,10 +25,6 @@ NOKEY = np.iinfo(np.int64).max
 
 
 # --------------------------------------------------------------------------- evaluation
-def salt(text: str) -> int:
-    return sum((i + 1) * ord(c) for i, c in enumerate(text)) % (2**32)
-
-
 def trusted_history(edges: np.ndarray, left: np.ndarray, right: np.ndarray,
                     points: Mapping[float, np.ndarray] | None = None) -> History:
     """A :class:`History` of arrays this module built from validated ones, not validated again.

@@ -13,11 +13,11 @@ from certify.conditions import catalogue
 from certify.conditions.base import (
     CheckSettings,
     ConditionResult,
+    stream,
 )
 from certify.conditions.local.arrays import (
     UNIT_INSTANCES,
     UNIT_SAMPLES,
-    salt,
     trusted_history,
     with_points,
 )
@@ -32,7 +32,7 @@ MAX_CONFIRM = 20
 
 
 def block_rng(settings: CheckSettings, st: Structure, what: str, ib: int) -> np.random.Generator:
-    return np.random.default_rng([settings.seed, salt(f"local-{what}:{st.kind}:{st.key}"), ib])
+    return stream(settings.seed, f"local-{what}:{st.kind}:{st.key}", ib)
 
 
 # --------------------------------------------------------------------------- results helpers
@@ -132,7 +132,7 @@ def draw_units(st: Structure, settings: CheckSettings, ib: int, sbs: Sequence[in
     hs, insts, samps, rngs = [], [], [], []
     for sb in sbs:
         s0, s1 = sb * UNIT_SAMPLES, min((sb + 1) * UNIT_SAMPLES, total)
-        rng = np.random.default_rng([settings.seed, salt(f"local:{st.kind}:{st.key}"), ib, sb])
+        rng = stream(settings.seed, f"local:{st.kind}:{st.key}", ib, sb)
         hs.append(with_points(sample_histories(st.nbhd, (i1 - i0) * (s1 - s0), rng, box=unit,
                                                 edges=st.edges), st.instants))
         insts.append(np.tile(np.arange(i0, i1), s1 - s0))
