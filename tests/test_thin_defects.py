@@ -23,9 +23,9 @@ Classes:
   ~10⁻³ of the delay interval), where an integral's weight changes fast or next to θ = 0 in a
   double integral: histories of 16 linear pieces cannot put mass there; the search over the
   achievable feature set (:mod:`certify.search.feature_space`) must find it.
-* ``f`` — eq. (5) violated on one branch of ``{b_i = 0}`` only, when ``b_i`` factors through a
-  delayed state: Gauss–Newton from random starts lands on the other branch; each factor's
-  zero set must be searched on its own.
+* ``f`` — eq. (5) or (8) violated on one branch of ``{b_i = 0}`` (``{L_gB1 = 0}``) only, when it
+  factors through a delayed state: Gauss–Newton from random starts lands on the other branch;
+  each factor's zero set must be searched on its own.
 """
 
 from __future__ import annotations
@@ -107,6 +107,9 @@ DEFECTS: tuple[Defect, ...] = (
            "θ > 1/r − 1 ≈ −10⁻³, next to θ = 0"),
     Defect("branch_delayed_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ): on the branch x(t−τ) = 0, x ≠ 0, a = 2.1x² > 0; on x = 0, a = 0"),
+    Defect("barrier_delayed_branch", "f", "mcbf.decrease[disc]", "falsified",
+           "L_gB1 = −2y·x(t−τ)/h²: on the branch x(t−τ) = 0, (8) reads 2xy²/h² ≤ h, false next to "
+           "the disc for x > 0, y ≠ 0; on y = 0 it holds"),
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),

@@ -61,8 +61,9 @@ from certify.conditions.verdict import (
 from certify.errors import CertifyError
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, evaluate_features, region_box, sample_histories
+from certify.numeric.history import History, evaluate_features, on_edges, region_box, sample_histories
 from certify.search.engine import Minimize, falsify
+from certify.search.feature_space import FS_ITERATIONS, search_feature_space
 from certify.search.project import Constraint, project
 
 __all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "concat_histories", "conditions",
@@ -162,7 +163,11 @@ def shared_interior_samples(model: Model, n: int, seed: int) -> History:
 
 
 def concat_histories(parts: list[History]) -> History:
-    """Concatenate batches on the same edge grid (point values filled from the pieces)."""
+    """Concatenate batches, on the union of their edge grids (point values filled from the pieces)."""
+    edges = parts[0].edges
+    if any(p.edges.size != edges.size or not np.array_equal(p.edges, edges) for p in parts[1:]):
+        edges = np.unique(np.concatenate([p.edges for p in parts]))
+        parts = [on_edges(p, edges) for p in parts]
     keys = sorted(set().union(*(p.points for p in parts)))
     return History(
         parts[0].edges,
@@ -226,7 +231,21 @@ class SampledCondition(MarginCondition):
                 searched = best.batch
                 hist = concat_histories([hist, best])
                 m, s = np.concatenate([m, bm]), np.concatenate([s, bs])
-        return self.decide(hist, m, s, settings, searched)
+        if settings.search and hist.batch:
+            extra = self.feature_space_candidates(settings)
+            if extra is not None and extra.batch:
+                em, es = self.margin(extra, nodes=settings.nodes)
+                searched += extra.batch
+                hist = concat_histories([hist, extra])
+                m, s = np.concatenate([m, em]), np.concatenate([s, es])
+        res = self.decide(hist, m, s, settings, searched)
+        fs = getattr(self, "_fs_evidence", None)
+        return res if fs is None else replace(res, evidence={**res.evidence, "feature_space": fs})
+
+    def feature_space_candidates(self, settings: CheckSettings) -> History | None:
+        """Histories from the search over the achievable feature set, already in the domain
+        (default: none; a condition whose margin is a function of features overrides it)."""
+        return None
 
     @property
     def box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -398,6 +417,23 @@ class BarrierDecrease(_BarrierCondition):
             keep = self._interior_mask(out, hist.batch) & in_box(hist.value_at(0.0), self.box)
             hist = hist[np.nonzero(keep)[0]] if keep.any() else hist[:0]
         return hist
+
+    def feature_space_candidates(self, settings: CheckSettings) -> History | None:
+        """The margin of (8) searched over the achievable feature set, on every branch of
+        ``{L_gB1 = 0}`` and inside Int(S) (:func:`certify.search.feature_space.search_feature_space`),
+        then moved onto the set and filtered to the domain as sampled histories are."""
+        self._fs_evidence: dict | None = None
+        try:
+            hist, ev = search_feature_space(
+                self.model, self._m, self._s, settings.rng(self.id + "/feature-space"),
+                constraint=self.constraint_exprs if self.unbounded_bite else (),
+                positive=tuple(self.others.values()), starts=settings.search_starts,
+                iterations=min(FS_ITERATIONS, settings.search_iterations))
+        except (ArithmeticError, ValueError, TypeError, NotImplementedError, sp.PolynomialError) as exc:
+            self._fs_evidence = {"error": f"{type(exc).__name__}: {exc}"[:300]}
+            return None
+        self._fs_evidence = ev
+        return None if hist is None else self._onto_set(hist)
 
     @property
     def empty_message(self) -> str:  # type: ignore[override]

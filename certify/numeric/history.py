@@ -34,6 +34,7 @@ __all__ = [
     "default_edges",
     "evaluate_features",
     "integral_spec",
+    "on_edges",
     "region_box",
     "sample_histories",
 ]
@@ -125,6 +126,20 @@ def _piece_value(e: np.ndarray, left: np.ndarray, right: np.ndarray, theta: floa
     k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
     w = (theta - e[k]) / (e[k + 1] - e[k])
     return left[:, :, k] * (1 - w) + right[:, :, k] * w
+
+
+def on_edges(hist: History, edges: np.ndarray) -> History:
+    """The same histories on a finer grid ``edges`` (a superset of ``hist.edges``): each new
+    piece is the part of an old linear piece it lies in, so nothing changes but the grid."""
+    e = np.asarray(edges, dtype=float)
+    if e.size == hist.edges.size and np.array_equal(e, hist.edges):
+        return hist
+    a, b = e[:-1], e[1:]
+    j = np.clip(np.searchsorted(hist.edges, a, side="right") - 1, 0, hist.edges.size - 2)
+    e0, e1 = hist.edges[j], hist.edges[j + 1]
+    wa, wb = (a - e0) / (e1 - e0), (b - e0) / (e1 - e0)
+    L, R = hist.left[:, :, j], hist.right[:, :, j]
+    return History(e, L * (1 - wa) + R * wa, L * (1 - wb) + R * wb, dict(hist.points))
 
 
 def default_edges(model: Model, pieces: int = 16) -> np.ndarray:

@@ -273,7 +273,8 @@ class FeatureSpace:
             pert = np.concatenate([base[:, None, :] + np.diag(h)[None], base[:, None, :] - np.diag(h)[None]],
                                   axis=1).reshape(-1, P + k)
             vals = value(pert[:, :P], pert[:, P:]).reshape(S, 2, P + k)
-            grad = (vals[:, 0] - vals[:, 1]) / (2 * h)
+            with np.errstate(invalid="ignore"):  # ∞ − ∞ next to the domain's edge: no gradient there
+                grad = (vals[:, 0] - vals[:, 1]) / (2 * h)
             grad = np.where(np.isfinite(grad), grad, 0.0)
             new_atoms = [self.extreme(-grad[s, P:]) if k else None for s in range(S)]
             s_int = np.array([a.value for a in new_atoms]).reshape(S, k) if k else integ
@@ -284,7 +285,8 @@ class FeatureSpace:
             nt = tp.shape[1]
             tv = value(tp.reshape(S * nt, P), ti.reshape(S * nt, k)).reshape(S, nt)
             best = np.argmin(tv, axis=1)
-            improved = tv[np.arange(S), best] < cur - 1e-15 * np.maximum(1.0, np.abs(cur))
+            with np.errstate(invalid="ignore"):
+                improved = tv[np.arange(S), best] < cur - 1e-15 * np.maximum(1.0, np.abs(cur))
             if not improved.any():
                 break
             for s in np.flatnonzero(improved):
@@ -444,7 +446,8 @@ def _eliminate(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symb
 
 
 def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator, *,
-            constraint: Sequence[sp.Expr] = (), domain: Callable[[History], np.ndarray] | None = None,
+            constraint: Sequence[sp.Expr] = (), positive: Sequence[sp.Expr] = (),
+            domain: Callable[[History], np.ndarray] | None = None,
             starts: int = 16, iterations: int = 40, keep: int = 4) -> tuple[History | None, dict]:
     """Search ``margin/scale`` over the achievable feature set, on every branch of ``constraint = 0``.
 
@@ -453,11 +456,15 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
     evidence: branches searched, which were searched in feature space and which not (a factor
     not solvable for a point value), the grid's resolution.  The candidates are not verdicts:
     the caller evaluates, projects and re-evaluates them like sampled histories.
+    ``positive``: expressions that are ``> 0`` on the domain (e.g. the ``h_k`` of Int(S));
+    the search keeps to where they are.
     """
     feats = model.features
     m = model.numeric(margin_expr)
     s = model.numeric(scale_expr)
-    base_syms = [x for x in feats.symbols() if x in (m.free_symbols | s.free_symbols)]
+    pos = [model.numeric(e) for e in positive]
+    base_syms = [x for x in feats.symbols()
+                 if x in set().union(m.free_symbols, s.free_symbols, *(e.free_symbols for e in pos))]
     bs = branches(model, constraint) if constraint else [()]
     found: list[tuple[float, History]] = []
     evidence: dict = {"branches": [], "skipped": []}
@@ -473,7 +480,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
             continue
         fs = FeatureSpace(model, syms, rng=rng)
         resolution, finest = fs.resolution, fs.finest
-        on = _OnBranch(model, fs, m, s, sol)
+        on = _OnBranch(model, fs, m, s, sol, pos)
         objective = on.objective
         res = fs.minimise(objective, rng, starts=starts, iterations=iterations)
         evidence["branches"].append(label)
@@ -498,9 +505,10 @@ class _OnBranch:
     """A margin on one branch: the eliminated point values computed from the others."""
 
     def __init__(self, model: Model, fs: FeatureSpace, m: sp.Expr, s: sp.Expr,
-                 sol: dict[sp.Symbol, sp.Expr]):
-
-        exprs = {"m": m, "s": s, **{f"e{k}": e for k, e in enumerate(sol.values())}}
+                 sol: dict[sp.Symbol, sp.Expr], positive: Sequence[sp.Expr] = ()):
+        exprs = {"m": m, "s": s, **{f"e{k}": e for k, e in enumerate(sol.values())},
+                 **{f"p{k}": e for k, e in enumerate(positive)}}
+        self.n_pos = len(positive)
         self.ev = compile_quantities(exprs, {}, fs.symbols)
         self.row = {x: k for k, x in enumerate(fs.symbols)}
         self.elim = [self.row[v] for v in sol]
@@ -525,6 +533,8 @@ class _OnBranch:
         """``margin/|scale|`` on the branch (+∞ where an eliminated value leaves the region)."""
         F2, ok = self.complete(F)
         out = self._eval(F2)
+        for k in range(self.n_pos):
+            ok &= np.broadcast_to(out[f"p{k}"], ok.shape) > 0
         return np.where(ok, out["m"] / np.maximum(np.abs(out["s"]), 1e-300), np.inf)
 
 
