@@ -63,7 +63,7 @@ from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features, on_edges, region_box, sample_histories
 from certify.search.engine import Minimize, falsify
-from certify.search.feature_space import FS_ITERATIONS, search_feature_space
+from certify.search.feature_space import FS_ITERATIONS, search_feature_space, unsearched_verdict
 from certify.search.project import Constraint, project
 
 __all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "concat_histories", "conditions",
@@ -240,7 +240,10 @@ class SampledCondition(MarginCondition):
                 m, s = np.concatenate([m, em]), np.concatenate([s, es])
         res = self.decide(hist, m, s, settings, searched)
         fs = getattr(self, "_fs_evidence", None)
-        return res if fs is None else replace(res, evidence={**res.evidence, "feature_space": fs})
+        if fs is None:
+            return res
+        status, message = unsearched_verdict(res.status, res.message, fs)
+        return replace(res, status=status, message=message, evidence={**res.evidence, "feature_space": fs})
 
     def feature_space_candidates(self, settings: CheckSettings) -> History | None:
         """Histories from the search over the achievable feature set, already in the domain
@@ -429,7 +432,8 @@ class BarrierDecrease(_BarrierCondition):
                 constraint=self.constraint_exprs if self.unbounded_bite else (),
                 positive=tuple(self.others.values()), starts=settings.search_starts,
                 iterations=min(FS_ITERATIONS, settings.search_iterations))
-        except (ArithmeticError, ValueError, TypeError, NotImplementedError, sp.PolynomialError) as exc:
+        except (ArithmeticError, ValueError, TypeError, NotImplementedError, MemoryError,
+                sp.PolynomialError) as exc:
             self._fs_evidence = {"error": f"{type(exc).__name__}: {exc}"[:300]}
             return None
         self._fs_evidence = ev

@@ -36,7 +36,7 @@ __all__ = ["FAMILY", "MAX_IMPLIED", "counterexample_history", "dscp_from_decreas
 
 #: the family's scales λ (the shells of Def. 5's own check reach 10⁻⁸ too)
 FAMILY = tuple(10.0 ** -k for k in range(9))
-#: Def. 5 conditions re-examined per check; past this, a passed one becomes inconclusive
+#: Def. 5 conditions re-examined per check (each costs a few evaluations and one re-evaluation)
 MAX_IMPLIED = 20
 
 
@@ -112,9 +112,9 @@ def _family(model: Model, dscp: ConditionResult, decrease: ConditionResult,
 def dscp_from_decrease(model: Model, results: Sequence[ConditionResult],
                        settings: CheckSettings) -> list[ConditionResult]:
     """``results`` with each Def. 5 verdict re-examined where eq. (5) of the same subsystem
-    is falsified on ``{b_i = 0}`` (module docstring).  A passed Def. 5 that is not re-examined
-    (past :data:`MAX_IMPLIED`) or whose family does not confirm becomes inconclusive: it
-    contradicts a confirmed violation of (5) next to the same thin set."""
+    is falsified on ``{b_i = 0}`` (module docstring).  Where the family does not confirm (or
+    past :data:`MAX_IMPLIED`) the verdict stays and the evidence says why: (5) is global and
+    Def. 5 local, so a violation of (5) away from ``x*`` implies nothing about Def. 5."""
     by_id = {r.id: r for r in results}
     out: list[ConditionResult] = []
     done = 0
@@ -138,10 +138,7 @@ def dscp_from_decrease(model: Model, results: Sequence[ConditionResult],
             why = f"not re-examined (more than {MAX_IMPLIED} in one check)"
         if hit is not None:
             out.append(hit)
-        elif r.status == "passed":
-            out.append(replace(r, status="inconclusive", message=(
-                f"inconclusive: {dec.id} is falsified on {{b_i = 0}}, where r_i = +∞, but {why}; "
-                f"the shells' samples said: {r.message}")))
         else:
-            out.append(r)
+            # (5) is global and Def. 5 local: a violation of (5) far from x* says nothing here
+            out.append(replace(r, evidence={**r.evidence, "implied_from": f"{dec.id}: {why}"}))
     return out

@@ -69,7 +69,12 @@ from certify.model.system import Model, S, Subsystem
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
 from certify.search.engine import Engine, Evolution, Minimize, falsify
-from certify.search.feature_space import FS_ITERATIONS, feature_space_text, search_feature_space
+from certify.search.feature_space import (
+    FS_ITERATIONS,
+    feature_space_text,
+    search_feature_space,
+    unsearched_verdict,
+)
 from certify.search.project import Constraint, project
 
 __all__ = ["BoundsCondition", "DSCPCondition", "DecreaseCondition", "conditions"]
@@ -339,6 +344,7 @@ class DecreaseCondition(_LyapunovCondition):
             passed=(f"passed: {samples} histories on {self.domain}{search}; worst margin "
                     f"{fmt(worst)}{where}; worst relative margin m/scale = {fmt(wrel)} at "
                     f"{where_text(names, F[:, krel])}{proj}" if worst is not None else ""))
+        status, message = unsearched_verdict(status, message, self._fs_evidence)
         return self._result(status, samples, worst if samples else None, message, None, ev)
 
     def _feature_space(self, settings: CheckSettings) -> list[_Candidate]:
@@ -351,7 +357,8 @@ class DecreaseCondition(_LyapunovCondition):
                 self.model, self.m_expr, self.scale_expr, rng, constraint=self.constraint_exprs,
                 domain=self.in_domain, starts=settings.search_starts,
                 iterations=min(FS_ITERATIONS, settings.search_iterations))
-        except (ArithmeticError, ValueError, TypeError, NotImplementedError, sp.PolynomialError) as exc:
+        except (ArithmeticError, ValueError, TypeError, NotImplementedError, MemoryError,
+                sp.PolynomialError) as exc:
             # the sampled histories and the history search still decide; the evidence says so
             self._fs_evidence = {"error": f"{type(exc).__name__}: {exc}"[:300]}
             return []

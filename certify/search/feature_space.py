@@ -40,8 +40,8 @@ from certify.model.system import Model
 from certify.numeric.compile import compile_quantities, integrand_function
 from certify.numeric.history import History, evaluate_features, integral_spec, region_box
 
-__all__ = ["FS_ITERATIONS", "Atom", "FeatureSpace", "SearchResult", "branches", "feature_space_text",
-           "search_feature_space"]
+__all__ = ["FS_ITERATIONS", "MAX_REALIZED_PIECES", "Atom", "FeatureSpace", "SearchResult", "branches",
+           "feature_space_text", "search_feature_space", "unsearched_verdict"]
 
 #: Frank–Wolfe steps per start (a step costs one batched evaluation of every start)
 FS_ITERATIONS = 40
@@ -50,6 +50,10 @@ FS_ITERATIONS = 40
 _NODES = 3
 #: a cell is split when an integrand varies across it by more than this part of its range
 _SPREAD = 0.02
+#: integrand evaluations one refinement round may hold (candidates × cells × nodes)
+_MAX_EVALS = 20_000_000
+#: a realized history with more pieces is not re-evaluated (40 digits integrate every piece)
+MAX_REALIZED_PIECES = 2_000
 
 
 def _merge_close(e: np.ndarray, delta: float, keep: set[float]) -> np.ndarray:
@@ -170,6 +174,8 @@ class FeatureSpace:
             split |= inside & (spread > _SPREAD * rng_)
         if not split.any():
             return False
+        if len(self.candidates) * (e0.size + 3 * int(split.sum())) * (_NODES + 2) > _MAX_EVALS:
+            return False  # finer would not fit in memory: the resolution reached is stated
         new = [e0[split] + q * (e1[split] - e0[split]) for q in (0.25, 0.5, 0.75)]
         self.edges = np.unique(np.concatenate([self.edges, *new]))
         return True
@@ -320,7 +326,8 @@ class FeatureSpace:
             w = np.clip(w, 0.0, None)
         return w / w.sum(), at
 
-    def realize(self, result: SearchResult, *, rel_tol: float = 1e-6, max_pieces: int = 20_000) -> History:
+    def realize(self, result: SearchResult, *, rel_tol: float = 1e-6,
+                max_pieces: int = MAX_REALIZED_PIECES) -> History:
         """One PC history (batch 1) with the result's point values and (nearly) its integrals.
 
         Cells where every atom takes the same value merge into runs; each run holds the
@@ -341,7 +348,7 @@ class FeatureSpace:
             got = evaluate_features(self.model, hist, [self.symbols[r] for r in self.integral_rows], nodes=8)
             span = np.array([max(self.support(e) + self.support(-e), 1e-300) for e in np.eye(self.k)])
             err = np.max(np.abs(got[:, 0] - result.integrals) / span)
-            if err <= rel_tol or hist.edges.size - 1 >= max_pieces:
+            if err <= rel_tol or 2 * (hist.edges.size - 1) > max_pieces:
                 return hist
             reps *= 2
 
@@ -483,17 +490,29 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
         on = _OnBranch(model, fs, m, s, sol, pos)
         objective = on.objective
         res = fs.minimise(objective, rng, starts=starts, iterations=iterations)
-        evidence["branches"].append(label)
         if not np.isfinite(res.margin):
+            # every start undefined (NaN) or with an eliminated value outside the region: the
+            # branch was not searched, and the evidence must not say it was
+            evidence["skipped"].append(f"{label}: the margin was undefined (NaN) or left the region at "
+                                       "every start")
             continue
+        evidence["branches"].append(label)
         F2, _ = on.complete(fs.features(res.points[None, :], res.integrals[None, :]))
         pts = F2[fs.point_rows, 0]
-        hist = fs.realize(SearchResult(pts, res.weights, res.atoms, res.integrals, res.margin))
+        hist = fs.realize(SearchResult(pts, res.weights, res.atoms, res.integrals, res.margin),
+                          max_pieces=MAX_REALIZED_PIECES)
+        if hist.edges.size - 1 > MAX_REALIZED_PIECES:
+            evidence["skipped"].append(f"{label}: the minimiser needs {hist.edges.size - 1} pieces, "
+                                       f"more than the {MAX_REALIZED_PIECES} a re-evaluation takes")
+            continue
         if domain is not None and not bool(domain(hist)[0]):
             continue
         found.append((res.margin, hist))
     evidence["resolution"] = resolution
     evidence["finest_cell"] = finest
+    # one branch is the whole set, which the sampled projection searches too; with several,
+    # projection lands on some of them only, so a branch not searched here is not searched at all
+    evidence["unsearched_branches"] = len(evidence["skipped"]) if len(bs) > 1 else 0
     if not found:
         return None, evidence
     found.sort(key=lambda t: t[0])
@@ -536,6 +555,16 @@ class _OnBranch:
         for k in range(self.n_pos):
             ok &= np.broadcast_to(out[f"p{k}"], ok.shape) > 0
         return np.where(ok, out["m"] / np.maximum(np.abs(out["s"]), 1e-300), np.inf)
+
+
+def unsearched_verdict(status: str, message: str, evidence: dict | None) -> tuple[str, str]:
+    """A *passed* with a branch of the thin set that nothing searched is *inconclusive*."""
+    if status != "passed" or not evidence or not evidence.get("unsearched_branches"):
+        return status, message
+    n = evidence["unsearched_branches"]
+    return "inconclusive", (f"inconclusive: {n} branch(es) of the constraint set were not searched "
+                            f"({'; '.join(evidence['skipped'])}), and projection from samples reaches "
+                            f"only some branches; {message}")
 
 
 def feature_space_text(evidence: dict) -> str:
