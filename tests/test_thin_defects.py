@@ -62,6 +62,8 @@ class Defect:
     expected: str
     why: str
     error: tuple[str, ...] = ()
+    #: ``slow`` at both sample counts (a 40-digit re-evaluation of a finely interleaved history)
+    slow: bool = False
 
     @property
     def path(self) -> Path:
@@ -110,6 +112,14 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("barrier_delayed_branch", "f", "mcbf.decrease[disc]", "falsified",
            "L_gB1 = −2y·x(t−τ)/h²: on the branch x(t−τ) = 0, (8) reads 2xy²/h² ≤ h, false next to "
            "the disc for x > 0, y ≠ 0; on y = 0 it holds"),
+    Defect("branch_irrational", "f", "mclf.decrease[s1]", "inconclusive",
+           "b = 2x·(x(t−τ)² − 2): on x(t−τ) = ±√2, a = 2.1x² > 0; the factor is irreducible over Q, "
+           "so no branch search solves it: not searched, never passed"),
+    Defect("branch_nan", "f", "mclf.decrease[s1]", "inconclusive",
+           "the drift is 0/0 on the branch x(t−τ) = 0: the margin is NaN there, never a pass"),
+    Defect("window_narrow", "e", "mclf.decrease[s1]", "not passed",
+           "window_bump with wd = 1e-4: falsified, or inconclusive when the minimiser needs more "
+           "pieces than a re-evaluation takes — in bounded time, never passed", slow=True),
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
@@ -118,7 +128,7 @@ DEFECTS: tuple[Defect, ...] = (
 
 def _rows():
     for d in DEFECTS:
-        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000")
+        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000", marks=[pytest.mark.slow] if d.slow else [])
         yield pytest.param(d, 20_000, id=f"{d.cls}-{d.name}-20000", marks=pytest.mark.slow)
 
 
@@ -153,7 +163,10 @@ def test_thin_defect_verdict(defect: Defect, samples: int) -> None:
     cond = _condition(model, defect.condition)
     for seed in SEEDS:
         r = cond.check(CheckSettings(samples=samples, seed=seed))
-        assert r.status == defect.expected, (defect.name, seed, samples, r.message)
+        if defect.expected == "not passed":
+            assert r.status in ("falsified", "inconclusive"), (defect.name, seed, samples, r.message)
+        else:
+            assert r.status == defect.expected, (defect.name, seed, samples, r.message)
         if defect.cls == "a":
             _check_small_gain_witness(model, r.evidence["violation"]["s"])
         if defect.cls == "b":

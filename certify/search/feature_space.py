@@ -262,7 +262,14 @@ class FeatureSpace:
         if start_points is not None:
             p0 = np.concatenate([np.clip(start_points, plo, phi), p0])
         S = p0.shape[0]
-        atoms = [[self.extreme(rng.standard_normal(k) if k else np.zeros(0))] for _ in range(S)]
+        # the first starts at the extreme points of the sign directions (every face of the
+        # feature box a margin can push the integrals to: a narrow window is such a face), the
+        # rest in random directions
+        signs = [np.array(c, float) for c in itertools.product((-1, 0, 1), repeat=k) if any(c)] \
+            if 0 < k <= 4 else []
+        dirs = [signs[s] if s < len(signs) else (rng.standard_normal(k) if k else np.zeros(0))
+                for s in range(S)]
+        atoms = [[self.extreme(d)] for d in dirs]
         weights = [np.ones(1) for _ in range(S)]
         p = p0.copy()
         integ = np.array([a[0].value for a in atoms]).reshape(S, k)
@@ -358,6 +365,11 @@ class FeatureSpace:
         if atoms:
             choices = np.array([a.choice for a in atoms])  # (L, cells)
             change = np.any(choices[:, 1:] != choices[:, :-1], axis=0)
+            # refined cells stay pieces of their own: there an integrand varies within a coarse
+            # cell, and a long piece across it would be integrated by a few Gauss nodes only
+            width = np.diff(self.edges)
+            fine = width < 0.5 * width.max()
+            change |= fine[1:] | fine[:-1]
             starts = np.concatenate([[0], np.flatnonzero(change) + 1])
         else:
             choices, starts = np.zeros((1, cells), int), np.array([0])
@@ -502,8 +514,11 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
         hist = fs.realize(SearchResult(pts, res.weights, res.atoms, res.integrals, res.margin),
                           max_pieces=MAX_REALIZED_PIECES)
         if hist.edges.size - 1 > MAX_REALIZED_PIECES:
-            evidence["skipped"].append(f"{label}: the minimiser needs {hist.edges.size - 1} pieces, "
-                                       f"more than the {MAX_REALIZED_PIECES} a re-evaluation takes")
+            evidence["skipped"].append(f"{label}: the minimiser (relative margin {res.margin:.3g}) needs "
+                                       f"{hist.edges.size - 1} pieces, more than the {MAX_REALIZED_PIECES} "
+                                       "a re-evaluation takes")
+            if res.margin < 0:  # a violation found and not re-evaluable: not a pass either way
+                evidence["unrealized"] = evidence.get("unrealized", 0) + 1
             continue
         if domain is not None and not bool(domain(hist)[0]):
             continue
@@ -559,9 +574,15 @@ class _OnBranch:
 
 def unsearched_verdict(status: str, message: str, evidence: dict | None) -> tuple[str, str]:
     """A *passed* with a branch of the thin set that nothing searched is *inconclusive*."""
-    if status != "passed" or not evidence or not evidence.get("unsearched_branches"):
+    if status != "passed" or not evidence:
         return status, message
-    n = evidence["unsearched_branches"]
+    if evidence.get("unrealized"):
+        return "inconclusive", (f"inconclusive: the feature-space search found a violation it could not "
+                                f"realize as a history short enough to re-evaluate "
+                                f"({'; '.join(evidence['skipped'])}); {message}")
+    n = evidence.get("unsearched_branches")
+    if not n:
+        return status, message
     return "inconclusive", (f"inconclusive: {n} branch(es) of the constraint set were not searched "
                             f"({'; '.join(evidence['skipped'])}), and projection from samples reaches "
                             f"only some branches; {message}")
