@@ -61,12 +61,12 @@ from certify.conditions.verdict import (
 from certify.errors import CertifyError
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, evaluate_features, on_edges, region_box, sample_histories
+from certify.numeric.history import History, concat_histories, evaluate_features, region_box, sample_histories
 from certify.search.engine import Minimize, falsify
-from certify.search.feature_space import FS_ITERATIONS, search_feature_space, unsearched_verdict
+from certify.search.feature_space import FS_ITERATIONS, guarded_search, unsearched_verdict
 from certify.search.project import Constraint, project
 
-__all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "concat_histories", "conditions",
+__all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions",
            "in_box", "interior_samples", "shared_interior_samples"]
 
 #: Log-spaced distances to ``∂S`` used for near-boundary samples and limit checks.
@@ -162,21 +162,6 @@ def shared_interior_samples(model: Model, n: int, seed: int) -> History:
     return hist
 
 
-def concat_histories(parts: list[History]) -> History:
-    """Concatenate batches, on the union of their edge grids (point values filled from the pieces)."""
-    edges = parts[0].edges
-    if any(p.edges.size != edges.size or not np.array_equal(p.edges, edges) for p in parts[1:]):
-        edges = np.unique(np.concatenate([p.edges for p in parts]))
-        parts = [on_edges(p, edges) for p in parts]
-    keys = sorted(set().union(*(p.points for p in parts)))
-    return History(
-        parts[0].edges,
-        np.concatenate([p.left for p in parts]),
-        np.concatenate([p.right for p in parts]),
-        {t: np.concatenate([p.value_at(t) for p in parts]) for t in keys},
-    )
-
-
 # --------------------------------------------------------------------------- base
 class SampledCondition(MarginCondition):
     """A margin condition (:class:`~certify.conditions.base.MarginCondition`) decided by
@@ -231,24 +216,25 @@ class SampledCondition(MarginCondition):
                 searched = best.batch
                 hist = concat_histories([hist, best])
                 m, s = np.concatenate([m, bm]), np.concatenate([s, bs])
+        fs = None
         if settings.search and hist.batch:
-            extra = self.feature_space_candidates(settings)
+            extra, fs = self.feature_space_candidates(settings)
             if extra is not None and extra.batch:
                 em, es = self.margin(extra, nodes=settings.nodes)
                 searched += extra.batch
                 hist = concat_histories([hist, extra])
                 m, s = np.concatenate([m, em]), np.concatenate([s, es])
         res = self.decide(hist, m, s, settings, searched)
-        fs = getattr(self, "_fs_evidence", None)
         if fs is None:
             return res
         status, message = unsearched_verdict(res.status, res.message, fs)
         return replace(res, status=status, message=message, evidence={**res.evidence, "feature_space": fs})
 
-    def feature_space_candidates(self, settings: CheckSettings) -> History | None:
-        """Histories from the search over the achievable feature set, already in the domain
-        (default: none; a condition whose margin is a function of features overrides it)."""
-        return None
+    def feature_space_candidates(self, settings: CheckSettings) -> tuple[History | None, dict | None]:
+        """Histories from the search over the achievable feature set, already in the domain,
+        and the search's evidence (default: no search; a condition whose margin is a function
+        of features overrides it)."""
+        return None, None
 
     @property
     def box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -421,23 +407,16 @@ class BarrierDecrease(_BarrierCondition):
             hist = hist[np.nonzero(keep)[0]] if keep.any() else hist[:0]
         return hist
 
-    def feature_space_candidates(self, settings: CheckSettings) -> History | None:
+    def feature_space_candidates(self, settings: CheckSettings) -> tuple[History | None, dict | None]:
         """The margin of (8) searched over the achievable feature set, on every branch of
-        ``{L_gB1 = 0}`` and inside Int(S) (:func:`certify.search.feature_space.search_feature_space`),
+        ``{L_gB1 = 0}`` and inside Int(S) (:func:`certify.search.feature_space.guarded_search`),
         then moved onto the set and filtered to the domain as sampled histories are."""
-        self._fs_evidence: dict | None = None
-        try:
-            hist, ev = search_feature_space(
-                self.model, self._m, self._s, settings.rng(self.id + "/feature-space"),
-                constraint=self.constraint_exprs if self.unbounded_bite else (),
-                positive=tuple(self.others.values()), starts=settings.search_starts,
-                iterations=min(FS_ITERATIONS, settings.search_iterations))
-        except (ArithmeticError, ValueError, TypeError, NotImplementedError, MemoryError,
-                sp.PolynomialError) as exc:
-            self._fs_evidence = {"error": f"{type(exc).__name__}: {exc}"[:300]}
-            return None
-        self._fs_evidence = ev
-        return None if hist is None else self._onto_set(hist)
+        hist, ev = guarded_search(
+            self.model, self._m, self._s, settings.rng(self.id + "/feature-space"),
+            constraint=self.constraint_exprs if self.unbounded_bite else (),
+            positive=tuple(self.others.values()), starts=settings.search_starts,
+            iterations=min(FS_ITERATIONS, settings.search_iterations))
+        return (None if hist is None else self._onto_set(hist)), ev
 
     @property
     def empty_message(self) -> str:  # type: ignore[override]

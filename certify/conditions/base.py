@@ -42,6 +42,7 @@ __all__ = [
     "Progress",
     "Status",
     "combine_exit_code",
+    "counterexample_history",
     "history_counterexample",
     "relative_violation",
     "stream",
@@ -354,3 +355,29 @@ def history_counterexample(
             points[repr(float(t))] = diff
     return Counterexample(theta, states, float(margin), float(reevaluated_margin), dict(features),
                           points, dict(extra or {}))
+
+
+def counterexample_history(model: Model, cex: Counterexample, fill: np.ndarray) -> History:
+    """The history a piece-end :class:`Counterexample` describes (the inverse of
+    :func:`~certify.conditions.base.history_counterexample`); states it does not list take
+    the values ``fill`` (e.g. ``x*``)."""
+    theta = np.asarray(cex.theta, dtype=float)
+    if theta.size < 2 or theta.size % 2:
+        raise ValueError("a counterexample lists the two ends of every piece")
+    edges = np.append(theta[0::2], theta[-1])
+    P = theta.size // 2
+    left = np.repeat(np.asarray(fill, dtype=float)[:, None], P, axis=1)[None].copy()
+    right = left.copy()
+    for j, name in enumerate(model.states):
+        v = cex.states.get(name)
+        if v is not None:
+            v = np.asarray(v, dtype=float)
+            left[0, j], right[0, j] = v[0::2], v[1::2]
+    hist = History(edges, left, right)
+    points = {}
+    for t, vals in cex.points.items():
+        p = hist.value_at(float(t)).copy()
+        for name, v in vals.items():
+            p[0, model.states.index(name)] = float(v)
+        points[float(t)] = p
+    return History(edges, left, right, points) if points else hist

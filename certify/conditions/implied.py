@@ -23,54 +23,24 @@ import math
 from collections.abc import Sequence
 from dataclasses import replace
 
-import numpy as np
-
-from certify.conditions.base import CheckSettings, ConditionResult, Counterexample, history_counterexample
+from certify.conditions.base import (
+    CheckSettings,
+    ConditionResult,
+    counterexample_history,
+    history_counterexample,
+)
 from certify.conditions.lyapunov import DSCPCondition
 from certify.conditions.reeval import reevaluate
 from certify.conditions.rules import dscp_epsilon_margin, fmt
 from certify.model.system import Model
-from certify.numeric.history import History
+from certify.numeric.history import scaled_about
 
-__all__ = ["FAMILY", "MAX_IMPLIED", "counterexample_history", "dscp_from_decrease"]
+__all__ = ["FAMILY", "MAX_IMPLIED", "dscp_from_decrease"]
 
 #: the family's scales λ (the shells of Def. 5's own check reach 10⁻⁸ too)
 FAMILY = tuple(10.0 ** -k for k in range(9))
 #: Def. 5 conditions re-examined per check (each costs a few evaluations and one re-evaluation)
 MAX_IMPLIED = 20
-
-
-def counterexample_history(model: Model, cex: Counterexample, fill: np.ndarray) -> History:
-    """The history a piece-end :class:`Counterexample` describes (the inverse of
-    :func:`~certify.conditions.base.history_counterexample`); states it does not list take
-    the values ``fill`` (e.g. ``x*``)."""
-    theta = np.asarray(cex.theta, dtype=float)
-    if theta.size < 2 or theta.size % 2:
-        raise ValueError("a counterexample lists the two ends of every piece")
-    edges = np.append(theta[0::2], theta[-1])
-    P = theta.size // 2
-    left = np.repeat(np.asarray(fill, dtype=float)[:, None], P, axis=1)[None].copy()
-    right = left.copy()
-    for j, name in enumerate(model.states):
-        v = cex.states.get(name)
-        if v is not None:
-            v = np.asarray(v, dtype=float)
-            left[0, j], right[0, j] = v[0::2], v[1::2]
-    hist = History(edges, left, right)
-    points = {}
-    for t, vals in cex.points.items():
-        p = hist.value_at(float(t)).copy()
-        for name, v in vals.items():
-            p[0, model.states.index(name)] = float(v)
-        points[float(t)] = p
-    return History(edges, left, right, points) if points else hist
-
-
-def _ray(hist: History, c: np.ndarray, lam: float) -> History:
-    L = c[None, :, None] + lam * (hist.left - c[None, :, None])
-    R = c[None, :, None] + lam * (hist.right - c[None, :, None])
-    pts = {k: c[None, :] + lam * (v - c[None, :]) for k, v in hist.points.items()}
-    return History(hist.edges, L, R, pts)
 
 
 def _on_set(decrease: ConditionResult) -> bool:
@@ -84,7 +54,7 @@ def _family(model: Model, dscp: ConditionResult, decrease: ConditionResult,
     cond = DSCPCondition(model, dscp.subject)
     c = cond.x_star
     psi = counterexample_history(model, decrease.counterexample, c)  # type: ignore[arg-type]
-    family = [_ray(psi, c, lam) for lam in FAMILY]
+    family = [scaled_about(psi, c, lam) for lam in FAMILY]
     r = [float(cond.effort(h, settings)[0]) for h in family]
     # only r = +∞ (b_i = 0 < a_i) all along the family decides: a finite r that merely stays
     # positive may still tend to 0 (r ∝ λ for a form a of degree 2 over a b of degree 1)

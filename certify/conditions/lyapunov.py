@@ -67,12 +67,19 @@ from certify.conditions.verdict import (
 )
 from certify.model.system import Model, S, Subsystem
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, default_edges, evaluate_features, region_box, sample_histories
+from certify.numeric.history import (
+    History,
+    default_edges,
+    evaluate_features,
+    region_box,
+    sample_histories,
+    scaled_about,
+)
 from certify.search.engine import Engine, Evolution, Minimize, falsify
 from certify.search.feature_space import (
     FS_ITERATIONS,
     feature_space_text,
-    search_feature_space,
+    guarded_search,
     unsearched_verdict,
 )
 from certify.search.project import Constraint, project
@@ -333,7 +340,7 @@ class DecreaseCondition(_LyapunovCondition):
         ev = {"domain": self.domain, "samples": samples, "search_starts": searched,
               "search": getattr(self, "_search_used", None),
               "equality_cases": eq, "projection_failures": n_proj_fail}
-        if getattr(self, "_fs_evidence", None) is not None:
+        if self._fs_evidence is not None:
             ev["feature_space"] = self._fs_evidence
             search += feature_space_text(self._fs_evidence)
         krel = int(np.argmin(rel)) if hist.batch else 0
@@ -351,18 +358,10 @@ class DecreaseCondition(_LyapunovCondition):
         """Candidates from the search over the achievable feature set, on every branch of
         ``{b_i = 0}`` (:func:`certify.search.feature_space.search_feature_space`), moved onto
         the set exactly as sampled histories are; its evidence goes to ``_fs_evidence``."""
-        rng = settings.rng(self.id + "/feature-space")
-        try:
-            hist, evidence = search_feature_space(
-                self.model, self.m_expr, self.scale_expr, rng, constraint=self.constraint_exprs,
-                domain=self.in_domain, starts=settings.search_starts,
-                iterations=min(FS_ITERATIONS, settings.search_iterations))
-        except (ArithmeticError, ValueError, TypeError, NotImplementedError, MemoryError,
-                sp.PolynomialError) as exc:
-            # the sampled histories and the history search still decide; the evidence says so
-            self._fs_evidence = {"error": f"{type(exc).__name__}: {exc}"[:300]}
-            return []
-        self._fs_evidence = evidence
+        hist, self._fs_evidence = guarded_search(
+            self.model, self.m_expr, self.scale_expr, settings.rng(self.id + "/feature-space"),
+            constraint=self.constraint_exprs, domain=self.in_domain, starts=settings.search_starts,
+            iterations=min(FS_ITERATIONS, settings.search_iterations))
         if hist is None:
             return []
         hist, ok = self._onto(hist, settings)
@@ -472,10 +471,7 @@ class DSCPCondition(_LyapunovCondition):
         eps = self.FUZZ_EPSILON
         seq = []
         for lam in self.RAY:
-            L = c[None, :, None] + lam * (h.left - c[None, :, None])
-            R = c[None, :, None] + lam * (h.right - c[None, :, None])
-            pts = {k: c[None, :] + lam * (v - c[None, :]) for k, v in h.points.items()}
-            seq.append(History(h.edges, L, R, pts))
+            seq.append(scaled_about(h, c, lam))
         r = [float(self.effort(x, settings)[0]) for x in seq]
         if not all(v > eps for v in r):  # NaN fails, +inf (b_i = 0 < a_i) passes
             return None

@@ -31,7 +31,6 @@ from certify.conditions import catalogue
 from certify.conditions.barrier import (
     GRID,
     SampledCondition,
-    concat_histories,
     in_box,
     interior_samples,
 )
@@ -46,7 +45,7 @@ from certify.model.features import (
 )
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, evaluate_features
+from certify.numeric.history import History, concat_histories, evaluate_features
 from certify.search.project import Constraint, project
 
 __all__ = ["SlidingBoundary", "SlidingManifold", "SlidingRegularity", "conditions",

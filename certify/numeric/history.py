@@ -31,12 +31,14 @@ from certify.numeric.compile import integrand_function
 __all__ = [
     "FAMILIES",
     "History",
+    "concat_histories",
     "default_edges",
     "evaluate_features",
     "integral_spec",
     "on_edges",
     "region_box",
     "sample_histories",
+    "scaled_about",
 ]
 
 FAMILIES = ("constant", "piecewise-constant", "piecewise-linear", "smooth", "spikes")
@@ -140,6 +142,30 @@ def on_edges(hist: History, edges: np.ndarray) -> History:
     wa, wb = (a - e0) / (e1 - e0), (b - e0) / (e1 - e0)
     L, R = hist.left[:, :, j], hist.right[:, :, j]
     return History(e, L * (1 - wa) + R * wa, L * (1 - wb) + R * wb, dict(hist.points))
+
+
+def concat_histories(parts: list[History]) -> History:
+    """Concatenate batches, on the union of their edge grids (point values filled from the pieces)."""
+    edges = parts[0].edges
+    if any(p.edges.size != edges.size or not np.array_equal(p.edges, edges) for p in parts[1:]):
+        edges = np.unique(np.concatenate([p.edges for p in parts]))
+        parts = [on_edges(p, edges) for p in parts]
+    keys = sorted(set().union(*(p.points for p in parts)))
+    return History(
+        parts[0].edges,
+        np.concatenate([p.left for p in parts]),
+        np.concatenate([p.right for p in parts]),
+        {t: np.concatenate([p.value_at(t) for p in parts]) for t in keys},
+    )
+
+
+def scaled_about(hist: History, centre: np.ndarray, lam: float) -> History:
+    """``centre + λ(φ − centre)`` for every history of the batch (pieces and point values)."""
+    c = np.asarray(centre, dtype=float)
+    L = c[None, :, None] + lam * (hist.left - c[None, :, None])
+    R = c[None, :, None] + lam * (hist.right - c[None, :, None])
+    pts = {k: c[None, :] + lam * (v - c[None, :]) for k, v in hist.points.items()}
+    return History(hist.edges, L, R, pts)
 
 
 def default_edges(model: Model, pieces: int = 16) -> np.ndarray:

@@ -38,10 +38,10 @@ import sympy as sp
 from certify.model.features import DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities, integrand_function
-from certify.numeric.history import History, evaluate_features, integral_spec, region_box
+from certify.numeric.history import History, concat_histories, evaluate_features, integral_spec, region_box
 
 __all__ = ["FS_ITERATIONS", "MAX_REALIZED_PIECES", "Atom", "FeatureSpace", "SearchResult", "branches",
-           "feature_space_text", "search_feature_space", "unsearched_verdict"]
+           "feature_space_text", "guarded_search", "search_feature_space", "unsearched_verdict"]
 
 #: Frank–Wolfe steps per start (a step costs one batched evaluation of every start)
 FS_ITERATIONS = 40
@@ -532,7 +532,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
         return None, evidence
     found.sort(key=lambda t: t[0])
     hs = [h for _, h in found[:keep]]
-    return _stack(hs), evidence
+    return concat_histories(hs), evidence
 
 
 class _OnBranch:
@@ -572,6 +572,18 @@ class _OnBranch:
         return np.where(ok, out["m"] / np.maximum(np.abs(out["s"]), 1e-300), np.inf)
 
 
+def guarded_search(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator,
+                   **kw) -> tuple[History | None, dict]:
+    """:func:`search_feature_space` for a condition's check: a failure of the search (an
+    expression it cannot factor or compile, memory) is reported in the evidence instead of
+    ending the check; the samples and the history search still decide."""
+    try:
+        return search_feature_space(model, margin_expr, scale_expr, rng, **kw)
+    except (ArithmeticError, ValueError, TypeError, NotImplementedError, MemoryError,
+            sp.PolynomialError) as exc:
+        return None, {"error": f"{type(exc).__name__}: {exc}"[:300]}
+
+
 def unsearched_verdict(status: str, message: str, evidence: dict | None) -> tuple[str, str]:
     """A *passed* with a branch of the thin set that nothing searched is *inconclusive*."""
     if status != "passed" or not evidence:
@@ -603,19 +615,3 @@ def feature_space_text(evidence: dict) -> str:
     if skipped:
         text += f"; not searched in feature space: {'; '.join(skipped)}"
     return text
-
-
-def _stack(hs: Sequence[History]) -> History:
-    """One batch of single histories on the union of their edges (values unchanged)."""
-    edges = np.unique(np.concatenate([h.edges for h in hs]))
-    mids = (edges[:-1] + edges[1:]) / 2
-    left = np.stack([_values_at(h, edges[:-1], mids) for h in hs])
-    insts = sorted({t for h in hs for t in h.points})
-    pts = {t: np.concatenate([h.value_at(t) for h in hs]) for t in insts}
-    return History(edges, left, left.copy(), pts)
-
-
-def _values_at(h: History, starts: np.ndarray, mids: np.ndarray) -> np.ndarray:
-    """The (piecewise-constant) history's values on pieces ``[starts, …)``: ``(n, P)``."""
-    k = np.clip(np.searchsorted(h.edges, mids, side="right") - 1, 0, h.edges.size - 2)
-    return h.left[0][:, k]
