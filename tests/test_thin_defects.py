@@ -26,6 +26,12 @@ Classes:
 * ``f`` — eq. (5) or (8) violated on one branch of ``{b_i = 0}`` (``{L_gB1 = 0}``) only, when it
   factors through a delayed state: Gauss–Newton from random starts lands on the other branch;
   each factor's zero set must be searched on its own.
+* ``h`` — Def. 5 with an effort that plateaus at a level > 0 after a large fall: *falsified*
+  along a ray where the leading orders of ``a_i`` and ``|b_i|`` show the limit; one that
+  vanishes slowly (``1/log``, ``‖φ‖^{1/100}``): never falsified (*inconclusive*).
+* ``g`` — a bound of Def. 4(i) or Def. 6(i) with given α's violated only in a corner of the
+  feature box: the point value at one extreme, an integral at another (a history that jumps at
+  θ = 0); each bound is searched on its own over the achievable feature set.
 """
 
 from __future__ import annotations
@@ -120,6 +126,25 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("window_narrow", "e", "mclf.decrease[s1]", "not passed",
            "window_bump with wd = 1e-4: falsified, or inconclusive when the minimiser needs more "
            "pieces than a re-evaluation takes — in bounded time, never passed", slow=True),
+    Defect("bounds_barrier_corner", "g", "mcbf.bounds[wall]", "falsified",
+           "1/B = h/(1 + h·B2) ≥ α1(h) = h/12.976 ⇔ h·B2 ≤ 11.976, and h·B2 reaches 12 only at "
+           "x(0) = 1 (h = 3) with x ≡ −1 on [−1, 0) (B2 = 4)"),
+    Defect("bounds_barrier_corner_true", "g", "mcbf.bounds[wall]", "passed",
+           "as bounds_barrier_corner with 1/c = 13.024: h·B2 ≤ 12 < 12.024 everywhere"),
+    Defect("bounds_lyap_jump", "g", "mclf.bounds[s1]", "falsified",
+           "V − 1.001·x(0)² = −10⁻³x(0)² + ∫ e^θ x² < 0 iff the mass on [−1, 0) is below "
+           "10⁻³·x(0)²: x(0) = 2, x ≡ 0 before"),
+    Defect("bounds_lyap_window", "g", "mclf.bounds[s1]", "falsified",
+           "V − α1 = ∫ w x² − 10⁻⁴x(0)⁴ with w ∈ [10⁻³, 1]: x(0) at the edge and x ≈ 0 on [−1, 0) "
+           "(x(0) = 2: −1.6·10⁻³)"),
+    Defect("dscp_plateau", "h", "dscp[s1]", "falsified",
+           "r = 1/2 + 500|x|: falls from 500.5 to 0.5 over the shells, then stays: no δ for ε < 1/2"),
+    Defect("dscp_plateau_poly", "h", "dscp[s1]", "falsified",
+           "r = 0.3 + 1000x² (polynomial): a ~ 0.6λ²x², |b| ~ 2λ²x² along every ray, limit 0.3"),
+    Defect("dscp_slow_log", "h", "dscp[s1]", "inconclusive",
+           "r = 1/log(10³/|x|) → 0 (δ = 10³e^{−1/ε} works) but is still 0.04 at 10⁻⁸: not a power law"),
+    Defect("dscp_slow_power", "h", "dscp[s1]", "inconclusive",
+           "r = |x|^{1/100} → 0 but is 0.83 at 10⁻⁸: a ~ λ^{2.01} is not a power law of denominator ≤ 4"),
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),

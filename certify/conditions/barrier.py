@@ -63,7 +63,13 @@ from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, concat_histories, evaluate_features, region_box, sample_histories
 from certify.search.engine import Minimize, falsify
-from certify.search.feature_space import FS_ITERATIONS, guarded_search, unsearched_verdict
+from certify.search.feature_space import (
+    FS_ITERATIONS,
+    guarded_search,
+    has_integrals,
+    merge_evidence,
+    unsearched_verdict,
+)
 from certify.search.project import Constraint, project
 
 __all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "SampledCondition", "conditions",
@@ -509,8 +515,10 @@ class BarrierBounds(_BarrierCondition):
                 scale += sp.Abs(a2)
             self._m = sp.Min(*parts) if len(parts) > 1 else parts[0]
             self._s = scale
+            self._parts = tuple(parts)
         else:
             self._m, self._s = t.B, sp.Abs(t.B)
+            self._parts = (t.B,)
         exprs = {"m": self._m, "s": self._s, "B": t.B, "h": t.h,
                  **{f"h[{k}]": e for k, e in self.others.items()}}
         self.ev = compile_quantities(exprs, model.values, model.features.symbols())
@@ -526,6 +534,26 @@ class BarrierBounds(_BarrierCondition):
 
     def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
         return shared_interior_samples(self.model, settings.samples, settings.seed)
+
+    def feature_space_candidates(self, settings: CheckSettings) -> tuple[History | None, dict | None]:
+        """Each bound of Def. 6(i) searched on its own over the achievable feature set inside
+        Int(S): the point value ``h`` and the integrals of ``B2`` are independent, so a
+        violation can sit in a corner of the feature box; searching ``min`` of the two bounds
+        instead is drawn to wherever the *other* bound is tight (e.g. ``1/B = h`` at ``B2 = 0``)."""
+        found, evidence = [], []
+        rng = settings.rng(self.id + "/feature-space")
+        for part in self._parts:
+            if not has_integrals(self.model, part):
+                continue
+            hist, ev = guarded_search(self.model, part, self._s, rng, positive=tuple(self.others.values()),
+                                      starts=settings.search_starts,
+                                      iterations=min(FS_ITERATIONS, settings.search_iterations))
+            evidence.append(ev)
+            if hist is not None and hist.batch:
+                found.append(hist)
+        if not evidence:
+            return None, None
+        return (concat_histories(found) if found else None), merge_evidence(evidence)
 
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         return interior_samples(self.model, n, rng)

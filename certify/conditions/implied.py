@@ -9,12 +9,13 @@ likes, and Def. 5 fails: no ``δ`` works.  The shell sampling of Def. 5 rarely l
 thin set, so without this step the two verdicts can contradict each other (eq. (5)
 falsified, Def. 5 passed on samples).
 
-The family is evaluated at ``λ = 10⁰ … 10⁻⁸``, must have ``b_i = 0 < a_i`` (``r_i = +∞``) at
-every member — a finite effort that stays positive proves nothing, it may still tend to 0 —
-and its smallest member is re-evaluated
-independently (finer quadrature, 40 digits), the evidence standard of Def. 5's own
-falsification; both checkers (full and local) apply it to their results
-(:func:`dscp_from_decrease`).
+The limit of ``r_i`` along the ray is read off the leading orders of ``a_i`` and ``|b_i|``
+(:func:`certify.conditions.asymptotics.ray_limit`) and must be ``+∞`` or positive — a finite
+effort that merely stays positive on a few members proves nothing, it may still tend to 0, and
+a float ``b_i = 0`` at ``λ = 10⁻⁸`` may be an underflow.  The family at ``λ = 10⁰ … 10⁻⁸`` is shown
+in the message, and its smallest member is re-evaluated independently (finer quadrature, 40
+digits), the evidence standard of Def. 5's own falsification; both checkers (full and local)
+apply it to their results (:func:`dscp_from_decrease`).
 """
 
 from __future__ import annotations

@@ -24,6 +24,7 @@ import numpy as np
 import sympy as sp
 
 from certify.conditions import catalogue
+from certify.conditions.asymptotics import dscp_family
 from certify.conditions.base import (
     CheckSettings,
     Condition,
@@ -32,12 +33,14 @@ from certify.conditions.base import (
     history_counterexample,
     relative_violation,
 )
+from certify.conditions.bounds_search import bounds_candidates
 from certify.conditions.reeval import history_features_mp, reevaluate
 from certify.conditions.rules import (
     BOUNDS_RAYS,
     BOUNDS_SHELLS,
     BOUNDS_SPHERES,
     DSCP_DELTAS,
+    DSCP_RATE,
     bounds_check_scale,
     bounds_checks,
     bounds_equilibrium_fails,
@@ -48,7 +51,6 @@ from certify.conditions.rules import (
     deviation_norm,
     dscp_curve_text,
     dscp_effort,
-    dscp_epsilon_margin,
     dscp_samples_per_shell,
     dscp_surrogate,
     dscp_verdict,
@@ -491,7 +493,6 @@ class DSCPCondition(_LyapunovCondition):
     def check(self, settings: CheckSettings) -> ConditionResult:
         model = self.model
         rng = settings.rng(self.id)
-        n = len(model.states)
         unit = (self.x_star - 1.0, self.x_star + 1.0)
         per = dscp_samples_per_shell(settings)
         curve, worst_h, nan_total, total = [], [], 0, 0
@@ -534,29 +535,30 @@ class DSCPCondition(_LyapunovCondition):
             return self._result("passed", total, -float(curve[-1]),
                                 f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] falls towards 0 "
                                 f"({total} histories, {iters} search steps per shell): {txt}", None, ev)
+        # falsified only along a family where the limit is shown (Def. 5 is a limit statement)
+        fam = dscp_family(model, self.a, self.bnorm, self.terms.scale, worst_h[::-1][:3], settings)
+        ev["rays"] = fam.reason
+        if fam.falsified:
+            re, k = fam.reevaluation, len(DSCP_DELTAS) - 1 - (fam.index or 0)
+            assert re is not None
+            cex = history_counterexample(model, re.history, curve[k], re.hp_margin, re.features,
+                                         {"reevaluation": re.detail, "epsilon": fam.epsilon, "sup_r": curve,
+                                          "ray": fam.reason})
+            return self._result(
+                "falsified", total, -curve[-1],
+                f"falsified: along φ_λ = x* + λ(ψ − x*), ψ the worst history of the shell ‖φ − x*‖ ∈ "
+                f"[{DSCP_DELTAS[k] / 10:.0e}, {DSCP_DELTAS[k]:.0e}]: {fam.reason}; ψ itself needs |u| > "
+                f"ε = {fam.epsilon:.3g} ({re.detail}), so for this ε no δ works; sup r(δ) = {txt} "
+                "(inf: b_i = 0 < a_i)", cex, ev)
         if verdict.status == "bounded":
-            eps = verdict.epsilon
-            assert eps is not None
-            margin, scale = dscp_epsilon_margin(eps, self.a, self.bnorm, self.terms.scale)
-            # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
-            re = reevaluate(model, margin, scale, worst_h[-1], replace(settings, abs_tol=0.0))
-            if re.violated:
-                cex = history_counterexample(model, re.history, curve[-1], re.hp_margin, re.features,
-                                             {"reevaluation": re.detail, "epsilon": eps,
-                                              "sup_r": curve})
-                return self._result(
-                    "falsified", total, -curve[-1],
-                    f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < a_i); "
-                    f"for ε = "
-                    f"{eps:.3g} no δ works — at ‖φ‖ ≤ 1e-8 a history needs |u| > ε "
-                    f"({re.detail})", cex, ev)
             return self._result("inconclusive", total, -curve[-1],
-                                f"inconclusive: sup r(δ) = {txt} looks bounded away from 0 but the "
-                                f"worst history was not confirmed ({re.detail})", None, ev)
-        _ = n
+                                f"inconclusive: sup r(δ) = {txt} looks bounded away from 0, but no family "
+                                f"shows it ({fam.reason}); an effort that vanishes slowly looks the same",
+                                None, ev)
         return self._result("inconclusive", total, -curve[-1],
-                            f"inconclusive: sup r_i(δ) neither falls by 10³ nor stays bounded "
-                            f"away from 0: {txt}", None, ev)
+                            "inconclusive: sup r_i(δ) neither falls at the rate of a pass "
+                            f"(10^-{2 * DSCP_RATE:g} over the last two decades) nor stays bounded away "
+                            f"from 0: {txt}; along the worst rays: {fam.reason}", None, ev)
 
 
 # --------------------------------------------------------------------------- bounds
@@ -615,9 +617,42 @@ class BoundsCondition(_LyapunovCondition):
                        {k: np.concatenate([x.points[k] for x in hs]) for k in keys})
 
     def check(self, settings: CheckSettings) -> ConditionResult:
-        model = self.model
         rng = settings.rng(self.id)
         hist = self._samples(settings, rng)
+        res, msgs, worst, unconfirmed = self._scan(hist, settings)
+        if res is not None:
+            return res
+        n, fs_ev = hist.batch, None
+        if settings.search and (self.alpha1 is not None or self.alpha2 is not None):
+            lt = self.terms
+            lower = None if self.alpha1 is None else lt.V - self.alpha1.xreplace({S: self.x0norm})
+            extra, fs_ev = bounds_candidates(
+                self.model, self.x_star, self.out_idx, V=lt.V, scale=sp.Abs(lt.V1) + sp.Abs(lt.V2),
+                lower=lower, alpha1=self.alpha1, alpha2=self.alpha2,
+                rng=settings.rng(self.id + "/feature-space"), starts=settings.search_starts,
+                iterations=settings.search_iterations)
+            if extra is not None and extra.batch:
+                res, _, w2, u2 = self._scan(extra, settings)
+                if res is not None:
+                    return replace(res, message=res.message + " (a history of the feature-space search)",
+                                   evidence={**res.evidence, "feature_space": fs_ev})
+                n += extra.batch
+                worst, unconfirmed = min(worst, w2), unconfirmed + u2
+        if unconfirmed:  # a sampled violation that is neither confirmed nor explained: not a pass
+            return self._result("inconclusive", n, worst,
+                                "inconclusive: float violations not confirmed by independent "
+                                f"re-evaluation: {'; '.join(unconfirmed[:2])}")
+        res = self._decided(settings, rng, n, worst, msgs, "" if fs_ev is None else feature_space_text(fs_ev))
+        if fs_ev is None:
+            return res
+        status, message = unsearched_verdict(res.status, res.message, fs_ev)
+        return replace(res, status=status, message=message, evidence={**res.evidence, "feature_space": fs_ev})
+
+    def _scan(self, hist: History, settings: CheckSettings
+              ) -> tuple[ConditionResult | None, list[str], float, list[str]]:
+        """The bounds on a batch: a confirmed violation or an undefined value as a result, or
+        ``(None, per-check minima, worst margin, unconfirmed float violations)``."""
+        model = self.model
         o = self._eval(hist, settings)
         names = [str(s) for s in self.ev.features]
         lt = self.terms
@@ -635,7 +670,7 @@ class BoundsCondition(_LyapunovCondition):
             if not np.all(np.isfinite(m)):
                 return self._result("inconclusive", hist.batch, None,
                                     f"inconclusive: {label} is NaN/inf on {int((~np.isfinite(m)).sum())} "
-                                    "histories (NaN is never a pass)")
+                                    "histories (NaN is never a pass)"), [], math.nan, []
             worst = min(worst, float(m.min()))
             bad = np.nonzero(relative_violation(m, sc, settings))[0]
             for k in bad[np.argsort(m[bad])][:3]:
@@ -645,7 +680,7 @@ class BoundsCondition(_LyapunovCondition):
                                                  {"reevaluation": re.detail, "check": f"{label} ≥ 0"})
                     return self._result("falsified", hist.batch, float(m[k]),
                                         f"falsified: {label} = {re.hp_margin:.6g} < 0 "
-                                        f"({re.detail})", cex)
+                                        f"({re.detail})", cex), [], math.nan, []
                 unconfirmed.append(f"{label} = {float(m[k]):.3g} ({re.detail})")
             k = int(np.argmin(m))
             msgs.append(f"min {label} = {fmt(float(m[k]))} at {where_text(names, o['F'][:, k])}")
@@ -653,7 +688,8 @@ class BoundsCondition(_LyapunovCondition):
             m = o["hi"]
             if not np.all(np.isfinite(m)):
                 return self._result("inconclusive", hist.batch, None,
-                                    "inconclusive: α2(‖φ_i−x*‖) − V_i is NaN/inf on some histories")
+                                    "inconclusive: α2(‖φ_i−x*‖) − V_i is NaN/inf on some "
+                                    "histories"), [], math.nan, []
             worst = min(worst, float(m.min()))
             bad = np.nonzero(relative_violation(m, bounds_check_scale("hi", o), settings))[0]
             for k in bad[np.argsort(m[bad])][:3]:
@@ -665,13 +701,14 @@ class BoundsCondition(_LyapunovCondition):
                                                  {"reevaluation": re.detail, "sup_norm": float(N)})
                     return self._result("falsified", hist.batch, float(m[k]),
                                         f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} "
-                                        f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail})", cex)
+                                        f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail})", cex), [], math.nan, []
                 unconfirmed.append(f"α2(‖φ_i−x*‖) − V_i = {float(m[k]):.3g} ({re.detail})")
             msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {fmt(float(m.min()))}")
-        if unconfirmed:  # a sampled violation that is neither confirmed nor explained: not a pass
-            return self._result("inconclusive", hist.batch, worst,
-                                "inconclusive: float violations not confirmed by independent "
-                                f"re-evaluation: {'; '.join(unconfirmed[:2])}")
+        return None, msgs, worst, unconfirmed
+
+    def _decided(self, settings: CheckSettings, rng: np.random.Generator, n: int, worst: float,
+                 msgs: list[str], searched: str) -> ConditionResult:
+        """The verdict once no bound is violated on ``n`` histories (definiteness without α's)."""
         extra = []
         if self.alpha1 is None or self.alpha2 is None:
             res = self._definiteness(settings, rng)
@@ -681,10 +718,10 @@ class BoundsCondition(_LyapunovCondition):
         what = "α1 ≤ V_i ≤ α2" if self.alpha1 is not None and self.alpha2 is not None else \
             "V_i ≥ 0, V_i2 ≥ 0, V_i(x*) = 0, V_i1 positive definite, growth along rays"
         if extra and extra[-1].startswith("inconclusive"):
-            return self._result("inconclusive", hist.batch, worst,
-                                f"{extra[-1]}; other checks passed ({'; '.join(msgs + extra[:-1])})")
-        return self._result("passed", hist.batch, worst,
-                            f"passed ({what}): {hist.batch} histories; " + "; ".join(msgs + extra))
+            return self._result("inconclusive", n, worst, f"{extra[-1]}; other checks passed "
+                                f"({'; '.join(msgs + extra[:-1])}){searched}")
+        return self._result("passed", n, worst,
+                            f"passed ({what}): {n} histories{searched}; " + "; ".join(msgs + extra))
 
     def _definiteness(self, settings: CheckSettings, rng: np.random.Generator) -> list[str] | ConditionResult:
         model = self.model

@@ -107,20 +107,31 @@ class DSCPVerdict:
     epsilon: float | None = None
 
 
+#: the rate the sup-r curve must keep falling at through its last two decades of δ to pass
+#: (``sup r ∝ δ^κ`` with ``κ ≥ DSCP_RATE``): a plateau at any level > 0 never passes
+DSCP_RATE = 0.25
+
+
 def dscp_verdict(curve: Sequence[float]) -> DSCPVerdict:
     """Def. 5's rule on the sup-r curve over :data:`DSCP_DELTAS` (no NaN in it: that is inconclusive).
 
-    *passed* when the sup falls by ≥ 10³ from its peak to the smallest shell and does not
-    rise over the last four shells (``r = inf``, ``b_i = 0 < a_i``, in the small shells is a
-    failure; in large shells only it is not, Def. 5 being local); *bounded* when the sup
-    over each of the last three shells stays ≥ 1/10 of the largest over the first three and
-    is positive — then ``ε = ½ min(last three)`` (1 if that is infinite) admits no δ.
+    *passed* when the sup falls by ≥ 10³ from its peak to the smallest shell, does not rise
+    over the last four shells and keeps falling through the last two decades at the rate
+    :data:`DSCP_RATE` (``sup r(10⁻⁸) ≤ 10^{−2κ}·sup r(10⁻⁶)``; a curve that is 0 there passes) —
+    so an effort that plateaus after a large fall does not pass (``r = inf``, ``b_i = 0 < a_i``,
+    in the small shells is a failure; in large shells only it is not, Def. 5 being local);
+    *bounded* when the sup over each of the last three shells stays ≥ 1/10 of the largest over
+    the first three and is positive.  *bounded* is not a falsification: a slowly vanishing
+    effort looks bounded too; the caller falsifies only along a family where the limit is
+    shown (:func:`certify.conditions.asymptotics.dscp_family`), with ``ε = ½ min(last three)``
+    (1 if that is infinite) as the curve's own estimate.
     """
     cv = np.asarray(curve, dtype=float)
     fin = cv[np.isfinite(cv)]
     peak = float(fin.max()) if fin.size else math.inf
     tail_ok = bool(np.all(np.isfinite(cv[-4:])))
-    if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4])):
+    falling = cv[-1] <= 10.0 ** (-2 * DSCP_RATE) * cv[-3]
+    if tail_ok and (peak == 0.0 or (cv[-1] <= 1e-3 * peak and cv[-1] <= cv[-4] and falling)):
         return DSCPVerdict("passed")
     head, tail = cv[:3].max(), cv[-3:].min()
     if tail > 0 and tail >= 0.1 * head:

@@ -41,7 +41,8 @@ from certify.numeric.compile import compile_quantities, integrand_function
 from certify.numeric.history import History, concat_histories, evaluate_features, integral_spec, region_box
 
 __all__ = ["FS_ITERATIONS", "MAX_REALIZED_PIECES", "Atom", "FeatureSpace", "SearchResult", "branches",
-           "feature_space_text", "guarded_search", "search_feature_space", "unsearched_verdict"]
+           "feature_space_text", "guarded_search", "has_integrals", "merge_evidence", "search_feature_space",
+           "unsearched_verdict"]
 
 #: Frank–Wolfe steps per start (a step costs one batched evaluation of every start)
 FS_ITERATIONS = 40
@@ -92,16 +93,19 @@ class FeatureSpace:
     """The features of some expressions, and what histories with values in the region reach.
 
     ``symbols`` are feature symbols of ``model`` (point values and single or double
-    integrals; default: all of them); ``cells`` θ-cells of equal width on ``[-Δ, 0]`` (split further at every
-    integration limit and feature instant) set the resolution of narrow windows.
+    integrals; default: all of them); ``box`` the values histories take (default: the
+    region box, every state in model order); ``cells`` θ-cells of equal width on ``[-Δ, 0]``
+    (split further at every integration limit and feature instant) set the resolution of
+    narrow windows.
     """
 
     def __init__(self, model: Model, symbols: Sequence[sp.Symbol] | None = None, *, cells: int = 2048,
                  refine: int = 4, lattice: int = 5, max_candidates: int = 512,
-                 rng: np.random.Generator | None = None):
+                 rng: np.random.Generator | None = None,
+                 box: tuple[np.ndarray, np.ndarray] | None = None):
         self.model = model
         self.symbols = list(model.features.symbols() if symbols is None else symbols)
-        lo, hi = region_box(model)
+        lo, hi = region_box(model) if box is None else box
         self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
         index = {s: k for k, s in enumerate(model.states)}
         self.point_rows: list[int] = []
@@ -222,7 +226,9 @@ class FeatureSpace:
     # ------------------------------------------------------------------ the achievable set
     def extreme(self, c: np.ndarray) -> Atom:
         """The extreme point of the achievable set in direction ``c``: argmax ``c · I``."""
-        score = np.tensordot(np.asarray(c, float), self.contrib, axes=(0, 0))  # (C, cells)
+        # a matrix–vector product on the flattened table: np.tensordot costs ~10³× more here
+        shape = self.contrib.shape[1:]
+        score = (np.asarray(c, float) @ self.contrib.reshape(self.k, shape[0] * shape[1])).reshape(shape)
         choice = np.argmax(score, axis=0)
         value = self.contrib[:, choice, np.arange(choice.size)].sum(axis=1)
         return Atom(choice, value)
@@ -467,6 +473,7 @@ def _eliminate(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symb
 def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator, *,
             constraint: Sequence[sp.Expr] = (), positive: Sequence[sp.Expr] = (),
             domain: Callable[[History], np.ndarray] | None = None,
+            box: tuple[np.ndarray, np.ndarray] | None = None,
             starts: int = 16, iterations: int = 40, keep: int = 4) -> tuple[History | None, dict]:
     """Search ``margin/scale`` over the achievable feature set, on every branch of ``constraint = 0``.
 
@@ -476,7 +483,8 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
     not solvable for a point value), the grid's resolution.  The candidates are not verdicts:
     the caller evaluates, projects and re-evaluates them like sampled histories.
     ``positive``: expressions that are ``> 0`` on the domain (e.g. the ``h_k`` of Int(S));
-    the search keeps to where they are.
+    the search keeps to where they are.  ``box``: the values histories take (default: the
+    region box).
     """
     feats = model.features
     m = model.numeric(margin_expr)
@@ -497,7 +505,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
         if sol is None:
             evidence["skipped"].append(f"{label}: no factor solvable for a point value")
             continue
-        fs = FeatureSpace(model, syms, rng=rng)
+        fs = FeatureSpace(model, syms, rng=rng, box=box)
         resolution, finest = fs.resolution, fs.finest
         on = _OnBranch(model, fs, m, s, sol, pos)
         objective = on.objective
@@ -572,6 +580,37 @@ class _OnBranch:
         return np.where(ok, out["m"] / np.maximum(np.abs(out["s"]), 1e-300), np.inf)
 
 
+def has_integrals(model: Model, expr: sp.Expr) -> bool:
+    """Whether ``expr`` reads an integral feature.  Without one, a feature vector is a vector
+    of point values, which sampled histories (independent values at the instants) and the
+    local search over them already cover; the feature-space search adds nothing."""
+    feats = model.features
+    syms = set(model.numeric(expr).free_symbols)
+    return any(isinstance(feats.feature(x), IntegralFeature | DoubleIntegralFeature)
+               for x in feats.symbols() if x in syms)
+
+
+def merge_evidence(evidence: Sequence[dict]) -> dict:
+    """One evidence dict for several searches of one condition (e.g. one per bound)."""
+    if len(evidence) == 1:
+        return evidence[0]
+    out: dict = {"branches": [], "skipped": [], "searches": len(evidence)}
+    errors = [e["error"] for e in evidence if "error" in e]
+    if errors:
+        out["error"] = "; ".join(errors)
+    for e in evidence:
+        out["branches"] += e.get("branches", [])
+        out["skipped"] += e.get("skipped", [])
+        for key in ("unsearched_branches", "unrealized"):
+            if e.get(key):
+                out[key] = out.get(key, 0) + e[key]
+    res = [e["resolution"] for e in evidence if e.get("resolution") is not None]
+    fin = [e["finest_cell"] for e in evidence if e.get("finest_cell") is not None]
+    out["resolution"] = max(res) if res else None
+    out["finest_cell"] = min(fin) if fin else None
+    return out
+
+
 def guarded_search(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng: np.random.Generator,
                    **kw) -> tuple[History | None, dict]:
     """:func:`search_feature_space` for a condition's check: a failure of the search (an
@@ -585,9 +624,15 @@ def guarded_search(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr, rng:
 
 
 def unsearched_verdict(status: str, message: str, evidence: dict | None) -> tuple[str, str]:
-    """A *passed* with a branch of the thin set that nothing searched is *inconclusive*."""
+    """A *passed* with a branch of the thin set that nothing searched, or with a feature-space
+    search that failed, is *inconclusive*: the samples alone do not reach narrow windows and
+    corners (module docstring)."""
     if status != "passed" or not evidence:
         return status, message
+    if "error" in evidence:
+        return "inconclusive", (f"inconclusive: the feature-space search failed ({evidence['error']}), "
+                                "so narrow windows, corners and branches were searched only by sampling; "
+                                f"{message}")
     if evidence.get("unrealized"):
         return "inconclusive", (f"inconclusive: the feature-space search found a violation it could not "
                                 f"realize as a history short enough to re-evaluate "
@@ -607,8 +652,11 @@ def feature_space_text(evidence: dict) -> str:
     br = evidence.get("branches", [])
     skipped = evidence.get("skipped", [])
     res = evidence.get("resolution")
-    on = f"{len(br)} branch{'es' if len(br) != 1 else ''} of the constraint" if br != ["(no constraint)"] \
-        else "the achievable feature set"
+    n = evidence.get("searches", 1)
+    on = (f"{len(br)} branch{'es' if len(br) != 1 else ''} of the constraint"
+          if any(b != "(no constraint)" for b in br) else "the achievable feature set")
+    if n > 1:
+        on += f" ({n} searches)"
     text = f" + a feature-space search on {on}"
     if res is not None:
         text += f" (θ-cells ≤ {res:.2g} wide, ≥ {evidence.get('finest_cell', res):.2g} where a weight varies)"

@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from certify.conditions import rules
+from certify.conditions.asymptotics import dscp_family
 from certify.conditions.base import (
     CheckSettings,
     ConditionResult,
     history_counterexample,
 )
 from certify.conditions.local import arrays, common
-from certify.conditions.reeval import reevaluate
 from certify.search.batched import SEARCH_STEPS
 from certify.search.engine import BatchedEvolution, falsify
 
@@ -181,34 +180,31 @@ class DSCP:
                                   f"falls towards 0 ({total} histories, {iters} search steps per shell): "
                                   f"{txt}"))
                 continue
-            if verdict.status == "bounded":
-                eps = verdict.epsilon
-                assert eps is not None
-                if not budget.take():
-                    out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
-                                      f"looks bounded away from 0; {budget.reason}"))
-                    continue
-                margin, scale = rules.dscp_epsilon_margin(eps, st.exprs["a"], st.exprs["bn"], lt.scale)
-                nbm = common.instance_model(st, k)
-                h = arrays.hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
-                            st.instants)
-                # relative tolerance only, as in effort(): terms are ~δ² ≪ abs_tol in the last shell
-                re = reevaluate(nbm, margin, scale, h, replace(settings, abs_tol=0.0))
-                if re.violated:
-                    cex = history_counterexample(nbm, re.history, curve[-1], re.hp_margin, re.features,
-                                                 {"reevaluation": re.detail, "epsilon": eps, "sup_r": curve})
-                    cex = common.rename_cex(cex, model, st, k, renames)
-                    out.append(result(
-                        "falsified", total, -curve[-1],
-                        f"falsified: sup r_i(δ) stays bounded away from 0 as δ → 0: {txt} (inf: b_i = 0 < "
-                        f"a_i); for ε = {eps:.3g} no δ works — at ‖φ‖ ≤ 1e-8 a history of the neighbourhood "
-                        f"({nb}) needs |u| > ε ({re.detail})", cex))
-                    continue
+            if not budget.take():
                 out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
-                                  "looks bounded away from 0 but the worst history was not confirmed "
-                                  f"({re.detail})"))
+                                  f"does not fall at the rate of a pass; {budget.reason}"))
                 continue
-            out.append(result("inconclusive", total, -curve[-1], "inconclusive: sup r_i(δ) neither falls by "
-                              f"10³ nor stays bounded away from 0: {txt}"))
+            nbm = common.instance_model(st, k)
+            h = arrays.hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
+                               st.instants)
+            # falsified only along a family where the limit is shown, as DSCPCondition
+            fam = dscp_family(nbm, st.exprs["a"], st.exprs["bn"], lt.scale, [h], settings)
+            if fam.falsified:
+                re = fam.reevaluation
+                assert re is not None
+                cex = history_counterexample(nbm, re.history, curve[-1], re.hp_margin, re.features,
+                                             {"reevaluation": re.detail, "epsilon": fam.epsilon,
+                                              "sup_r": curve, "ray": fam.reason})
+                cex = common.rename_cex(cex, model, st, k, renames)
+                out.append(result(
+                    "falsified", total, -curve[-1],
+                    f"falsified: along φ_λ = x* + λ(ψ − x*), ψ the worst history of the neighbourhood ({nb}) "
+                    f"at ‖φ − x*‖ ≤ 1e-8: {fam.reason}; ψ itself needs |u| > ε = {fam.epsilon:.3g} "
+                    f"({re.detail}), so for this ε no δ works; sup r(δ) = {txt} (inf: b_i = 0 < a_i)", cex))
+                continue
+            why = ("looks bounded away from 0, but no family shows it" if verdict.status == "bounded" else
+                   "neither falls at the rate of a pass nor stays bounded away from 0")
+            out.append(result("inconclusive", total, -curve[-1],
+                              f"inconclusive: sup r(δ) = {txt} {why} ({fam.reason})"))
         return out
 

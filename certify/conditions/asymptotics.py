@@ -1,0 +1,293 @@
+"""Def. 5 along a ray: the leading order of the min-norm effort as ``φ → x*``.
+
+Def. 5 asks that ``r_i(φ) = max(a_i, 0)/|b_i|`` tend to 0 as ``‖φ − x*‖ → 0``.  Shell samples
+down to ``‖φ − x*‖ = 10⁻⁸`` show a curve, not a limit: an effort that plateaus after a large fall
+looks like one that vanishes, and one that vanishes like ``1/log(1/‖φ‖)`` looks bounded.  Along the
+ray ``φ_λ = x* + λ(ψ − x*)`` of one history ``ψ`` the question is one-dimensional.  Where ``a_i``
+and ``|b_i|`` are analytic in the deviation (polynomials, ``sqrt`` of a positive quantity,
+``sin``, ``exp`` …), ``a_i(φ_λ) = A λ^p (1 + O(λ^{1/4}))`` and ``|b_i(φ_λ)| = B λ^q (…)``, and
+
+* ``A < 0`` or ``a_i ≡ 0`` on the ray: ``r_i = 0`` near ``x*`` along it;
+* ``A > 0`` and ``b_i ≡ 0`` on the ray, or ``p < q``: ``r_i → ∞``;
+* ``A > 0``, ``p = q``: ``r_i → A/B > 0``; ``p > q``: ``r_i → 0``.
+
+:func:`ray_limit` finds ``(A, p)`` and ``(B, q)`` from evaluations at ``λ = 10⁻¹⁶, 10⁻²⁴, 10⁻³²``
+in 140-digit arithmetic (features by Gauss–Legendre quadrature on every linear piece of ``ψ``,
+two rules): the order is read off the ratios of successive values and accepted only when both
+ratios give the same rational ``p`` (denominator ≤ 4) to 10⁻⁶ and both rules give the same ``A`` to
+10⁻⁶ (one rule, exact, where every integrand is a polynomial in θ and the states)
+— a power law over 16 decades, not a trend.  A quantity is ``≡ 0`` on the ray when 40 more
+digits shrink it by 10³⁰ (an exact cancellation), not when it is merely small.  Anything else
+(``log``, a kink at ``x*``, a value that does not settle) is *unknown*: the caller does not
+falsify on it, and does not pass on it either.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from fractions import Fraction
+
+import mpmath
+import numpy as np
+import sympy as sp
+
+from certify.conditions.base import CheckSettings
+from certify.conditions.reeval import Reevaluation, reevaluate
+from certify.conditions.rules import dscp_epsilon_margin
+from certify.model.features import THETA, DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
+from certify.model.system import Model
+from certify.numeric.history import History, integral_spec
+
+__all__ = ["RAY_LAMBDAS", "FamilyVerdict", "Leading", "RayLimit", "dscp_family", "ray_limit"]
+
+#: the ray's scales: corrections of relative order λ^{1/2} are ≤ 10⁻⁸ at the largest
+RAY_LAMBDAS = (1e-16, 1e-24, 1e-32)
+#: working precision (a_i ~ λ³ at λ = 10⁻³² leaves ~40 digits) and the extra digits of the
+#: cancellation test
+_DPS, _EXTRA = 140, 40
+#: Gauss–Legendre rules (``3·2^(d−1)`` nodes: 24 and 48) per linear piece
+_RULES = (4, 5)
+_ORDER_TOL = 1e-6
+_MAX_DEN = 4
+
+
+@dataclass(frozen=True)
+class Leading:
+    """``A λ^p`` (``kind = "power"``), ``≡ 0`` on the ray (``"zero"``) or ``"unknown"``."""
+
+    kind: str
+    coef: float | None = None
+    order: Fraction | None = None
+    detail: str = ""
+
+    def text(self) -> str:
+        if self.kind == "power":
+            return f"{self.coef:.6g}·λ^{self.order}"
+        return "≡ 0" if self.kind == "zero" else f"unknown ({self.detail})"
+
+
+@dataclass(frozen=True)
+class RayLimit:
+    """``lim_{λ→0⁺} r_i(x* + λ(ψ − x*))``: ``status`` ``"infinite"``, ``"positive"`` (``value``),
+    ``"zero"`` or ``"unknown"``; the leading orders of ``a_i`` and ``|b_i|``."""
+
+    status: str
+    value: float | None
+    a: Leading
+    b: Leading
+
+    def text(self) -> str:
+        lim = {"infinite": "+∞", "positive": f"{self.value or 0.0:.6g}",
+               "zero": "0"}.get(self.status, "unknown")
+        return f"a_i ~ {self.a.text()}, |b_i| ~ {self.b.text()}, so r_i → {lim} along the ray"
+
+
+class _Ray:
+    """The quantities ``exprs`` (features of ``model``) on ``x* + λ(ψ − x*)`` in mpmath."""
+
+    def __init__(self, model: Model, exprs: Mapping[str, sp.Expr], hist: History):
+        self.model = model
+        feats = model.features
+        num = {k: model.numeric(e) for k, e in exprs.items()}
+        used = set().union(*(e.free_symbols for e in num.values()))
+        self.syms = [s for s in feats.symbols() if s in used]
+        self.fns = {k: sp.lambdify(self.syms, e, modules="mpmath") for k, e in num.items()}
+        self.index = {s: j for j, s in enumerate(model.states)}
+        self.hist = hist
+        # the exact equilibrium: a float x* is off by ~10⁻¹⁶, and the ray must end at x* itself
+        self.centre = [model.numeric(e) for sub in model.subsystems for e in sub.equilibrium]
+        self._c: list[mpmath.mpf] = []
+        self.integrals = {}
+        #: every integrand polynomial in θ and the states: one Gauss–Legendre rule is exact
+        self.polynomial, self.degree = True, 0
+        for s in self.syms:
+            f = feats.feature(s)
+            if isinstance(f, IntegralFeature | DoubleIntegralFeature):
+                q, a, b = integral_spec(f)
+                q = model.numeric(q)
+                st = [x for x in model.state_symbols if x in q.free_symbols]
+                cols = [model.state_symbols.index(x) for x in st]
+                self.integrals[s] = (sp.lambdify([*st, THETA], q, modules="mpmath"), cols, a, b)
+                if self.polynomial and q.is_polynomial(THETA, *st):
+                    self.degree = max(self.degree, int(sp.Poly(q, THETA, *st).total_degree()))
+                else:
+                    self.polynomial = False
+
+    def _point(self, j: int, theta: float, lam) -> mpmath.mpf:
+        h = self.hist
+        c = self._c[j]
+        for k, v in h.points.items():
+            if abs(k - theta) <= 1e-12 * max(1.0, abs(theta)):
+                return c + lam * (mpmath.mpf(float(v[0, j])) - c)
+        e = h.edges
+        if theta >= 0.0:
+            v = mpmath.mpf(float(h.right[0, j, -1]))
+        else:
+            k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
+            ek, ek1 = mpmath.mpf(float(e[k])), mpmath.mpf(float(e[k + 1]))
+            w = (mpmath.mpf(theta) - ek) / (ek1 - ek)
+            v = mpmath.mpf(float(h.left[0, j, k])) * (1 - w) + mpmath.mpf(float(h.right[0, j, k])) * w
+        return c + lam * (v - c)
+
+    def _integral(self, sym, lam, nodes) -> mpmath.mpf:
+        fn, cols, a, b = self.integrals[sym]
+        h = self.hist
+        e = h.edges
+        total = mpmath.mpf(0)
+        cs = [self._c[j] for j in cols]
+        for k in range(e.size - 1):
+            lo, hi = max(float(e[k]), a), min(float(e[k + 1]), b)
+            if hi <= lo:
+                continue
+            ek, ek1 = mpmath.mpf(float(e[k])), mpmath.mpf(float(e[k + 1]))
+            L = [mpmath.mpf(float(h.left[0, j, k])) for j in cols]
+            R = [mpmath.mpf(float(h.right[0, j, k])) for j in cols]
+            mlo, mhi = mpmath.mpf(lo), mpmath.mpf(hi)
+            half, mid = (mhi - mlo) / 2, (mhi + mlo) / 2
+            acc = mpmath.mpf(0)
+            for x, w in nodes:
+                t = mid + half * x
+                s = (t - ek) / (ek1 - ek)
+                vals = [c + lam * (L[i] * (1 - s) + R[i] * s - c) for i, c in enumerate(cs)]
+                acc += w * fn(*vals, t)
+            total += half * acc
+        return total
+
+    def values(self, lam: float, dps: int, degree: int) -> dict[str, mpmath.mpf]:
+        with mpmath.workdps(dps):
+            self._c = [mpmath.mpf(sp.Float(c, dps + 10)) for c in self.centre]
+            lm = mpmath.mpf(lam)
+            nodes = _nodes(degree, mpmath.mp.prec)
+            vals = []
+            for s in self.syms:
+                f = self.model.features.feature(s)
+                if isinstance(f, StateFeature):
+                    vals.append(self._point(self.index[f.state], 0.0, lm))
+                elif isinstance(f, DelayFeature):
+                    vals.append(self._point(self.index[f.state], -float(f.tau), lm))
+                else:
+                    vals.append(self._integral(s, lm, nodes))
+            return {k: mpmath.mpf(fn(*vals)) for k, fn in self.fns.items()}
+
+
+_NODE_CACHE: dict[tuple[int, int], list] = {}
+
+
+def _nodes(degree: int, prec: int) -> list:
+    """Gauss–Legendre nodes and weights on [−1, 1] (``3·2^(degree−1)`` of them), cached."""
+    key = (degree, prec)
+    if key not in _NODE_CACHE:
+        _NODE_CACHE[key] = mpmath.calculus.quadrature.GaussLegendre(mpmath.mp).calc_nodes(degree, prec)
+    return _NODE_CACHE[key]
+
+
+def _rule_for(total_degree: int) -> int:
+    """The smallest rule of :func:`_nodes` exact for polynomials of ``total_degree``."""
+    d = 1
+    while 2 * 3 * 2 ** (d - 1) - 1 < total_degree:
+        d += 1
+    return d
+
+
+def _order(ratio: mpmath.mpf, step: float) -> float:
+    return float(mpmath.log(abs(ratio)) / mpmath.log(step))
+
+
+def _power(lam: float, p: Fraction) -> mpmath.mpf:
+    return mpmath.mpf(lam) ** (mpmath.mpf(p.numerator) / p.denominator)
+
+
+def _leading(rules: Sequence[Sequence[mpmath.mpf]], precise: mpmath.mpf) -> Leading:
+    """The leading order from values at :data:`RAY_LAMBDAS` (one row per quadrature rule of
+    :data:`_RULES`) and the last value of the last rule in :data:`_EXTRA` more digits."""
+    last = rules[-1][-1]
+    tiny = mpmath.mpf(10) ** -30
+    if last == 0 and precise == 0:
+        return Leading("zero")
+    if abs(precise) <= tiny * abs(last):  # 40 more digits took 30 off: an exact cancellation
+        return Leading("zero")
+    if last == 0 or abs(last - precise) > mpmath.mpf(10) ** -20 * abs(precise):
+        return Leading("unknown", detail=f"not settled at {_DPS} digits")
+    orders = []
+    for row in rules:
+        if any(x == 0 for x in row) or len({mpmath.sign(x) for x in row}) != 1:
+            return Leading("unknown", detail="changes sign or vanishes along the ray")
+        orders += [_order(row[k + 1] / row[k], RAY_LAMBDAS[k + 1] / RAY_LAMBDAS[k])
+                   for k in range(len(row) - 1)]
+    p = Fraction(orders[-1]).limit_denominator(_MAX_DEN)
+    if any(abs(o - float(p)) > _ORDER_TOL for o in orders):
+        return Leading("unknown", detail="not a power law: orders " + ", ".join(f"{o:.4g}" for o in orders))
+    coefs = [row[-1] / _power(RAY_LAMBDAS[-1], p) for row in rules]
+    if any(abs(c - coefs[-1]) > _ORDER_TOL * abs(coefs[-1]) for c in coefs):
+        return Leading("unknown", detail="the quadrature rules disagree on the coefficient")
+    return Leading("power", float(coefs[-1]), p)
+
+
+def ray_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLimit:
+    """``lim_{λ→0⁺} r_i`` along ``x* + λ(ψ − x*)``, ``ψ = hist`` (one history; module docstring;
+    ``x*`` the model's exact equilibrium)."""
+    ray = _Ray(model, {"a": a, "b": bnorm}, hist)
+    rows: dict[str, list[list[mpmath.mpf]]] = {"a": [], "b": []}
+    rules = (_rule_for(ray.degree),) if ray.polynomial else _RULES
+    for degree in rules:
+        got = [ray.values(lam, _DPS, degree) for lam in RAY_LAMBDAS]
+        for k, row in rows.items():
+            row.append([g[k] for g in got])
+    precise = ray.values(RAY_LAMBDAS[-1], _DPS + _EXTRA, rules[-1])
+    with mpmath.workdps(_DPS + _EXTRA):
+        la, lb = _leading(rows["a"], precise["a"]), _leading(rows["b"], precise["b"])
+    if la.kind == "zero" or (la.kind == "power" and la.coef is not None and la.coef < 0):
+        return RayLimit("zero", 0.0, la, lb)
+    if la.kind == "unknown" or lb.kind == "unknown":
+        return RayLimit("unknown", None, la, lb)
+    if lb.kind == "zero":
+        return RayLimit("infinite", float("inf"), la, lb)
+    assert la.order is not None and lb.order is not None and la.coef is not None and lb.coef is not None
+    if la.order < lb.order:
+        return RayLimit("infinite", float("inf"), la, lb)
+    if la.order == lb.order:
+        return RayLimit("positive", la.coef / abs(lb.coef), la, lb)
+    return RayLimit("zero", 0.0, la, lb)
+
+
+@dataclass(frozen=True)
+class FamilyVerdict:
+    """What the rays of a few shell histories say about Def. 5 (:func:`dscp_family`).
+
+    ``falsified``: along the ray of ``candidates[index]`` the effort tends to ``limit`` (> 0 or
+    +∞) and that history re-evaluates with ``r_i > epsilon`` (``reevaluation``), so for this ε no
+    δ works; otherwise ``reason`` says what each ray showed."""
+
+    falsified: bool
+    reason: str
+    limit: RayLimit | None = None
+    epsilon: float | None = None
+    index: int | None = None
+    reevaluation: Reevaluation | None = None
+
+
+def dscp_family(model: Model, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr, candidates: Sequence[History],
+                settings: CheckSettings) -> FamilyVerdict:
+    """Def. 5 falsified only along a family ``φ_λ → x*`` on which ``r_i ≥ ε`` is shown: the ray
+    of a candidate whose leading orders give ``lim r_i > 0`` (:func:`ray_limit`), with the
+    candidate itself re-evaluated independently (40 digits) above ``ε = lim/2`` (1 for +∞)."""
+    said = []
+    for i, h in enumerate(candidates):
+        try:
+            lim = ray_limit(model, a, bnorm, h)
+        except (ArithmeticError, ValueError, TypeError) as exc:
+            said.append(f"ray {i + 1}: not evaluated ({type(exc).__name__}: {exc})"[:200])
+            continue
+        if lim.status not in ("infinite", "positive"):
+            said.append(f"ray {i + 1}: {lim.text()}")
+            continue
+        eps = 1.0 if lim.status == "infinite" else 0.5 * float(lim.value or 0.0)
+        margin, sc = dscp_epsilon_margin(eps, a, bnorm, scale)
+        # relative tolerance only: the terms are ~‖φ − x*‖² ≪ abs_tol in the small shells
+        re = reevaluate(model, margin, sc, h, replace(settings, abs_tol=0.0))
+        if re.violated:
+            return FamilyVerdict(True, lim.text(), lim, eps, i, re)
+        said.append(f"ray {i + 1}: {lim.text()}, but its history was not confirmed above ε = {eps:.3g} "
+                    f"({re.detail})")
+    return FamilyVerdict(False, "; ".join(said) or "no history to follow")
