@@ -137,6 +137,9 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("bounds_lyap_window", "g", "mclf.bounds[s1]", "falsified",
            "V − α1 = ∫ w x² − 10⁻⁴x(0)⁴ with w ∈ [10⁻³, 1]: x(0) at the edge and x ≈ 0 on [−1, 0) "
            "(x(0) = 2: −1.6·10⁻³)"),
+    Defect("branch_third", "f", "mclf.decrease[s1]", "falsified",
+           "b = 2x·(3x(t−τ) − 1): on x(t−τ) = 1/3 (a float only to 10⁻¹⁷), a = 2.1x² > 0; moving only "
+           "x onto {b = 0} lands on x = 0, where a = 0"),
     Defect("dscp_plateau", "h", "dscp[s1]", "falsified",
            "r = 1/2 + 500|x|: falls from 500.5 to 0.5 over the shells, then stays: no δ for ε < 1/2"),
     Defect("dscp_plateau_poly", "h", "dscp[s1]", "falsified",

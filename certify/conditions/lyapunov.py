@@ -34,7 +34,7 @@ from certify.conditions.base import (
     relative_violation,
 )
 from certify.conditions.bounds_search import bounds_candidates
-from certify.conditions.reeval import history_features_mp, reevaluate
+from certify.conditions.reeval import history_features_mp, point_variables, reevaluate
 from certify.conditions.rules import (
     BOUNDS_RAYS,
     BOUNDS_SHELLS,
@@ -225,6 +225,15 @@ class DecreaseCondition(_LyapunovCondition):
         re = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
                         constraint=self.constraint_exprs,
                         variables=self.constraint.variables if self.constraint else ())
+        if self.constraint and not re.violated:
+            # Newton in the current state alone may cross to another branch of the set (x = 0
+            # of b = x·(3x(t−τ) − 1) from a float x(t−τ) ≈ 1/3): move the delayed values too
+            moved = point_variables(self.model, self.constraint_exprs)
+            if set(moved) != set(self.constraint.variables):
+                re2 = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
+                                 constraint=self.constraint_exprs, variables=moved)
+                if re2.violated:
+                    re = re2
         if not re.violated or not self.in_domain(re.history)[0]:
             return None, re.detail
         cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,

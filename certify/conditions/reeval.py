@@ -160,7 +160,7 @@ def _min_norm_step(Jv: mpmath.matrix, cv: mpmath.matrix, dps: int) -> mpmath.mat
 
 def _refine_mp(model: Model, constraint: Sequence[sp.Expr], variables: Sequence[sp.Symbol],
                vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> float | None:
-    """Newton (minimum-norm) on the current-state variables at ``dps`` digits; returns ‖c‖ or None."""
+    """Newton (minimum-norm) on the point-value variables at ``dps`` digits; returns ‖c‖ or None."""
     cs = [sp.sympify(c).xreplace(model.values) for c in constraint]
     J = [[sp.diff(c, v) for v in variables] for c in cs]
     res = None
@@ -178,6 +178,25 @@ def _refine_mp(model: Model, constraint: Sequence[sp.Expr], variables: Sequence[
         for q, v in enumerate(variables):
             vals[v] = vals[v] - step[q]
     return None
+
+
+def _instant_of(model: Model, v: sp.Symbol) -> tuple[float, int]:
+    """``(θ, state index)`` of a point-value variable: a current state or a delayed one."""
+    if v in model.state_symbols:
+        return 0.0, model.state_symbols.index(v)
+    feat = model.features.feature(v)
+    if not isinstance(feat, DelayFeature):
+        raise UsageError(f"{v} is not a point value of the history")
+    return -float(feat.tau), model.states.index(feat.state)
+
+
+def point_variables(model: Model, exprs: Sequence[sp.Expr]) -> tuple[sp.Symbol, ...]:
+    """The point values (current and delayed states) ``exprs`` read, in feature order: the
+    variables a re-evaluation may move to put a history on ``{exprs = 0}``."""
+    used = set().union(*(model.numeric(e).free_symbols for e in exprs)) if exprs else set()
+    feats = model.features
+    return tuple(x for x in feats.symbols() if x in used
+                 and isinstance(feats.feature(x), StateFeature | DelayFeature))
 
 
 def reevaluate(
@@ -223,12 +242,14 @@ def reevaluate(
                 detail.append(f"Newton refinement onto the constraint set failed at {dps} digits")
             else:
                 detail.append(f"moved onto the constraint set at {dps} digits (residual {residual:.1e})")
-            # the moved current state becomes the history's point value at θ = 0
-            x = hist.value_at(0.0).copy()
+            # the moved point values become the history's values at their instants (θ = 0 for
+            # the current state, −τ for a delayed one: a PC history's point values are free)
+            pts = {t: v.copy() for t, v in hist.points.items()}  # the caller's history is not moved
             for v in variables:
-                x[0, model.state_symbols.index(v)] = float(vals[v])
-            pts = dict(hist.points)
-            pts[0.0] = x
+                theta, j = _instant_of(model, v)
+                if theta not in pts:
+                    pts[theta] = hist.value_at(theta).copy()
+                pts[theta][0, j] = float(vals[v])
             hist = History(hist.edges, hist.left, hist.right, pts)
         hp = _eval_mp(margin, model, vals, dps)
         hp_scale = _eval_mp(scale, model, vals, dps)

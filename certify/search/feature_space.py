@@ -57,6 +57,40 @@ _MAX_EVALS = 20_000_000
 MAX_REALIZED_PIECES = 2_000
 
 
+#: kinks of a weight solved for per integrand (more are ignored: the refinement still applies)
+_MAX_KINKS = 64
+
+
+def _breakpoints(q: sp.Expr, lo: float) -> set[float]:
+    """The θ in ``[lo, 0]`` where a weight of ``q`` has a kink or a jump: zeros of the arguments
+    of ``Abs``, ``Heaviside``, ``sign`` and of the differences of ``Max``/``Min`` arguments that
+    depend on θ alone.  As cuts of the grid, a window narrower than a cell lines up with cells
+    (its sides are resolved exactly instead of averaged)."""
+    theta = next((x for x in q.free_symbols if x.name == "theta"), None)
+    if theta is None:
+        return set()
+    args: list[sp.Expr] = []
+    for node in sp.preorder_traversal(q):
+        if isinstance(node, sp.Abs | sp.Heaviside | sp.sign):
+            args.append(node.args[0])
+        elif isinstance(node, sp.Max | sp.Min):
+            args += [x - y for x, y in itertools.combinations(node.args, 2)]
+        if len(args) > _MAX_KINKS:
+            break
+    out: set[float] = set()
+    for g in args:
+        if g.free_symbols != {theta}:
+            continue
+        try:
+            roots = sp.solve(sp.Eq(g, 0), theta)
+        except (NotImplementedError, ValueError, TypeError):
+            continue
+        for r in roots:
+            if r.is_real and lo <= float(r) <= 0.0:
+                out.add(float(r))
+    return out
+
+
 def _merge_close(e: np.ndarray, delta: float, keep: set[float]) -> np.ndarray:
     """Sorted unique edges without near-duplicates (the cuts in ``keep`` win)."""
     e = np.unique(e)
@@ -112,6 +146,7 @@ class FeatureSpace:
         self.point_of: list[tuple[int, float]] = []  # (state index, instant)
         self.integral_rows: list[int] = []
         integrals: list[tuple[Callable, tuple[str, ...], float, float]] = []
+        kinks: list[sp.Expr] = []
         for r, sym in enumerate(self.symbols):
             feat = model.features.feature(sym)
             if isinstance(feat, StateFeature):
@@ -122,6 +157,7 @@ class FeatureSpace:
                 self.point_of.append((index[feat.state], -float(feat.tau)))
             elif isinstance(feat, IntegralFeature | DoubleIntegralFeature):
                 q, a, b = integral_spec(feat)
+                kinks.append(model.numeric(q))
                 fn = integrand_function(model, q)
                 self.integral_rows.append(r)
                 integrals.append((fn, tuple(fn.states), float(a), float(b)))
@@ -130,6 +166,7 @@ class FeatureSpace:
         self.k = len(integrals)
         delta = float(model.delta)
         cuts = {-delta, 0.0} | {a for *_, a, _ in integrals} | {b for *_, b in integrals}
+        cuts |= {t for q in kinks for t in _breakpoints(q, -delta)}
         cuts |= {t for _, t in self.point_of}
         self.edges = _merge_close(np.concatenate([np.linspace(-delta, 0.0, cells + 1),
                                                   np.clip(sorted(cuts), -delta, 0.0)]), delta, cuts)
