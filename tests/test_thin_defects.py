@@ -253,3 +253,25 @@ def test_branch_and_bound_never_falsifies_a_true_small_gain(p, star, mag, eps) -
     assert r.status != "falsified", r.message
     if r.status == "passed":
         assert r.bound is not None and r.bound < 1
+
+
+# ----------------------------------------------------------------------------- families
+#: thin defects as families of decoupled copies: the local checker (one search per class of
+#: identical instances) must reach the same verdict as the full checker on one copy
+FAMILY_DEFECTS = (
+    ("family_bounds_jump", "mclf.bounds", "falsified"),  # bounds_lyap_jump × 3
+    ("family_window", "mclf.decrease", "falsified"),  # window_narrow × 3
+    ("family_dscp_plateau", "dscp", "falsified"),  # a plateau at 0.1 below the smallest shell
+)
+
+
+@pytest.mark.parametrize(("name", "kind", "expected"), FAMILY_DEFECTS)
+def test_thin_defect_family(name: str, kind: str, expected: str) -> None:
+    from certify import check
+
+    model = load_model(THIN / f"{name}.toml")
+    for seed in SEEDS[:2]:
+        report = check(model, CheckSettings(samples=1000, seed=seed))
+        got = [c for c in report.conditions if c.kind == kind]
+        assert len(got) == 3 and all(c.evidence.get("checker") == "local" for c in got), got
+        assert all(c.status == expected for c in got), [(c.id, c.status, c.message[:200]) for c in got]

@@ -48,7 +48,10 @@ RAY_LAMBDAS = (1e-16, 1e-24, 1e-32)
 _DPS, _EXTRA = 140, 40
 #: Gauss–Legendre rules (``3·2^(d−1)`` nodes: 24 and 48) per linear piece
 _RULES = (4, 5)
-_ORDER_TOL = 1e-6
+#: a fitted order must be this close to a rational of denominator ≤ _MAX_DEN: corrections of an
+#: analytic leading term are ~λ (10⁻¹⁶) here; an order 2 + 10⁻⁷ (r ~ ‖φ‖^{10⁻⁷}) is not a power law
+_ORDER_TOL = 1e-12
+_COEF_TOL = 1e-9
 _MAX_DEN = 4
 
 
@@ -80,7 +83,9 @@ class RayLimit:
     def text(self) -> str:
         lim = {"infinite": "+∞", "positive": f"{self.value or 0.0:.6g}",
                "zero": "0"}.get(self.status, "unknown")
-        return f"a_i ~ {self.a.text()}, |b_i| ~ {self.b.text()}, so r_i → {lim} along the ray"
+        how = ("exact leading terms" if self.a.detail == "exact" else
+               f"leading orders fitted to {_DPS}-digit values at λ = 1e-16, 1e-24, 1e-32")
+        return f"a_i ~ {self.a.text()}, |b_i| ~ {self.b.text()} ({how}), so r_i → {lim} along the ray"
 
 
 class _Ray:
@@ -156,7 +161,7 @@ class _Ray:
 
     def values(self, lam: float, dps: int, degree: int) -> dict[str, mpmath.mpf]:
         with mpmath.workdps(dps):
-            self._c = [mpmath.mpf(sp.Float(c, dps + 10)) for c in self.centre]
+            self._c = [mpmath.mpf(sp.N(c, dps + 10)) for c in self.centre]
             lm = mpmath.mpf(lam)
             nodes = _nodes(degree, mpmath.mp.prec)
             vals = []
@@ -219,24 +224,57 @@ def _leading(rules: Sequence[Sequence[mpmath.mpf]], precise: mpmath.mpf) -> Lead
     if any(abs(o - float(p)) > _ORDER_TOL for o in orders):
         return Leading("unknown", detail="not a power law: orders " + ", ".join(f"{o:.4g}" for o in orders))
     coefs = [row[-1] / _power(RAY_LAMBDAS[-1], p) for row in rules]
-    if any(abs(c - coefs[-1]) > _ORDER_TOL * abs(coefs[-1]) for c in coefs):
+    if any(abs(c - coefs[-1]) > _COEF_TOL * abs(coefs[-1]) for c in coefs):
         return Leading("unknown", detail="the quadrature rules disagree on the coefficient")
     return Leading("power", float(coefs[-1]), p)
 
 
-def ray_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLimit:
-    """``lim_{λ→0⁺} r_i`` along ``x* + λ(ψ − x*)``, ``ψ = hist`` (one history; module docstring;
-    ``x*`` the model's exact equilibrium)."""
-    ray = _Ray(model, {"a": a, "b": bnorm}, hist)
-    rows: dict[str, list[list[mpmath.mpf]]] = {"a": [], "b": []}
-    rules = (_rule_for(ray.degree),) if ray.polynomial else _RULES
-    for degree in rules:
-        got = [ray.values(lam, _DPS, degree) for lam in RAY_LAMBDAS]
-        for k, row in rows.items():
-            row.append([g[k] for g in got])
-    precise = ray.values(RAY_LAMBDAS[-1], _DPS + _EXTRA, rules[-1])
-    with mpmath.workdps(_DPS + _EXTRA):
-        la, lb = _leading(rows["a"], precise["a"]), _leading(rows["b"], precise["b"])
+def _exact_leading(expr: sp.Expr, lam: sp.Symbol, half: bool = False) -> Leading:
+    """The leading term of a rational function of ``λ`` with exact coefficients (``half``: of
+    the square root of ``expr``)."""
+    num, den = sp.fraction(sp.together(expr))
+    pn, pd = sp.Poly(sp.expand(num), lam), sp.Poly(sp.expand(den), lam)
+    if pn.is_zero:
+        return Leading("zero", detail="exact")
+    on = min(m[0] for m in pn.monoms())
+    od = min(m[0] for m in pd.monoms())
+    c = pn.coeff_monomial(lam ** on) / pd.coeff_monomial(lam ** od)
+    order = Fraction(on - od)
+    if half:
+        order, c = order / 2, sp.sqrt(c)
+    return Leading("power", float(sp.N(c, 30)), order, "exact")
+
+
+def _exact_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLimit | None:
+    """The limit along the ray in exact arithmetic, where ``a_i`` and ``|b_i|²`` are rational
+    functions of point values (no integral): the ray's point values are ``x* + λ(ψ − x*)`` with
+    ``ψ``'s floats read as the rationals they are, so both are rational functions of ``λ``."""
+    feats = model.features
+    an, b2 = model.numeric(a), sp.expand(model.numeric(bnorm) ** 2)
+    syms = [x for x in feats.symbols() if x in an.free_symbols | b2.free_symbols]
+    if any(not isinstance(feats.feature(x), StateFeature | DelayFeature) for x in syms):
+        return None
+    if not (an.is_rational_function(*syms) and b2.is_rational_function(*syms)):
+        return None
+    centre = [model.numeric(e) for sub in model.subsystems for e in sub.equilibrium]
+    index = {st: j for j, st in enumerate(model.states)}
+    lam = sp.Symbol("lambda", positive=True)
+    subs = {}
+    for x in syms:
+        f = feats.feature(x)
+        theta = 0.0 if isinstance(f, StateFeature) else -float(f.tau)
+        j = index[f.state]
+        v = sp.Rational(float(hist.value_at(theta)[0, j]))
+        subs[x] = centre[j] + lam * (v - centre[j])
+    try:
+        la = _exact_leading(an.xreplace(subs), lam)
+        lb = _exact_leading(b2.xreplace(subs), lam, half=True)
+    except (sp.PolynomialError, sp.GeneratorsNeeded, ValueError, TypeError):
+        return None
+    return _combine(la, lb)
+
+
+def _combine(la: Leading, lb: Leading) -> RayLimit:
     if la.kind == "zero" or (la.kind == "power" and la.coef is not None and la.coef < 0):
         return RayLimit("zero", 0.0, la, lb)
     if la.kind == "unknown" or lb.kind == "unknown":
@@ -251,6 +289,26 @@ def ray_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLim
     return RayLimit("zero", 0.0, la, lb)
 
 
+def ray_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLimit:
+    """``lim_{λ→0⁺} r_i`` along ``x* + λ(ψ − x*)``, ``ψ = hist`` (one history; module docstring;
+    ``x*`` the model's exact equilibrium): exact where :func:`_exact_limit` applies, else from
+    the leading orders of 140-digit evaluations."""
+    exact = _exact_limit(model, a, bnorm, hist)
+    if exact is not None:
+        return exact
+    ray = _Ray(model, {"a": a, "b": bnorm}, hist)
+    rows: dict[str, list[list[mpmath.mpf]]] = {"a": [], "b": []}
+    rules = (_rule_for(ray.degree),) if ray.polynomial else _RULES
+    for degree in rules:
+        got = [ray.values(lam, _DPS, degree) for lam in RAY_LAMBDAS]
+        for k, row in rows.items():
+            row.append([g[k] for g in got])
+    precise = ray.values(RAY_LAMBDAS[-1], _DPS + _EXTRA, rules[-1])
+    with mpmath.workdps(_DPS + _EXTRA):
+        la, lb = _leading(rows["a"], precise["a"]), _leading(rows["b"], precise["b"])
+    return _combine(la, lb)
+
+
 @dataclass(frozen=True)
 class FamilyVerdict:
     """What the rays of a few shell histories say about Def. 5 (:func:`dscp_family`).
@@ -261,6 +319,8 @@ class FamilyVerdict:
 
     falsified: bool
     reason: str
+    #: some ray's limit is > 0 or +∞, not confirmed on its history: never a pass either
+    blocked: bool = False
     limit: RayLimit | None = None
     epsilon: float | None = None
     index: int | None = None
@@ -272,7 +332,7 @@ def dscp_family(model: Model, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr, candid
     """Def. 5 falsified only along a family ``φ_λ → x*`` on which ``r_i ≥ ε`` is shown: the ray
     of a candidate whose leading orders give ``lim r_i > 0`` (:func:`ray_limit`), with the
     candidate itself re-evaluated independently (40 digits) above ``ε = lim/2`` (1 for +∞)."""
-    said = []
+    said, blocked = [], False
     for i, h in enumerate(candidates):
         try:
             lim = ray_limit(model, a, bnorm, h)
@@ -287,7 +347,8 @@ def dscp_family(model: Model, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr, candid
         # relative tolerance only: the terms are ~‖φ − x*‖² ≪ abs_tol in the small shells
         re = reevaluate(model, margin, sc, h, replace(settings, abs_tol=0.0))
         if re.violated:
-            return FamilyVerdict(True, lim.text(), lim, eps, i, re)
+            return FamilyVerdict(True, lim.text(), limit=lim, epsilon=eps, index=i, reevaluation=re)
+        blocked = True
         said.append(f"ray {i + 1}: {lim.text()}, but its history was not confirmed above ε = {eps:.3g} "
                     f"({re.detail})")
-    return FamilyVerdict(False, "; ".join(said) or "no history to follow")
+    return FamilyVerdict(False, "; ".join(said) or "no history to follow", blocked)

@@ -48,7 +48,7 @@ from certify.conditions.base import (
     relative_violation,
 )
 from certify.conditions.reeval import point_variables, reevaluate
-from certify.conditions.rules import is_zero
+from certify.conditions.rules import class_k_defect, is_zero
 from certify.conditions.verdict import (
     SAMPLED_WORDS,
     Findings,
@@ -392,6 +392,8 @@ class BarrierDecrease(_BarrierCondition):
         inside = self._interior_mask(out, B)
         m = np.where(inside, m, np.inf)  # outside Int(S): not in the domain
         if self.unbounded_bite:
+            if B == 0:  # an empty batch (an empty domain): nothing to reshape
+                return np.zeros(0), np.zeros(0)
             A = out["A"].reshape(B, -1)
             with np.errstate(all="ignore"):
                 on_set = np.linalg.norm(A, axis=1) <= 1e-10 * (1.0 + np.abs(s))
@@ -567,6 +569,12 @@ class BarrierBounds(_BarrierCondition):
         return interior_samples(self.model, n, rng)
 
     def check(self, settings: CheckSettings) -> ConditionResult:
+        bar = self.model.barrier(self.subject)
+        for name, alpha in (("α1", bar.alpha1), ("α2", bar.alpha2)):
+            why = None if alpha is None else class_k_defect(self.model, alpha, name)
+            if why is not None:  # Def. 6(i) with these α's is false as stated
+                return self._result("falsified", 0, None, f"falsified: the given {why}; Def. 6(i) asks for "
+                                    "α1, α2 of class K", {"violation": why})
         res = super().check(settings)
         if self.given or res.status != "passed":
             return res

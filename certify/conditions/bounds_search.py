@@ -11,7 +11,9 @@ around ``x*`` of the radii the sampler uses:
 * ``V_i ≤ α2(‖φ_i − x*‖)`` on histories with values in a box of Euclidean radius ``r``
   around ``x*`` in the output coordinates, where ``‖φ_i − x*‖ ≤ r``, so a history with
   ``V_i > α2(r)`` violates the bound when ``α2`` is nondecreasing (Def. 4: class K∞).  The
-  caller evaluates the history's own sup norm, so a candidate is never trusted, only tried.
+  radii: the sampler's shells, a log grid and where ``α2(r)/r²`` or ``α2(r)/r`` has a local
+  minimum (a finite set: a dip of α2 between them is not searched).  The caller evaluates the
+  history's own sup norm, so a candidate is never trusted, only tried.
 """
 
 from __future__ import annotations
@@ -29,17 +31,41 @@ from certify.search.feature_space import FS_ITERATIONS, guarded_search, has_inte
 __all__ = ["bounds_candidates"]
 
 
-def _boxes(model: Model, x_star: np.ndarray, out_idx: Sequence[int]
-           ) -> list[tuple[float | None, tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]]:
-    """``(r, box for α1, box for α2)``: the region (``r`` its largest distance from ``x*`` in
-    the output coordinates) and the sampler's shells ``x* ± r``; the α2 box keeps the output
-    coordinates within Euclidean radius ``r``."""
+#: radii of the α2 search besides the sampler's shells: a log grid out to the region's corner
+#: and the local minima of α2(r)/r² and α2(r)/r there (where a slowly growing α2 dips)
+_A2_GRID, _A2_DIPS = 12, 8
+
+
+def _a2_radii(model: Model, alpha2: sp.Expr | None, rmax: float) -> list[float]:
+    if alpha2 is None:
+        return []
+    grid = np.geomspace(1e-3, max(rmax, 10.0), 600)
+    out = list(np.geomspace(1e-3, max(rmax, 10.0), _A2_GRID))
+    fn = sp.lambdify([S], model.numeric(alpha2), "numpy")
+    with np.errstate(all="ignore"):
+        a = np.broadcast_to(np.asarray(fn(grid), float), grid.shape)
+    for p in (2, 1):
+        g = a / grid**p
+        dips = np.flatnonzero((g[1:-1] < g[:-2]) & (g[1:-1] <= g[2:])) + 1
+        out += list(grid[dips[np.argsort(g[dips])][:_A2_DIPS]])
+    return sorted({float(r) for r in out})
+
+
+_Box = tuple[np.ndarray, np.ndarray]
+
+
+def _boxes(model: Model, x_star: np.ndarray, out_idx: Sequence[int], alpha2: sp.Expr | None = None
+           ) -> list[tuple[float, _Box | None, _Box]]:
+    """``(r, box for α1 or None, box for α2)``: the region (``r`` its largest distance from ``x*``
+    in the output coordinates), the sampler's shells ``x* ± r`` and, for α2 only, the radii of
+    :func:`_a2_radii`; the α2 box keeps the output coordinates within Euclidean radius ``r``."""
     lo, hi = region_box(model)
     k = max(1, len(out_idx))
     idx = list(out_idx)
     far = np.maximum(np.abs(lo[idx] - x_star[idx]), np.abs(hi[idx] - x_star[idx]))
-    out = []
-    for r in (None, *BOUNDS_SHELLS):
+    out: list = []
+    extra = [r for r in _a2_radii(model, alpha2, float(np.linalg.norm(far))) if r not in BOUNDS_SHELLS]
+    for r in (None, *BOUNDS_SHELLS, *extra):
         if r is None:
             box = (lo.copy(), hi.copy())
             radius = float(np.linalg.norm(far))
@@ -50,7 +76,7 @@ def _boxes(model: Model, x_star: np.ndarray, out_idx: Sequence[int]
         if r is not None:  # x* ± r/√k in every output coordinate: Euclidean radius ≤ r
             lo2[idx] = x_star[idx] - r / np.sqrt(k)
             hi2[idx] = x_star[idx] + r / np.sqrt(k)
-        out.append((radius, box, (lo2, hi2)))
+        out.append((radius, None if r in extra else box, (lo2, hi2)))
     return out
 
 
@@ -67,8 +93,8 @@ def bounds_candidates(model: Model, x_star: np.ndarray, out_idx: Sequence[int], 
     evidence: list[dict] = []
     kw = {"starts": starts, "iterations": min(FS_ITERATIONS, iterations)}
     a2 = None if alpha2 is None else model.numeric(alpha2)
-    for radius, box1, box2 in _boxes(model, x_star, out_idx):
-        if lower is not None and alpha1 is not None:
+    for radius, box1, box2 in _boxes(model, x_star, out_idx, alpha2):
+        if lower is not None and alpha1 is not None and box1 is not None:
             hist, ev = guarded_search(model, lower, scale + sp.Abs(lower - V), rng, box=box1, **kw)
             evidence.append(ev)
             if hist is not None:

@@ -24,7 +24,7 @@ import numpy as np
 import sympy as sp
 
 from certify.conditions import catalogue
-from certify.conditions.asymptotics import dscp_family
+from certify.conditions.asymptotics import dscp_family, ray_limit
 from certify.conditions.base import (
     CheckSettings,
     Condition,
@@ -47,6 +47,7 @@ from certify.conditions.rules import (
     bounds_radial_growth,
     bounds_sphere_points,
     bounds_strata,
+    class_k_defect,
     decrease_falsified_text,
     deviation_norm,
     dscp_curve_text,
@@ -486,6 +487,9 @@ class DSCPCondition(_LyapunovCondition):
         r = [float(self.effort(x, settings)[0]) for x in seq]
         if not all(v > eps for v in r):  # NaN fails, +inf (b_i = 0 < a_i) passes
             return None
+        lim = ray_limit(self.model, self.a, self.bnorm, h)  # the limit decides, not a few members
+        if not (lim.status == "infinite" or (lim.status == "positive" and (lim.value or 0.0) > eps)):
+            return None
         mexpr, sexpr = self.margin_expr()
         re = reevaluate(self.model, mexpr, sexpr, seq[-1], replace(settings, abs_tol=0.0))
         if not re.violated:
@@ -496,7 +500,7 @@ class DSCPCondition(_LyapunovCondition):
                                      {"reevaluation": re.detail, "epsilon": eps, "ray_norm_r": txt})
         return self._result("falsified", len(seq), re.hp_margin,
                             f"falsified: along x* + λ(φ − x*) the min-norm effort stays above ε = {eps:g} "
-                            f"as ‖φ − x*‖ → 0 (‖φ‖:r_i = {txt}), so no δ works for this ε "
+                            f"as ‖φ − x*‖ → 0 (‖φ‖:r_i = {txt}; {lim.text()}), so no δ works for this ε "
                             f"({re.detail})", cex)
 
     def check(self, settings: CheckSettings) -> ConditionResult:
@@ -540,13 +544,16 @@ class DSCPCondition(_LyapunovCondition):
                                 f"inconclusive: r_i is NaN on {nan_total} of {total} histories; "
                                 f"sup r(δ) = {txt}", None, ev)
         verdict = dscp_verdict(curve)
-        if verdict.status == "passed":
-            return self._result("passed", total, -float(curve[-1]),
-                                f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] falls towards 0 "
-                                f"({total} histories, {iters} search steps per shell): {txt}", None, ev)
-        # falsified only along a family where the limit is shown (Def. 5 is a limit statement)
-        fam = dscp_family(model, self.a, self.bnorm, self.terms.scale, worst_h[::-1][:3], settings)
+        # falsified only along a family where the limit is shown (Def. 5 is a limit statement);
+        # a curve that passes is still followed along its worst ray: it may bend below 10⁻⁸
+        fam = dscp_family(model, self.a, self.bnorm, self.terms.scale,
+                          worst_h[::-1][:1 if verdict.status == "passed" else 3], settings)
         ev["rays"] = fam.reason
+        if verdict.status == "passed" and not fam.falsified and not fam.blocked:
+            return self._result("passed", total, -float(curve[-1]),
+                                f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] falls towards 0 at the rate "
+                                f"of a pass ({total} histories, {iters} search steps per shell): {txt}; "
+                                f"along the worst ray: {fam.reason}", None, ev)
         if fam.falsified:
             re, k = fam.reevaluation, len(DSCP_DELTAS) - 1 - (fam.index or 0)
             assert re is not None
@@ -559,6 +566,10 @@ class DSCPCondition(_LyapunovCondition):
                 f"[{DSCP_DELTAS[k] / 10:.0e}, {DSCP_DELTAS[k]:.0e}]: {fam.reason}; ψ itself needs |u| > "
                 f"ε = {fam.epsilon:.3g} ({re.detail}), so for this ε no δ works; sup r(δ) = {txt} "
                 "(inf: b_i = 0 < a_i)", cex, ev)
+        if verdict.status == "passed":  # blocked by a ray whose limit is > 0
+            return self._result("inconclusive", total, -curve[-1],
+                                f"inconclusive: sup r(δ) = {txt} falls, but along a worst ray the effort "
+                                f"tends to a positive limit ({fam.reason})", None, ev)
         if verdict.status == "bounded":
             return self._result("inconclusive", total, -curve[-1],
                                 f"inconclusive: sup r(δ) = {txt} looks bounded away from 0, but no family "
@@ -626,6 +637,11 @@ class BoundsCondition(_LyapunovCondition):
                        {k: np.concatenate([x.points[k] for x in hs]) for k in keys})
 
     def check(self, settings: CheckSettings) -> ConditionResult:
+        for name, alpha in (("α1", self.alpha1), ("α2", self.alpha2)):
+            why = None if alpha is None else class_k_defect(self.model, alpha, name)
+            if why is not None:  # Def. 4(i) with these α's is false as stated
+                return self._result("falsified", 0, None, f"falsified: the given {why}; Def. 4(i) asks for "
+                                    "α1, α2 of class K∞", None, {"violation": why})
         rng = settings.rng(self.id)
         hist = self._samples(settings, rng)
         res, msgs, worst, unconfirmed = self._scan(hist, settings)
@@ -645,8 +661,7 @@ class BoundsCondition(_LyapunovCondition):
                 if res is not None:
                     return replace(res, message=res.message + " (a history of the feature-space search)",
                                    evidence={**res.evidence, "feature_space": fs_ev})
-                n += extra.batch
-                worst, unconfirmed = min(worst, w2), unconfirmed + u2
+                worst, unconfirmed = min(worst, w2), unconfirmed + u2  # ``n`` counts samples only
         if unconfirmed:  # a sampled violation that is neither confirmed nor explained: not a pass
             return self._result("inconclusive", n, worst,
                                 "inconclusive: float violations not confirmed by independent "

@@ -17,7 +17,7 @@ import numpy as np
 import sympy as sp
 
 from certify.conditions.base import CheckSettings
-from certify.model.system import Model
+from certify.model.system import Model, S
 from certify.numeric.history import History
 
 #: DSCP shells ‖φ − x*‖ ∈ [δ/10, δ] for δ = 10⁰ … 10⁻⁸.
@@ -235,3 +235,33 @@ def decrease_falsified_text(re: Any, on_set: bool, where: str = "") -> str:
     on = " on {b_i = 0}" if on_set else ""
     return (f"falsified: inf_u(a_i + b_i u) = {-re.hp_margin:.6g} > 0{on} "
             f"(tolerance {re.tolerance:.3g}){where}; {re.detail}")
+
+
+#: where a given α is checked to be of class K: 0 and a log grid of [10⁻⁸, 10³]
+KINF_GRID = tuple(sp.Rational(10) ** sp.Rational(k, 8) for k in range(-64, 25))
+
+
+def class_k_defect(model: Model, alpha: sp.Expr, name: str) -> str | None:
+    """Why the given ``alpha`` (a function of ``s``) is not of class K, or ``None``.
+
+    Def. 4(i) and Def. 6(i) ask for α's of class K∞: ``α(0) = 0`` and strictly increasing.
+    Checked at ``s = 0`` exactly and on a log grid of ``[10⁻⁸, 10³]`` in 40 digits (an α that
+    dips between grid points is not caught; unboundedness cannot be shown by a finite grid).
+    """
+    a = model.numeric(alpha)
+    s = S
+    if S not in a.free_symbols:
+        return f"{name} = {sp.sstr(a)} is constant, not of class K"
+    at0 = sp.simplify(a.xreplace({s: sp.Integer(0)}))
+    if at0 != 0:
+        return f"{name}(0) = {sp.sstr(at0)} ≠ 0: not of class K"
+    prev_s, prev = sp.Integer(0), sp.Integer(0)
+    for x in KINF_GRID:
+        v = a.xreplace({s: x}).evalf(40)
+        if not v.is_real or not v.is_finite:
+            return f"{name}({sp.N(x, 6)}) = {v} is not a finite real number"
+        if v <= prev:
+            return (f"{name} is not increasing: {name}({sp.N(x, 6)}) = {sp.N(v, 10)} ≤ "
+                    f"{name}({sp.N(prev_s, 6)}) = {sp.N(prev, 10)} (40 digits): not of class K")
+        prev_s, prev = x, v
+    return None

@@ -459,15 +459,15 @@ def branches(model: Model, exprs: Sequence[sp.Expr], *, limit: int = 32) -> list
 
     Each ``e_k`` (parameters substituted) is put over a common denominator and its numerator
     factored over the rationals; a zero of the denominator is not a zero of ``e_k``.  Factors
-    that cannot vanish (constants) are dropped.  More than ``limit`` branches: the unfactored
-    set, one branch (the caller says so).
+    that cannot vanish (constants, factors with no real zero such as ``x² + 1``) are dropped.
+    More than ``limit`` branches: the unfactored set, one branch (the caller says so).
     """
     per: list[list[sp.Expr]] = []
     for e in exprs:
         num = sp.fraction(sp.together(model.numeric(e)))[0]
         try:
             _, fl = sp.factor_list(sp.expand(num, power_exp=False, log=False, deep=False))
-            fs = [f for f, _ in fl if f.free_symbols]
+            fs = [f for f, _ in fl if f.free_symbols and not _never_zero(f)]
         except (sp.PolynomialError, sp.GeneratorsNeeded, NotImplementedError, ValueError):
             fs = [num]
         per.append(fs or [num])
@@ -479,6 +479,19 @@ def branches(model: Model, exprs: Sequence[sp.Expr], *, limit: int = 32) -> list
         if len(out) > limit:
             return [tuple(sp.sympify(e) for e in exprs)]
     return out
+
+
+def _never_zero(f: sp.Expr) -> bool:
+    """A factor with no real zero (``x² + 1``; the model's symbols are real): its branch is empty."""
+    if f.is_positive or f.is_negative:
+        return True
+    syms = list(f.free_symbols)
+    if len(syms) == 1:
+        try:
+            return sp.Poly(f, syms[0]).count_roots() == 0
+        except (sp.PolynomialError, NotImplementedError):
+            return False
+    return False
 
 
 def _eliminate(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symbol]

@@ -15,7 +15,9 @@ history, which is then re-evaluated independently
 Reproducibility: each round uses ``@seed(seed + round)`` and ``database=None``.  With
 ``examples`` set, the run is exactly that many examples per condition (same seed ⇒
 same result on any machine); ``seconds`` alone is a deadline between rounds, so the
-number of rounds (reported) depends on the machine.
+number of rounds (reported) depends on the machine; deriving the conditions counts against
+``seconds``, each condition gets its share of what is left, and conditions reached after the
+budget is spent are listed as not fuzzed (a round, once started, finishes).
 """
 
 from __future__ import annotations
@@ -157,10 +159,15 @@ def fuzz(model: Model, *, seconds: float = 30.0, examples: int | None = None, se
     if examples is not None and (not isinstance(examples, int) or examples < 1):
         raise UsageError(f"examples={examples!r} must be a positive integer")
     check = settings_ or CheckSettings(seed=seed)
+    start = time.monotonic()  # deriving the conditions is part of the budget
+    end = start + seconds
     conds = fuzzable_conditions(model)
-    start = time.monotonic()
     out = []
     for k, c in enumerate(conds):
-        share = start + seconds * (k + 1) / max(len(conds), 1)
+        now = time.monotonic()
+        if examples is None and now >= end:  # the budget is spent: say so instead of overrunning it
+            out.append(FuzzOutcome(c.id, 0, 0, None, None, None, "not fuzzed: the time budget was spent"))
+            continue
+        share = now + (end - now) / (len(conds) - k)  # what is left, shared by the rest
         out.append(_fuzz_one(model, c, examples=examples, deadline=share, seed_=seed, check=check))
     return FuzzReport(model.name, seed, tuple(out))

@@ -11,6 +11,7 @@ import sympy as sp
 
 from certify.conditions import rules, verdict
 from certify.conditions.base import CheckSettings, ConditionResult, history_counterexample
+from certify.conditions.bounds_search import bounds_candidates
 from certify.conditions.local import arrays, common
 from certify.conditions.reeval import history_features_mp, reevaluate
 from certify.model.system import S
@@ -138,6 +139,9 @@ class Bounds:
         budget = common.Budget()
         renames = common.rename_cache(st)
         veq_mp: dict[bytes, sp.Expr] = {}
+        kdefect = next((why for nm, a in (("α1", alpha1), ("α2", alpha2)) if a is not None
+                        for why in [rules.class_k_defect(st.nbhd, a, nm)] if why is not None), None)
+        fs = _ClassSearch(st, settings, alpha1, alpha2, vscale)
         out = []
         for k, name in enumerate(st.instances):
             n = int(o["rows"][k])
@@ -200,6 +204,20 @@ class Bounds:
                         names = common.feature_names(model, st, k, fsyms, renames)
                     at = rules.where_text(names, o["min_F"][k, c, 0])
                     msgs.append(f"min {label} = {rules.fmt(float(vals[0]))} at {at}")
+            if res is None and kdefect is not None:
+                res = result("falsified", n, None, f"falsified: the given {kdefect}; Def. 4(i) asks for α1, "
+                             "α2 of class K∞", None, {"violation": kdefect})
+            fs_ev = None
+            if res is None and settings.search and (alpha1 is not None or alpha2 is not None):
+                hit, fs_ev, fs_unconfirmed = fs.search(k)
+                unconfirmed += fs_unconfirmed
+                if hit is not None:
+                    re, nbm_k, msg = hit
+                    cex = history_counterexample(nbm_k, re.history, re.fine_margin, re.hp_margin, re.features,
+                                                 {"reevaluation": re.detail})
+                    res = result("falsified", n, re.hp_margin,
+                                 msg + " (a history of the feature-space search of its class)",
+                                 common.rename_cex(cex, model, st, k, renames), {"feature_space": fs_ev})
             if res is None and unconfirmed:
                 res = result("inconclusive", n, worst, "inconclusive: float violations not confirmed by "
                              f"independent re-evaluation: {'; '.join(unconfirmed[:2])}")
@@ -273,3 +291,52 @@ class Bounds:
                                  + "; ".join(msgs + extra))
             out.append(res)
         return out
+
+
+class _ClassSearch:
+    """The feature-space search of Def. 4(i) with given α's
+    (:func:`certify.conditions.bounds_search.bounds_candidates`), once per class of instances
+    with the same per-index parameter values and region box (the same statement up to renaming)."""
+
+    def __init__(self, st, settings: CheckSettings, alpha1, alpha2, vscale):
+        self.st, self.settings = st, settings
+        self.alpha1, self.alpha2, self.vscale = alpha1, alpha2, vscale
+        self.done: dict[tuple, tuple] = {}
+
+    def search(self, k: int):
+        """``(hit, evidence, unconfirmed)``; ``hit = (re-evaluation, instance model, message)``."""
+        st = self.st
+        key = (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
+        if key not in self.done:
+            self.done[key] = self._run(k, key)
+        return self.done[key]
+
+    def _run(self, k: int, key: tuple):
+        st, settings, lt = self.st, self.settings, self.st.terms
+        nbm = common.instance_model(st, k)
+        x_star = st.x_star[k]  # the own output coordinates
+        hist, ev = bounds_candidates(
+            nbm, st.x_eq[k], st.own_output, V=lt.V, scale=self.vscale, lower=st.exprs.get("lo"),
+            alpha1=self.alpha1, alpha2=self.alpha2,
+            rng=settings.rng(f"local bounds/{st.representative}/{key!r}"),
+            starts=settings.search_starts, iterations=settings.search_iterations)
+        unconfirmed: list[str] = []
+        if hist is None:
+            return None, ev, unconfirmed
+        for i in range(hist.batch):
+            h = hist[[i]]
+            tries = []
+            if self.alpha1 is not None:
+                tries.append((st.exprs["lo"], "V_i − α1(|φ_i(0)−x*|)"))
+            if self.alpha2 is not None:
+                N = sp.Float(float(rules.deviation_norm(h, st.own_output, x_star)[0]), 30)
+                tries.append((self.alpha2.xreplace({S: N}) - lt.V,
+                              f"α2(‖φ_i−x*‖) − V_i at ‖φ_i−x*‖ = {float(N):.6g}"))
+            for expr, label in tries:
+                re = reevaluate(nbm, expr, self.vscale, h, settings)
+                if re.violated:
+                    msg = f"falsified: {label} = {re.hp_margin:.6g} < 0 ({re.detail})"
+                    return (re, nbm, msg), ev, unconfirmed
+                if re.fine_margin < -re.tolerance:
+                    unconfirmed.append(f"{label} = {re.fine_margin:.3g} (feature-space search; {re.detail})")
+        return None, ev, unconfirmed

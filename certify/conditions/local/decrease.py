@@ -7,9 +7,10 @@ import numpy as np
 from certify.conditions import rules, verdict
 from certify.conditions.base import CheckSettings, ConditionResult, history_counterexample
 from certify.conditions.local import arrays, common
-from certify.conditions.reeval import reevaluate
+from certify.conditions.reeval import point_variables, reevaluate
 from certify.search.batched import SEARCH_STEPS
 from certify.search.engine import BatchedEvolution, falsify
+from certify.search.feature_space import FS_ITERATIONS, feature_space_text, guarded_search, unsearched_verdict
 
 
 # --------------------------------------------------------------------------- mclf.decrease
@@ -100,6 +101,7 @@ class Decrease:
                 viol.setdefault(int(k), []).append(r)
         budget = common.Budget()
         renames = common.rename_cache(st)
+        fs = _ClassSearch(st, settings)
         out = []
         for k, name in enumerate(st.instances):
             samples = int(o["valid"][k])
@@ -136,6 +138,21 @@ class Decrease:
                 return result("falsified", samples, low, text, cex), re.detail
 
             res, details = verdict.confirm_first(rows, attempt)
+            fs_ev = None
+            if res is None and settings.search:
+                hit, fs_ev, fs_unconfirmed = fs.search(k)
+                if hit is not None:
+                    re, nbm_k = hit
+                    cex = history_counterexample(nbm_k, re.history, float(re.fine_margin), re.hp_margin,
+                                                 re.features, {"reevaluation": re.detail})
+                    res = result("falsified", samples, min(re.hp_margin, worst if worst is not None
+                                                           else re.hp_margin),
+                                 rules.decrease_falsified_text(
+                                     re, bool(st.constraint), f" on a history of the neighbourhood ({nb}), "
+                                     "found by the feature-space search"),
+                                 common.rename_cex(cex, model, st, k, renames))
+                    ev["feature_space"] = fs_ev
+                unconfirmed += fs_unconfirmed
             if res is None:
                 unconfirmed += details
                 pf = int(o["projfail"][k])
@@ -152,7 +169,60 @@ class Decrease:
                     passed=(f"passed: {samples} histories of the neighbourhood ({nb}) on {st.domain}"
                             f"{search}; worst margin {rules.fmt(worst)}; worst relative margin m/scale = "
                             f"{rules.fmt(float(o['wrel'][k]))}{proj}" if worst is not None else ""))
+                if fs_ev is not None:
+                    ev["feature_space"] = fs_ev
+                    if status == "passed":
+                        message += feature_space_text(fs_ev)
+                    status, message = unsearched_verdict(status, message, fs_ev)
                 res = result(status, samples, worst if samples else None, message)
             out.append(res)
         return out
+
+
+class _ClassSearch:
+    """The feature-space search (:func:`certify.search.feature_space.search_feature_space`) of
+    eq. (5) for the instances of a structure, once per class of instances with the same
+    per-index parameter values and region box: the same margin over the same achievable set,
+    up to renaming, so the same search (its histories in the representative's names)."""
+
+    def __init__(self, st, settings: CheckSettings):
+        self.st, self.settings = st, settings
+        self.done: dict[tuple, tuple] = {}
+
+    def search(self, k: int):
+        """``(hit, evidence, unconfirmed)``: ``hit = (re-evaluation, instance model)`` of a
+        confirmed violation, or ``None``."""
+        st = self.st
+        key = (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
+        if key not in self.done:
+            self.done[key] = self._run(k, key)
+        return self.done[key]
+
+    def _run(self, k: int, key: tuple):
+        st, settings = self.st, self.settings
+        nbm = common.instance_model(st, k)
+        rng = settings.rng(f"{self.__class__.__name__}/{st.representative}/{key!r}")
+        hist, ev = guarded_search(nbm, st.margin, st.scale, rng, constraint=st.constraint,
+                                  box=(st.lo[k], st.hi[k]), starts=settings.search_starts,
+                                  iterations=min(FS_ITERATIONS, settings.search_iterations))
+        unconfirmed: list[str] = []
+        if hist is None:
+            return None, ev, unconfirmed
+        moved = point_variables(nbm, st.constraint) if st.constraint else ()
+        own = tuple(nbm.features.states[s] for s in st.own_states) if st.constraint else ()
+        x_eq = st.x_eq[k]
+        for i in range(hist.batch):
+            h = hist[[i]]
+            for variables in dict.fromkeys((own, moved)):
+                re = reevaluate(nbm, st.margin, st.scale, h, settings, constraint=st.constraint,
+                                variables=variables)
+                if re.violated:
+                    break
+            dev = np.concatenate([np.abs(re.history.left - x_eq[None, :, None]).ravel(),
+                                  *(np.abs(v - x_eq[None, :]).ravel() for v in re.history.points.values())])
+            if re.violated and dev.max() > 0:  # φ ≠ x*: in the domain of (5)
+                return (re, nbm), ev, unconfirmed
+            if not re.violated and re.fine_margin < -re.tolerance:  # neither confirmed nor explained
+                unconfirmed.append(f"{re.fine_margin:.3g} (feature-space search; {re.detail})")
+        return None, ev, unconfirmed
 

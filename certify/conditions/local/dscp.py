@@ -156,6 +156,7 @@ class DSCP:
         per, iters = self.per(settings), self.iters(settings)
         budget = common.Budget()
         renames = common.rename_cache(st)
+        rays: dict[tuple, tuple | None] = {}
         out = []
         for k, name in enumerate(st.instances):
             cv = o["curve"][k]
@@ -174,21 +175,30 @@ class DSCP:
                                   f"{total} histories; sup r(δ) = {txt}"))
                 continue
             verdict = rules.dscp_verdict(curve)  # DSCPCondition's rule on the curve
-            if verdict.status == "passed":
+            # the worst ray of the class (same per-index values and box): a curve that passes may
+            # still bend below 10⁻⁸, and one that does not is falsified only along a family
+            key = (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
+            if key not in rays:
+                if not budget.take():
+                    rays[key] = None
+                else:
+                    nbm = common.instance_model(st, k)
+                    h = arrays.hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")},
+                                       st.edges, st.instants)
+                    rays[key] = (nbm, dscp_family(nbm, st.exprs["a"], st.exprs["bn"], lt.scale, [h],
+                                                  settings))
+            got = rays[key]
+            if got is None:
+                out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt}; "
+                                  f"the worst ray was not followed ({budget.reason})"))
+                continue
+            nbm, fam = got
+            if verdict.status == "passed" and not fam.falsified and not fam.blocked:
                 out.append(result("passed", total, -float(cv[-1]),
                                   f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] of the neighbourhood ({nb}) "
-                                  f"falls towards 0 ({total} histories, {iters} search steps per shell): "
-                                  f"{txt}"))
+                                  f"falls towards 0 at the rate of a pass ({total} histories, {iters} search "
+                                  f"steps per shell): {txt}; along the worst ray of its class: {fam.reason}"))
                 continue
-            if not budget.take():
-                out.append(result("inconclusive", total, -curve[-1], f"inconclusive: sup r(δ) = {txt} "
-                                  f"does not fall at the rate of a pass; {budget.reason}"))
-                continue
-            nbm = common.instance_model(st, k)
-            h = arrays.hist_of({n: o[f"last_{n}"][[k]] for n in ("left", "right", "points")}, st.edges,
-                               st.instants)
-            # falsified only along a family where the limit is shown, as DSCPCondition
-            fam = dscp_family(nbm, st.exprs["a"], st.exprs["bn"], lt.scale, [h], settings)
             if fam.falsified:
                 re = fam.reevaluation
                 assert re is not None
@@ -198,11 +208,14 @@ class DSCP:
                 cex = common.rename_cex(cex, model, st, k, renames)
                 out.append(result(
                     "falsified", total, -curve[-1],
-                    f"falsified: along φ_λ = x* + λ(ψ − x*), ψ the worst history of the neighbourhood ({nb}) "
-                    f"at ‖φ − x*‖ ≤ 1e-8: {fam.reason}; ψ itself needs |u| > ε = {fam.epsilon:.3g} "
-                    f"({re.detail}), so for this ε no δ works; sup r(δ) = {txt} (inf: b_i = 0 < a_i)", cex))
+                    f"falsified: along φ_λ = x* + λ(ψ − x*), ψ the worst history at ‖φ − x*‖ ≤ 1e-8 of a "
+                    f"neighbourhood of this class ({nb}): {fam.reason}; ψ itself needs |u| > ε = "
+                    f"{fam.epsilon:.3g} ({re.detail}), so for this ε no δ works; sup r(δ) = {txt} "
+                    "(inf: b_i = 0 < a_i)", cex))
                 continue
-            why = ("looks bounded away from 0, but no family shows it" if verdict.status == "bounded" else
+            why = ("falls, but along a worst ray the effort tends to a positive limit"
+                   if verdict.status == "passed" else
+                   "looks bounded away from 0, but no family shows it" if verdict.status == "bounded" else
                    "neither falls at the rate of a pass nor stays bounded away from 0")
             out.append(result("inconclusive", total, -curve[-1],
                               f"inconclusive: sup r(δ) = {txt} {why} ({fam.reason})"))
