@@ -26,7 +26,6 @@ identical ``--json`` documents, ``certify-result/1``).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from certify import _json as strict_json
 from certify._api import check
 from certify.cli.args import (
     add_dask_arguments,
@@ -167,5 +167,5 @@ def run(args: argparse.Namespace) -> int:
         report = check(model, settings, **kw)
     render_table(report, Console(width=max(Console().width, 160)))
     if args.json:
-        Path(args.json).write_text(json.dumps(report.to_json(), indent=2, ensure_ascii=False) + "\n")
+        strict_json.write(args.json, report.to_json(), indent=2, ensure_ascii=False)
     return report.exit_code

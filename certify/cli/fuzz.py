@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
+from certify import _json as strict_json
 from certify.cli.args import add_model_arguments, load_from_args
 from certify.search.fuzz import fuzz
 
@@ -32,5 +32,5 @@ def run(args: argparse.Namespace) -> int:
             print(f"    {o.result.message}")
     if args.json_path:
         with open(args.json_path, "w", encoding="utf-8") as fh:
-            json.dump(rep.to_json(), fh, indent=2)
+            strict_json.dump(rep.to_json(), fh, indent=2)
     return rep.exit_code

@@ -12,11 +12,11 @@ Exit codes: 0 at least one crossing was bracketed, 3 none found on the scan.
 from __future__ import annotations
 
 import argparse
-import json
 
 from rich.console import Console
 from rich.table import Table
 
+from certify import _json as strict_json
 from certify.cli.args import add_model_arguments, load_from_args
 from certify.errors import ModelError, UsageError
 from certify.model.loader import loads_model, parse_overrides
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
                       "stable ends: the spectrum's rightmost root (numerical evidence, not a proof)")
     if args.certificate:
         with open(args.certificate, "w", encoding="utf-8") as fh:
-            json.dump([c.certificate for c in res.crossings], fh, indent=1)
+            strict_json.dump([c.certificate for c in res.crossings], fh, indent=1)
     if args.plot:
         from certify.spectrum.plots import plot_margin  # matplotlib only when a plot is asked for
 

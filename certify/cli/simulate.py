@@ -9,12 +9,12 @@ left the safe set, 2 on bad input.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 from rich.console import Console
 from rich.markup import escape
 
+from certify import _json as strict_json
 from certify.cli.args import add_model_arguments, load_from_args
 from certify.errors import UsageError
 from certify.simulate import REACH_TOLERANCE, simulate
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         res.write(args.out)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(summ, fh, indent=2, default=float)
+        with open(args.json, "w", encoding="utf-8") as fh:
+            strict_json.dump(summ, fh, indent=2, default=float)
     ok = res.trajectory.ok and (summ["safe"] is not False)
     return 0 if ok else 1

@@ -15,11 +15,11 @@ an enclosure failed).
 from __future__ import annotations
 
 import argparse
-import json
 
 from rich.console import Console
 from rich.table import Table
 
+from certify import _json as strict_json
 from certify.cli.args import add_model_arguments, load_from_args
 from certify.errors import UsageError
 from certify.model.loader import parse_overrides
@@ -75,10 +75,10 @@ def run(args: argparse.Namespace) -> int:
         if res.certificate is None:
             raise UsageError("no root with Re λ > 0 could be enclosed: no certificate written")
         with open(args.certificate, "w", encoding="utf-8") as fh:
-            json.dump(res.certificate, fh, indent=1)
+            strict_json.dump(res.certificate, fh, indent=1)
     if args.json_out:
         with open(args.json_out, "w", encoding="utf-8") as fh:
-            json.dump({"model": model.name, **res.to_json()}, fh, indent=1)
+            strict_json.dump({"model": model.name, **res.to_json()}, fh, indent=1)
     if args.plot:
         from certify.spectrum.plots import plot_roots  # matplotlib only when a plot is asked for
 

@@ -173,6 +173,14 @@ class _Builder:
                     self.where("lyapunov", self._table_of("lyapunov", i), "subsystem"),
                 )
             seen.add(ly.subsystem)
+        for i, ly in enumerate(lyap):
+            for j in ly.gamma:
+                if j not in seen:
+                    raise ModelError(
+                        f"gamma names subsystem {j!r}, which has no [[lyapunov]] table: the gain "
+                        f"γ_ij(V_j) of eq. (5) needs V_j; add a [[lyapunov]] with subsystem = {j!r}, "
+                        f"or remove {j!r} from gamma",
+                        f"{self.where('lyapunov', self._table_of('lyapunov', i), 'gamma')}.{j}")
         barriers = self._expand("barrier", spec.barriers, self.barrier, self._rename_barrier)
         sliding = self._expand("sliding", spec.sliding,
                                lambda i, sl: self.sliding(i, sl, lyap, barriers), self._rename_sliding)

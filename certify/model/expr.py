@@ -28,7 +28,7 @@ import sympy as sp
 from certify.errors import ModelError
 from certify.model.features import THETA, FeatureTable
 
-__all__ = ["FUNCTIONS", "ExprContext", "RealRoot", "eval_tree", "exact_number", "parse_constant",
+__all__ = ["FUNCTIONS", "ExprContext", "RealRoot", "clip", "eval_tree", "exact_number", "parse_constant",
            "parse_expr", "parse_tree"]
 
 MAX_LENGTH = 20_000
@@ -36,6 +36,23 @@ MAX_DEPTH = 60
 MAX_EXPONENT = 64
 MAX_MAGNITUDE = sp.Integer(10) ** 300
 _MAX_MAGNITUDE_INT = 10**300
+#: characters of an expression an error message quotes (a generated expression can be 15 kB)
+CLIP = 120
+
+
+def clip(text: str, at: int | None = None) -> str:
+    """``repr(text)`` for a message, cut to about :data:`CLIP` characters around position ``at``
+    (0-based; the middle when not given), saying where the excerpt lies in the whole."""
+    if len(text) <= CLIP:
+        return repr(text) + ("" if at is None else f" (at character {at + 1})")
+    centre = len(text) // 2 if at is None else max(0, min(at, len(text) - 1))
+    lo = max(0, centre - CLIP // 2)
+    hi = min(len(text), lo + CLIP)
+    lo = max(0, hi - CLIP)
+    piece = ("…" if lo else "") + text[lo:hi] + ("…" if hi < len(text) else "")
+    where = f"characters {lo + 1}–{hi} of {len(text)}" if at is None else \
+        f"at character {at + 1} of {len(text)}, excerpt {lo + 1}–{hi}"
+    return f"{piece!r} ({where})"
 
 
 class RealRoot(sp.Function):
@@ -127,7 +144,7 @@ RESERVED = frozenset({*FUNCTIONS, *HISTORY_OPERATORS, "theta", "pi", "s", "V", "
 def exact_number(value: object, where: str) -> sp.Rational:
     """An exact rational from a TOML/Python number (floats via their shortest repr)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ModelError(f"expected a number, got {value!r}", where)
+        raise ModelError(f"expected a number, got {repr(value)[:CLIP]}", where)
     if isinstance(value, float) and not math.isfinite(value):
         raise ModelError(f"{value!r} is not a finite number", where)
     return sp.Rational(repr(value)) if isinstance(value, float) else sp.Integer(value)
@@ -202,6 +219,15 @@ def _did_you_mean(name: str, options: list[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def _offset(text: str, exc: SyntaxError) -> int | None:
+    """The 0-based position in ``text`` of a syntax error (``ast`` counts lines and columns from 1)."""
+    if exc.lineno is None or exc.offset is None:
+        return None
+    lines = text.split("\n")
+    line = min(max(exc.lineno, 1), len(lines))
+    return min(sum(len(x) + 1 for x in lines[:line - 1]) + max(exc.offset - 1, 0), max(len(text) - 1, 0))
+
+
 class _Parser:
     def __init__(self, ctx: ExprContext):
         self.ctx = ctx
@@ -209,19 +235,20 @@ class _Parser:
     def parse(self, text: object) -> sp.Expr:
         ctx = self.ctx
         if isinstance(text, bool) or not isinstance(text, str | int | float):
-            raise ctx.fail(f"expected an expression (a string or a number), got {text!r}")
+            raise ctx.fail(f"expected an expression (a string or a number), got {repr(text)[:CLIP]}")
         if isinstance(text, int | float):
             return exact_number(text, ctx.where)
         if len(text) > MAX_LENGTH:
             raise ctx.fail(f"expression is {len(text)} characters long; the limit is {MAX_LENGTH}")
         if not text.strip():
             raise ctx.fail("expression is empty")
+        stripped = text.strip()
         try:
-            tree = ast.parse(text.strip(), mode="eval")
+            tree = ast.parse(stripped, mode="eval")
         except SyntaxError as exc:
-            raise ctx.fail(f"cannot parse {text!r}: {exc.msg}") from None
+            raise ctx.fail(f"cannot parse {clip(stripped, _offset(stripped, exc))}: {exc.msg}") from None
         except (RecursionError, MemoryError, ValueError):
-            raise ctx.fail(f"cannot parse {text!r}: too deeply nested") from None
+            raise ctx.fail(f"cannot parse {clip(stripped)}: too deeply nested") from None
         return self.tree(tree.body)
 
     def tree(self, body: ast.expr) -> sp.Expr:
@@ -273,6 +300,8 @@ class _Parser:
                         "root write real_root(b, n) with odd n, e.g. cbrt(-8) = real_root(-8, 3) = -2"
                     )
                 continue
+            if node.is_Pow and node.exp.free_symbols and node.exp.free_symbols <= self.ctx.constants.keys():
+                self._check_parameter_exponent(node)
             if node.is_Pow and _odd_root_of_signed(node, self.ctx.constants):
                 base, ex = node.args
                 raise self.ctx.fail(
@@ -284,6 +313,25 @@ class _Parser:
                     f"({sp.sstr(ex)}) if the base is meant nonnegative"
                 )
             stack.extend(node.args)
+
+    def _check_parameter_exponent(self, node: sp.Pow) -> None:
+        """The exponent limit of :meth:`binop` once parameters have their values: ``x**p`` parses
+        with ``p`` a symbol, and ``--set p=1e308`` must not get past the limit that ``x**1e308``
+        meets."""
+        ex = node.exp.xreplace(dict(self.ctx.constants))
+        if ex.free_symbols:
+            return
+        try:
+            val = float(ex) if ex.is_Number else float(sp.lambdify((), ex, modules="math")())
+        except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+            val = math.inf
+        base = node.base
+        unit = base.is_Number and abs(base) == 1 and float(val).is_integer()
+        if not unit and not (math.isfinite(val) and abs(val) <= MAX_EXPONENT):
+            names = ", ".join(sorted(f"{s} = {sp.Float(self.ctx.constants[s], 6)}"
+                                     for s in node.exp.free_symbols))
+            raise self.ctx.fail(f"exponent {sp.sstr(node.exp)[:30]} is {val:.6g} with {names} "
+                                f"(the parameter values, after --set): too large (limit {MAX_EXPONENT})")
 
     def node(self, n: ast.AST, depth: int) -> sp.Expr:
         ctx = self.ctx

@@ -46,6 +46,7 @@ import sympy as sp
 from sympy.core.operations import LatticeOp
 
 from certify.errors import ModelError
+from certify.model.expr import clip
 from certify.model.features import (
     DelayFeature,
     DoubleIntegralFeature,
@@ -57,7 +58,7 @@ from certify.model.features import (
     real_symbol,
 )
 
-__all__ = ["FamilyInfo", "RenameCache", "Renamer", "Template", "resolve_count"]
+__all__ = ["MAX_COUNT", "FamilyInfo", "RenameCache", "Renamer", "Template", "resolve_count"]
 
 _BRACE = re.compile(r"\{([^{}]*)\}")
 _PLACEHOLDER = re.compile(r"^\s*i\s*(?:([+-])\s*(\d+)\s*)?$")
@@ -65,6 +66,13 @@ _PLACEHOLDER = re.compile(r"^\s*i\s*(?:([+-])\s*(\d+)\s*)?$")
 _TOKEN = re.compile(r"(?:[A-Za-z0-9_]|\{[^{}]*\})+")
 #: fields in which a placeholder may stand for a number (not part of a name)
 NUMERIC_OK = frozenset({"initial"})
+
+
+#: the most instances a family may have.  Every instance is expanded at load into its own
+#: symbols and expressions (≈ 0.6 ms and a few kB each for models/ring.toml) and checked from
+#: its own neighbourhood (≈ 5 ms each, benchmarks/README.md: p = 10⁴ in 50 s): at 10⁹ the
+#: loader alone would run for a week and exhaust memory long before, with no output at all.
+MAX_COUNT = 100_000
 
 
 def resolve_count(value: object, params: Mapping[str, sp.Symbol], values: Mapping[sp.Symbol, sp.Expr],
@@ -83,7 +91,28 @@ def resolve_count(value: object, params: Mapping[str, sp.Symbol], values: Mappin
         raise ModelError(f"count must be a whole number or a parameter name, got {value!r}", where)
     if not (v.is_Integer and v >= 1):
         raise ModelError(f"{label} must be a positive whole number", where)
+    if v > MAX_COUNT:
+        raise ModelError(f"{label} is above the limit of {MAX_COUNT:,} instances: each instance is "
+                         "expanded into its own symbols and expressions when the model is loaded "
+                         "(≈ 0.6 ms and a few kB each) and checked from its own neighbourhood "
+                         f"(≈ 5 ms each), so {int(v):,} would exhaust memory and time before any "
+                         "result; split the network or check a smaller instance of it", where)
     return int(v)
+
+
+def _unbalanced(text: str) -> int | None:
+    """Where the first brace outside a ``{...}`` placeholder is (for the error message)."""
+    depth = 0
+    for k, ch in enumerate(text):
+        if ch == "{":
+            if depth:
+                return k
+            depth = 1
+        elif ch == "}":
+            if not depth:
+                return k
+            depth = 0
+    return len(text) - 1 if depth else None
 
 
 @dataclass(frozen=True)
@@ -149,8 +178,8 @@ class Template:
             self.offsets.add(k)
             self._offset_where.setdefault(k, where)
         if "{" in _BRACE.sub("", text) or "}" in _BRACE.sub("", text):
-            raise ModelError(f"unbalanced braces in {text!r}; placeholders are {{i}}, {{i+K}}, {{i-K}}",
-                             where)
+            raise ModelError(f"unbalanced braces in {clip(text, _unbalanced(text))}; placeholders are "
+                             "{i}, {i+K}, {i-K}", where)
         for m in _TOKEN.finditer(text):
             tok = m.group(0)
             if "{" not in tok:
@@ -161,8 +190,8 @@ class Template:
                 # only digits around the placeholder: the index used as a number
                 if fld not in NUMERIC_OK:
                     raise ModelError(
-                        f"the index placeholder in {text!r} is used as a number; that is allowed only "
-                        f"in {', '.join(sorted(NUMERIC_OK))} (it would make instances differ in "
+                        f"the index placeholder in {clip(text, m.start())} is used as a number; that is "
+                        f"allowed only in {', '.join(sorted(NUMERIC_OK))} (it would make instances differ in "
                         "structure) — use a per-index parameter array instead, e.g. "
                         "parameters = { k = [...] } and k in the expression", where)
                 continue

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from certify import _json as strict_json
 from certify.errors import ProofFileError
 
 __all__ = [
@@ -139,7 +140,8 @@ class ProofFile:
 def dumps_proof(proof: ProofFile) -> str:
     """The file's text: indented JSON, except that each interval cover's bisection tree is
     written on one line (hundreds of nested leaves, where indentation would dominate the
-    file's size).  Same JSON document either way."""
+    file's size).  Same JSON document either way; strict RFC 8259 (:mod:`certify._json`: a
+    non-finite number is the string ``"Infinity"``, ``"-Infinity"`` or ``"NaN"``)."""
     doc = proof.to_json()
     trees: list[Any] = []
 
@@ -158,10 +160,10 @@ def dumps_proof(proof: ProofFile) -> str:
         return node
 
     doc["claims"] = [{**c, "certificate": lift_trees(c.get("certificate"))} for c in doc["claims"]]
-    text = json.dumps(doc, indent=1, ensure_ascii=False)
+    text = strict_json.dumps(doc, indent=1, ensure_ascii=False)
     for i, t in enumerate(trees):
         text = text.replace(json.dumps(f"\x00tree{i}\x00"),
-                            json.dumps(t, ensure_ascii=False, separators=(",", ":")), 1)
+                            strict_json.dumps(t, ensure_ascii=False, separators=(",", ":")), 1)
     return text + "\n"
 
 
@@ -182,6 +184,13 @@ def _need(d: Mapping[str, Any], key: str, typ: type | tuple[type, ...], where: s
     return v
 
 
+def _seconds(v: object, where: str) -> float:
+    try:
+        return strict_json.number(v)
+    except ValueError as exc:
+        raise ProofFileError(f"{where}: field 'seconds': {exc}") from None
+
+
 def parse_claim(c: object, where: str = "claim") -> Claim:
     """Validate one decoded claim object (as in a proof file's ``claims`` list)."""
     w = where
@@ -196,7 +205,7 @@ def parse_claim(c: object, where: str = "claim") -> Claim:
         method=_need(c, "method", str, w), verdict=_need(c, "verdict", str, w),
         statement=_need(c, "statement", str, w), region=_need(c, "region", dict, w),
         certificate=cert, reason=str(c.get("reason", "")),
-        seconds=float(c.get("seconds", 0.0)), notes=tuple(map(str, c.get("notes", []))))
+        seconds=_seconds(c.get("seconds", 0.0), w), notes=tuple(map(str, c.get("notes", []))))
 
 
 def parse_proof(doc: object, where: str = "proof file") -> ProofFile:

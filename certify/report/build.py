@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import importlib.metadata
 import importlib.resources
-import json
 import os
 import platform
 import time
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from certify import __version__
+from certify import _json as strict_json
 from certify._api import check as run_check
 from certify._public import need_instance, need_path
 from certify.conditions.base import CheckReport, CheckSettings, _jsonable
@@ -237,8 +237,8 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     out.mkdir(parents=True, exist_ok=True)
     t1 = time.perf_counter()
     (out / "result.json").write_text(
-        json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
-                   indent=2, ensure_ascii=False, allow_nan=False) + "\n", encoding="utf-8")
+        strict_json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
+                          indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     (out / "index.html").write_text(render_html(data), encoding="utf-8")
     (out / "summary.md").write_text(render_markdown(data), encoding="utf-8")
     # (after the page: it lists the stages before it, `run` prints them all)
