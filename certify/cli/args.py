@@ -8,6 +8,7 @@ with exit code 2 (DESIGN.md §4).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from certify.conditions.base import CheckSettings
 from certify.conditions.parallel import MIN_CONDITIONS_FOR_AUTO, auto_jobs
@@ -16,7 +17,8 @@ from certify.model.loader import load_model, parse_overrides
 from certify.model.system import Model
 
 __all__ = ["add_dask_arguments", "add_jobs_argument", "add_model_arguments", "add_sampling_arguments",
-           "check_parallel_flags", "check_sampling", "load_from_args", "parse_jobs"]
+           "check_parallel_flags", "check_sampling", "load_from_args", "need_functionals", "out_dir_exists",
+           "parse_jobs"]
 
 
 def add_model_arguments(p: argparse.ArgumentParser, optional: bool = False) -> None:
@@ -86,3 +88,21 @@ def add_dask_arguments(p: argparse.ArgumentParser, workers_help: str) -> None:
     p.add_argument("--workers", type=int, default=None, metavar="N", help=workers_help)
     p.add_argument("--scheduler", metavar="URL", default=None,
                    help="like --workers, on an existing dask scheduler (tcp://HOST:PORT)")
+
+
+def need_functionals(model: Model, command: str) -> None:
+    """A model without ``[[lyapunov]]`` and ``[[barrier]]`` tables has no hypothesis of the paper
+    to check (Defs. 4–6 are about candidate functionals): a UsageError, not an empty "all good"."""
+    if not model.lyapunov and not model.barriers:
+        raise UsageError(
+            f"{model.source}: no [[lyapunov]] and no [[barrier]] table, so there is nothing for "
+            f"certify {command} to check (the conditions of Defs. 4–6 are about candidate "
+            "functionals); add one (see models/ for examples), or use certify simulate / "
+            "certify spectrum, which need only the [[subsystem]] tables")
+
+
+def out_dir_exists(flag: str, path: str) -> None:
+    """An output file's folder must exist before a long run, not after it."""
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path!r}: directory {str(parent)!r} does not exist")

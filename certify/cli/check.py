@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -45,6 +44,8 @@ from certify.cli.args import (
     check_parallel_flags,
     check_sampling,
     load_from_args,
+    need_functionals,
+    out_dir_exists,
     parse_jobs,
 )
 from certify.conditions.base import CheckReport, CheckSettings
@@ -124,21 +125,16 @@ def render_table(report: CheckReport, console: Console) -> None:
     console.print(", ".join(f"{k}: {v}" for k, v in s.items()) + f"  → exit {report.exit_code}")
 
 
-def _out_dir_exists(flag: str, path: str) -> None:
-    parent = Path(path).resolve().parent
-    if not parent.is_dir():
-        raise UsageError(f"{flag} {path!r}: directory {str(parent)!r} does not exist")
-
-
 def run(args: argparse.Namespace) -> int:
     check_sampling(args)
     if args.json:
-        _out_dir_exists("--json", args.json)
+        out_dir_exists("--json", args.json)
     if args.proof_out and not args.prove:
         raise UsageError("--proof-out needs --prove")
     if args.proof_out:
-        _out_dir_exists("--proof-out", args.proof_out)
+        out_dir_exists("--proof-out", args.proof_out)
     model = load_from_args(args)
+    need_functionals(model, "check")
     jobs = parse_jobs(args.jobs, model)
     if args.prove and model.text is None:
         raise UsageError("--prove needs a model file (its text is stored in the proof)")

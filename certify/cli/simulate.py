@@ -2,24 +2,28 @@
 
 :func:`certify.simulate` of the closed loop, eq. (1), and a summary: safe (min ``h``),
 reached, final distances, max ``|u|``, the controller's status and, for a subsystem that did
-not reach its target, why.  Exit code 0 when the run finished safe, 1 when it blew up or
-left the safe set, 2 on bad input.
+not reach its target, why.  Exit code 0 when the run finished safe and no subsystem diverged,
+1 when it blew up, left the safe set or diverged — some subsystem's V_i grew over the final
+stretch of the run, or it was moving away from its target there (:func:`diverging`): the
+closed loop is not converging on the simulated horizon — 2 on bad input (checked before the
+run, output file names included).
 """
 
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 from rich.console import Console
 from rich.markup import escape
 
 from certify import _json as strict_json
-from certify.cli.args import add_model_arguments, load_from_args
+from certify.cli.args import add_model_arguments, load_from_args, out_dir_exists
 from certify.errors import UsageError
 from certify.simulate import REACH_TOLERANCE, simulate
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "diverging", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,8 +36,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="zero-order-hold control at this period (default: the model's "
                         "[simulation] sample_period, else continuous; 0: continuous)")
     p.add_argument("--method", choices=("rk4", "adaptive"), default="rk4")
-    p.add_argument("--out", default=None, help="write the trajectory (.csv or .npz)")
-    p.add_argument("--json", default=None, help="write the summary as JSON")
+    p.add_argument("--out", default=None, metavar="PATH",
+                   help="write the trajectory: .csv (t, states, inputs, V_i, h_k of the first history) "
+                        "or .npz (everything)")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON")
+
+
+def diverging(summary: dict[str, Any]) -> dict[str, str]:
+    """Subsystem -> why its run diverges, from the diagnosis of :meth:`SimulationResult.summary`:
+    ``V_i`` larger at the end than at the start of the final stretch by more than 0.1 %, or the
+    distance to the target growing there.  A stalled or slowly converging subsystem is not
+    diverging (it is reported, exit 0)."""
+    out: dict[str, str] = {}
+    for sub, d in summary["diagnosis"].items():
+        ev = d.get("evidence", {})
+        v0, v1 = ev.get("V_at_window_start"), ev.get("V_at_t_end")
+        if v0 is not None and v1 is not None and v1 > v0 * (1 + 1e-3) + 1e-12:
+            out[sub] = f"V_{sub} grew from {v0:.3g} to {v1:.3g} over t ∈ [{ev['window'][0]:.3g}, " \
+                       f"{ev['window'][1]:.3g}]"
+        elif ev.get("distance_motion") == "receding":
+            out[sub] = f"moving away from its target over t ∈ [{ev['window'][0]:.3g}, {ev['window'][1]:.3g}]"
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,6 +69,12 @@ def run(args: argparse.Namespace) -> int:
             continue  # continuous feedback
         if v is not None and not (v > 0 and np.isfinite(v)):
             raise UsageError(f"--{what.replace('_', '-')}={v!r} must be a positive number")
+    if args.out:
+        if not args.out.endswith((".csv", ".npz")):
+            raise UsageError(f"--out {args.out!r}: use a .csv or .npz file name")
+        out_dir_exists("--out", args.out)
+    if args.json:
+        out_dir_exists("--json", args.json)
     res = simulate(model, name, t_final=args.t_final, step=args.step,
                    sample_period=args.sample_period, method=args.method)
     summ = res.summary()
@@ -64,10 +93,18 @@ def run(args: argparse.Namespace) -> int:
                   f"(distance {d['distance']:.3g}): {escape(d['cause'])}", highlight=False)
         for f in d["findings"]:
             con.print(f"  - {escape(f)}", highlight=False)
+    diverged = diverging(summ) if res.trajectory.ok else {}
+    for sub, why in diverged.items():
+        con.print(f"[bold red]{escape(sub)} diverges[/bold red]: {escape(why)} — the closed loop is not "
+                  "converging on this horizon", highlight=False)
     if args.out:
         res.write(args.out)
+        what = "t, states, inputs, V_i, h_k of the first history" if args.out.endswith(".csv") \
+            else "every history, input, controller status and monitor"
+        con.print(f"trajectory written to {escape(args.out)} ({what})", highlight=False)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             strict_json.dump(summ, fh, indent=2, default=float)
-    ok = res.trajectory.ok and (summ["safe"] is not False)
+        con.print(f"summary written to {escape(args.json)}", highlight=False)
+    ok = res.trajectory.ok and (summ["safe"] is not False) and not diverged
     return 0 if ok else 1
