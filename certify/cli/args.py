@@ -21,10 +21,11 @@ __all__ = ["add_dask_arguments", "add_jobs_argument", "add_model_arguments", "ad
            "parse_jobs"]
 
 
-def add_model_arguments(p: argparse.ArgumentParser, optional: bool = False) -> None:
-    """MODEL plus the repeatable ``--set NAME=VALUE`` every model command takes."""
+def add_model_arguments(p: argparse.ArgumentParser, optional: bool = False, default_help: str = "") -> None:
+    """MODEL plus the repeatable ``--set NAME=VALUE`` every model command takes (``optional``:
+    MODEL may be left out, ``default_help`` says what is used then)."""
     if optional:
-        p.add_argument("model", nargs="?", help="model file (.toml)")
+        p.add_argument("model", nargs="?", help=f"model file (.toml); {default_help}")
     else:
         p.add_argument("model", help="model file (.toml)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",

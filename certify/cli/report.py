@@ -23,7 +23,9 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    common.add_model_arguments(p, optional=True)
+    common.add_model_arguments(p, optional=True,
+                               default_help="default: the paper's robots example (Section V, "
+                                            "models/robots.toml, shipped in the package)")
     p.add_argument("--out", metavar="DIR", help="output directory (default ./certify-report/<model name>/)")
     common.add_sampling_arguments(p, "models with families: per subsystem neighbourhood for the locally "
                               "checked conditions")
