@@ -126,7 +126,7 @@ def _load(src, ov):
     return loads_model(src, overrides=ov) if isinstance(src, str) else load_model(src, overrides=ov)
 
 
-@pytest.mark.parametrize(("local_src", "explicit_src", "overrides", "settings"), _cases())
+@pytest.mark.parametrize(("local_src", "explicit_src", "overrides", "settings"), list(_cases()))
 def test_local_verdicts_equal_the_full_checkers_on_the_explicit_model(local_src, explicit_src, overrides,
                                                                        settings):
     fam, explicit = _load(local_src, overrides), _load(explicit_src, overrides)

@@ -375,7 +375,7 @@ def _cases():
         yield pytest.param(name, exp, marks=marks, id=name)
 
 
-@pytest.mark.parametrize("name, expected", _cases())
+@pytest.mark.parametrize("name, expected", list(_cases()))
 def test_check_verdicts(name, expected):
     registry = pytest.importorskip("certify.conditions.registry")
     from certify.conditions.base import CheckSettings

@@ -66,7 +66,10 @@ def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = No
     mag = np.where(live, mag, 0.0)
     if at_origin is not None:
         mag = np.where(at_origin, 0.0, mag)
-    return -mag[:, None] * np.where(live[:, None], direction, 0.0)
+    # only where a direction component is nonzero: an overflowed magnitude (inf) times an exact
+    # zero component would be NaN (and a RuntimeWarning) where eq. (6) gives 0
+    direction = np.where(live[:, None], direction, 0.0)
+    return np.multiply(-mag[:, None], direction, out=np.zeros_like(direction), where=direction != 0)
 
 
 def sontag_inputs(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = None) -> np.ndarray:
