@@ -33,7 +33,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "prove": ("certify.cli.prove", "prove conditions exactly and write a certify-proof/1 file"),
     "verify": ("certify.cli.verify", "re-check a proof file exactly (no solver, no floats)"),
     "check": ("certify.cli.check", "check every condition of a model (proved/passed/falsified)"),
-    "fuzz": ("certify.cli.fuzz", "hypothesis-driven search for violations of every condition kind"),
+    "fuzz": ("certify.cli.fuzz", "check's search, then a hypothesis-driven one on the conditions with a "
+                                 "margin (mclf.decrease, dscp, mcbf.*, sliding.boundary)"),
     "simulate": ("certify.cli.simulate", "simulate the closed loop (controllers none, sontag, qp, sliding)"),
     "report": ("certify.cli.report", "check, simulate and write an HTML/JSON/Markdown report"),
     "spectrum": ("certify.cli.spectrum", "rightmost characteristic roots of the linearization at x*"),
