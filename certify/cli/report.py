@@ -23,7 +23,9 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    common.add_model_arguments(p, optional=True)
+    common.add_model_arguments(p, optional=True,
+                               default_help="default: the paper's robots example (Section V, "
+                                            "models/robots.toml, shipped in the package)")
     p.add_argument("--out", metavar="DIR", help="output directory (default ./certify-report/<model name>/)")
     common.add_sampling_arguments(p, "models with families: per subsystem neighbourhood for the locally "
                               "checked conditions")
@@ -54,6 +56,7 @@ def _command(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     common.check_sampling(args)
     model = load_model(args.model or default_model_path(), overrides=parse_overrides(args.overrides))
+    common.need_functionals(model, "report")
     out = Path(args.out) if args.out else Path("certify-report") / model.name
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {str(out)!r} exists and is not a directory")
