@@ -77,8 +77,9 @@ def test_failing_conditions_and_their_origin():
 def test_not_applicable_and_missing_kinds():
     only_lyapunov = [c for c in _model({}) if c.kind.startswith(("mclf", "dscp"))]
     v1, v2, v3 = theorem_verdicts(only_lyapunov)
-    assert (v1.verdict, v2.verdict, v3.verdict) == ("supported on samples", "not applicable", "not applicable")
+    assert [v.verdict for v in (v1, v2, v3)] == ["supported on samples", "not applicable", "not applicable"]
     # sliding functionals without barriers: Theorem 3 lacks its MCBFs
     no_barriers = [c for c in _model({}) if not c.kind.startswith("mcbf")]
     v3 = theorem_verdict(THEOREMS[2], no_barriers)
-    assert v3.verdict == "undecided" and set(v3.missing) == {"mcbf.bounds", "mcbf.decrease", "mcbf.small_gain"}
+    assert v3.verdict == "undecided"
+    assert set(v3.missing) == {"mcbf.bounds", "mcbf.decrease", "mcbf.small_gain"}
