@@ -123,8 +123,8 @@ def test_disc_obstacles_exact():
 def test_svg_deterministic():
     import numpy as np
 
-    a = plots.dscp_plot([1.0, 0.1, 0.01], [1.0, 0.01, 0.0], "x")
-    b = plots.dscp_plot([1.0, 0.1, 0.01], [1.0, 0.01, np.float64(0.0)], "x")
+    a = plots.dscp_plot({"d": ([1.0, 0.1, 0.01], [1.0, 0.01, 0.0])}, "x")
+    b = plots.dscp_plot({"d": ([1.0, 0.1, 0.01], [1.0, 0.01, np.float64(0.0)])}, "x")
     assert a == b and a.startswith("<svg")
 
 

@@ -40,7 +40,7 @@ PLANTED = [
     (_f("mcbf.decrease", h=0.5, LfB1=3.0, DB2=0.0, rhs=0.5, LgB1=0.2, point={"x": 1.0}),
      "barrier.uncontrolled", ["|L_gB1| = 0.2"], ["η_k"]),
     (_f("dscp", deltas=[1.0, 1e-8], sup_r=[35.4, 7.1], drift=0.1159), "dscp.drift_at_target",
-     ["|f_i(x*)| = 0.1159", "sup r_i = 7.1 at ‖φ‖ ≤ 1e−08"], ["f_i(x*) = 0"]),
+     ["|f_i(x*)| = 0.1159", "sup r_i = 7.1 at ‖φ‖ ≤ 1e-08"], ["f_i(x*) = 0"]),
     (_f("dscp", deltas=[1.0, 1e-8], sup_r=[math.inf, math.inf], drift=0.0), "dscp.bounded_away",
      ["+∞", "b_i = 0 where a_i > 0"], ["|b_i| is small"]),
     (_f("sliding.boundary", U=0.153, U_xi=3.504, on_boundary=["r2_o1"], boundary_owners=["r2"],
@@ -56,7 +56,7 @@ PLANTED = [
     (_f("mclf.small_gain", violation="ρ_s1 ≡ 0", history=False), "small_gain.zero_decay",
      ["ρ_s1 ≡ 0", "not of class K"], ["positive slope"]),
     (_f("mclf.small_gain", self_gain=["a"], rho_tilde={"a": -0.2, "b": 0.5}, spectral_radius=None,
-        history=False), "small_gain.self_gain", ["for a (a = −0.2)"], ["ρ̄_i > γ̄_ii"]),
+        history=False), "small_gain.self_gain", ["for a (a = -0.2)"], ["ρ̄_i > γ̄_ii"]),
     (_f("mcbf.small_gain", spectral_radius=1.25, self_gain=[], history=False), "barrier_small_gain.spectral",
      ["ρ(M) = 1.25"], ["ρ(M) < 1"]),
 ]
@@ -81,7 +81,7 @@ def test_every_rule_is_planted():
 def test_no_applicable_rule_says_the_generic_thing(kind):
     fd = finding(_f(kind, margin=-0.25))
     assert fd is not None and not fd.specific and fd.key == f"{kind}.generic"
-    assert "−0.25" in fd.cause and "does not single out a cause" in fd.cause
+    assert "-0.25" in fd.cause and "does not single out a cause" in fd.cause
     assert "No specific fix" in fd.fix
 
 

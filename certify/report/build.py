@@ -5,8 +5,10 @@ simulates the closed loop under every controller in the model's ``[simulation]
 controllers`` and writes to a directory (``certify report``: ``./certify-report/<model name>/``):
 
 * ``index.html`` — one self-contained page (inline SVG, no scripts, no fetches),
-* ``result.json`` — the ``certify-result/1`` document plus a ``simulations`` list,
-* ``summary.md`` — the verdict table and headline numbers.
+* ``result.json`` — the ``certify-result/1`` document plus a ``simulations`` list, the verdict
+  per theorem (``theorems``, :mod:`certify.report.theorems`) and the findings (``findings``:
+  cause and fix per failing kind, :mod:`certify.report.findings`),
+* ``summary.md`` — the theorem verdicts, the findings, the verdict table and headline numbers.
 
 Models with families (``count = N`` tables) are checked locally, as by ``certify check``
 (:func:`certify.conditions.distributed.check_local_report`, ``--workers``/``--scheduler``
@@ -35,7 +37,7 @@ import os
 import platform
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +53,9 @@ from certify.conditions.registry import conditions_for
 from certify.errors import UsageError
 from certify.model.loader import load_model
 from certify.model.system import Model
+from certify.report.findings import Finding, findings
 from certify.report.html import render_html, render_markdown
+from certify.report.theorems import TheoremVerdict, theorem_verdicts
 from certify.simulate import simulate as run_simulation
 
 __all__ = ["SIMULATE_AUTO_MAX_SUBSYSTEMS", "ReportData", "build_report", "check_for_report",
@@ -86,6 +90,10 @@ class ReportData:
     simulation_skipped: str | None = None
     #: wall seconds per stage (check, simulations, histograms, rendering): the page only
     timings: dict[str, float] = field(default_factory=dict)
+    #: the verdict per theorem of the paper (:mod:`certify.report.theorems`)
+    theorems: list[TheoremVerdict] = field(default_factory=list)
+    #: causes and fixes generated from the evidence (:mod:`certify.report.findings`)
+    findings: list[Finding] = field(default_factory=list)
 
 
 def default_model_path() -> Path:
@@ -113,6 +121,8 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
     Only conditions that expose ``domain_samples`` and ``margin`` (the barrier and sliding
     groups) can be re-sampled; the others get a note saying why there is no histogram.
     The stream is ``settings.rng(id + "/report")``: deterministic, independent of the check's.
+    A condition whose domain yields no history (``{L_gB1 = 0} ∩ Int(S)`` when it is empty)
+    gets a note saying so instead of a histogram.
 
     Models with families get no histograms, one note per condition kind instead: their
     Lyapunov-side conditions are checked per subsystem neighbourhood, and like the full
@@ -131,6 +141,11 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
             if dom is None or mar is None or prep is None:
                 raise NotImplementedError
             hist = prep(dom(n, settings.rng(cond.id + "/report")))
+            if hist.batch == 0:
+                # the margin hooks need at least one history; an empty draw is the finding
+                onto = " projected onto its constraint set" if getattr(cond, "constraint_exprs", ()) else ""
+                notes[cond.id] = f"no history of its domain was found in {n} draws{onto}: nothing to draw"
+                continue
             m, s = mar(hist, nodes=settings.nodes)
             with np.errstate(all="ignore"):
                 margins[cond.id] = np.asarray(m / (1.0 + np.abs(s)), dtype=float)
@@ -232,10 +247,16 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     t1 = time.perf_counter()
     margins, notes = margin_samples(model, settings)
     timings["histograms"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions(),
-                      simulation_skipped=skipped, timings=timings)
+                      simulation_skipped=skipped, timings=timings,
+                      theorems=theorem_verdicts(check.conditions), findings=findings(check.conditions, model))
+    timings["findings"] = time.perf_counter() - t1
     out.mkdir(parents=True, exist_ok=True)
     t1 = time.perf_counter()
+    # result.json: the check's document with the theorem verdicts and findings beside it
+    check = replace(check, extra={**dict(check.extra), "theorems": [v.to_json() for v in data.theorems],
+                                  "findings": [f.to_json() for f in data.findings]})
     (out / "result.json").write_text(
         json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
                    indent=2, ensure_ascii=False, allow_nan=False) + "\n", encoding="utf-8")

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -49,6 +49,8 @@ __all__ = ["RULES", "Finding", "Rule", "facts", "finding", "findings"]
 
 #: below this (relative to the size of the terms) a quantity counts as zero
 ZERO = 1e-9
+#: a point value this close (relative) to the equilibrium is "at the target" in the words
+AT_TARGET = 1e-4
 
 
 @dataclass(frozen=True)
@@ -64,10 +66,17 @@ class Finding:
     specific: bool
     #: falsified, or a note on a condition that passed/proved (``manifold.vacuous``)
     status: str = "falsified"
+    #: the cause in each condition's own numbers, parallel to ``ids`` (``cause`` is the first)
+    causes: tuple[str, ...] = ()
+
+    def cause_of(self, cid: str) -> str:
+        """The cause with the numbers of condition ``cid``."""
+        return dict(zip(self.ids, self.causes)).get(cid, self.cause)
 
     def to_json(self) -> dict[str, Any]:
         return {"key": self.key, "kind": self.kind, "ids": list(self.ids), "cause": self.cause,
-                "fix": self.fix, "specific": self.specific, "status": self.status}
+                "fix": self.fix, "specific": self.specific, "status": self.status,
+                "causes": dict(zip(self.ids, self.causes))}
 
 
 @dataclass(frozen=True)
@@ -142,7 +151,7 @@ def _decrease(c, model, f: dict[str, Any]) -> None:
         feat = table.feature(s)
         if isinstance(feat, StateFeature | DelayFeature) and feat.state in sub.output and s.name in vals:
             x = eq[feat.state]
-            by_instant.setdefault(feat.instant, []).append(abs(vals[s.name] - x) <= 1e-6 * (1 + abs(x)))
+            by_instant.setdefault(feat.instant, []).append(abs(vals[s.name] - x) <= AT_TARGET * (1 + abs(x)))
     at = [("θ = 0" if t == 0 else f"θ = {sp.sstr(t)}")
           for t, ok in sorted(by_instant.items(), key=lambda kv: -float(kv[0]))
           if len(ok) == len(sub.output) and all(ok)]
@@ -520,16 +529,17 @@ def finding(f: Mapping[str, Any]) -> Finding | None:
     (falsified only); ``None`` for a condition with nothing to say."""
     for r in RULES:
         if r.kind == f["kind"] and r.status == f["status"] and r.test(f):
-            return Finding(r.key, f["kind"], (f["id"],), r.cause(f), r.fix(f), True, f["status"])
+            cause = r.cause(f)
+            return Finding(r.key, f["kind"], (f["id"],), cause, r.fix(f), True, f["status"], (cause,))
     if f["status"] != "falsified":
         return None
     cause, fix = _generic(f)
-    return Finding(f"{f['kind']}.generic", f["kind"], (f["id"],), cause, fix, False)
+    return Finding(f"{f['kind']}.generic", f["kind"], (f["id"],), cause, fix, False, causes=(cause,))
 
 
 def findings(conditions: Sequence[Any], model) -> list[Finding]:
     """One finding per (condition kind, finding kind), in model order, covering every condition
-    it applies to; the words are those of the first condition (the others share the cause)."""
+    it applies to; ``cause`` has the first condition's numbers, ``causes`` each one's."""
     out: dict[tuple[str, str], Finding] = {}
     for c in conditions:
         if c.status not in ("falsified", "passed"):
@@ -542,8 +552,7 @@ def findings(conditions: Sequence[Any], model) -> list[Finding]:
         key = (fd.kind, fd.key)
         if key in out:
             prev = out[key]
-            out[key] = Finding(prev.key, prev.kind, prev.ids + fd.ids, prev.cause, prev.fix, prev.specific,
-                               prev.status)
+            out[key] = replace(prev, ids=prev.ids + fd.ids, causes=prev.causes + fd.causes)
         else:
             out[key] = fd
     return list(out.values())

@@ -21,7 +21,7 @@ _ARRAY = re.compile(rf"\[\s*({_NUM}(?:\s+{_NUM})+)\s*\]")
 
 
 def num(x: Any, digits: int = 4) -> str:
-    """``x`` to ``digits`` significant digits; ``—`` for None; ``NaN``/``+∞``/``−∞`` spelled out."""
+    """``x`` to ``digits`` significant digits (``%g``); ``—`` for None; NaN and ±∞ spelled out."""
     if x is None:
         return "—"
     if isinstance(x, bool):
@@ -34,7 +34,7 @@ def num(x: Any, digits: int = 4) -> str:
         return "NaN"
     if math.isinf(v):
         return "+∞" if v > 0 else "−∞"
-    return f"{v:.{digits}g}".replace("-", "−")
+    return f"{v:.{digits}g}"
 
 
 def vector(values: Sequence[Any] | Mapping[str, Any], digits: int = 4, cap: int = 8) -> str:

@@ -26,7 +26,18 @@ import numpy as np
 
 from certify.conditions.base import STATUSES
 from certify.report import plots
+from certify.report.fmt import num as _fmt_num
+from certify.report.fmt import tidy
 from certify.report.limits import MAX_TABLE_ROWS
+from certify.report.sections import (
+    VERDICT_HEAD,
+    counterexample_cards,
+    findings_markdown,
+    findings_section,
+    theorem_markdown,
+    theorem_section,
+    verdict_rows,
+)
 
 __all__ = ["LIST_CAP", "MAX_CURVES", "SECTION_CAP", "WORST_SHOWN", "render_html", "render_markdown"]
 
@@ -59,7 +70,13 @@ vertical-align:top;font-size:90%}th{background:#eee}.proved{background:#b7e4b7}
 .passed{background:#dcf3dc}.falsified{background:#f6b8b8}.inconclusive{background:#fbe9a6}
 .row{display:flex;flex-wrap:wrap;gap:1em}.row figure{margin:0}svg{max-width:100%;height:auto}
 pre{background:#f6f6f6;padding:.5em;overflow:auto;font-size:85%}code{background:#f3f3f3}
-figcaption{font-size:85%;color:#444;max-width:600px}
+figcaption{font-size:85%;color:#444;max-width:600px}.na{background:#eee}
+.cards{display:flex;flex-wrap:wrap;gap:.8em}.card{flex:1 1 520px;max-width:650px;border:1px solid #ddd;
+padding:0 .5em}.card h3{margin:.3em 0;font-size:100%}table.small td,table.small th{font-size:80%}
+.finding{border-left:5px solid #e07070;padding:0 .6em;margin:.5em 0}.finding.note{border-color:#d8b830}
+.finding p{margin:.15em 0}details summary{cursor:pointer;color:#345}
+#verdict-table td{white-space:nowrap}#verdict-table td:last-child{white-space:normal}
+.card .row{align-items:flex-start}.card figure{margin:.2em 0}
 """
 
 
@@ -68,22 +85,7 @@ def _e(x: Any) -> str:
 
 
 def _num(x: Any) -> str:
-    if x is None:
-        return "—"
-    if isinstance(x, bool):
-        return str(x)
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    return f"{v:.4g}" if math.isfinite(v) else str(v)
-
-
-def _evidence_text(c) -> str:
-    ev = dict(c.evidence)
-    ev.pop("certificate", None)
-    parts = [f"{k} = {json.dumps(v, default=str, ensure_ascii=False)[:160]}" for k, v in ev.items()]
-    return "; ".join(parts)
+    return str(x) if isinstance(x, bool) else _fmt_num(x)
 
 
 def _fig(svg: str, caption: str) -> str:
@@ -154,13 +156,26 @@ def _checker_note(check) -> str:
     return note + ".</p>\n"
 
 
-def _verdicts(check) -> str:
+def _shown(check) -> list:
+    """The conditions that get a card: every one not proved or passed, or (many conditions) the
+    first :data:`SECTION_CAP` of them, falsified first."""
+    if _many(check):
+        return _not_ok(check)[:SECTION_CAP]
+    return [c for c in check.conditions if c.status in ("falsified", "inconclusive")]
+
+
+def _linked(check) -> set[str]:
+    return {c.id for c in _shown(check)}
+
+
+def _verdicts(data) -> str:
     """The verdict table: every condition, or (many conditions) a summary per kind and the rest."""
+    check, model = data.check, data.model
+    linked = _linked(check)
     note = _checker_note(check)
     if not _many(check):
-        return note + ('<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th>'
-                "<th>status</th>\n<th>evidence</th><th>worst margin</th></tr></thead><tbody>\n"
-                f"{_verdict_rows(check.conditions)}\n</tbody></table>")
+        return note + (f'<table id="verdict-table">{VERDICT_HEAD}<tbody>\n'
+                       f"{verdict_rows(check.conditions, model, linked)}\n</tbody></table>")
     n = len(check.conditions)
     bad = _not_ok(check)
     out = [note + f"<p>{n} conditions, summarised per condition kind (more than {MAX_TABLE_ROWS}); the "
@@ -172,9 +187,8 @@ def _verdicts(check) -> str:
     nf = sum(1 for c in bad if c.status == "falsified")
     out.append(f"<h3>The {len(bad)} conditions not proved or passed ({nf} falsified, {len(bad) - nf} "
                "inconclusive)</h3>")
-    out.append('<table id="verdict-table"><thead><tr><th>condition</th><th>paper reference</th>'
-               "<th>status</th>\n<th>evidence</th><th>worst margin</th></tr></thead><tbody>\n"
-               f"{_verdict_rows(bad[:LIST_CAP], {c.id for c in bad[:SECTION_CAP]})}\n</tbody></table>")
+    out.append(f'<table id="verdict-table">{VERDICT_HEAD}<tbody>\n'
+               f"{verdict_rows(bad[:LIST_CAP], model, linked)}\n</tbody></table>")
     if len(bad) > LIST_CAP:
         rest = bad[LIST_CAP:]
         rf = sum(1 for c in rest if c.status == "falsified")
@@ -232,64 +246,12 @@ def _targets(model) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _verdict_rows(conditions, linked: set[str] | None = None) -> str:
-    """One row per condition; the id links to its section (``linked``: only those that have one)."""
-    rows = []
-    for c in conditions:
-        name = (f'<a href="#c-{_e(c.id)}">{_e(c.id)}</a>' if linked is None or c.id in linked
-                else _e(c.id))
-        rows.append(
-            f'<tr class="{_e(c.status)}"><td>{name}</td>'
-            f"<td>{_e(c.ref)}</td><td><b>{_e(c.status)}</b></td>"
-            f"<td>{_e(c.samples)} samples. {_e(c.message)}<br><small>{_e(_evidence_text(c))}</small></td>"
-            f"<td>{_e(_num(c.worst_margin))}</td></tr>")
-    return "\n".join(rows)
-
-
-def _cex_states(states) -> tuple[dict, str]:
-    """At most CEX_STATES states of a counterexample (those deviating most) and a caption note."""
-    if len(states) <= CEX_STATES:
-        return dict(states), ""
-
-    def size(v) -> float:
-        a = np.abs(np.asarray(v, dtype=float))
-        return float(np.nanmax(a)) if a.size and np.any(np.isfinite(a)) else 0.0
-
-    keep = sorted(states, key=lambda k: -size(states[k]))[:CEX_STATES]
-    return ({k: states[k] for k in states if k in keep},
-            f" Drawn: the {CEX_STATES} of its {len(states)} states with the largest |φ| "
-            "(result.json has every one).")
-
-
 def _condition_sections(data) -> str:
     out = []
-    bad = _not_ok(data.check) if _many(data.check) else [
-        c for c in data.check.conditions if c.status in ("falsified", "inconclusive")]
-    shown = bad[:SECTION_CAP] if _many(data.check) else bad
-    for c in shown:
-        s = [f'<section id="c-{_e(c.id)}"><h3 class="{_e(c.status)}">{_e(c.id)} — {_e(c.status)} '
-             f"({_e(c.ref)})</h3><p>{_e(c.message)}</p>"]
-        ce = c.counterexample
-        if ce is not None:
-            s.append(f"<p>Margin as found: <b>{_e(_num(ce.margin))}</b>; re-evaluated independently "
-                     f"(finer quadrature, higher precision): <b>{_e(_num(ce.reevaluated_margin))}</b>. "
-                     "A negative margin means the paper's inequality is violated on this history.</p>")
-            states, drawn = _cex_states(ce.states)
-            s.append(_fig(plots.counterexample_plot(ce.theta, states, f"counterexample history: {c.id}"),
-                          "The history φ(θ), θ ∈ [−Δ, 0], on which the condition fails." + drawn))
-            if ce.points:
-                s.append(f"<p>Point values differing from the pieces: <code>{_e(dict(ce.points))}</code></p>")
-            items = list(ce.features.items())
-            feats = "".join(f"<tr><td>{_e(k)}</td><td>{_e(_num(v))}</td></tr>"
-                            for k, v in items[:CEX_FEATURES])
-            s.append(f"<table><tr><th>feature</th><th>value</th></tr>{feats}</table>")
-            if len(items) > CEX_FEATURES:
-                s.append(f"<p>… and {len(items) - CEX_FEATURES} more features (result.json).</p>")
-        elif c.status == "falsified":
-            s.append(f"<p>No history counterexample (an exact argument); evidence: "
-                     f"<code>{_e(_evidence_text(c))}</code></p>")
-        s.append("</section>")
-        out.append("".join(s))
+    bad = _not_ok(data.check) if _many(data.check) else _shown(data.check)
+    shown = _shown(data.check)
+    if shown:
+        out.append(counterexample_cards(shown, data.model, data.findings))
     if len(bad) > len(shown):
         rest = bad[len(shown):]
         rf = sum(1 for c in rest if c.status == "falsified")
@@ -301,27 +263,49 @@ def _condition_sections(data) -> str:
 
 
 def _small_gain(check) -> str:
+    """Def. 4(iii) and Def. 6(iii): ρ(M), the exact vector ζ and the folded gains, as a table."""
     out = []
     for c in check.conditions:
         if "small_gain" not in c.kind:
             continue
         ev = dict(c.evidence)
-        cert = ev.get("certificate")
-        out.append(f'<h3 id="c-{_e(c.id)}" class="{_e(c.status)}">{_e(c.id)}: {_e(c.status)}</h3>'
-                   f"<p>{_e(c.message)}</p><table><tr><th>spectral radius ρ(M)</th><td>"
-                   f"{_e(_num(ev.get('spectral_radius')))}</td></tr>")
-        if isinstance(cert, dict):
-            for k in ("zeta", "p", "status", "reading"):
-                if k in cert:
-                    out.append(f"<tr><th>{_e(k if k != 'zeta' else 'ζ')}</th><td>{_e(cert[k])}</td></tr>")
-        for k, v in ev.items():
-            if k not in ("certificate", "spectral_radius"):
-                out.append(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>")
-        out.append("</table>")
-        if isinstance(cert, dict):
-            out.append(f"<details><summary>full certificate</summary><pre>"
+        cert = ev.get("certificate") if isinstance(ev.get("certificate"), dict) else {}
+        order = list(ev.get("order", []))
+
+        def named(vals, order=order) -> str:
+            vals = list(vals)
+            return _e(", ".join(f"{k}: {v}" for k, v in zip(order, vals)) if len(order) == len(vals)
+                      else ", ".join(map(str, vals)))
+
+        rows = [("spectral radius ρ(M)", _e(_num(ev.get("spectral_radius", cert.get("spectral_radius")))))]
+        if cert.get("zeta"):
+            rows.append(("ζ (exact, rational)", named(cert["zeta"])))
+        if cert.get("rho_tilde"):
+            rows.append(("ρ̃_i = ρ̄_i − γ̄_ii", named(cert["rho_tilde"])))
+        for key, label in (("min_slack", "min slack of ζᵀ(I − M)"), ("method", "method"),
+                           ("reading", "reading")):
+            if cert.get(key) is not None:
+                rows.append((label, _e(_num(cert[key]) if key == "min_slack" else cert[key])))
+        if isinstance(ev.get("violation"), str):
+            rows.append(("violation", _e(ev["violation"])))
+        if ev.get("gains"):
+            rows.append(("gains", _e(ev["gains"])))
+        table = "".join(f"<tr><th>{a}</th><td>{b}</td></tr>" for a, b in rows)
+        out.append(f'<div class="card"><h3 id="sg-{_e(c.id)}" class="{_e(c.status)}">{_e(c.id)}: '
+                   f"{_e(c.status)} <small>({_e(c.ref)})</small></h3><table class=\"small\">{table}</table>"
+                   f"<details><summary>the checker's words</summary><p>{_e(tidy(c.message))}</p></details>")
+        if cert:
+            out.append(f"<details><summary>the certificate (JSON)</summary><pre>"
                        f"{_e(json.dumps(cert, indent=1, default=str, ensure_ascii=False))}</pre></details>")
-    return "".join(out) or "<p>The model has no small-gain condition.</p>"
+        out.append("</div>")
+    if not out:
+        return "<p>The model has no small-gain condition.</p>"
+    return f'<div class="cards">{"".join(out)}</div>'
+
+
+def _curve(c) -> tuple[list, list] | None:
+    ev = c.evidence
+    return (list(ev["deltas"]), list(ev["sup_r"])) if "deltas" in ev and "sup_r" in ev else None
 
 
 def _dscp_envelope(conds) -> str:
@@ -330,9 +314,8 @@ def _dscp_envelope(conds) -> str:
     groups: dict[tuple[float, ...], list] = {}
     lacking = []
     for c in conds:
-        ev = c.evidence
-        if "deltas" in ev and "sup_r" in ev:
-            groups.setdefault(tuple(float(d) for d in ev["deltas"]), []).append(c)
+        if _curve(c) is not None:
+            groups.setdefault(tuple(float(d) for d in c.evidence["deltas"]), []).append(c)
         else:
             lacking.append(c)
     for deltas, cs in groups.items():
@@ -344,15 +327,17 @@ def _dscp_envelope(conds) -> str:
         last = r[:, -1]
         worst = cs[int(np.nanargmax(np.where(np.isfinite(last), last, np.inf)))] if len(cs) else None
         counts = ", ".join(f"{s}: {sum(1 for c in cs if c.status == s)}" for s in STATUSES)
-        out.append(_fig(plots.dscp_plot(list(deltas), [None if np.isnan(v) else float(v) for v in env],
-                                        f"dscp: max over {len(cs)} subsystems"),
+        curve = (list(deltas), [None if np.isnan(v) else float(v) for v in env])
+        title = f"dscp: max over {len(cs)} subsystems"
+        out.append(_fig(plots.dscp_plot({f"max over {len(cs)}": curve}, title),
                         f"{len(cs)} DSCP conditions ({counts}): for each δ the largest sup r_i over all "
                         f"of them (undefined if any is); at the smallest δ the worst is {worst.id}. "
                         "Conditions not passed are drawn one by one below."))
-    extra = [c for c in _not_ok_of(conds) if "deltas" in c.evidence and "sup_r" in c.evidence]
-    for c in extra[:WORST_SHOWN]:
-        out.append(_fig(plots.dscp_plot(c.evidence["deltas"], c.evidence["sup_r"], f"{c.id}: {c.status}"),
-                        f"{c.id} ({c.status}): {c.message}"))
+    extra = [c for c in _not_ok_of(conds) if _curve(c) is not None]
+    if extra:
+        shown = extra[:WORST_SHOWN]
+        out.append(_fig(plots.dscp_plot({c.id: _curve(c) for c in shown}, "dscp: conditions not passed"),
+                        f"{len(shown)} DSCP conditions not passed: {', '.join(c.id for c in shown)}."))
     if len(extra) > WORST_SHOWN:
         out.append(f"<p>… and {len(extra) - WORST_SHOWN} more DSCP conditions not passed (verdict table, "
                    "result.json).</p>")
@@ -363,33 +348,60 @@ def _dscp_envelope(conds) -> str:
 
 
 def _dscp(check) -> str:
-    out = []
+    """Every DSCP curve on one axes (Def. 5 asks each to tend to 0 as δ → 0)."""
     conds = [c for c in check.conditions if c.kind == "dscp"]
     if len(conds) > DSCP_FIGURES:
         return _dscp_envelope(conds)
+    curves = {c.id: _curve(c) for c in conds if _curve(c) is not None}
+    out = []
+    if curves:
+        verdicts = ", ".join(f"{c.id} {c.status}" for c in conds if c.id in curves)
+        out.append(_fig(plots.dscp_plot(curves, "DSCP: sup r_i over the shell of radius δ"),
+                        f"Def. 5 needs each curve to tend to 0 as δ → 0 ({verdicts}). r_i is an effort "
+                        "(≥ 0), not a margin: the verdict table shows it as such."))
     for c in conds:
-        ev = c.evidence
-        if "deltas" in ev and "sup_r" in ev:
-            out.append(_fig(plots.dscp_plot(ev["deltas"], ev["sup_r"], f"{c.id}: {c.status}"),
-                            f"{c.id} ({c.status}): {c.message}"))
-        else:
-            out.append(f"<p>{_e(c.id)}: no DSCP curve in the evidence ({_e(c.message)})</p>")
+        if c.id not in curves:
+            out.append(f"<p>{_e(c.id)}: no DSCP curve in the evidence ({_e(tidy(c.message))})</p>")
     return f'<div class="row">{"".join(out)}</div>' if out else "<p>No DSCP condition.</p>"
 
 
+#: histograms of one kind share a figure, at most this many outlines in it
+HISTOGRAM_CURVES = 8
+
+
 def _histograms(data) -> str:
-    out = []
+    """One figure per condition kind whose margins vary; constant margins and notes in words."""
+    figs, constant = [], {}
+    by_kind: dict[str, list] = {}
     for c in data.check.conditions:
-        if c.id in data.margins:
-            v = data.margins[c.id]
-            nan = int(np.sum(np.isnan(v)))
-            inf = int(np.sum(np.isinf(v)))
-            out.append(_fig(plots.histogram_plot(v, c.id),
-                            f"{c.id}: {v.size} fresh histories from its domain "
-                            f"(NaN: {nan}, +∞ = holds by argument: {inf}); verdict {c.status}."))
-    notes = "".join(f"<li>{_e(k)}: {_e(v)}</li>" for k, v in data.margin_notes.items())
-    return (f'<div class="row">{"".join(out)}</div>' if out else "") + (
-        f"<p>No histogram for:</p><ul>{notes}</ul>" if notes else "")
+        if c.id not in data.margins:
+            continue
+        v = np.asarray(data.margins[c.id], dtype=float)
+        f = v[np.isfinite(v)]
+        if f.size and float(f.max() - f.min()) <= 1e-12 * (1.0 + abs(float(f.max()))):
+            constant.setdefault((c.kind, _num(float(f.max()))), []).append((c.id, v.size))
+        else:
+            by_kind.setdefault(c.kind, []).append(c)
+    for kind, cs in by_kind.items():
+        drawn = cs[:HISTOGRAM_CURVES]
+        series = {c.id: data.margins[c.id] for c in drawn}
+        counts = []
+        for c in drawn:
+            v = np.asarray(data.margins[c.id], dtype=float)
+            counts.append(f"{c.id}: {v.size} histories, NaN {int(np.sum(np.isnan(v)))}, "
+                          f"+∞ {int(np.sum(np.isinf(v)))} (holds by argument), verdict {c.status}")
+        more = f" … and {len(cs) - len(drawn)} more (not drawn)." if len(cs) > len(drawn) else ""
+        figs.append(_fig(plots.histogram_plot(series, f"{kind}: normalised margins"),
+                         "; ".join(counts) + "." + more))
+    lines = [f"<li>{_e(kind)} ({len(ids)}: {_e(_capped([i for i, _ in ids], 6))}): the margin is {_e(val)} "
+             f"on every one of the {ids[0][1]} histories drawn — no spread to show</li>"
+             for (kind, val), ids in constant.items()]
+    grouped: dict[str, list[str]] = {}
+    for k, v in data.margin_notes.items():
+        grouped.setdefault(v, []).append(k)
+    lines += [f"<li>{_e(_capped(ks, 6))}: {_e(v)}</li>" for v, ks in grouped.items()]
+    return (f'<div class="row">{"".join(figs)}</div>' if figs else "") + (
+        f"<p>No histogram for:</p><ul>{''.join(lines)}</ul>" if lines else "")
 
 
 def _worst_final(sim, names) -> list[str]:
@@ -439,6 +451,46 @@ def _final_distances(fd: dict[str, float], worst: list[str]) -> str:
             + f"; the largest: {top} (all in result.json)")
 
 
+#: a closed-loop diagnosis lists at most this many subsystems (those farthest from their target)
+DIAGNOSIS_ROWS = 12
+
+
+def _diagnosis(sim) -> str:
+    """The simulator's diagnosis per subsystem (:meth:`SimulationResult.diagnosis`): reached or
+    not, the distance, the leading cause and every observation, folded."""
+    diag = sim.diagnosis()
+    if not diag:
+        return ""
+    names = sorted(diag, key=lambda k: -float(diag[k].get("distance") or 0.0))
+    reached = [k for k in names if diag[k].get("reached")]
+    rows = []
+    for k in [k for k in names if not diag[k].get("reached")][:DIAGNOSIS_ROWS]:
+        d = diag[k]
+        obs = "".join(f"<li>{_e(x)}</li>" for x in d.get("findings", []))
+        n_obs = len(d.get("findings", []))
+        more = f"<details><summary>{n_obs} observations</summary><ul>{obs}</ul></details>"
+        rows.append(f'<tr class="falsified"><td>{_e(k)}</td><td>no</td><td>{_e(_num(d.get("distance")))}</td>'
+                    f"<td>{_e(d.get('cause', '—'))}{more if obs else ''}</td></tr>")
+    if reached:
+        dist = ", ".join(f"{k} {_num(diag[k].get('distance'))}" for k in reached[:DIAGNOSIS_ROWS])
+        rows.append(f'<tr class="passed"><td>{_e(_capped(reached, DIAGNOSIS_ROWS))}</td><td>yes</td>'
+                    f"<td>{_e(dist)}</td><td>within the reach tolerance at t_final</td></tr>")
+    hidden = len(names) - len(reached) - min(len(names) - len(reached), DIAGNOSIS_ROWS)
+    tail = f"<p><small>… and {hidden} more not reached (result.json).</small></p>" if hidden > 0 else ""
+    return ('<table class="small diagnosis"><tr><th>subsystem</th><th>reached</th><th>final distance</th>'
+            "<th>the simulator's diagnosis</th></tr>" + "".join(rows) + "</table>" + tail)
+
+
+def _status_words(status: Any) -> str:
+    """A run's stop status: one word, or one per history of a batch (counted)."""
+    if isinstance(status, list | tuple):
+        counts: dict[str, int] = {}
+        for x in status:
+            counts[str(x)] = counts.get(str(x), 0) + 1
+        return ", ".join(f"{k} ×{n}" if n > 1 else k for k, n in counts.items())
+    return str(status)
+
+
 def _controllers(data) -> tuple[str, str]:
     model = data.model
     planes, rest, rows = [], [], []
@@ -478,7 +530,12 @@ def _controllers(data) -> tuple[str, str]:
         if V:
             figs.append(_series_fig(t, V, "V_i", f"{name}: V_i(t)", "Lyapunov functionals.",
                                     [k for k in worst if k in V], far, logy=True))
-        if minh:
+        if minh and len(minh) <= MAX_CURVES:
+            # one panel per subsystem: in a symmetric scene the curves coincide on one axes
+            svg = plots.multiples_plot(t, minh, "min_k h_k", f"{name}: min_k h_k(t)", zero_line=True)
+            figs.append(_fig(svg, "Safety, one panel per subsystem: below the red line = inside an "
+                                  "obstacle."))
+        elif minh:
             figs.append(_series_fig(t, minh, "min_k h_k", f"{name}: min_k h_k(t)",
                                     "Safety: below the red line = inside an obstacle.", _lowest(minh),
                                     "closest to an obstacle (lowest min_k h_k over time)", zero_line=True))
@@ -486,8 +543,11 @@ def _controllers(data) -> tuple[str, str]:
                                 f"{name}: ‖u_i(t)‖", "Input size per subsystem.", worst, far))
         figs.append(_fig(plots.status_plot(t, sim.trajectory.control_status[0], STATUS_NAMES,
                                            f"{name}: controller/QP status"),
-                         f"status counts: {s.get('controller_status')}"))
-        rest.append(f"<h3>controller {_e(name)}</h3><div class=\"row\">{''.join(figs)}</div>")
+                         "steps per status: " + (", ".join(f"{k} {v}" for k, v in
+                                                          dict(s.get("controller_status") or {}).items())
+                                                 or "none recorded")))
+        rest.append(f"<h3>controller {_e(name)}</h3>{_diagnosis(sim)}"
+                    f"<div class=\"row\">{''.join(figs)}</div>")
         steps = max(int(s["steps"]), 1)
         fd = _final_distances(s["final_distance"], worst)
         length = sum(d.get("length", 0.0) for d in per.values())
@@ -498,7 +558,8 @@ def _controllers(data) -> tuple[str, str]:
             f"<td>{_e(s['reached'])}</td><td>{_e(fd)}</td>"
             f"<td>{_e(_num(s['max_input']))}</td><td>{_e(_num(du))}</td><td>{_e(_num(length))}</td>"
             f"<td>{_e(_num(turning))}</td><td>{_e(s['steps'])}</td><td>{_e(_num(s['wall_s']))}</td>"
-            f"<td>{_e(_num(1e3 * float(s['wall_s']) / steps))}</td><td>{_e(s.get('status'))}</td></tr>")
+            f"<td>{_e(_num(1e3 * float(s['wall_s']) / steps))}</td>"
+            f"<td>{_e(_status_words(s.get('status')))}</td></tr>")
     if data.simulation_skipped:
         names = ", ".join(model.simulation.controllers)
         table = (f'<p id="simulation-skipped"><b>Closed loop not simulated.</b> '
@@ -546,46 +607,54 @@ def render_html(data) -> str:
                    if failing else "")
                 + (f"<p class=\"inconclusive\">Inconclusive: {_e(_capped(inconc, HEADLINE_CAP))}</p>"
                    if inconc else ""))
-    legend = "".join(f'<li><span class="{k}">{k}</span>: {_e(v)}</li>' for k, v in _MEANING.items())
+    legend = " ".join(f'<span class="{k}" title="{_e(v)}">&nbsp;{k}&nbsp;</span> {_e(v)}.'
+                      for k, v in _MEANING.items())
     ctable, cbody = _controllers(data)
     vers = "".join(f"<tr><td>{_e(k)}</td><td>{_e(v)}</td></tr>" for k, v in data.versions.items())
+    linked = _linked(check)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>certify report: {_e(m.name)}</title>
 <style>{_CSS}</style></head><body>
 <h1>certify report: {_e(m.name)}</h1><p>{_e(m.title)}</p>
-{headline}<ul>{legend}</ul>
-<h2 id="verdicts">Verdicts</h2>
-{_verdicts(check)}
-<h2>Falsified and inconclusive conditions</h2>
+{theorem_section(data.theorems, linked)}
+{findings_section(data.findings, linked)}
+<h2 id="verdicts">Conditions</h2>
+{headline}<p><small>{legend}</small></p>
+{_verdicts(data)}
+<h2 id="counterexamples">Falsified and inconclusive conditions</h2>
 {_condition_sections(data)}
-<h2>Small-gain certificate</h2>
+<h2 id="small-gain">Small-gain certificate</h2>
 {_small_gain(check)}
-<h2>DSCP curve r(δ)</h2>
+<h2 id="dscp">DSCP curve r(δ)</h2>
 {_dscp(check)}
-<h2>Margins over the samples</h2>
+<h2 id="margins">Margins over the samples</h2>
 {_margins_intro(data)}
 {_histograms(data)}
-<h2>Closed loop</h2>
+<h2 id="closed-loop">Closed loop</h2>
 {ctable}
 {cbody}
-<h2>Reproduce</h2>
+<h2 id="reproduce">Reproduce</h2>
 <p>Seed: <b>{data.settings.seed}</b>; samples per condition: <b>{data.settings.samples}</b>.</p>
 <pre>{_e(data.command)}</pre>
-<table><tr><th>package</th><th>version</th></tr>{vers}</table>
-<h2>Model file</h2>
-<pre>{_e(m.text)}</pre>
+<details><summary>package versions</summary><table><tr><th>package</th><th>version</th></tr>{vers}</table>
+</details>
+<h2 id="model-file">Model file</h2>
+<details><summary>{_e(m.name)}: the model file as checked</summary><pre>{_e(m.text)}</pre></details>
 </body></html>
 """
 
 
 def render_markdown(data) -> str:
-    """``summary.md``: verdict table and headline numbers."""
+    """``summary.md``: the theorem verdicts, the findings, the verdict table and headline numbers."""
     check = data.check
 
     def cell(x: Any) -> str:
         return str(x).replace("|", "\\|").replace("\n", " ")
 
     lines = [f"# certify report: {data.model.name}", "", cell(data.model.title), "",
+             "## What the paper's theorems get from this model", "", *theorem_markdown(data.theorems), "",
+             "## Findings: causes and fixes", "", *findings_markdown(data.findings), "",
+             "## Conditions", "",
              "Conditions: " + ", ".join(f"{k} {v}" for k, v in check.summary.items())
              + f" (exit code {check.exit_code}); seed {data.settings.seed}, samples {data.settings.samples}.",
              ""]
