@@ -26,6 +26,9 @@ window.addEventListener('load', () => {
   p.textContent = JSON.stringify({errors: window.__errors, svgs: svgs.length, empty: empty.length,
     badimgs: imgs.length,
     kinds: document.querySelectorAll('#kind-table tbody tr').length,
+    height: document.documentElement.scrollHeight,
+    after_title: (() => { const h = document.querySelector('h1'); let e = h && h.nextElementSibling;
+      while (e && e.tagName === 'P') e = e.nextElementSibling; return e ? (e.id || e.tagName) : null; })(),
     rows: document.querySelectorAll('#verdict-table tbody tr').length,
     fetches: performance.getEntriesByType('resource').map(r => r.name)});
   document.body.appendChild(p);
@@ -33,9 +36,11 @@ window.addEventListener('load', () => {
 </script>"""
 
 
-def probe_page(page: str, tmp: Path) -> dict:
+def probe_page(page: str, tmp: Path, width: int | None = None) -> dict:
     """What the probe saw after Chromium loaded ``page``: errors, svgs, empty ones, bad images,
-    rows of the verdict and kind tables, fetches.  Skips the test when Chromium is missing."""
+    rows of the verdict and kind tables, the page height, the id of the first element after the
+    title and its paragraphs, fetches.  ``width``: the window width in pixels (Chromium's default
+    otherwise).  Skips the test when Chromium is missing."""
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
         pytest.skip("chromium is not installed (needed to render index.html headless)")
@@ -43,6 +48,7 @@ def probe_page(page: str, tmp: Path) -> dict:
     probed.write_text(page.replace("<head>", "<head>" + PROBE, 1))
     cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           *([f"--window-size={width},900"] if width else []),
            f"--user-data-dir={tmp / 'profile'}", "--virtual-time-budget=5000", "--dump-dom",
            probed.as_uri()]
     dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout

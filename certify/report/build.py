@@ -227,9 +227,13 @@ def result_document(check: CheckReport, simulations: Sequence[Any],
 def build_report(model, out: Path, settings: CheckSettings, command: str,
                  check: CheckReport | None = None, simulations: Sequence[Any] | None = None,
                  jobs: int = 1, *, simulate: str = "auto", workers: int | None = None,
-                 scheduler: str | None = None) -> ReportData:
+                 scheduler: str | None = None, histograms: bool = True) -> ReportData:
     """Check (unless ``check`` is given; :func:`check_for_report`), simulate (unless given;
-    ``simulate`` as ``--simulate``, see :func:`simulation_skip_reason`) and write the three files."""
+    ``simulate`` as ``--simulate``, see :func:`simulation_skip_reason`) and write the three files.
+
+    ``histograms=False`` leaves out the margin histograms (:func:`margin_samples` re-samples every
+    barrier and sliding condition: a third of a report's time for the robots), and the page says so.
+    """
     # (before the check: a bad --simulate must not wait for it)
     skipped = simulation_skip_reason(model, simulate) if simulations is None else None
     timings: dict[str, float] = {}
@@ -245,8 +249,11 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
                 simulations.append(run_simulation(model, name))
                 timings[f"simulation {name}"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    margins, notes = margin_samples(model, settings)
-    timings["histograms"] = time.perf_counter() - t1
+    if histograms:
+        margins, notes = margin_samples(model, settings)
+        timings["histograms"] = time.perf_counter() - t1
+    else:
+        margins, notes = {}, {"every condition": "histograms were not requested (histograms=False)"}
     t1 = time.perf_counter()
     data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions(),
                       simulation_skipped=skipped, timings=timings,

@@ -76,7 +76,8 @@ padding:0 .5em}.card h3{margin:.3em 0;font-size:100%}table.small td,table.small 
 .finding{border-left:5px solid #e07070;padding:0 .6em;margin:.5em 0}.finding.note{border-color:#d8b830}
 .finding p{margin:.15em 0}details summary{cursor:pointer;color:#345}
 #verdict-table td{white-space:nowrap}#verdict-table td:last-child{white-space:normal}
-.card .row{align-items:flex-start}.card figure{margin:.2em 0}
+.card .row{align-items:flex-start;gap:.6em}.card figure{margin:.2em 0}
+.card details{display:inline-block;vertical-align:top;margin:0 1.2em .3em 0}.card p{margin:.3em 0}
 """
 
 

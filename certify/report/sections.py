@@ -250,6 +250,12 @@ def _figures(c) -> str:
     return f'<table class="small">{cells}</table>'
 
 
+def _subject_subsystem(c, model) -> str:
+    if c.subject_kind == "barrier" and model is not None:
+        return f"subsystem {model.barrier(c.subject).subsystem}"
+    return f"subsystem {c.subject}" if c.subject else "the network"
+
+
 def _deviation(c, model, states: dict) -> tuple[dict, dict, str]:
     """DSCP's histories live in a shell ‖φ − x*‖ ≤ δ: drawn as the deviation from x*."""
     eq: dict[str, float] = {}
@@ -278,12 +284,12 @@ def _card(c, model, units: Mapping[str, str], finding: Finding | None, first: bo
         points = {float(t): {k: v - shift.get(k, 0.0) for k, v in p.items() if k in states}
                   for t, p in ce.points.items()}
         drawn = "" if len(states) == len(ce.states) else (
-            f" Drawn: the {len(states)} states of the subsystem it is about (of {len(ce.states)}; the "
-            "others are in result.json).")
+            f" The {len(states)} states of {_subject_subsystem(c, model)} (of {len(ce.states)}; all in "
+            "result.json).")
         svg = plots.counterexample_plot(ce.theta, states, c.id, units, points=points, ylabel=ylabel)
         out.append(f'<div class="row">{_figures(c)}{_points_table(ce, list(states))}</div>')
-        out.append(f"<figure>{svg}<figcaption>The history {ylabel}, θ ∈ [−Δ, 0], on which the condition "
-                   f"fails; dots: the point values the features read.{_e(drawn)}</figcaption></figure>")
+        out.append(f"<figure>{svg}<figcaption>{ylabel} on θ ∈ [−Δ, 0]; dots: the point values the "
+                   f"features read.{_e(drawn)}</figcaption></figure>")
         out.append(_features_table(ce))
     elif c.status == "falsified":
         out.append("<p>No history: the checker decided it by an exact argument.</p>")

@@ -69,9 +69,9 @@ class Theorem:
 
     @property
     def hypotheses(self) -> str:
-        """The hypotheses in the paper's words, e.g. ``Def. 4(i), Def. 4(ii), eq. (5), …``."""
+        """The hypotheses in the paper's words, e.g. ``Def. 4(i); Def. 4(ii), eq. (5); …``."""
         refs = {c.kind: c.ref for c in CATALOGUE}
-        return ", ".join(refs[k] for k in self.kinds + self.assumes)
+        return "; ".join(refs[k] for k in self.kinds + self.assumes)
 
 
 THEOREMS: tuple[Theorem, ...] = (
