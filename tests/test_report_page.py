@@ -21,7 +21,8 @@ COMMITTED = ROOT / "reports" / "robots"
 #: the robots page before the page was reorganised around the theorems (1300 px wide window)
 HEIGHT_BEFORE = 35806
 #: what a page must never show: a traceback, an exception name, a Python dict/list/numpy repr
-REPRS = re.compile(r"Traceback|ValueError|TypeError|KeyError|\{&#x27;|\{'|np\.float64|array\(|\[\s*-?\d+\.\d+\s+-?\d")
+REPRS = re.compile(r"Traceback|ValueError|TypeError|KeyError|\{&#x27;|\{'|np\.float64|array\("
+                   r"|\[\s*-?\d+\.\d+\s+-?\d")
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +54,10 @@ def _assert_reads_well(page: str, doc: dict) -> None:
 
 
 def test_robots_page_reads_well(robots):
-    data, page, md, doc = robots
+    data, page, _, doc = robots
     _assert_reads_well(page, doc)
-    assert [t["verdict"] for t in doc["theorems"]] == ["not supported", "supported on samples", "not supported"]
+    verdicts = [t["verdict"] for t in doc["theorems"]]
+    assert verdicts == ["not supported", "supported on samples", "not supported"]
     # every falsified or inconclusive condition links to its card
     for c in data.check.conditions:
         if c.status in ("falsified", "inconclusive"):
