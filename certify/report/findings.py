@@ -57,9 +57,12 @@ AT_TARGET = 1e-4
 class Finding:
     """Cause and fix of one condition kind's failure, for the conditions ``ids``."""
 
+    #: the finding kind (``Rule.key``, or ``<condition kind>.generic``)
     key: str
+    #: the condition kind of the catalogue
     kind: str
     ids: tuple[str, ...]
+    #: one sentence each
     cause: str
     fix: str
     #: a rule of :data:`RULES` applied (False: the generic finding of the kind)
@@ -87,7 +90,8 @@ class Rule:
     kind: str
     test: Callable[[Mapping[str, Any]], bool]
     cause: Callable[[Mapping[str, Any]], str]
-    fix: Callable[[Mapping[str, Any]], str]
+    #: a sentence, or a function of the facts writing it
+    fix: str | Callable[[Mapping[str, Any]], str]
     #: the status it applies to (a note rule reads a condition that holds)
     status: str = "falsified"
 
@@ -366,9 +370,9 @@ def _barrier_cause(f: Mapping[str, Any]) -> str:
             f"{num(f['LfB1'] + f['DB2'])} exceeds η(h_k) − Σ_j χ_kj(h_j) = {num(f['rhs'])}{tail}")
 
 
-def _barrier_fix(f: Mapping[str, Any]) -> str:
-    return ("The drift pushes B_k up faster than (8) allows where the input has no authority: a barrier "
-            "whose L_gB1 ≠ 0 there, a larger η_k, or inputs that act on h_k.")
+_BARRIER_FIX = (
+    "The drift pushes B_k up faster than (8) allows where the input has no authority: a barrier whose "
+    "L_gB1 ≠ 0 there, a larger η_k, or inputs that act on h_k.")
 
 
 # dscp.*
@@ -386,9 +390,9 @@ def _drift_cause(f: Mapping[str, Any]) -> str:
             f"cancel it arbitrarily close to x*, and the min-norm effort does not vanish: {_lim(f)}.")
 
 
-def _drift_fix(f: Mapping[str, Any]) -> str:
-    return ("Def. 5 cannot hold while f_i(x*) ≠ 0: make x* an equilibrium of the unforced network "
-            "(f_i(x*) = 0, the paper's standing assumption), e.g. by changing the coupling or the targets.")
+_DRIFT_FIX = (
+    "Def. 5 cannot hold while f_i(x*) ≠ 0: make x* an equilibrium of the unforced network (f_i(x*) = 0, "
+    "the paper's standing assumption), e.g. by changing the coupling or the targets.")
 
 
 def _away_cause(f: Mapping[str, Any]) -> str:
@@ -397,9 +401,9 @@ def _away_cause(f: Mapping[str, Any]) -> str:
             f"{_lim(f)}{inf}.")
 
 
-def _away_fix(f: Mapping[str, Any]) -> str:
-    return ("Near the equilibrium a_i must be ≤ 0 wherever |b_i| is small (e.g. a V_i whose decrease needs "
-            "no input near x*); the shells δ of the curve below show where it fails.")
+_AWAY_FIX = (
+    "Near the equilibrium a_i must be ≤ 0 wherever |b_i| is small (e.g. a V_i whose decrease needs no "
+    "input near x*); the shells δ of the curve below show where it fails.")
 
 
 # boundary.other_subsystem
@@ -414,10 +418,10 @@ def _other_cause(f: Mapping[str, Any]) -> str:
             f"|U_i(ξ)| = {num(f.get('U_xi'))}.")
 
 
-def _other_fix(f: Mapping[str, Any]) -> str:
-    return ("U_i only grows at subsystem i's own barriers: either U_i must also grow where the other "
-            "subsystems reach their boundaries, or (16) must be read on ∂S_i alone — which the paper does "
-            "not state and certify does not assume.")
+_OTHER_FIX = (
+    "U_i only grows at subsystem i's own barriers: either U_i must also grow where the other subsystems "
+    "reach their boundaries, or (16) must be read on ∂S_i alone — which the paper does not state and "
+    "certify does not assume.")
 
 
 # regularity.*
@@ -432,10 +436,10 @@ def _critical_cause(f: Mapping[str, Any]) -> str:
             "sliding-mode law (15) divides by ‖G_i‖² = 0 there.")
 
 
-def _critical_fix(f: Mapping[str, Any]) -> str:
-    return ("(15) needs ∂U_i/∂x_i ≠ 0 on S, which no U_i with a critical point in S gives — and a U_i that "
-            "grows to +∞ at the boundary of a bounded S_i always has an interior minimum; the paper points "
-            "to higher-order sliding surfaces for G_i = 0, which certify does not check.")
+_CRITICAL_FIX = (
+    "(15) needs ∂U_i/∂x_i ≠ 0 on S, which no U_i with a critical point in S gives — and a U_i that grows "
+    "to +∞ at the boundary of a bounded S_i always has an interior minimum; the paper points to "
+    "higher-order sliding surfaces for G_i = 0, which certify does not check.")
 
 
 def _null_cause(f: Mapping[str, Any]) -> str:
@@ -443,8 +447,7 @@ def _null_cause(f: Mapping[str, Any]) -> str:
             f"{vector(f.get('point', {}))}: the gradient of U_i is orthogonal to every input direction.")
 
 
-def _null_fix(f: Mapping[str, Any]) -> str:
-    return "The inputs must act along ∂U_i/∂x_i on all of S: change U_i or the input matrix g_i."
+_NULL_FIX = "The inputs must act along ∂U_i/∂x_i on all of S: change U_i or the input matrix g_i."
 
 
 # manifold.vacuous
@@ -453,9 +456,9 @@ def _vacuous_cause(f: Mapping[str, Any]) -> str:
             "empty and W_i = U_i²/2 cannot reach 0 — Theorem 3's convergence to it cannot happen as stated.")
 
 
-def _vacuous_fix(f: Mapping[str, Any]) -> str:
-    return ("Give U_i a zero set inside Int(S_i), for instance by offsetting the barrier terms of U_i by "
-            "their value at the target.")
+_VACUOUS_FIX = (
+    "Give U_i a zero set inside Int(S_i), for instance by offsetting the barrier terms of U_i by their "
+    "value at the target.")
 
 
 # small_gain.*
@@ -464,8 +467,7 @@ def _zero_cause(f: Mapping[str, Any]) -> str:
             "small-gain sum negative and item (iii) fails exactly.")
 
 
-def _zero_fix(f: Mapping[str, Any]) -> str:
-    return "Give every decay gain a positive slope (e.g. ρ_i(s) = r·s with r > 0) and check again."
+_ZERO_FIX = "Give every decay gain a positive slope (e.g. ρ_i(s) = r·s with r > 0) and check again."
 
 
 def _self_cause(f: Mapping[str, Any]) -> str:
@@ -474,22 +476,20 @@ def _self_cause(f: Mapping[str, Any]) -> str:
             "the self-coupling, so no small-gain vector exists.")
 
 
-def _self_fix(f: Mapping[str, Any]) -> str:
-    return "Make ρ̄_i > γ̄_ii for every subsystem (a faster decay in (5) or a smaller γ_ii)."
+_SELF_FIX = "Make ρ̄_i > γ̄_ii for every subsystem (a faster decay in (5) or a smaller γ_ii)."
 
 
 def _spectral_cause(f: Mapping[str, Any]) -> str:
     return f"The coupling is too strong: ρ(M) = {num(f['spectral_radius'])} ≥ 1 for M_ij = γ̄_ij/ρ̃_j."
 
 
-def _spectral_fix(f: Mapping[str, Any]) -> str:
-    return "Reduce the gains γ̄_ij or increase ρ̄_j until ρ(M) < 1."
+_SPECTRAL_FIX = "Reduce the gains γ̄_ij or increase ρ̄_j until ρ(M) < 1."
 
 
 _SMALL_GAIN = (
-    ("zero_decay", lambda f: "≡ 0" in (f.get("violation") or ""), _zero_cause, _zero_fix),
-    ("self_gain", lambda f: bool(f.get("self_gain")), _self_cause, _self_fix),
-    ("spectral", lambda f: f.get("spectral_radius") is not None, _spectral_cause, _spectral_fix),
+    ("zero_decay", lambda f: "≡ 0" in (f.get("violation") or ""), _zero_cause, _ZERO_FIX),
+    ("self_gain", lambda f: bool(f.get("self_gain")), _self_cause, _SELF_FIX),
+    ("spectral", lambda f: f.get("spectral_radius") is not None, _spectral_cause, _SPECTRAL_FIX),
 )
 
 #: the finding kinds, first match wins within a condition kind (module docstring)
@@ -497,15 +497,15 @@ RULES: tuple[Rule, ...] = (
     Rule("decrease.unweighted_delay", "mclf.decrease", _unweighted, _unweighted_cause, _unweighted_fix),
     Rule("decrease.uncontrolled", "mclf.decrease", lambda f: f.get("a") is not None, _uncontrolled_cause,
          _uncontrolled_fix),
-    Rule("barrier.uncontrolled", "mcbf.decrease", _barrier_known, _barrier_cause, _barrier_fix),
-    Rule("dscp.drift_at_target", "dscp", _drift, _drift_cause, _drift_fix),
-    Rule("dscp.bounded_away", "dscp", _bounded_away, _away_cause, _away_fix),
-    Rule("boundary.other_subsystem", "sliding.boundary", _other, _other_cause, _other_fix),
-    Rule("regularity.critical_point", "sliding.regularity", _critical, _critical_cause, _critical_fix),
+    Rule("barrier.uncontrolled", "mcbf.decrease", _barrier_known, _barrier_cause, _BARRIER_FIX),
+    Rule("dscp.drift_at_target", "dscp", _drift, _drift_cause, _DRIFT_FIX),
+    Rule("dscp.bounded_away", "dscp", _bounded_away, _away_cause, _AWAY_FIX),
+    Rule("boundary.other_subsystem", "sliding.boundary", _other, _other_cause, _OTHER_FIX),
+    Rule("regularity.critical_point", "sliding.regularity", _critical, _critical_cause, _CRITICAL_FIX),
     Rule("regularity.null_direction", "sliding.regularity", lambda f: f.get("H_g_norm") is not None,
-         _null_cause, _null_fix),
+         _null_cause, _NULL_FIX),
     Rule("manifold.vacuous", "sliding.manifold", lambda f: "vacuous" in f.get("message", ""), _vacuous_cause,
-         _vacuous_fix, status="passed"),
+         _VACUOUS_FIX, status="passed"),
     # Def. 6(iii) reads the same small-gain evidence as Def. 4(iii), on η and χ
     *(Rule(f"{prefix}.{key}", kind, test, cause, fix) for prefix, kind in (
         ("small_gain", "mclf.small_gain"), ("barrier_small_gain", "mcbf.small_gain"))
@@ -530,7 +530,8 @@ def finding(f: Mapping[str, Any]) -> Finding | None:
     for r in RULES:
         if r.kind == f["kind"] and r.status == f["status"] and r.test(f):
             cause = r.cause(f)
-            return Finding(r.key, f["kind"], (f["id"],), cause, r.fix(f), True, f["status"], (cause,))
+            fix = r.fix if isinstance(r.fix, str) else r.fix(f)
+            return Finding(r.key, f["kind"], (f["id"],), cause, fix, True, f["status"], (cause,))
     if f["status"] != "falsified":
         return None
     cause, fix = _generic(f)
