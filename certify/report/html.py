@@ -679,7 +679,7 @@ def render_markdown(data) -> str:
                   "|---|---|---|---|---|"]
     for c in rows[:LIST_CAP] if _many(check) else rows:
         lines.append(f"| {cell(c.id)} | {cell(c.ref)} | **{c.status}** | {_num(c.worst_margin)} | "
-                     f"{cell(c.message)} |")
+                     f"{cell(tidy(c.message))} |")
     if _many(check) and len(rows) > LIST_CAP:
         rest = rows[LIST_CAP:]
         rf = sum(1 for c in rest if c.status == "falsified")
