@@ -10,11 +10,14 @@ from pathlib import Path
 
 import pytest
 from _browser import probe_page
+from test_report import TINY
 
+from certify import check as run_check
 from certify.conditions.base import CheckSettings
-from certify.model.loader import load_model
-from certify.report.build import build_report
-from certify.report.document import read_check
+from certify.errors import UsageError
+from certify.model.loader import load_model, loads_model
+from certify.report.build import build_report, write_report
+from certify.report.document import check_from_document, read_check
 
 ROOT = Path(__file__).parent.parent
 COMMITTED = ROOT / "reports" / "robots"
@@ -104,3 +107,15 @@ def test_committed_robots_report_height(tmp_path):
     assert res["errors"] == [] and res["fetches"] == [] and res["empty"] == 0
     assert res["after_title"] == "theorems"
     assert res["height"] <= HEIGHT_BEFORE / 3, res["height"]
+
+
+def test_write_report_renders_a_saved_check(tmp_path):
+    """A saved ``certify check --json`` is rendered without checking again — but only on its model."""
+    model = loads_model(TINY)
+    settings = CheckSettings(samples=20, seed=3, search_iterations=20)
+    saved = check_from_document(json.loads(json.dumps(run_check(model, settings).to_json())))
+    data = write_report(model, tmp_path / "a", settings, check=saved, simulate="no")
+    assert data.check is saved and "check" not in data.timings
+    assert 'id="theorems"' in (tmp_path / "a" / "index.html").read_text()
+    with pytest.raises(UsageError, match="is not of model 'tiny_disc'"):
+        write_report(model, tmp_path / "b", settings, check=read_check(COMMITTED / "result.json"))

@@ -47,6 +47,7 @@ from certify import __version__
 from certify._api import check as run_check
 from certify._public import need_instance, need_path
 from certify.conditions.base import CheckReport, CheckSettings, _jsonable
+from certify.conditions.catalogue import model_condition_ids
 from certify.conditions.distributed import _condition_ids
 from certify.conditions.local import LOCAL_KINDS
 from certify.conditions.registry import conditions_for
@@ -285,6 +286,7 @@ def write_report(
     workers: int | None = None,
     scheduler: str | None = None,
     command: str | None = None,
+    check: CheckReport | None = None,
 ) -> ReportData:
     """Check, simulate and write ``index.html``, ``result.json`` and ``summary.md`` to ``out_dir``.
 
@@ -308,6 +310,10 @@ def write_report(
         subsystems (the page says so).
     command : str, optional
         The command line recorded on the page (default: this call, spelled in Python).
+    check : CheckReport, optional
+        A check already run on this model (e.g. :func:`certify.report.document.read_check` of a
+        saved ``certify check --json``): rendered instead of checking again.  It must be this
+        model's: its model name and condition ids are compared.
 
     Returns
     -------
@@ -338,5 +344,12 @@ def write_report(
         spelled = repr(str(path))
     if command is None:
         command = f"certify.write_report({spelled}, {str(out)!r}, {settings!r})"
-    return build_report(model, out, settings, command, jobs=jobs, simulate=simulate, workers=workers,
-                        scheduler=scheduler)
+    if check is not None:
+        need_instance("check", check, CheckReport, "a CheckReport or None")
+        ids = {c.id for c in check.conditions}
+        # (a family's local checker may leave kinds to the full checker: its ids are not compared)
+        if check.model != model.name or (not model.families and ids != set(model_condition_ids(model))):
+            raise UsageError(f"check={check.model!r}: this check is not of model {model.name!r} (its "
+                             "name or its condition ids differ)")
+    return build_report(model, out, settings, command, check=check, jobs=jobs, simulate=simulate,
+                        workers=workers, scheduler=scheduler)
