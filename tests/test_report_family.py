@@ -40,9 +40,12 @@ def _report(tmp: Path, *args: str) -> tuple[int, dict, str, str]:
 
 
 def _comparable(doc: dict) -> dict:
-    """A certify-result/1 document without what depends on how fast it ran."""
+    """A certify-result/1 document without what depends on how fast it ran, and without what the
+    report adds to the check's document (the verdict per theorem and the findings)."""
     doc = dict(doc)
     doc.pop("timing", None)
+    doc.pop("theorems", None)
+    doc.pop("findings", None)
     doc.pop("simulations", None)
     doc.pop("simulations_skipped", None)
     return doc
