@@ -175,11 +175,16 @@ def _barrier(c, model, f: dict[str, Any]) -> None:
     f["point"] = {k: v for k, v in vals.items() if k in model.subsystem(bt.subsystem).states}
 
 
-def _dscp(c, model, f: dict[str, Any]) -> None:
+def _dscp_curve(c, f: dict[str, Any]) -> None:
+    """The DSCP curve of the evidence (undefined shells, ``None``, read as ∞)."""
     ev = dict(c.evidence)
     r = [math.inf if v is None else float(v) for v in ev.get("sup_r", [])]
     f["deltas"], f["sup_r"] = list(ev.get("deltas", [])), r
     f["limit"] = r[-1] if r else None
+
+
+def _dscp(c, model, f: dict[str, Any]) -> None:
+    _dscp_curve(c, f)
     if c.counterexample is not None:
         f["epsilon"] = dict(c.counterexample.extra).get("epsilon")
     sub = model.subsystem(c.subject)
@@ -276,10 +281,8 @@ def facts(c, model) -> dict[str, Any]:
             pass
     elif fill is not None and c.kind in ("dscp", "mclf.small_gain", "mcbf.small_gain"):
         # their evidence alone carries what the rules read (no model evaluation needed)
-        ev = dict(c.evidence)
         if c.kind == "dscp":
-            r = [math.inf if v is None else float(v) for v in ev.get("sup_r", [])]
-            f.update(deltas=list(ev.get("deltas", [])), sup_r=r, limit=r[-1] if r else None)
+            _dscp_curve(c, f)
         else:
             _small_gain(c, None, f)
     return f

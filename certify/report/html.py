@@ -5,6 +5,13 @@ script and nothing is fetched.  Every model-derived string goes through
 :func:`html.escape`.  Verdict words are DESIGN.md §2's (proved / passed / falsified /
 inconclusive), shown exactly as the checker returned them.
 
+In the order a reviewer reads it: the verdict per theorem of the paper and the findings
+(cause and fix, from the evidence) first (:mod:`certify.report.sections`), then the key
+figures of every condition, a card per falsified or inconclusive condition, the
+small-gain certificates, the DSCP curves on one axes, margin histograms only where the
+margins vary, and the closed-loop runs with the simulator's diagnosis per subsystem.
+Long text (the checker's messages, features, the model file) is folded in ``<details>``.
+
 Large models (families of thousands of subsystems) keep the page small and complete in
 what matters: above :data:`~certify.report.limits.MAX_TABLE_ROWS` conditions the
 verdict table summarises per condition kind (counts per verdict, worst margin and where)
@@ -52,10 +59,6 @@ MAX_CURVES = 12
 WORST_SHOWN = 5
 #: above this many DSCP conditions, one envelope figure instead of one figure each
 DSCP_FIGURES = 12
-#: a counterexample plot draws at most this many states (those that deviate most)
-CEX_STATES = 24
-#: a counterexample's feature table lists at most this many features
-CEX_FEATURES = 100
 
 _MEANING = {
     "proved": "a certificate re-checkable in exact or rigorous arithmetic",

@@ -41,6 +41,8 @@ VERDICT_CLASS = {"supported (proved)": "proved", "supported on samples": "passed
                  "not supported": "falsified", "undecided": "inconclusive", "not applicable": "na"}
 #: a card lists at most this many features in its table (result.json has all)
 CARD_FEATURES = 24
+#: a card draws at most this many states (those deviating most; a network-wide history can be long)
+CEX_STATES = 24
 _PROVERS = {"interval_emptiness": "arb cover: set empty", "interval_cover": "arb interval cover",
             "sos": "SOS Gram matrices", "lifted": "SOS, lifted"}
 
@@ -280,6 +282,9 @@ def _card(c, model, units: Mapping[str, str], finding: Finding | None, first: bo
     if ce is not None:
         own = _own_states(c, model) or tuple(ce.states)
         states = {k: v for k, v in ce.states.items() if k in own} or dict(ce.states)
+        if len(states) > CEX_STATES:
+            keep = sorted(states, key=lambda k: -max((abs(float(x)) for x in states[k]), default=0.0))
+            states = {k: states[k] for k in states if k in set(keep[:CEX_STATES])}
         states, shift, ylabel = _deviation(c, model, states)
         points = {float(t): {k: v - shift.get(k, 0.0) for k, v in p.items() if k in states}
                   for t, p in ce.points.items()}
