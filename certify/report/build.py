@@ -5,8 +5,10 @@ simulates the closed loop under every controller in the model's ``[simulation]
 controllers`` and writes to a directory (``certify report``: ``./certify-report/<model name>/``):
 
 * ``index.html`` — one self-contained page (inline SVG, no scripts, no fetches),
-* ``result.json`` — the ``certify-result/1`` document plus a ``simulations`` list,
-* ``summary.md`` — the verdict table and headline numbers.
+* ``result.json`` — the ``certify-result/1`` document plus a ``simulations`` list, the verdict
+  per theorem (``theorems``, :mod:`certify.report.theorems`) and the findings (``findings``:
+  cause and fix per failing kind, :mod:`certify.report.findings`),
+* ``summary.md`` — the theorem verdicts, the findings, the verdict table and headline numbers.
 
 Models with families (``count = N`` tables) are checked locally, as by ``certify check``
 (:func:`certify.conditions.distributed.check_local_report`, ``--workers``/``--scheduler``
@@ -34,7 +36,7 @@ import os
 import platform
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,13 +47,16 @@ from certify import _json as strict_json
 from certify._api import check as run_check
 from certify._public import need_instance, need_path
 from certify.conditions.base import CheckReport, CheckSettings, _jsonable
+from certify.conditions.catalogue import model_condition_ids
 from certify.conditions.distributed import _condition_ids
 from certify.conditions.local import LOCAL_KINDS
 from certify.conditions.registry import conditions_for
 from certify.errors import UsageError
 from certify.model.loader import load_model
 from certify.model.system import Model
+from certify.report.findings import Finding, findings
 from certify.report.html import render_html, render_markdown
+from certify.report.theorems import TheoremVerdict, theorem_verdicts
 from certify.simulate import simulate as run_simulation
 
 __all__ = ["SIMULATE_AUTO_MAX_SUBSYSTEMS", "ReportData", "build_report", "check_for_report",
@@ -86,6 +91,10 @@ class ReportData:
     simulation_skipped: str | None = None
     #: wall seconds per stage (check, simulations, histograms, rendering): the page only
     timings: dict[str, float] = field(default_factory=dict)
+    #: the verdict per theorem of the paper (:mod:`certify.report.theorems`)
+    theorems: list[TheoremVerdict] = field(default_factory=list)
+    #: causes and fixes generated from the evidence (:mod:`certify.report.findings`)
+    findings: list[Finding] = field(default_factory=list)
 
 
 def default_model_path() -> Path:
@@ -113,6 +122,8 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
     Only conditions that expose ``domain_samples`` and ``margin`` (the barrier and sliding
     groups) can be re-sampled; the others get a note saying why there is no histogram.
     The stream is ``settings.rng(id + "/report")``: deterministic, independent of the check's.
+    A condition whose domain yields no history (``{L_gB1 = 0} ∩ Int(S)`` when it is empty)
+    gets a note saying so instead of a histogram.
 
     Models with families get no histograms, one note per condition kind instead: their
     Lyapunov-side conditions are checked per subsystem neighbourhood, and like the full
@@ -131,6 +142,11 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
             if dom is None or mar is None or prep is None:
                 raise NotImplementedError
             hist = prep(dom(n, settings.rng(cond.id + "/report")))
+            if hist.batch == 0:
+                # the margin hooks need at least one history; an empty draw is the finding
+                onto = " projected onto its constraint set" if getattr(cond, "constraint_exprs", ()) else ""
+                notes[cond.id] = f"no history of its domain was found in {n} draws{onto}: nothing to draw"
+                continue
             m, s = mar(hist, nodes=settings.nodes)
             with np.errstate(all="ignore"):
                 margins[cond.id] = np.asarray(m / (1.0 + np.abs(s)), dtype=float)
@@ -212,9 +228,13 @@ def result_document(check: CheckReport, simulations: Sequence[Any],
 def build_report(model, out: Path, settings: CheckSettings, command: str,
                  check: CheckReport | None = None, simulations: Sequence[Any] | None = None,
                  jobs: int = 1, *, simulate: str = "auto", workers: int | None = None,
-                 scheduler: str | None = None) -> ReportData:
+                 scheduler: str | None = None, histograms: bool = True) -> ReportData:
     """Check (unless ``check`` is given; :func:`check_for_report`), simulate (unless given;
-    ``simulate`` as ``--simulate``, see :func:`simulation_skip_reason`) and write the three files."""
+    ``simulate`` as ``--simulate``, see :func:`simulation_skip_reason`) and write the three files.
+
+    ``histograms=False`` leaves out the margin histograms (:func:`margin_samples` re-samples every
+    barrier and sliding condition: a third of a report's time for the robots), and the page says so.
+    """
     # (before the check: a bad --simulate must not wait for it)
     skipped = simulation_skip_reason(model, simulate) if simulations is None else None
     timings: dict[str, float] = {}
@@ -230,12 +250,21 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
                 simulations.append(run_simulation(model, name))
                 timings[f"simulation {name}"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    margins, notes = margin_samples(model, settings)
-    timings["histograms"] = time.perf_counter() - t1
+    if histograms:
+        margins, notes = margin_samples(model, settings)
+        timings["histograms"] = time.perf_counter() - t1
+    else:
+        margins, notes = {}, {"every condition": "histograms were not requested (histograms=False)"}
+    t1 = time.perf_counter()
     data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions(),
-                      simulation_skipped=skipped, timings=timings)
+                      simulation_skipped=skipped, timings=timings,
+                      theorems=theorem_verdicts(check.conditions), findings=findings(check.conditions, model))
+    timings["findings"] = time.perf_counter() - t1
     out.mkdir(parents=True, exist_ok=True)
     t1 = time.perf_counter()
+    # result.json: the check's document with the theorem verdicts and findings beside it
+    check = replace(check, extra={**dict(check.extra), "theorems": [v.to_json() for v in data.theorems],
+                                  "findings": [f.to_json() for f in data.findings]})
     (out / "result.json").write_text(
         strict_json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
                           indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
@@ -257,6 +286,7 @@ def write_report(
     workers: int | None = None,
     scheduler: str | None = None,
     command: str | None = None,
+    check: CheckReport | None = None,
 ) -> ReportData:
     """Check, simulate and write ``index.html``, ``result.json`` and ``summary.md`` to ``out_dir``.
 
@@ -280,6 +310,10 @@ def write_report(
         subsystems (the page says so).
     command : str, optional
         The command line recorded on the page (default: this call, spelled in Python).
+    check : CheckReport, optional
+        A check already run on this model (e.g. :func:`certify.report.document.read_check` of a
+        saved ``certify check --json``): rendered instead of checking again.  It must be this
+        model's: its model name and condition ids are compared.
 
     Returns
     -------
@@ -310,5 +344,12 @@ def write_report(
         spelled = repr(str(path))
     if command is None:
         command = f"certify.write_report({spelled}, {str(out)!r}, {settings!r})"
-    return build_report(model, out, settings, command, jobs=jobs, simulate=simulate, workers=workers,
-                        scheduler=scheduler)
+    if check is not None:
+        need_instance("check", check, CheckReport, "a CheckReport or None")
+        ids = {c.id for c in check.conditions}
+        # (a family's local checker may leave kinds to the full checker: its ids are not compared)
+        if check.model != model.name or (not model.families and ids != set(model_condition_ids(model))):
+            raise UsageError(f"check={check.model!r}: this check is not of model {model.name!r} (its "
+                             "name or its condition ids differ)")
+    return build_report(model, out, settings, command, check=check, jobs=jobs, simulate=simulate,
+                        workers=workers, scheduler=scheduler)
