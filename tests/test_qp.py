@@ -420,7 +420,7 @@ def test_a_liar_that_is_right_about_infeasibility_is_still_confirmed():
 def test_sloppy_osqp_defaults_never_count_as_optimal():
     # OSQP at its defaults (eps 1e-3, no polish): whatever it returns, status optimal
     # must mean verified feasibility at feas_tol.
-    sloppy = QPSettings(solver="osqp", solver_options={"eps_abs": 1e-3, "eps_rel": 1e-3, "polish": False})
+    sloppy = QPSettings(solver="osqp", solver_options={"eps_abs": 1e-3, "eps_rel": 1e-3, "polishing": False})
     n_optimal = n_total = 0
     for seed in range(15):
         u_nom, A, b, lo, hi = make_problem(seed, 3, 5, True, 2, False)

@@ -275,3 +275,16 @@ def test_thin_defect_family(name: str, kind: str, expected: str) -> None:
         got = [c for c in report.conditions if c.kind == kind]
         assert len(got) == 3 and all(c.evidence.get("checker") == "local" for c in got), got
         assert all(c.status == expected for c in got), [(c.id, c.status, c.message[:200]) for c in got]
+
+
+@pytest.mark.slow
+def test_robots_with_small_weights_fail_eq5_where_a_vector_input_gain_vanishes() -> None:
+    """Found by the synthesizer: with σ_i ≈ 10⁻³ eq. (5) of robot 3 fails on ``{b_3 = 0}``
+    (``p_3 = q_3``: ``b_3 = 2(p_3 − q_3)ᵀ g_3(θ_3)`` vanishes only there, g_3 of full rank) at
+    histories off the target inside [−τ, 0] with the other robots at theirs:
+    ``a_3 = ρ̄σ_3∫|p_3 − q_3|² − σ_3|p_3(−τ) − q_3|² > 0``.  The branch is a 3×2 linear system in
+    ``p_3`` with coefficients in the heading, solved jointly for the feature-space search."""
+    ov = {"sigma1": 2.7785e-11, "sigma2": 0.000865884, "sigma3": 0.00559455, "sigma4": 0.00201401}
+    model = load_model(THIN.parent.parent.parent / "models" / "robots.toml", overrides=ov)
+    r = _condition(model, "mclf.decrease[r3]").check(CheckSettings(samples=5000, seed=0))
+    assert r.status == "falsified", r.message

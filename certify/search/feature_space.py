@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from certify.model.features import DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
+from certify.model.features import THETA, DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities, integrand_function
 from certify.numeric.history import History, concat_histories, evaluate_features, integral_spec, region_box
@@ -49,6 +49,8 @@ FS_ITERATIONS = 40
 
 #: Gauss–Legendre nodes per θ-cell for the cell integrals of the integrands
 _NODES = 3
+#: θ-cells when no integrand depends on θ
+_FLAT_CELLS = 64
 #: a cell is split when an integrand varies across it by more than this part of its range
 _SPREAD = 0.02
 #: integrand evaluations one refinement round may hold (candidates × cells × nodes)
@@ -165,6 +167,10 @@ class FeatureSpace:
                 raise TypeError(feat)
         self.k = len(integrals)
         delta = float(model.delta)
+        if not any(THETA in q.free_symbols for q in kinks):
+            # no weight varies in θ: every cell of an interval contributes alike, so a few cells
+            # (and mixing, which Frank–Wolfe and the interleaving do) reach the same set
+            cells, refine = min(cells, _FLAT_CELLS), 0
         cuts = {-delta, 0.0} | {a for *_, a, _ in integrals} | {b for *_, b in integrals}
         cuts |= {t for q in kinks for t in _breakpoints(q, -delta)}
         cuts |= {t for _, t in self.point_of}
@@ -494,8 +500,52 @@ def _never_zero(f: sp.Expr) -> bool:
     return False
 
 
+def _solve_jointly(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symbol]
+                   ) -> dict[sp.Symbol, sp.Expr] | None:
+    """Solve a branch that is jointly linear in some point values as a linear system (``b_i``
+    of a vector input, ``2(p − q)·g_k(θ)`` for k = 1…m, is linear in ``p`` with coefficients in
+    the heading; no single factor has a constant coefficient to solve by), or ``None``."""
+    fs = [model.numeric(f) for f in branch]
+    used = set().union(*(f.free_symbols for f in fs))
+    cand = [v for v in points if v in used
+            and all(f.is_polynomial(v) and sp.degree(f, v) <= 1 for f in fs if v in f.free_symbols)]
+    if not cand or len(cand) > 8 or len(fs) > 8:
+        return None
+    try:
+        A, rhs = sp.linear_eq_to_matrix(fs, cand)
+    except (ValueError, sp.PolynomialError):  # not jointly linear
+        return None
+    n = len(cand)
+    if A.shape[0] < n:
+        return None
+    # a square subsystem that is regular (its determinant not identically 0), then the other
+    # equations must hold at its solution identically (sin² + cos² = 1 is simplified away)
+    for rows in itertools.combinations(range(A.shape[0]), n):
+        sub = A.extract(list(rows), list(range(n)))
+        if sp.simplify(sub.det()) == 0:
+            continue
+        try:
+            x = sub.LUsolve(rhs.extract(list(rows), [0]))
+        except (ValueError, ZeroDivisionError, NotImplementedError):
+            continue
+        x = [sp.simplify(e) for e in x]
+        rest = [r for r in range(A.shape[0]) if r not in rows]
+        if all(sp.simplify((A.row(r) * sp.Matrix(x))[0] - rhs[r]) == 0 for r in rest):
+            return dict(zip(cand, x))
+        return None
+    return None
+
+
 def _eliminate(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symbol]
                ) -> dict[sp.Symbol, sp.Expr] | None:
+    """Solve each factor of a branch for a point value it is linear in (distinct ones), else the
+    branch as a linear system (:func:`_solve_jointly`), or ``None``."""
+    sol = _eliminate_each(model, branch, points)
+    return sol if sol is not None else _solve_jointly(model, branch, points)
+
+
+def _eliminate_each(model: Model, branch: Sequence[sp.Expr], points: Sequence[sp.Symbol]
+                    ) -> dict[sp.Symbol, sp.Expr] | None:
     """Solve each factor of a branch for a point value it is linear in (distinct ones), or ``None``."""
     sol: dict[sp.Symbol, sp.Expr] = {}
     for f in branch:

@@ -40,7 +40,8 @@ SAFE_SOLVER_OPTIONS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
         "clarabel": MappingProxyType(
             {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
         ),
-        "osqp": MappingProxyType({"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 200_000}),
+        "osqp": MappingProxyType({"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True,
+                                  "max_iter": 200_000}),
         "scs": MappingProxyType({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 200_000}),
     }
 )
