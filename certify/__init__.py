@@ -51,6 +51,8 @@ if TYPE_CHECKING:
     from certify.report.build import write_report as write_report
     from certify.simulate import SimulationResult as SimulationResult
     from certify.simulate import simulate as simulate
+    from certify.synth import SynthesisResult as SynthesisResult
+    from certify.synth import synthesize as synthesize
 
 __all__ = [
     "BarrierSpec",
@@ -68,6 +70,7 @@ __all__ = [
     "SimulationResult",
     "SlidingSpec",
     "SubsystemSpec",
+    "SynthesisResult",
     "UsageError",
     "__version__",
     "build_model",
@@ -80,6 +83,7 @@ __all__ = [
     "sample_histories",
     "simulate",
     "strategies",
+    "synthesize",
     "verify",
     "write_report",
 ]
@@ -93,6 +97,7 @@ _LAZY_MODULES = {
     "certify.conditions.base": ("CheckReport", "CheckSettings", "ConditionResult", "Counterexample"),
     "certify.report.build": ("write_report",),
     "certify.simulate": ("SimulationResult",),
+    "certify.synth": ("SynthesisResult", "synthesize"),
 }
 _LAZY = {name: module for module, names in _LAZY_MODULES.items() for name in names}
 _MODULES = {"prove": "certify.prove", "simulate": "certify.simulate", "strategies": "certify.strategies"}

@@ -37,6 +37,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("certify.cli.report", "check, simulate and write an HTML/JSON/Markdown report"),
     "spectrum": ("certify.cli.spectrum", "rightmost characteristic roots of the linearization at x*"),
     "margin": ("certify.cli.margin", "certified unstable end of a delay or gain range"),
+    "synthesize": ("certify.cli.synthesize", "find parameter values under which conditions hold (CEGIS)"),
 }
 
 

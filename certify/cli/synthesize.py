@@ -1,0 +1,91 @@
+"""``certify synthesize MODEL --free NAME=LO:HI [--free ...] [--conditions PATTERN]
+[--objective margin] [--out NEW.toml] [--seed S] [--rounds N]``.
+
+Counterexample-guided synthesis of the named parameters of ``[parameters]``
+(:func:`certify.synth.synthesize`): the checker's falsifier proposes counterexample histories,
+an LP over their feature vectors (margins affine in the free parameters) the next candidate,
+and ``certify check`` has the last word.  One line per round (a rich line on a terminal):
+round, counterexample rows, worst margin.  ``--out`` writes the model with the values
+substituted and a header saying what was synthesized, from what, with which seed.
+
+Exit codes: 0 found and checked (every selected condition proved or passed); 1 shown
+infeasible (the message says why, and how exact that is); 2 bad input (e.g. a parameter that
+enters nonlinearly); 3 not found within the budget.  Same seed ⇒ same result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.markup import escape
+
+from certify.cli.args import add_model_arguments, add_sampling_arguments, check_sampling, load_from_args
+from certify.errors import UsageError
+from certify.model.loader import parse_overrides
+from certify.synth import Round, synthesize
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_model_arguments(p)
+    p.add_argument("--free", action="append", default=[], metavar="NAME=LO:HI", required=True,
+                   help="a parameter of [parameters] to synthesize and its box (repeatable)")
+    p.add_argument("--conditions", default="*", metavar="PATTERN",
+                   help="comma-separated condition ids to make hold, * wildcards; 'mclf.decrease' "
+                        "matches every subsystem (default: every condition)")
+    p.add_argument("--objective", default="margin", choices=["margin"],
+                   help="maximise the worst normalised margin over the counterexamples (default)")
+    p.add_argument("--out", metavar="NEW.toml", help="write the model with the found values here")
+    p.add_argument("--rounds", type=int, default=20, help="budget: falsifier rounds (default 20)")
+    p.add_argument("--round-samples", type=int, default=2000,
+                   help="histories per condition in each round (default 2000)")
+    add_sampling_arguments(p, "of the final certify check on the synthesized model")
+    p.add_argument("--prove", action="store_true", help="run the final check with --prove")
+    p.add_argument("--json", metavar="PATH", help="write the certify-synthesis/1 document here")
+    p.add_argument("--quiet", action="store_true", help="no per-round lines")
+
+
+def _line(rd: Round) -> str:
+    vals = ", ".join(f"{k}={v:.6g}" for k, v in rd.values.items())
+    t = "—" if rd.worst_margin is None else f"{rd.worst_margin:.4g}"
+    cm = "—" if rd.check_margin is None else f"{rd.check_margin:.4g}"
+    fal = ", ".join(rd.falsified) or "nothing"
+    return (f"round {rd.index}: {vals}; falsified: {fal}; counterexamples {rd.counterexamples}; "
+            f"worst margin (LP, next) {t}; checker's worst margin {cm}")
+
+
+def run(args: argparse.Namespace) -> int:
+    check_sampling(args)
+    if args.out and not Path(args.out).resolve().parent.is_dir():
+        raise UsageError(f"--out {args.out!r}: its directory does not exist")
+    model = load_from_args(args)
+    console = Console(stderr=True) if sys.stderr.isatty() else None
+
+    def progress(rd: Round) -> None:
+        if args.quiet:
+            return
+        if console is not None:
+            console.print(f"[bold]round {rd.index}[/]: " + escape(_line(rd).split(": ", 1)[1]))
+        else:
+            print(_line(rd), file=sys.stderr, flush=True)
+
+    res = synthesize(model, args.free, conditions=args.conditions, objective=args.objective,
+                     seed=args.seed, rounds=args.rounds, samples=args.samples,
+                     round_samples=args.round_samples, prove=bool(args.prove),
+                     overrides=parse_overrides(args.overrides), progress=progress)
+    print(res.message)
+    if res.values is not None:
+        print("values: " + ", ".join(f"{k} = {v!r}" for k, v in res.values.items()))
+    if args.out and res.text is not None:
+        Path(args.out).write_text(res.text, encoding="utf-8")
+        print(f"wrote {args.out}")
+    elif args.out:
+        print(f"--out {args.out}: not written (nothing was found)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res.to_json(), indent=2, ensure_ascii=False) + "\n")
+    return res.exit_code

@@ -1,0 +1,11 @@
+"""Synthesis of free parameters under which a model's conditions hold (``certify synthesize``).
+
+:func:`synthesize` is counterexample-guided: the checker's falsifier proposes counterexample
+histories, an LP over their feature vectors (margins affine in the free parameters,
+:mod:`certify.synth.affine`) the next candidate, and :func:`certify.check` has the last word.
+"""
+
+from certify.synth.loop import Round, SynthesisResult, synthesize
+from certify.synth.problem import FreeParameter, parse_free
+
+__all__ = ["FreeParameter", "Round", "SynthesisResult", "parse_free", "synthesize"]

@@ -1,0 +1,380 @@
+"""Counterexample-guided synthesis of free parameters (``certify synthesize``).
+
+The loop, from the parameter values of the file (clipped to the box):
+
+1. rebuild the model at the candidate ``p`` and run the checker's own falsifier
+   (``Condition.check``) on the selected conditions;
+2. every falsified condition's re-evaluated counterexample history — and the most violated of
+   a fresh sample of the condition's domain — gives rows ``m(p; F_k) ≥ t`` of the LP of
+   :mod:`certify.synth.lp` (margins affine in ``p`` at fixed features,
+   :mod:`certify.synth.affine`); selected small-gain conditions give their rows at the current
+   Perron vector ζ;
+3. the LP's maximiser of the worst normalised margin is the next candidate;
+4. when the falsifier finds nothing, the model text with the values written in is checked by
+   :func:`certify.check` (the real checker, every condition): *found* when every selected
+   condition is proved or passed, else its counterexamples join the rows.
+
+*Infeasible* only when the LP's optimum ``t* < 0`` is shown by exact rows alone (each a
+concrete history in the condition's domain, whose domain does not move with ``p``), recomputed
+with finer quadrature: then every ``p`` of the box violates one of those histories — exact up
+to the floating-point evaluation of their features.  Small-gain rows (ζ fixed) are sufficient,
+not necessary, so an LP blocked only by them shows nothing and the result is *not found*,
+unless :meth:`~certify.synth.problem.Problem.small_gain_box_test` shows item (iii) failing on
+the whole box exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from certify._api import check
+from certify.conditions.base import CheckReport, CheckSettings, ConditionResult, stream
+from certify.conditions.groups import conditions_for
+from certify.errors import UsageError
+from certify.model.loader import loads_model
+from certify.model.system import Model
+from certify.synth.affine import Rows
+from certify.synth.edit import format_value, substitute_parameters, with_header
+from certify.synth.lp import LPResult, solve_lp
+from certify.synth.problem import FreeParameter, Problem, RowBlock, parse_free, restack, select
+
+__all__ = ["INFEASIBLE_TOL", "Round", "SynthesisResult", "synthesize"]
+
+#: ``t* < −INFEASIBLE_TOL`` (normalised margins) counts as infeasible; the checker's own
+#: tolerance is ``rel_tol = 1e-9`` of the terms' size
+INFEASIBLE_TOL = 1e-7
+#: rows taken per condition and round from a fresh sample of its domain (the most violated)
+SAMPLED_ROWS = 8
+#: finer quadrature for the infeasibility re-check (as :mod:`certify.conditions.reeval`)
+FINE_NODES, FINE_SUBDIVIDE = 24, 8
+
+Status = Literal["found", "infeasible", "not_found"]
+
+
+@dataclass(frozen=True)
+class Round:
+    """One round: the candidate checked, what the falsifier found, the LP's next worst margin."""
+
+    index: int
+    values: Mapping[str, float]
+    falsified: tuple[str, ...]
+    counterexamples: int  # rows collected so far
+    worst_margin: float | None  # the LP's t* for the next candidate (normalised); None if none solved
+    check_margin: float | None  # the checker's worst margin over the selected conditions at values
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """What :func:`synthesize` found: ``status``, the values, the new model text and the evidence.
+
+    ``exit_code``: 0 found and checked, 1 shown infeasible, 3 not found within the budget.
+    """
+
+    status: Status
+    values: Mapping[str, float] | None
+    text: str | None
+    message: str
+    rounds: tuple[Round, ...]
+    report: CheckReport | None = None
+    worst_margin: float | None = None
+    conditions: tuple[str, ...] = ()
+    free: tuple[FreeParameter, ...] = field(default=())
+
+    @property
+    def exit_code(self) -> int:
+        return {"found": 0, "infeasible": 1, "not_found": 3}[self.status]
+
+    def to_json(self) -> dict:
+        return {
+            "format": "certify-synthesis/1",
+            "status": self.status,
+            "values": None if self.values is None else dict(self.values),
+            "free": [{"name": f.name, "lo": f.lo, "hi": f.hi} for f in self.free],
+            "conditions": list(self.conditions),
+            "message": self.message,
+            "worst_margin": self.worst_margin,
+            "rounds": [{"round": r.index, "values": dict(r.values), "falsified": list(r.falsified),
+                        "counterexamples": r.counterexamples, "worst_margin": r.worst_margin,
+                        "check_margin": r.check_margin} for r in self.rounds],
+        }
+
+
+ProgressFn = Callable[[Round], None]
+
+
+def _rounded(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """9 significant digits (a readable file), still inside the box."""
+    return np.clip(np.array([float(f"{v:.9g}") for v in p]), lo, hi)
+
+
+def synthesize(
+    model: Model,
+    free: Sequence[str | FreeParameter | tuple[str, float, float]],
+    *,
+    conditions: str = "*",
+    objective: str = "margin",
+    seed: int = 0,
+    rounds: int = 20,
+    samples: int = CheckSettings.samples,
+    round_samples: int = 2000,
+    prove: bool = False,
+    overrides: Mapping[str, float] | None = None,
+    progress: ProgressFn | None = None,
+) -> SynthesisResult:
+    """Find values of the ``free`` parameters under which every selected condition holds.
+
+    Counterexample-guided (module docstring): the checker's falsifier proposes counterexample
+    histories, an LP over their feature vectors the next candidate; the result is checked by
+    :func:`certify.check`.  Margins must be affine in the free parameters at fixed features
+    (``V`` linear in its coefficients, linear gains); anything else is a
+    :class:`~certify.errors.UsageError` naming the condition.
+
+    Parameters
+    ----------
+    model : Model
+        Loaded from text (:func:`certify.load_model`); the text is what gets edited.
+    free : sequence
+        ``"NAME=LO:HI"`` (or ``(name, lo, hi)``): parameters of ``[parameters]`` and their box.
+    conditions : str
+        Comma-separated id patterns (``*`` wildcards; ``mclf.decrease`` matches every subject).
+    objective : str
+        ``"margin"``: maximise the worst normalised margin over the counterexamples.
+    seed : int
+        Same seed ⇒ same result (rounds use seeds derived from it).
+    rounds : int
+        Budget: falsifier rounds (each final check counts as one).
+    samples, round_samples : int
+        Histories per condition in the final check and in each round.
+    prove : bool
+        Run the final check with ``prove=True`` (proofs merged, re-verified).
+    overrides : mapping
+        The ``--set`` values ``model`` was loaded with (kept, and written into the file).
+    progress : callable
+        ``progress(Round)`` after every round.
+    """
+    if model.text is None:
+        raise UsageError("synthesize needs a model loaded from text (load_model or loads_model): the "
+                         "text is what gets the synthesized values")
+    if objective != "margin":
+        raise UsageError(f"objective={objective!r}: only 'margin' is supported yet")
+    for name, v in (("rounds", rounds), ("samples", samples), ("round_samples", round_samples)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise UsageError(f"{name}={v!r} must be a positive integer")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UsageError(f"seed={seed!r} must be a non-negative integer")
+    params = [parse_free(f) for f in free]
+    if not params:
+        raise UsageError("free=[] : name at least one parameter (NAME=LO:HI)")
+    overrides = dict(overrides or {})
+    return _Run(model, params, conditions, seed, rounds, samples, round_samples, prove, overrides,
+                progress).run()
+
+
+class _Run:
+    def __init__(self, model: Model, free: list[FreeParameter], pattern: str, seed: int, rounds: int,
+                 samples: int, round_samples: int, prove: bool, overrides: dict[str, float],
+                 progress: ProgressFn | None):
+        self.text = model.text or ""
+        self.source = model.source
+        self.seed, self.budget, self.samples, self.round_samples = seed, rounds, samples, round_samples
+        self.prove, self.overrides, self.progress = prove, overrides, progress
+        self.prob = Problem.build(model, free, pattern)
+        self.blocks: list[RowBlock] = []
+        self.rounds: list[Round] = []
+        self.model = model
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.prob.names
+
+    def values(self, p: np.ndarray) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, p)}
+
+    def at(self, p: np.ndarray) -> Model:
+        return loads_model(self.text, source=self.source, overrides={**self.overrides, **self.values(p)})
+
+    def result(self, status: Status, message: str, p: np.ndarray | None = None, text: str | None = None,
+               report: CheckReport | None = None, worst: float | None = None) -> SynthesisResult:
+        return SynthesisResult(status, None if p is None else self.values(p), text, message,
+                               tuple(self.rounds), report, worst, tuple(self.prob.ids), self.prob.free)
+
+    def n_rows(self) -> int:
+        return sum(b.rows.m0.size for b in self.blocks)
+
+    def lp(self, p: np.ndarray, *, exact_only: bool = False, fine: bool = False) -> LPResult:
+        rows: list[Rows] = []
+        for b in self.blocks:
+            if exact_only and not b.rows.exact:
+                continue
+            rows.append(restack(self.prob.model, b, nodes=FINE_NODES, subdivide=FINE_SUBDIVIDE)
+                        if fine else b.rows)
+        if not exact_only:
+            rows += [g.rows(p) for g in self.prob.gains.values() if g.depends]
+        if not rows:
+            return LPResult(None, None, "no rows")
+        return solve_lp(rows, self.prob.lo, self.prob.hi)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> SynthesisResult:
+        prob = self.prob
+        box = prob.small_gain_box_test()
+        if box is not None:
+            return self.result("infeasible", f"infeasible: {box[1]}")
+        start = np.array([float(prob.model.values[prob.model.parameters[n]]) for n in self.names])
+        p = _rounded(start, prob.lo, prob.hi)
+        for k in range(1, self.budget + 1):
+            model = self.at(p)
+            settings = CheckSettings(samples=self.round_samples, seed=self.seed * 100_003 + k)
+            results = [c.check(settings) for c in select(conditions_for(model), prob.pattern)]
+            falsified = [r for r in results if r.status == "falsified"]
+            final: CheckReport | None = None
+            if not falsified:
+                undecided = [r.id for r in results if r.status == "inconclusive"]
+                if undecided:
+                    self._record(k, p, (), None, results)
+                    return self.result("not_found", f"not found: at {self._show(p)} nothing is falsified "
+                                       f"but {undecided} are inconclusive, so the falsifier cannot guide "
+                                       "the search further", p)
+                text = self.output(p)
+                final = check(loads_model(text, source=self.source),
+                              CheckSettings(samples=self.samples, seed=self.seed), prove=self.prove)
+                chosen = [c for c in final.conditions if c.id in set(prob.ids)]
+                if all(c.status in ("proved", "passed") for c in chosen):
+                    self._record(k, p, (), None, chosen)
+                    worst = min((c.worst_margin for c in chosen if c.worst_margin is not None), default=None)
+                    return self.result("found", self._found_message(p, chosen), p, text, final, worst)
+                falsified = [c for c in chosen if c.status == "falsified"]
+                if not falsified:
+                    self._record(k, p, (), None, chosen)
+                    bad = [c.id for c in chosen if c.status not in ("proved", "passed")]
+                    return self.result("not_found", f"not found: the final check at {self._show(p)} leaves "
+                                       f"{bad} inconclusive", p, text, final)
+                results = chosen
+            before = self.n_rows()
+            stuck = []
+            for r in falsified:
+                if r.id in prob.gains:
+                    if not prob.gains[r.id].depends:  # linear gains: the checker's verdict is exact
+                        self._record(k, p, (r.id,), None, results)
+                        return self.result("infeasible", f"infeasible: {r.id} does not depend on the free "
+                                           f"parameters and is falsified exactly: {r.message}", p)
+                    continue  # its rows are rebuilt at every candidate
+                new = prob.counterexample_rows(r)
+                if not new or not any(np.any(b.rows.margin(p) < 0) for b in new):
+                    stuck.append(r.id)
+                self.blocks += new
+                if final is None:
+                    self.blocks += self._sampled_rows(model, r.id, p, k)
+            if stuck and self.n_rows() == before:
+                self._record(k, p, tuple(r.id for r in falsified), None, results)
+                return self.result("not_found", f"not found: {stuck} falsified at {self._show(p)}, and its "
+                                   "evidence gives no linear row in the free parameters (no counterexample "
+                                   "history, or a sub-check without a linear form)", p)
+            sol = self.lp(p)
+            self._record(k, p, tuple(r.id for r in falsified), sol.t, results)
+            if sol.p is None or sol.t is None:
+                return self.result("not_found", f"not found: the LP failed ({sol.status})", p)
+            if sol.t < -INFEASIBLE_TOL:
+                return self._infeasible(p, sol)
+            p = _rounded(sol.p, prob.lo, prob.hi)
+        return self.result("not_found", f"not found within {self.budget} rounds (last candidate "
+                           f"{self._show(p)}, {self.n_rows()} counterexample rows)", p)
+
+    def _sampled_rows(self, model: Model, cid: str, p: np.ndarray, k: int) -> list[RowBlock]:
+        """The most violated histories of a fresh sample of the condition's domain, as rows —
+        only where the condition's own margin at ``p`` agrees with the row's (a sample the
+        condition reads differently, e.g. off its constraint set, is dropped)."""
+        lin = self.prob.linear.get(cid)
+        if lin is None or lin.kind != "margin" or not lin.exact:
+            return []
+        cond = next(c for c in conditions_for(model) if c.id == cid)
+        hist = cond.domain_samples(self.round_samples, stream(self.seed, f"synthesize/{cid}", k))
+        if not hist.batch:
+            return []
+        rows = lin.forms[0].rows(self.prob.model, hist)
+        w = rows.weight(self.prob.lo, self.prob.hi)
+        rel = rows.margin(p) / w
+        order = [int(i) for i in np.argsort(rel)[:SAMPLED_ROWS] if rel[i] < 0]
+        if not order:
+            return []
+        sub = hist[order]
+        m, _ = cond.margin(sub)
+        ok = [j for j, i in enumerate(order)
+              if np.isfinite(m[j]) and abs(m[j] - rows.margin(p)[i]) <= 1e-6 * w[i]]
+        if not ok:
+            return []
+        keep = sub[ok]
+        return [RowBlock(cid, lin.forms, keep, lin.forms[0].rows(self.prob.model, keep), "sample")]
+
+    def _infeasible(self, p: np.ndarray, sol: LPResult) -> SynthesisResult:
+        exact = self.lp(p, exact_only=True)
+        n_exact = sum(b.rows.m0.size for b in self.blocks if b.rows.exact)
+        conds = sorted({b.condition for b in self.blocks if b.rows.exact})
+        if exact.t is not None and exact.t < -INFEASIBLE_TOL:
+            fine = self.lp(p, exact_only=True, fine=True)
+            if fine.t is not None and fine.t < -INFEASIBLE_TOL:
+                return self.result("infeasible", (
+                    f"infeasible: over the box {self._box()} the best worst margin of {n_exact} "
+                    f"counterexample histories of {conds} is t* = {fine.t:.4g} < 0 (normalised; "
+                    f"features recomputed with {FINE_NODES} Gauss nodes × {FINE_SUBDIVIDE}): every "
+                    "parameter value in the box violates at least one of them. The margins are affine "
+                    "in the free parameters at each history, so the LP is exact up to the floating-point "
+                    "evaluation of the histories' features"), p, worst=fine.t)
+        inexact = sorted({b.condition for b in self.blocks if not b.rows.exact})
+        why = []
+        if self.prob.gains:
+            why.append(f"the small-gain rows of {sorted(self.prob.gains)} hold ζ fixed (sufficient, not "
+                       "necessary)")
+        if inexact:
+            notes = {f.note for c in inexact for f in self.prob.linear[c].forms if f.note}
+            why.append(f"the rows of {inexact} are not exact ({'; '.join(sorted(notes))})")
+        return self.result("not_found", (
+            f"not found: the LP's best worst margin is t* = {sol.t:.4g} < 0 over the box {self._box()}, but "
+            f"that is no proof of infeasibility: {'; '.join(why) or 'the exact rows alone are feasible'}"
+            f" (exact rows alone: t* = {exact.t if exact.t is not None else 'n/a'})"), p, worst=sol.t)
+
+    # ------------------------------------------------------------------ output
+    def _show(self, p: np.ndarray) -> str:
+        return ", ".join(f"{n}={format_value(v)}" for n, v in zip(self.names, p))
+
+    def _box(self) -> str:
+        return " × ".join(f"{f.name} ∈ [{f.lo:g}, {f.hi:g}]" for f in self.prob.free)
+
+    def _found_message(self, p: np.ndarray, chosen: Sequence[ConditionResult]) -> str:
+        st = ", ".join(f"{c.id} {c.status}" for c in chosen)
+        return (f"found: {self._show(p)} after {len(self.rounds)} round(s), {self.n_rows()} "
+                f"counterexample rows; certify check (seed {self.seed}, {self.samples} samples): {st}")
+
+    def output(self, p: np.ndarray) -> str:
+        """The model text with the values written in and a header saying what was done."""
+        from certify import __version__
+
+        vals = {**{k: float(v) for k, v in self.overrides.items() if k in self.prob.model.parameters},
+                **self.values(p)}
+        body = substitute_parameters(self.text, vals)
+        digest = self.prob.model.digest
+        box = "; ".join(f"{f.name} ∈ [{f.lo:g}, {f.hi:g}] → {format_value(v)}"
+                        for f, v in zip(self.prob.free, p))
+        head = [f"Synthesized by certify synthesize (certify {__version__}), seed {self.seed}, from "
+                f"{self.source} (sha256 {digest[:16]}…).",
+                f"Free parameters (box → value): {box}",
+                f"Conditions: {self.prob.pattern} ({len(self.prob.ids)}: {', '.join(self.prob.ids)})",
+                f"Counterexample-guided: {len(self.rounds) + 1} round(s), {self.n_rows()} counterexample "
+                "rows (LP over margins affine in the free parameters); checked by certify check."]
+        if self.overrides:
+            sets = ", ".join(f"{k}={v}" for k, v in self.overrides.items())
+            head.append(f"--set values written in: {sets}")
+        return with_header(body, head)
+
+    def _record(self, k: int, p: np.ndarray, falsified: tuple[str, ...], t: float | None,
+                results: Sequence[ConditionResult]) -> None:
+        cm = [r.worst_margin for r in results if r.worst_margin is not None]
+        rd = Round(k, self.values(p), falsified, self.n_rows(), t, min(cm) if cm else None)
+        self.rounds.append(rd)
+        if self.progress is not None:
+            self.progress(rd)

@@ -1,0 +1,269 @@
+"""What is being synthesized: the free parameters, the selected conditions and their linear forms.
+
+:class:`Problem` is built once from the model as loaded: each selected condition becomes
+
+* a :class:`Linearized` condition — its margin is affine in the free parameters at fixed
+  features (:func:`certify.synth.affine.affine_margin`): each counterexample history gives a
+  row; ``mclf.bounds`` gives the rows ``V_i ≥ 0``, ``V_i2 ≥ 0`` (Def. 2) at its histories and
+  ``V_i1 ≥ 0`` at a point where positive definiteness failed;
+* a small-gain condition with affine linear gains (:class:`~certify.synth.affine.GainRows`);
+* or *opaque* (no linear form: Def. 3/Thm. 3's set conditions): checked, never linearized.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from certify.conditions.base import (
+    Condition,
+    ConditionResult,
+    Counterexample,
+    MarginCondition,
+    counterexample_history,
+)
+from certify.conditions.groups import conditions_for
+from certify.conditions.lyapunov import BoundsCondition
+from certify.conditions.small_gain import BarrierSmallGain, LyapunovSmallGain
+from certify.errors import UsageError
+from certify.model.parts import S
+from certify.model.system import Model
+from certify.numeric.history import History
+from certify.prove.small_gain import solve_small_gain
+from certify.synth.affine import (
+    AffineMargin,
+    GainRows,
+    NotAffine,
+    Rows,
+    affine_expr,
+    affine_margin,
+    gain_rows,
+)
+
+__all__ = ["FreeParameter", "Linearized", "Problem", "RowBlock", "parse_free", "restack", "select"]
+
+_FREE = re.compile(r"^\s*([A-Za-z][A-Za-z0-9_]*)\s*=\s*([^:]+):([^:]+)\s*$")
+
+
+@dataclass(frozen=True)
+class FreeParameter:
+    """A parameter of ``[parameters]`` searched over the box ``[lo, hi]``."""
+
+    name: str
+    lo: float
+    hi: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi)) or self.lo > self.hi:
+            raise UsageError(f"free parameter {self.name}: the box [{self.lo!r}, {self.hi!r}] must be "
+                             "finite with LO ≤ HI")
+
+
+def parse_free(item: str | FreeParameter | tuple[str, float, float]) -> FreeParameter:
+    """``"NAME=LO:HI"``, ``(name, lo, hi)`` or a :class:`FreeParameter`."""
+    if isinstance(item, FreeParameter):
+        return item
+    if isinstance(item, tuple) and len(item) == 3:
+        return FreeParameter(str(item[0]), float(item[1]), float(item[2]))
+    m = _FREE.match(item) if isinstance(item, str) else None
+    if m is None:
+        raise UsageError(f"free={item!r} must be NAME=LO:HI (e.g. c=0:5)")
+    try:
+        return FreeParameter(m.group(1), float(m.group(2)), float(m.group(3)))
+    except ValueError:
+        raise UsageError(f"free={item!r}: LO and HI must be numbers") from None
+
+
+def _pattern(p: str) -> re.Pattern[str]:
+    """``*``/``?`` wildcards only (brackets are literal: ids read ``mclf.decrease[s1]``); a
+    pattern without a bracket also matches every subject of that kind."""
+    rx = re.escape(p.strip()).replace(r"\*", ".*").replace(r"\?", ".")
+    return re.compile(rf"^{rx}(\[.*\])?$" if "[" not in p else rf"^{rx}$")
+
+
+def select(conds: Sequence[Condition], pattern: str) -> list[Condition]:
+    """The conditions whose id matches one of the comma-separated ``pattern`` s."""
+    pats = [_pattern(p) for p in pattern.split(",") if p.strip()]
+    if not pats:
+        raise UsageError(f"conditions={pattern!r} selects nothing: give a pattern such as 'mclf.*'")
+    out = [c for c in conds if any(p.match(c.id) for p in pats)]
+    if not out:
+        raise UsageError(f"conditions={pattern!r} matches none of {[c.id for c in conds]}")
+    return out
+
+
+@dataclass
+class RowBlock:
+    """Rows of one condition from a batch of histories (kept to recompute them more finely)."""
+
+    condition: str
+    forms: tuple[AffineMargin, ...]
+    hist: History
+    rows: Rows
+    source: str  # "counterexample" | "sample" | "bounds point"
+
+
+@dataclass
+class Linearized:
+    """A margin condition and the affine forms its histories give rows of."""
+
+    cond_id: str
+    forms: tuple[AffineMargin, ...]
+    kind: str  # "margin" | "bounds"
+    v1_point: AffineMargin | None = None  # bounds: V_i1 at a point (positive definiteness)
+
+    @property
+    def exact(self) -> bool:
+        return all(f.exact for f in self.forms)
+
+
+@dataclass
+class Problem:
+    """The free parameters, the selected conditions and their linear forms (module docstring)."""
+
+    model: Model
+    free: tuple[FreeParameter, ...]
+    pattern: str
+    linear: dict[str, Linearized] = field(default_factory=dict)
+    gains: dict[str, GainRows] = field(default_factory=dict)
+    opaque: list[str] = field(default_factory=list)
+    ids: list[str] = field(default_factory=list)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.free)
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([f.lo for f in self.free])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([f.hi for f in self.free])
+
+    @classmethod
+    def build(cls, model: Model, free: Sequence[FreeParameter], pattern: str) -> Problem:
+        names = [f.name for f in free]
+        if len(set(names)) != len(names):
+            raise UsageError(f"free={names!r}: a parameter is named twice")
+        for n in names:
+            if n not in model.parameters:
+                raise UsageError(f"free parameter {n!r} is not in the model's [parameters] "
+                                 f"(known: {sorted(model.parameters)})")
+        prob = cls(model, tuple(free), pattern)
+        bad = []
+        for cond in select(conditions_for(model), pattern):
+            prob.ids.append(cond.id)
+            try:
+                prob._add(cond)
+            except NotAffine as exc:
+                bad.append(str(exc))
+        if bad:
+            raise NotAffine("; ".join(bad) + " — narrow --conditions to the conditions that are affine "
+                            "in the free parameters, or fix the parameters that enter nonlinearly")
+        return prob
+
+    def _add(self, cond: Condition) -> None:
+        free = self.names
+        if isinstance(cond, LyapunovSmallGain | BarrierSmallGain):
+            self.gains[cond.id] = gain_rows(self.model, cond, free)
+        elif isinstance(cond, BoundsCondition):
+            self.linear[cond.id] = self._bounds(cond)
+        elif isinstance(cond, MarginCondition):
+            try:
+                cond.margin_expr()
+            except NotImplementedError:
+                self.opaque.append(cond.id)
+                return
+            self.linear[cond.id] = Linearized(cond.id, (affine_margin(self.model, cond, free),), "margin")
+        else:
+            self.opaque.append(cond.id)
+
+    def _bounds(self, cond: BoundsCondition) -> Linearized:
+        """``V_i ≥ 0``, ``V_i2 ≥ 0`` (and ``V_i − α1 ≥ 0``) on histories; ``V_i1`` at points."""
+        lt = cond.terms
+        exprs = [("V", lt.V), ("V2", lt.V2)]
+        if cond.alpha1 is not None:
+            exprs.append(("V-alpha1", lt.V - cond.alpha1.xreplace({S: cond.x0norm})))
+        forms = tuple(affine_expr(self.model, f"{cond.id}: {label} ≥ 0", e, self.names) for label, e in exprs)
+        v1 = affine_expr(self.model, f"{cond.id}: V1 ≥ 0", lt.V1, self.names)
+        return Linearized(cond.id, forms, "bounds", v1)
+
+    # ------------------------------------------------------------------ rows
+    def x_star(self) -> np.ndarray:
+        m = self.model
+        return np.array([float(m.numeric(e)) for sub in m.subsystems for e in sub.equilibrium])
+
+    def counterexample_rows(self, res: ConditionResult) -> list[RowBlock]:
+        """Rows from a falsified result: its counterexample history, or (bounds) its violating point."""
+        lin = self.linear.get(res.id)
+        if lin is None:
+            return []
+        cex = res.counterexample
+        if cex is not None:
+            hist = _cex_history(self.model, cex, self.x_star())
+            return [RowBlock(res.id, lin.forms, hist, _stack(self.model, lin.forms, hist), "counterexample")]
+        point = (res.evidence.get("violation") or {}) if isinstance(res.evidence.get("violation"), Mapping) \
+            else {}
+        if lin.v1_point is not None and isinstance(point.get("x"), Mapping):
+            x = self.x_star().copy()
+            for name, v in point["x"].items():
+                x[self.model.states.index(name)] = float(v)
+            hist = _constant_history(self.model, x)
+            forms = (lin.v1_point,)
+            return [RowBlock(res.id, forms, hist, _stack(self.model, forms, hist), "bounds point")]
+        return []
+
+    def small_gain_box_test(self) -> tuple[str, str] | None:
+        """``(condition, reason)`` if a small-gain condition fails on the *whole* box, exactly.
+
+        With coupling gains that do not move with the free parameters, ``ρ(M)`` falls as each
+        ``ρ̃_j`` grows (Perron–Frobenius: ``M = Γ diag(ρ̃)⁻¹ ≥ 0``); when one corner of the box
+        maximises every ``ρ̃_j`` at once and item (iii) is falsified exactly there, it fails at
+        every point of the box.
+        """
+        lo, hi = self.lo, self.hi
+        for cid, g in self.gains.items():
+            if not g.depends or any(np.any(gg != 0) for _, gg in g.gamma.values()):
+                continue
+            G = np.stack([gg for _, gg in g.rho]) if g.rho else np.zeros((0, lo.size))
+            if np.any((G > 0).any(axis=0) & (G < 0).any(axis=0)):
+                continue
+            corner = np.where((G >= 0).all(axis=0), hi, lo)
+            rho, gam = g.matrices(corner)
+            r = solve_small_gain([repr(float(v)) for v in rho],
+                                 [[repr(float(v)) for v in row] for row in gam])
+            if r.status == "falsified":
+                at = ", ".join(f"{n}={v:g}" for n, v in zip(self.names, corner))
+                return cid, (f"{cid} is falsified exactly at the corner ({at}) that maximises every "
+                             f"ρ̃_j over the box (ρ(M) ≈ {r.spectral_radius:.6g} ≥ 1), and the coupling "
+                             "gains do not depend on the free parameters, so ρ(M) ≥ 1 on the whole box "
+                             "(Perron–Frobenius monotonicity): exact")
+        return None
+
+
+def _stack(model: Model, forms: Sequence[AffineMargin], hist: History, *, nodes: int = 6,
+           subdivide: int = 1) -> Rows:
+    parts = [f.rows(model, hist, nodes=nodes, subdivide=subdivide) for f in forms]
+    return Rows(parts[0].condition, np.concatenate([r.m0 for r in parts]),
+                np.concatenate([r.D for r in parts], axis=0), all(r.exact for r in parts))
+
+
+def restack(model: Model, block: RowBlock, *, nodes: int, subdivide: int) -> Rows:
+    """``block``'s rows recomputed with another quadrature (finer: the re-check of infeasibility)."""
+    return _stack(model, block.forms, block.hist, nodes=nodes, subdivide=subdivide)
+
+
+def _cex_history(model: Model, cex: Counterexample, fill: np.ndarray) -> History:
+    return counterexample_history(model, cex, fill)
+
+
+def _constant_history(model: Model, x: np.ndarray) -> History:
+    edges = np.array([-float(model.numeric(model.delta)), 0.0])
+    v = np.asarray(x, dtype=float)[None, :, None]
+    return History(edges, v, v.copy())
+
