@@ -125,7 +125,7 @@ def test_parameters_entering_nonlinearly_are_refused() -> None:
     scalar = certify.load_model(ROOT / "models" / "scalar_delay.toml")
     with pytest.raises(UsageError, match="not affine"):  # r·c·∫x²: bilinear
         synthesize(scalar, ["c=0:5", "r=0:1"], conditions="mclf.decrease")
-    with pytest.raises(UsageError, match="enter the feature"):
+    with pytest.raises(UsageError, match="uses their value when it is read"):  # x(t−τ): τ is read in
         synthesize(scalar, ["tau=0.5:1"], conditions="mclf.decrease")
     with pytest.raises(UsageError, match="not in the model"):
         synthesize(scalar, ["zz=0:1"])

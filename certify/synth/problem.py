@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import sympy as sp
 
 from certify.conditions.base import (
     Condition,
@@ -30,6 +31,7 @@ from certify.conditions.groups import conditions_for
 from certify.conditions.lyapunov import BoundsCondition
 from certify.conditions.small_gain import BarrierSmallGain, LyapunovSmallGain
 from certify.errors import UsageError
+from certify.model.loader import loads_model
 from certify.model.parts import S
 from certify.model.system import Model
 from certify.numeric.history import History
@@ -155,8 +157,10 @@ class Problem:
                 raise UsageError(f"free parameter {n!r} is not in the model's [parameters] "
                                  f"(known: {sorted(model.parameters)})")
         prob = cls(model, tuple(free), pattern)
+        selected = select(conditions_for(model), pattern)
+        _refuse_read_in(model, free, selected)
         bad = []
-        for cond in select(conditions_for(model), pattern):
+        for cond in selected:
             prob.ids.append(cond.id)
             try:
                 prob._add(cond)
@@ -244,6 +248,55 @@ class Problem:
                              "gains do not depend on the free parameters, so ρ(M) ≥ 1 on the whole box "
                              "(Perron–Frobenius monotonicity): exact")
         return None
+
+
+def _signature(model: Model, conds: Sequence[Condition]) -> list[str]:
+    """What the selected conditions read symbolically: margins, constraint sets, domain."""
+    out = [sp.srepr(model.delta)]
+    for sub in model.subsystems:
+        out.append(sp.srepr((sub.region, sub.equilibrium)))
+    for c in conds:
+        if isinstance(c, MarginCondition):
+            try:
+                out.append(sp.srepr(c.margin_expr()[0]))
+            except NotImplementedError:
+                pass
+            out.append(sp.srepr(tuple(getattr(c, "constraint_exprs", ()))))
+    return out
+
+
+def _refuse_read_in(model: Model, free: Sequence[FreeParameter], conds: Sequence[Condition]) -> None:
+    """A parameter whose *value* is used when the model is read (a delay ``delay(x, tau)`` becomes
+    the feature ``x(t-1)``, a limit, a count) is not a symbol of the margins: changing it changes
+    the features.  Rebuilt at other values, the conditions must read the same expressions."""
+    if model.text is None:
+        return
+    ids = {c.id for c in conds}
+
+    def rebuilt(names: Sequence[str]) -> list[str]:
+        over = {}
+        for f in free:
+            if f.name in names:  # another point of the box: the values synthesis will try
+                v = float(model.values[model.parameters[f.name]])
+                mid = (f.lo + f.hi) / 2
+                over[f.name] = mid if mid != v else f.hi if f.hi != v else f.lo
+        other = loads_model(model.text, source=model.source, overrides={
+            **{n: float(v) for n, v in _given(model).items() if n not in over}, **over})
+        return _signature(other, [c for c in conditions_for(other) if c.id in ids])
+
+    base = _signature(model, conds)
+    names = [f.name for f in free]
+    if rebuilt(names) == base:
+        return
+    culprits = [n for n in names if rebuilt([n]) != base] or names
+    raise NotAffine(f"free parameter(s) {culprits}: the model uses their value when it is read (a delay, "
+                    "an integral limit, a region or equilibrium …), so the conditions' features change with "
+                    "them; not supported yet (synthesize over an outer grid with --set instead)")
+
+
+def _given(model: Model) -> dict[str, float]:
+    """Every top-level parameter at the value ``model`` was built with (its ``--set`` values)."""
+    return {n: float(model.values[s]) for n, s in model.parameters.items()}
 
 
 def _stack(model: Model, forms: Sequence[AffineMargin], hist: History, *, nodes: int = 6,
