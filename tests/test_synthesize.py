@@ -127,6 +127,10 @@ def test_parameters_entering_nonlinearly_are_refused() -> None:
         synthesize(scalar, ["c=0:5", "r=0:1"], conditions="mclf.decrease")
     with pytest.raises(UsageError, match="uses their value when it is read"):  # x(t−τ): τ is read in
         synthesize(scalar, ["tau=0.5:1"], conditions="mclf.decrease")
+    weighted = certify.loads_model(KRAS.read_text(encoding="utf-8").replace(
+        "c = 6.0", "c = 6.0\nlam = 1.0").replace('integral(x**2,', 'integral(exp(lam*theta)*x**2,'))
+    with pytest.raises(UsageError, match="enter the feature"):  # λ in e^{λθ}: inside the integral
+        synthesize(weighted, ["lam=0:2"], conditions="mclf.decrease")
     with pytest.raises(UsageError, match="not in the model"):
         synthesize(scalar, ["zz=0:1"])
     with pytest.raises(UsageError, match="NAME=LO:HI"):

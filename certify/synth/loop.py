@@ -32,12 +32,13 @@ from typing import Literal
 import numpy as np
 
 from certify._api import check
-from certify.conditions.base import CheckReport, CheckSettings, ConditionResult, stream
+from certify.conditions.base import CheckReport, CheckSettings, ConditionResult, MarginCondition, stream
 from certify.conditions.groups import conditions_for
 from certify.errors import UsageError
 from certify.model.loader import loads_model
 from certify.model.system import Model
-from certify.synth.affine import Rows
+from certify.numeric.history import History, region_box, sample_histories
+from certify.synth.affine import AffineMargin, Rows
 from certify.synth.edit import format_value, substitute_parameters, with_header
 from certify.synth.lp import LPResult, solve_lp
 from certify.synth.problem import FreeParameter, Problem, RowBlock, parse_free, restack, select
@@ -49,6 +50,8 @@ __all__ = ["INFEASIBLE_TOL", "Round", "SynthesisResult", "synthesize"]
 INFEASIBLE_TOL = 1e-7
 #: rows taken per condition and round from a fresh sample of its domain (the most violated)
 SAMPLED_ROWS = 8
+#: a sampled row joins only when violated by more than this fraction of its size
+SAMPLE_TOL = 1e-6
 #: finer quadrature for the infeasibility re-check (as :mod:`certify.conditions.reeval`)
 FINE_NODES, FINE_SUBDIVIDE = 24, 8
 
@@ -182,6 +185,12 @@ class _Run:
         self.source = model.source
         self.seed, self.budget, self.samples, self.round_samples = seed, rounds, samples, round_samples
         self.prove, self.overrides, self.progress = prove, overrides, progress
+        plain = loads_model(self.text, source=self.source, overrides=overrides)
+        differ = sorted(n for n, sym in model.parameters.items()
+                        if plain.values.get(plain.parameters.get(n)) != model.values[sym])
+        if differ:
+            raise UsageError(f"the model was built with other values of {differ} than its text and "
+                             "overrides= give: pass the --set values it was loaded with as overrides=")
         self.prob = Problem.build(model, free, pattern)
         self.blocks: list[RowBlock] = []
         self.rounds: list[Round] = []
@@ -232,51 +241,40 @@ class _Run:
             settings = CheckSettings(samples=self.round_samples, seed=self.seed * 100_003 + k)
             results = [c.check(settings) for c in select(conditions_for(model), prob.pattern)]
             falsified = [r for r in results if r.status == "falsified"]
-            final: CheckReport | None = None
-            if not falsified:
+            sampled = self._sampled_rows(model, p, k)
+            if not falsified and not sampled:
                 undecided = [r.id for r in results if r.status == "inconclusive"]
                 if undecided:
                     self._record(k, p, (), None, results)
                     return self.result("not_found", f"not found: at {self._show(p)} nothing is falsified "
                                        f"but {undecided} are inconclusive, so the falsifier cannot guide "
                                        "the search further", p)
-                text = self.output(p)
-                final = check(loads_model(text, source=self.source),
-                              CheckSettings(samples=self.samples, seed=self.seed), prove=self.prove)
-                chosen = [c for c in final.conditions if c.id in set(prob.ids)]
-                if all(c.status in ("proved", "passed") for c in chosen):
-                    self._record(k, p, (), None, chosen)
-                    worst = min((c.worst_margin for c in chosen if c.worst_margin is not None), default=None)
-                    return self.result("found", self._found_message(p, chosen), p, text, final, worst)
-                falsified = [c for c in chosen if c.status == "falsified"]
-                if not falsified:
-                    self._record(k, p, (), None, chosen)
-                    bad = [c.id for c in chosen if c.status not in ("proved", "passed")]
-                    return self.result("not_found", f"not found: the final check at {self._show(p)} leaves "
-                                       f"{bad} inconclusive", p, text, final)
-                results = chosen
+                done = self._final(k, p)
+                if isinstance(done, SynthesisResult):
+                    return done
+                results = falsified = done
+            ids = tuple(dict.fromkeys([r.id for r in falsified] + [b.condition for b in sampled]))
             before = self.n_rows()
+            self.blocks += sampled
             stuck = []
             for r in falsified:
                 if r.id in prob.gains:
                     if not prob.gains[r.id].depends:  # linear gains: the checker's verdict is exact
-                        self._record(k, p, (r.id,), None, results)
+                        self._record(k, p, ids, None, results)
                         return self.result("infeasible", f"infeasible: {r.id} does not depend on the free "
                                            f"parameters and is falsified exactly: {r.message}", p)
                     continue  # its rows are rebuilt at every candidate
                 new = prob.counterexample_rows(r)
-                if not new or not any(np.any(b.rows.margin(p) < 0) for b in new):
+                if not any(np.any(b.rows.margin(p) < 0) for b in new):
                     stuck.append(r.id)
                 self.blocks += new
-                if final is None:
-                    self.blocks += self._sampled_rows(model, r.id, p, k)
             if stuck and self.n_rows() == before:
-                self._record(k, p, tuple(r.id for r in falsified), None, results)
+                self._record(k, p, ids, None, results)
                 return self.result("not_found", f"not found: {stuck} falsified at {self._show(p)}, and its "
                                    "evidence gives no linear row in the free parameters (no counterexample "
                                    "history, or a sub-check without a linear form)", p)
             sol = self.lp(p)
-            self._record(k, p, tuple(r.id for r in falsified), sol.t, results)
+            self._record(k, p, ids, sol.t, results)
             if sol.p is None or sol.t is None:
                 return self.result("not_found", f"not found: the LP failed ({sol.status})", p)
             if sol.t < -INFEASIBLE_TOL:
@@ -285,31 +283,71 @@ class _Run:
         return self.result("not_found", f"not found within {self.budget} rounds (last candidate "
                            f"{self._show(p)}, {self.n_rows()} counterexample rows)", p)
 
-    def _sampled_rows(self, model: Model, cid: str, p: np.ndarray, k: int) -> list[RowBlock]:
-        """The most violated histories of a fresh sample of the condition's domain, as rows —
-        only where the condition's own margin at ``p`` agrees with the row's (a sample the
-        condition reads differently, e.g. off its constraint set, is dropped)."""
-        lin = self.prob.linear.get(cid)
-        if lin is None or lin.kind != "margin" or not lin.exact:
-            return []
-        cond = next(c for c in conditions_for(model) if c.id == cid)
-        hist = cond.domain_samples(self.round_samples, stream(self.seed, f"synthesize/{cid}", k))
+    def _final(self, k: int, p: np.ndarray) -> SynthesisResult | list[ConditionResult]:
+        """:func:`certify.check` on the written text: the result, or the selected falsified ones."""
+        text = self.output(p)
+        final = check(loads_model(text, source=self.source),
+                      CheckSettings(samples=self.samples, seed=self.seed), prove=self.prove)
+        chosen = [c for c in final.conditions if c.id in set(self.prob.ids)]
+        if all(c.status in ("proved", "passed") for c in chosen):
+            self._record(k, p, (), None, chosen)
+            worst = min((c.worst_margin for c in chosen if c.worst_margin is not None), default=None)
+            return self.result("found", self._found_message(p, chosen), p, text, final, worst)
+        falsified = [c for c in chosen if c.status == "falsified"]
+        if not falsified:
+            self._record(k, p, (), None, chosen)
+            bad = [c.id for c in chosen if c.status not in ("proved", "passed")]
+            return self.result("not_found", f"not found: the final check at {self._show(p)} leaves "
+                               f"{bad} inconclusive", p, text, final)
+        return falsified
+
+    def _sampled_rows(self, model: Model, p: np.ndarray, k: int) -> list[RowBlock]:
+        """The synthesizer's own samples, a second oracle beside the checker: for every exact
+        margin condition, the most violated histories at ``p`` of a fresh sample of its domain
+        and of one with every *other* subsystem at rest at ``x*`` (where the coupling terms
+        ``−γ_ij(V_j)`` vanish: a network's thinnest corner), moved into the domain by the
+        condition's own ``prepare``.  A row counts only where the condition's own margin at ``p``
+        agrees with it (a sample the condition reads differently, off its constraint set, is
+        dropped) and is violated beyond ``SAMPLE_TOL`` of its size."""
+        out: list[RowBlock] = []
+        conds = {c.id: c for c in conditions_for(model)}
+        lo, hi = region_box(model)
+        x_star = self.prob.x_star()
+        for cid, lin in self.prob.linear.items():
+            cond = conds.get(cid)
+            if lin.kind != "margin" or not lin.exact or not isinstance(cond, MarginCondition):
+                continue
+            rng = stream(self.seed, f"synthesize/{cid}", k)
+            batches = [cond.domain_samples(self.round_samples, rng)]
+            if cond.subject_kind == "subsystem" and len(model.subsystems) > 1:
+                own = {model.states.index(s) for s in model.subsystem(cond.subject).states}
+                rest = np.array([j not in own for j in range(len(model.states))])
+                box = (np.where(rest, x_star, lo), np.where(rest, x_star, hi))
+                batches.append(cond.prepare(sample_histories(model, self.round_samples, rng, box=box)))
+            for hist in batches:
+                block = self._violated(cond, lin.forms[0], hist, p)
+                if block is not None:
+                    out.append(block)
+        return out
+
+    def _violated(self, cond: MarginCondition, form: AffineMargin, hist: History, p: np.ndarray
+                  ) -> RowBlock | None:
         if not hist.batch:
-            return []
-        rows = lin.forms[0].rows(self.prob.model, hist)
+            return None
+        rows = form.rows(self.prob.model, hist)
         w = rows.weight(self.prob.lo, self.prob.hi)
         rel = rows.margin(p) / w
-        order = [int(i) for i in np.argsort(rel)[:SAMPLED_ROWS] if rel[i] < 0]
+        order = [int(i) for i in np.argsort(rel)[:SAMPLED_ROWS] if rel[i] < -SAMPLE_TOL]
         if not order:
-            return []
+            return None
         sub = hist[order]
         m, _ = cond.margin(sub)
-        ok = [j for j, i in enumerate(order)
-              if np.isfinite(m[j]) and abs(m[j] - rows.margin(p)[i]) <= 1e-6 * w[i]]
+        here = rows.margin(p)
+        ok = [j for j, i in enumerate(order) if np.isfinite(m[j]) and abs(m[j] - here[i]) <= 1e-6 * w[i]]
         if not ok:
-            return []
+            return None
         keep = sub[ok]
-        return [RowBlock(cid, lin.forms, keep, lin.forms[0].rows(self.prob.model, keep), "sample")]
+        return RowBlock(cond.id, (form,), keep, form.rows(self.prob.model, keep), "sample")
 
     def _infeasible(self, p: np.ndarray, sol: LPResult) -> SynthesisResult:
         exact = self.lp(p, exact_only=True)
