@@ -41,6 +41,7 @@ def test_krasovskii_c_lands_in_the_known_feasible_set(a: float, b: float) -> Non
     assert res.status == "found" and res.exit_code == 0, res.message
     c = res.values["c"]
     assert c * (2 * a - c) > b * b, (c, res.message)
+    assert res.row_margin is not None and res.row_margin > 0 and "NOTE" not in res.message
     assert res.report is not None
     assert {r.id: r.status for r in res.report.conditions if r.id in res.conditions} == {
         "mclf.bounds[s1]": "passed", "mclf.decrease[s1]": "passed"}

@@ -82,10 +82,15 @@ class SynthesisResult:
     text: str | None
     message: str
     rounds: tuple[Round, ...]
+    #: found: the final :func:`certify.check` report (every condition of the written model)
     report: CheckReport | None = None
+    #: found: the checker's worst margin over the selected conditions; infeasible: the LP's t* < 0
     worst_margin: float | None = None
+    #: the selected condition ids
     conditions: tuple[str, ...] = ()
     free: tuple[FreeParameter, ...] = field(default=())
+    #: found: the worst normalised margin of the collected counterexample rows at ``values``
+    row_margin: float | None = None
 
     @property
     def exit_code(self) -> int:
@@ -100,6 +105,7 @@ class SynthesisResult:
             "conditions": list(self.conditions),
             "message": self.message,
             "worst_margin": self.worst_margin,
+            "row_margin": self.row_margin,
             "rounds": [{"round": r.index, "values": dict(r.values), "falsified": list(r.falsified),
                         "counterexamples": r.counterexamples, "worst_margin": r.worst_margin,
                         "check_margin": r.check_margin} for r in self.rounds],
@@ -208,9 +214,11 @@ class _Run:
         return loads_model(self.text, source=self.source, overrides={**self.overrides, **self.values(p)})
 
     def result(self, status: Status, message: str, p: np.ndarray | None = None, text: str | None = None,
-               report: CheckReport | None = None, worst: float | None = None) -> SynthesisResult:
+               report: CheckReport | None = None, worst: float | None = None,
+               row_margin: float | None = None) -> SynthesisResult:
         return SynthesisResult(status, None if p is None else self.values(p), text, message,
-                               tuple(self.rounds), report, worst, tuple(self.prob.ids), self.prob.free)
+                               tuple(self.rounds), report, worst, tuple(self.prob.ids), self.prob.free,
+                               row_margin)
 
     def n_rows(self) -> int:
         return sum(b.rows.m0.size for b in self.blocks)
@@ -292,7 +300,8 @@ class _Run:
         if all(c.status in ("proved", "passed") for c in chosen):
             self._record(k, p, (), None, chosen)
             worst = min((c.worst_margin for c in chosen if c.worst_margin is not None), default=None)
-            return self.result("found", self._found_message(p, chosen), p, text, final, worst)
+            return self.result("found", self._found_message(p, chosen), p, text, final, worst,
+                               self.row_margin(p))
         falsified = [c for c in chosen if c.status == "falsified"]
         if not falsified:
             self._record(k, p, (), None, chosen)
@@ -383,10 +392,22 @@ class _Run:
     def _box(self) -> str:
         return " × ".join(f"{f.name} ∈ [{f.lo:g}, {f.hi:g}]" for f in self.prob.free)
 
+    def row_margin(self, p: np.ndarray) -> float | None:
+        """The worst normalised margin of every collected row at ``p`` (the LP's objective there)."""
+        rows = [b.rows for b in self.blocks] + [g.rows(p) for g in self.prob.gains.values() if g.depends]
+        vals = [np.min(r.margin(p) / r.weight(self.prob.lo, self.prob.hi)) for r in rows if r.m0.size]
+        return float(min(vals)) if vals else None
+
     def _found_message(self, p: np.ndarray, chosen: Sequence[ConditionResult]) -> str:
         st = ", ".join(f"{c.id} {c.status}" for c in chosen)
-        return (f"found: {self._show(p)} after {len(self.rounds)} round(s), {self.n_rows()} "
-                f"counterexample rows; certify check (seed {self.seed}, {self.samples} samples): {st}")
+        msg = (f"found: {self._show(p)} after {len(self.rounds)} round(s), {self.n_rows()} "
+               f"counterexample rows; certify check (seed {self.seed}, {self.samples} samples): {st}")
+        t = self.row_margin(p)
+        if t is not None and t <= INFEASIBLE_TOL:
+            msg += (f". NOTE: the counterexample histories allow a worst margin of only {t:.3g} here: the "
+                    "conditions hold with equality on some of them (the non-strict reading of DESIGN.md "
+                    "§1 item 11), no strict margin was found in the box")
+        return msg
 
     def output(self, p: np.ndarray) -> str:
         """The model text with the values written in and a header saying what was done."""
