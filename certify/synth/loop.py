@@ -32,7 +32,14 @@ from typing import Literal
 import numpy as np
 
 from certify._api import check
-from certify.conditions.base import CheckReport, CheckSettings, ConditionResult, MarginCondition, stream
+from certify.conditions.base import (
+    CheckReport,
+    CheckSettings,
+    Condition,
+    ConditionResult,
+    MarginCondition,
+    stream,
+)
 from certify.conditions.groups import conditions_for
 from certify.errors import UsageError
 from certify.model.loader import loads_model
@@ -247,9 +254,10 @@ class _Run:
         for k in range(1, self.budget + 1):
             model = self.at(p)
             settings = CheckSettings(samples=self.round_samples, seed=self.seed * 100_003 + k)
-            results = [c.check(settings) for c in select(conditions_for(model), prob.pattern)]
+            conds = select(conditions_for(model), prob.pattern)
+            results = [c.check(settings) for c in conds]
             falsified = [r for r in results if r.status == "falsified"]
-            sampled = self._sampled_rows(model, p, k)
+            sampled = self._sampled_rows(model, conds, p, k)
             if not falsified and not sampled:
                 undecided = [r.id for r in results if r.status == "inconclusive"]
                 if undecided:
@@ -310,7 +318,8 @@ class _Run:
                                f"{bad} inconclusive", p, text, final)
         return falsified
 
-    def _sampled_rows(self, model: Model, p: np.ndarray, k: int) -> list[RowBlock]:
+    def _sampled_rows(self, model: Model, selected: Sequence[Condition], p: np.ndarray, k: int
+                      ) -> list[RowBlock]:
         """The synthesizer's own samples, a second oracle beside the checker: for every exact
         margin condition, the most violated histories at ``p`` of a fresh sample of its domain
         and of one with every *other* subsystem at rest at ``x*`` (where the coupling terms
@@ -319,7 +328,7 @@ class _Run:
         agrees with it (a sample the condition reads differently, off its constraint set, is
         dropped) and is violated beyond ``SAMPLE_TOL`` of its size."""
         out: list[RowBlock] = []
-        conds = {c.id: c for c in conditions_for(model)}
+        conds = {c.id: c for c in selected}
         lo, hi = region_box(model)
         x_star = self.prob.x_star()
         for cid, lin in self.prob.linear.items():
