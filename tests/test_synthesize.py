@@ -151,3 +151,22 @@ def test_parameter_edit_keeps_comments_and_refuses_what_it_cannot_find() -> None
 def test_public_name() -> None:
     assert certify.synthesize is synthesize
     assert "synthesize" in certify.__all__ and "SynthesisResult" in certify.__all__
+
+
+def test_an_outer_grid_searches_a_weight_inside_the_integral() -> None:
+    """krasovskii_weighted.toml: c e^{−λ}(4 − c) > 1; with c ∈ [3.3, 5] only λ = 0 and 0.5 of the
+    grid admit a c (λ = 1 needs c < 3.133)."""
+    from certify.synth import parse_grid, synthesize_grid
+
+    path = DATA / "krasovskii_weighted.toml"
+    res = synthesize_grid(certify.load_model(path), ["c=3.3:5"], dict([parse_grid("lam=0:1:3")]),
+                          conditions=DECREASE, samples=2000, seed=1)
+    assert res.status == "found", res.message
+    lam, c = res.values["lam"], res.values["c"]
+    assert lam in (0.0, 0.5) and c * math.exp(-lam) * (4 - c) > 1, res.values
+    assert "lam=1: infeasible" in res.message and "Outer grid over lam" in res.text
+    model = certify.loads_model(res.text)
+    assert float(model.values[model.parameters["lam"]]) == lam
+    none = synthesize_grid(certify.load_model(path), ["c=3.8:5"], {"lam": (0.0, 1.0)},
+                           conditions=DECREASE, samples=2000, seed=1)
+    assert none.status == "not_found" and "not a proof of infeasibility" in none.message

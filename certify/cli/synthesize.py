@@ -1,12 +1,14 @@
-"""``certify synthesize MODEL --free NAME=LO:HI [--free ...] [--conditions PATTERN]
-[--objective margin] [--out NEW.toml] [--seed S] [--rounds N]``.
+"""``certify synthesize MODEL --free NAME=LO:HI [--free ...] [--grid NAME=LO:HI:N]
+[--conditions PATTERN] [--objective margin] [--out NEW.toml] [--seed S] [--rounds N]``.
 
 Counterexample-guided synthesis of the named parameters of ``[parameters]``
 (:func:`certify.synth.synthesize`): the checker's falsifier proposes counterexample histories,
 an LP over their feature vectors (margins affine in the free parameters) the next candidate,
-and ``certify check`` has the last word.  One line per round (a rich line on a terminal):
-round, counterexample rows, worst margin.  ``--out`` writes the model with the values
-substituted and a header saying what was synthesized, from what, with which seed.
+and ``certify check`` has the last word; ``--grid`` runs that at every point of a grid over
+parameters that enter nonlinearly (:func:`certify.synth.synthesize_grid`).  One line per
+round (a rich line on a terminal): round, counterexample rows, worst margin.  ``--out``
+writes the model with the values substituted and a header saying what was synthesized, from
+what, with which seed.
 
 Exit codes: 0 found and checked (every selected condition proved or passed); 1 shown
 infeasible (the message says why, and how exact that is); 2 bad input (e.g. a parameter that
@@ -26,7 +28,7 @@ from rich.markup import escape
 from certify.cli.args import add_model_arguments, add_sampling_arguments, check_sampling, load_from_args
 from certify.errors import UsageError
 from certify.model.loader import parse_overrides
-from certify.synth import Round, synthesize
+from certify.synth import Round, parse_grid, synthesize, synthesize_grid
 
 __all__ = ["add_arguments", "run"]
 
@@ -35,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_arguments(p)
     p.add_argument("--free", action="append", default=[], metavar="NAME=LO:HI", required=True,
                    help="a parameter of [parameters] to synthesize and its box (repeatable)")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=LO:HI:N",
+                   help="a parameter that enters nonlinearly (λ in e^{λθ}), searched on N grid values "
+                        "with the synthesis run at each (repeatable; nothing is claimed between points)")
     p.add_argument("--conditions", default="*", metavar="PATTERN",
                    help="comma-separated condition ids to make hold, * wildcards; 'mclf.decrease' "
                         "matches every subsystem (default: every condition)")
@@ -74,10 +79,13 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(_line(rd), file=sys.stderr, flush=True)
 
-    res = synthesize(model, args.free, conditions=args.conditions, objective=args.objective,
-                     seed=args.seed, rounds=args.rounds, samples=args.samples,
-                     round_samples=args.round_samples, prove=bool(args.prove),
-                     overrides=parse_overrides(args.overrides), progress=progress)
+    kw = dict(conditions=args.conditions, objective=args.objective, seed=args.seed, rounds=args.rounds,
+              samples=args.samples, round_samples=args.round_samples, prove=bool(args.prove),
+              overrides=parse_overrides(args.overrides), progress=progress)
+    if args.grid:
+        res = synthesize_grid(model, args.free, dict(parse_grid(g) for g in args.grid), **kw)
+    else:
+        res = synthesize(model, args.free, **kw)
     print(res.message)
     if res.values is not None:
         print("values: " + ", ".join(f"{k} = {v!r}" for k, v in res.values.items()))

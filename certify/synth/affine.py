@@ -116,8 +116,8 @@ def _gradient(expr: sp.Expr, syms: Sequence[sp.Symbol], what: str) -> tuple[sp.E
                 raise NotAffine(
                     f"{what} is not affine in the free parameters: ∂/∂{s} = {sp.sstr(g2)[:120]} still "
                     f"depends on {sorted(map(str, g2.free_symbols & free))}; parameters entering "
-                    "nonlinearly are not supported yet (fix them, or synthesize over an outer grid "
-                    "with --set)")
+                    "nonlinearly are not supported yet (fix them, or search them on an outer grid: "
+                    "--grid NAME=LO:HI:N)")
     m0 = expr.xreplace({s: sp.Integer(0) for s in syms})
     return m0, grads
 
@@ -144,8 +144,8 @@ def affine_expr(model: Model, label: str, expr: sp.Expr, free: Sequence[str],
             raise NotAffine(
                 f"{label}: the free parameter(s) {sorted(map(str, used))} enter the feature {f} "
                 "itself (its integrand, limits or delay), so the margin at a fixed history is not a "
-                "function of them alone; not supported yet (fix them, or synthesize over an outer "
-                "grid with --set)")
+                "function of them alone; not supported yet (fix them, or search them on an outer "
+                "grid: --grid NAME=LO:HI:N)")
     m0, grads = _gradient(m, syms, f"the margin of {label}")
     exprs = {"m0": m0, **{f"d{i}": g for i, g in enumerate(grads)}}
     ev = compile_quantities(exprs, {}, feats)

@@ -291,7 +291,7 @@ def _refuse_read_in(model: Model, free: Sequence[FreeParameter], conds: Sequence
     culprits = [n for n in names if rebuilt([n]) != base] or names
     raise NotAffine(f"free parameter(s) {culprits}: the model uses their value when it is read (a delay, "
                     "an integral limit, a region or equilibrium …), so the conditions' features change with "
-                    "them; not supported yet (synthesize over an outer grid with --set instead)")
+                    "them; not supported yet (search them on an outer grid instead: --grid NAME=LO:HI:N)")
 
 
 def _given(model: Model) -> dict[str, float]:
