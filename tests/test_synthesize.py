@@ -3,6 +3,7 @@ the written file, reproducibility and the errors for what is not supported."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -109,13 +110,18 @@ def test_same_seed_same_result_and_the_file_keeps_everything_else() -> None:
     assert certify.loads_model(one.text).values[certify.loads_model(one.text).parameters["q"]] != 3
 
 
-def test_command_line_writes_the_model_and_exit_codes(tmp_path: Path) -> None:
-    out = tmp_path / "k.toml"
+def test_command_line_writes_the_model_and_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    out, doc = tmp_path / "k.toml", tmp_path / "k.json"
     assert main(["synthesize", str(KRAS), "--free", "c=0:8", "--conditions", DECREASE,
-                 "--samples", "2000", "--seed", "1", "--out", str(out), "--quiet"]) == 0
+                 "--samples", "2000", "--seed", "1", "--out", str(out), "--json", str(doc)]) == 0
     model = certify.load_model(out)
     c = float(model.values[model.parameters["c"]])
     assert c * (4 - c) > 1
+    rounds = json.loads(doc.read_text())["rounds"]
+    assert json.loads(doc.read_text())["format"] == "certify-synthesis/1" and rounds[-1]["values"] == {"c": c}
+    err = capsys.readouterr().err  # not a terminal: one plain line per round
+    assert [line.split(":")[0] for line in err.splitlines()] == [f"round {r['round']}" for r in rounds]
     assert main(["synthesize", str(KRAS), "--free", "c=4:8", "--conditions", DECREASE,
                  "--samples", "2000", "--quiet"]) == 1
     # a free parameter inside a feature (the delay) is refused with the reason
