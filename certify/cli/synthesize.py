@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         res = synthesize(model, args.free, **kw)
     print(res.message)
     if res.values is not None:
-        print("values: " + ", ".join(f"{k} = {v!r}" for k, v in res.values.items()))
+        label = "values" if res.status == "found" else "last candidate"
+        print(f"{label}: " + ", ".join(f"{k} = {v!r}" for k, v in res.values.items()))
     if args.out and res.text is not None:
         Path(args.out).write_text(res.text, encoding="utf-8")
         print(f"wrote {args.out}")
