@@ -171,6 +171,27 @@ def synthesize(
         The ``--set`` values ``model`` was loaded with (kept, and written into the file).
     progress : callable
         ``progress(Round)`` after every round.
+
+    Returns
+    -------
+    SynthesisResult
+        ``.status`` (found / infeasible / not_found), ``.values``, ``.text`` (the model with the
+        values written in), ``.message`` (why, and how exact), ``.rounds``, ``.report`` (the final
+        check), ``.exit_code`` (0 / 1 / 3).
+
+    Raises
+    ------
+    UsageError
+        Bad arguments, or a selected condition whose margin is not affine in the free
+        parameters at fixed features (named, with the reason).
+
+    Examples
+    --------
+    >>> import certify
+    >>> model = certify.load_model("tests/data/synth/krasovskii.toml")  # c = 6: (5) fails
+    >>> res = certify.synthesize(model, ["c=0:8"], conditions="mclf.bounds,mclf.decrease", seed=1)
+    >>> res.status, 0 < res.values["c"] * (4 - res.values["c"]) - 1
+    ('found', True)
     """
     if model.text is None:
         raise UsageError("synthesize needs a model loaded from text (load_model or loads_model): the "
