@@ -73,14 +73,20 @@ def synthesize_grid(model: Model, free: Sequence[Any], grid: Mapping[str, Sequen
             f"not found at any of {len(tried)} grid points ({summary}); nothing is claimed between grid "
             "points, so this is not a proof of infeasibility"))
     best_at, best = max(found, key=lambda ar: -np.inf if ar[1].row_margin is None else ar[1].row_margin)
+    margins = [r.row_margin for _, r in found]
+    why = ("the only grid point found" if len(found) == 1 else
+           "the largest worst margin of its counterexample rows" if any(m is not None for m in margins)
+           else "the first found in grid order: the found points collected no counterexample rows, "
+                "so there is no margin to compare them by")
     values = {**best_at, **dict(best.values or {})}
     text = best.text
     if text is not None:  # the header says where the fixed values came from
         text = text.replace("# Counterexample-guided:", f"# Outer grid over {', '.join(names)}: "
-                            f"{len(tried)} points, chosen {_show(best_at)} (the largest worst margin of "
-                            "its counterexample rows).\n# Counterexample-guided:", 1)
+                            f"{len(tried)} points, chosen {_show(best_at)} ({why}).\n"
+                            "# Counterexample-guided:", 1)
     return replace(best, values=values, text=text, message=(
-        f"{best.message} — grid {_show(best_at)} chosen among {len(tried)} grid points ({summary})"))
+        f"{best.message} — grid {_show(best_at)} chosen among {len(tried)} grid points ({why}; "
+        f"{summary})"))
 
 
 def _show(at: Mapping[str, float]) -> str:
