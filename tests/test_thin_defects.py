@@ -140,6 +140,15 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("branch_third", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·(3x(t−τ) − 1): on x(t−τ) = 1/3 (a float only to 10⁻¹⁷), a = 2.1x² > 0; moving only "
            "x onto {b = 0} lands on x = 0, where a = 0"),
+    Defect("bounds_between2", "g", "mclf.bounds[s1]", "falsified",
+           "α2(s) = s²(2 − 0.08e^{−((s−½)/0.05)²}) is K∞; x = ½ on [−1, −½), −½ on [−½, 0] has ‖φ‖ = ½ and "
+           "V = 0.5 > α2(½) = 0.48 — a radius between the sampler's shells"),
+    Defect("bounds_noint2", "g", "mclf.bounds[s1]", "falsified",
+           "V = x(0)², α2 dips by 5·10⁻⁴ (relative) in a 10⁻³-wide window at s = 0.7: a history bounded "
+           "by 0.7 that ends at 0.7"),
+    Defect("bounds_notK", "g", "mclf.bounds[s1]", "falsified",
+           "α1(s) = s²(1 − s)² vanishes at s = 1: not of class K (and the PC history x(0) = 1, x ≡ 0 "
+           "has V = 0 at |x(0) − x*| = 1)"),
     Defect("dscp_plateau", "h", "dscp[s1]", "falsified",
            "r = 1/2 + 500|x|: falls from 500.5 to 0.5 over the shells, then stays: no δ for ε < 1/2"),
     Defect("dscp_plateau_poly", "h", "dscp[s1]", "falsified",

@@ -85,16 +85,18 @@ def bounds_candidates(model: Model, x_star: np.ndarray, out_idx: Sequence[int], 
                       alpha2: sp.Expr | None, rng: np.random.Generator, starts: int,
                       iterations: int) -> tuple[History | None, dict | None]:
     """Candidate histories for ``V_i − α1(|φ_i(0)−x*|) < 0`` (``lower``, given ``alpha1``) and
-    ``α2(‖φ_i−x*‖) − V_i < 0`` (given ``alpha2``), and the searches' evidence (``None``: no
-    search, ``V_i`` reads no integral)."""
-    if not has_integrals(model, V):
+    ``α2(‖φ_i−x*‖) − V_i < 0`` (given ``alpha2``; also without integrals: the sup norm couples
+    the point value to the rest of the history), and the searches' evidence (``None``: no
+    search)."""
+    integrals = has_integrals(model, V)
+    if not integrals and alpha2 is None:  # point values alone: the samples and shells cover them
         return None, None
     found: list[History] = []
     evidence: list[dict] = []
     kw = {"starts": starts, "iterations": min(FS_ITERATIONS, iterations)}
     a2 = None if alpha2 is None else model.numeric(alpha2)
     for radius, box1, box2 in _boxes(model, x_star, out_idx, alpha2):
-        if lower is not None and alpha1 is not None and box1 is not None:
+        if lower is not None and alpha1 is not None and box1 is not None and integrals:
             hist, ev = guarded_search(model, lower, scale + sp.Abs(lower - V), rng, box=box1, **kw)
             evidence.append(ev)
             if hist is not None:
