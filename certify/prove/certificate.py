@@ -23,13 +23,14 @@ from typing import Any
 import sympy as sp
 
 from certify.errors import CertifyError, ProofFileError, UsageError
-from certify.model.features import THETA, DelayFeature, IntegralFeature, StateFeature
 from certify.model.loader import loads_model
+from certify.prove.bounds import check_lyapunov_bounds, check_reciprocal
 from certify.prove.emptiness import check_claim
 from certify.prove.exact import format_fraction, parse_fraction
 from certify.prove.interval import verify_interval
 from certify.prove.lift import (
     barrier_bounds_target,
+    constant_history_features,
     constant_sign,
     decrease_target,
     mcbf_small_gain_gains,
@@ -49,6 +50,7 @@ from certify.prove.proof_file import (
     read_proof,
     write_proof,
 )
+from certify.prove.sliding import check_certified_zero, check_nonvanishing
 from certify.prove.small_gain import verify_small_gain, verify_small_gain_counterexample
 from certify.prove.sos import verify_sos
 
@@ -150,6 +152,60 @@ def _identity(expr: sp.Expr) -> bool:
     return sp.cancel(sp.together(expr)) == 0
 
 
+def _cover_region(key: str, proof: Any, target, nonneg: bool) -> str | None:
+    """Why the cover ``proof`` of part ``key`` is not over the target's region (root box
+    containing the region, the same excluded disc, the right inequality), or None."""
+    box = proof.get("box")
+    if not isinstance(box, list) or len(box) != len(target.box):
+        return f"{key}: cover box has the wrong dimension"
+    for (lo, hi), (tlo, thi) in zip(box, target.box):
+        if not (parse_fraction(lo, "box") <= tlo and thi <= parse_fraction(hi, "box")):
+            return f"{key}: cover box {box} does not contain the region"
+    ex = proof.get("exclude")
+    want = {k: v for k, v in (target.excluded or {}).items() if k != "contains"}
+    if ex is None or {k: ex.get(k) for k in ("center", "radius", "norm")} != want:
+        return f"{key}: excluded set {ex} is not the stated {want}"
+    if (proof.get("parameters") or {}).get("nonneg") is not nonneg:
+        return f"{key}: the cover proves the wrong inequality (want nonneg={nonneg})"
+    return None
+
+
+def _check_interval_cex(model, claim: Claim) -> tuple[bool, str]:
+    """A point of the region box, outside the excluded disc and inside every barrier set
+    ``h_j > 0`` that reads only the same states (so in Int(S) for any values of the other
+    states there), where a part of Def. 6(i) is certainly violated (arb)."""
+    target = barrier_bounds_target(model, claim.subject)
+    if isinstance(target, str):
+        return False, f"the condition cannot be re-derived: {target}"
+    if _canon(claim.region) != _canon(target.region_json()):
+        return False, "the stated region differs from the re-derived one"
+    cert = claim.certificate or {}
+    key, proof = cert.get("part"), cert.get("cover")
+    parts = {k: (e, nonneg) for k, e, nonneg in target.parts}
+    if key not in parts or not isinstance(proof, dict):
+        raise ProofFileError(f"claim {claim.id}: certificate needs a part in {sorted(parts)} and a cover")
+    expr, nonneg = parts[key]
+    bad = _cover_region(key, proof, target, nonneg)
+    if bad is not None:
+        return False, bad
+    root = [(parse_fraction(lo, "box"), parse_fraction(hi, "box")) for lo, hi in proof["box"]]
+    if root != list(target.box):
+        return False, f"{key}: the counterexample's box is not the region box"
+    if proof.get("verdict") != "falsified":
+        return False, f"{key}: the cover is not a falsification"
+    ok, why = verify_interval(proof, expr, target.variables)
+    if not ok:
+        return False, f"{key}: {why}"
+    point = {v: sp.Rational(str(parse_fraction(proof["counterexample"]["point"][str(v)], "point")))
+             for v in target.variables}
+    for bar in model.barriers:
+        h = model.numeric(bar.h)
+        if h.free_symbols and h.free_symbols <= set(target.variables):
+            if constant_sign(h.xreplace(point)) != 1:
+                return False, f"the point is not in Int(S): h_{bar.name} is not certainly > 0 there"
+    return True, f"{key} violated: {why}; the point is in Int(S) (every barrier on these states > 0)"
+
+
 def _check_interval(model, claim: Claim) -> tuple[bool, str]:
     if claim.kind != "mcbf.bounds":
         return False, f"method interval_cover is not defined for {claim.kind}"
@@ -159,7 +215,7 @@ def _check_interval(model, claim: Claim) -> tuple[bool, str]:
     if _canon(claim.region) != _canon(target.region_json()):
         return False, "the stated region differs from the re-derived one"
     cert = claim.certificate or {}
-    parts = [("B", target.B, False)] + [(s, e, True) for s, e in target.sides]
+    parts = target.parts
     if set(cert) != {p[0] for p in parts}:
         return False, f"certificate parts {sorted(cert)} are not {[p[0] for p in parts]}"
     reasons = []
@@ -175,19 +231,9 @@ def _check_interval(model, claim: Claim) -> tuple[bool, str]:
         proof = part.get("cover")
         if not isinstance(proof, dict):
             raise ProofFileError(f"claim {claim.id}: certificate.{key}.cover must be an object")
-        # the region must be the target's: same root box (or larger), same excluded disc
-        box = proof.get("box")
-        if not isinstance(box, list) or len(box) != len(target.box):
-            return False, f"{key}: cover box has the wrong dimension"
-        for (lo, hi), (tlo, thi) in zip(box, target.box):
-            if not (parse_fraction(lo, "box") <= tlo and thi <= parse_fraction(hi, "box")):
-                return False, f"{key}: cover box {box} does not contain the region"
-        ex = proof.get("exclude")
-        want = {k: v for k, v in (target.excluded or {}).items() if k != "contains"}
-        if ex is None or {k: ex.get(k) for k in ("center", "radius", "norm")} != want:
-            return False, f"{key}: excluded set {ex} is not the stated {want}"
-        if (proof.get("parameters") or {}).get("nonneg") is not nonneg:
-            return False, f"{key}: the cover proves the wrong inequality (want nonneg={nonneg})"
+        bad = _cover_region(key, proof, target, nonneg)
+        if bad is not None:
+            return False, bad
         ok, why = verify_interval(proof, expr, target.variables)
         if not ok:
             return False, f"{key}: {why}"
@@ -209,21 +255,9 @@ def _check_lifted_cex(model, claim: Claim) -> tuple[bool, str]:
     points = {str(Fraction(k)): v for k, v in hist["points"].items()}
 
     box = state_box(model)
-    ft = model.features
-    vals: dict[sp.Symbol, sp.Expr] = {}
-    for s in ft.of(sp.Add(target.margin, *target.equalities)):
-        feat = ft.feature(s)
-        if isinstance(feat, StateFeature | DelayFeature):
-            inst = "0" if isinstance(feat, StateFeature) else str(-Fraction(str(model.numeric(feat.tau))))
-            v = points.get(inst, {}).get(feat.state, pieces[feat.state])
-            vals[s] = sp.Rational(str(v))
-        else:
-            w = {ft.states[n]: pieces[n] for n in ft.states}
-            q = model.numeric(feat.integrand).xreplace(w)
-            if isinstance(feat, IntegralFeature):
-                vals[s] = sp.integrate(q, (THETA, model.numeric(feat.a), model.numeric(feat.b)))
-            else:
-                vals[s] = q * model.numeric(feat.tau) ** 2 / 2
+    pts = {inst: {n: sp.Rational(str(v)) for n, v in d.items()} for inst, d in points.items()}
+    vals = constant_history_features(model, model.features.of(sp.Add(target.margin, *target.equalities)),
+                                     pieces, pts)
     for n, v in pieces.items():
         lo, hi = box[n]
         if not lo <= Fraction(int(v.p), int(v.q)) <= hi:
@@ -260,7 +294,16 @@ def _check_emptiness(model, claim: Claim) -> tuple[bool, str]:
     return check_claim(model, claim)
 
 
+_CEX_DISPATCH = {
+    "lifted_counterexample": _check_lifted_cex,
+    "interval_counterexample": _check_interval_cex,
+    "certified_zero": check_certified_zero,
+}
+
 _DISPATCH = {
+    "reciprocal_identity": check_reciprocal,
+    "lyapunov_definite": check_lyapunov_bounds,
+    "interval_nonvanishing": check_nonvanishing,
     "small_gain_linear": _check_small_gain,
     "sos_putinar_v1": _check_sos,
     "interval_cover": _check_interval,
@@ -285,7 +328,7 @@ def verify_claim(model, c: Claim) -> ClaimCheck:
     ``certify check`` uses it for the proofs it builds in-process).  Raises
     :class:`ProofFileError` for a malformed certificate."""
     if c.verdict == "falsified" and c.certificate is not None:
-        check = _check_lifted_cex if c.method == "lifted_counterexample" else _check_sg_cex
+        check = _CEX_DISPATCH.get(c.method, _check_sg_cex)
         try:
             ok, why = check(model, c)
         except (ProofFileError, UsageError, KeyError, TypeError, ValueError) as exc:

@@ -64,6 +64,7 @@ __all__ = [
     "check_claim",
     "emptiness_target",
     "prove_barrier_decrease",
+    "split_fractions",
 ]
 
 METHOD = "interval_emptiness"
@@ -136,29 +137,19 @@ def _constant_multiple(f: sp.Expr, g: sp.Expr) -> bool:
     return not r.free_symbols and r != 0
 
 
-def emptiness_target(model, name: str) -> EmptinessTarget | str:
-    """The cover target of ``mcbf.decrease[name]``, or why the argument does not apply."""
+def split_fractions(model, entries, order) -> tuple[list, list, list, list] | str:
+    """``(numerators, denominators, guarded, unguarded)`` of ``entries`` over common
+    denominators (module docstring, step 1): a denominator factor is *guarded* if it is a
+    nonzero constant or a constant multiple of an irreducible factor of a barrier's ``h``
+    (barriers tried in ``order``); every other factor is *unguarded*.  A string says why
+    the reduction fails ("ENTRIES" stands for the caller's name of the entries)."""
     bars = model.derived.barriers
-    if name not in bars:
-        return f"no barrier {name!r}"
-    bt = bars[name]
-    sub = model.subsystem(bt.subsystem)
-    if sub.m == 0:
-        return "the barrier's subsystem has no input: (8) bites on all of Int(S), nothing to show empty"
-    if sub.input_bounds is not None:
-        return ("inputs are bounded, so inf_u in (8) is finite and (8) bites on all of Int(S); "
-                "no emptiness argument (the checker samples it)")
-    entries = tuple(model.numeric(e) for e in bt.LgB1)
     nums: list[sp.Expr] = []
     dens: list[sp.Expr] = []
     for e in entries:
         n, d = sp.fraction(sp.together(e))
         nums.append(n)
         dens.append(d)
-    if all(sp.expand(n) == 0 for n in nums):
-        return "L_gB1 ≡ 0: (8) bites on all of Int(S), nothing to show empty"
-    # the barrier's own h first; the others are factored only if a factor is still unmatched
-    order = [name] + [b.name for b in model.barriers if b.name != name]
     factored: dict[str, list[sp.Expr]] = {}
 
     def h_factors(bname: str) -> list[sp.Expr]:
@@ -178,7 +169,7 @@ def emptiness_target(model, name: str) -> EmptinessTarget | str:
                 if constant_sign(f) in (1, -1):
                     guarded.append((f, "a nonzero constant"))
                 else:
-                    return f"a denominator of L_gB1 has the constant factor {f}, not certainly nonzero"
+                    return f"a denominator of ENTRIES has the constant factor {f}, not certainly nonzero"
                 continue
             match = next((b for b in order
                           if any(_constant_multiple(f, g) for g in h_factors(b))), None)
@@ -186,6 +177,28 @@ def emptiness_target(model, name: str) -> EmptinessTarget | str:
                 guarded.append((f, f"a factor of h_{match}, and h_{match} > 0 on Int(S)"))
             else:
                 unguarded.append(f)
+    return nums, dens, guarded, unguarded
+
+
+def emptiness_target(model, name: str) -> EmptinessTarget | str:
+    """The cover target of ``mcbf.decrease[name]``, or why the argument does not apply."""
+    bars = model.derived.barriers
+    if name not in bars:
+        return f"no barrier {name!r}"
+    bt = bars[name]
+    sub = model.subsystem(bt.subsystem)
+    if sub.m == 0:
+        return "the barrier's subsystem has no input: (8) bites on all of Int(S), nothing to show empty"
+    if sub.input_bounds is not None:
+        return ("inputs are bounded, so inf_u in (8) is finite and (8) bites on all of Int(S); "
+                "no emptiness argument (the checker samples it)")
+    entries = tuple(model.numeric(e) for e in bt.LgB1)
+    split = split_fractions(model, entries, [name] + [b.name for b in model.barriers if b.name != name])
+    if isinstance(split, str):
+        return split.replace("ENTRIES", "L_gB1")
+    nums, dens, guarded, unguarded = split
+    if all(sp.expand(n) == 0 for n in nums):
+        return "L_gB1 ≡ 0: (8) bites on all of Int(S), nothing to show empty"
     expr = sp.Add(*[n**2 for n in nums if sp.expand(n) != 0]) * sp.Mul(*[f**2 for f in unguarded])
     h = model.numeric(bt.h)
     try:

@@ -56,6 +56,7 @@ __all__ = [
     "FeatureRange",
     "LiftedBox",
     "barrier_bounds_target",
+    "constant_history_features",
     "constant_sign",
     "counterexample_history",
     "decrease_target",
@@ -327,6 +328,11 @@ class BarrierBoundsTarget:
     box: tuple[tuple[Fraction, Fraction], ...]
     excluded: dict[str, Any] | None  # {"center": {name: "p/q"}, "radius": "p/q", "norm": "2"}
 
+    @property
+    def parts(self) -> list[tuple[str, sp.Expr, bool]]:
+        """``(key, expression, nonneg)``: ``B > 0`` and each given α side ``≥ 0``."""
+        return [("B", self.B, False)] + [(s, e, True) for s, e in self.sides]
+
     def region_json(self) -> dict[str, Any]:
         return {
             "set": "region box of the barrier's variables minus the excluded closed disc",
@@ -413,6 +419,31 @@ def box_json(box: Mapping[sp.Symbol, tuple[Fraction, Fraction]]) -> dict[str, li
 
 
 # --------------------------------------------------------------------------- counterexamples
+def constant_history_features(model: Model, symbols, pieces: Mapping[str, sp.Expr],
+                              points: Mapping[str, Mapping[str, sp.Expr]] | None = None
+                              ) -> dict[sp.Symbol, sp.Expr]:
+    """Exact feature values of the PC history equal to ``pieces[s]`` (exact numbers) on
+    ``[−Δ, 0]`` except at the instants of ``points`` (``{instant: {state: value}}``, the
+    instant a rational string): a PC history may differ from its pieces on a null set
+    (DESIGN §1), so point features read ``points`` and integral features the pieces."""
+    ft = model.features
+    points = points or {}
+    vals: dict[sp.Symbol, sp.Expr] = {}
+    w = {ft.states[n]: v for n, v in pieces.items() if n in ft.states}
+    for s in symbols:
+        feat = ft.feature(s)
+        if isinstance(feat, StateFeature | DelayFeature):
+            inst = "0" if isinstance(feat, StateFeature) else str(-Fraction(str(model.numeric(feat.tau))))
+            vals[s] = sp.sympify(points.get(inst, {}).get(feat.state, pieces[feat.state]))
+            continue
+        q = model.numeric(feat.integrand).xreplace(w)
+        if isinstance(feat, IntegralFeature):
+            vals[s] = sp.integrate(q, (THETA, model.numeric(feat.a), model.numeric(feat.b)))
+        else:
+            vals[s] = q * model.numeric(feat.tau) ** 2 / 2
+    return vals
+
+
 def constant_sign(e: sp.Expr) -> int | None:
     """Exact/rigorous sign of a real constant: rationals exactly, others by arb (None if
     the enclosure contains 0)."""

@@ -35,6 +35,7 @@ from certify._public import need_bool, need_instance, need_path
 from certify.conditions import catalogue
 from certify.errors import UsageError
 from certify.model.system import Model
+from certify.prove.bounds import prove_lyapunov_bounds, prove_reciprocal_bounds
 from certify.prove.certificate import Claim, NotAttempted, ProofFile, _identity, write_proof
 from certify.prove.emptiness import prove_barrier_decrease
 from certify.prove.exact import format_fraction, poly_from_sympy
@@ -46,6 +47,7 @@ from certify.prove.lift import (
     mcbf_small_gain_gains,
     mclf_small_gain_gains,
 )
+from certify.prove.sliding import prove_sliding
 from certify.prove.small_gain import solve_small_gain
 from certify.prove.sos import SOSCertificate, prove_nonnegative
 
@@ -143,6 +145,21 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
 
 
 def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
+    """Def. 6(i) on all of Int(S) by the reciprocal identity when it holds
+    (:mod:`certify.prove.bounds`), else the cover of the region minus a disc."""
+    full = prove_reciprocal_bounds(model, name)
+    if isinstance(full, Claim):
+        return full
+    res = _barrier_bounds_cover(model, name)
+    if isinstance(res, NotAttempted):
+        return NotAttempted(res.id, f"{res.reason}; the reciprocal identity does not apply: {full}")
+    return res
+
+
+def _barrier_bounds_cover(model, name: str) -> Claim | NotAttempted:
+    """``mcbf.bounds[name]`` by an interval cover of the region minus a closed disc around
+    the obstacle; a point the cover finds where a part is certainly violated is kept as an
+    ``interval_counterexample`` claim (re-checked by verify, re-evaluated by the checker)."""
     kind = "mcbf.bounds"
     cid = f"{kind}[{name}]"
     t0 = time.perf_counter()
@@ -155,13 +172,24 @@ def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
     box = {v: (lo, hi) for v, (lo, hi) in zip(target.variables, target.box)}
     cert: dict[str, Any] = {}
     stats: dict[str, Any] = {}
-    parts = [("B", target.B, False)] + [(s, e, True) for s, e in target.sides]
-    for key, expr, nonneg in parts:
+    for key, expr, nonneg in target.parts:
         if nonneg and _identity(expr):
             cert[key] = {"identity": True, "expr": sp.sstr(expr)}
             continue
         proof = prove_positive(expr, box, exclude_ball=ball, nonneg=nonneg, max_boxes=MAX_BOXES)
         stats[key] = {"verdict": proof.verdict, **proof.stats}
+        if proof.verdict == "falsified":
+            pt = (proof.counterexample or {}).get("point", {})
+            at = ", ".join(f"{k} = {v}" for k, v in pt.items())
+            return _claim(kind, name, method="interval_counterexample", verdict="falsified",
+                          statement=f"{key} of Def. 6(i) for B_{name} is violated at ({at}), outside the "
+                                    f"excluded disc (in Int(S))",
+                          region=target.region_json(),
+                          certificate={"part": key, "cover": {**proof.to_dict(), "tree": {}},
+                                       "fill": _fill(model, target.variables)},
+                          reason=f"{key}: interval search found a point where it is certainly negative "
+                                 f"({proof.reason})",
+                          seconds=time.perf_counter() - t0, notes=(f"stats: {stats}",))
         if not proof.proved:
             return _claim(kind, name, method="none", verdict="not_proved",
                           statement=f"B_{name} > 0 and alpha-bounds on the stated region",
@@ -181,6 +209,18 @@ def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
                   notes=(f"cover stats: {stats}",))
 
 
+def _fill(model, variables) -> dict[str, str]:
+    """Values for the states a point counterexample does not fix: each state's equilibrium
+    value (a guess the checker's re-evaluation tests: it must lie in Int(S))."""
+    fixed = {str(v) for v in variables}
+    out = {}
+    for sub in model.subsystems:
+        for n, e in zip(sub.states, sub.equilibrium):
+            if n not in fixed:
+                out[n] = sp.sstr(sp.nsimplify(model.numeric(e), rational=True))
+    return out
+
+
 def _barrier_decrease(model, name: str) -> Claim | NotAttempted:
     return prove_barrier_decrease(model, name)
 
@@ -197,6 +237,11 @@ def prove_condition(model, cid: str) -> Claim | NotAttempted:
         return _decrease(model, subject)
     if kind == "mcbf.bounds" and subject:
         return _barrier_bounds(model, subject)
+    if kind == "mclf.bounds" and subject:
+        return prove_lyapunov_bounds(model, subject)
+    if kind.startswith("sliding.") and subject:
+        return next((r for r in prove_sliding(model, subject, kinds=(kind,))),
+                    NotAttempted(cid, "no sliding functional for this subsystem"))
     if kind == "mcbf.decrease" and subject:
         return _barrier_decrease(model, subject)
     return NotAttempted(cid, "no prover for this condition")
@@ -221,8 +266,7 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
             progress(r)
 
     for ly in model.lyapunov:
-        skipped.append(NotAttempted(f"mclf.bounds[{ly.subsystem}]",
-                                    "functional bounds in ‖φ‖ are not lifted; the checker samples them"))
+        add(prove_lyapunov_bounds(model, ly.subsystem))
         add(_decrease(model, ly.subsystem))
         skipped.append(NotAttempted(f"dscp[{ly.subsystem}]",
                                     "a limit as ‖φ‖ → 0; no prover (the checker searches shrinking balls)"))
@@ -236,9 +280,8 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
     if model.barriers:
         add(_small_gain(model, "mcbf.small_gain"))
     for sl in model.sliding:
-        for k in ("boundary", "manifold", "regularity"):
-            skipped.append(NotAttempted(f"sliding.{k}[{sl.subsystem}]",
-                                        "no prover for Theorem 3's conditions"))
+        for r in prove_sliding(model, sl.subsystem):
+            add(r)
     if model.text is None:
         raise UsageError("prove_model needs a model loaded from text (loads_model/load_model): "
                          "its text is stored in the proof")

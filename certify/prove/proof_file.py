@@ -51,6 +51,16 @@ METHODS = {
     "interval_emptiness": ("bisection cover of a box ∩ {h_k >= 0} showing Σ N_j² > 0 for the "
                            "numerators of L_gB1 (arb), so {L_gB1 = 0} ∩ Int(S) = ∅"),
     "lifted_counterexample": "a piecewise-constant history whose exact margin is negative",
+    "interval_counterexample": ("a rational point of the region where a part of Def. 6(i) is "
+                                "certainly violated (arb)"),
+    "reciprocal_identity": ("1/B = c·h exactly (so B > 0 on Int(S), 1/B → 0 at ∂S) and the "
+                            "α-bounds as identities or 1-D arb covers in s = h"),
+    "lyapunov_definite": ("global SOS of V_i1 − ε|y − y*|², V_i(x*) = 0 exactly, arb cover of "
+                          "V_i2 ≥ 0 on the lifted box"),
+    "interval_nonvanishing": ("bisection cover of a box ∩ S showing Σ N_j² > 0 for the numerators "
+                              "of an expression (arb), so it has no zero there"),
+    "certified_zero": ("a Krawczyk box (arb) containing a unique zero of G_i's factor H_i, "
+                       "inside Int(S)"),
     "none": "not proved",
 }
 
