@@ -38,6 +38,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import sympy as sp
+
 from certify.conditions import parallel
 from certify.conditions.base import (
     CheckReport,
@@ -164,7 +166,8 @@ def _region_text(claim: Claim) -> str:
 
 def _coverage(claim: Claim) -> tuple[bool, str]:
     """Does the claim's region contain the condition's whole domain (module docstring)?"""
-    if claim.method in ("small_gain_linear", "sos_putinar_v1"):
+    if claim.method in ("small_gain_linear", "sos_putinar_v1", "reciprocal_identity", "lyapunov_definite",
+                        "interval_nonvanishing", "termwise_positive"):
         return True, "the proved region contains the condition's whole domain"
     if claim.method == "interval_emptiness":
         return True, ("the set on which (8) bites with U_i = R^m, {L_gB1 = 0} ∩ Int(S) ∩ region, is "
@@ -257,31 +260,96 @@ def _merge_falsified(model: Model, cond: Condition, res: ConditionResult, claim:
         return replace(res, status="falsified", evidence=ev,
                        message=f"falsified by the prover: {claim.statement or claim.reason} at s = {s} "
                                f"(exact; {check.reason}); sampling said: {res.message}")
-    if claim.method != "lifted_counterexample" or not hasattr(cond, "margin_expr"):
+    hist = _claim_history(model, claim)
+    if hist is None:
         return replace(res, evidence={**res.evidence, "proof": {**pev, "note": "not re-evaluable here"}})
-    from certify.prove.lift import counterexample_history  # the provers load flint: only when proving
-
-    hist = counterexample_history(model, dict(claim.certificate or {}))
-    mexpr, sexpr = _exprs(cond)
+    if claim.method == "certified_zero":
+        return _merge_zero(model, cond, res, claim, pev, hist, settings, check)
+    try:
+        mexpr, sexpr = _exprs(cond)
+    except NotImplementedError:
+        return replace(res, evidence={**res.evidence, "proof": {**pev, "note": "not re-evaluable here"}})
     cons = tuple(getattr(cond, "constraint_exprs", ()))
     variables = _constraint_variables(model, cond, cons)
     re = reevaluate(model, mexpr, sexpr, hist, settings, constraint=cons, variables=variables)
-    in_domain = bool(cond.in_domain(re.history)[0]) if isinstance(cond, MarginCondition) else True
+    in_domain = _in_domain(cond, re.history)
     pev["reevaluation"] = re.detail
     if re.violated and in_domain:
         cex = history_counterexample(model, re.history, float(re.fine_margin), re.hp_margin, re.features,
-                                     {"reevaluation": re.detail, "source": "certify prove (lifted "
-                                      "counterexample, exact), re-evaluated by the checker"})
+                                     {"reevaluation": re.detail, "prover": claim.method,
+                                      "source": f"certify prove ({claim.method}, exact/arb), re-evaluated "
+                                                "by the checker"})
         return replace(res, status="falsified", counterexample=cex, evidence={**res.evidence, "proof": pev},
                        worst_margin=min(re.hp_margin, res.worst_margin if res.worst_margin is not None
                                         else re.hp_margin),
-                       message=(f"falsified: the prover's exact counterexample ({claim.statement}), "
+                       message=(f"falsified: the prover's ({claim.method}) counterexample "
+                                f"({claim.statement}), "
                                 f"re-evaluated by the checker: margin {re.hp_margin:.6g} < "
                                 f"−{re.tolerance:.3g}; {re.detail}; sampling said: {res.message}"))
-    why = "outside the condition's domain (φ = x*)" if not in_domain else \
+    why = "outside the condition's domain" if not in_domain else \
         f"not violated beyond the tolerance on re-evaluation ({re.detail})"
+    pev["confirmed"] = False
     return replace(res, evidence={**res.evidence, "proof": pev}, message=res.message
-                   + f"; the prover's exact counterexample was {why}, so it does not falsify the condition")
+                   + f"; the prover's ({claim.method}) counterexample was {why}, so it does not falsify the "
+                     "condition and the sampling verdict stands")
+
+
+def _claim_history(model: Model, claim: Claim):
+    """The history a prover's falsified claim stands for, or None if it has none."""
+    from certify.prove.lift import counterexample_history, point_history  # flint: only when proving
+
+    cert = dict(claim.certificate or {})
+    if claim.method == "lifted_counterexample":
+        return counterexample_history(model, cert)
+    if claim.method == "interval_counterexample":
+        point = ((cert.get("cover") or {}).get("counterexample") or {}).get("point") or {}
+        return point_history(model, {**dict(cert.get("fill") or {}), **point})
+    if claim.method == "certified_zero":
+        centre = dict(zip(cert.get("unknowns", []), cert.get("center", [])))
+        return point_history(model, {**dict(cert.get("fill") or {}), **centre})
+    return None
+
+
+def _in_domain(cond: Condition, hist) -> bool:
+    """The history is in the condition's domain: its own test, and a margin that is not
+    +inf (the margin protocol's "holds by an argument", e.g. outside Int(S))."""
+    if not isinstance(cond, MarginCondition):
+        return True
+    if not bool(cond.in_domain(hist)[0]):
+        return False
+    try:
+        m, _ = cond.margin(hist)
+    except NotImplementedError:
+        return True
+    return not (float(m[0]) == float("inf"))
+
+
+def _merge_zero(model: Model, cond: Condition, res: ConditionResult, claim: Claim, pev: dict,
+                hist, settings: CheckSettings, check: ClaimCheck) -> ConditionResult:
+    """A Krawczyk-certified zero of ``G_i``: refined at 40 digits by the checker's own
+    re-evaluation (Newton on ``G_i = 0``) before it falsifies regularity."""
+    t = model.derived.sliding[cond.subject]
+    cons = list(t.G)
+    gn = sp.sqrt(sum((e**2 for e in t.G), sp.Integer(0)))
+    hg = sp.sqrt(sum((e**2 for e in t.H), sp.Integer(0))) * sp.sqrt(sum((e**2 for e in t.g), sp.Integer(0)))
+    used = set().union(*(model.numeric(c).free_symbols for c in cons))
+    variables = tuple(v for v in model.state_symbols if v in used)
+    re = reevaluate(model, gn, hg, hist, settings, constraint=cons, variables=variables)
+    pev["reevaluation"] = re.detail
+    ok = re.constraint_residual is not None and abs(re.hp_margin) <= 1e-25 * (1 + abs(re.scale))
+    if ok:
+        cex = history_counterexample(model, re.history, 0.0, -abs(re.hp_margin), re.features,
+                                     {"G_norm": re.hp_margin, "prover": claim.method,
+                                      "detail": re.detail})
+        return replace(res, status="falsified", counterexample=cex, worst_margin=0.0,
+                       evidence={**res.evidence, "proof": pev},
+                       message=(f"falsified: the prover's certified zero of G_i ({claim.statement}; "
+                                f"{check.reason}), refined by the checker: ‖G‖ = {re.hp_margin:.1e} "
+                                f"at 40 digits; sampling said: {res.message}"))
+    pev["confirmed"] = False
+    return replace(res, evidence={**res.evidence, "proof": pev}, message=res.message
+                   + f"; the prover's certified zero did not re-evaluate to ‖G‖ ≈ 0 ({re.detail}), so "
+                     "the sampling verdict stands")
 
 
 def _exprs(cond: Condition) -> tuple[Any, Any]:

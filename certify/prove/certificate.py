@@ -50,7 +50,7 @@ from certify.prove.proof_file import (
     read_proof,
     write_proof,
 )
-from certify.prove.sliding import check_certified_zero, check_nonvanishing
+from certify.prove.sliding import check_certified_zero, check_nonvanishing, check_termwise
 from certify.prove.small_gain import verify_small_gain, verify_small_gain_counterexample
 from certify.prove.sos import verify_sos
 
@@ -304,6 +304,7 @@ _DISPATCH = {
     "reciprocal_identity": check_reciprocal,
     "lyapunov_definite": check_lyapunov_bounds,
     "interval_nonvanishing": check_nonvanishing,
+    "termwise_positive": check_termwise,
     "small_gain_linear": _check_small_gain,
     "sos_putinar_v1": _check_sos,
     "interval_cover": _check_interval,

@@ -66,6 +66,7 @@ __all__ = [
     "linear_coefficient",
     "mcbf_small_gain_gains",
     "mclf_small_gain_gains",
+    "point_history",
     "state_box",
 ]
 
@@ -561,3 +562,15 @@ def counterexample_history(model: Model, cex: Mapping[str, Any]):
         pts[float(Fraction(inst))] = v
     left = piece[:, :, None]
     return History(np.array([-delta, 0.0]), left, left.copy(), points=pts)
+
+
+def point_history(model: Model, values: Mapping[str, Any]):
+    """The constant :class:`~certify.numeric.history.History` (batch 1) with every state at
+    ``values[state]`` (exact numbers or rational strings): a point counterexample of a
+    condition on current states, for the checker to re-evaluate."""
+    missing = [n for n in model.states if n not in values]
+    if missing:
+        raise UsageError(f"the point gives no value for the states {missing}")
+    piece = np.array([[float(sp.Rational(str(values[n]))) for n in model.states]])
+    left = piece[:, :, None]
+    return History(np.array([-float(model.delta), 0.0]), left, left.copy())

@@ -59,6 +59,8 @@ METHODS = {
                           "V_i2 ≥ 0 on the lifted box"),
     "interval_nonvanishing": ("bisection cover of a box ∩ S showing Σ N_j² > 0 for the numerators "
                               "of an expression (arb), so it has no zero there"),
+    "termwise_positive": ("U_i a sum of terms c/h_k^m (c > 0, exact) and terms >= 0 (arb covers), "
+                          "so U_i > 0 on S where finite"),
     "certified_zero": ("a Krawczyk box (arb) containing a unique zero of G_i's factor H_i, "
                        "inside Int(S)"),
     "none": "not proved",

@@ -64,6 +64,7 @@ __all__ = [
     "ZERO",
     "check_certified_zero",
     "check_nonvanishing",
+    "check_termwise",
     "nonvanishing_target",
     "prove_sliding",
     "zero_system",
@@ -71,7 +72,8 @@ __all__ = [
 
 NONVANISHING = "interval_nonvanishing"
 ZERO = "certified_zero"
-MAX_BOXES = 50_000
+TERMWISE = "termwise_positive"
+MAX_BOXES = 20_000
 KRAWCZYK_PREC = 128
 KINDS = ("sliding.boundary", "sliding.manifold", "sliding.regularity")
 
@@ -279,21 +281,143 @@ def check_nonvanishing(model, claim: Claim) -> tuple[bool, str]:
                            constraint=target.constraint)
 
 
-# --------------------------------------------------------------------------- certified zero
-def zero_system(model, subsystem: str) -> tuple[str, tuple[sp.Expr, ...], tuple[sp.Symbol, ...]] | str:
-    """``(name, F, y)``: the square system whose zero is a zero of ``G_i`` (module docstring)."""
+# --------------------------------------------------------------------------- termwise U > 0
+@dataclass(frozen=True)
+class TermwiseTarget:
+    """``sliding.manifold[i]`` by signs of the additive terms of ``U_i`` (module docstring)."""
+
+    subsystem: str
+    reciprocal: tuple[tuple[sp.Expr, str, int], ...]  # (term, barrier k, m): term·h_k^m is a constant > 0
+    others: tuple[tuple[sp.Expr, LiftedBox | None], ...]  # terms >= 0 on their lifted box
+
+    def region_json(self) -> dict[str, Any]:
+        return {"set": "S ∩ region (reciprocal terms on Int(S), the others on the lifted region box)",
+                "reciprocal_terms": [{"term": sp.sstr(t), "barrier": k, "power": m}
+                                     for t, k, m in self.reciprocal],
+                "nonnegative_terms": [{"term": sp.sstr(t), **({} if lb is None else lb.to_json())}
+                                      for t, lb in self.others]}
+
+    def statement(self) -> str:
+        i = self.subsystem
+        return (f"U_{i} is a sum of {len(self.reciprocal)} terms c/h_k^m with c > 0 (> 0 on Int(S), not "
+                f"finite where h_k = 0) and {len(self.others)} terms >= 0 on the lifted region box, so "
+                f"U_{i} > 0 wherever it is finite on S ∩ region: {{U_{i} = 0}} ∩ S is empty and (17) holds "
+                "vacuously")
+
+
+def termwise_target(model, subsystem: str) -> TermwiseTarget | str:
+    """The termwise target of ``sliding.manifold[subsystem]``, or why it does not apply."""
     terms = model.derived.sliding.get(subsystem)
     if terms is None:
         return f"subsystem {subsystem!r} has no sliding functional"
-    states = set(model.state_symbols)
-    for name, mat in (("G", terms.G), ("H", terms.H)):
-        F = tuple(e for e in (model.numeric(x) for x in mat) if sp.cancel(sp.together(e)) != 0)
-        ys = sorted(set().union(*(e.free_symbols for e in F)) if F else set(), key=str)
-        if F and len(F) == len(ys) and set(ys) <= states:
-            if name == "H" and sp.ImmutableMatrix(terms.H) * terms.g != terms.G:
-                return "G_i is not H_i g_i structurally"
-            return name, F, tuple(ys)
-    return "neither G_i nor H_i is a square system in the states it reads (no isolated zero to certify)"
+    hs = {b.name: model.numeric(b.h) for b in model.barriers}
+    recip, others = [], []
+    for t in sp.Add.make_args(model.numeric(terms.U)):
+        hit = None
+        for name, h in hs.items():
+            if not (h.free_symbols and h.free_symbols <= t.free_symbols):
+                continue
+            for m in range(1, 5):
+                c = sp.cancel(sp.together(t * h**m))
+                if not c.free_symbols and constant_sign(c) == 1:
+                    hit = (t, name, m)
+                    break
+            if hit:
+                break
+        if hit:
+            recip.append(hit)
+            continue
+        if not t.free_symbols:
+            if constant_sign(t) not in (0, 1):
+                return f"the constant term {t} of U_i is not certainly >= 0"
+            others.append((t, None))
+            continue
+        try:
+            others.append((t, lift(model, [t])))
+        except UsageError as exc:
+            return f"a term of U_i cannot be lifted to a box: {exc}"
+    if not recip:
+        return "U_i has no term c/h_k^m (c > 0): positivity on S is not shown termwise"
+    return TermwiseTarget(subsystem, tuple(recip), tuple(others))
+
+
+def _prove_termwise(model, subsystem: str) -> Claim | str:
+    t0 = time.perf_counter()
+    target = termwise_target(model, subsystem)
+    if isinstance(target, str):
+        return target
+    covers = []
+    for t, lb in target.others:
+        if lb is None:
+            covers.append({"constant": sp.sstr(t)})
+            continue
+        proof = prove_positive(t, lb.box, nonneg=True, max_boxes=MAX_BOXES)
+        if not proof.proved:
+            return f"the term {t} is not shown >= 0: {proof.reason}"
+        covers.append({"cover": proof.to_dict()})
+    kind = "sliding.manifold"
+    return Claim(id=catalogue.condition_id(kind, subsystem), kind=kind, subject=subsystem,
+                 ref=catalogue.ref(kind), method=TERMWISE, verdict="proved", statement=target.statement(),
+                 region=target.region_json(), certificate={"terms": covers},
+                 reason=(f"{len(target.reciprocal)} reciprocal terms (exact), {len(covers)} terms >= 0 "
+                         "(arb covers)"), seconds=time.perf_counter() - t0)
+
+
+def check_termwise(model, claim: Claim) -> tuple[bool, str]:
+    """Re-check a ``termwise_positive`` claim against ``model`` (re-derived terms)."""
+    if claim.kind != "sliding.manifold":
+        return False, f"method {TERMWISE} is not defined for {claim.kind}"
+    target = termwise_target(model, claim.subject)
+    if isinstance(target, str):
+        return False, f"the condition cannot be re-derived termwise: {target}"
+    if _canon(dict(claim.region)) != _canon(target.region_json()):
+        return False, "the stated region (terms) differs from the one re-derived from the model"
+    if claim.statement != target.statement():
+        return False, "the statement differs from the re-derived one"
+    covers = (claim.certificate or {}).get("terms")
+    if not isinstance(covers, list) or len(covers) != len(target.others):
+        raise ProofFileError(f"claim {claim.id}: certificate.terms must list one entry per term")
+    for (t, lb), part in zip(target.others, covers):
+        if lb is None:
+            if constant_sign(t) not in (0, 1):
+                return False, f"the constant term {t} is not >= 0"
+            continue
+        cover = part.get("cover") if isinstance(part, dict) else None
+        if not isinstance(cover, dict):
+            raise ProofFileError(f"claim {claim.id}: a term's cover must be an object")
+        box = cover.get("box")
+        if not isinstance(box, list) or len(box) != len(lb.ranges) or cover.get("exclude") is not None:
+            return False, f"the cover of {t} is not over its lifted box"
+        for side, r in zip(box, lb.ranges):
+            if not (parse_fraction(side[0], "box") <= r.lo and r.hi <= parse_fraction(side[1], "box")):
+                return False, f"the cover of {t} does not contain its lifted box"
+        ok, why = verify_interval(cover, t, lb.variables)
+        if not ok:
+            return False, f"{t}: {why}"
+    return True, (f"{len(target.reciprocal)} terms c/h_k^m with c > 0 (exact), {len(target.others)} terms "
+                  ">= 0 (arb covers re-checked)")
+
+
+# --------------------------------------------------------------------------- certified zero
+def zero_system(model, subsystem: str, name: str
+                ) -> tuple[tuple[sp.Expr, ...], tuple[sp.Symbol, ...]] | str:
+    """``(F, y)``: the nonzero entries of ``G_i`` (``name="G"``) or of ``H_i`` (``"H"``; a
+    zero of ``H_i`` is a zero of ``G_i = H_i g_i``) and the states they read, when that is
+    a square system (module docstring); else why not."""
+    terms = model.derived.sliding.get(subsystem)
+    if terms is None:
+        return f"subsystem {subsystem!r} has no sliding functional"
+    if name not in ("G", "H"):
+        return f"system {name!r} is not G or H"
+    mat = terms.G if name == "G" else terms.H
+    # structural zeros only: an exact cancel of these rational functions takes minutes
+    F = tuple(e for e in (model.numeric(x) for x in mat) if e != 0)
+    ys = tuple(sorted(set().union(*(e.free_symbols for e in F)) if F else set(), key=str))
+    if not F or len(F) != len(ys) or not set(ys) <= set(model.state_symbols):
+        return f"the nonzero entries of {name}_i are not a square system in the states they read"
+    if name == "H" and sp.ImmutableMatrix(terms.H) * terms.g != terms.G:
+        return "G_i is not H_i g_i structurally"
+    return F, ys
 
 
 def _ball(iv) -> arb:
@@ -366,7 +490,7 @@ def _fill_subs(model, fill: dict[str, str]) -> dict[sp.Symbol, sp.Expr]:
     return {model.features.states[n]: sp.Rational(str(parse_fraction(v, "fill"))) for n, v in fill.items()}
 
 
-def _starts(model, ys, n: int = 5) -> list[np.ndarray]:
+def _starts(model, ys, n: int = 3) -> list[np.ndarray]:
     box = state_box(model)
     eq = {n_: float(model.numeric(e)) for sub in model.subsystems
           for n_, e in zip(sub.states, sub.equilibrium)}
@@ -400,15 +524,28 @@ def _newton(F, ys, x0: np.ndarray) -> np.ndarray | None:
 
 def _prove_zero(model, subsystem: str) -> Claim | str:
     t0 = time.perf_counter()
-    sysm = zero_system(model, subsystem)
-    if isinstance(sysm, str):
-        return sysm
-    name, F, ys = sysm
+    why = []
+    # H first: where g_i is invertible, G_i = H_i g_i is singular at its zeros (Newton and
+    # Krawczyk need a regular zero), H_i's zeros are regular
+    for name in ("H", "G"):
+        sysm = zero_system(model, subsystem, name)
+        if isinstance(sysm, str):
+            why.append(sysm)
+            continue
+        found = _zero_of(model, subsystem, name, *sysm, t0)
+        if isinstance(found, Claim):
+            return found
+        why.append(found)
+    return "; ".join(why)
+
+
+def _zero_of(model, subsystem: str, name: str, F, ys, t0: float) -> Claim | str:
+    """Newton from a few starts (floats: the search only), then a Krawczyk box in arb."""
     fill = _fill(model, ys)
     subs = _fill_subs(model, fill)
     Ff = [e.xreplace(subs) for e in F]
     if any(e.free_symbols - set(ys) for e in Ff):
-        return "the system reads states other than its unknowns"
+        return f"{name}: the system reads states other than its unknowns"
     jac = sp.lambdify(ys, [[sp.diff(e, y) for y in ys] for e in Ff], "numpy")
     seen: list[np.ndarray] = []
     for x0 in _starts(model, ys):
@@ -425,7 +562,7 @@ def _prove_zero(model, subsystem: str) -> Claim | str:
         for rexp in (30, 24, 18, 12):
             r = [fmpq(int(abs(v)) + 1, 2**rexp) for v in x]
             Y = [(ci - ri, ci + ri) for ci, ri in zip(c, r)]
-            ok, why = _in_int_s(model, ys, Y, subs)
+            ok, _why = _in_int_s(model, ys, Y, subs)
             if not ok:
                 break
             ok, why = _krawczyk(Ff, ys, c, r, C, {})
@@ -444,7 +581,7 @@ def _prove_zero(model, subsystem: str) -> Claim | str:
                                  "preconditioner": [[q_str(v) for v in row] for row in C],
                                  "fill": fill, "prec": KRAWCZYK_PREC},
                     reason=f"Krawczyk: {why}", seconds=time.perf_counter() - t0)
-    return f"no certified zero of {name} from {len(seen)} Newton solutions"
+    return f"{name}: no certified zero from {len(seen)} Newton solutions"
 
 
 def check_certified_zero(model, claim: Claim) -> tuple[bool, str]:
@@ -452,12 +589,13 @@ def check_certified_zero(model, claim: Claim) -> tuple[bool, str]:
     Krawczyk inclusion and ``Y ⊂ Int(S) ∩ region`` are recomputed in arb."""
     if claim.kind != "sliding.regularity":
         return False, f"method {ZERO} is not defined for {claim.kind}"
-    sysm = zero_system(model, claim.subject)
+    cert = dict(claim.certificate or {})
+    name = cert.get("system")
+    sysm = zero_system(model, claim.subject, str(name))
     if isinstance(sysm, str):
         return False, sysm
-    name, F, ys = sysm
-    cert = dict(claim.certificate or {})
-    if cert.get("system") != name or cert.get("unknowns") != [str(y) for y in ys]:
+    F, ys = sysm
+    if cert.get("unknowns") != [str(y) for y in ys]:
         return False, f"the system is not the re-derived {name} in {[str(y) for y in ys]}"
     if dict(claim.region) != {"system": name, "unknowns": [str(y) for y in ys]}:
         return False, "the stated region differs from the re-derived one"
@@ -496,6 +634,11 @@ def prove_sliding(model, subsystem: str, kinds: Sequence[str] = KINDS) -> list[C
             z = _prove_zero(model, subsystem)
             if isinstance(z, Claim):
                 out.append(z)
+                continue
+        if kind == "sliding.manifold":
+            tw = _prove_termwise(model, subsystem)
+            if isinstance(tw, Claim):
+                out.append(tw)
                 continue
         out.append(_prove_nonvanishing(model, kind, subsystem))
     return out
