@@ -137,7 +137,8 @@ def reciprocal_target(model, name: str) -> ReciprocalTarget | str:
             continue
         a = model.numeric(alpha)
         cs = sp.Rational(c.numerator, c.denominator) * S
-        sides.append((side, sp.expand(cs - a) if side == "alpha1" else sp.expand(a - cs)))
+        # not expanded: exp(a + b) → exp(a)·exp(b) overflows arb
+        sides.append((side, cs - a if side == "alpha1" else a - cs))
     return ReciprocalTarget(name, B, h, c, hmax, tuple(sides))
 
 
