@@ -27,6 +27,7 @@ from certify.prove import (
     verify_proof,
 )
 from certify.prove.lift import enclose, linear_coefficient
+from certify.prove.model import prove_barrier_cover
 from certify.prove.sos import SOSCertificate, prove_nonnegative, verify_sos
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -287,7 +288,9 @@ def robots():
 
 
 def test_robot_barrier_bounds_interval_cover(robots):
-    c = prove_condition(robots, "mcbf.bounds[r1_o2]")
+    # the cover of the region minus a disc (prove_condition uses the exact identity 1/B = h
+    # for the robots: tests/test_prove_bounds.py)
+    c = prove_barrier_cover(robots, "r1_o2")
     assert c.verdict == "proved", c.reason
     assert c.region["excluded"]["norm"] == "2"
     cover = c.certificate["B"]["cover"]

@@ -51,7 +51,7 @@ from certify.prove.sliding import prove_sliding
 from certify.prove.small_gain import solve_small_gain
 from certify.prove.sos import SOSCertificate, prove_nonnegative
 
-__all__ = ["EPSILON", "MAX_BOXES", "prove", "prove_condition", "prove_model"]
+__all__ = ["EPSILON", "MAX_BOXES", "prove", "prove_barrier_cover", "prove_condition", "prove_model"]
 
 #: ε of the strict decrease certificate −a_i ≥ ε‖z‖² (exact)
 EPSILON = Fraction(1, 1000)
@@ -150,13 +150,13 @@ def _barrier_bounds(model, name: str) -> Claim | NotAttempted:
     full = prove_reciprocal_bounds(model, name)
     if isinstance(full, Claim):
         return full
-    res = _barrier_bounds_cover(model, name)
+    res = prove_barrier_cover(model, name)
     if isinstance(res, NotAttempted):
         return NotAttempted(res.id, f"{res.reason}; the reciprocal identity does not apply: {full}")
     return res
 
 
-def _barrier_bounds_cover(model, name: str) -> Claim | NotAttempted:
+def prove_barrier_cover(model, name: str) -> Claim | NotAttempted:
     """``mcbf.bounds[name]`` by an interval cover of the region minus a closed disc around
     the obstacle; a point the cover finds where a part is certainly violated is kept as an
     ``interval_counterexample`` claim (re-checked by verify, re-evaluated by the checker)."""
