@@ -164,7 +164,8 @@ def test_scalar_proof_verifies(scalar_proof):
     # rho = 0 is not class K: the small gain is not claimed (and the file says why)
     assert checked["mclf.small_gain"] is None
     ids = {n.id for n in scalar_proof.not_attempted}
-    assert {"mclf.bounds[s1]", "dscp[s1]"} <= ids
+    assert "dscp[s1]" in ids
+    assert checked["mclf.bounds[s1]"] is True  # Def. 4(i) by global SOS + exact V(x*) + cover of V2
 
 
 def test_editing_one_gram_entry_is_rejected(scalar_proof):

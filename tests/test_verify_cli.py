@@ -92,4 +92,4 @@ def test_prove_then_verify_round_trip(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["model"]["overrides"] == {"b": 0.5}
     assert main(["verify", str(out)]) == 0
-    assert "1/1 claims verified" in capsys.readouterr().out
+    assert "2/2 claims verified" in capsys.readouterr().out  # mclf.bounds and mclf.decrease
