@@ -175,6 +175,11 @@ class LiftedBox:
     def box(self) -> dict[sp.Symbol, tuple[Fraction, Fraction]]:
         return {r.symbol: (r.lo, r.hi) for r in self.ranges}
 
+    @property
+    def sides(self) -> tuple[tuple[Fraction, Fraction], ...]:
+        """The box's ``(lo, hi)`` per feature, in :attr:`variables` order."""
+        return tuple((r.lo, r.hi) for r in self.ranges)
+
     def to_json(self) -> dict[str, Any]:
         return {"features": [r.to_json() for r in self.ranges], "notes": list(self.notes)}
 

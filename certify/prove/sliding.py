@@ -42,7 +42,6 @@ import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -110,20 +109,12 @@ class NonvanishingTarget:
     lifted: LiftedBox
     blow_up: bool = False  # (16): every factor of every h is a denominator factor of U_i
 
-    @property
-    def variables(self) -> tuple[sp.Symbol, ...]:
-        return self.lifted.variables
-
-    @property
-    def box(self) -> tuple[tuple[Fraction, Fraction], ...]:
-        return tuple((r.lo, r.hi) for r in self.lifted.ranges)
-
     def region_json(self) -> dict[str, Any]:
         where = ("{min_k h_k = 0}, which contains ∂S" if self.on_boundary else
                  "min_k h_k >= 0, which contains S" if self.barriers else "the whole box (no barriers)")
         return {"set": f"lifted region box where {where}",
-                "variables": [str(v) for v in self.variables],
-                "box": [[format_fraction(lo), format_fraction(hi)] for lo, hi in self.box],
+                "variables": [str(v) for v in self.lifted.variables],
+                "box": [[format_fraction(lo), format_fraction(hi)] for lo, hi in self.lifted.sides],
                 "barriers": list(self.barriers),
                 "constraint": None if self.constraint is None else sp.sstr(self.constraint) + " >= 0",
                 "entries": [sp.sstr(e) for e in self.entries],
@@ -224,7 +215,7 @@ def _prove_nonvanishing(model, kind: str, subsystem: str) -> Claim | NotAttempte
         return NotAttempted(cid, target)
     common = dict(id=cid, kind=kind, subject=subsystem, ref=catalogue.ref(kind),
                   statement=target.statement(), region=target.region_json())
-    if not target.variables:  # a constant: its sign decides, exactly (arb for irrationals)
+    if not target.lifted.variables:  # a constant: its sign decides, exactly (arb for irrationals)
         if constant_sign(target.expr) == 1:
             return Claim(**common, method=NONVANISHING, verdict="proved",
                          certificate={"constant": sp.sstr(target.expr)},
@@ -232,7 +223,7 @@ def _prove_nonvanishing(model, kind: str, subsystem: str) -> Claim | NotAttempte
         return Claim(**common, method="none", verdict="not_proved", certificate=None,
                      reason="the expression is a constant not certainly > 0",
                      seconds=time.perf_counter() - t0)
-    box = dict(zip(target.variables, target.box))
+    box = dict(zip(target.lifted.variables, target.lifted.sides))
     proof = prove_positive(target.expr, box, constraint=target.constraint, nonneg=False,
                            max_boxes=MAX_BOXES, min_width=MIN_WIDTH, centered=False, split="widest",
                            stop_at_undecided=True, dive=True)
@@ -241,7 +232,7 @@ def _prove_nonvanishing(model, kind: str, subsystem: str) -> Claim | NotAttempte
         where = ""
         if proof.undecided:
             mid = ", ".join(f"{v}≈{float((lo + hi) / 2):.6g}" for v, (lo, hi) in
-                            zip(target.variables, proof.undecided[0]))
+                            zip(target.lifted.variables, proof.undecided[0]))
             where = f"; first undecided box around ({mid})"
         return Claim(**common, method="none", verdict="not_proved", certificate=None,
                      reason=f"the cover is {proof.verdict}: {proof.reason}{where}",
@@ -263,21 +254,21 @@ def check_nonvanishing(model, claim: Claim) -> tuple[bool, str]:
         return False, "the stated region differs from the one re-derived from the model"
     if claim.statement != target.statement():
         return False, "the statement differs from the re-derived one"
-    if not target.variables:
+    if not target.lifted.variables:
         ok = constant_sign(target.expr) == 1
         return ok, f"the expression is the constant {target.expr}" + (" > 0" if ok else ", not certainly > 0")
     cover = (claim.certificate or {}).get("cover")
     if not isinstance(cover, dict):
         raise ProofFileError(f"claim {claim.id}: certificate.cover must be an object")
     box = cover.get("box")
-    if not isinstance(box, list) or len(box) != len(target.box):
+    if not isinstance(box, list) or len(box) != len(target.lifted.sides):
         return False, "the cover's box has the wrong dimension"
-    for side, (tlo, thi) in zip(box, target.box):
+    for side, (tlo, thi) in zip(box, target.lifted.sides):
         if not (parse_fraction(side[0], "box") <= tlo and thi <= parse_fraction(side[1], "box")):
             return False, f"the cover's box {box} does not contain the region"
     if cover.get("exclude") is not None:
         return False, "the cover excludes a ball: it does not cover the region"
-    return verify_interval(cover, target.expr, target.variables, nonneg=False,
+    return verify_interval(cover, target.expr, target.lifted.variables, nonneg=False,
                            constraint=target.constraint)
 
 
