@@ -19,13 +19,20 @@ be read back from disk) and merges the claims into the results, DESIGN.md §2:
   stays what sampling says and the proof is reported as partial evidence ("proved on …");
   an ``interval_emptiness`` cover of ``mcbf.decrease[k]`` (unbounded inputs) shows that
   ``{L_gB1 = 0} ∩ Int(S) ∩ region`` is empty — the only set on which (8) bites — so it
-  covers the whole domain: (8) holds trivially there, and the condition is **proved**;
+  covers the whole domain: (8) holds trivially there, and the condition is **proved**; so do
+  ``reciprocal_identity`` (``mcbf.bounds``: ``1/B = c·h`` on all of ``Int(S)``),
+  ``lyapunov_definite`` (``mclf.bounds``), ``interval_nonvanishing`` and ``termwise_positive``
+  (Theorem 3's conditions on ``S`` or ``∂S``; :mod:`certify.prove.sliding`);
 * a ``falsified`` claim that re-verifies is still not a falsification by itself: a
   lifted counterexample is realised as a PC history
   (:func:`certify.prove.lift.counterexample_history`) and handed to the checker's own
   independent re-evaluation (:func:`certify.conditions.reeval.reevaluate`, with the
   condition's margin, tolerance and constraint set, and its domain ``φ ≠ x*``); only if
-  that confirms it does the condition become **falsified**, with that counterexample;
+  that confirms it does the condition become **falsified**, with that counterexample; likewise
+  a point where an interval cover found Def. 6(i) certainly violated (``interval_counterexample``,
+  the other states at their equilibria) and a Krawczyk-certified zero of ``G_i``
+  (``certified_zero``, refined by the checker's 40-digit Newton on ``G_i = 0``).  The evidence
+  names the prover; an unconfirmed one leaves the sampling verdict and the message says so;
 * a full proof contradicting a re-evaluated sampled counterexample is a bug somewhere:
   the condition becomes **inconclusive** with both pieces of evidence, never a silent pick.
 """

@@ -10,12 +10,18 @@ conditions are attempted, and how (DESIGN.md §1–§2):
 * ``mclf.decrease[i]`` (Def. 4(ii), eq. (5), non-strict reading of DESIGN §1 item 11) with
   unbounded inputs: SOS proof of ``−a_i ≥ ε‖z‖²`` (strict, ``ε > 0``) or else ``−a_i ≥ 0`` on
   ``{b_i = 0}`` (equality multipliers) over the lifted box (:mod:`certify.prove.lift`);
-* ``mcbf.bounds[k]`` (Def. 6(i)) for barriers ``B = B1(p)`` with a disc-shaped unsafe set:
-  interval cover of ``B > 0`` and of the α-bounds (exact identities when they are) on the
-  region minus a stated closed disc around the obstacle;
+* ``mclf.bounds[i]`` (Def. 4(i)) without α's: global SOS of ``V_i1 − ε|y − y*|²``, exact
+  ``V_i(x*) = 0`` and a cover of ``V_i2 ≥ 0`` (:mod:`certify.prove.bounds`);
+* ``mcbf.bounds[k]`` (Def. 6(i)): on all of ``Int(S)`` when ``1/B = c·h`` exactly
+  (:mod:`certify.prove.bounds`); else, for barriers ``B = B1(p)`` with a disc-shaped unsafe
+  set, interval cover of ``B > 0`` and of the α-bounds (exact identities when they are) on
+  the region minus a stated closed disc around the obstacle (a point where a part is
+  certainly violated is kept as an ``interval_counterexample``);
 * ``mcbf.decrease[k]`` (Def. 6(ii), eq. (8)) with unbounded inputs: interval cover showing
   ``{L_gB1 = 0} ∩ Int(S) ∩ region = ∅`` (:mod:`certify.prove.emptiness`), so (8) holds
-  trivially there.
+  trivially there;
+* Theorem 3 (:mod:`certify.prove.sliding`): regularity by a cover of ``G_i``'s numerators or a
+  Krawczyk-certified zero (falsified), (17) termwise or by a cover, (16) by blow-up at ``∂S``.
 
 Everything else is listed under ``not_attempted`` with the reason.
 """
