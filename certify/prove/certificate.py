@@ -170,15 +170,23 @@ def _cover_region(key: str, proof: Any, target, nonneg: bool) -> str | None:
     return None
 
 
+def _bounds_target(model, claim: Claim):
+    """The re-derived cover target of ``mcbf.bounds``, or why the claim does not match it."""
+    target = barrier_bounds_target(model, claim.subject)
+    if isinstance(target, str):
+        return f"the condition cannot be re-derived: {target}"
+    if _canon(claim.region) != _canon(target.region_json()):
+        return "the stated region differs from the re-derived one"
+    return target
+
+
 def _check_interval_cex(model, claim: Claim) -> tuple[bool, str]:
     """A point of the region box, outside the excluded disc and inside every barrier set
     ``h_j > 0`` that reads only the same states (so in Int(S) for any values of the other
     states there), where a part of Def. 6(i) is certainly violated (arb)."""
-    target = barrier_bounds_target(model, claim.subject)
+    target = _bounds_target(model, claim)
     if isinstance(target, str):
-        return False, f"the condition cannot be re-derived: {target}"
-    if _canon(claim.region) != _canon(target.region_json()):
-        return False, "the stated region differs from the re-derived one"
+        return False, target
     cert = claim.certificate or {}
     key, proof = cert.get("part"), cert.get("cover")
     parts = {k: (e, nonneg) for k, e, nonneg in target.parts}
@@ -209,11 +217,9 @@ def _check_interval_cex(model, claim: Claim) -> tuple[bool, str]:
 def _check_interval(model, claim: Claim) -> tuple[bool, str]:
     if claim.kind != "mcbf.bounds":
         return False, f"method interval_cover is not defined for {claim.kind}"
-    target = barrier_bounds_target(model, claim.subject)
+    target = _bounds_target(model, claim)
     if isinstance(target, str):
-        return False, f"the condition cannot be re-derived: {target}"
-    if _canon(claim.region) != _canon(target.region_json()):
-        return False, "the stated region differs from the re-derived one"
+        return False, target
     cert = claim.certificate or {}
     parts = target.parts
     if set(cert) != {p[0] for p in parts}:
