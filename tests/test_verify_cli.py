@@ -42,7 +42,11 @@ def test_shipped_proofs_state_what_they_claim():
     assert verdict[("scalar_delay", "mclf.decrease[s1]")] == ("proved", "sos_putinar_v1")
     assert verdict[("ring", "mclf.small_gain")] == ("proved", "small_gain_linear")
     assert verdict[("robots", "mclf.small_gain")] == ("proved", "small_gain_linear")
-    assert verdict[("robots", "mcbf.bounds[r1_o1]")] == ("proved", "interval_cover")
+    # Def. 6(i) on all of Int(S): 1/B = h exactly (the disc cover is tests/test_prove.py's)
+    assert verdict[("robots", "mcbf.bounds[r1_o1]")] == ("proved", "reciprocal_identity")
+    for name in ("robots", "robots_repaired"):
+        assert verdict[(name, "sliding.regularity[r1]")] == ("falsified", "certified_zero")
+        assert verdict[(name, "sliding.manifold[r1]")] == ("proved", "termwise_positive")
     # (8) with unbounded inputs: {L_gB1 = 0} ∩ Int(S) shown empty for every robots barrier;
     # barrier_fails' set is the line y = 0, |x| > 1, so no emptiness proof exists there
     for name in ("robots", "robots_repaired"):
