@@ -26,6 +26,7 @@ from certify.errors import CertifyError, ProofFileError, UsageError
 from certify.model.loader import loads_model
 from certify.prove.bounds import check_lyapunov_bounds, check_reciprocal
 from certify.prove.emptiness import check_claim
+from certify.prove.enclosure import parse_q
 from certify.prove.exact import format_fraction, parse_fraction
 from certify.prove.interval import verify_interval
 from certify.prove.lift import (
@@ -50,7 +51,7 @@ from certify.prove.proof_file import (
     read_proof,
     write_proof,
 )
-from certify.prove.sliding import check_certified_zero, check_nonvanishing, check_termwise
+from certify.prove.sliding import box_in_int_s, check_certified_zero, check_nonvanishing, check_termwise
 from certify.prove.small_gain import verify_small_gain, verify_small_gain_counterexample
 from certify.prove.sos import verify_sos
 
@@ -204,14 +205,16 @@ def _check_interval_cex(model, claim: Claim) -> tuple[bool, str]:
     ok, why = verify_interval(proof, expr, target.variables)
     if not ok:
         return False, f"{key}: {why}"
-    point = {v: sp.Rational(str(parse_fraction(proof["counterexample"]["point"][str(v)], "point")))
-             for v in target.variables}
-    for bar in model.barriers:
-        h = model.numeric(bar.h)
-        if h.free_symbols and h.free_symbols <= set(target.variables):
-            if constant_sign(h.xreplace(point)) != 1:
-                return False, f"the point is not in Int(S): h_{bar.name} is not certainly > 0 there"
-    return True, f"{key} violated: {why}; the point is in Int(S) (every barrier on these states > 0)"
+    pt = proof["counterexample"]["point"]
+    q = [parse_q(pt[str(v)], "point") for v in target.variables]
+    fill = cert.get("fill")
+    if not isinstance(fill, dict) or set(fill) != set(model.states) - {str(v) for v in target.variables}:
+        return False, "the fill must give exactly the states the point does not fix"
+    subs = {model.features.states[n]: sp.Rational(str(parse_fraction(v, "fill"))) for n, v in fill.items()}
+    ok, where = box_in_int_s(model, target.variables, [(x, x) for x in q], subs)
+    if not ok:
+        return False, f"the counterexample is not in Int(S) ∩ region: {where}"
+    return True, f"{key} violated: {why}; the point with the fill is {where}"
 
 
 def _check_interval(model, claim: Claim) -> tuple[bool, str]:

@@ -42,6 +42,7 @@ import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -61,6 +62,7 @@ from certify.prove.proof_file import Claim, NotAttempted
 __all__ = [
     "NONVANISHING",
     "ZERO",
+    "box_in_int_s",
     "check_certified_zero",
     "check_nonvanishing",
     "check_termwise",
@@ -190,6 +192,9 @@ def nonvanishing_target(model, kind: str, subsystem: str) -> NonvanishingTarget 
     if kind == "sliding.boundary" and not on_boundary:
         return ("∂S contains histories where a barrier that U_i does not read vanishes; there U_i is "
                 "finite and (16) is a genuine inequality over S, not a blow-up (the checker samples it)")
+    if kind == "sliding.boundary" and unguarded:
+        return ("a denominator factor of U_i is not a factor of a barrier's h: it might vanish at ξ, "
+                "where U_i(ξ) must be finite")
     gmin = None if not hs else (hs[0] if len(hs) == 1 else sp.Min(*hs))
     constraint = None if gmin is None else (-gmin**2 if on_boundary else gmin)
     blow = False
@@ -450,21 +455,29 @@ def _krawczyk(F, ys, c: Sequence[fmpq], r: Sequence[fmpq], C: Sequence[Sequence[
     return True, "K(Y) ⊂ int(Y): a unique zero of F in Y (Krawczyk)"
 
 
-def _in_int_s(model, ys, Y, fill) -> tuple[bool, str]:
+def box_in_int_s(model, ys, Y, fill: dict[sp.Symbol, sp.Expr]) -> tuple[bool, str]:
+    """The states ``ys`` in the rational box ``Y`` and every other state at ``fill`` lie in
+    the region, and every barrier's ``h`` is certainly ``> 0`` there (arb): in ``Int(S)``."""
     box = state_box(model)
     for y, (lo, hi) in zip(ys, Y):
         blo, bhi = box[str(y)]
         if not (fmpq(blo.numerator, blo.denominator) <= lo and hi <= fmpq(bhi.numerator, bhi.denominator)):
             return False, f"the box leaves the region in {y}"
+    for sym, v in fill.items():
+        blo, bhi = box[str(sym)]
+        if not blo <= Fraction(str(v)) <= bhi:
+            return False, f"the fill value {sym} = {v} is outside the region"
     with ctx.workprec(KRAWCZYK_PREC):
         for b in model.barriers:
             h = model.numeric(b.h).xreplace(fill)
             if h.free_symbols - set(ys):
                 return False, f"h_{b.name} reads states the fill does not fix"
-            v = Encloser(h, ys, centered=False).natural(Y)
+            v = Encloser(h, ys, centered=False).natural(Y) if ys else None
+            if not ys:
+                v = None if constant_sign(h) != 1 else (arb(1), arb(1))
             if v is None or not v[0] > 0:
-                return False, f"h_{b.name} is not certainly > 0 on the box"
-    return True, "the box is in Int(S) ∩ region"
+                return False, f"h_{b.name} is not certainly > 0 there"
+    return True, "in Int(S) ∩ region"
 
 
 def _dyadic(x: float, bits: int = 48) -> fmpq:
@@ -553,7 +566,7 @@ def _zero_of(model, subsystem: str, name: str, F, ys, t0: float) -> Claim | str:
         for rexp in (30, 24, 18, 12):
             r = [fmpq(int(abs(v)) + 1, 2**rexp) for v in x]
             Y = [(ci - ri, ci + ri) for ci, ri in zip(c, r)]
-            ok, _why = _in_int_s(model, ys, Y, subs)
+            ok, _why = box_in_int_s(model, ys, Y, subs)
             if not ok:
                 break
             ok, why = _krawczyk(Ff, ys, c, r, C, {})
@@ -603,7 +616,7 @@ def check_certified_zero(model, claim: Claim) -> tuple[bool, str]:
         return False, "the fill must give exactly the states that are not unknowns"
     subs = _fill_subs(model, fill)
     Y = [(ci - ri, ci + ri) for ci, ri in zip(c, r)]
-    ok, why = _in_int_s(model, ys, Y, subs)
+    ok, why = box_in_int_s(model, ys, Y, subs)
     if not ok:
         return False, why
     Ff = [e.xreplace(subs) for e in F]
