@@ -27,6 +27,7 @@ from certify.prove import (
     verify_proof,
 )
 from certify.prove.lift import enclose, linear_coefficient
+from certify.prove.model import prove_barrier_cover
 from certify.prove.sos import SOSCertificate, prove_nonnegative, verify_sos
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -163,7 +164,8 @@ def test_scalar_proof_verifies(scalar_proof):
     # rho = 0 is not class K: the small gain is not claimed (and the file says why)
     assert checked["mclf.small_gain"] is None
     ids = {n.id for n in scalar_proof.not_attempted}
-    assert {"mclf.bounds[s1]", "dscp[s1]"} <= ids
+    assert "dscp[s1]" in ids
+    assert checked["mclf.bounds[s1]"] is True  # Def. 4(i) by global SOS + exact V(x*) + cover of V2
 
 
 def test_editing_one_gram_entry_is_rejected(scalar_proof):
@@ -287,7 +289,9 @@ def robots():
 
 
 def test_robot_barrier_bounds_interval_cover(robots):
-    c = prove_condition(robots, "mcbf.bounds[r1_o2]")
+    # the cover of the region minus a disc (prove_condition uses the exact identity 1/B = h
+    # for the robots: tests/test_prove_bounds.py)
+    c = prove_barrier_cover(robots, "r1_o2")
     assert c.verdict == "proved", c.reason
     assert c.region["excluded"]["norm"] == "2"
     cover = c.certificate["B"]["cover"]
