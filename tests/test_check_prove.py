@@ -52,8 +52,9 @@ def test_scalar_decrease_proved_with_a_gt_abs_b_c_eq_a(tmp_path, a, b):
     assert doc["proof"]["file"] == str(proof_path)
     # ρ ≡ 0 is not of class K: small gain stays falsified (exactly), so exit 1
     assert _cond(doc, "mclf.small_gain")["status"] == "falsified" and code == 1
-    # conditions without a prover keep their sampling status
-    assert _cond(doc, "mclf.bounds[s1]")["status"] == "passed"
+    # V_i1 positive definite by SOS, V_i2 ≥ 0 by a cover: proved; Def. 5 has no prover and
+    # keeps its sampling status
+    assert _cond(doc, "mclf.bounds[s1]")["status"] == "proved"
     assert _cond(doc, "dscp[s1]")["status"] == "passed"
 
 
@@ -79,6 +80,7 @@ def test_proof_out_without_prove_is_usage_error(tmp_path):
 
 def test_robots_small_gain_proved_and_barrier_cover_only_partial():
     from certify.prove import ProofFile, prove_condition
+    from certify.prove.model import prove_barrier_cover
 
     model = load_model(ROOT / "models" / "robots.toml")
     want = {"mclf.small_gain", "mcbf.small_gain", "mcbf.bounds[r1_o1]"}
@@ -86,7 +88,8 @@ def test_robots_small_gain_proved_and_barrier_cover_only_partial():
     conds = [LyapunovSmallGain(model), BarrierSmallGain(model), BarrierBounds(model, "r1_o1")]
     results = [c.check(ST) for c in conds]
     # only these three claims (prove_model's 20 covers are exercised by the prover's tests)
-    claims = tuple(prove_condition(model, cid) for cid in sorted(want))
+    claims = tuple(prove_barrier_cover(model, "r1_o1") if cid.startswith("mcbf.bounds")
+                   else prove_condition(model, cid) for cid in sorted(want))
     assert all(c.verdict == "proved" for c in claims)
     proof = ProofFile(model.name, model.source, model.digest, model.text, {}, claims)
     checks = {c.id: c for c in verify_proof(proof).checks}
