@@ -293,23 +293,15 @@ class Bounds:
         return out
 
 
-class _ClassSearch:
+class _ClassSearch(common.PerClass):
     """The feature-space search of Def. 4(i) with given α's
-    (:func:`certify.conditions.bounds_search.bounds_candidates`), once per class of instances
-    with the same per-index parameter values and region box (the same statement up to renaming)."""
+    (:func:`certify.conditions.bounds_search.bounds_candidates`) per class of instances;
+    ``search(k)`` gives ``(hit, evidence, unconfirmed)``, ``hit = (re-evaluation, instance
+    model, message)``."""
 
     def __init__(self, st, settings: CheckSettings, alpha1, alpha2, vscale):
-        self.st, self.settings = st, settings
+        super().__init__(st, settings)
         self.alpha1, self.alpha2, self.vscale = alpha1, alpha2, vscale
-        self.done: dict[tuple, tuple] = {}
-
-    def search(self, k: int):
-        """``(hit, evidence, unconfirmed)``; ``hit = (re-evaluation, instance model, message)``."""
-        st = self.st
-        key = (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
-        if key not in self.done:
-            self.done[key] = self._run(k, key)
-        return self.done[key]
 
     def _run(self, k: int, key: tuple):
         st, settings, lt = self.st, self.settings, self.st.terms

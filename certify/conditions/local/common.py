@@ -46,6 +46,31 @@ def instance_model(st: Structure, k: int) -> Model:
     return replace(st.nbhd, values=vals)
 
 
+def class_key(st: Structure, k: int) -> tuple:
+    """Instance ``k``'s class: its per-index parameter values and region box.  Instances of a
+    structure with the same key state the same condition up to renaming, so one search (or
+    one ray) serves the class."""
+    return (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
+
+
+class PerClass:
+    """A search run once per :func:`class_key` and reused by the other instances of the class;
+    subclasses implement ``_run(k, key)``."""
+
+    def __init__(self, st: Structure, settings):
+        self.st, self.settings = st, settings
+        self.done: dict[tuple, tuple] = {}
+
+    def search(self, k: int):
+        key = class_key(self.st, k)
+        if key not in self.done:
+            self.done[key] = self._run(k, key)
+        return self.done[key]
+
+    def _run(self, k: int, key: tuple) -> tuple:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
 def instance_names(model: Model, st: Structure, k: int) -> dict[str, str]:
     """Representative subsystem and state names → instance ``k``'s."""
     smap: dict[str, str] = {}

@@ -179,24 +179,11 @@ class Decrease:
         return out
 
 
-class _ClassSearch:
+class _ClassSearch(common.PerClass):
     """The feature-space search (:func:`certify.search.feature_space.search_feature_space`) of
-    eq. (5) for the instances of a structure, once per class of instances with the same
-    per-index parameter values and region box: the same margin over the same achievable set,
-    up to renaming, so the same search (its histories in the representative's names)."""
-
-    def __init__(self, st, settings: CheckSettings):
-        self.st, self.settings = st, settings
-        self.done: dict[tuple, tuple] = {}
-
-    def search(self, k: int):
-        """``(hit, evidence, unconfirmed)``: ``hit = (re-evaluation, instance model)`` of a
-        confirmed violation, or ``None``."""
-        st = self.st
-        key = (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
-        if key not in self.done:
-            self.done[key] = self._run(k, key)
-        return self.done[key]
+    eq. (5) per class of instances (:func:`~certify.conditions.local.common.class_key`): the
+    same margin over the same achievable set, up to renaming.  ``search(k)`` gives ``(hit,
+    evidence, unconfirmed)``, ``hit = (re-evaluation, instance model)`` of a confirmed violation."""
 
     def _run(self, k: int, key: tuple):
         st, settings = self.st, self.settings

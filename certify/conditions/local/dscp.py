@@ -177,7 +177,7 @@ class DSCP:
             verdict = rules.dscp_verdict(curve)  # DSCPCondition's rule on the curve
             # the worst ray of the class (same per-index values and box): a curve that passes may
             # still bend below 10⁻⁸, and one that does not is falsified only along a family
-            key = (tuple(st.param_values[k]) if st.params else (), tuple(st.lo[k]), tuple(st.hi[k]))
+            key = common.class_key(st, k)
             if key not in rays:
                 if not budget.take():
                     rays[key] = None
