@@ -25,7 +25,7 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["NONFINITE", "dump", "dumps", "number", "strict", "write"]
+__all__ = ["NONFINITE", "canonical", "dump", "dumps", "number", "strict", "write"]
 
 #: the strings that stand for the floats JSON cannot hold
 NONFINITE: dict[str, float] = {"Infinity": math.inf, "-Infinity": -math.inf, "NaN": math.nan}
@@ -66,6 +66,11 @@ def dumps(obj: Any, *, default: Callable[[Any], Any] | None = None, **kw: Any) -
     """``json.dumps`` of :func:`strict` ``(obj)`` with ``allow_nan=False`` (other keywords as
     ``json.dumps``): an RFC 8259 document."""
     return json.dumps(strict(obj, default), allow_nan=False, **kw)
+
+
+def canonical(obj: Any) -> str:
+    """One text per value (sorted keys): what certificates compare regions and targets by."""
+    return dumps(obj, sort_keys=True, ensure_ascii=False)
 
 
 def dump(obj: Any, fh: IO[str], **kw: Any) -> None:

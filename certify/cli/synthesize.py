@@ -18,13 +18,13 @@ enters nonlinearly); 3 not found within the budget.  Same seed ⇒ same result.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from rich.console import Console
 from rich.markup import escape
 
+from certify import _json as strict_json
 from certify.cli.args import add_model_arguments, add_sampling_arguments, check_sampling, load_from_args
 from certify.errors import UsageError
 from certify.model.loader import parse_overrides
@@ -96,5 +96,5 @@ def run(args: argparse.Namespace) -> int:
     elif args.out:
         print(f"--out {args.out}: not written (nothing was found)")
     if args.json:
-        Path(args.json).write_text(json.dumps(res.to_json(), indent=2, ensure_ascii=False) + "\n")
+        strict_json.write(args.json, res.to_json(), indent=2, ensure_ascii=False)
     return res.exit_code

@@ -30,7 +30,6 @@ arb covers; the stated region and statement must equal the re-derived ones.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from fractions import Fraction
@@ -38,6 +37,7 @@ from typing import Any
 
 import sympy as sp
 
+from certify._json import canonical
 from certify.conditions import catalogue
 from certify.errors import ProofFileError, UsageError
 from certify.model.parts import S
@@ -63,10 +63,6 @@ LYAPUNOV_METHOD = "lyapunov_definite"
 #: ε of ``V_i1 ≥ ε|y − y*|²`` (tried in turn, largest first)
 EPSILONS = (Fraction(1, 10), Fraction(1, 1000), Fraction(1, 10**6))
 MAX_BOXES = 20_000
-
-
-def _canon(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, ensure_ascii=False)
 
 
 def _rational(e: sp.Expr) -> Fraction | None:
@@ -179,7 +175,7 @@ def check_reciprocal(model, claim: Claim) -> tuple[bool, str]:
     target = reciprocal_target(model, claim.subject)
     if isinstance(target, str):
         return False, f"the identity 1/B = c·h does not hold for the model: {target}"
-    if _canon(dict(claim.region)) != _canon(target.region_json()):
+    if canonical(dict(claim.region)) != canonical(target.region_json()):
         return False, "the stated region differs from the re-derived one"
     if claim.statement != target.statement():
         return False, "the statement differs from the re-derived one"
@@ -343,7 +339,7 @@ def check_lyapunov_bounds(model, claim: Claim) -> tuple[bool, str]:
     target = lyapunov_bounds_target(model, claim.subject)
     if isinstance(target, str):
         return False, f"the condition cannot be re-derived: {target}"
-    if _canon(dict(claim.region)) != _canon(target.region_json()):
+    if canonical(dict(claim.region)) != canonical(target.region_json()):
         return False, "the stated region differs from the re-derived one"
     cert = dict(claim.certificate or {})
     eps = parse_fraction(cert.get("epsilon"), "certificate.epsilon")

@@ -15,13 +15,13 @@ state a larger region than it proves.  No solver runs and no float enters a deci
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
 import sympy as sp
 
+from certify._json import canonical
 from certify.errors import CertifyError, ProofFileError, UsageError
 from certify.model.loader import loads_model
 from certify.prove.bounds import check_lyapunov_bounds, check_reciprocal
@@ -134,7 +134,7 @@ def _check_sos(model, claim: Claim) -> tuple[bool, str]:
     if isinstance(target, str):
         return False, f"the condition cannot be re-derived as an SOS target: {target}"
     region = target.region_json()
-    if _canon(claim.region) != _canon(region):
+    if canonical(claim.region) != canonical(region):
         return False, "the stated region differs from the re-derived lifted region"
     assert claim.certificate is not None
     strict = bool(claim.certificate.get("strict", False))
@@ -176,7 +176,7 @@ def _bounds_target(model, claim: Claim):
     target = barrier_bounds_target(model, claim.subject)
     if isinstance(target, str):
         return f"the condition cannot be re-derived: {target}"
-    if _canon(claim.region) != _canon(target.region_json()):
+    if canonical(claim.region) != canonical(target.region_json()):
         return "the stated region differs from the re-derived one"
     return target
 
@@ -293,10 +293,6 @@ def _check_sg_cex(model, claim: Claim) -> tuple[bool, str]:
     if not isinstance(s, list):
         raise ProofFileError("certificate.violating_s must be a list")
     return verify_small_gain_counterexample(s, rho, gam)
-
-
-def _canon(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, ensure_ascii=False)
 
 
 def _check_emptiness(model, claim: Claim) -> tuple[bool, str]:

@@ -38,7 +38,6 @@ in ``Int(S)``.  :func:`check_certified_zero` recomputes all of it; no float deci
 from __future__ import annotations
 
 import itertools
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,6 +48,7 @@ import numpy as np
 import sympy as sp
 from flint import arb, ctx, fmpq
 
+from certify._json import canonical
 from certify.conditions import catalogue
 from certify.errors import ProofFileError, UsageError
 from certify.model.features import THETA
@@ -77,10 +77,6 @@ TERMWISE = "termwise_positive"
 MAX_BOXES = 20_000
 KRAWCZYK_PREC = 128
 KINDS = ("sliding.boundary", "sliding.manifold", "sliding.regularity")
-
-
-def _canon(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, ensure_ascii=False)
 
 
 def _used_barriers(model, variables) -> tuple[list[str], bool]:
@@ -255,7 +251,7 @@ def check_nonvanishing(model, claim: Claim) -> tuple[bool, str]:
     target = nonvanishing_target(model, claim.kind, claim.subject)
     if isinstance(target, str):
         return False, f"the condition cannot be re-derived as a cover target: {target}"
-    if _canon(dict(claim.region)) != _canon(target.region_json()):
+    if canonical(dict(claim.region)) != canonical(target.region_json()):
         return False, "the stated region differs from the one re-derived from the model"
     if claim.statement != target.statement():
         return False, "the statement differs from the re-derived one"
@@ -366,7 +362,7 @@ def check_termwise(model, claim: Claim) -> tuple[bool, str]:
     target = termwise_target(model, claim.subject)
     if isinstance(target, str):
         return False, f"the condition cannot be re-derived termwise: {target}"
-    if _canon(dict(claim.region)) != _canon(target.region_json()):
+    if canonical(dict(claim.region)) != canonical(target.region_json()):
         return False, "the stated region (terms) differs from the one re-derived from the model"
     if claim.statement != target.statement():
         return False, "the statement differs from the re-derived one"
