@@ -157,6 +157,10 @@ DEFECTS: tuple[Defect, ...] = (
            "r = 1/log(10³/|x|) → 0 (δ = 10³e^{−1/ε} works) but is still 0.04 at 10⁻⁸: not a power law"),
     Defect("dscp_slow_power", "h", "dscp[s1]", "inconclusive",
            "r = |x|^{1/100} → 0 but is 0.83 at 10⁻⁸: a ~ λ^{2.01} is not a power law of denominator ≤ 4"),
+    Defect("dscp_plateau_below", "h", "dscp[s1]", "falsified",
+           "r = 10⁻⁷ + |x|: the curve falls like δ to 10⁻⁸, the plateau is below; exact ray limit 10⁻⁷"),
+    Defect("dscp_slow_tiny_power", "h", "dscp[s1]", "inconclusive",
+           "r = |x|^{10⁻⁷} → 0: a ~ λ^{2+10⁻⁷} is not the power law λ² (orders held to 10⁻¹²)"),
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
@@ -297,3 +301,12 @@ def test_robots_with_small_weights_fail_eq5_where_a_vector_input_gain_vanishes()
     model = load_model(THIN.parent.parent.parent / "models" / "robots.toml", overrides=ov)
     r = _condition(model, "mclf.decrease[r3]").check(CheckSettings(samples=5000, seed=0))
     assert r.status == "falsified", r.message
+
+
+def test_fuzz_does_not_falsify_a_slowly_vanishing_effort() -> None:
+    """The fuzz protocol's Def. 5 confirm follows the ray's limit too: r = 1/log(10³/|x|) → 0
+    stays above ε = 10⁻² on the whole finite ray λ = 1…10⁻⁴, which is not a falsification."""
+    from certify.search.fuzz import fuzz
+
+    report = fuzz(load_model(THIN / "dscp_slow_log.toml"), examples=200, seed=0)
+    assert all(o.result is None for o in report.outcomes), [o.result for o in report.outcomes]
