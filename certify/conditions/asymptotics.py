@@ -29,11 +29,10 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import mpmath
-import numpy as np
 import sympy as sp
 
 from certify.conditions.base import CheckSettings
-from certify.conditions.reeval import Reevaluation, reevaluate
+from certify.conditions.reeval import Reevaluation, _point_mp, reevaluate
 from certify.conditions.rules import dscp_epsilon_margin
 from certify.model.features import THETA, DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model
@@ -120,20 +119,8 @@ class _Ray:
                     self.polynomial = False
 
     def _point(self, j: int, theta: float, lam) -> mpmath.mpf:
-        h = self.hist
         c = self._c[j]
-        for k, v in h.points.items():
-            if abs(k - theta) <= 1e-12 * max(1.0, abs(theta)):
-                return c + lam * (mpmath.mpf(float(v[0, j])) - c)
-        e = h.edges
-        if theta >= 0.0:
-            v = mpmath.mpf(float(h.right[0, j, -1]))
-        else:
-            k = int(np.clip(np.searchsorted(e, theta, side="right") - 1, 0, e.size - 2))
-            ek, ek1 = mpmath.mpf(float(e[k])), mpmath.mpf(float(e[k + 1]))
-            w = (mpmath.mpf(theta) - ek) / (ek1 - ek)
-            v = mpmath.mpf(float(h.left[0, j, k])) * (1 - w) + mpmath.mpf(float(h.right[0, j, k])) * w
-        return c + lam * (v - c)
+        return c + lam * (_point_mp(self.hist, theta, j) - c)
 
     def _integral(self, sym, lam, nodes) -> mpmath.mpf:
         fn, cols, a, b = self.integrals[sym]

@@ -47,7 +47,7 @@ from certify.conditions.base import (
     history_counterexample,
     relative_violation,
 )
-from certify.conditions.reeval import point_variables, reevaluate
+from certify.conditions.reeval import reevaluate_on_set
 from certify.conditions.rules import class_k_defect, is_zero
 from certify.conditions.verdict import (
     SAMPLED_WORDS,
@@ -286,16 +286,7 @@ class SampledCondition(MarginCondition):
         if self.constraint_exprs:
             used = set().union(*(self.model.numeric(c).free_symbols for c in self.constraint_exprs))
             variables = tuple(v for v in self.model.state_symbols if v in used)
-        r = reevaluate(self.model, mexpr, sexpr, h, settings, constraint=self.constraint_exprs,
-                       variables=variables)
-        if self.constraint_exprs and not r.violated:
-            # the current state alone may cross to another branch of the set: move delayed values too
-            moved = point_variables(self.model, self.constraint_exprs)
-            if set(moved) != set(variables):
-                r2 = reevaluate(self.model, mexpr, sexpr, h, settings, constraint=self.constraint_exprs,
-                                variables=moved)
-                if r2.violated:
-                    r = r2
+        r = reevaluate_on_set(self.model, mexpr, sexpr, h, settings, self.constraint_exprs, variables)
         if not r.violated:
             return None
         ce = history_counterexample(self.model, r.history, found, r.hp_margin, r.features,

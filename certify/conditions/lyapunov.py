@@ -34,7 +34,7 @@ from certify.conditions.base import (
     relative_violation,
 )
 from certify.conditions.bounds_search import bounds_candidates
-from certify.conditions.reeval import history_features_mp, point_variables, reevaluate
+from certify.conditions.reeval import history_features_mp, reevaluate, reevaluate_on_set
 from certify.conditions.rules import (
     BOUNDS_RAYS,
     BOUNDS_SHELLS,
@@ -223,18 +223,8 @@ class DecreaseCondition(_LyapunovCondition):
     def _reevaluated(self, h: History, settings: CheckSettings, found: float):
         """Re-evaluate one history: ``(reevaluation, counterexample)`` if it confirms a violation
         in the domain (``φ_i ≠ x_i*``), else ``(None, what the re-evaluation found)``."""
-        re = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
-                        constraint=self.constraint_exprs,
-                        variables=self.constraint.variables if self.constraint else ())
-        if self.constraint and not re.violated:
-            # Newton in the current state alone may cross to another branch of the set (x = 0
-            # of b = x·(3x(t−τ) − 1) from a float x(t−τ) ≈ 1/3): move the delayed values too
-            moved = point_variables(self.model, self.constraint_exprs)
-            if set(moved) != set(self.constraint.variables):
-                re2 = reevaluate(self.model, self.m_expr, self.scale_expr, h, settings,
-                                 constraint=self.constraint_exprs, variables=moved)
-                if re2.violated:
-                    re = re2
+        re = reevaluate_on_set(self.model, self.m_expr, self.scale_expr, h, settings, self.constraint_exprs,
+                               self.constraint.variables if self.constraint else ())
         if not re.violated or not self.in_domain(re.history)[0]:
             return None, re.detail
         cex = history_counterexample(self.model, re.history, found, re.hp_margin, re.features,

@@ -284,3 +284,19 @@ def reevaluate(
         hp_state=hp_state,
         constraint_residual=residual,
     )
+
+
+def reevaluate_on_set(model: Model, margin: sp.Expr, scale: sp.Expr, hist: History, settings: CheckSettings,
+                      constraint: Sequence[sp.Expr], variables: Sequence[sp.Symbol]) -> Reevaluation:
+    """:func:`reevaluate` onto ``{constraint = 0}`` moving ``variables`` (the current states), and
+    again moving every point value the constraint reads when that does not confirm: Newton in
+    the current state alone may cross to another branch of the set (x = 0 of
+    ``b = x·(3x(t−τ) − 1)`` from a float ``x(t−τ) ≈ 1/3``)."""
+    re = reevaluate(model, margin, scale, hist, settings, constraint=constraint, variables=variables)
+    if constraint and not re.violated:
+        moved = point_variables(model, constraint)
+        if set(moved) != set(variables):
+            again = reevaluate(model, margin, scale, hist, settings, constraint=constraint, variables=moved)
+            if again.violated:
+                return again
+    return re

@@ -7,7 +7,7 @@ import numpy as np
 from certify.conditions import rules, verdict
 from certify.conditions.base import CheckSettings, ConditionResult, history_counterexample
 from certify.conditions.local import arrays, common
-from certify.conditions.reeval import point_variables, reevaluate
+from certify.conditions.reeval import reevaluate, reevaluate_on_set
 from certify.search.batched import SEARCH_STEPS
 from certify.search.engine import BatchedEvolution, falsify
 from certify.search.feature_space import FS_ITERATIONS, feature_space_text, guarded_search, unsearched_verdict
@@ -195,16 +195,10 @@ class _ClassSearch(common.PerClass):
         unconfirmed: list[str] = []
         if hist is None:
             return None, ev, unconfirmed
-        moved = point_variables(nbm, st.constraint) if st.constraint else ()
         own = tuple(nbm.features.states[s] for s in st.own_states) if st.constraint else ()
         x_eq = st.x_eq[k]
         for i in range(hist.batch):
-            h = hist[[i]]
-            for variables in dict.fromkeys((own, moved)):
-                re = reevaluate(nbm, st.margin, st.scale, h, settings, constraint=st.constraint,
-                                variables=variables)
-                if re.violated:
-                    break
+            re = reevaluate_on_set(nbm, st.margin, st.scale, hist[[i]], settings, st.constraint, own)
             dev = np.concatenate([np.abs(re.history.left - x_eq[None, :, None]).ravel(),
                                   *(np.abs(v - x_eq[None, :]).ravel() for v in re.history.points.values())])
             if re.violated and dev.max() > 0:  # φ ≠ x*: in the domain of (5)
