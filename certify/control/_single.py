@@ -56,7 +56,7 @@ class FlatOutputs:
         layout, self.total = _layout(ev)
         self.offsets = {name: (pos, k) for name, pos, k, _ in layout}
         self.n_features = len(ev.features)
-        self._fn = ev._fn
+        self._fn = ev.compiled
 
     def __call__(self, F: np.ndarray) -> np.ndarray:
         """``F (features,)`` float64 → ``(total,)``."""
@@ -66,7 +66,7 @@ class FlatOutputs:
 def single_evaluator(ev: Evaluator) -> Callable[[np.ndarray], dict[str, np.ndarray]]:
     """``ev`` as a call on ``F (features, B)``, lean for ``B = 1`` (same outputs, same bits)."""
     layout, total = _layout(ev)
-    fn = ev._fn
+    fn = ev.compiled
     views = []
     for name, pos, k, shape in layout:
         if shape is None:
@@ -125,7 +125,7 @@ def single_stacked(model: Model, stacked: StackedEvaluator,
         q, o = name[: name.index("[")], name[name.index("[") + 1 : -1]
         sel[q][stacked.columns[q][o]] = np.arange(off, off + k)
     gathers = tuple(sel.items())
-    fn = ev._fn
+    fn = ev.compiled
 
     def call(src: np.ndarray) -> dict[str, np.ndarray]:
         if src.ndim != 2 or src.shape[1] != 1 or (checked and src.shape[0] != nf):

@@ -79,6 +79,13 @@ class Evaluator:
     shapes: tuple[tuple[int, int] | None, ...]
     _fn: object = field(repr=False)
 
+    @property
+    def compiled(self) -> Callable[..., tuple]:
+        """The generated function itself: one argument per feature (in :attr:`features` order),
+        a tuple of outputs (matrices flattened row by row, in :attr:`names` order).  For callers
+        that lay the outputs out themselves, e.g. one history per simulation step."""
+        return self._fn  # type: ignore[return-value]
+
     def __call__(self, F: np.ndarray | Mapping[sp.Symbol, np.ndarray]) -> dict[str, np.ndarray]:
         if isinstance(F, Mapping):
             cols = [np.asarray(F[s], dtype=float) for s in self.features]
