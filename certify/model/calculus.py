@@ -56,13 +56,14 @@ def dplus(expr: sp.Expr, features: FeatureTable) -> sp.Expr:
 def _at(q: sp.Expr, instant: sp.Expr, features: FeatureTable) -> sp.Expr:
     """``q(φ(instant), instant)``: state symbols become point features at ``instant``."""
     # over q's own symbols, not every state of the model: free_symbols per state made deriving
-    # a network O(N²) (≈ 0.18 s per subsystem at N = 10⁴)
+    # a network O(N²) (≈ 0.18 s per subsystem at N = 10⁴).  In table order, not set order: the
+    # point features are interned here, and their order in the table is their order in every
+    # document, so it must not depend on the hash seed.
     subs = {}
-    for sym in q.free_symbols:
-        if features.is_feature(sym):
-            feat = features.feature(sym)
-            if isinstance(feat, StateFeature):
-                subs[sym] = features.point(feat.state, instant)
+    for sym in features.of(q):
+        feat = features.feature(sym)
+        if isinstance(feat, StateFeature):
+            subs[sym] = features.point(feat.state, instant)
     subs[THETA] = instant
     return q.xreplace(subs)
 
