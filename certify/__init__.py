@@ -125,4 +125,5 @@ if not TYPE_CHECKING:
         return value
 
     def __dir__() -> list[str]:
-        return sorted(set(globals()) | set(__all__))
+        # the public API only: not this module's own imports (importlib, Any, TYPE_CHECKING)
+        return sorted(__all__)

@@ -33,7 +33,7 @@ def readme_example() -> str:
 def test_every_public_name_exists_and_the_example_imports_only_certify_and_numpy() -> None:
     for name in certify.__all__:
         assert hasattr(certify, name), name
-    assert set(certify.__all__) <= set(dir(certify))
+    assert set(dir(certify)) == set(certify.__all__)  # no stray imports shown as API
     for name in ("check", "prove", "verify", "simulate", "write_report", "load_model", "Model",
                  "CheckSettings", "CheckReport", "ConditionResult", "SimulationResult", "strategies",
                  "CertifyError", "ModelError", "UsageError", "ProofFileError"):
