@@ -1,7 +1,9 @@
 """``certify prove MODEL [--out FILE] [--set NAME=VALUE] [--no-barriers]``.
 
 :func:`certify.prove` of every condition it has a method for (:mod:`certify.prove.model`),
-one line per attempted condition as it is decided, and the ``certify-proof/1`` file — by
+one line per attempted condition as it is decided (a family: one line per class of identical
+conditions, proved once for all its members, :mod:`certify.prove.classes`), and the
+``certify-proof/1`` file — by
 default ``NAME.proof.json`` in the working directory, so that running it in a checkout never
 overwrites a committed ``proofs/NAME.json`` (write there with ``--out`` on purpose).  Exit
 code 0 when the file was written (whatever was proved), 2 on bad input.
@@ -44,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     proof = prove(model, out=out, overrides=parse_overrides(args.overrides),
                   barriers=not args.no_barriers, progress=_show)
     n = sum(c.verdict == "proved" for c in proof.claims)
+    by = f" ({len(proof.classes)} classes of identical conditions, each proved once)" if proof.classes else ""
     print(f"wrote {out}: {n} proved, {len(proof.claims) - n} attempted but not proved, "
-          f"{len(proof.not_attempted)} not attempted (see the file)")
+          f"{len(proof.not_attempted)} not attempted (see the file){by}")
     return 0

@@ -29,6 +29,8 @@ from certify.conditions import catalogue
 from certify.errors import CertifyError, ProofFileError, UsageError
 from certify.model.loader import loads_model
 from certify.prove.bounds import check_lyapunov_bounds, check_reciprocal
+from certify.prove.classes import METHOD as CLASS_METHOD
+from certify.prove.classes import check_classes
 from certify.prove.dscp import check_dscp
 from certify.prove.emptiness import check_claim
 from certify.prove.enclosure import parse_q
@@ -39,8 +41,7 @@ from certify.prove.lift import (
     constant_history_features,
     constant_sign,
     decrease_target,
-    mcbf_small_gain_gains,
-    mclf_small_gain_gains,
+    small_gain_gains,
     state_box,
 )
 from certify.prove.lifted import check_lifted
@@ -129,20 +130,15 @@ def load_model_of(proof: ProofFile):
                        overrides=dict(proof.overrides))
 
 
-def _gains_matrix(gains) -> tuple[list[str], list[list[str]]]:
-    rho, gam = gains
-    return [format_fraction(r) for r in rho], [[format_fraction(g) for g in row] for row in gam]
-
-
 def _check_small_gain(model, claim: Claim) -> tuple[bool, str]:
-    gains = (mclf_small_gain_gains if claim.kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
+    gains = small_gain_gains(model, claim.kind)
     if isinstance(gains, str):
         return False, f"the model's gains are not linear any more: {gains}"
-    rho, gam = _gains_matrix(gains)
-    if dict(claim.region) != {"set": "s >= 0, s != 0", "rho": rho, "gamma": gam}:
+    if dict(claim.region) != gains.region_json():
         return False, "the stated gains/region differ from the model's (re-derived) gains"
     assert claim.certificate is not None
-    return verify_small_gain(dict(claim.certificate), rho, gam)
+    return verify_small_gain(dict(claim.certificate), [format_fraction(r) for r in gains.rho],
+                             gains.entries)
 
 
 def _check_sos(model, claim: Claim) -> tuple[bool, str]:
@@ -303,14 +299,13 @@ def _check_lifted_cex(model, claim: Claim) -> tuple[bool, str]:
 
 
 def _check_sg_cex(model, claim: Claim) -> tuple[bool, str]:
-    gains = (mclf_small_gain_gains if claim.kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
+    gains = small_gain_gains(model, claim.kind)
     if isinstance(gains, str):
         return False, gains
-    rho, gam = _gains_matrix(gains)
     s = (claim.certificate or {}).get("violating_s")
     if not isinstance(s, list):
         raise ProofFileError("certificate.violating_s must be a list")
-    return verify_small_gain_counterexample(s, rho, gam)
+    return verify_small_gain_counterexample(s, [format_fraction(r) for r in gains.rho], gains.entries)
 
 
 def _check_emptiness(model, claim: Claim) -> tuple[bool, str]:
@@ -349,8 +344,15 @@ def verify_proof(proof: ProofFile) -> VerifyReport:
     known = set(ids)
     # the verdict printed and the exit code go by the id (unique: the parser refuses repeats),
     # so an id must be a condition of this model (and name its claim's kind: verify_claim)
-    out = [verify_claim(model, c) if c.id in known
-           else ClaimCheck(c.id, c.verdict, False, "not a condition of the model") for c in proof.claims]
+    members, class_checks = ({}, []) if not proof.classes and not any(
+        c.method == CLASS_METHOD for c in proof.claims) else check_classes(
+        model, proof.classes, proof.claims, verify_claim)
+    out = [ClaimCheck(c.id, c.verdict, False, "not a condition of the model") if c.id not in known
+           else ClaimCheck(c.id, c.verdict, *members[c.id]) if c.id in members
+           else verify_claim(model, c) for c in proof.claims]
+    # each class certificate once (its members' checks above name it)
+    out += [ClaimCheck(f"class {name}", verdict or "none", ok, why)
+            for name, ok, why, verdict in class_checks]
     # a file that silently omits a condition would read as "everything checks"
     listed = {c.id for c in proof.claims} | {n.id for n in proof.not_attempted}
     missing = tuple(cid for cid in ids if cid not in listed)
@@ -370,6 +372,10 @@ def verify_claim(model, c: Claim) -> ClaimCheck:
     if c.id != catalogue.condition_id(c.kind, c.subject):
         return ClaimCheck(c.id, c.verdict, False, f"the id does not name the claim's kind and subject "
                           f"({catalogue.condition_id(c.kind, c.subject)})")
+    if c.method == CLASS_METHOD:
+        members, _ = check_classes(model, (), (c,), verify_claim)
+        return ClaimCheck(c.id, c.verdict, False, members[c.id][1] + " (a member is re-checked with "
+                          "its proof file's classes: verify_proof)")
     if c.verdict == "falsified" and c.certificate is not None:
         check = _CEX_DISPATCH.get(c.method, _check_sg_cex)
         try:

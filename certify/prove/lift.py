@@ -51,10 +51,12 @@ from certify.prove._arb_eval import compile_interval, exact_to_fmpq, rational_in
 from certify.prove.exact import format_fraction
 
 __all__ = [
+    "DENSE_GAINS_MAX",
     "BarrierBoundsTarget",
     "DecreaseTarget",
     "FeatureRange",
     "LiftedBox",
+    "LinearGains",
     "barrier_bounds_target",
     "constant_history_features",
     "constant_sign",
@@ -64,9 +66,8 @@ __all__ = [
     "lift",
     "lifted_counterexample",
     "linear_coefficient",
-    "mcbf_small_gain_gains",
-    "mclf_small_gain_gains",
     "point_history",
+    "small_gain_gains",
     "state_box",
 ]
 
@@ -247,46 +248,76 @@ def linear_coefficient(gain: sp.Expr) -> Fraction | None:
     return Fraction(int(c.p), int(c.q))
 
 
-def mclf_small_gain_gains(model: Model) -> tuple[list[Fraction], list[list[Fraction]]] | str:
-    """``(ρ̄, Γ̄)`` of Def. 4(iii) when every gain is linear, else the reason it is not."""
-    names = [ly.subsystem for ly in model.lyapunov]
-    if not names:
-        return "the model has no [[lyapunov]] functionals"
+#: a small-gain region lists the gains as a dense ``p × p`` matrix up to this ``p``, above it
+#: the nonzero entries only (a ring of 10⁴ has 2·10⁴ nonzeros among 10⁸ entries)
+DENSE_GAINS_MAX = 200
+
+
+@dataclass(frozen=True)
+class LinearGains:
+    """The linear gains of Def. 4(iii) or 6(iii): ``ρ̄_i`` (or ``η̄_i``) and the nonzero
+    ``γ̄_ij`` (or ``χ̄_ij``) by 0-based index in the order of the model's functionals."""
+
+    rho: tuple[Fraction, ...]
+    entries: Mapping[tuple[int, int], Fraction]
+
+    def dense(self) -> list[list[Fraction]]:
+        gam = [[Fraction(0)] * len(self.rho) for _ in self.rho]
+        for (i, j), v in self.entries.items():
+            gam[i][j] = v
+        return gam
+
+    def region_json(self) -> dict[str, Any]:
+        """The stated region of a small-gain claim: the gains it is about (dense up to
+        :data:`DENSE_GAINS_MAX` functionals, else the nonzero entries ``[i, j, γ̄_ij]``)."""
+        rho = [format_fraction(r) for r in self.rho]
+        if len(self.rho) <= DENSE_GAINS_MAX:
+            return {"set": "s >= 0, s != 0", "rho": rho,
+                    "gamma": [[format_fraction(g) for g in row] for row in self.dense()]}
+        return {"set": "s >= 0, s != 0", "rho": rho,
+                "gamma_nonzero": [[i, j, format_fraction(v)] for (i, j), v in sorted(self.entries.items())],
+                "indices": "0-based, in the order of the functionals"}
+
+
+def small_gain_gains(model: Model, kind: str) -> LinearGains | str:
+    """The linear gains of ``mclf.small_gain`` (Def. 4(iii)) or ``mcbf.small_gain`` (Def. 6(iii),
+    DESIGN correction 4), or the reason they are not linear.  Each distinct gain expression is
+    read once (a family's 10⁴ functionals share a few)."""
+    if kind == "mclf.small_gain":
+        items = [(ly.subsystem, ly.rho, ly.gamma) for ly in model.lyapunov]
+        what, none = ("rho", "gamma"), "the model has no [[lyapunov]] functionals"
+    else:
+        items = [(b.name, b.eta, b.chi) for b in model.barriers]
+        what, none = ("eta", "chi"), "the model has no [[barrier]] functionals"
+    if not items:
+        return none
+    index = {name: k for k, (name, _, _) in enumerate(items)}
+    cache: dict[sp.Expr, Fraction | None] = {}
+
+    def coef(e: sp.Expr) -> Fraction | None:
+        if e not in cache:
+            cache[e] = linear_coefficient(model.numeric(e))
+        return cache[e]
+
     rho: list[Fraction] = []
-    gam = [[Fraction(0)] * len(names) for _ in names]
-    for i, ly in enumerate(model.lyapunov):
-        r = linear_coefficient(model.numeric(ly.rho))
-        if r is None:
-            return (f"rho of {ly.subsystem} is not linear (rho(s) = {ly.rho}): "
-                    "nonlinear small gain is searched, not proved")
-        rho.append(r)
-        for j, g in ly.gamma.items():
-            c = linear_coefficient(model.numeric(g))
-            if c is None:
-                return (f"gamma[{ly.subsystem}][{j}] is not linear: "
-                        "nonlinear small gain is searched, not proved")
-            gam[i][names.index(j)] += c
-    return rho, gam
-
-
-def mcbf_small_gain_gains(model: Model) -> tuple[list[Fraction], list[list[Fraction]]] | str:
-    """``(η̄, χ̄)`` of Def. 6(iii) (DESIGN correction 4) when every gain is linear."""
-    names = [b.name for b in model.barriers]
-    if not names:
-        return "the model has no [[barrier]] functionals"
-    eta: list[Fraction] = []
-    chi = [[Fraction(0)] * len(names) for _ in names]
-    for i, bar in enumerate(model.barriers):
-        e = linear_coefficient(model.numeric(bar.eta))
-        if e is None:
-            return f"eta of {bar.name} is not linear: nonlinear small gain is searched, not proved"
-        eta.append(e)
-        for j, g in bar.chi.items():
-            c = linear_coefficient(model.numeric(g))
-            if c is None:
-                return f"chi[{bar.name}][{j}] is not linear: nonlinear small gain is searched, not proved"
-            chi[i][names.index(j)] += c
-    return eta, chi
+    entries: dict[tuple[int, int], Fraction] = {}
+    for i, (name, r, gains) in enumerate(items):
+        c = coef(r)
+        if c is None:
+            shown = f" ({what[0]}(s) = {r})" if kind == "mclf.small_gain" else ""
+            return f"{what[0]} of {name} is not linear{shown}: nonlinear small gain is searched, not proved"
+        rho.append(c)
+        for j, g in gains.items():
+            cg = coef(g)
+            if cg is None:
+                return f"{what[1]}[{name}][{j}] is not linear: nonlinear small gain is searched, not proved"
+            key = (i, index[j])
+            v = entries.get(key, Fraction(0)) + cg
+            if v:
+                entries[key] = v
+            else:
+                entries.pop(key, None)
+    return LinearGains(tuple(rho), entries)
 
 
 @dataclass(frozen=True)

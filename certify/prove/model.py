@@ -47,6 +47,7 @@ from certify.errors import UsageError
 from certify.model.system import Model
 from certify.prove.bounds import prove_lyapunov_bounds, prove_reciprocal_bounds
 from certify.prove.certificate import Claim, NotAttempted, ProofFile, _identity, write_proof
+from certify.prove.classes import FamilyClass, class_json, class_model, family_classes, member_claim
 from certify.prove.dscp import METHOD as DSCP
 from certify.prove.dscp import prove_dscp
 from certify.prove.emptiness import prove_barrier_decrease
@@ -56,8 +57,7 @@ from certify.prove.lift import (
     barrier_bounds_target,
     decrease_target,
     lifted_counterexample,
-    mcbf_small_gain_gains,
-    mclf_small_gain_gains,
+    small_gain_gains,
 )
 from certify.prove.lifted import METHOD as LIFTED
 from certify.prove.lifted import prove_lifted_decrease
@@ -80,19 +80,17 @@ def _claim(kind: str, subject: str, **kw: Any) -> Claim:
 
 def _small_gain(model, kind: str) -> Claim | NotAttempted:
     t0 = time.perf_counter()
-    gains = (mclf_small_gain_gains if kind == "mclf.small_gain" else mcbf_small_gain_gains)(model)
+    gains = small_gain_gains(model, kind)
     if isinstance(gains, str):
         return NotAttempted(kind, gains)
-    rho = [format_fraction(r) for r in gains[0]]
-    gam = [[format_fraction(g) for g in row] for row in gains[1]]
-    region = {"set": "s >= 0, s != 0", "rho": rho, "gamma": gam}
+    region = gains.region_json()
+    rho = [format_fraction(r) for r in gains.rho]
     try:
-        res = solve_small_gain(rho, gam)
+        res = solve_small_gain(rho, gains.entries)
     except UsageError as exc:  # e.g. rho_i = 0: not of class K, Def. 4(iii) does not apply
         return _claim(kind, "", method="none", verdict="not_proved", statement="",
                       region=region, certificate=None,
                       reason=f"not provable as stated: {exc}", seconds=time.perf_counter() - t0)
-    region = {"set": "s >= 0, s != 0", "rho": rho, "gamma": gam}
     verdict = res.status if res.status != "inconclusive" else "not_proved"
     stmt = ("exists zeta > 0 with zeta^T (Gamma(A^-1(s)) - s) < 0 for all s >= 0, s != 0 "
             "(linear gains, gamma_ii folded into rho_i)")
@@ -301,27 +299,43 @@ def prove_condition(model, cid: str) -> Claim | NotAttempted:
 
 
 def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
-                barriers: bool = True, progress=None) -> ProofFile:
+                barriers: bool = True, progress=None, by_class: bool = False) -> ProofFile:
     """Attempt every condition of ``model``; return the proof document (not yet written).
 
     ``overrides`` must be the ``--set`` values the model was loaded with: they are stored
-    so that ``certify verify`` rebuilds the same model from the stored text.
+    so that ``certify verify`` rebuilds the same model from the stored text.  ``by_class``:
+    a family's ``mclf.bounds``, ``mclf.decrease`` and ``dscp`` are proved once per class of
+    identical conditions (:mod:`certify.prove.classes`), each member's claim naming its class;
+    ``progress`` then sees each class certificate once, not the members.
     """
     claims: list[Claim] = []
     skipped: list[NotAttempted] = []
 
-    def add(r: Claim | NotAttempted) -> None:
+    def add(r: Claim | NotAttempted, show: bool = True) -> None:
         if isinstance(r, Claim):
             claims.append(r)
         else:
             skipped.append(r)
-        if progress is not None:
+        if progress is not None and show:
             progress(r)
 
+    fam = family_classes(model) if by_class else {}
+    # class name -> (class, subject, certificate)
+    done: dict[str, tuple[FamilyClass, str, Claim | NotAttempted]] = {}
     for ly in model.lyapunov:
-        add(prove_lyapunov_bounds(model, ly.subsystem))
-        add(_decrease(model, ly.subsystem))
-        add(_dscp(model, ly.subsystem))
+        for kind, one in (("mclf.bounds", prove_lyapunov_bounds), ("mclf.decrease", _decrease),
+                          ("dscp", _dscp)):
+            fc, k = fam.get(catalogue.condition_id(kind, ly.subsystem), (None, 0))
+            if fc is None:
+                add(one(model, ly.subsystem))
+                continue
+            if fc.name not in done:
+                cm, subject = class_model(model, fc)
+                done[fc.name] = (fc, subject, one(cm, subject))
+                if progress is not None:
+                    progress(done[fc.name][2])
+            _, subject, cert = done[fc.name]
+            add(member_claim(fc, k, subject, cert), show=False)
     add(_small_gain(model, "mclf.small_gain"))
     for bar in model.barriers:
         if barriers:
@@ -337,8 +351,9 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
     if model.text is None:
         raise UsageError("prove_model needs a model loaded from text (loads_model/load_model): "
                          "its text is stored in the proof")
+    entries = tuple(class_json(*v) for v in done.values())
     return ProofFile(model.name, model.source, model.digest, model.text, dict(overrides or {}),
-                     tuple(claims), tuple(skipped), __version__, complete=True)
+                     tuple(claims), tuple(skipped), __version__, complete=True, classes=entries)
 
 
 def prove(
@@ -348,6 +363,7 @@ def prove(
     overrides: Mapping[str, float] | None = None,
     barriers: bool = True,
     progress: Callable[[Claim | NotAttempted], None] | None = None,
+    by_class: bool = True,
 ) -> ProofFile:
     """Prove what can be proved exactly about ``model``: a ``certify-proof/1`` document.
 
@@ -369,7 +385,12 @@ def prove(
     barriers : bool
         ``False`` skips the interval covers of ``mcbf.bounds`` (the slowest proofs).
     progress : callable, optional
-        Called with each claim (or ``NotAttempted``) as it is decided.
+        Called with each claim (or ``NotAttempted``) as it is decided (with ``by_class``: each
+        class certificate once, not its members).
+    by_class : bool
+        A family's conditions are proved once per class of identical conditions, the
+        certificate stored once and every member's claim naming its class
+        (:mod:`certify.prove.classes`); ``False`` proves every instance on its own.
 
     Returns
     -------
@@ -390,7 +411,9 @@ def prove(
         raise UsageError(f"model={model.name!r} must be loaded from text (certify.load_model or "
                          "certify.loads_model): its text is stored in the proof")
     path = None if out is None else need_path("out", out)
-    proof = prove_model(model, overrides=overrides, barriers=barriers, progress=progress)
+    need_bool("by_class", by_class)
+    proof = prove_model(model, overrides=overrides, barriers=barriers, progress=progress,
+                        by_class=by_class)
     if path is not None:
         write_proof(proof, path)
     return proof

@@ -6,9 +6,13 @@ A proof file is one JSON document::
      "model": {"name", "source", "sha256", "text", "overrides"},
      "claims": [{"id", "kind", "subject", "ref", "method", "verdict", "statement",
                  "region", "certificate", "reason", "seconds", "notes"}, ...],
-     "not_attempted": [{"id", "reason"}, ...], "complete": true}
+     "not_attempted": [{"id", "reason"}, ...],
+     "classes": [{"name", "kind", "structure", "first", "members", "subject", "key",
+                  "claim" | "not_attempted"}, ...], "complete": true}
 
-``complete`` (written by ``certify prove``) states that ``claims`` and ``not_attempted``
+``classes`` (families only, :mod:`certify.prove.classes`): each class of identical
+conditions with its certificate, stored once; the members' claims (``class_member``) name
+their class.  ``complete`` (written by ``certify prove``) states that ``claims`` and ``not_attempted``
 together list every condition the model implies; verify then fails on any it omits.
 
 ``verdict`` is ``proved`` (a certificate is stored and
@@ -72,6 +76,8 @@ METHODS = {
                      "inequalities, exact/arb lower bounds of separated groups (certify.prove.lifted)"),
     "dscp_scaling": ("Def. 5: a_i, b_i homogeneous in the deviation (exact), so r_i <= C||phi - x*||^kappa "
                      "follows from three lifted bounds on the unit box (certify.prove.dscp)"),
+    "class_member": ("the certificate of the member's class of identical conditions, stored once "
+                     "under 'classes' (certify.prove.classes); verify re-derives the class from the model"),
     "none": "not proved",
 }
 
@@ -134,6 +140,9 @@ class ProofFile:
     #: the file states that it lists every condition of the model (``certify prove`` writes
     #: such files); verify then fails on a condition it omits
     complete: bool = False
+    #: a family's classes of identical conditions, each with its certificate (stored once;
+    #: :func:`certify.prove.classes.class_json`)
+    classes: tuple[Mapping[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         ids = [c.id for c in self.claims]
@@ -157,6 +166,7 @@ class ProofFile:
             | {"not_attempted": len(self.not_attempted)},
             "claims": [c.to_json() for c in self.claims],
             "not_attempted": [n.to_json() for n in self.not_attempted],
+            **({"classes": [dict(c) for c in self.classes]} if self.classes else {}),
             **({"complete": True} if self.complete else {}),
         }
 
@@ -190,6 +200,10 @@ def dumps_proof(proof: ProofFile) -> str:
         return node
 
     doc["claims"] = [{**c, "certificate": lift_trees(c.get("certificate"))} for c in doc["claims"]]
+    if "classes" in doc:
+        doc["classes"] = [
+            {**e, "claim": {**e["claim"], "certificate": lift_trees(e["claim"].get("certificate"))}}
+            if isinstance(e.get("claim"), dict) else e for e in doc["classes"]]
     text = strict_json.dumps(doc, indent=1, ensure_ascii=False)
     for i, t in enumerate(trees):
         text = text.replace(json.dumps(f"\x00tree{i}\x00"),
@@ -261,8 +275,11 @@ def parse_proof(doc: object, where: str = "proof file") -> ProofFile:
         if not isinstance(n, dict):
             raise ProofFileError(f"{where}: not_attempted[{i}] must be an object")
         na.append(NotAttempted(str(n.get("id", "")), str(n.get("reason", ""))))
+    entries = doc.get("classes", [])
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ProofFileError(f"{where}: classes must be a list of objects")
     return ProofFile(name, source, digest, text, overrides, tuple(claims), tuple(na),
-                     str(doc.get("certify_version", "")), doc.get("complete") is True)
+                     str(doc.get("certify_version", "")), doc.get("complete") is True, tuple(entries))
 
 
 def read_proof(path: str | Path) -> ProofFile:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Literal
@@ -151,7 +151,13 @@ def _exact_gains(rho: object, gamma: object) -> tuple[_Gains | None, list[Fracti
         if r <= 0:
             raise UsageError(f"rho[{i}]={format_fraction(r)} must be positive (rho_i is class K)")
     entries: list[tuple[int, int, Fraction]] = []
-    if sp.issparse(gamma):
+    if isinstance(gamma, Mapping):  # {(i, j): γ̄_ij}, the nonzero entries of a large network
+        for key, v in gamma.items():
+            i, j = key
+            if not (0 <= i < p and 0 <= j < p):
+                raise UsageError(f"gamma entry {key!r} is outside the {p} x {p} matrix")
+            entries.append((int(i), int(j), to_fraction(v, f"gamma[{i}][{j}]")))
+    elif sp.issparse(gamma):
         g = sp.coo_matrix(gamma)
         if g.shape != (p, p):
             raise UsageError(f"gamma has shape {g.shape}, expected ({p}, {p}) to match rho")
@@ -420,7 +426,8 @@ def solve_small_gain(rho: Sequence[object], gamma: object) -> SmallGainResult:
     """Decide the linear small-gain condition of Def. 4(iii) / Def. 6(iii) exactly.
 
     ``rho``: ``(p,)`` decay rates ``ρ̄_i > 0``; ``gamma``: ``p × p`` gains ``γ̄_ij ≥ 0``
-    (nested sequence, numpy array or ``scipy.sparse`` matrix; diagonal allowed and
+    (nested sequence, numpy array, ``scipy.sparse`` matrix or a mapping ``{(i, j): γ̄_ij}`` of
+    the nonzero entries; diagonal allowed and
     folded into ``ρ̃_i = ρ̄_i − γ̄_ii``).  Numbers are converted exactly (floats and
     strings through their decimal spelling, :func:`~certify.prove.exact.to_fraction`).
 
