@@ -38,9 +38,11 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import sympy as sp
 
 from certify.conditions import catalogue
 from certify.errors import CertifyError, ProofFileError
+from certify.model.features import real_symbol
 from certify.model.system import Model
 from certify.prove.proof_file import Claim, NotAttempted, parse_claim
 
@@ -106,6 +108,8 @@ def family_classes(model: Model) -> dict[str, tuple[FamilyClass, int]]:
             if len(st.instances) < 2:
                 continue
             of, _reps, _sizes = common.classes(st)
+            if not _exact_keys(model, st, of):
+                continue
             order = np.argsort(of, kind="stable")
             cut = np.r_[0, np.cumsum(np.bincount(of))]
             for c in range(len(cut) - 1):
@@ -113,6 +117,29 @@ def family_classes(model: Model) -> dict[str, tuple[FamilyClass, int]]:
                 for k in fc.members:
                     out[catalogue.condition_id(kind, st.instances[k])] = (fc, k)
     return out
+
+
+def _exact_keys(model: Model, st: Structure, of: np.ndarray) -> bool:
+    """The class key holds per-index parameters as floats; a proof is about exact values, so
+    every member's exact values must be its class's (else the structure is proved instance by
+    instance).  Also, the class model reads the value back from the float
+    (:func:`certify.conditions.local.common.instance_model`), so it must be that value."""
+    if not st.params:
+        return True
+    rep_names = [sub.name for sub in st.nbhd.subsystems]
+    first: dict[int, tuple] = {}
+    for k, names in enumerate(st.slots):
+        slot = dict(zip(rep_names, names))
+        vals = []
+        for q, sym in enumerate(st.params):
+            owner, _, lname = sym.name.rpartition(".")
+            v = model.values[real_symbol(f"{slot[owner]}.{lname}")]
+            if v != sp.Rational(repr(float(st.param_values[k, q]))):
+                return False
+            vals.append(v)
+        if first.setdefault(int(of[k]), tuple(vals)) != tuple(vals):
+            return False
+    return True
 
 
 def class_model(model: Model, fc: FamilyClass) -> tuple[Model, str]:
@@ -175,7 +202,7 @@ def class_json(fc: FamilyClass, subject: str, cert: Claim | NotAttempted) -> dic
 
 def check_classes(model: Model, entries: Sequence[Mapping[str, Any]], claims: Sequence[Claim],
                   verify_claim
-                  ) -> tuple[dict[str, tuple[bool, str]], list[tuple[str, bool, str, str | None]]]:
+                  ) -> tuple[dict[str, tuple[bool, str]], list[tuple[str, bool | None, str, str | None]]]:
     """Re-check the members' claims of a proof file against the classes re-derived from ``model``.
 
     Returns ``({member claim id: (ok, reason)}, [(class name, ok, reason, its verdict)])``: each class
@@ -199,9 +226,10 @@ def check_classes(model: Model, entries: Sequence[Mapping[str, Any]], claims: Se
         if e["name"] in stated:
             raise ProofFileError(f"classes[{i}]: class {e['name']!r} is listed twice")
         stated[e["name"]] = e
-    results: dict[str, tuple[bool, str, str | None]] = {}  # class -> (ok, reason, verdict)
+    # class -> (ok, reason, verdict); ok None: the class makes no claim (not proved, not attempted)
+    results: dict[str, tuple[bool | None, str, str | None]] = {}
 
-    def check_class(name: str) -> tuple[bool, str, str | None]:
+    def check_class(name: str) -> tuple[bool | None, str, str | None]:
         if name in results:
             return results[name]
         fc, e = by_name.get(name), stated.get(name)
@@ -215,18 +243,17 @@ def check_classes(model: Model, entries: Sequence[Mapping[str, Any]], claims: Se
         elif e.get("members") != len(fc.members) or e.get("first") != fc.st.instances[fc.first]:
             res = (False, "the class's stated members differ from the model's", None)
         elif "claim" not in e:
-            res = (False, "the class has no certificate (not attempted)", None)
+            res = (None, f"not attempted: {e.get('not_attempted', '')}", None)
         else:
             cm, subject = class_model(model, fc)
             cert = parse_claim(e["claim"], f"class {name!r}: claim")
             if e.get("subject") != subject or cert.subject != subject or cert.kind != fc.kind:
                 res = (False, f"the class certificate must be stated for {fc.kind}[{subject}]", None)
             elif cert.verdict not in ("proved", "falsified") or cert.certificate is None:
-                res = (False, f"the class certificate is {cert.verdict}: nothing to re-check", cert.verdict)
+                res = (None, f"{cert.verdict}: {cert.reason}", cert.verdict)
             else:
                 chk = verify_claim(cm, cert)
-                res = (bool(chk.ok), f"class certificate ({cert.method}) re-checked once: {chk.reason}",
-                       cert.verdict)
+                res = (bool(chk.ok), f"{cert.method} certificate re-checked once: {chk.reason}", cert.verdict)
         results[name] = res
         return res
 
@@ -243,10 +270,14 @@ def check_classes(model: Model, entries: Sequence[Mapping[str, Any]], claims: Se
                                     f"not the stated {name!r}")
         else:
             ok, why, verdict = check_class(fc.name)
-            if ok and verdict != c.verdict:
+            if ok is False and fc.name in stated:  # the class's own line says why
+                why = f"see the line of class {fc.name!r}"
+            if ok is None:
+                ok, why = False, f"the class has no certificate ({why})"
+            elif ok and verdict != c.verdict:
                 ok, why = False, f"the class certificate is {verdict}, the member claims {c.verdict}"
             members[c.id] = ((ok, f"member of {fc.name!r}; its class certificate re-checked once") if ok
-                             else (ok, f"class {fc.name!r}: {why}"))
+                             else (ok, f"its class is rejected: {why}"))
     for name in stated:
         check_class(name)
     return members, [(n, ok, why, v) for n, (ok, why, v) in results.items()]

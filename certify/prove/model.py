@@ -35,6 +35,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from fractions import Fraction
 from typing import Any
 
@@ -332,8 +333,9 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
             if fc.name not in done:
                 cm, subject = class_model(model, fc)
                 done[fc.name] = (fc, subject, one(cm, subject))
-                if progress is not None:
-                    progress(done[fc.name][2])
+                shown = done[fc.name][2]
+                if progress is not None and isinstance(shown, Claim):  # the line names the class
+                    progress(replace(shown, reason=f"[{fc.name}, {len(fc.members)} members] {shown.reason}"))
             _, subject, cert = done[fc.name]
             add(member_claim(fc, k, subject, cert), show=False)
     add(_small_gain(model, "mclf.small_gain"))

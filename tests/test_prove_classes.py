@@ -1,0 +1,189 @@
+"""One proof per structure class of a family (certify.prove.classes): prove once, verify once.
+
+The ring (models/ring.toml) is one class per kind at any p; the heterogeneous ring of
+tests/data/prove_classes/ring_hetero.toml (p = 50, three values of ρ̄_i and a planted
+defect ρ̄_17 = 2 > λ) has as many classes as distinct values, and the defect is a class of
+its own that is not proved.  The tampering table edits the file a member or a class at a
+time; every edit must be rejected by ``certify verify`` (exit 1).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import resource
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from certify.cli import main
+from certify.model.loader import load_model
+from certify.prove import prove, prove_condition, verify_claim, verify_proof
+from certify.prove.classes import METHOD, family_classes
+from certify.prove.lift import DENSE_GAINS_MAX
+from certify.prove.proof_file import dumps_proof
+
+ROOT = Path(__file__).resolve().parents[1]
+RING = ROOT / "models" / "ring.toml"
+HETERO = ROOT / "tests" / "data" / "prove_classes" / "ring_hetero.toml"
+
+
+@pytest.fixture(scope="module")
+def hetero_doc() -> dict:
+    return json.loads(dumps_proof(prove(load_model(HETERO))))
+
+
+def _verify(tmp_path: Path, doc: dict, capsys) -> tuple[int, str]:
+    path = tmp_path / "edited.json"
+    path.write_text(json.dumps(doc, ensure_ascii=False), encoding="utf-8")
+    rc = main(["verify", str(path), "-q"])
+    return rc, capsys.readouterr().out
+
+
+def _class_of(doc: dict, cid: str) -> str:
+    return next(c for c in doc["claims"] if c["id"] == cid)["certificate"]["class"]
+
+
+def test_ring_one_class_per_kind_and_every_member_verified():
+    model = load_model(RING)
+    by_class = prove(model)
+    assert len(by_class.classes) == 3  # bounds, decrease, dscp: one class each
+    members = [c for c in by_class.claims if c.method == METHOD]
+    assert len(members) == 24 and all(c.verdict == "proved" for c in members)
+    # the same verdicts as proving every instance on its own
+    alone = prove(load_model(RING), by_class=False)
+    assert {c.id: c.verdict for c in alone.claims} == {c.id: c.verdict for c in by_class.claims}
+    report = verify_proof(by_class)
+    assert report.ok and report.complete
+    assert sum(c.id.startswith("class ") for c in report.checks) == 3
+
+
+def test_hetero_ring_classes_and_the_planted_defect(hetero_doc):
+    classes = {(e["kind"], e["first"]): e for e in hetero_doc["classes"]}
+    kinds = [e["kind"] for e in hetero_doc["classes"]]
+    assert kinds.count("mclf.bounds") == 1  # V_i reads no ρ̄_i
+    assert kinds.count("mclf.decrease") == kinds.count("dscp") == 4  # three values and the defect
+    defect = classes[("mclf.decrease", "n17")]
+    assert defect["members"] == 1 and defect["claim"]["verdict"] == "not_proved"
+    assert next(iter(defect["key"]["parameters"].values())) == 2.0
+    assert "not_attempted" in classes[("dscp", "n17")]
+    verdict = {c["id"]: c["verdict"] for c in hetero_doc["claims"]}
+    assert verdict["mclf.decrease[n17]"] == "not_proved"
+    assert "dscp[n17]" in {n["id"] for n in hetero_doc["not_attempted"]}
+    others = [v for cid, v in verdict.items() if "[n17]" not in cid or cid.startswith("mclf.bounds")]
+    assert others and set(others) == {"proved"}
+    assert sum(e["members"] for e in hetero_doc["classes"]) == 3 * 50
+
+
+def test_hetero_ring_verifies(hetero_doc, tmp_path, capsys):
+    rc, out = _verify(tmp_path, hetero_doc, capsys)
+    assert rc == 0, out
+
+
+def _move_member(doc):  # n2 has ρ̄ = 1.025, n1 has 1.25: a different class of (5)
+    c = next(c for c in doc["claims"] if c["id"] == "mclf.decrease[n2]")
+    c["certificate"]["class"] = c["region"]["class"] = _class_of(doc, "mclf.decrease[n1]")
+
+
+def _edit_certificate(doc):
+    e = next(e for e in doc["classes"] if e["kind"] == "mclf.bounds")
+    e["claim"]["certificate"]["sos"]["blocks"][0]["gram"][0][0] = "2"
+
+
+def _drop_member(doc):
+    doc["claims"] = [c for c in doc["claims"] if c["id"] != "dscp[n3]"]
+
+
+def _defect_in_homogeneous_class(doc):
+    c = next(c for c in doc["claims"] if c["id"] == "mclf.decrease[n17]")
+    name = _class_of(doc, "mclf.decrease[n1]")
+    c.update(method=METHOD, verdict="proved", certificate={"class": name}, region={"class": name})
+
+
+def _edit_parameters(doc):
+    e = next(e for e in doc["classes"] if e["kind"] == "mclf.decrease" and e["first"] == "n17")
+    for k in e["key"]["parameters"]:
+        e["key"]["parameters"][k] = 1.25  # as if ρ̄_17 were the homogeneous value
+    e["claim"] = copy.deepcopy(next(x for x in doc["classes"]
+                                    if x["kind"] == "mclf.decrease" and x["first"] == "n1")["claim"])
+    for c in doc["claims"]:
+        if c["id"] == "mclf.decrease[n17]":
+            c.update(method=METHOD, verdict="proved", certificate={"class": e["name"]},
+                     region={"class": e["name"]})
+
+
+def _edit_member_count(doc):
+    doc["classes"][1]["members"] += 1
+
+
+def _class_subject(doc):
+    e = next(e for e in doc["classes"] if e["kind"] == "mclf.bounds")
+    e["subject"] = "n1"
+
+
+def _drop_class(doc):
+    doc["classes"] = [e for e in doc["classes"] if e["kind"] != "dscp" or e["first"] != "n1"]
+
+
+TAMPER = {
+    "a member moved to a wrong class": _move_member,
+    "a class certificate edited": _edit_certificate,
+    "a member dropped": _drop_member,
+    "the defect claimed in the homogeneous class": _defect_in_homogeneous_class,
+    "the class's parameters edited (and a proved certificate put in)": _edit_parameters,
+    "the class's member count edited": _edit_member_count,
+    "the class certificate stated for another subject": _class_subject,
+    "a class entry dropped": _drop_class,
+}
+
+
+@pytest.mark.parametrize("edit", list(TAMPER), ids=list(TAMPER))
+def test_tampering_is_rejected(hetero_doc, edit, tmp_path, capsys):
+    doc = copy.deepcopy(hetero_doc)
+    TAMPER[edit](doc)
+    rc, out = _verify(tmp_path, doc, capsys)
+    assert rc == 1, out
+    assert "FAIL" in out
+
+
+def test_a_member_alone_is_not_verified():
+    model = load_model(RING)
+    proof = prove(model)
+    member = next(c for c in proof.claims if c.method == METHOD)
+    assert verify_claim(model, member).ok is False
+
+
+def test_no_classes_without_a_family():
+    assert family_classes(load_model(ROOT / "models" / "platoon.toml")) == {}
+
+
+def test_small_gain_of_a_large_family_lists_its_nonzero_gains():
+    model = load_model(RING, overrides={"p": DENSE_GAINS_MAX + 50})
+    claim = prove_condition(model, "mclf.small_gain")
+    assert claim.verdict == "proved"
+    region = dict(claim.region)
+    assert "gamma" not in region and len(region["gamma_nonzero"]) == 2 * (DENSE_GAINS_MAX + 50)
+    assert verify_claim(model, claim).ok
+    edited = copy.deepcopy(region)
+    edited["gamma_nonzero"][0][2] = "1/10"
+    assert verify_claim(model, replace(claim, region=edited)).ok is False
+
+
+@pytest.mark.slow
+def test_ring_p_10000_prove_and_verify(tmp_path, capsys):
+    """Issue 15 item 6: every one of the 30,001 claims proved; CPU time of each step stated."""
+    out = tmp_path / "ring10k.json"
+    cpu = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = cpu.ru_utime + cpu.ru_stime
+    assert main(["prove", str(RING), "--set", "p=10000", "--out", str(out)]) == 0
+    cpu = resource.getrusage(resource.RUSAGE_SELF)
+    t1 = cpu.ru_utime + cpu.ru_stime
+    doc = json.loads(out.read_text())
+    assert doc["summary"]["proved"] == 30001 and len(doc["classes"]) == 3
+    capsys.readouterr()
+    start = time.process_time()
+    assert main(["verify", str(out), "--model", str(RING), "-q"]) == 0
+    assert "30004/30004" in capsys.readouterr().out
+    assert t1 - t0 < 60 and time.process_time() - start < 60
