@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from certify.cli import main
-from certify.model.loader import load_model
+from certify.model.loader import load_model, loads_model
 from certify.prove import prove, prove_condition, verify_claim, verify_proof
 from certify.prove.classes import METHOD, family_classes
 from certify.prove.lift import DENSE_GAINS_MAX
@@ -58,6 +58,29 @@ def test_ring_one_class_per_kind_and_every_member_verified():
     report = verify_proof(by_class)
     assert report.ok and report.complete
     assert sum(c.id.startswith("class ") for c in report.checks) == 3
+
+
+def test_hetero_by_class_equals_instance_by_instance():
+    """Small heterogeneous ring (ρ̄ = 1.25, 2, 1.25, 0.8, 2): the class verdicts are the
+    per-instance ones, condition by condition, and both defects share one unproved class."""
+    text = HETERO.read_text(encoding="utf-8")
+    start = text.index("parameters = { r = [")
+    end = text.index("] }", start)
+    text = (text[:start] + "parameters = { r = [1.25, 2.0, 1.25, 0.8, 2.0" + text[end:]).replace(
+        "\np = 50 ", "\np = 5 ")
+    model = loads_model(text, "ring5_hetero")
+    by_class = prove(model)
+    alone = prove(loads_model(text, "ring5_hetero"), by_class=False)
+
+    def verdicts(proof):
+        return {**{c.id: c.verdict for c in proof.claims},
+                **{n.id: "not_attempted" for n in proof.not_attempted}}
+
+    assert verdicts(by_class) == verdicts(alone)
+    assert verdicts(by_class)["mclf.decrease[n2]"] != "proved"
+    defect = [e for e in by_class.classes if e["kind"] == "mclf.decrease" and e["first"] == "n2"]
+    assert len(defect) == 1 and defect[0]["members"] == 2
+    assert verify_proof(by_class).ok
 
 
 def test_hetero_ring_classes_and_the_planted_defect(hetero_doc):
