@@ -6,7 +6,14 @@ each ``proved`` claim re-checked with exact rationals and arb enclosures
 (:func:`certify.verify`).
 
 Stored falsifications (exact counterexample histories, small-gain vectors ``s``) are
-re-checked too.  A file of ``certify spectrum``/``certify margin`` certificates is re-checked
+re-checked too.  A family's file (``certify prove`` on a model with ``count`` tables) stores one
+certificate per class of identical conditions: each member's class is re-derived from the model
+(never read from the file), and each class certificate is re-checked once, printed as a line
+``class NAME`` (:mod:`certify.prove.classes`).  The ``--set`` values the proof was made with
+are stored in it, so ``certify verify X.json --model models/ring.toml`` rebuilds the p = 10⁴
+ring of ``certify prove models/ring.toml --set p=10000 --out X.json``.
+
+A file of ``certify spectrum``/``certify margin`` certificates is re-checked
 per kind: ``unstable_root`` enclosures in arb, ``lmi_stability`` LMIs rebuilt from the stored
 model at the stated parameter value and decided exactly over ℚ.
 
