@@ -10,6 +10,7 @@ time; every edit must be rejected by ``certify verify`` (exit 1).
 from __future__ import annotations
 
 import copy
+import importlib
 import json
 import resource
 import time
@@ -22,12 +23,13 @@ from certify.cli import main
 from certify.model.loader import load_model, loads_model
 from certify.prove import prove, prove_condition, verify_claim, verify_proof
 from certify.prove.classes import METHOD, family_classes
-from certify.prove.lift import DENSE_GAINS_MAX
 from certify.prove.proof_file import dumps_proof
 
 ROOT = Path(__file__).resolve().parents[1]
 RING = ROOT / "models" / "ring.toml"
 HETERO = ROOT / "tests" / "data" / "prove_classes" / "ring_hetero.toml"
+# the module (``certify.prove.lift`` as an attribute is the function it exports)
+LIFT = importlib.import_module("certify.prove.lift")
 
 
 @pytest.fixture(scope="module")
@@ -182,16 +184,21 @@ def test_no_classes_without_a_family():
     assert family_classes(load_model(ROOT / "models" / "platoon.toml")) == {}
 
 
-def test_small_gain_of_a_large_family_lists_its_nonzero_gains():
-    model = load_model(RING, overrides={"p": DENSE_GAINS_MAX + 50})
+def test_small_gain_of_a_large_family_lists_its_nonzero_gains(monkeypatch):
+    """Above DENSE_GAINS_MAX functionals the region lists the nonzero gains (the threshold is
+    lowered here, so that a ring of 8 stands for one of 10⁴)."""
+    monkeypatch.setattr(LIFT, "DENSE_GAINS_MAX", 4)
+    model = load_model(RING)
     claim = prove_condition(model, "mclf.small_gain")
     assert claim.verdict == "proved"
     region = dict(claim.region)
-    assert "gamma" not in region and len(region["gamma_nonzero"]) == 2 * (DENSE_GAINS_MAX + 50)
+    assert "gamma" not in region and len(region["gamma_nonzero"]) == 2 * 8
     assert verify_claim(model, claim).ok
     edited = copy.deepcopy(region)
     edited["gamma_nonzero"][0][2] = "1/10"
     assert verify_claim(model, replace(claim, region=edited)).ok is False
+    monkeypatch.setattr(LIFT, "DENSE_GAINS_MAX", 8)  # the dense form is not accepted for it
+    assert verify_claim(model, claim).ok is False
 
 
 @pytest.mark.slow
