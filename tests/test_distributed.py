@@ -40,6 +40,7 @@ def _doc(report) -> str:
     return json.dumps(d, sort_keys=True, ensure_ascii=False)
 
 
+@pytest.mark.slow  # ~1 min; test_parallel keeps a two-worker identity in the default run
 @needs_dask
 def test_one_and_two_workers_give_identical_result_documents():
     # p = 65: two instance blocks of UNIT_INSTANCES = 64; 1100 samples: two sample units per
@@ -71,6 +72,7 @@ def test_one_and_two_workers_give_identical_result_documents():
     assert _doc(other) != _doc(here)
 
 
+@pytest.mark.slow
 @needs_dask
 def test_workers_find_the_same_counterexamples():
     # λ < ρ̄ falsifies every mclf.decrease[i] (and dscp[i]: a_i > 0 = b_i near 0)

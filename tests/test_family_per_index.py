@@ -31,7 +31,7 @@ def test_per_index_delay_and_window_reach_their_instance():
     assert "lyapunov" not in [f.kind for f in m.families]
 
 
-@pytest.mark.parametrize("name", ["delay1", "window", "ubox1"])
+@pytest.mark.parametrize("name", ["delay1", pytest.param("window", marks=pytest.mark.slow), "ubox1"])
 def test_family_checks_like_its_explicit_form(tmp_path, name):
     out = {}
     for form in (name, f"{name}_explicit"):

@@ -90,7 +90,12 @@ def _local(model, settings):
     return {r.id: r for r in dscp_from_decrease(model, res, settings)}
 
 
-@pytest.mark.parametrize(("overrides", "failing"), PLANTED, ids=["none", "w3", "k3", "r3"])
+@pytest.mark.parametrize(("overrides", "failing"), [
+    pytest.param(*PLANTED[0], id="none"),
+    pytest.param(*PLANTED[1], id="w3", marks=pytest.mark.slow),
+    pytest.param(*PLANTED[2], id="k3", marks=pytest.mark.slow),
+    pytest.param(*PLANTED[3], id="r3"),
+])
 def test_planted_defect_is_caught_at_its_index_and_not_elsewhere(overrides, failing):
     m = loads_model(DEFECTS, overrides=overrides)
     res = _local(m, CheckSettings(samples=400, seed=0))
@@ -108,7 +113,9 @@ def test_planted_defect_is_caught_at_its_index_and_not_elsewhere(overrides, fail
 
 def _cases():
     s = CheckSettings(samples=400, seed=0, search_iterations=20)
-    yield pytest.param(RING, DATA / "ring_explicit.toml", {}, s, id="ring8")
+    # the whole ring through the full checker costs about a minute: with the slow tests
+    # (family_mixed below keeps a network in the default run)
+    yield pytest.param(RING, DATA / "ring_explicit.toml", {}, s, id="ring8", marks=pytest.mark.slow)
     for ov, name in (({"lam": 0.5}, "ring8-lam"), ({"beta": -0.5}, "ring8-beta")):
         yield pytest.param(RING, DATA / "ring_explicit.toml", ov, s, id=name, marks=pytest.mark.slow)
     for ov, _ in PLANTED[1:]:
@@ -156,6 +163,7 @@ def test_each_kind_reads_its_own_neighbourhood_with_per_index_parameters_as_inpu
     assert d3.constraint  # unbounded input: (5) on {b_i = 2x_i(k_i + x_i²) = 0}
 
 
+@pytest.mark.slow
 def test_counterexamples_are_in_the_instances_own_names():
     m = loads_model(DEFECTS, overrides={"n3.w": -1, "n5.k": 0})
     res = _local(m, CheckSettings(samples=400, seed=1))

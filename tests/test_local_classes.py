@@ -140,6 +140,7 @@ def _report_doc(report) -> str:
     return json.dumps(d, sort_keys=True, ensure_ascii=False)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="needs dask.distributed")
 def test_two_workers_give_the_in_process_documents_per_class_and_per_instance():
     # p = 65 with per-index ρ̄_i: several classes, and per instance two blocks of 64 whose units

@@ -171,6 +171,7 @@ def large(tmp_path_factory):
     return (tmp, *_report(tmp, "--set", "p=300", "--samples", "8"))
 
 
+@pytest.mark.slow  # the p = 300 report takes most of a minute
 def test_large_family_page_stays_small(large):
     _, rc, doc, page, md = large
     assert rc in (0, 1, 3)
@@ -187,6 +188,7 @@ def test_large_family_page_stays_small(large):
     assert page.count("<svg") <= 2 + report_html.WORST_SHOWN + 2 * 2
 
 
+@pytest.mark.slow  # shares the p = 300 report; test_report_page keeps a browser test by default
 @pytest.mark.browser
 def test_large_family_page_renders_in_headless_chromium(large):
     tmp, _, doc, page, _ = large

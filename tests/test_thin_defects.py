@@ -109,7 +109,7 @@ DEFECTS: tuple[Defect, ...] = (
            "violated at s = (0.98, 1.0); a monotone enclosure across the jump hid it"),
     Defect("window_bump", "e", "mclf.decrease[s1]", "falsified",
            "w = e^θ(1 + 10·tri((θ + 0.4)/10⁻³)): x = 0 on the bump's rising side, |x| = 1 on its "
-           "falling side and x(0) = x(−1) = 0 give a ≈ 10·e^{−0.4} > 0"),
+           "falling side and x(0) = x(−1) = 0 give a ≈ 10·e^{−0.4} > 0", slow=True),
     Defect("window_double", "e", "mclf.decrease[s1]", "falsified",
            "V2 = ∫∫ x², r = 1.001: a = ∫ (r(θ + 1) − 1) x² dθ > 0 at x(0) = 0 iff x's mass is in "
            "θ > 1/r − 1 ≈ −10⁻³, next to θ = 0"),
@@ -273,7 +273,8 @@ def test_branch_and_bound_never_falsifies_a_true_small_gain(p, star, mag, eps) -
 #: identical instances) must reach the same verdict as the full checker on one copy
 FAMILY_DEFECTS = (
     ("family_bounds_jump", "mclf.bounds", "falsified"),  # bounds_lyap_jump × 3
-    ("family_window", "mclf.decrease", "falsified"),  # window_narrow × 3
+    # window_narrow × 3; ~100 s for its two seeds, so with the slow tests
+    pytest.param("family_window", "mclf.decrease", "falsified", marks=pytest.mark.slow),
     ("family_dscp_plateau", "dscp", "falsified"),  # a plateau at 0.1 below the smallest shell
 )
 
