@@ -41,3 +41,33 @@ def test_family_checks_like_its_explicit_form(tmp_path, name):
         out[form] = (code, {c["id"]: c["status"] for c in doc["conditions"]})
     assert out[name] == out[f"{name}_explicit"]
     assert out[name][1]["mclf.decrease[n1]"] == "falsified"
+
+
+
+SET = Path(__file__).resolve().parent / "data" / "family_set"
+
+
+def test_set_of_one_instances_window_reaches_that_instance(tmp_path):
+    """``--set n1.tl=0.5`` on a scalar local parameter inside an integral's limits is a per-index
+    value like an array's: the loaded n1 integrates over [−1/2, 0] (the others over [−1/4, 0]),
+    and the family is checked as its array form is (header of local_window.toml: (5) fails
+    for n1 only)."""
+    m = load_model(SET / "local_window.toml", overrides={"n1.tl": 0.5})
+    assert ["[-1/2,0]" in str(s.f[1]) for s in m.subsystems] == [True, False, False, False]
+    docs = {}
+    for form, extra in (("local_window", ["--set", "n1.tl=0.5"]), ("local_window_array", [])):
+        path = tmp_path / f"{form}.json"
+        code = main(["check", str(SET / f"{form}.toml"), *extra, "--samples", "500", "--quiet",
+                     "--json", str(path)])
+        docs[form] = (code, {c["id"]: c["status"] for c in json.loads(path.read_text())["conditions"]})
+    assert docs["local_window"] == docs["local_window_array"]
+    assert docs["local_window"][1]["mclf.decrease[n1]"] == "falsified"
+    assert docs["local_window"][1]["mclf.decrease[n2]"] != "falsified"
+
+
+def test_set_of_one_instances_region_and_equilibrium_reach_that_instance():
+    """``--set n1.R=3`` (a region bound) and ``--set n1.E=0.5`` (the equilibrium) move n1's only."""
+    m = load_model(SET / "local_region.toml", overrides={"n1.R": 3})
+    assert [float(s.region[1][1]) for s in m.subsystems] == [3, 2, 2, 2]
+    m = load_model(SET / "local_eq.toml", overrides={"n1.E": 0.5})
+    assert [float(s.equilibrium[-1]) for s in m.subsystems] == [0.5, 0, 0, 0]

@@ -299,6 +299,12 @@ class _Builder:
         return {n for sub in self.spec.subsystems if isinstance(sub.parameters, Mapping)
                 for n, v in sub.parameters.items() if isinstance(v, list | tuple)}
 
+    def _overridden_locals(self) -> set[str]:
+        """Local parameter names set for one instance (``--set n1.tl=0.5``): per-index values, like
+        an array's, for the fields parsing evaluates to numbers (over-approximated across families:
+        a name set on another family's instance only costs an instance-by-instance parse)."""
+        return {key.split(".", 1)[1] for key in self.overrides if "." in key}
+
     def _instance_parameters(self, k: int, spec: SubsystemSpec, tmpl: Template, i: int) -> dict:
         out = {}
         params = spec.parameters
@@ -335,7 +341,7 @@ class _Builder:
             if kind == "subsystem":
                 arrays = {n: tuple(exact_number(x, self.where(kind, k, f"parameters.{n}")) for x in v)
                           for n, v in dict(spec.parameters).items() if isinstance(v, list | tuple)}
-            varying = _history_constants_vary(spec, self._array_names())
+            varying = _history_constants_vary(spec, self._array_names() | self._overridden_locals())
             if r is None or varying:
                 # generated names clash (tiny ring, or a literal name equal to an instance's),
                 # or delays / integral limits differ per instance: parse every instance on
@@ -465,6 +471,7 @@ class _Builder:
         if k in cache:
             return cache[k]
         arrays = {n for n, v in dict(spec.parameters).items() if isinstance(v, list | tuple)}
+        arrays |= self._overridden_locals() & set(dict(spec.parameters))
         out = set()
         for fld in ("equilibrium", "input_bounds", "region", "initial"):
             raw = getattr(spec, fld)
