@@ -25,13 +25,10 @@ the whole box exactly.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from certify._api import check
 from certify.conditions.base import (
     CheckReport,
     CheckSettings,
@@ -49,6 +46,8 @@ from certify.synth.affine import AffineMargin, Rows
 from certify.synth.edit import format_value, substitute_parameters, with_header
 from certify.synth.lp import LPResult, solve_lp
 from certify.synth.problem import FreeParameter, Problem, RowBlock, parse_free, restack, select
+from certify.synth.quadratic import synthesize_sdp
+from certify.synth.result import ProgressFn, Round, Status, SynthesisResult, final_check, rounded
 
 __all__ = ["INFEASIBLE_TOL", "Round", "SynthesisResult", "synthesize"]
 
@@ -61,70 +60,6 @@ SAMPLED_ROWS = 8
 SAMPLE_TOL = 1e-6
 #: finer quadrature for the infeasibility re-check (as :mod:`certify.conditions.reeval`)
 FINE_NODES, FINE_SUBDIVIDE = 24, 8
-
-Status = Literal["found", "infeasible", "not_found"]
-
-
-@dataclass(frozen=True)
-class Round:
-    """One round: the candidate checked, what the falsifier found, the LP's next worst margin."""
-
-    index: int
-    values: Mapping[str, float]
-    falsified: tuple[str, ...]
-    counterexamples: int  # rows collected so far
-    worst_margin: float | None  # the LP's t* for the next candidate (normalised); None if none solved
-    check_margin: float | None  # the checker's worst margin over the selected conditions at values
-
-
-@dataclass(frozen=True)
-class SynthesisResult:
-    """What :func:`synthesize` found: ``status``, the values, the new model text and the evidence.
-
-    ``exit_code``: 0 found and checked, 1 shown infeasible, 3 not found within the budget.
-    """
-
-    status: Status
-    values: Mapping[str, float] | None
-    text: str | None
-    message: str
-    rounds: tuple[Round, ...]
-    #: found: the final :func:`certify.check` report (every condition of the written model)
-    report: CheckReport | None = None
-    #: found: the checker's worst margin over the selected conditions; infeasible: the LP's t* < 0
-    worst_margin: float | None = None
-    #: the selected condition ids
-    conditions: tuple[str, ...] = ()
-    free: tuple[FreeParameter, ...] = field(default=())
-    #: found: the worst normalised margin of the collected counterexample rows at ``values``
-    row_margin: float | None = None
-
-    @property
-    def exit_code(self) -> int:
-        return {"found": 0, "infeasible": 1, "not_found": 3}[self.status]
-
-    def to_json(self) -> dict:
-        return {
-            "format": "certify-synthesis/1",
-            "status": self.status,
-            "values": None if self.values is None else dict(self.values),
-            "free": [{"name": f.name, "lo": f.lo, "hi": f.hi} for f in self.free],
-            "conditions": list(self.conditions),
-            "message": self.message,
-            "worst_margin": self.worst_margin,
-            "row_margin": self.row_margin,
-            "rounds": [{"round": r.index, "values": dict(r.values), "falsified": list(r.falsified),
-                        "counterexamples": r.counterexamples, "worst_margin": r.worst_margin,
-                        "check_margin": r.check_margin} for r in self.rounds],
-        }
-
-
-ProgressFn = Callable[[Round], None]
-
-
-def _rounded(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """9 significant digits (a readable file), still inside the box."""
-    return np.clip(np.array([float(f"{v:.9g}") for v in p]), lo, hi)
 
 
 def synthesize(
@@ -140,6 +75,7 @@ def synthesize(
     prove: bool = False,
     overrides: Mapping[str, float] | None = None,
     progress: ProgressFn | None = None,
+    method: str = "cegis",
 ) -> SynthesisResult:
     """Find values of the ``free`` parameters under which every selected condition holds.
 
@@ -171,6 +107,10 @@ def synthesize(
         The ``--set`` values ``model`` was loaded with (kept, and written into the file).
     progress : callable
         ``progress(Round)`` after every round.
+    method : str
+        ``"cegis"`` (counterexample-guided LP, the module docstring) or ``"sdp"``: quadratic
+        templates, every selected margin read as matrix forms positive semidefinite in the free
+        parameters, one SDP, decided exactly (:mod:`certify.synth.sdp`).
 
     Returns
     -------
@@ -207,6 +147,11 @@ def synthesize(
     if not params:
         raise UsageError("free=[] : name at least one parameter (NAME=LO:HI)")
     overrides = dict(overrides or {})
+    if method == "sdp":
+        return synthesize_sdp(model, params, conditions=conditions, seed=seed, samples=samples, prove=prove,
+                              overrides=overrides, progress=progress)
+    if method != "cegis":
+        raise UsageError(f"method={method!r} must be 'cegis' or 'sdp'")
     return _Run(model, params, conditions, seed, rounds, samples, round_samples, prove, overrides,
                 progress).run()
 
@@ -271,7 +216,7 @@ class _Run:
         if box is not None:
             return self.result("infeasible", f"infeasible: {box[1]}")
         start = np.array([float(prob.model.values[prob.model.parameters[n]]) for n in self.names])
-        p = _rounded(start, prob.lo, prob.hi)
+        p = rounded(start, prob.lo, prob.hi)
         for k in range(1, self.budget + 1):
             model = self.at(p)
             settings = CheckSettings(samples=self.round_samples, seed=self.seed * 100_003 + k)
@@ -316,16 +261,15 @@ class _Run:
                 return self.result("not_found", f"not found: the LP failed ({sol.status})", p)
             if sol.t < -INFEASIBLE_TOL:
                 return self._infeasible(p, sol)
-            p = _rounded(sol.p, prob.lo, prob.hi)
+            p = rounded(sol.p, prob.lo, prob.hi)
         return self.result("not_found", f"not found within {self.budget} rounds (last candidate "
                            f"{self._show(p)}, {self.n_rows()} counterexample rows)", p)
 
     def _final(self, k: int, p: np.ndarray) -> SynthesisResult | list[ConditionResult]:
         """:func:`certify.check` on the written text: the result, or the selected falsified ones."""
         text = self.output(p)
-        final = check(loads_model(text, source=self.source),
-                      CheckSettings(samples=self.samples, seed=self.seed), prove=self.prove)
-        chosen = [c for c in final.conditions if c.id in set(self.prob.ids)]
+        final, chosen = final_check(text, self.source, self.prob.ids, samples=self.samples, seed=self.seed,
+                                    prove=self.prove)
         if all(c.status in ("proved", "passed") for c in chosen):
             self._record(k, p, (), None, chosen)
             worst = min((c.worst_margin for c in chosen if c.worst_margin is not None), default=None)
