@@ -1,5 +1,5 @@
 """``certify synthesize MODEL --free NAME=LO:HI [--free ...] [--grid NAME=LO:HI:N]
-[--conditions PATTERN] [--objective margin] [--out NEW.toml] [--seed S] [--rounds N]``.
+[--conditions PATTERN] [--objective margin] [--method cegis|sdp] [--out NEW.toml] [--seed S] [--rounds N]``.
 
 Counterexample-guided synthesis of the named parameters of ``[parameters]``
 (:func:`certify.synth.synthesize`): the checker's falsifier proposes counterexample histories,
@@ -45,6 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "matches every subsystem (default: every condition)")
     p.add_argument("--objective", default="margin", choices=["margin"],
                    help="maximise the worst normalised margin over the counterexamples (default)")
+    p.add_argument("--method", default="cegis", choices=["cegis", "sdp"],
+                   help="cegis: counterexample-guided LP (default); sdp: quadratic templates (V1 = "
+                        "'quadratic(x1, x2)'), every selected margin read as matrix forms in the free "
+                        "coefficients, one SDP, each form decided exactly at the written values")
     p.add_argument("--out", metavar="NEW.toml", help="write the model with the found values here")
     p.add_argument("--rounds", type=int, default=20, help="budget: falsifier rounds (default 20)")
     p.add_argument("--round-samples", type=int, default=2000,
@@ -81,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
     kw = dict(conditions=args.conditions, objective=args.objective, seed=args.seed, rounds=args.rounds,
               samples=args.samples, round_samples=args.round_samples, prove=bool(args.prove),
-              overrides=parse_overrides(args.overrides), progress=progress)
+              overrides=parse_overrides(args.overrides), progress=progress, method=args.method)
     if args.grid:
         res = synthesize_grid(model, args.free, dict(parse_grid(g) for g in args.grid), **kw)
     else:

@@ -27,6 +27,7 @@ import sympy as sp
 
 from certify.errors import ModelError
 from certify.model.features import THETA, FeatureTable
+from certify.model.templates import expand_templates
 
 __all__ = ["FUNCTIONS", "ExprContext", "RealRoot", "clip", "eval_tree", "exact_number", "parse_constant",
            "parse_expr", "parse_tree"]
@@ -249,7 +250,7 @@ class _Parser:
             raise ctx.fail(f"cannot parse {clip(stripped, _offset(stripped, exc))}: {exc.msg}") from None
         except (RecursionError, MemoryError, ValueError):
             raise ctx.fail(f"cannot parse {clip(stripped)}: too deeply nested") from None
-        return self.tree(tree.body)
+        return self.tree(expand_templates(tree.body, ctx.fail) if "quadratic" in stripped else tree.body)
 
     def tree(self, body: ast.expr) -> sp.Expr:
         """Everything :meth:`parse` does after ``ast.parse``."""
@@ -561,7 +562,8 @@ def parse_tree(text: str) -> ast.expr | None:
     if not isinstance(text, str) or len(text) > MAX_LENGTH or not text.strip():
         return None
     try:
-        return ast.parse(text.strip(), mode="eval").body
+        body = ast.parse(text.strip(), mode="eval").body
+        return expand_templates(body, ValueError) if "quadratic" in text else body
     except (SyntaxError, RecursionError, MemoryError, ValueError):
         return None
 

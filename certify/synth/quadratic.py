@@ -40,10 +40,11 @@ def synthesize_sdp(model: Model, free: Sequence[FreeParameter], *, conditions: s
     for cond in selected:
         forms += forms_of(model, cond, names) or []
 
-    def done(status, message, p=None, text=None, report=None, worst=None, exact=()) -> SynthesisResult:
+    def done(status, message, p=None, text=None, report=None, worst=None, exact=(), t=None
+             ) -> SynthesisResult:
         vals = None if p is None else {n: float(v) for n, v in zip(names, p)}
         return SynthesisResult(status, vals, text, message, tuple(rounds), report, worst, ids, tuple(free),
-                               None, tuple(exact))
+                               t, tuple(exact))
 
     rounds: list[Round] = []
     fixed = [f for f in forms if not f.depends(syms)]
@@ -73,8 +74,14 @@ def synthesize_sdp(model: Model, free: Sequence[FreeParameter], *, conditions: s
         if shown:
             return done("infeasible", f"infeasible: the SDP's best margin over the box {box} is t* = "
                         f"{sol.t:.4g} ≤ 0; {why}", worst=sol.t, exact=[why])
+        homogeneous = all(all(v == 0 for v in f.coefficients(syms)[0]) for f in moving)
+        hint = (" — the forms are homogeneous in the free parameters, so p = 0 already gives t = 0 and an "
+                "exact Farkas certificate would need Σ tr(Z_k M_k(p)) = 0 exactly, which rounded duals "
+                "do not give"
+                if homogeneous else "")
         return done("not_found", f"not found: the SDP's best margin over the box {box} is t* = "
-                    f"{sol.t:.4g} ≤ 0, but infeasibility is not shown exactly ({why})", sol.p, worst=sol.t)
+                    f"{sol.t:.4g} ≤ 0 (no point where every form is positive definite), but infeasibility "
+                    f"is not shown exactly ({why}){hint}", sol.p, worst=sol.t)
     p = rounded(sol.p, lo, hi)
     written = [format_value(v) for v in p]
     dec = decide_forms(moving, syms, written)
@@ -94,7 +101,7 @@ def synthesize_sdp(model: Model, free: Sequence[FreeParameter], *, conditions: s
     if all(c.status in ("proved", "passed") for c in chosen):
         return done("found", f"found: {shown} (SDP margin t* = {sol.t:.4g}; every matrix form decided "
                     f"exactly at the written values); certify check (seed {seed}, {samples} samples): {st}",
-                    p, text, report, min(cm) if cm else None, exact)
+                    p, text, report, min(cm) if cm else None, exact, sol.t)
     return done("not_found", f"not found: the exact decision holds at {shown} but certify check says {st}"
                 " (a condition outside the matrix forms, or a disagreement worth reporting)", p, text, report,
                 exact=exact)

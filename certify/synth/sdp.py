@@ -102,7 +102,8 @@ def _split(model: Model, label: str, expr: sp.Expr, free: Sequence[str]) -> tupl
         sp.Matrix, list[sp.Symbol], dict[tuple, dict[tuple[int, int], sp.Expr]]]:
     """``expr`` = ``zᵀMz + Σ_g tr(N_g J_g)``: ``(M, z, {(w, a, b): {(i, j): coefficient}})``."""
     syms = _free_syms(model, free)
-    e = sp.expand(sp.sympify(expr).xreplace(_fixed(model, free)))
+    fixed = _fixed(model, free)
+    e = sp.expand(sp.sympify(expr).xreplace(fixed))
     feats = model.features.of(e)
     pts, ints = [], []
     for f in feats:
@@ -140,7 +141,7 @@ def _split(model: Model, label: str, expr: sp.Expr, free: Sequence[str]) -> tupl
                 M[j, i] += coef / 2
         elif sum(dp) == 0 and sum(di) == 1:
             feat = model.features.feature(ints[di.index(1)])
-            w, pair = _integrand(label, feat, states)
+            w, pair = _integrand(label, feat, states, fixed)
             groups.setdefault((w, feat.a, feat.b), {})
             g = groups[(w, feat.a, feat.b)]
             g[pair] = g.get(pair, 0) + coef
@@ -151,9 +152,10 @@ def _split(model: Model, label: str, expr: sp.Expr, free: Sequence[str]) -> tupl
     return M, pts, groups
 
 
-def _integrand(label: str, feat: IntegralFeature, states: list[str]) -> tuple[sp.Expr, tuple[int, int]]:
+def _integrand(label: str, feat: IntegralFeature, states: list[str], fixed: Mapping[sp.Symbol, sp.Expr]
+               ) -> tuple[sp.Expr, tuple[int, int]]:
     """``q = w(θ)·x_i x_j``: ``(w, (i, j))`` with ``w > 0`` on the window, else :class:`NotQuadratic`."""
-    q = sp.sympify(feat.integrand)
+    q = sp.sympify(feat.integrand).xreplace(dict(fixed))
     state_syms = [s for s in q.free_symbols if str(s) in states]
     w, mono = q.as_independent(*state_syms, as_Add=False) if state_syms else (q, sp.Integer(1))
     powers = sp.Mul.make_args(mono)
