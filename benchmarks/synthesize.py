@@ -1,0 +1,90 @@
+"""``certify synthesize``: wall and CPU time, rounds and result per example.
+
+    python benchmarks/synthesize.py [--robots] [--samples N]
+
+Each row synthesizes one known answer (the models' headers derive them) and reports the
+status, the rounds, the result and the times.  The linear rows also time the Krasovskii LMI
+of :mod:`certify.spectrum.lmi` solved directly on the model's linearization (the baseline
+the template's SDP must agree with).  ``--robots`` adds σ_i synthesis on the robots (minutes).
+CPU time is this process's
+(``time.process_time``): the figure to compare on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import certify  # noqa: E402
+from certify.spectrum.linearize import linearize  # noqa: E402
+from certify.spectrum.lmi import prove as lmi_prove  # noqa: E402
+from certify.spectrum.lmi import system_of  # noqa: E402
+from certify.synth import synthesize  # noqa: E402
+
+DATA = ROOT / "tests" / "data" / "synth"
+TEMPLATE = ["P_x1_x1=0:10", "P_x1_x2=-10:10", "P_x2_x2=0:10",
+            "Q_x1_x1=0:10", "Q_x1_x2=-10:10", "Q_x2_x2=0:10"]
+DECREASE = "mclf.bounds,mclf.decrease"
+
+
+def _timed(fn, *a, **kw):
+    w, c = time.perf_counter(), time.process_time()
+    out = fn(*a, **kw)
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def _examples(args: argparse.Namespace) -> list[tuple[str, str, dict]]:
+    rows = [
+        ("scalar Krasovskii, c free (a=2, b=1)", "krasovskii.toml", dict(free=["c=0:8"], method="cegis")),
+        ("scalar Krasovskii, c free (a=1, b=1.5: infeasible)", "krasovskii.toml",
+         dict(free=["c=0:8"], method="cegis", overrides={"a": 1.0, "b": 1.5})),
+        ("scalar Krasovskii, c free, SDP", "krasovskii.toml", dict(free=["c=0:8"], method="sdp")),
+        ("linear 2-D template, A_d22 = −0.5, SDP", "linear_template.toml",
+         dict(free=TEMPLATE, method="sdp", overrides={"d22": -0.5})),
+        ("linear 2-D template, classic A_d, SDP", "linear_template.toml", dict(free=TEMPLATE, method="sdp")),
+        ("linear 2-D template, λ = 0.2, SDP", "linear_template.toml",
+         dict(free=TEMPLATE, method="sdp", overrides={"d22": -0.5, "lam": 0.2})),
+        ("small gain pair r1, r2", "gain_pair.toml",
+         dict(free=["r1=0.1:1", "r2=0.1:1"], method="cegis", conditions="mclf.*")),
+    ]
+    if args.robots:
+        rows.append(("robots_repaired, σ_i free", str(ROOT / "models" / "robots_repaired.toml"),
+                     dict(free=[f"sigma{i}=0:0.5" for i in range(1, 5)], method="cegis",
+                          conditions="mclf.bounds,mclf.decrease,mclf.small_gain")))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", action="store_true")
+    ap.add_argument("--samples", type=int, default=1000)
+    args = ap.parse_args()
+    print(f"# certify synthesize — {platform.python_version()}, {platform.machine()}, "
+          f"{time.strftime('%Y-%m-%d')}")
+    print("| example | method | status | rounds | result | wall s | CPU s | direct LMI (CPU s) |")
+    print("|---|---|---|---:|---|---:|---:|---|")
+    for label, path, kw in _examples(args):
+        p = Path(path) if "/" in path else DATA / path
+        over = kw.pop("overrides", None)
+        model = certify.load_model(p, overrides=over)
+        kw.setdefault("conditions", DECREASE)
+        res, wall, cpu = _timed(synthesize, model, kw.pop("free"), overrides=over, samples=args.samples,
+                                seed=1, **kw)
+        vals = ", ".join(f"{k}={v:.4g}" for k, v in (res.values or {}).items())
+        vals = vals if res.status == "found" else "—"
+        lmi = "—"
+        if "linear" in path:
+            mats, _, lcpu = _timed(lmi_prove, "krasovskii", system_of(linearize(model)))
+            lmi = f"{'feasible' if mats is not None else 'infeasible'} ({lcpu:.2f})"
+        print(f"| {label} | {kw['method']} | {res.status} | {len(res.rounds)} | {vals[:60]} | {wall:.1f} | "
+              f"{cpu:.1f} | {lmi} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
