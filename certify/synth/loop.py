@@ -94,7 +94,9 @@ def synthesize(
     conditions : str
         Comma-separated id patterns (``*`` wildcards; ``mclf.decrease`` matches every subject).
     objective : str
-        ``"margin"``: maximise the worst normalised margin over the counterexamples.
+        ``"margin"``: maximise the worst normalised margin over the counterexamples; ``"gain"``:
+        maximise the small gain's margin (its rows at the Perron vector ζ) subject to every
+        other row holding (:func:`certify.synth.lp.solve_lp`).
     seed : int
         Same seed ⇒ same result (rounds use seeds derived from it).
     rounds : int
@@ -136,8 +138,10 @@ def synthesize(
     if model.text is None:
         raise UsageError("synthesize needs a model loaded from text (load_model or loads_model): the "
                          "text is what gets the synthesized values")
-    if objective != "margin":
-        raise UsageError(f"objective={objective!r}: only 'margin' is supported yet")
+    if objective not in ("margin", "gain"):
+        raise UsageError(f"objective={objective!r} must be 'margin' or 'gain'")
+    if objective == "gain" and method != "cegis":
+        raise UsageError("objective='gain' needs method='cegis' (the small gain is an LP row there)")
     for name, v in (("rounds", rounds), ("samples", samples), ("round_samples", round_samples)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise UsageError(f"{name}={v!r} must be a positive integer")
@@ -153,13 +157,13 @@ def synthesize(
     if method != "cegis":
         raise UsageError(f"method={method!r} must be 'cegis' or 'sdp'")
     return _Run(model, params, conditions, seed, rounds, samples, round_samples, prove, overrides,
-                progress).run()
+                progress, objective).run()
 
 
 class _Run:
     def __init__(self, model: Model, free: list[FreeParameter], pattern: str, seed: int, rounds: int,
                  samples: int, round_samples: int, prove: bool, overrides: dict[str, float],
-                 progress: ProgressFn | None):
+                 progress: ProgressFn | None, objective: str = "margin"):
         self.text = model.text or ""
         self.source = model.source
         self.seed, self.budget, self.samples, self.round_samples = seed, rounds, samples, round_samples
@@ -171,6 +175,13 @@ class _Run:
             raise UsageError(f"the model was built with other values of {differ} than its text and "
                              "overrides= give: pass the --set values it was loaded with as overrides=")
         self.prob = Problem.build(model, free, pattern)
+        self.objective = None
+        if objective == "gain":
+            moving = frozenset(cid for cid, g in self.prob.gains.items() if g.depends)
+            if not moving:
+                raise UsageError("objective='gain': no selected small-gain condition depends on the free "
+                                 "parameters (select mclf.small_gain and free some ρ̄, γ̄)")
+            self.objective = moving
         self.blocks: list[RowBlock] = []
         self.rounds: list[Round] = []
         self.model = model
@@ -207,7 +218,7 @@ class _Run:
             rows += [g.rows(p) for g in self.prob.gains.values() if g.depends]
         if not rows:
             return LPResult(None, None, "no rows")
-        return solve_lp(rows, self.prob.lo, self.prob.hi)
+        return solve_lp(rows, self.prob.lo, self.prob.hi, None if exact_only else self.objective)
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> SynthesisResult:

@@ -3,6 +3,11 @@
 ``max t  s.t.  (m0_k + D_k·p) / w_k ≥ t  for every collected row k,  lo ≤ p ≤ hi`` — an LP
 (cvxpy, Clarabel), whose optimum ``t*`` is the best worst margin the rows allow in the box.
 ``t* < 0`` means every ``p`` of the box violates some row.
+
+``objective`` (``--objective gain``): only the rows of the named conditions (the small gain)
+enter ``t``; every other row is a constraint ``m_k / w_k ≥ HARD_SLACK`` — the largest small-gain
+margin the other conditions' rows allow.  When those constraints are infeasible the plain LP
+above is solved instead, so its ``t* < 0`` still says which rows block.
 """
 
 from __future__ import annotations
@@ -15,7 +20,11 @@ import numpy as np
 
 from certify.synth.affine import Rows
 
-__all__ = ["LPResult", "solve_lp"]
+__all__ = ["HARD_SLACK", "LPResult", "solve_lp"]
+
+#: the normalised margin the non-objective rows keep under ``objective`` (a strict side, so the
+#: rounded point does not land on their boundary)
+HARD_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
@@ -27,7 +36,8 @@ class LPResult:
     status: str
 
 
-def solve_lp(rows: Sequence[Rows], lo: np.ndarray, hi: np.ndarray) -> LPResult:
+def solve_lp(rows: Sequence[Rows], lo: np.ndarray, hi: np.ndarray,
+             objective: frozenset[str] | None = None) -> LPResult:
     """The LP of the module docstring over ``rows`` (at least one row)."""
     import cvxpy as cp  # the solver stack loads only when a synthesis runs
 
@@ -39,8 +49,21 @@ def solve_lp(rows: Sequence[Rows], lo: np.ndarray, hi: np.ndarray) -> LPResult:
     n = lo.size
     p = cp.Variable(n)
     t = cp.Variable()
+    goal = np.concatenate([np.full(r.m0.size, objective is None or r.condition in objective) for r in rows])
+    if objective is not None and goal.any() and not goal.all():
+        hard = m0[~goal] / w[~goal] + (D[~goal] / w[~goal, None]) @ p >= HARD_SLACK
+        cons = [m0[goal] / w[goal] + (D[goal] / w[goal, None]) @ p >= t, hard, p >= lo, p <= hi, t <= 1]
+        out = _solve(cp.Problem(cp.Maximize(t), cons), p, t, n, lo, hi, m0[goal], D[goal], w[goal])
+        if out.p is not None:
+            return out
     cons = [m0 / w + (D / w[:, None]) @ p >= t, p >= lo, p <= hi]
-    prob = cp.Problem(cp.Maximize(t), cons)
+    return _solve(cp.Problem(cp.Maximize(t), cons), p, t, n, lo, hi, m0, D, w)
+
+
+def _solve(prob, p, t, n: int, lo: np.ndarray, hi: np.ndarray, m0: np.ndarray, D: np.ndarray,
+           w: np.ndarray) -> LPResult:
+    import cvxpy as cp  # the solver stack loads only when a synthesis runs
+
     try:
         prob.solve(solver=cp.CLARABEL)
     except cp.error.SolverError as exc:
