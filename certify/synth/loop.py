@@ -44,7 +44,7 @@ from certify.model.system import Model
 from certify.numeric.history import History, region_box, sample_histories
 from certify.synth.affine import AffineMargin, Rows
 from certify.synth.edit import format_value, substitute_parameters, with_header
-from certify.synth.lp import LPResult, solve_lp
+from certify.synth.lp import LPResult, solve_gain_lp, solve_lp
 from certify.synth.problem import FreeParameter, Problem, RowBlock, parse_free, restack, select
 from certify.synth.quadratic import synthesize_sdp
 from certify.synth.result import ProgressFn, Round, Status, SynthesisResult, final_check, rounded
@@ -218,7 +218,13 @@ class _Run:
             rows += [g.rows(p) for g in self.prob.gains.values() if g.depends]
         if not rows:
             return LPResult(None, None, "no rows")
-        return solve_lp(rows, self.prob.lo, self.prob.hi, None if exact_only else self.objective)
+        if self.objective is not None and not exact_only:
+            hard = [r for r in rows if r.condition not in self.objective]
+            sol = solve_gain_lp(hard, [self.prob.gains[c] for c in sorted(self.objective)], self.prob.lo,
+                                self.prob.hi, p)
+            if sol.p is not None:
+                return sol
+        return solve_lp(rows, self.prob.lo, self.prob.hi)
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> SynthesisResult:

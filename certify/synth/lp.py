@@ -4,10 +4,12 @@
 (cvxpy, Clarabel), whose optimum ``t*`` is the best worst margin the rows allow in the box.
 ``t* < 0`` means every ``p`` of the box violates some row.
 
-``objective`` (``--objective gain``): only the rows of the named conditions (the small gain)
-enter ``t``; every other row is a constraint ``m_k / w_k ≥ HARD_SLACK`` — the largest small-gain
-margin the other conditions' rows allow.  When those constraints are infeasible the plain LP
-above is solved instead, so its ``t* < 0`` still says which rows block.
+``--objective gain`` (:func:`solve_gain_lp`): minimise the small gain's ``κ ≥ ρ(M)`` — with
+``ζ > 0`` fixed, ``Σ_i ζ_i γ̄_ij(p) ≤ κ ζ_j ρ̃_j(p)`` for every ``j`` is linear in ``p`` at fixed
+``κ``, so ``κ`` is bisected over LP feasibility problems — subject to every other row keeping
+``m_k / w_k ≥ HARD_SLACK``; ``ζ`` is then moved to the Perron vector at the new point and the
+bisection repeated (a few alternations: each is sufficient for ``ρ(M) ≤ κ``, and with ζ the
+Perron vector the bound is tight at that point).
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from certify.synth.affine import Rows
+from certify.synth.affine import GainRows, Rows
 
-__all__ = ["HARD_SLACK", "LPResult", "solve_lp"]
+__all__ = ["HARD_SLACK", "LPResult", "solve_gain_lp", "solve_lp"]
 
 #: the normalised margin the non-objective rows keep under ``objective`` (a strict side, so the
 #: rounded point does not land on their boundary)
@@ -36,8 +38,7 @@ class LPResult:
     status: str
 
 
-def solve_lp(rows: Sequence[Rows], lo: np.ndarray, hi: np.ndarray,
-             objective: frozenset[str] | None = None) -> LPResult:
+def solve_lp(rows: Sequence[Rows], lo: np.ndarray, hi: np.ndarray) -> LPResult:
     """The LP of the module docstring over ``rows`` (at least one row)."""
     import cvxpy as cp  # the solver stack loads only when a synthesis runs
 
@@ -49,13 +50,6 @@ def solve_lp(rows: Sequence[Rows], lo: np.ndarray, hi: np.ndarray,
     n = lo.size
     p = cp.Variable(n)
     t = cp.Variable()
-    goal = np.concatenate([np.full(r.m0.size, objective is None or r.condition in objective) for r in rows])
-    if objective is not None and goal.any() and not goal.all():
-        hard = m0[~goal] / w[~goal] + (D[~goal] / w[~goal, None]) @ p >= HARD_SLACK
-        cons = [m0[goal] / w[goal] + (D[goal] / w[goal, None]) @ p >= t, hard, p >= lo, p <= hi, t <= 1]
-        out = _solve(cp.Problem(cp.Maximize(t), cons), p, t, n, lo, hi, m0[goal], D[goal], w[goal])
-        if out.p is not None:
-            return out
     cons = [m0 / w + (D / w[:, None]) @ p >= t, p >= lo, p <= hi]
     return _solve(cp.Problem(cp.Maximize(t), cons), p, t, n, lo, hi, m0, D, w)
 
@@ -77,3 +71,60 @@ def _solve(prob, p, t, n: int, lo: np.ndarray, hi: np.ndarray, m0: np.ndarray, D
     # the exact worst margin at the (clipped) point, not the solver's t
     worst = float(np.min(m0 / w + (D / w[:, None]) @ pv))
     return LPResult(pv, worst, str(prob.status))
+
+
+#: alternations of ζ (Perron vector) and the κ bisection; bisection steps per alternation
+GAIN_ALTERNATIONS, GAIN_BISECTIONS = 4, 30
+
+
+def _gain_cons(cp, g: GainRows, z: np.ndarray, kappa: float, p) -> list:
+    cons = []
+    for j, (c, gr) in enumerate(g.rho):
+        inflow = sum(z[i] * (cc + gg @ p) for (i, jj), (cc, gg) in g.gamma.items() if jj == j)
+        cons.append(inflow - kappa * z[j] * (c + gr @ p) <= 0)
+        cons.append(c + gr @ p >= HARD_SLACK)
+    return cons
+
+
+def solve_gain_lp(hard: Sequence[Rows], gains: Sequence[GainRows], lo: np.ndarray, hi: np.ndarray,
+                  start: np.ndarray) -> LPResult:
+    """The ``--objective gain`` step (module docstring): ``t = 1 − κ`` at the best point found."""
+    import cvxpy as cp  # the solver stack loads only when a synthesis runs
+
+    n = lo.size
+    p = cp.Variable(n)
+    base = [p >= lo, p <= hi]
+    if hard:
+        m0 = np.concatenate([r.m0 for r in hard])
+        D = np.concatenate([r.D for r in hard], axis=0)
+        w = np.concatenate([r.weight(lo, hi) for r in hard])
+        if not (np.all(np.isfinite(m0)) and np.all(np.isfinite(D))):
+            return LPResult(None, None, "a row is NaN/inf (the margin is undefined at a counterexample)")
+        base.append(m0 / w + (D / w[:, None]) @ p >= HARD_SLACK)
+    best: tuple[float, np.ndarray] | None = None
+    point = np.asarray(start, dtype=float)
+    for _ in range(GAIN_ALTERNATIONS):
+        zs = [g.zeta(point) for g in gains]
+        lo_k, hi_k, found = 0.0, 1.0, None
+        for _ in range(GAIN_BISECTIONS):
+            k = (lo_k + hi_k) / 2
+            cons = base + [c for g, z in zip(gains, zs) for c in _gain_cons(cp, g, z, k, p)]
+            prob = cp.Problem(cp.Minimize(0), cons)
+            try:
+                prob.solve(solver=cp.CLARABEL)
+            except cp.error.SolverError:
+                lo_k = k
+                continue
+            if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and p.value is not None:
+                hi_k, found = k, np.clip(np.asarray(p.value, dtype=float).reshape(n), lo, hi)
+            else:
+                lo_k = k
+        if found is None:
+            break
+        if best is None or hi_k < best[0] - 1e-9:
+            best, point = (hi_k, found), found
+        else:
+            break
+    if best is None:
+        return LPResult(None, None, "no point of the box keeps the other rows and ρ(M) < 1 with these ζ")
+    return LPResult(best[1], 1.0 - best[0], "optimal")

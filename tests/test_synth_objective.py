@@ -1,0 +1,53 @@
+"""``certify synthesize --objective gain``: the small gain's margin, the other rows as constraints.
+
+Known answers (the data files' headers): gain_pair.toml has ρ(M) = √(0.4/(r1 r2)), smallest at
+the box's corner r1 = r2 = 1; ring_classes.toml (two alternating classes) has
+ρ(M) = 2√(gA gB/(rA rB)) with (5) forcing rA ≤ λ_A = 1.5, rB ≤ λ_B = 0.9, so the best gains in
+rA, rB ∈ [0.1, 3], gA, gB ∈ [0.2, 1] are rA = 1.5, rB = 0.9, gA = gB = 0.2.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+import certify
+from certify.errors import UsageError
+from certify.synth import synthesize
+
+DATA = Path(__file__).resolve().parent / "data" / "synth"
+
+
+def test_gain_objective_reaches_the_best_corner() -> None:
+    model = certify.load_model(DATA / "gain_pair.toml")
+    res = synthesize(model, ["r1=0.1:1", "r2=0.1:1"], conditions="mclf.*", objective="gain", seed=1,
+                     samples=500, round_samples=500)
+    assert res.status == "found", res.message
+    assert res.values == pytest.approx({"r1": 1.0, "r2": 1.0}, abs=1e-6)
+    sg = next(r for r in res.report.conditions if r.id == "mclf.small_gain")
+    assert sg.status == "proved"
+    assert math.sqrt(0.4 / (res.values["r1"] * res.values["r2"])) < 0.633
+
+
+def test_gain_objective_needs_a_moving_small_gain() -> None:
+    model = certify.load_model(DATA / "krasovskii.toml")
+    with pytest.raises(UsageError, match="no selected small-gain condition"):
+        synthesize(model, ["c=0:8"], conditions="mclf.decrease", objective="gain")
+    with pytest.raises(UsageError, match="needs method='cegis'"):
+        synthesize(model, ["c=0:8"], objective="gain", method="sdp")
+
+
+@pytest.mark.slow
+def test_ring_classes_per_class_gains() -> None:
+    """q = 4 (p = 8): the per-class optimum of the header, each class's (5) at its λ."""
+    over = {"q": 4}
+    model = certify.load_model(DATA / "ring_classes.toml", overrides=over)
+    res = synthesize(model, ["rA=0.1:3", "rB=0.1:3", "gA=0.2:1", "gB=0.2:1"],
+                     conditions="mclf.decrease,mclf.small_gain", objective="gain", overrides=over, seed=1,
+                     samples=300, round_samples=300)
+    assert res.status == "found", res.message
+    v = res.values
+    assert v["rA"] == pytest.approx(1.5, abs=1e-3) and v["rB"] == pytest.approx(0.9, abs=1e-3)
+    assert v["gA"] == pytest.approx(0.2, abs=1e-6) and v["gB"] == pytest.approx(0.2, abs=1e-6)
