@@ -139,7 +139,7 @@ def synthesize(
         raise UsageError("synthesize needs a model loaded from text (load_model or loads_model): the "
                          "text is what gets the synthesized values")
     if objective not in ("margin", "gain"):
-        raise UsageError(f"objective={objective!r} must be 'margin' or 'gain'")
+        raise UsageError(f"objective={objective!r}: only 'margin' and 'gain' are supported")
     if objective == "gain" and method != "cegis":
         raise UsageError("objective='gain' needs method='cegis' (the small gain is an LP row there)")
     for name, v in (("rounds", rounds), ("samples", samples), ("round_samples", round_samples)):
