@@ -1,13 +1,13 @@
 """``certify synthesize``: wall and CPU time, rounds and result per example.
 
-    python benchmarks/synthesize.py [--robots] [--samples N]
+    python benchmarks/synthesize.py [--robots] [--ring Q] [--samples N]
 
 Each row synthesizes one known answer (the models' headers derive them) and reports the
 status, the rounds, the result and the times.  The linear rows also time the Krasovskii LMI
 of :mod:`certify.spectrum.lmi` solved directly on the model's linearization (the baseline
-the template's SDP must agree with).  ``--robots`` adds σ_i synthesis on the robots (minutes).
-CPU time is this process's
-(``time.process_time``): the figure to compare on a shared machine.
+the template's SDP must agree with).  ``--robots`` adds σ_i synthesis on the robots
+(minutes), ``--ring Q`` the per-class gains of the two-class ring with p = 2Q.  CPU time is
+this process's (``time.process_time``): the figure to compare on a shared machine.
 """
 
 from __future__ import annotations
@@ -52,7 +52,15 @@ def _examples(args: argparse.Namespace) -> list[tuple[str, str, dict]]:
          dict(free=TEMPLATE, method="sdp", overrides={"d22": -0.5, "lam": 0.2})),
         ("small gain pair r1, r2", "gain_pair.toml",
          dict(free=["r1=0.1:1", "r2=0.1:1"], method="cegis", conditions="mclf.*")),
+        ("small gain pair r1, r2, --objective gain", "gain_pair.toml",
+         dict(free=["r1=0.1:1", "r2=0.1:1"], method="cegis", conditions="mclf.*", objective="gain")),
     ]
+    if args.ring:
+        rows.append((f"ring of two classes, p = {2 * args.ring}, per-class gains, --objective gain",
+                     "ring_classes.toml", dict(free=["rA=0.1:3", "rB=0.1:3", "gA=0.2:1", "gB=0.2:1"],
+                                               method="cegis", conditions="mclf.decrease,mclf.small_gain",
+                                               objective="gain", overrides={"q": args.ring},
+                                               round_samples=300)))
     if args.robots:
         rows.append(("robots_repaired, σ_i free", str(ROOT / "models" / "robots_repaired.toml"),
                      dict(free=[f"sigma{i}=0:0.5" for i in range(1, 5)], method="cegis",
@@ -63,6 +71,8 @@ def _examples(args: argparse.Namespace) -> list[tuple[str, str, dict]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", action="store_true")
+    ap.add_argument("--ring", type=int, default=0, metavar="Q",
+                    help="add the two-class ring with Q members per class (p = 2Q)")
     ap.add_argument("--samples", type=int, default=1000)
     args = ap.parse_args()
     print(f"# certify synthesize — {platform.python_version()}, {platform.machine()}, "
@@ -82,7 +92,8 @@ def main() -> None:
         if "linear" in path:
             mats, _, lcpu = _timed(lmi_prove, "krasovskii", system_of(linearize(model)))
             lmi = f"{'feasible' if mats is not None else 'infeasible'} ({lcpu:.2f})"
-        print(f"| {label} | {kw['method']} | {res.status} | {len(res.rounds)} | {vals[:60]} | {wall:.1f} | "
+        method = kw["method"] + (f", {kw['objective']}" if "objective" in kw else "")
+        print(f"| {label} | {method} | {res.status} | {len(res.rounds)} | {vals[:60]} | {wall:.1f} | "
               f"{cpu:.1f} | {lmi} |", flush=True)
 
 
