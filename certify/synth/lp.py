@@ -74,16 +74,27 @@ def _solve(prob, p, t, n: int, lo: np.ndarray, hi: np.ndarray, m0: np.ndarray, D
 
 
 #: alternations of ζ (Perron vector) and the κ bisection; bisection steps per alternation
-GAIN_ALTERNATIONS, GAIN_BISECTIONS = 4, 30
+GAIN_ALTERNATIONS, GAIN_BISECTIONS = 8, 30
+
+
+def _gain_slacks(g: GainRows, z: np.ndarray, kappa: float, p) -> list:
+    """``(κ ζ_j ρ̃_j(p) − Σ_i ζ_i γ̄_ij(p)) / (κ ζ_j)`` per column ``j``: ≥ 0 gives ``ρ(M) ≤ κ`` at this ζ."""
+    out = []
+    for j, (c, gr) in enumerate(g.rho):
+        inflow = sum(z[i] * (cc + gg @ p) for (i, jj), (cc, gg) in g.gamma.items() if jj == j)
+        out.append((kappa * z[j] * (c + gr @ p) - inflow) / (kappa * z[j]))
+    return out
 
 
 def _gain_cons(cp, g: GainRows, z: np.ndarray, kappa: float, p) -> list:
-    cons = []
-    for j, (c, gr) in enumerate(g.rho):
-        inflow = sum(z[i] * (cc + gg @ p) for (i, jj), (cc, gg) in g.gamma.items() if jj == j)
-        cons.append(inflow - kappa * z[j] * (c + gr @ p) <= 0)
-        cons.append(c + gr @ p >= HARD_SLACK)
+    cons = [s >= 0 for s in _gain_slacks(g, z, kappa, p)]
+    cons += [c + gr @ p >= HARD_SLACK for c, gr in g.rho]
     return cons
+
+
+def _m(g: GainRows, p: np.ndarray) -> np.ndarray:
+    rho, G = g.matrices(p)
+    return G / rho[None, :]
 
 
 def solve_gain_lp(hard: Sequence[Rows], gains: Sequence[GainRows], lo: np.ndarray, hi: np.ndarray,
@@ -121,6 +132,18 @@ def solve_gain_lp(hard: Sequence[Rows], gains: Sequence[GainRows], lo: np.ndarra
                 lo_k = k
         if found is None:
             break
+        # at the best κ, the point with the most slack in the other columns: moving ζ to the
+        # Perron vector there lowers κ in the next alternation (the LP's vertex may be any point)
+        cons = base + [c for g, z in zip(gains, zs) for c in _gain_cons(cp, g, z, hi_k, p)]
+        slack = sum(s for g, z in zip(gains, zs) for s in _gain_slacks(g, z, hi_k, p))
+        prob = cp.Problem(cp.Maximize(slack), cons)
+        try:
+            prob.solve(solver=cp.CLARABEL)
+            if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and p.value is not None:
+                found = np.clip(np.asarray(p.value, dtype=float).reshape(n), lo, hi)
+        except cp.error.SolverError:
+            pass
+        hi_k = max(max(float(np.max(np.abs(np.linalg.eigvals(_m(g, found))))) for g in gains), 0.0)
         if best is None or hi_k < best[0] - 1e-9:
             best, point = (hi_k, found), found
         else:
