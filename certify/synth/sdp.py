@@ -132,13 +132,8 @@ def _split(model: Model, label: str, expr: sp.Expr, free: Sequence[str]) -> tupl
                                "parameters")
         dp, di = mono[:n], mono[n:]
         if sum(dp) == 2 and sum(di) == 0:
-            idx = [k for k in range(n) for _ in range(dp[k])]
-            i, j = idx
-            if i == j:
-                M[i, i] += coef
-            else:
-                M[i, j] += coef / 2
-                M[j, i] += coef / 2
+            i, j = [k for k in range(n) for _ in range(dp[k])]
+            _add_sym(M, i, j, coef)
         elif sum(dp) == 0 and sum(di) == 1:
             feat = model.features.feature(ints[di.index(1)])
             w, pair = _integrand(label, feat, states, fixed)
@@ -150,6 +145,13 @@ def _split(model: Model, label: str, expr: sp.Expr, free: Sequence[str]) -> tupl
             raise NotQuadratic(f"{label}: the term {sp.sstr(coef)}·{sp.sstr(term)} is not quadratic in "
                                "the point values nor linear in the integrals")
     return M, pts, groups
+
+
+def _add_sym(M: sp.Matrix, i: int, j: int, c: sp.Expr) -> None:
+    """The coefficient ``c`` of ``z_i z_j`` into the symmetric ``M`` (split over both triangles)."""
+    M[i, j] += c if i == j else c / 2
+    if i != j:
+        M[j, i] += c / 2
 
 
 def _integrand(label: str, feat: IntegralFeature, states: list[str], fixed: Mapping[sp.Symbol, sp.Expr]
@@ -183,12 +185,7 @@ def _group_matrices(label: str, groups: Mapping[tuple, Mapping[tuple[int, int], 
         used = sorted({k for pair in coefs for k in pair})
         N = sp.zeros(len(used), len(used))
         for (i, j), c in coefs.items():
-            ii, jj = used.index(i), used.index(j)
-            if ii == jj:
-                N[ii, ii] += c
-            else:
-                N[ii, jj] += c / 2
-                N[jj, ii] += c / 2
+            _add_sym(N, used.index(i), used.index(j), c)
         basis = tuple(states[k] for k in used)
         out.append(MatrixForm(f"{label}: ∫[{a},{b}] {sp.sstr(w)}·xᵀNx dθ", basis,
                               sp.ImmutableMatrix(N), necessary, strict))
@@ -326,18 +323,22 @@ def solve_sdp(forms: Sequence[MatrixForm], syms: Sequence[sp.Symbol], lo: np.nda
         psd.append(con)
         cons.append(con)
     prob = cp.Problem(cp.Maximize(t), cons)
-    for solver in ("CLARABEL", "SCS"):
-        try:
-            prob.solve(solver=solver)
-        except (cp.error.SolverError, ArithmeticError, ValueError):
-            continue
-        if prob.status in ("optimal", "optimal_inaccurate") and t.value is not None \
-                and math.isfinite(float(t.value)):
-            pv = np.clip(np.asarray(p.value, dtype=float).reshape(n), lo, hi)
-            duals = tuple(None if c.dual_value is None else np.asarray(c.dual_value, dtype=float)
-                          for c in psd)
-            return SDPSolution(pv, float(t.value), f"{solver} {prob.status}", duals)
-    return SDPSolution(None, None, f"SDP status {prob.status}")
+    used = next((s for s in ("CLARABEL", "SCS") if _solved(cp, prob, t, s)), None)
+    if used is None:
+        return SDPSolution(None, None, f"SDP status {prob.status}")
+    pv = np.clip(np.asarray(p.value, dtype=float).reshape(n), lo, hi)
+    duals = tuple(None if c.dual_value is None else np.asarray(c.dual_value, dtype=float) for c in psd)
+    return SDPSolution(pv, float(t.value), f"{used} {prob.status}", duals)
+
+
+def _solved(cp, prob, t, solver: str) -> bool:
+    """``prob`` solved by ``solver`` to a finite optimum (solver errors count as not solved)."""
+    try:
+        prob.solve(solver=solver)
+    except (cp.error.SolverError, ArithmeticError, ValueError):
+        return False
+    return prob.status in ("optimal", "optimal_inaccurate") and t.value is not None \
+        and math.isfinite(float(t.value))
 
 
 def _psd_rational(Z: np.ndarray) -> np.ndarray | None:
