@@ -78,7 +78,10 @@ def test_nonlinear_passed_states_the_range_and_box_count():
     search = r.evidence["search"]
     assert search["s_range"] == list(S_RANGE) and search["boxes"] == r.samples > 0
     assert search["covered"] == 1.0 and search["bound"] < 1
-    assert "nothing is claimed" in r.message and "rigorously" in r.message
+    assert "rigorously" in r.message and "nothing is claimed" not in r.message
+    # beyond the range the tails are decided, each with its own evidence
+    assert "lower tail passed" in r.message and "upper tail passed" in r.message
+    assert {t["status"] for t in r.evidence["tails"].values()} == {"passed"}
 
 
 def test_nonlinear_budget_exhausted_is_inconclusive_not_passed():

@@ -32,6 +32,10 @@ Classes:
 * ``g`` — a bound of Def. 4(i) or Def. 6(i) with given α's violated only in a corner of the
   feature box: the point value at one extreme, an integral at another (a history that jumps at
   θ = 0); each bound is searched on its own over the achievable feature set.
+* ``i`` — nonlinear small gain (Def. 4(iii)) whose violation lives only in a tail, ``‖s‖∞ < 10⁻⁷``
+  or ``> 10⁷``, outside the range the branch and bound covers: the tails are decided by the
+  gains' leading linear bounds (:mod:`certify.conditions.gain_tails`) and windows of the search
+  beyond the range; a tail nothing decides is *inconclusive*, never *passed*.
 """
 
 from __future__ import annotations
@@ -164,6 +168,18 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
+    Defect("sg_tail_low", "i", "mclf.small_gain", "falsified",
+           "γ_21 = s(1/2 + 0.6e/(e + s)), e = 10⁻⁹: γ_21(s) ≥ s only for s ≤ 2·10⁻¹⁰"),
+    Defect("sg_tail_high", "i", "mclf.small_gain", "falsified",
+           "γ_21 = s(1/2 + 0.6s/(s + K)), K = 10⁹: γ_21(s) ≥ s only for s ≥ 5·10⁹"),
+    Defect("sg_tail_low_true", "i", "mclf.small_gain", "passed",
+           "γ_21 ≤ 0.9s, largest ratio at s → 0: leading bounds m_12 = 1, m_21 = 0.9"),
+    Defect("sg_tail_high_true", "i", "mclf.small_gain", "passed",
+           "γ_21 ≤ 0.9s, largest ratio at s → ∞: leading bounds m_12 = 1, m_21 → 0.9"),
+    Defect("sg_tail_deep", "i", "mclf.small_gain", "inconclusive",
+           "violated only for s ≤ 2·10⁻¹³¹, below every window searched: ρ of the leading bounds > 1"),
+    Defect("sg_tail_limit_one", "i", "mclf.small_gain", "inconclusive",
+           "true, γ_21 = s²/(1 + s) < s but R(s) → 1 as s → ∞: nothing bounds it away from 1"),
 )
 
 
@@ -208,10 +224,11 @@ def test_thin_defect_verdict(defect: Defect, samples: int) -> None:
             assert r.status in ("falsified", "inconclusive"), (defect.name, seed, samples, r.message)
         else:
             assert r.status == defect.expected, (defect.name, seed, samples, r.message)
-        if defect.cls == "a":
+        if defect.cls == "a" or (defect.cls == "i" and r.status == "falsified"):
             _check_small_gain_witness(model, r.evidence["violation"]["s"])
-        if defect.cls == "b":
+        if defect.cls == "b" or (defect.cls == "i" and r.status == "passed"):
             assert r.evidence["search"]["bound"] < 1 and r.evidence["search"]["covered"] == 1.0
+            assert [t["status"] for t in r.evidence["tails"].values()] == ["passed", "passed"]
 
 
 def test_complex_values_become_nan_not_real_parts() -> None:

@@ -11,9 +11,13 @@ DESIGN.md correction 4: Def. 6(iii)'s ``ω_i(ρ_i(s))`` reads ``ω_i(η_i(s))``)
 * **Nonlinear gains**: :func:`certify.search.small_gain.search_small_gain`, a branch and
   bound with arb interval bounds over every direction of the positive orthant and the
   magnitudes ``‖s‖∞ ∈ S_RANGE``: *falsified* with a violating ``s`` (certain in arb,
-  re-evaluated by a 50-digit inverse), *passed* when every box is bounded away from
-  violation (rigorous on that range; the tails are not searched, so never *proved*), or
-  *inconclusive* with the fraction covered when the box budget runs out.
+  re-evaluated by a 50-digit inverse), or *inconclusive* with the fraction covered when the
+  box budget runs out.  When every box is bounded away from violation the tails
+  ``‖s‖∞ → 0`` and ``→ ∞`` are decided by :func:`certify.conditions.gain_tails.decide_tails`
+  (linear bounds of the gains' leading regime in arb; the branch and bound on
+  ``[10⁻¹⁰⁰, 10¹⁰⁰]`` where they do not decide): *passed* only when both tails are shown
+  clean too (rigorous, but no certificate ``certify verify`` re-checks, so never *proved*),
+  *falsified* with a violating ``s`` found in a tail, otherwise *inconclusive* with the reason.
 * A decay gain that is identically zero (``ρ_i ≡ 0``) is not of class K, and item (iii)'s
   ``∫_0^∞ ζ_i(ρ_i(s)) ds = ∞`` cannot hold for a positive definite ``ζ_i`` (``ζ_i(0) = 0``):
   that is an exact falsification.
@@ -29,6 +33,7 @@ import sympy as sp
 
 from certify.conditions import catalogue
 from certify.conditions.base import CheckSettings, Condition, ConditionResult
+from certify.conditions.gain_tails import decide_tails
 from certify.errors import UsageError
 from certify.model.system import Model, S
 from certify.prove.small_gain import solve_small_gain
@@ -139,7 +144,28 @@ class _SmallGain(Condition):
             worst = 1.0 - r.worst_ratio if np.isfinite(r.worst_ratio) else None
         if r.status == "falsified":
             ev["violation"] = {"s": list(r.worst_s)}
-        return self._result(r.status, r.boxes, worst, f"{r.status}: {r.message}", ev)
+        if r.status != "passed":
+            return self._result(r.status, r.boxes, worst, f"{r.status}: {r.message}", ev)
+        # the range is clean: item (iii) quantifies over every s ≠ 0, so the tails decide
+        on_range = r.message.split(". Outside that range")[0]
+        tails = decide_tails(self.decay, self.coupling, S_RANGE)
+        ev["tails"] = {which: {"status": t.status, "message": t.message, **t.evidence}
+                       for which, t in zip(("lower", "upper"), tails)}
+        text = "; ".join(f"{which} tail {t.status}: {t.message}"
+                         for which, t in zip(("lower", "upper"), tails))
+        bad = [t for t in tails if t.status == "falsified"]
+        if bad:
+            ev["violation"] = {"s": list(bad[0].worst_s)}
+            ev["worst_s"], ev["worst_ratio"] = list(bad[0].worst_s), bad[0].worst_ratio
+            return self._result("falsified", r.boxes, 1.0 - bad[0].worst_ratio,
+                                f"falsified: {bad[0].message} (the range ‖s‖∞ ∈ [{S_RANGE[0]:g}, "
+                                f"{S_RANGE[1]:g}] is clean: {on_range})", ev)
+        if any(t.status != "passed" for t in tails):
+            return self._result("inconclusive", r.boxes, worst,
+                                f"inconclusive: on the range, {on_range}; but {text}", ev)
+        return self._result("passed", r.boxes, worst,
+                            f"passed: {on_range}; and beyond it, {text}",
+                            ev)
 
 
 class LyapunovSmallGain(_SmallGain):
