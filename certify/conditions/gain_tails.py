@@ -127,19 +127,23 @@ def _sup(f: Compiled, lo: float, hi: float, what: str) -> arb:
     for _ in range(_BUDGET):
         negu, a, b, ub = heap[0]
         if -negu <= best + 1e-6 * abs(best) + 1e-300:
-            return ub
-        heapq.heappop(heap)
-        m = math.sqrt(a * b) if a > 0 and b > 4 * a else (b / 16 if a == 0 else 0.5 * (a + b))
-        if not a < m < b:
             break
+        m = math.sqrt(a * b) if a > 0 and b > 4 * a else (b / 16 if a == 0 else 0.5 * (a + b))
+        if not a < m < b:  # the piece cannot be split in floats: its enclosure stands
+            break
+        heapq.heappop(heap)
         best = max(best, below(m))
         for x, y in ((a, m), (m, b)):
             u, ub = enclose(x, y)
             heapq.heappush(heap, (-u, x, y, ub))
+    # the heap is ordered by floats of the arb upper ends: take the largest arb itself, an
+    # exact point above every piece's enclosure
     top = heap[0][3]
-    if not top.is_finite():
-        raise _Undecided(f"{what} has no finite enclosure on [{lo:g}, {hi:g}]")
-    return top
+    for entry in heap:
+        if not entry[3].is_finite():
+            raise _Undecided(f"{what} has no finite enclosure on [{lo:g}, {hi:g}]")
+        top = top.union(entry[3])
+    return top.upper()
 
 
 def _at_infinity(expr: sp.Expr) -> sp.Expr:
@@ -219,6 +223,7 @@ class _Tails:
 
 def _upper_fraction(x: arb) -> Fraction:
     """A rational ``≥ x`` (``x`` finite), at least 0."""
+    x = x.upper()
     f = float(x)
     up = math.nextafter(f, math.inf) if math.isfinite(f) else f
     if not math.isfinite(up):
