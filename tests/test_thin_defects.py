@@ -74,11 +74,17 @@ class Defect:
     error: tuple[str, ...] = ()
     #: ``slow`` at both sample counts (a 40-digit re-evaluation of a finely interleaved history)
     slow: bool = False
+    #: a known gap, expected to fail until the named change lands (strict: it must then pass)
+    xfail: str = ""
 
     @property
     def path(self) -> Path:
         return THIN / f"{self.name}.toml"
 
+
+#: the sampler of ``mclf.bounds`` draws its shells ``x* ± r`` (r up to 10) beyond the region
+_SHELLS_IN_REGION = ("BoundsCondition._samples must draw its shells through "
+                     "certify.conditions.bounds_search.shell_box (the region is the domain)")
 
 DEFECTS: tuple[Defect, ...] = (
     Defect("sg_thin_interior", "a", "mclf.small_gain", "falsified",
@@ -168,6 +174,16 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
+    Defect("bounds_inside_a1", "g", "mclf.bounds[s1]", "falsified",
+           "α1(s) = s²/2 + 40·max(0, s − 1.5)³ exceeds V = x² for 1.85 ≲ |x| ≤ 2, inside the region"),
+    Defect("bounds_inside_a2", "g", "mclf.bounds[s1]", "falsified",
+           "α2(s) = min(2s², 1.5s) < V = x² for 1.5 < |x| ≤ 2, inside the region"),
+    Defect("bounds_outside_a1", "g", "mclf.bounds[s1]", "passed",
+           "α1(s) = s²/2 + max(0, s − 3)³ exceeds V = x² only for |x| ≳ 5.4, outside the region [−2, 2]",
+           xfail=_SHELLS_IN_REGION),
+    Defect("bounds_outside_a2", "g", "mclf.bounds[s1]", "passed",
+           "α2(s) = min(2s², 4s) < V = x² only for |x| > 4, outside the region [−2, 2]",
+           xfail=_SHELLS_IN_REGION),
     Defect("sg_tail_low", "i", "mclf.small_gain", "falsified",
            "γ_21 = s(1/2 + 0.6e/(e + s)), e = 10⁻⁹: γ_21(s) ≥ s only for s ≤ 2·10⁻¹⁰"),
     Defect("sg_tail_high", "i", "mclf.small_gain", "falsified",
@@ -185,8 +201,10 @@ DEFECTS: tuple[Defect, ...] = (
 
 def _rows():
     for d in DEFECTS:
-        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000", marks=[pytest.mark.slow] if d.slow else [])
-        yield pytest.param(d, 20_000, id=f"{d.cls}-{d.name}-20000", marks=pytest.mark.slow)
+        gap = [pytest.mark.xfail(strict=True, reason=d.xfail)] if d.xfail else []
+        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000",
+                           marks=[*gap, *([pytest.mark.slow] if d.slow else [])])
+        yield pytest.param(d, 20_000, id=f"{d.cls}-{d.name}-20000", marks=[*gap, pytest.mark.slow])
 
 
 def _condition(model, cid: str):

@@ -14,6 +14,11 @@ around ``x*`` of the radii the sampler uses:
   radii: the sampler's shells, a log grid and where ``α2(r)/r²`` or ``α2(r)/r`` has a local
   minimum (a finite set: a dip of α2 between them is not searched).  The caller evaluates the
   history's own sup norm, so a candidate is never trusted, only tried.
+
+*Domain.*  DESIGN.md §1 lists the domain of ``mclf.bounds`` as the region: a counterexample
+must be a history with values in the region box, so every box here (and the sampler's
+shells, :func:`shell_box`) is intersected with it.  A bound that fails only outside the
+region is not a counterexample to the condition certify checks.
 """
 
 from __future__ import annotations
@@ -28,7 +33,22 @@ from certify.model.system import Model, S
 from certify.numeric.history import History, concat_histories, region_box
 from certify.search.feature_space import FS_ITERATIONS, guarded_search, has_integrals, merge_evidence
 
-__all__ = ["bounds_candidates"]
+__all__ = ["bounds_candidates", "domain_text", "shell_box"]
+
+
+def shell_box(model: Model, x_star: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``x* ± r`` (every state) intersected with the region box: the shell's share of
+    the condition's domain (DESIGN.md §1, ``mclf.bounds``: region).  ``x*`` lies in the region,
+    so the intersection is never empty."""
+    lo, hi = region_box(model)
+    return np.maximum(lo, x_star - r), np.minimum(hi, x_star + r)
+
+
+def domain_text(model: Model) -> str:
+    """The domain a counterexample of ``mclf.bounds`` lies in, for its message."""
+    lo, hi = region_box(model)
+    box = ", ".join(f"{s} ∈ [{a:g}, {b:g}]" for s, a, b in zip(model.states, lo, hi))
+    return f"a history with values in the region ({box})"
 
 
 #: radii of the α2 search besides the sampler's shells: a log grid out to the region's corner
@@ -39,6 +59,8 @@ _A2_GRID, _A2_DIPS = 12, 8
 def _a2_radii(model: Model, alpha2: sp.Expr | None, rmax: float) -> list[float]:
     if alpha2 is None:
         return []
+    # radii beyond the region's corner give the region box itself (boxes are cut to the
+    # region) with a larger α2(r): a weaker test, but the grid's points inside stay put
     grid = np.geomspace(1e-3, max(rmax, 10.0), 600)
     out = list(np.geomspace(1e-3, max(rmax, 10.0), _A2_GRID))
     fn = sp.lambdify([S], model.numeric(alpha2), "numpy")
@@ -58,7 +80,8 @@ def _boxes(model: Model, x_star: np.ndarray, out_idx: Sequence[int], alpha2: sp.
            ) -> list[tuple[float, _Box | None, _Box]]:
     """``(r, box for α1 or None, box for α2)``: the region (``r`` its largest distance from ``x*``
     in the output coordinates), the sampler's shells ``x* ± r`` and, for α2 only, the radii of
-    :func:`_a2_radii`; the α2 box keeps the output coordinates within Euclidean radius ``r``."""
+    :func:`_a2_radii`; the α2 box keeps the output coordinates within Euclidean radius ``r``.
+    Every box is cut to the region (the condition's domain), and duplicates are dropped."""
     lo, hi = region_box(model)
     k = max(1, len(out_idx))
     idx = list(out_idx)
@@ -70,12 +93,12 @@ def _boxes(model: Model, x_star: np.ndarray, out_idx: Sequence[int], alpha2: sp.
             box = (lo.copy(), hi.copy())
             radius = float(np.linalg.norm(far))
         else:
-            box = (x_star - r, x_star + r)
+            box = shell_box(model, x_star, r)
             radius = float(r)
         lo2, hi2 = box[0].copy(), box[1].copy()
         if r is not None:  # x* ± r/√k in every output coordinate: Euclidean radius ≤ r
-            lo2[idx] = x_star[idx] - r / np.sqrt(k)
-            hi2[idx] = x_star[idx] + r / np.sqrt(k)
+            lo2[idx] = np.maximum(lo[idx], x_star[idx] - r / np.sqrt(k))
+            hi2[idx] = np.minimum(hi[idx], x_star[idx] + r / np.sqrt(k))
         out.append((radius, None if r in extra else box, (lo2, hi2)))
     return out
 
