@@ -174,6 +174,12 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
+    Defect("dscp_sin_plateau", "h", "dscp[s1]", "falsified",
+           "r = 1/2 + 500 sin x: non-rational, so the limit 1/2 is shown by the arb Taylor bound "
+           "(r ≥ ε on a whole segment of the ray), not by a fit"),
+    Defect("dscp_fit_only", "h", "dscp[s1]", "inconclusive",
+           "a_i reads ∫ e^θ sin(x)² (no closed form on the ray): only a fit says the limit is "
+           "positive, which blocks a pass and must not falsify"),
     Defect("bounds_inside_a1", "g", "mclf.bounds[s1]", "falsified",
            "α1(s) = s²/2 + 40·max(0, s − 1.5)³ exceeds V = x² for 1.85 ≲ |x| ≤ 2, inside the region"),
     Defect("bounds_inside_a2", "g", "mclf.bounds[s1]", "falsified",
@@ -244,6 +250,10 @@ def test_thin_defect_verdict(defect: Defect, samples: int) -> None:
             assert r.status == defect.expected, (defect.name, seed, samples, r.message)
         if defect.cls == "a" or (defect.cls == "i" and r.status == "falsified"):
             _check_small_gain_witness(model, r.evidence["violation"]["s"])
+        if defect.name == "dscp_sin_plateau":  # which method decided is stated
+            assert "enclosed in arb" in r.message and "rigorously r_i ≥" in r.message
+        if defect.name == "dscp_fit_only":
+            assert "not shown rigorously" in r.message, r.message
         if defect.cls == "b" or (defect.cls == "i" and r.status == "passed"):
             assert r.evidence["search"]["bound"] < 1 and r.evidence["search"]["covered"] == 1.0
             assert [t["status"] for t in r.evidence["tails"].values()] == ["passed", "passed"]

@@ -20,6 +20,15 @@ ratios give the same rational ``p`` (denominator ≤ 4) to 10⁻⁶ and both rul
 digits shrink it by 10³⁰ (an exact cancellation), not when it is merely small.  Anything else
 (``log``, a kink at ``x*``, a value that does not settle) is *unknown*: the caller does not
 falsify on it, and does not pass on it either.
+
+*Which method decides.*  Where ``a_i`` and ``|b_i|²`` are rational in point values the leading
+terms are exact (:func:`_exact_limit`).  Otherwise, where the ray's features have a closed form
+(point values, integrals of polynomial integrands), :func:`certify.conditions.ray_bound.ray_bound`
+bounds ``r_i`` below by an ``ε > 0`` on a whole segment ``λ ∈ (0, λ0]`` of the ray (Taylor
+coefficients and Lagrange remainders enclosed in arb): a rigorous family.  Only these two
+methods can make a limit ``"positive"``/``"infinite"``, which is what falsifies.  The 140-digit
+fit above is the fallback: a positive or infinite fitted limit is ``"indicated"`` — it blocks a
+pass but never falsifies — and the messages say which of the three it was.
 """
 
 from __future__ import annotations
@@ -32,11 +41,12 @@ import mpmath
 import sympy as sp
 
 from certify.conditions.base import CheckSettings
+from certify.conditions.ray_bound import ray_bound
 from certify.conditions.reeval import Reevaluation, _point_mp, reevaluate
 from certify.conditions.rules import dscp_epsilon_margin
 from certify.model.features import THETA, DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model
-from certify.numeric.history import History, integral_spec
+from certify.numeric.history import History, integral_spec, scaled_about
 
 __all__ = ["RAY_LAMBDAS", "FamilyVerdict", "Leading", "RayLimit", "dscp_family", "ray_limit"]
 
@@ -64,6 +74,8 @@ class Leading:
     detail: str = ""
 
     def text(self) -> str:
+        if self.kind == "power" and self.coef is None:
+            return f"c·λ^{self.order}"
         if self.kind == "power":
             return f"{self.coef:.6g}·λ^{self.order}"
         return "≡ 0" if self.kind == "zero" else f"unknown ({self.detail})"
@@ -72,19 +84,41 @@ class Leading:
 @dataclass(frozen=True)
 class RayLimit:
     """``lim_{λ→0⁺} r_i(x* + λ(ψ − x*))``: ``status`` ``"infinite"``, ``"positive"`` (``value``),
-    ``"zero"`` or ``"unknown"``; the leading orders of ``a_i`` and ``|b_i|``."""
+    ``"zero"``, ``"indicated"`` (a numerical fit says > 0 or +∞: blocks a pass, never falsifies)
+    or ``"unknown"``; the leading orders of ``a_i`` and ``|b_i|``.  ``bound``/``lam0``: a
+    rigorous ``r_i ≥ bound`` on ``λ ∈ (0, lam0]`` (:func:`certify.conditions.ray_bound.ray_bound`)."""
 
     status: str
     value: float | None
     a: Leading
     b: Leading
+    bound: float | None = None
+    lam0: float | None = None
+    detail: str = ""
 
     def text(self) -> str:
         lim = {"infinite": "+∞", "positive": f"{self.value or 0.0:.6g}",
-               "zero": "0"}.get(self.status, "unknown")
-        how = ("exact leading terms" if self.a.detail == "exact" else
-               f"leading orders fitted to {_DPS}-digit values at λ = 1e-16, 1e-24, 1e-32")
-        return f"a_i ~ {self.a.text()}, |b_i| ~ {self.b.text()} ({how}), so r_i → {lim} along the ray"
+               "zero": "0", "indicated": "a positive limit or +∞ (not shown rigorously)"}.get(
+                   self.status, "unknown")
+        if self.a.detail == "exact":
+            how = "exact leading terms"
+        elif self.a.detail == "rigorous":
+            how = "Taylor coefficients and remainders enclosed in arb"
+        else:
+            how = f"leading orders fitted to {_DPS}-digit values at λ = 1e-16, 1e-24, 1e-32"
+        if self.a.detail == "rigorous" and self.status == "zero":
+            return f"{self.detail} (orders shown exactly, coefficients in arb), so r_i → 0 along the ray"
+        if self.a.detail == "rigorous":
+            p = self.a.order
+            bt = f"o(λ^{p})" if self.status == "infinite" else f"c'·λ^{p}"
+            out = f"a_i ~ c·λ^{p} with c > 0, |b_i| = {bt} ({how}), so r_i → {lim} along the ray"
+        else:
+            out = f"a_i ~ {self.a.text()}, |b_i| ~ {self.b.text()} ({how}), so r_i → {lim} along the ray"
+        if self.bound is not None:
+            low = ("b_i ≡ 0 < a_i, r_i = +∞," if self.bound == float("inf") else
+                   f"r_i ≥ {self.bound:.6g}")
+            out += f"; rigorously {low} for every λ ∈ (0, {self.lam0:.3g}] ({self.detail})"
+        return out
 
 
 class _Ray:
@@ -283,6 +317,24 @@ def ray_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLim
     exact = _exact_limit(model, a, bnorm, hist)
     if exact is not None:
         return exact
+    rb = ray_bound(model, a, bnorm, hist)
+    if rb is not None:
+        la = Leading("power", None, Fraction(rb.order_a), "rigorous")
+        if rb.status == "zero":  # shown by exact orders: r_i → 0 along this ray
+            return RayLimit("zero", 0.0, Leading("power", None, Fraction(rb.order_a), "rigorous"),
+                            Leading("unknown", detail=rb.detail), detail=rb.detail)
+        lb = Leading("power", None, Fraction(rb.order_a), "rigorous")
+        lim = rb.limit if rb.limit is not None else float("inf")
+        return RayLimit("infinite" if lim == float("inf") else "positive", lim, la, lb,
+                        rb.epsilon, rb.lam0, rb.detail)
+    fitted = _fitted_limit(model, a, bnorm, hist)
+    if fitted.status in ("infinite", "positive"):  # a fit is evidence, not a proof
+        return replace(fitted, status="indicated")
+    return fitted
+
+
+def _fitted_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLimit:
+    """The limit from the leading orders of 140-digit evaluations (module docstring)."""
     ray = _Ray(model, {"a": a, "b": bnorm}, hist)
     rows: dict[str, list[list[mpmath.mpf]]] = {"a": [], "b": []}
     rules = (_rule_for(ray.degree),) if ray.polynomial else _RULES
@@ -326,10 +378,19 @@ def dscp_family(model: Model, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr, candid
         except (ArithmeticError, ValueError, TypeError) as exc:
             said.append(f"ray {i + 1}: not evaluated ({type(exc).__name__}: {exc})"[:200])
             continue
+        if lim.status == "indicated":
+            blocked = True
+            said.append(f"ray {i + 1}: {lim.text()}; a numerical fit neither falsifies nor passes")
+            continue
         if lim.status not in ("infinite", "positive"):
             said.append(f"ray {i + 1}: {lim.text()}")
             continue
-        eps = 1.0 if lim.status == "infinite" else 0.5 * float(lim.value or 0.0)
+        if lim.bound is not None:  # rigorous on λ ∈ (0, lam0]: its end member is re-evaluated
+            eps = min(lim.bound, 1.0) * (1 - 1e-9)
+            centre = [float(model.numeric(e)) for sub in model.subsystems for e in sub.equilibrium]
+            h = scaled_about(h, centre, float(lim.lam0 or 1.0))
+        else:
+            eps = 1.0 if lim.status == "infinite" else 0.5 * float(lim.value or 0.0)
         margin, sc = dscp_epsilon_margin(eps, a, bnorm, scale)
         # relative tolerance only: the terms are ~‖φ − x*‖² ≪ abs_tol in the small shells
         re = reevaluate(model, margin, sc, h, replace(settings, abs_tol=0.0))
