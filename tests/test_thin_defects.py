@@ -180,6 +180,9 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("dscp_fit_only", "h", "dscp[s1]", "inconclusive",
            "a_i reads ∫ e^θ sin(x)² (no closed form on the ray): only a fit says the limit is "
            "positive, which blocks a pass and must not falsify"),
+    Defect("dscp_knee_sin", "h", "dscp[s1]", "inconclusive",
+           "r = sin²x/(sin²x + 10⁻⁶⁰) → 0 below every probe: the arb Taylor orders show r → 0 on "
+           "the ray, the curve stays at 1"),
     Defect("bounds_inside_a1", "g", "mclf.bounds[s1]", "falsified",
            "α1(s) = s²/2 + 40·max(0, s − 1.5)³ exceeds V = x² for 1.85 ≲ |x| ≤ 2, inside the region"),
     Defect("bounds_inside_a2", "g", "mclf.bounds[s1]", "falsified",
