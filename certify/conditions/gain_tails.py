@@ -259,31 +259,38 @@ def _spectral(m: list[list[Fraction]]) -> float:
     return float(max(abs(np.linalg.eigvals(M)))) if len(m) else 0.0
 
 
-def _lower(t: _Tails, s_lo: float) -> tuple[bool, str, dict]:
-    m, ev = t.lower_bounds(s_lo)
+def _contract_or_say(m: list[list[Fraction]], ev: dict, where: str
+                     ) -> tuple[tuple[list[Fraction], Fraction] | None, str, dict]:
+    """:func:`_contraction` of the tail's bounds ``m``, with the evidence and, when there is
+    none, the reason (``where``: the tail's domain of the bounds)."""
     c = _contraction(m)
     ev = {**ev, "m": [[float(x) for x in row] for row in m], "spectral_radius": _spectral(m)}
     if c is None:
-        return False, (f"the linear bounds m_ij ≥ γ_ij(r)/A_j(r) on r ≤ A_j⁻¹({s_lo:g}) have "
-                       f"spectral radius ≈ {_spectral(m):.6g} ≥ 1 (or no exact w found)"), ev
-    w, kappa = c
-    ev["w"] = [float(x) for x in w]
+        return None, (f"the linear bounds m_ij ≥ γ_ij(r)/A_j(r) {where} have spectral radius ≈ "
+                      f"{_spectral(m):.6g} ≥ 1 (or no exact w found)"), ev
+    ev["w"] = [float(x) for x in c[0]]
+    return c, "", ev
+
+
+def _lower(t: _Tails, s_lo: float) -> tuple[bool, str, dict]:
+    m, ev = t.lower_bounds(s_lo)
+    c, why, ev = _contract_or_say(m, ev, f"on r ≤ A_j⁻¹({s_lo:g})")
+    if c is None:
+        return False, why, ev
+    kappa = c[1]
     return True, (f"‖s‖∞ < {s_lo:g}: γ_ij(r) ≤ m_ij A_j(r) (arb) with an exact w > 0, m w ≤ "
                   f"{float(kappa):.6g}·w, so ρ(m) < 1 excludes every violation"), ev
 
 
 def _upper(t: _Tails, s_hi: float) -> tuple[bool, str, dict]:
     m, cc, ev = t.upper_bounds(s_hi)
-    c = _contraction(m)
-    ev = {**ev, "m": [[float(x) for x in row] for row in m], "spectral_radius": _spectral(m)}
+    c, why, ev = _contract_or_say(m, ev, f"for A_j(r) ≥ {s_hi * _UPPER_MARGIN:g}")
     if c is None:
-        return False, (f"the linear bounds m_ij ≥ γ_ij(r)/A_j(r) for A_j(r) ≥ {s_hi * _UPPER_MARGIN:g} have "
-                       f"spectral radius ≈ {_spectral(m):.6g} ≥ 1 (or no exact w found)"), ev
+        return False, why, ev
     w, kappa = c
-    p = t.p
-    Y = max(sum(cc[i], Fraction(0)) / ((1 - kappa) * w[i]) for i in range(p))
+    Y = max(sum(cc[i], Fraction(0)) / ((1 - kappa) * w[i]) for i in range(t.p))
     reach = Y * max(w)
-    ev.update(w=[float(x) for x in w], kappa=float(kappa), reach=float(reach))
+    ev.update(kappa=float(kappa), reach=float(reach))
     if reach > Fraction(s_hi):
         return False, (f"‖s‖∞ > {s_hi:g}: the linear bounds (κ = {float(kappa):.6g}) confine "
                        f"violations to ‖s‖∞ ≤ {float(reach):.6g}, beyond the range searched"), ev

@@ -41,7 +41,7 @@ from certify.search.small_gain import search_small_gain
 
 __all__ = ["S_RANGE", "BarrierSmallGain", "LyapunovSmallGain", "conditions", "linear_coefficient"]
 
-#: magnitudes ‖s‖∞ the nonlinear search covers; outside it nothing is claimed
+#: magnitudes ‖s‖∞ the branch and bound covers; the tails beyond are decided by gain_tails
 S_RANGE = (1e-6, 1e6)
 
 
