@@ -388,7 +388,8 @@ def dscp_family(model: Model, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr, candid
         if lim.bound is not None:  # rigorous on λ ∈ (0, lam0]: its end member is re-evaluated
             eps = min(lim.bound, 1.0) * (1 - 1e-9)
             centre = [float(model.numeric(e)) for sub in model.subsystems for e in sub.equilibrium]
-            h = scaled_about(h, centre, float(lim.lam0 or 1.0))
+            if lim.lam0 is not None and lim.lam0 != 1.0:  # λ0 = 1 is ψ itself, as it was read
+                h = scaled_about(h, centre, float(lim.lam0))
         else:
             eps = 1.0 if lim.status == "infinite" else 0.5 * float(lim.value or 0.0)
         margin, sc = dscp_epsilon_margin(eps, a, bnorm, scale)

@@ -207,7 +207,7 @@ def _bound(an: sp.Expr, b2: sp.Expr, kappa: float) -> RayBound | None:
         if zero:
             continue
         if hi < 0:
-            return RayBound("zero", k, None, detail=f"a_i ~ c·μ^{k} with c < 0 (arb): r_i = 0 near x*")
+            return RayBound("zero", k, None, detail=f"a_i ~ c·λ^{k} with c < 0 (arb): r_i = 0 near x*")
         if not lo > 0:
             raise _NotDecided(f"the sign of a_i's coefficient of μ^{k} is not shown")
         p, cp = k, lo
@@ -223,7 +223,7 @@ def _bound(an: sp.Expr, b2: sp.Expr, kappa: float) -> RayBound | None:
             if zero:
                 continue
             if lo > 0:  # |b_i|² ~ μ^k with k < 2p: |b_i| ≫ a_i
-                return RayBound("zero", p, k, detail=f"a_i ~ μ^{p}, |b_i|² ~ μ^{k} (arb): r_i → 0")
+                return RayBound("zero", p, k, detail=f"a_i ~ λ^{p}, |b_i|² ~ λ^{k} with k < 2·{p} (arb)")
             raise _NotDecided(f"|b_i|²'s coefficient of μ^{k} is not shown to be 0")
     _, _, cb_hi = _coefficient(db[2 * p], 2 * p)
     cb_hi = max(cb_hi, arb(0))  # exact points: a certain comparison
@@ -248,7 +248,7 @@ def _bound(an: sp.Expr, b2: sp.Expr, kappa: float) -> RayBound | None:
             lim = float(cp / cb_hi.sqrt()) if cb_hi > 0 else math.inf
             return RayBound("bounded", p, 2 * p, float(eps) if eps is not None else math.inf,
                             mu0 / kappa, lim,
-                            f"a_i ≥ μ^{p}(c − M μ0), |b_i|² ≤ μ^{2 * p}(c_b + M_b μ0) on μ ∈ (0, {mu0:.3g}] "
-                            "(Taylor remainders enclosed in arb)")
+                            f"a_i ≥ λ^{p}(c − Mλ) and |b_i|² ≤ λ^{2 * p}(c_b + M_b λ) there, c > 0, "
+                            "with Lagrange remainders M, M_b enclosed in arb")
         mu0 /= 2
     raise _NotDecided("the remainder does not shrink below the leading coefficient")
