@@ -223,7 +223,7 @@ def _bound(an: sp.Expr, b2: sp.Expr, kappa: float) -> RayBound | None:
             if zero:
                 continue
             if lo > 0:  # |b_i|² ~ μ^k with k < 2p: |b_i| ≫ a_i
-                return RayBound("zero", p, k, detail=f"a_i ~ λ^{p}, |b_i|² ~ λ^{k} with k < 2·{p} (arb)")
+                return RayBound("zero", p, k, detail=f"a_i ~ λ^{p} and |b_i|² ~ λ^{k}, below λ^{2 * p} (arb)")
             raise _NotDecided(f"|b_i|²'s coefficient of μ^{k} is not shown to be 0")
     _, _, cb_hi = _coefficient(db[2 * p], 2 * p)
     cb_hi = max(cb_hi, arb(0))  # exact points: a certain comparison
