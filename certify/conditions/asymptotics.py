@@ -386,7 +386,9 @@ def dscp_family(model: Model, a: sp.Expr, bnorm: sp.Expr, scale: sp.Expr, candid
             said.append(f"ray {i + 1}: {lim.text()}")
             continue
         if lim.bound is not None:  # rigorous on λ ∈ (0, lam0]: its end member is re-evaluated
-            eps = min(lim.bound, 1.0) * (1 - 1e-9)
+            # the ε of the exact path where the bound allows it (lim/2, or 1 for +∞)
+            half = 1.0 if lim.status == "infinite" else 0.5 * float(lim.value or 0.0)
+            eps = min(half, lim.bound)
             centre = [float(model.numeric(e)) for sub in model.subsystems for e in sub.equilibrium]
             if lim.lam0 is not None and lim.lam0 != 1.0:  # λ0 = 1 is ψ itself, as it was read
                 h = scaled_about(h, centre, float(lim.lam0))
