@@ -32,6 +32,10 @@ Classes:
 * ``g`` — a bound of Def. 4(i) or Def. 6(i) with given α's violated only in a corner of the
   feature box: the point value at one extreme, an integral at another (a history that jumps at
   θ = 0); each bound is searched on its own over the achievable feature set.
+* ``i`` — nonlinear small gain (Def. 4(iii)) whose violation lives only in a tail, ``‖s‖∞ < 10⁻⁷``
+  or ``> 10⁷``, outside the range the branch and bound covers: the tails are decided by the
+  gains' leading linear bounds (:mod:`certify.conditions.gain_tails`) and windows of the search
+  beyond the range; a tail nothing decides is *inconclusive*, never *passed*.
 """
 
 from __future__ import annotations
@@ -70,11 +74,17 @@ class Defect:
     error: tuple[str, ...] = ()
     #: ``slow`` at both sample counts (a 40-digit re-evaluation of a finely interleaved history)
     slow: bool = False
+    #: a known gap, expected to fail until the named change lands (strict: it must then pass)
+    xfail: str = ""
 
     @property
     def path(self) -> Path:
         return THIN / f"{self.name}.toml"
 
+
+#: the sampler of ``mclf.bounds`` draws its shells ``x* ± r`` (r up to 10) beyond the region
+_SHELLS_IN_REGION = ("BoundsCondition._samples must draw its shells through "
+                     "certify.conditions.bounds_search.shell_box (the region is the domain)")
 
 DEFECTS: tuple[Defect, ...] = (
     Defect("sg_thin_interior", "a", "mclf.small_gain", "falsified",
@@ -164,13 +174,46 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("branch_cubic_gain", "f", "mclf.decrease[s1]", "falsified",
            "b = 2x·x(t−τ)³: the bad branch x(t−τ) = 0 is a degenerate zero of b, where "
            "Gauss–Newton on b stalls; on it a = 2.1x² > 0"),
+    Defect("dscp_sin_plateau", "h", "dscp[s1]", "falsified",
+           "r = 1/2 + 500 sin x: non-rational, so the limit 1/2 is shown by the arb Taylor bound "
+           "(r ≥ ε on a whole segment of the ray), not by a fit"),
+    Defect("dscp_fit_only", "h", "dscp[s1]", "inconclusive",
+           "a_i reads ∫ e^θ sin(x)² (no closed form on the ray): only a fit says the limit is "
+           "positive, which blocks a pass and must not falsify"),
+    Defect("dscp_knee_sin", "h", "dscp[s1]", "inconclusive",
+           "r = sin²x/(sin²x + 10⁻⁶⁰) → 0 below every probe: the arb Taylor orders show r → 0 on "
+           "the ray, the curve stays at 1"),
+    Defect("bounds_inside_a1", "g", "mclf.bounds[s1]", "falsified",
+           "α1(s) = s²/2 + 40·max(0, s − 1.5)³ exceeds V = x² for 1.85 ≲ |x| ≤ 2, inside the region"),
+    Defect("bounds_inside_a2", "g", "mclf.bounds[s1]", "falsified",
+           "α2(s) = min(2s², 1.5s) < V = x² for 1.5 < |x| ≤ 2, inside the region"),
+    Defect("bounds_outside_a1", "g", "mclf.bounds[s1]", "passed",
+           "α1(s) = s²/2 + max(0, s − 3)³ exceeds V = x² only for |x| ≳ 5.4, outside the region [−2, 2]",
+           xfail=_SHELLS_IN_REGION),
+    Defect("bounds_outside_a2", "g", "mclf.bounds[s1]", "passed",
+           "α2(s) = min(2s², 4s) < V = x² only for |x| > 4, outside the region [−2, 2]",
+           xfail=_SHELLS_IN_REGION),
+    Defect("sg_tail_low", "i", "mclf.small_gain", "falsified",
+           "γ_21 = s(1/2 + 0.6e/(e + s)), e = 10⁻⁹: γ_21(s) ≥ s only for s ≤ 2·10⁻¹⁰"),
+    Defect("sg_tail_high", "i", "mclf.small_gain", "falsified",
+           "γ_21 = s(1/2 + 0.6s/(s + K)), K = 10⁹: γ_21(s) ≥ s only for s ≥ 5·10⁹"),
+    Defect("sg_tail_low_true", "i", "mclf.small_gain", "passed",
+           "γ_21 ≤ 0.9s, largest ratio at s → 0: leading bounds m_12 = 1, m_21 = 0.9"),
+    Defect("sg_tail_high_true", "i", "mclf.small_gain", "passed",
+           "γ_21 ≤ 0.9s, largest ratio at s → ∞: leading bounds m_12 = 1, m_21 → 0.9"),
+    Defect("sg_tail_deep", "i", "mclf.small_gain", "inconclusive",
+           "violated only for s ≤ 2·10⁻¹³¹, below every window searched: ρ of the leading bounds > 1"),
+    Defect("sg_tail_limit_one", "i", "mclf.small_gain", "inconclusive",
+           "true, γ_21 = s²/(1 + s) < s but R(s) → 1 as s → ∞: nothing bounds it away from 1"),
 )
 
 
 def _rows():
     for d in DEFECTS:
-        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000", marks=[pytest.mark.slow] if d.slow else [])
-        yield pytest.param(d, 20_000, id=f"{d.cls}-{d.name}-20000", marks=pytest.mark.slow)
+        gap = [pytest.mark.xfail(strict=True, reason=d.xfail)] if d.xfail else []
+        yield pytest.param(d, 1000, id=f"{d.cls}-{d.name}-1000",
+                           marks=[*gap, *([pytest.mark.slow] if d.slow else [])])
+        yield pytest.param(d, 20_000, id=f"{d.cls}-{d.name}-20000", marks=[*gap, pytest.mark.slow])
 
 
 def _condition(model, cid: str):
@@ -208,10 +251,15 @@ def test_thin_defect_verdict(defect: Defect, samples: int) -> None:
             assert r.status in ("falsified", "inconclusive"), (defect.name, seed, samples, r.message)
         else:
             assert r.status == defect.expected, (defect.name, seed, samples, r.message)
-        if defect.cls == "a":
+        if defect.cls == "a" or (defect.cls == "i" and r.status == "falsified"):
             _check_small_gain_witness(model, r.evidence["violation"]["s"])
-        if defect.cls == "b":
+        if defect.name == "dscp_sin_plateau":  # which method decided is stated
+            assert "enclosed in arb" in r.message and "rigorously r_i ≥" in r.message
+        if defect.name == "dscp_fit_only":
+            assert "not shown rigorously" in r.message, r.message
+        if defect.cls == "b" or (defect.cls == "i" and r.status == "passed"):
             assert r.evidence["search"]["bound"] < 1 and r.evidence["search"]["covered"] == 1.0
+            assert [t["status"] for t in r.evidence["tails"].values()] == ["passed", "passed"]
 
 
 def test_complex_values_become_nan_not_real_parts() -> None:
