@@ -83,8 +83,6 @@ class Defect:
 
 
 #: the sampler of ``mclf.bounds`` draws its shells ``x* ± r`` (r up to 10) beyond the region
-_SHELLS_IN_REGION = ("BoundsCondition._samples must draw its shells through "
-                     "certify.conditions.bounds_search.shell_box (the region is the domain)")
 
 DEFECTS: tuple[Defect, ...] = (
     Defect("sg_thin_interior", "a", "mclf.small_gain", "falsified",
@@ -188,11 +186,9 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("bounds_inside_a2", "g", "mclf.bounds[s1]", "falsified",
            "α2(s) = min(2s², 1.5s) < V = x² for 1.5 < |x| ≤ 2, inside the region"),
     Defect("bounds_outside_a1", "g", "mclf.bounds[s1]", "passed",
-           "α1(s) = s²/2 + max(0, s − 3)³ exceeds V = x² only for |x| ≳ 5.4, outside the region [−2, 2]",
-           xfail=_SHELLS_IN_REGION),
+           "α1(s) = s²/2 + max(0, s − 3)³ exceeds V = x² only for |x| ≳ 5.4, outside the region [−2, 2]"),
     Defect("bounds_outside_a2", "g", "mclf.bounds[s1]", "passed",
-           "α2(s) = min(2s², 4s) < V = x² only for |x| > 4, outside the region [−2, 2]",
-           xfail=_SHELLS_IN_REGION),
+           "α2(s) = min(2s², 4s) < V = x² only for |x| > 4, outside the region [−2, 2]"),
     Defect("sg_tail_low", "i", "mclf.small_gain", "falsified",
            "γ_21 = s(1/2 + 0.6e/(e + s)), e = 10⁻⁹: γ_21(s) ≥ s only for s ≤ 2·10⁻¹⁰"),
     Defect("sg_tail_high", "i", "mclf.small_gain", "falsified",

@@ -35,7 +35,7 @@ from certify.conditions.base import (
     history_counterexample,
     relative_violation,
 )
-from certify.conditions.bounds_search import bounds_candidates
+from certify.conditions.bounds_search import bounds_candidates, domain_text, shell_box
 from certify.conditions.reeval import history_features_mp, reevaluate, reevaluate_on_set
 from certify.conditions.rules import (
     BOUNDS_RAYS,
@@ -623,7 +623,7 @@ class BoundsCondition(_LyapunovCondition):
         n0, k = bounds_strata(settings.samples)
         h = [sample_histories(model, n0, rng)]
         for r in BOUNDS_SHELLS:
-            h.append(sample_histories(model, k, rng, box=(self.x_star - r, self.x_star + r)))
+            h.append(sample_histories(model, k, rng, box=shell_box(model, self.x_star, r)))
         hs = [_with_instant_points(model, x) for x in h]
         keys = sorted(hs[0].points)
         return History(hs[0].edges, np.concatenate([x.left for x in hs]),
@@ -698,7 +698,7 @@ class BoundsCondition(_LyapunovCondition):
                                                  {"reevaluation": re.detail, "check": f"{label} ≥ 0"})
                     return self._result("falsified", hist.batch, float(m[k]),
                                         f"falsified: {label} = {re.hp_margin:.6g} < 0 "
-                                        f"({re.detail})", cex), [], math.nan, []
+                                        f"({re.detail}) on {domain_text(model)}", cex), [], math.nan, []
                 unconfirmed.append(f"{label} = {float(m[k]):.3g} ({re.detail})")
             k = int(np.argmin(m))
             msgs.append(f"min {label} = {fmt(float(m[k]))} at {where_text(names, o['F'][:, k])}")
@@ -719,7 +719,8 @@ class BoundsCondition(_LyapunovCondition):
                                                  {"reevaluation": re.detail, "sup_norm": float(N)})
                     return self._result("falsified", hist.batch, float(m[k]),
                                         f"falsified: V_i exceeds α2(‖φ_i−x*‖) by {-re.hp_margin:.6g} "
-                                        f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail})", cex), [], math.nan, []
+                                        f"at ‖φ_i−x*‖ = {float(N):.6g} ({re.detail}) on {domain_text(model)}",
+                                        cex), [], math.nan, []
                 unconfirmed.append(f"α2(‖φ_i−x*‖) − V_i = {float(m[k]):.3g} ({re.detail})")
             msgs.append(f"min α2(‖φ_i−x*‖) − V_i = {fmt(float(m.min()))}")
         return None, msgs, worst, unconfirmed

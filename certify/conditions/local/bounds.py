@@ -54,8 +54,9 @@ class Bounds:
         g = np.where(samp < n0, 0, 1 + (samp - n0) // k)
         rad = np.array([0.0, *rules.BOUNDS_SHELLS])[g][:, None]
         shell = (g > 0)[:, None]
-        lo = np.where(shell, st.x_eq[inst] - rad, st.lo[inst])
-        hi = np.where(shell, st.x_eq[inst] + rad, st.hi[inst])
+        # shells cut to the region: the domain of Def. 4(i) (DESIGN.md §1), as in the full checker
+        lo = np.where(shell, np.maximum(st.lo[inst], st.x_eq[inst] - rad), st.lo[inst])
+        hi = np.where(shell, np.minimum(st.hi[inst], st.x_eq[inst] + rad), st.hi[inst])
         hist = arrays.boxed(h, lo, hi)
         M, SC, F, nrm = self._margins(st, hist, inst, settings)
         C, B = M.shape
