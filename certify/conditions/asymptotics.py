@@ -259,11 +259,21 @@ def _exact_leading(expr: sp.Expr, lam: sp.Symbol, half: bool = False) -> Leading
         return Leading("zero", detail="exact")
     on = min(m[0] for m in pn.monoms())
     od = min(m[0] for m in pd.monoms())
-    c = pn.coeff_monomial(lam ** on) / pd.coeff_monomial(lam ** od)
+    cn, cd = pn.coeff_monomial(lam ** on), pd.coeff_monomial(lam ** od)
+    # The lowest monomial is the leading term only if its coefficient is provably nonzero: a
+    # constant like log 6 − log 2 − log 3 is 0 but not structurally, and its float is noise
+    # (a false positive limit).  strict evalf raises when 30 digits cannot separate it from 0.
+    for coef in (cn, cd):
+        if not coef.is_Rational:
+            try:
+                sp.N(coef, 30, strict=True)
+            except sp.PrecisionExhausted as exc:
+                raise ValueError("a leading coefficient is not shown nonzero") from exc
+    c = cn / cd
     order = Fraction(on - od)
     if half:
         order, c = order / 2, sp.sqrt(c)
-    return Leading("power", float(sp.N(c, 30)), order, "exact")
+    return Leading("power", float(sp.N(c, 30, strict=True)), order, "exact")
 
 
 def _exact_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLimit | None:

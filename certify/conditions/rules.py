@@ -80,11 +80,20 @@ def dscp_effort(o: Mapping[str, np.ndarray], settings: CheckSettings) -> np.ndar
     ``+inf`` where ``b_i = 0 < a_i``; NaN stays NaN.  Relative tolerance only: on shells
     down to 1e-8 the terms are ~δ², far below abs_tol, and an absolute floor would zero
     r_i there (a false pass).  ``scale = 0`` ⇒ ``a_i = 0`` exactly.
+
+    A positive ``a_i`` below the tolerance is read as 0 only where ``|b_i|`` is resolved
+    (above ``rel_tol·scale``): then ``r_i ≤ rel_tol·scale/|b_i|`` is negligible.  Where both
+    are below it — ``a_i`` and ``|b_i|`` of a higher order than the scale, e.g. ``‖φ‖⁴``
+    against ``‖φ‖²`` — their ratio is not known at all, and it is ``+inf``: the worst case,
+    so a curve never falls because of the tolerance (a limit along a ray, or a re-evaluation,
+    must decide).
     """
-    a = np.where(o["a"] > settings.rel_tol * np.abs(o["scale"]), o["a"], 0.0)
+    tol = settings.rel_tol * np.abs(o["scale"])
+    a = np.where(o["a"] > tol, o["a"], 0.0)
     a = np.where(np.isfinite(o["a"]), a, np.nan)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(a > 0, a / o["bn"], 0.0)
+        r = np.where((o["a"] > 0) & (a == 0) & (o["bn"] <= tol), np.inf, r)
     return np.where(np.isnan(a) | np.isnan(o["bn"]), np.nan, r)
 
 
