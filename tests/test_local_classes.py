@@ -154,3 +154,21 @@ def test_two_workers_give_the_in_process_documents_per_class_and_per_instance():
     each = check_local_report(m, s, workers=2, delegate=False, chunk=1, by_class=False)
     a, b = json.loads(_report_doc(here)), json.loads(_report_doc(each))
     assert [_strip(c) for c in a["conditions"]] == b["conditions"]
+
+
+NBR = ROOT / "tests" / "data" / "prove_classes"
+
+
+@pytest.mark.parametrize("name, odd", [("nbr_form", "a1"), ("nbr_form2", "a4")])
+def test_a_neighbour_functional_of_another_form_is_its_own_structure(name, odd):
+    # (5) of a{i} reads V_b{i} through γ; V_b = -y² at one index, y² elsewhere (written out
+    # table by table, or a family stopping one short): a_odd = g·y² > 0 at x = 0
+    m = load_model(NBR / f"{name}.toml")
+    for kind in ("mclf.decrease", "dscp"):
+        shared = [st for st in structures(m, kind) if len(st.instances) > 1]
+        assert len(shared) == 1 and odd not in shared[0].instances
+        assert any(st.instances == (odd,) for st in structures(m, kind))
+    res = {r.id: r for r in dscp_from_decrease(m, check_family_local(m, FAST, kinds=LOCAL_KINDS), FAST)}
+    assert res[f"mclf.decrease[{odd}]"].status == "falsified"
+    assert res[f"dscp[{odd}]"].status != "passed"
+    assert all(res[f"mclf.decrease[a{i}]"].status == "passed" for i in range(1, 5) if f"a{i}" != odd)

@@ -217,3 +217,23 @@ def test_ring_p_10000_prove_and_verify(tmp_path, capsys):
     assert main(["verify", str(out), "--model", str(RING), "-q"]) == 0
     assert "30004/30004" in capsys.readouterr().out
     assert t1 - t0 < 60 and time.process_time() - start < 60
+
+
+@pytest.mark.parametrize("name, odd", [("nbr_form", "a1"), ("nbr_form2", "a4")])
+def test_a_neighbour_functional_of_another_form_is_not_proved_by_class(name, odd):
+    # V_b{odd} = -y² while the representative's neighbour has y²: (5) of a{odd} is false
+    model = load_model(HETERO.parent / f"{name}.toml")
+    assert f"mclf.decrease[{odd}]" not in family_classes(model)
+    proof = prove(model)
+    got = {c.id: c for c in proof.claims}
+    assert got[f"mclf.decrease[{odd}]"].verdict == "falsified"
+    assert f"dscp[{odd}]" not in got or got[f"dscp[{odd}]"].verdict != "proved"
+    assert verify_proof(proof).ok
+
+
+def test_a_false_class_proof_of_a_neighbour_of_another_form_is_rejected(capsys):
+    # the proof file the prover wrote when it read V_b1 as the representative's V_b3, renamed
+    rc = main(["verify", str(HETERO.parent / "nbr_form_false.proof.json"), "-q"])
+    out = capsys.readouterr().out
+    assert rc == 1 and "FAIL  mclf.decrease[a1]" in out, out
+

@@ -15,7 +15,7 @@ from certify.conditions.rules import (
 )
 from certify.errors import UsageError
 from certify.model.calculus import Derived, LyapunovTerms, lyapunov_terms
-from certify.model.family import FamilyInfo
+from certify.model.family import FamilyInfo, RenameCache, Renamer
 from certify.model.features import (
     DelayFeature,
     DoubleIntegralFeature,
@@ -193,6 +193,70 @@ def _shareable(model: Model, lfam: FamilyInfo, slot_names: Sequence[str], fam_of
     return ""
 
 
+def _same_neighbour_terms(model: Model, lfam: FamilyInfo, rep: str, slot_subs: Sequence[str],
+                          slots: Sequence[Sequence[str]]) -> list[int] | None:
+    """The instances whose gains ``γ_ij(V_j)`` in (5) are the representative's renamed
+    (``None``: all of them; ``slots`` in the order of ``lfam.names``).
+
+    The structure evaluates every instance with the representative's ``a_i``, whose terms
+    ``γ_ij(V_j)`` hold the *neighbours'* functionals.  A neighbour of the functionals' own
+    family at the same offset is the own template at a shifted index, so it translates as the
+    own functional does.  Any other ``V_j`` is its own table, which need not translate (a
+    functional written out for one index, a family that stops short): its ``γ_ij`` and
+    ``V_j``, renamed slot by slot from the representative's, must be the instance's own
+    expressions.  An instance where they are not is left out (it is checked as its own
+    structure): otherwise its condition would be read with another functional than its own.
+    Cached per model (the decrease and DSCP structures ask the same question).
+    """
+    cache = model.__dict__.setdefault("_local_neighbour_terms", {})
+    key = (rep, tuple(slot_subs))
+    if key not in cache:
+        cache[key] = _neighbour_terms_match(model, lfam, rep, slot_subs, slots)
+    return cache[key]
+
+
+def _neighbour_terms_match(model: Model, lfam: FamilyInfo, rep: str, slot_subs: Sequence[str],
+                           slots: Sequence[Sequence[str]]) -> list[int] | None:
+    gam_r = model.lyapunov_of(rep).gamma
+    if not gam_r or len(slots) < 2:
+        return None
+    at = {n: j for j, n in enumerate(lfam.names)}
+    r = at[rep]
+    nbrs = [(j, g, model.lyapunov_of(j)) for j, g in gam_r.items()]
+    ft = model.features
+    mark = ft.size()
+    renames = RenameCache()
+    keep = []
+    for k, names in enumerate(slots):
+        smap = dict(zip(slot_subs, names))
+        gam_k = model.lyapunov_of(names[0]).gamma
+        same = len(gam_k) == len(nbrs)
+        R = None
+        for j, g, ly_j in nbrs:
+            jk = smap.get(j, j)
+            if not same or jk not in gam_k or ly_j is None:
+                same = False
+                break
+            if j in at and jk in at and (at[jk] - at[j] - k + r) % lfam.count == 0:
+                continue  # the own template at the shifted index
+            ly_k = model.lyapunov_of(jk)
+            if R is None:
+                for a, b in zip(slot_subs, names):
+                    smap.update(zip(model.subsystem(a).states, model.subsystem(b).states))
+                R = Renamer(ft, smap, cache=renames)
+            if ly_k is None or not (R.expr(g) == gam_k[jk] and R.expr(ly_j.V1) == ly_k.V1
+                                    and R.expr(ly_j.V2) == ly_k.V2):
+                same = False
+                break
+        if same:
+            keep.append(k)
+    if ft.size() != mark:
+        # renaming a functional that is not its neighbour's interned features the model
+        # does not have: forget them, so the model's features do not depend on this check
+        ft.withdraw(mark)
+    return None if len(keep) == len(slots) else keep
+
+
 def _local_symbols(model: Model, exprs: Sequence[sp.Expr], slot_subs: Sequence[str]) -> list[sp.Symbol]:
     """Local parameter symbols ``SUB.k`` of the neighbourhood's subsystems used in ``exprs``."""
     free = set().union(*(sp.sympify(e).free_symbols for e in exprs))
@@ -226,19 +290,22 @@ def _structures(model: Model, kind: str) -> list[Structure]:
             for n in fam.names:
                 lfams[n] = fam
     done: set[str] = set()
+    tried: set[int] = set()  # families whose structure was built (members left out: alone)
     out: list[Structure] = []
     for ly in model.lyapunov:
         name = ly.subsystem
         if name in done:
             continue
         fam = lfams.get(name)
-        if fam is not None and fam.representative is not None:
+        if fam is not None and fam.representative is not None and id(fam) not in tried:
+            tried.add(id(fam))
             rep = fam.names[fam.representative - 1]
             st = _build(model, rep, fam, fam_of, kind)
             if st is not None:
                 out.append(st)
                 done.update(st.instances)
-                continue
+                if name in done:
+                    continue
         st = _build(model, name, None, fam_of, kind)
         assert st is not None
         out.append(st)
@@ -317,7 +384,10 @@ def _build(model: Model, rep: str, fam: FamilyInfo | None, fam_of, kind: str) ->
                 slots.append(t)
         if why:
             return None
-        instances = tuple(fam.names)
+        keep = _same_neighbour_terms(model, fam, rep, slot_subs, slots) if kind != "mclf.bounds" else None
+        if keep is not None:
+            slots = [slots[k] for k in keep]
+        instances = tuple(fam.names[k] for k in keep) if keep is not None else tuple(fam.names)
     else:
         slots = [tuple(slot_subs)]
         instances = (rep,)
