@@ -237,3 +237,22 @@ def test_a_false_class_proof_of_a_neighbour_of_another_form_is_rejected(capsys):
     out = capsys.readouterr().out
     assert rc == 1 and "FAIL  mclf.decrease[a1]" in out, out
 
+
+@pytest.mark.parametrize("name, false_kind", [("region_sliver", "mclf.decrease"),
+                                              ("xstar_sliver", "mclf.bounds")])
+def test_a_region_or_equilibrium_below_float_resolution_is_a_class_of_its_own(name, false_kind, capsys):
+    # n1's region bound 2 + 1e-20 (resp. y1* = 1 + 1e-20) is the float of the others' 2 (1):
+    # the checker's classes may merge them, a proof must not
+    model = load_model(HETERO.parent / f"{name}.toml")
+    classes = family_classes(model)
+    for kind in ("mclf.bounds", "mclf.decrease", "dscp"):
+        fc, _k = classes[f"{kind}[n1]"]
+        assert fc.members == (0,) and "exact" in fc.key_json()
+        assert classes[f"{kind}[n2]"][0].members == (1, 2, 3)
+    proof = prove(model)
+    got = {c.id: c.verdict for c in proof.claims}
+    assert got[f"{false_kind}[n1]"] != "proved" and got[f"{false_kind}[n2]"] == "proved"
+    assert verify_proof(proof).ok
+    rc = main(["verify", str(HETERO.parent / f"{name}_false.proof.json"), "-q"])
+    out = capsys.readouterr().out
+    assert rc == 1 and f"FAIL  {false_kind}[n1]" in out, out

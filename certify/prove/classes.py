@@ -6,8 +6,12 @@ each structure into *classes* of instances whose conditions are the same stateme
 renaming: equal per-index parameter values of the neighbourhood, equal region box and equal
 equilibrium ``x*`` (:func:`certify.conditions.local.common.class_key`; the argument that this
 is exact is in that docstring and in :mod:`certify.conditions.local`).  This module uses
-exactly that notion, for the kinds the local checker structures (``mclf.bounds``, Def. 4(i);
-``mclf.decrease``, Def. 4(ii) eq. (5); ``dscp``, Def. 5):
+that notion, for the kinds the local checker structures (``mclf.bounds``, Def. 4(i);
+``mclf.decrease``, Def. 4(ii) eq. (5); ``dscp``, Def. 5), with one refinement: the checker's
+key holds the region box and ``x*`` as floats (its samples are floats), a proof is about the
+model's exact numbers, so the classes here are split further by the exact region box and
+``x*`` of every slot (:func:`_exact_split`; per-index parameters must be exact floats,
+:func:`_exact_keys`).  The class's key states the exact values where a float does not:
 
 * **The class certificate.**  Each class is proved once, by the ordinary prover of its kind
   (:func:`certify.prove.model.prove_condition`), on the *class model* (:func:`class_model`):
@@ -78,6 +82,8 @@ class FamilyClass:
     st: Structure
     index: int
     members: tuple[int, ...]
+    #: the members' region box and ``x*`` over the neighbourhood's states, exact (:func:`_domain`)
+    domain: tuple = ()
 
     @property
     def name(self) -> str:
@@ -91,8 +97,15 @@ class FamilyClass:
     def key_json(self) -> dict[str, Any]:
         """:func:`class_key` of the class, spelled out (floats: JSON keeps their ``repr``)."""
         pv, lo, hi, xe = _local("common").class_key(self.st, self.first)
-        return {"parameters": {str(s): v for s, v in zip(self.st.params, pv)},
-                "states": list(self.st.nbhd.states), "lo": list(lo), "hi": list(hi), "x_eq": list(xe)}
+        out: dict[str, Any] = {"parameters": {str(s): v for s, v in zip(self.st.params, pv)},
+                               "states": list(self.st.nbhd.states), "lo": list(lo), "hi": list(hi),
+                               "x_eq": list(xe)}
+        # the exact values, where a float does not say them (the class split is exact)
+        exact = dict(zip(("lo", "hi", "x_eq"), self.domain))
+        for fld, vals in exact.items():
+            if any(sp.Rational(repr(f)) != v for f, v in zip(out[fld], vals)):
+                out.setdefault("exact", {})[fld] = [str(v) for v in vals]
+        return out
 
 
 def family_classes(model: Model) -> dict[str, tuple[FamilyClass, int]]:
@@ -103,6 +116,7 @@ def family_classes(model: Model) -> dict[str, tuple[FamilyClass, int]]:
         return {}
     structure, common = _local("structure"), _local("common")
     out: dict[str, tuple[FamilyClass, int]] = {}
+    cache: dict[str, tuple] = {}  # subsystem -> its exact region and x*
     for kind in structure.STRUCTURED_KINDS:
         for st in structure.structures(model, kind):
             if len(st.instances) < 2:
@@ -110,10 +124,11 @@ def family_classes(model: Model) -> dict[str, tuple[FamilyClass, int]]:
             of, _reps, _sizes = common.classes(st)
             if not _exact_keys(model, st, of):
                 continue
+            of, domains = _exact_split(model, st, of, cache)
             order = np.argsort(of, kind="stable")
             cut = np.r_[0, np.cumsum(np.bincount(of))]
             for c in range(len(cut) - 1):
-                fc = FamilyClass(kind, st, c, tuple(int(k) for k in order[cut[c]:cut[c + 1]]))
+                fc = FamilyClass(kind, st, c, tuple(int(k) for k in order[cut[c]:cut[c + 1]]), domains[c])
                 for k in fc.members:
                     out[catalogue.condition_id(kind, st.instances[k])] = (fc, k)
     return out
@@ -142,6 +157,45 @@ def _exact_keys(model: Model, st: Structure, of: np.ndarray) -> bool:
     return True
 
 
+def _slot_domain(model: Model, name: str, cache: dict[str, tuple]) -> tuple:
+    """``(lo, hi, x*)`` of subsystem ``name``, the model's exact numbers, and a small id of
+    that triple (equal ids: equal triples), both cached in ``cache``."""
+    got = cache.get(name)
+    if got is None:
+        sub = model.subsystem(name)
+        dom = (tuple(a for a, _ in sub.region), tuple(b for _, b in sub.region),
+               tuple(model.numeric(e) for e in sub.equilibrium))
+        ids = cache.setdefault("", {})  # (no subsystem is named "")
+        got = cache[name] = (dom, ids.setdefault(dom, len(ids)))
+    return got
+
+
+def _domain(model: Model, st: Structure, k: int, cache: dict[str, tuple]) -> tuple:
+    """Instance ``k``'s ``(lo, hi, x*)`` over the neighbourhood's states (slot by slot, in the
+    order of ``st.nbhd.states``), as the model's exact numbers (``cache``: :func:`_slot_domain`)."""
+    parts = [_slot_domain(model, n, cache)[0] for n in st.slots[k]]
+    return tuple(tuple(v for part in parts for v in part[f]) for f in range(3))
+
+
+def _exact_split(model: Model, st: Structure, of: np.ndarray, cache: dict[str, tuple]
+                 ) -> tuple[np.ndarray, dict[int, tuple]]:
+    """The classes ``of`` (float keys: what the checker samples) split by the exact region box
+    and ``x*`` of every slot, numbered by first member as
+    :func:`certify.conditions.local.common.classes` numbers them, and the exact domain of each
+    class (:func:`_domain`).  Two bounds that round to one float are different statements (a
+    region ``y ≤ 2 + 10⁻²⁰``, an ``x* = 1 + 10⁻²⁰``); a proof is about the exact one, so such
+    instances are not one class."""
+    index: dict[tuple, int] = {}
+    out = np.empty_like(of)
+    domains: dict[int, tuple] = {}
+    for k, names in enumerate(st.slots):
+        c = index.setdefault((int(of[k]), *(_slot_domain(model, n, cache)[1] for n in names)), len(index))
+        if c not in domains:
+            domains[c] = _domain(model, st, k, cache)
+        out[k] = c
+    return out, domains
+
+
 def class_model(model: Model, fc: FamilyClass) -> tuple[Model, str]:
     """``(model, subject)`` the class certificate is stated on (module docstring): the
     neighbourhood model with the class's parameter values and the representative as subject,
@@ -150,9 +204,7 @@ def class_model(model: Model, fc: FamilyClass) -> tuple[Model, str]:
     st = fc.st
     r = st.instances.index(st.representative)
     k = fc.first
-    same_domain = (np.array_equal(st.lo[k], st.lo[r]) and np.array_equal(st.hi[k], st.hi[r])
-                   and np.array_equal(st.x_eq[k], st.x_eq[r]))
-    if not same_domain:
+    if fc.domain != _domain(model, st, r, {}):
         return model, st.instances[k]
     cm = _local("common").instance_model(st, k)
     if cm is not st.nbhd:
