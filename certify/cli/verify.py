@@ -11,7 +11,8 @@ certificate per class of identical conditions: each member's class is re-derived
 (never read from the file), and each class certificate is re-checked once, printed as a line
 ``class NAME`` (:mod:`certify.prove.classes`).  The ``--set`` values the proof was made with
 are stored in it, so ``certify verify X.json --model models/ring.toml`` rebuilds the p = 10⁴
-ring of ``certify prove models/ring.toml --set p=10000 --out X.json``.
+ring of ``certify prove models/ring.toml --set p=10000 --out X.json``; the model line names
+them, and with ``--model`` a ``note`` line says the claims are about that file with them.
 
 A file of ``certify spectrum``/``certify margin`` certificates is re-checked
 per kind: ``unstable_root`` enclosures in arb, ``lmi_stability`` LMIs rebuilt from the stored
@@ -27,6 +28,7 @@ from __future__ import annotations
 import argparse
 
 from certify._api import verify
+from certify.prove.certificate import format_overrides
 
 __all__ = ["add_arguments", "run"]
 
@@ -47,6 +49,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"FAIL  model: {report.model_reason}")
     elif not args.quiet:
         print(f"ok    model: {report.model_reason}")
+    if report.model_ok and args.model is not None and report.overrides:
+        # the text matches the file, but the claims are not about the file as written
+        print(f"note  the claims are about {args.model} with {format_overrides(report.overrides)} "
+              f"(the values the proof was made with), not about {args.model} as written")
     for c in report.checks:
         if c.ok is None:
             if not args.quiet:

@@ -18,7 +18,8 @@ No solver runs and no float enters a decision.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
@@ -102,6 +103,9 @@ class VerifyReport:
     model_reason: str
     #: conditions the model implies that the file neither claims nor lists as not attempted
     missing: tuple[str, ...] = ()
+    #: the ``--set`` values the model text was re-parsed with (the proof's): its claims are
+    #: about the model with these, not about the text as written
+    overrides: Mapping[str, int | float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -347,9 +351,19 @@ def verify_proof(proof: ProofFile) -> VerifyReport:
     members, class_checks = ({}, []) if not proof.classes and not any(
         c.method == CLASS_METHOD for c in proof.claims) else check_classes(
         model, proof.classes, proof.claims, verify_claim)
-    out = [ClaimCheck(c.id, c.verdict, False, "not a condition of the model") if c.id not in known
-           else ClaimCheck(c.id, c.verdict, *members[c.id]) if c.id in members
-           else verify_claim(model, c) for c in proof.claims]
+    given_up = {n.id for n in proof.not_attempted}
+
+    def check(c: Claim) -> ClaimCheck:
+        if c.id not in known:
+            return ClaimCheck(c.id, c.verdict, False, "not a condition of the model")
+        if c.id in given_up:
+            return ClaimCheck(c.id, c.verdict, False, "the file also lists this condition as not attempted "
+                              "(a condition is claimed or not attempted, not both)")
+        if c.id in members:  # a class member: its id must still name its kind and subject
+            return _misnamed(c) or ClaimCheck(c.id, c.verdict, *members[c.id])
+        return verify_claim(model, c)
+
+    out = [check(c) for c in proof.claims]
     # each class certificate once (its members' checks above name it)
     out += [ClaimCheck(f"class {name}", verdict or "none", ok, why)
             for name, ok, why, verdict in class_checks]
@@ -361,17 +375,32 @@ def verify_proof(proof: ProofFile) -> VerifyReport:
                            "the model, but neither claims this one nor lists it as not attempted")
                 for cid in missing]
     reason = "model text matches its sha256 and re-parses" + (
+        f" with the proof's overrides {format_overrides(proof.overrides)}" if proof.overrides else "") + (
         f"; a partial file: {len(missing)} condition(s) of the model not listed" if missing else "")
-    return VerifyReport(tuple(out), True, reason, missing)
+    return VerifyReport(tuple(out), True, reason, missing, dict(proof.overrides))
+
+
+def format_overrides(overrides: Mapping[str, int | float]) -> str:
+    """``--set NAME=VALUE …`` as the command line would give them."""
+    return " ".join(f"--set {k}={v!r}" for k, v in overrides.items())
+
+
+def _misnamed(c: Claim) -> ClaimCheck | None:
+    """A failed check if the claim's id does not name its kind and subject (``None`` if it does):
+    the id is what is printed and counted, the kind and subject what is checked."""
+    want = catalogue.condition_id(c.kind, c.subject)
+    if c.id == want:
+        return None
+    return ClaimCheck(c.id, c.verdict, False, f"the id does not name the claim's kind and subject ({want})")
 
 
 def verify_claim(model, c: Claim) -> ClaimCheck:
     """Re-check one claim against ``model`` (the per-claim step of :func:`verify_proof`;
     ``certify check`` uses it for the proofs it builds in-process).  Raises
     :class:`ProofFileError` for a malformed certificate."""
-    if c.id != catalogue.condition_id(c.kind, c.subject):
-        return ClaimCheck(c.id, c.verdict, False, f"the id does not name the claim's kind and subject "
-                          f"({catalogue.condition_id(c.kind, c.subject)})")
+    bad = _misnamed(c)
+    if bad is not None:
+        return bad
     if c.method == CLASS_METHOD:
         members, _ = check_classes(model, (), (c,), verify_claim)
         return ClaimCheck(c.id, c.verdict, False, members[c.id][1] + " (a member is re-checked with "
