@@ -152,6 +152,11 @@ def _drop_class(doc):
     doc["classes"] = [e for e in doc["classes"] if e["kind"] != "dscp" or e["first"] != "n1"]
 
 
+def _member_statement(doc):  # a member's statement says more than its class proves
+    c = next(c for c in doc["claims"] if c["id"] == "mclf.decrease[n3]")
+    c["statement"] = "(5) holds strictly for every history in R^n, for every gbar"
+
+
 TAMPER = {
     "a member moved to a wrong class": _move_member,
     "a class certificate edited": _edit_certificate,
@@ -161,6 +166,7 @@ TAMPER = {
     "the class's member count edited": _edit_member_count,
     "the class certificate stated for another subject": _class_subject,
     "a class entry dropped": _drop_class,
+    "a member's statement edited": _member_statement,
 }
 
 
@@ -256,3 +262,41 @@ def test_a_region_or_equilibrium_below_float_resolution_is_a_class_of_its_own(na
     rc = main(["verify", str(HETERO.parent / f"{name}_false.proof.json"), "-q"])
     out = capsys.readouterr().out
     assert rc == 1 and f"FAIL  {false_kind}[n1]" in out, out
+
+
+def _misname_member(doc):  # the id stays, its kind and subject name another condition
+    c = next(c for c in doc["claims"] if c["id"] == "mclf.decrease[n3]")
+    c["kind"], c["subject"] = "dscp", "n4"
+
+
+def _also_not_attempted(doc):
+    doc["not_attempted"] = [*doc.get("not_attempted", []), {"id": "dscp[n3]", "reason": "x"}]
+
+
+@pytest.mark.parametrize("edit, why", [
+    (_misname_member, "the id does not name the claim's kind and subject"),
+    (_also_not_attempted, "also lists this condition as not attempted")])
+def test_a_member_misnamed_or_also_not_attempted_is_rejected(hetero_doc, edit, why, tmp_path, capsys):
+    doc = copy.deepcopy(hetero_doc)
+    edit(doc)
+    rc, out = _verify(tmp_path, doc, capsys)
+    assert rc == 1 and why in out, out
+
+
+def test_verify_with_model_names_the_files_overrides(tmp_path, capsys):
+    # a proof made with --set gbar=0.3 of a file whose gbar is 0.6: the claims are about gbar = 0.3
+    text = RING.read_text(encoding="utf-8").replace("gbar = 0.3 ", "gbar = 0.6 ")
+    assert "gbar = 0.6 " in text
+    model = tmp_path / "ring_bad.toml"
+    model.write_text(text, encoding="utf-8")
+    out = tmp_path / "p.json"
+    assert main(["prove", str(model), "--set", "gbar=0.3", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(out), "--model", str(model), "-q"]) == 0
+    said = capsys.readouterr().out
+    assert f"the claims are about {model} with --set gbar=0.3" in said, said
+    assert main(["verify", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "ok    model: model text matches its sha256 and re-parses with the proof's overrides " \
+           "--set gbar=0.3" in said
+    assert "note" not in said

@@ -224,13 +224,18 @@ def _renaming(fc: FamilyClass, subject: str, k: int) -> str:
     return ", ".join(f"{a}->{b}" for a, b in smap.items())
 
 
+def _member_statement(fc: FamilyClass, k: int, subject: str) -> str:
+    """What instance ``k``'s claim states: its class's statement, renamed (nothing more)."""
+    return (f"the statement of class {fc.name!r} (stated for {subject}) with the subsystems renamed "
+            f"{_renaming(fc, subject, k)}")
+
+
 def member_claim(fc: FamilyClass, k: int, subject: str, cert: Claim | NotAttempted) -> Claim | NotAttempted:
     """Instance ``k``'s entry: the class certificate's verdict, naming the class."""
     cid = catalogue.condition_id(fc.kind, fc.st.instances[k])
     if isinstance(cert, NotAttempted):
         return NotAttempted(cid, f"as its class ({fc.name}): {cert.reason}")
-    ren = _renaming(fc, subject, k)
-    stmt = f"the statement of class {fc.name!r} (stated for {subject}) with the subsystems renamed {ren}"
+    stmt = _member_statement(fc, k, subject)
     if cert.verdict == "not_proved":
         return Claim(id=cid, kind=fc.kind, subject=fc.st.instances[k], ref=cert.ref, method="none",
                      verdict="not_proved", statement=stmt, region={"class": fc.name}, certificate=None,
@@ -328,6 +333,10 @@ def check_classes(model: Model, entries: Sequence[Mapping[str, Any]], claims: Se
                 ok, why = False, f"the class has no certificate ({why})"
             elif ok and verdict != c.verdict:
                 ok, why = False, f"the class certificate is {verdict}, the member claims {c.verdict}"
+            if ok and c.statement != _member_statement(fc, derived[c.id][1], stated[fc.name]["subject"]):
+                # the class proves its own statement: a member's may not say more (or other)
+                members[c.id] = (False, "the member's statement is not its class's statement, renamed")
+                continue
             members[c.id] = ((ok, f"member of {fc.name!r}; its class certificate re-checked once") if ok
                              else (ok, f"its class is rejected: {why}"))
     for name in stated:
