@@ -18,6 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from certify.cli import main
 from certify.model.loader import load_model, loads_model
@@ -300,3 +302,33 @@ def test_verify_with_model_names_the_files_overrides(tmp_path, capsys):
     assert "ok    model: model text matches its sha256 and re-parses with the proof's overrides " \
            "--set gbar=0.3" in said
     assert "note" not in said
+
+
+@settings(max_examples=4, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(r=st.lists(st.sampled_from([0.8, 1.25, 1.5, 2.0]), min_size=4, max_size=5),
+       beta=st.sampled_from([0.5, -0.5]))
+def test_property_class_proofs_equal_instance_proofs(r, beta):
+    """Random per-index ρ̄_i (ρ̄_i ≥ λ = 1.5 makes (5) false at i: on {x_i = 0},
+    a_i = (ρ̄_i − λ)V_i2 − … can be > 0) and a sign of β (β < 0 makes V_i2 ≤ 0, so Def. 4(i)
+    false at every index): proving by class gives every condition the verdict of proving it on
+    its own — true claims proved either way, false ones never — and the file verifies."""
+    text = HETERO.read_text(encoding="utf-8")
+    start = text.index("parameters = { r = [")
+    end = text.index("] }", start)
+    text = (text[:start] + "parameters = { r = [" + ", ".join(map(str, r)) + text[end:]).replace(
+        "\np = 50 ", f"\np = {len(r)} ").replace("\nbeta = 0.5", f"\nbeta = {beta}")
+    by_class = prove(loads_model(text, "ring_random"))
+    alone = prove(loads_model(text, "ring_random"), by_class=False)
+
+    def verdicts(proof):
+        return {**{c.id: c.verdict for c in proof.claims},
+                **{n.id: "not_attempted" for n in proof.not_attempted}}
+
+    assert verdicts(by_class) == verdicts(alone)
+    if beta < 0:
+        assert all(verdicts(by_class)[f"mclf.bounds[n{i}]"] != "proved" for i in range(1, len(r) + 1))
+    else:  # ρ̄_i = 2 > λ: (5) is false at i (ρ̄_i = λ = 1.5 is the non-strict boundary, true)
+        assert all(verdicts(by_class)[f"mclf.decrease[n{i + 1}]"] != "proved"
+                   for i, ri in enumerate(r) if ri == 2.0)
+    assert verify_proof(by_class).ok
