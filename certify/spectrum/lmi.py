@@ -62,8 +62,8 @@ from certify.model.features import THETA
 from certify.spectrum.linearize import CharacteristicData
 
 __all__ = ["CLAIMS", "CLASSES", "LinearSystem", "NotApplicable", "decide", "is_positive_definite",
-           "matrices_to_json", "parse_matrices", "prove", "psi", "rationalize", "shapes", "synthesize",
-           "system_of"]
+           "matrices_to_json", "parse_matrices", "pivots_positive", "prove", "psi", "rationalize", "shapes",
+           "synthesize", "system_of"]
 
 #: the functional classes, weakest first
 CLASSES = ("krasovskii", "jensen", "wirtinger")
@@ -228,15 +228,24 @@ def is_positive_definite(M: np.ndarray) -> bool:
         for j in range(i):
             if a[i][j] != a[j][i]:
                 return False
+    return pivots_positive(a)
+
+
+def pivots_positive(a: list[list[Any]]) -> bool:
+    """Every pivot of the symmetric elimination of ``a`` (rows of ``fmpq`` or ``arb``, modified
+    in place) is > 0.  With arb balls ``>`` holds only for a ball wholly above 0, so ``True``
+    is rigorous there too; an update is skipped only for an exact zero factor."""
+    n = len(a)
     for k in range(n):
         piv = a[k][k]
         if not piv > 0:
             return False
         for i in range(k + 1, n):
             f = a[i][k] / piv
-            if f != 0:
-                for j in range(k + 1, n):
-                    a[i][j] -= f * a[k][j]
+            if isinstance(f, fmpq) and f == 0:
+                continue
+            for j in range(k + 1, n):
+                a[i][j] -= f * a[k][j]
     return True
 
 

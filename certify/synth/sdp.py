@@ -49,7 +49,7 @@ from certify.model.features import THETA, DelayFeature, IntegralFeature, StateFe
 from certify.model.system import Model
 from certify.prove._arb_eval import arb_evaluator
 from certify.prove.exact import is_psd_exact
-from certify.spectrum.lmi import is_positive_definite, rationalize
+from certify.spectrum.lmi import is_positive_definite, pivots_positive, rationalize
 from certify.synth.affine import NotAffine, gain_rows
 
 __all__ = ["MatrixForm", "NotQuadratic", "SDPSolution", "decide_forms", "farkas", "forms_of",
@@ -260,15 +260,8 @@ def positive_definite(M: sp.Matrix) -> tuple[bool, str]:
                 arr[i, j] = vals[i][j]
         return is_positive_definite(arr), "exact LDLᵀ over ℚ"
     a = [[arb(v) if isinstance(v, fmpq) else v for v in row] for row in vals]
-    n = M.rows
-    for k in range(n):
-        piv = a[k][k]
-        if not piv > 0:  # arb comparison: True only if the whole ball is > 0
-            return False, "LDLᵀ in arb ball arithmetic: a pivot is not provably > 0"
-        for i in range(k + 1, n):
-            f = a[i][k] / piv
-            for j in range(k + 1, n):
-                a[i][j] -= f * a[k][j]
+    if not pivots_positive(a):
+        return False, "LDLᵀ in arb ball arithmetic: a pivot is not provably > 0"
     return True, "LDLᵀ in arb ball arithmetic (every pivot provably > 0)"
 
 
