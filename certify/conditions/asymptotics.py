@@ -331,11 +331,10 @@ def ray_limit(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayLim
     if rb is not None:
         la = Leading("power", None, Fraction(rb.order_a), "rigorous")
         if rb.status == "zero":  # shown by exact orders: r_i → 0 along this ray
-            return RayLimit("zero", 0.0, Leading("power", None, Fraction(rb.order_a), "rigorous"),
-                            Leading("unknown", detail=rb.detail), detail=rb.detail)
-        lb = Leading("power", None, Fraction(rb.order_a), "rigorous")
+            return RayLimit("zero", 0.0, la, Leading("unknown", detail=rb.detail), detail=rb.detail)
+        # |b_i| is read at a_i's order (RayLimit.text states it as c'·λ^p or o(λ^p))
         lim = rb.limit if rb.limit is not None else float("inf")
-        return RayLimit("infinite" if lim == float("inf") else "positive", lim, la, lb,
+        return RayLimit("infinite" if lim == float("inf") else "positive", lim, la, la,
                         rb.epsilon, rb.lam0, rb.detail)
     fitted = _fitted_limit(model, a, bnorm, hist)
     if fitted.status in ("infinite", "positive"):  # a fit is evidence, not a proof
