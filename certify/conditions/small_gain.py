@@ -147,7 +147,7 @@ class _SmallGain(Condition):
         if r.status != "passed":
             return self._result(r.status, r.boxes, worst, f"{r.status}: {r.message}", ev)
         # the range is clean: item (iii) quantifies over every s ≠ 0, so the tails decide
-        on_range = r.message.split(". Outside that range")[0]
+        on_range = r.message
         tails = decide_tails(self.decay, self.coupling, S_RANGE)
         ev["tails"] = {which: {"status": t.status, "message": t.message, **t.evidence}
                        for which, t in zip(("lower", "upper"), tails)}

@@ -471,6 +471,6 @@ def search_small_gain(decay: Sequence[sp.Expr], coupling: Sequence[Sequence[sp.E
         f"branch and bound over {n} boxes of (direction on the simplex, log ‖s‖∞) bounds "
         f"min_i Γ_i(A⁻¹(s))/s_i ≤ {bound:.6g} < 1 for every s ≥ 0 with {where}, rigorously "
         f"(arb interval arithmetic; {mono}); "
-        f"largest ratio at an evaluated point {worst:.6g} at s = {worst_s}. Outside that range "
-        "nothing is claimed, so this is not a proof of item (iii)",
+        # the range only: the caller decides the tails (certify.conditions.gain_tails)
+        f"largest ratio at an evaluated point {worst:.6g} at s = {worst_s}",
         worst, tuple(worst_s), n, 1.0, rng, bound)
