@@ -79,3 +79,71 @@ def test_empty_zero_set_is_stated():
     r = {c.kind: c.check(FAST) for c in conditions(build_model(spec))}
     assert r["sliding.manifold"].status == "passed"
     assert "appears empty" in r["sliding.manifold"].message
+
+
+def _no_root_model():
+    from certify.model.system import (
+        BarrierSpec,
+        LyapunovSpec,
+        ModelSpec,
+        SlidingSpec,
+        SubsystemSpec,
+        build_model,
+    )
+
+    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["1"]],
+                                              region=[[-2, 2]], initial=["0.5"])],
+                     lyapunov=[LyapunovSpec("s1", "x**2")],
+                     barriers=[BarrierSpec("wall", "s1", "1 - x", "1/(1 - x)")],
+                     sliding=[SlidingSpec("s1", "V + wall")])
+    return build_model(spec)
+
+
+def _manifold(model, settings=FAST):
+    from certify.conditions.sliding import SlidingManifold
+
+    return SlidingManifold(model, "s1").check(settings)
+
+
+def test_probe_then_exact_argument_proves_an_empty_zero_set(monkeypatch):
+    # U = x² + 1/(1 − x) > 0 on S: the probe finds no root, the termwise argument proves it
+    from certify.conditions.sliding import SlidingManifold
+
+    monkeypatch.setattr(SlidingManifold, "PROBE", 100)
+    r = _manifold(_no_root_model())
+    assert r.status == "proved" and r.samples == 100
+    pf = r.evidence["proof"]
+    assert pf["method"] == "termwise_positive" and pf["reverified"] and pf["in_process"]
+    assert r.evidence["projection"]["histories_projected"] == 100
+    assert "(17) holds vacuously" in r.message and "re-verified in this run" in r.message
+
+
+@pytest.mark.parametrize("outcome", ["not_proved", "not_reverified"])
+def test_without_a_reverified_proof_the_check_is_the_plain_one(monkeypatch, outcome):
+    # the probe's exact argument fails (or does not re-verify): the document is the one the
+    # check writes without the probe, byte for byte
+    from certify.conditions import sliding
+    from certify.conditions.inprocess import InProcessProof
+
+    model = _no_root_model()
+    monkeypatch.setattr(sliding.SlidingManifold, "PROBE", 10**9)
+    plain = _manifold(model)
+    monkeypatch.setattr(sliding.SlidingManifold, "PROBE", 100)
+    fake = InProcessProof(None, outcome == "not_reverified", False, "planted")
+    monkeypatch.setattr(sliding.SlidingManifold, "_nonvanishing", lambda self: fake)
+    assert _manifold(model) == plain
+    assert plain.status == "passed" and "appears empty" in plain.message
+
+
+def test_probe_that_finds_roots_leaves_the_document_alone(monkeypatch):
+    # sliding_good has roots of U in Int(S): the probe reaches them, nothing is proved, and the
+    # document is the one without the probe
+    from certify.conditions.sliding import SlidingManifold
+
+    m = load_model("tests/data/sliding_good.toml")
+    monkeypatch.setattr(SlidingManifold, "PROBE", 10**9)
+    plain = SlidingManifold(m, "s1").check(FAST)
+    monkeypatch.setattr(SlidingManifold, "PROBE", 100)
+    called = []
+    monkeypatch.setattr(SlidingManifold, "_nonvanishing", lambda self: called.append(1))
+    assert SlidingManifold(m, "s1").check(FAST) == plain and not called

@@ -53,6 +53,8 @@ PLANTED = [
      ["orthogonal to every input direction"], ["g_i"]),
     (_f("sliding.manifold", "passed", message="… (17) holds vacuously on this evidence"), "manifold.vacuous",
      ["only vacuously"], ["zero set"]),
+    (_f("sliding.manifold", "proved", message="proved: … {U_r1 = 0} ∩ S is empty and (17) holds vacuously"),
+     "manifold.vacuous", ["proved only vacuously", "exact argument"], ["zero set"]),
     (_f("mclf.small_gain", violation="ρ_s1 ≡ 0", history=False), "small_gain.zero_decay",
      ["ρ_s1 ≡ 0", "not of class K"], ["positive slope"]),
     (_f("mclf.small_gain", self_gain=["a"], rho_tilde={"a": -0.2, "b": 0.5}, spectral_radius=None,

@@ -36,12 +36,10 @@ A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| +
 from __future__ import annotations
 
 import copy
-import json
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
-from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -55,6 +53,7 @@ from certify.conditions.base import (
     history_counterexample,
     relative_violation,
 )
+from certify.conditions.inprocess import InProcessProof, proof_evidence, reverified
 from certify.conditions.reeval import reevaluate_on_set
 from certify.conditions.rules import class_k_defect, is_zero
 from certify.conditions.verdict import (
@@ -66,7 +65,6 @@ from certify.conditions.verdict import (
     finite_scale,
     violations,
 )
-from certify.errors import CertifyError
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, concat_histories, evaluate_features, region_box, sample_histories
@@ -497,7 +495,7 @@ class BarrierDecrease(_BarrierCondition):
         proof = None
         if draw.far.batch > self.PROBE and not self._onto_set(draw.far[: self.PROBE]).batch:
             proof = self._emptiness()
-            if proof.proved and proof.reverified:
+            if proof.proof.holds:
                 return self._prove_empty(self._probe_result(draw), proof)
         res = self._noted(self.check_samples(self._domain(settings, rng), settings, rng))
         if res.status == "inconclusive" and res.samples == 0:
@@ -521,28 +519,21 @@ class BarrierDecrease(_BarrierCondition):
         """The exact argument that ``{L_gB1 = 0} ∩ Int(S) ∩ region = ∅`` (module docstring),
         with the claim re-verified by ``certify verify``'s own per-claim check."""
         # the provers load flint: only when sampling found the set empty
-        from certify.prove.certificate import Claim, parse_claim, verify_claim
         from certify.prove.emptiness import prove_barrier_decrease
 
-        claim = prove_barrier_decrease(self.model, self.subject)
-        if not isinstance(claim, Claim) or claim.verdict != "proved":
-            return _Emptiness(claim, False, False, "", {})
-        # what a proof file would hold, re-checked by certify verify's own per-claim check
-        try:
-            back = parse_claim(json.loads(json.dumps(claim.to_json(), ensure_ascii=False)))
-            check = verify_claim(self.model, back)
-            ok, why = bool(check.ok), check.reason
-        except CertifyError as exc:  # pragma: no cover - the prover wrote a malformed claim
-            ok, why = False, str(exc)
-        st = claim.certificate["cover"]["stats"] if claim.certificate else {}
-        cover = {"leaves_certified": st.get("leaves_certified"),
-                 "leaves_outside": st.get("leaves_outside"),
-                 "boxes_processed": st.get("boxes_processed")}
-        return _Emptiness(claim, True, ok, why, cover)
+        proof = reverified(self.model, prove_barrier_decrease(self.model, self.subject))
+        cover = {}
+        if proof.proved:
+            st = proof.claim.certificate["cover"]["stats"] if proof.claim.certificate else {}
+            cover = {"leaves_certified": st.get("leaves_certified"),
+                     "leaves_outside": st.get("leaves_outside"),
+                     "boxes_processed": st.get("boxes_processed")}
+        return _Emptiness(proof, cover)
 
-    def _prove_empty(self, res: ConditionResult, proof: _Emptiness) -> ConditionResult:
+    def _prove_empty(self, res: ConditionResult, emptiness: _Emptiness) -> ConditionResult:
         """Sampling found ``{L_gB1 = 0} ∩ Int(S)`` empty: ``res`` with the exact argument's outcome."""
-        claim, why, cover = proof.claim, proof.why, proof.cover
+        proof, cover = emptiness.proof, emptiness.cover
+        claim, why = proof.claim, proof.why
         if not proof.proved:
             ev = {**res.evidence, "emptiness_proof": {"verdict": "not_proved", "reason": claim.reason}}
             return replace(res, evidence=ev, message=res.message + "; the exact emptiness argument "
@@ -552,13 +543,7 @@ class BarrierDecrease(_BarrierCondition):
                                                       "verify": why, **cover}}
             return replace(res, evidence=ev, message=res.message + "; an emptiness cover was built "
                            f"but did NOT re-verify ({why}), so it is ignored")
-        # no wall time in the evidence: same seed ⇒ identical result document
-        pev = {"method": claim.method, "verdict": "proved", "statement": claim.statement,
-               "region": claim.region.get("set"), "variables": claim.region.get("variables"),
-               "box": claim.region.get("box"), "constraint": claim.region.get("constraint"),
-               "covers_domain": True, "reverified": True, "verify": why, "in_process": True,
-               "cover": cover,
-               "file_note": "built and re-verified in this run; `certify prove` writes it to a file"}
+        pev = proof_evidence(proof, cover=cover)
         n = (cover["leaves_certified"] or 0) + (cover["leaves_outside"] or 0)
         return replace(res, status="proved", evidence={**res.evidence, "proof": pev}, message=(
             "proved: (8) holds trivially with U_i = R^m because {L_gB1 = 0} ∩ Int(S) ∩ region = ∅ "
@@ -572,10 +557,7 @@ class BarrierDecrease(_BarrierCondition):
 class _Emptiness:
     """The outcome of :meth:`BarrierDecrease._emptiness`, computed at most once per check."""
 
-    claim: Any  # a Claim, or NotAttempted when the argument does not apply
-    proved: bool  # the prover's verdict
-    reverified: bool  # certify verify's check accepted the claim after a JSON round trip
-    why: str  # that check's reason
+    proof: InProcessProof
     cover: dict  # the cover's size
 
 

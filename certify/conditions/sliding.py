@@ -36,6 +36,7 @@ from certify.conditions.barrier import (
     interior_samples,
 )
 from certify.conditions.base import CheckSettings, Condition, ConditionResult, history_counterexample
+from certify.conditions.inprocess import InProcessProof, proof_evidence, reverified
 from certify.conditions.reeval import reevaluate
 from certify.model.features import (
     THETA,
@@ -272,12 +273,27 @@ class SlidingManifold(_SlidingCondition):
     kind = "sliding.manifold"
     ref = catalogue.ref(kind)
 
+    #: starts of :meth:`shared_s_samples` projected onto ``{U_i = 0}`` first.  When none
+    #: reaches it in S, the exact argument of :func:`certify.prove.sliding.prove_sliding`
+    #: (``U_i > 0`` termwise, or an arb cover showing ``U_i ≠ 0``) runs before the rest; proved
+    #: and re-verified, it settles (17) without projecting every start onto ``{U_i = 0}`` and
+    #: onto ``{U_i = 0 = h_j}`` for every barrier (21 projections of the whole sample for the
+    #: robots, where nothing is there to find).  Otherwise the check runs exactly as without it.
+    PROBE = 1000
+
     def check(self, settings: CheckSettings) -> ConditionResult:
         model, U = self.model, self.terms.U
         base = self.shared_s_samples(settings)
         if not self.hs:
             return self._result("passed", base.batch, None, "no barriers: S is the whole space "
                                 "and Int(S) = S, so (17) holds")
+        if base.batch > self.PROBE:
+            p = project(model, Constraint.build(model, [U]), base[: self.PROBE],
+                        max_iter=self.PROJECTION_STEPS)
+            if not (p.converged & self.in_S(p.history)).any():
+                proof = self._nonvanishing()
+                if proof.holds:
+                    return self._proved(proof, base.batch)
         p = project(model, Constraint.build(model, [U]), base, max_iter=self.PROJECTION_STEPS)
         roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
         roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
@@ -315,6 +331,26 @@ class SlidingManifold(_SlidingCondition):
                             f"φ(0) = {np.array2string(roots.value_at(0.0)[i], precision=6)}"
                             + ("" if status == "passed" else " (too close to ∂S to decide)"),
                             {"roots": int(roots.batch)})
+
+    def _nonvanishing(self) -> InProcessProof:
+        """``{U_i = 0} ∩ S ∩ region = ∅`` by the prover of ``certify prove``, re-verified."""
+        # the provers load flint: only when the probe found no root
+        from certify.prove.sliding import prove_sliding
+
+        (claim,) = prove_sliding(self.model, self.subject, [self.kind])
+        return reverified(self.model, claim)
+
+    def _proved(self, proof: InProcessProof, drawn: int) -> ConditionResult:
+        claim = proof.claim
+        return self._result("proved", self.PROBE, None, (
+            f"proved: {claim.statement} — {claim.method} ({claim.reason}), re-verified in this run by "
+            f"certify verify's check ({proof.why}); sampling: the first {self.PROBE} of the {drawn} "
+            f"histories of S were projected onto {{U = 0}} (≤ {self.PROJECTION_STEPS} Gauss–Newton "
+            "steps each) and none reached it in S; the rest were not projected, since the exact "
+            "argument settles (17)"),
+            {"proof": proof_evidence(proof),
+             "projection": {"histories_projected": self.PROBE, "reached_set": 0,
+                            "steps_each": self.PROJECTION_STEPS, "drawn_not_projected": drawn - self.PROBE}})
 
     def _vars(self, expr: sp.Expr) -> tuple[sp.Symbol, ...]:
         used = self.model.numeric(expr).free_symbols

@@ -24,7 +24,7 @@ The kinds (``Rule.key``):
 ``boundary.other_subsystem``   (16) fails on ∂S where only other subsystems' barriers vanish
 ``regularity.critical_point``  G_i = 0 where ∂U_i/∂x_i = 0 (a minimum, maximum or saddle)
 ``regularity.null_direction``  G_i = 0 where ∂U_i/∂x_i ≠ 0 is orthogonal to g_i
-``manifold.vacuous``           (17) passed only because no root of U_i was found in S (a note)
+``manifold.vacuous``           (17) holds only because U_i has no root in S: none found, or proved none (a note)
 ``small_gain.zero_decay``      a decay gain ρ_i ≡ 0 (not of class K)
 ``small_gain.self_gain``       ρ̃_i = ρ̄_i − γ̄_ii ≤ 0 for some i
 ``small_gain.spectral``        ρ(M) ≥ 1
@@ -459,6 +459,12 @@ def _vacuous_cause(f: Mapping[str, Any]) -> str:
             "empty and W_i = U_i²/2 cannot reach 0 — Theorem 3's convergence to it cannot happen as stated.")
 
 
+def _vacuous_proved_cause(f: Mapping[str, Any]) -> str:
+    return ("(17) is proved only vacuously: U_i has no zero on S (an exact argument), so the sliding "
+            "surface U_i = 0 is empty and W_i = U_i²/2 cannot reach 0 — Theorem 3's convergence to it "
+            "cannot happen as stated.")
+
+
 _VACUOUS_FIX = (
     "Give U_i a zero set inside Int(S_i), for instance by offsetting the barrier terms of U_i by their "
     "value at the target.")
@@ -509,6 +515,8 @@ RULES: tuple[Rule, ...] = (
          _null_cause, _NULL_FIX),
     Rule("manifold.vacuous", "sliding.manifold", lambda f: "vacuous" in f.get("message", ""), _vacuous_cause,
          _VACUOUS_FIX, status="passed"),
+    Rule("manifold.vacuous", "sliding.manifold", lambda f: "vacuous" in f.get("message", ""),
+         _vacuous_proved_cause, _VACUOUS_FIX, status="proved"),
     # Def. 6(iii) reads the same small-gain evidence as Def. 4(iii), on η and χ
     *(Rule(f"{prefix}.{key}", kind, test, cause, fix) for prefix, kind in (
         ("small_gain", "mclf.small_gain"), ("barrier_small_gain", "mcbf.small_gain"))
@@ -546,9 +554,7 @@ def findings(conditions: Sequence[Any], model) -> list[Finding]:
     it applies to; ``cause`` has the first condition's numbers, ``causes`` each one's."""
     out: dict[tuple[str, str], Finding] = {}
     for c in conditions:
-        if c.status not in ("falsified", "passed"):
-            continue
-        if c.status == "passed" and not any(r.kind == c.kind and r.status == "passed" for r in RULES):
+        if c.status != "falsified" and not any(r.kind == c.kind and r.status == c.status for r in RULES):
             continue
         fd = finding(facts(c, model))
         if fd is None:
