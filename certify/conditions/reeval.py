@@ -75,13 +75,42 @@ def _point_mp(hist: History, theta: float, j: int) -> mpmath.mpf:
     return L * (1 - w) + R * w
 
 
+def _gl_rule(degree: int) -> list[tuple[mpmath.mpf, mpmath.mpf]] | None:
+    """Gauss–Legendre nodes and weights on [−1, 1] at the current precision, exact for
+    polynomials of ``degree`` (``3·2^(k−1)`` nodes are exact to degree ``3·2^k − 1``)."""
+    for k in range(1, 4):
+        if 3 * 2**k - 1 >= degree:
+            key = (k, mpmath.mp.prec)
+            if key not in _GL:
+                _GL[key] = mpmath.calculus.quadrature.GaussLegendre(mpmath.mp).calc_nodes(k, mpmath.mp.prec)
+            return _GL[key]
+    return None
+
+
+#: Gauss–Legendre rules per (level, precision)
+_GL: dict[tuple[int, int], list] = {}
+
+
+def _theta_degree(q: sp.Expr, syms: Sequence[sp.Symbol]) -> int | None:
+    """Total degree of ``q`` as a polynomial in the states it reads and θ, else None: on a
+    linear piece of the history that bounds its degree in θ."""
+    try:
+        return sp.Poly(q, *syms, THETA).total_degree()
+    except sp.PolynomialError:
+        return None
+
+
 def _integral_mp(model: Model, hist: History, q: sp.Expr, a: float, b: float) -> mpmath.mpf:
-    """``∫_a^b q(φ(θ), θ) dθ`` by ``mpmath.quad`` on each linear piece (point values are a null set)."""
+    """``∫_a^b q(φ(θ), θ) dθ`` on each linear piece (point values are a null set): a
+    polynomial integrand by the Gauss–Legendre rule that is exact for its degree, any other by
+    ``mpmath.quad`` (tanh–sinh, to the working precision)."""
     q = sp.sympify(q).xreplace(model.values)
     # only the states the integrand reads are interpolated (a network has many others)
     cols = [j for j, s in enumerate(model.state_symbols) if s in q.free_symbols]
     syms = [model.state_symbols[j] for j in cols]
     fn = sp.lambdify([*syms, THETA], q, modules="mpmath")
+    deg = _theta_degree(q, syms)
+    rule = None if deg is None else _gl_rule(deg)
     e = hist.edges
     total = mpmath.mpf(0)
     for k in range(e.size - 1):
@@ -96,7 +125,11 @@ def _integral_mp(model: Model, hist: History, q: sp.Expr, a: float, b: float) ->
             w = (t - ek) / (ek1 - ek)
             return fn(*(L[j] * (1 - w) + R[j] * w for j in range(len(syms))), t)
 
-        total += mpmath.quad(integrand, [mpmath.mpf(lo), mpmath.mpf(hi)])
+        if rule is None:
+            total += mpmath.quad(integrand, [mpmath.mpf(lo), mpmath.mpf(hi)])
+            continue
+        half, mid = (mpmath.mpf(hi) - mpmath.mpf(lo)) / 2, (mpmath.mpf(hi) + mpmath.mpf(lo)) / 2
+        total += half * mpmath.fsum(w * integrand(mid + half * x) for x, w in rule)
     return total
 
 

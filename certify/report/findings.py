@@ -24,7 +24,7 @@ The kinds (``Rule.key``):
 ``boundary.other_subsystem``   (16) fails on ∂S where only other subsystems' barriers vanish
 ``regularity.critical_point``  G_i = 0 where ∂U_i/∂x_i = 0 (a minimum, maximum or saddle)
 ``regularity.null_direction``  G_i = 0 where ∂U_i/∂x_i ≠ 0 is orthogonal to g_i
-``manifold.vacuous``           (17) holds only because U_i has no root in S: none found, or proved none (a note)
+``manifold.vacuous``           (17) holds only because U_i has no root in S (none found, or proved; a note)
 ``small_gain.zero_decay``      a decay gain ρ_i ≡ 0 (not of class K)
 ``small_gain.self_gain``       ρ̃_i = ρ̄_i − γ̄_ii ≤ 0 for some i
 ``small_gain.spectral``        ρ(M) ≥ 1
