@@ -15,7 +15,7 @@ from certify.conditions.base import CheckSettings
 from certify.model.loader import loads_model
 from certify.prove.emptiness import prove_barrier_decrease
 
-#: enough samples that the far draws outnumber the probe (0.6 · 2400 = 1440 > 1000)
+#: more samples than the probe draws
 SETTINGS = CheckSettings(samples=2400, seed=0, search_starts=4, search_iterations=20)
 
 
@@ -60,10 +60,10 @@ def test_empty_set_is_proved_after_the_probe():
     assert r.status == "proved", r.message
     proj = r.evidence["projection"]
     assert proj["histories_projected"] == BarrierDecrease.PROBE and proj["reached_set"] == 0
-    assert proj["drawn_not_projected"] > 0 and proj["near_boundary_not_built"] > 0
+    assert proj["sample_not_drawn"] == SETTINGS.samples
     # the message states what was projected and what was not (never "from each sample")
-    assert f"the first {BarrierDecrease.PROBE} of the" in r.message
-    assert "neither built nor projected" in r.message and "from each sample" not in r.message
+    assert f"a probe of {BarrierDecrease.PROBE} histories drawn in Int(S)" in r.message
+    assert "neither drawn nor projected" in r.message and "from each sample" not in r.message
     # the same proof as when every draw is projected first
     full = _without_probe(BarrierDecrease(m, "b")).check(SETTINGS)
     assert full.status == "proved" and "from each sample" in full.message
@@ -75,9 +75,10 @@ def test_a_set_the_probe_misses_is_still_found():
     m = loads_model(CORNER, source="test")
     cond = BarrierDecrease(m, "b")
     rng = SETTINGS.rng(cond.id)
+    probe = InteriorDraw(m, cond.PROBE, copy.deepcopy(rng), near_fraction=0.0).far
+    assert probe.batch == cond.PROBE
+    assert cond._onto_set(probe).batch == 0  # the probe sees nothing
     draw = InteriorDraw(m, SETTINGS.samples, rng)
-    assert draw.far.batch > cond.PROBE
-    assert cond._onto_set(draw.far[: cond.PROBE]).batch == 0  # the probe sees nothing
     assert cond._onto_set(draw.samples(rng)).batch > 0  # the whole sample reaches the set
     claim = prove_barrier_decrease(m, "b")
     assert claim.verdict == "not_proved"  # the argument cannot prove a non-empty set empty

@@ -22,11 +22,11 @@ barriers ``B = 1/h`` make the terms of eq. (8) blow up like ``1/h²`` exactly th
   condition **proved** — (8) holds trivially because the set it bites on is empty — with
   the cover's size in the evidence.  Like the exact small-gain certificate, the proof is
   cheap (≈ 0.3 s per robots barrier) and rigorous, so the plain check does not withhold it.
-  Schedule (:attr:`BarrierDecrease.PROBE`): a leading slice of the sample is projected first;
-  if none of it reaches the set, the argument runs before the rest of the sample is built,
-  and a proof (re-verified) settles the condition without projecting the rest — the
-  evidence then says how many histories were projected and how many were not.  Otherwise
-  the whole sample is projected, exactly as without the slice.
+  Schedule (:attr:`BarrierDecrease.PROBE`): a probe of histories of Int(S), drawn from a copy
+  of the condition's stream, is projected first; if none of it reaches the set, the argument
+  runs before the sample is drawn, and a proof (re-verified) settles the condition without
+  it — the evidence then says how many histories were projected and that the sample was not
+  drawn.  Otherwise the whole sample is drawn and projected, exactly as without the probe.
 * No input (or ``L_{g_i}B1 ≡ 0``): the margin is ``rhs − L_f B1 − D⁺B2`` everywhere.
 
 A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| + |Σχ| +
@@ -388,13 +388,12 @@ class BarrierDecrease(_BarrierCondition):
     #: so quadratically in a few steps; the rest drift for the whole budget — 300 steps cost
     #: 6× as much on the robots and converged no more histories)
     PROJECTION_STEPS = 50
-    #: with ``U_i = R^m``, histories projected onto ``{L_gB1 = 0}`` first (the leading rows of
-    #: :attr:`InteriorDraw.far`).  When none reaches the set, the exact emptiness argument runs
-    #: before the rest of the sample is built and projected; if it proves the set empty the
-    #: condition is proved and the rest is skipped.  Otherwise (the probe reached the set, or
-    #: no proof) the whole sample is drawn and projected as without the probe, so such a
-    #: condition gets the same samples and the same document; the probe (on a copy of the
-    #: random stream) costs the draws and ≈ 5 % of the projection once more.
+    #: with ``U_i = R^m``, histories of Int(S) projected onto ``{L_gB1 = 0}`` first, drawn from a
+    #: copy of the condition's stream.  When none reaches the set, the exact emptiness argument
+    #: runs before the sample is drawn; if it proves the set empty the condition is proved and
+    #: the sample is never built.  Otherwise (the probe reached the set, or no proof) the whole
+    #: sample is drawn and projected as without the probe, so such a condition gets the same
+    #: samples and the same document; the probe costs ≈ 5 % of the check once more.
     PROBE = 1000
 
     def __init__(self, model: Model, name: str):
@@ -488,32 +487,30 @@ class BarrierDecrease(_BarrierCondition):
         if not self.unbounded_bite:
             return self._noted(super().check(settings))
         rng = settings.rng(self.id)
-        # the probe draws from a copy of the stream: without a proof the check below runs on
-        # the stream untouched, exactly as without the probe (the probe's rows are not reused:
-        # a row's last bits can depend on the batch it is evaluated in)
-        draw = InteriorDraw(self.model, settings.samples, copy.deepcopy(rng))
+        # the probe draws its own histories from a copy of the stream: without a proof the
+        # check below runs on the stream untouched, exactly as without the probe
         proof = None
-        if draw.far.batch > self.PROBE and not self._onto_set(draw.far[: self.PROBE]).batch:
-            proof = self._emptiness()
-            if proof.proof.holds:
-                return self._prove_empty(self._probe_result(draw), proof)
+        if settings.samples > self.PROBE:
+            probe = InteriorDraw(self.model, self.PROBE, copy.deepcopy(rng), near_fraction=0.0).far
+            if probe.batch == self.PROBE and not self._onto_set(probe).batch:
+                proof = self._emptiness()
+                if proof.proof.holds:
+                    return self._prove_empty(self._probe_result(settings), proof)
         res = self._noted(self.check_samples(self._domain(settings, rng), settings, rng))
         if res.status == "inconclusive" and res.samples == 0:
             return self._prove_empty(res, proof if proof is not None else self._emptiness())
         return res
 
-    def _probe_result(self, draw: InteriorDraw) -> ConditionResult:
-        """What sampling saw when the probe alone ran: :attr:`PROBE` histories projected, none
-        on the set, the rest of the sample neither built nor projected."""
-        rest = draw.far.batch - self.PROBE
+    def _probe_result(self, settings: CheckSettings) -> ConditionResult:
+        """What sampling saw when the probe alone ran: :attr:`PROBE` histories of Int(S) projected,
+        none on the set; the sample itself not drawn."""
         return self._noted(self._result("inconclusive", 0, None, (
-            f"the first {self.PROBE} of the {draw.far.batch} histories drawn in Int(S) were projected "
-            f"onto {{L_gB1 = 0}} (≤ {self.PROJECTION_STEPS} Gauss–Newton steps each) and none reached "
-            f"it; the rest of the sample (the other {rest} drawn and the {draw.n_near} to be moved "
-            "near ∂S) was neither built nor projected, since the exact argument settles (8)"),
+            f"a probe of {self.PROBE} histories drawn in Int(S) (from a copy of the condition's stream) "
+            f"was projected onto {{L_gB1 = 0}} (≤ {self.PROJECTION_STEPS} Gauss–Newton steps each) and "
+            f"none reached it; the sample of {settings.samples} histories was neither drawn nor "
+            "projected, since the exact argument settles (8)"),
             {"projection": {"histories_projected": self.PROBE, "reached_set": 0,
-                            "steps_each": self.PROJECTION_STEPS, "drawn_not_projected": rest,
-                            "near_boundary_not_built": draw.n_near}}))
+                            "steps_each": self.PROJECTION_STEPS, "sample_not_drawn": settings.samples}}))
 
     def _emptiness(self) -> _Emptiness:
         """The exact argument that ``{L_gB1 = 0} ∩ Int(S) ∩ region = ∅`` (module docstring),
