@@ -147,3 +147,52 @@ def test_probe_that_finds_roots_leaves_the_document_alone(monkeypatch):
     called = []
     monkeypatch.setattr(SlidingManifold, "_nonvanishing", lambda self: called.append(1))
     assert SlidingManifold(m, "s1").check(FAST) == plain and not called
+
+
+def _g_vanishes_model():
+    from certify.model.system import (
+        BarrierSpec,
+        LyapunovSpec,
+        ModelSpec,
+        SlidingSpec,
+        SubsystemSpec,
+        build_model,
+    )
+
+    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["x"]],
+                                              region=[[-2, 2]], initial=["0.5"])],
+                     lyapunov=[LyapunovSpec("s1", "x**2")],
+                     barriers=[BarrierSpec("wall", "s1", "1 - x", "1/(1 - x)")],
+                     sliding=[SlidingSpec("s1", "wall - 1")])
+    return build_model(spec)
+
+
+def test_regularity_zero_found_among_the_first_starts_settles_it(monkeypatch):
+    from certify.conditions.sliding import SlidingRegularity
+
+    monkeypatch.setattr(SlidingRegularity, "PROBE", 50)
+    r = SlidingRegularity(_g_vanishes_model(), "s1").check(FAST)
+    assert r.status == "falsified" and r.samples == 50
+    assert r.counterexample.points["0.0"]["x"] == pytest.approx(0, abs=1e-12)
+
+
+def test_regularity_zero_the_first_starts_miss_is_found_by_all(monkeypatch):
+    # the probe's starts never converge (planted): the whole sample still finds G = 0 at x = 0,
+    # with the document of the check without the probe
+    from certify.conditions import sliding
+
+    model = _g_vanishes_model()
+    monkeypatch.setattr(sliding.SlidingRegularity, "PROBE", 10**9)
+    plain = sliding.SlidingRegularity(model, "s1").check(FAST)
+    monkeypatch.setattr(sliding.SlidingRegularity, "PROBE", 50)
+    real = sliding.SlidingRegularity._confirmed_zero
+    calls = []
+
+    def planted(self, starts, *a):
+        calls.append(starts.batch)
+        return None if len(calls) == 1 else real(self, starts, *a)
+
+    monkeypatch.setattr(sliding.SlidingRegularity, "_confirmed_zero", planted)
+    r = sliding.SlidingRegularity(model, "s1").check(FAST)
+    assert calls[0] == 50 and calls[1] > 50
+    assert r.status == "falsified" and r == plain

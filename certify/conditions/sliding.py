@@ -14,7 +14,8 @@
   40 digits (Newton refinement in mpmath, :mod:`certify.conditions.reeval`) falsifies.
   When no root is found the result says the set appears empty.
 * ``sliding.regularity[i]``: ``G_i(φ) ≠ 0`` on ``S`` so (15) is defined.  Roots of
-  ``G_i`` are searched by projection; ``‖G_i‖ / (‖H_i‖‖g_i‖)`` is reported.
+  ``G_i`` are searched by projection, from the first 1,000 samples and then (when they give
+  no root confirmed at 40 digits) from all of them; ``‖G_i‖ / (‖H_i‖‖g_i‖)`` is reported.
 """
 
 from __future__ import annotations
@@ -372,30 +373,21 @@ class SlidingRegularity(SlidingManifold):
         Gn = sp.sqrt(sum((e**2 for e in t.G), sp.Integer(0)))
         Hg = sp.sqrt(sum((e**2 for e in t.H), sp.Integer(0))) * sp.sqrt(
             sum((e**2 for e in t.g), sp.Integer(0)))
+        cons = list(t.G)
+        if any(model.numeric(c).free_symbols & set(model.state_symbols) for c in cons):
+            # a confirmed zero settles (15) as undefined: the first PROBE starts are tried
+            # first, the whole sample only when they confirm none
+            for starts in ([base[: self.PROBE]] if base.batch > self.PROBE else []) + [base]:
+                hit = self._confirmed_zero(starts, Gn, Hg, cons, settings)
+                if hit is not None:
+                    return hit
+        elif all(sp.simplify(model.numeric(c)) == 0 for c in cons):
+            return self._result("falsified", base.batch, 0.0, "G_i ≡ 0: (15) is undefined everywhere",
+                                {"violation": True})
         ev = compile_quantities({"G": Gn, "Hg": Hg}, model.values, model.features.symbols())
         out = ev(evaluate_features(model, base, ev.features))
         with np.errstate(all="ignore"):
             ratio = np.broadcast_to(out["G"], (base.batch,)) / np.broadcast_to(out["Hg"], (base.batch,))
-        cons = list(t.G)
-        if any(model.numeric(c).free_symbols & set(model.state_symbols) for c in cons):
-            p = project(model, Constraint.build(model, cons), base, max_iter=self.PROJECTION_STEPS)
-            cand = np.nonzero(p.converged & self.in_S(p.history))[0]
-            for idx in cand[:5]:
-                r = reevaluate(model, Gn, Hg, p.history[int(idx)], settings, constraint=cons,
-                               variables=self._vars(sum(cons, sp.Integer(0))))
-                if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25 * (1 + abs(r.scale)):
-                    hist = r.history
-                    ce = history_counterexample(model, hist, 0.0, -abs(r.hp_margin), r.features,
-                                                {"G_norm": r.hp_margin, "H_norm_g_norm": r.scale,
-                                                 "detail": r.detail}, per_piece=GRID)
-                    return self._result(
-                        "falsified", base.batch, 0.0,
-                        f"G_i = 0 at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
-                        f"(Newton at 40 digits, ‖G‖ = {r.hp_margin:.1e}, ‖H‖‖g‖ = {r.scale:.3g}): "
-                        "the sliding-mode law (15) is undefined there", {"violation": True}, ce)
-        elif all(sp.simplify(model.numeric(c)) == 0 for c in cons):
-            return self._result("falsified", base.batch, 0.0, "G_i ≡ 0: (15) is undefined everywhere",
-                                {"violation": True})
         Gv = np.broadcast_to(out["G"], (base.batch,))
         # ‖G‖ = +inf (a reciprocal barrier at ∂S) is ≠ 0: regular there.
         ratio = np.where(np.isposinf(Gv), np.inf, ratio)
@@ -408,6 +400,28 @@ class SlidingRegularity(SlidingManifold):
         return self._result(status, base.batch, worst,
                             f"no root of G_i found in S from {base.batch} starts; min ‖G‖/(‖H‖‖g‖) "
                             f"= {worst:.3g}" + ("" if status == "passed" else " (nearly singular)"))
+
+    def _confirmed_zero(self, starts: History, Gn: sp.Expr, Hg: sp.Expr, cons: list[sp.Expr],
+                        settings: CheckSettings) -> ConditionResult | None:
+        """``starts`` projected onto ``{G_i = 0}``; the first converged roots in S refined by
+        Newton at 40 digits: falsified at one that survives, else None."""
+        model = self.model
+        p = project(model, Constraint.build(model, cons), starts, max_iter=self.PROJECTION_STEPS)
+        cand = np.nonzero(p.converged & self.in_S(p.history))[0]
+        for idx in cand[:5]:
+            r = reevaluate(model, Gn, Hg, p.history[int(idx)], settings, constraint=cons,
+                           variables=self._vars(sum(cons, sp.Integer(0))))
+            if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25 * (1 + abs(r.scale)):
+                hist = r.history
+                ce = history_counterexample(model, hist, 0.0, -abs(r.hp_margin), r.features,
+                                            {"G_norm": r.hp_margin, "H_norm_g_norm": r.scale,
+                                             "detail": r.detail}, per_piece=GRID)
+                return self._result(
+                    "falsified", starts.batch, 0.0,
+                    f"G_i = 0 at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
+                    f"(Newton at 40 digits, ‖G‖ = {r.hp_margin:.1e}, ‖H‖‖g‖ = {r.scale:.3g}): "
+                    "the sliding-mode law (15) is undefined there", {"violation": True}, ce)
+        return None
 
 
 def _min(a: np.ndarray) -> float | None:
