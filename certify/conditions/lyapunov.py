@@ -318,9 +318,24 @@ class DecreaseCondition(_LyapunovCondition):
                 self._search_used = "lyapunov.local_search (projection after every step)"
             best, bval = falsify(objective, starts, engine, iterations=settings.search_iterations, rng=rng)
             bm, bs, _ = self.evaluate(best, settings.nodes)
-            for k in np.argsort(bval):
-                if np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]:
-                    cands.append(_Candidate(best[int(k)], float(bm[k])))
+            local = [_Candidate(best[int(k)], float(bm[k])) for k in np.argsort(bval)
+                     if np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]]
+            # a local-search violation that re-evaluates settles it as a sampled one does:
+            # the feature-space search could only find a worse one (the message says it did not run)
+            first = sorted([c for c in cands if id(c) not in tried] + local, key=lambda c: c.margin)[:6]
+            tried.update(id(c) for c in first)
+            hit, more = confirm_first(first, lambda c: self._attempt(c, settings))
+            early_unconfirmed += more
+            if hit is not None:
+                c, re, cex = hit
+                n_valid = int(valid.sum())
+                fin = valid & np.isfinite(m)
+                worst = min(c.margin, float(m[fin].min())) if fin.any() else c.margin
+                return self._falsified(re, cex, n_valid, worst,
+                                       " (found by the local search; the feature-space search did not run)",
+                                       {"domain": self.domain, "samples": n_valid, "search_starts": searched,
+                                        "feature_space": "not run: a local-search violation re-evaluated"})
+            cands += local
             cands += self._feature_space(settings)
             cands.sort(key=lambda c: c.margin)
         samples = int(valid.sum())
