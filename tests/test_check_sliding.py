@@ -196,3 +196,47 @@ def test_regularity_zero_the_first_starts_miss_is_found_by_all(monkeypatch):
     r = sliding.SlidingRegularity(model, "s1").check(FAST)
     assert calls[0] == 50 and calls[1] > 50
     assert r.status == "falsified" and r == plain
+
+
+def _one_state(U: str, V1: str = "x**2"):
+    from certify.model.system import (
+        BarrierSpec,
+        LyapunovSpec,
+        ModelSpec,
+        SlidingSpec,
+        SubsystemSpec,
+        build_model,
+    )
+
+    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["1"]],
+                                              region=[[-2, 2]], initial=["0.5"])],
+                     lyapunov=[LyapunovSpec("s1", V1)],
+                     barriers=[BarrierSpec("w", "s1", "1 - x", "1/(1 - x)")],
+                     sliding=[SlidingSpec("s1", U)])
+    return build_model(spec)
+
+
+def test_a_prover_that_cannot_run_leaves_the_plain_check(monkeypatch):
+    # real_root has no arb enclosure: the prover raises; the check must not (review finding)
+    from certify.conditions.sliding import SlidingManifold
+
+    model = _one_state("V", V1="real_root(x, 3)**2 + 1")
+    monkeypatch.setattr(SlidingManifold, "PROBE", 10**9)
+    plain = SlidingManifold(model, "s1").check(FAST)
+    monkeypatch.setattr(SlidingManifold, "PROBE", 100)
+    assert SlidingManifold(model, "s1").check(FAST) == plain and plain.status == "passed"
+
+
+def test_a_proof_on_the_boundary_only_still_says_whether_the_set_is_empty(monkeypatch):
+    # U = x² + 0.05/(1 − x) − 0.01 > 0.039 on S: the cover proves U ≠ 0 on ∂S (the constant
+    # defeats the termwise form), which is (17) — but Theorem 3 is vacuous, and the report's
+    # note needs the sample's word on {U = 0} ∩ S
+    from certify.conditions.sliding import SlidingManifold
+    from certify.report.findings import facts, finding
+
+    model = _one_state("V + 0.05*w - 0.01")
+    monkeypatch.setattr(SlidingManifold, "PROBE", 100)
+    r = SlidingManifold(model, "s1").check(FAST)
+    assert r.status == "proved" and r.evidence["proof"]["method"] == "interval_nonvanishing"
+    assert "≠ 0 on ∂S ∩ region" in r.message and "appears empty" in r.message
+    assert finding(facts(r, model)).key == "manifold.vacuous"

@@ -53,7 +53,7 @@ from certify.conditions.base import (
     history_counterexample,
     relative_violation,
 )
-from certify.conditions.inprocess import InProcessProof, proof_evidence, reverified
+from certify.conditions.inprocess import InProcessProof, attempt, proof_evidence
 from certify.conditions.reeval import reevaluate_on_set
 from certify.conditions.rules import class_k_defect, is_zero
 from certify.conditions.verdict import (
@@ -518,7 +518,7 @@ class BarrierDecrease(_BarrierCondition):
         # the provers load flint: only when sampling found the set empty
         from certify.prove.emptiness import prove_barrier_decrease
 
-        proof = reverified(self.model, prove_barrier_decrease(self.model, self.subject))
+        proof = attempt(self.model, lambda: prove_barrier_decrease(self.model, self.subject))
         cover = {}
         if proof.proved:
             st = proof.claim.certificate["cover"]["stats"] if proof.claim.certificate else {}
@@ -532,9 +532,10 @@ class BarrierDecrease(_BarrierCondition):
         proof, cover = emptiness.proof, emptiness.cover
         claim, why = proof.claim, proof.why
         if not proof.proved:
-            ev = {**res.evidence, "emptiness_proof": {"verdict": "not_proved", "reason": claim.reason}}
+            reason = claim.reason if claim is not None else why
+            ev = {**res.evidence, "emptiness_proof": {"verdict": "not_proved", "reason": reason}}
             return replace(res, evidence=ev, message=res.message + "; the exact emptiness argument "
-                           f"did not succeed: {claim.reason}")
+                           f"did not succeed: {reason}")
         if not proof.reverified:
             ev = {**res.evidence, "emptiness_proof": {"verdict": "proved", "reverified": False,
                                                       "verify": why, **cover}}

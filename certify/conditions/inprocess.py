@@ -11,13 +11,14 @@ after what a proof file would hold — its JSON, read back — passes the per-cl
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from certify.errors import CertifyError
 from certify.model.system import Model
 
-__all__ = ["InProcessProof", "proof_evidence", "reverified"]
+__all__ = ["InProcessProof", "attempt", "proof_evidence", "reverified"]
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,16 @@ class InProcessProof:
     def holds(self) -> bool:
         """Proved and re-verified: the only outcome that may settle a condition."""
         return self.proved and self.reverified
+
+
+def attempt(model: Model, prover: Callable[[], Any]) -> InProcessProof:
+    """``prover()``'s claim, re-verified (:func:`reverified`); a prover that cannot handle the
+    model (an expression it cannot enclose, say) has proved nothing, and the check goes on."""
+    try:
+        claim = prover()
+    except CertifyError as exc:
+        return InProcessProof(None, False, False, f"the prover could not run: {exc}")
+    return reverified(model, claim)
 
 
 def reverified(model: Model, claim: Any) -> InProcessProof:

@@ -37,7 +37,7 @@ from certify.conditions.barrier import (
     interior_samples,
 )
 from certify.conditions.base import CheckSettings, Condition, ConditionResult, history_counterexample
-from certify.conditions.inprocess import InProcessProof, proof_evidence, reverified
+from certify.conditions.inprocess import InProcessProof, attempt, proof_evidence
 from certify.conditions.reeval import reevaluate
 from certify.model.features import (
     THETA,
@@ -294,7 +294,7 @@ class SlidingManifold(_SlidingCondition):
             if not (p.converged & self.in_S(p.history)).any():
                 proof = self._nonvanishing()
                 if proof.holds:
-                    return self._proved(proof, base.batch)
+                    return self._proved(proof, base)
         p = project(model, Constraint.build(model, [U]), base, max_iter=self.PROJECTION_STEPS)
         roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
         roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
@@ -338,20 +338,35 @@ class SlidingManifold(_SlidingCondition):
         # the provers load flint: only when the probe found no root
         from certify.prove.sliding import prove_sliding
 
-        (claim,) = prove_sliding(self.model, self.subject, [self.kind])
-        return reverified(self.model, claim)
+        return attempt(self.model, lambda: prove_sliding(self.model, self.subject, [self.kind])[0])
 
-    def _proved(self, proof: InProcessProof, drawn: int) -> ConditionResult:
-        claim = proof.claim
-        return self._result("proved", self.PROBE, None, (
+    def _proved(self, proof: InProcessProof, base: History) -> ConditionResult:
+        claim, drawn = proof.claim, base.batch
+        sampling = (f"the first {self.PROBE} of the {drawn} histories of S were projected onto {{U = 0}} "
+                    f"(≤ {self.PROJECTION_STEPS} Gauss–Newton steps each) and none reached it in S; the rest "
+                    "were not projected, since the exact argument settles (17)")
+        projection = {"histories_projected": self.PROBE, "reached_set": 0,
+                      "steps_each": self.PROJECTION_STEPS, "drawn_not_projected": drawn - self.PROBE}
+        if "holds vacuously" not in claim.statement:
+            # the proof shows U ≠ 0 on ∂S only: whether {U = 0} ∩ S is empty (Theorem 3 then
+            # holds only vacuously, a finding of the report) is still the sample's to say
+            sampling, projection = self._roots_text(base), None
+        return self._result("proved", self.PROBE if projection else drawn, None, (
             f"proved: {claim.statement} — {claim.method} ({claim.reason}), re-verified in this run by "
-            f"certify verify's check ({proof.why}); sampling: the first {self.PROBE} of the {drawn} "
-            f"histories of S were projected onto {{U = 0}} (≤ {self.PROJECTION_STEPS} Gauss–Newton "
-            "steps each) and none reached it in S; the rest were not projected, since the exact "
-            "argument settles (17)"),
-            {"proof": proof_evidence(proof),
-             "projection": {"histories_projected": self.PROBE, "reached_set": 0,
-                            "steps_each": self.PROJECTION_STEPS, "drawn_not_projected": drawn - self.PROBE}})
+            f"certify verify's check ({proof.why}); sampling: {sampling}"),
+            {"proof": proof_evidence(proof), **({"projection": projection} if projection else {})})
+
+    def _roots_text(self, base: History) -> str:
+        """What projecting every start onto ``{U = 0}`` finds in S, in words."""
+        p = project(self.model, Constraint.build(self.model, [self.terms.U]), base,
+                    max_iter=self.PROJECTION_STEPS)
+        roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
+        roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
+        if not roots.batch:
+            return (f"no root of U found in S from {base.batch} starts (≤ {self.PROJECTION_STEPS} "
+                    "Gauss–Newton steps each): the set {U = 0} ∩ S appears empty, (17) holds vacuously on "
+                    "this evidence")
+        return f"{roots.batch} roots of U found in S; min_j h_j there = {self.h_values(roots).min():.6g}"
 
     def _vars(self, expr: sp.Expr) -> tuple[sp.Symbol, ...]:
         used = self.model.numeric(expr).free_symbols

@@ -133,8 +133,8 @@ class NonvanishingTarget:
                     "denominator vanishes |G| is not finite, hence not 0; so (15) is defined")
         if self.kind == "sliding.manifold":
             if self.on_boundary:
-                return (f"U_{i} ≠ 0 on ∂S: {core} where min_k h_k = 0 (⊇ ∂S), so {{U_{i} = 0}} ∩ S "
-                        "⊂ Int(S), eq. (17)")
+                return (f"U_{i} ≠ 0 on ∂S ∩ region: {core} where min_k h_k = 0 (⊇ ∂S), so "
+                        f"{{U_{i} = 0}} ∩ S ∩ region ⊂ Int(S), eq. (17) on the region")
             return (f"U_{i} ≠ 0 on S ∩ region: {core} where min_k h_k >= 0 (⊇ S), so "
                     f"{{U_{i} = 0}} ∩ S is empty and (17) holds vacuously")
         return (f"|U_{i}| → ∞ at every point of ∂S: {core} where min_k h_k = 0 (⊇ ∂S), and every "
