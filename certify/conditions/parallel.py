@@ -6,10 +6,13 @@ stream ``settings.rng(condition.id)``, and the samples several conditions share 
 checking them in any order, in any process, gives the same results — ``--jobs`` changes the
 wall time only (tests/test_parallel.py compares the documents).
 
-Workers are *spawned* (not forked: the parent may run a progress-bar thread, and forking a
-threaded process can deadlock), receive the model by pickle (sympy expressions pickle; the
-compiled caches are dropped), and build only the conditions they are sent, each once (the
-generated code is shared through :mod:`certify.numeric.codecache`).  The parent knows the
+Workers are *forked* when the parent runs no other thread (the progress bar has none): they
+start at once with the parent's imports and its model, caches included — spawning them cost
+each worker ≈ 2 s of imports and the model's derivation again.  With another thread alive (a
+library caller's, say) forking could deadlock, so they are *spawned* and receive the model by
+pickle (sympy expressions pickle; the compiled caches are dropped).  Either way a worker
+builds only the conditions it is sent, each once (the generated code is shared through
+:mod:`certify.numeric.codecache`).  The parent knows the
 condition ids without building anything (:func:`~certify.conditions.groups.condition_factories`)
 and does not build the conditions at all unless it needs them (``--prove`` merges proofs into
 them).
@@ -20,6 +23,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -62,10 +66,18 @@ def auto_jobs(model: Model) -> int:
     return 1 if n < MIN_CONDITIONS_FOR_AUTO else max(1, min(cores, n))
 
 
-def _init(blob: bytes, settings: CheckSettings) -> None:
-    _WORKER["model"] = pickle.loads(blob)
+def _init(blob: bytes | None, settings: CheckSettings) -> None:
+    if blob is not None:  # spawned; a forked worker has the parent's model already
+        _WORKER["model"] = pickle.loads(blob)
     _WORKER["settings"] = settings
     _WORKER["builds"] = None
+
+
+def _start_method() -> str:
+    """``fork`` from a process without other threads (module docstring), else ``spawn``."""
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
 
 
 def _condition(k: int) -> Condition:
@@ -98,8 +110,11 @@ def check_in_workers(
     if jobs < 2:
         raise UsageError(f"jobs={jobs!r}: worker processes need jobs ≥ 2")
     ids = [i for i, _ in condition_factories(model)]
-    blob = pickle.dumps(model)
-    ctx = multiprocessing.get_context("spawn")
+    method = _start_method()
+    blob = None if method == "fork" else pickle.dumps(model)
+    ctx = multiprocessing.get_context(method)
+    _WORKER.clear()
+    _WORKER["model"] = model  # what a forked worker inherits
     results: list[ConditionResult | None] = [None] * len(ids)
     hists: list[tuple[np.ndarray | None, str] | None] = [None] * len(ids)
     order = sorted(range(len(ids)), key=lambda k: -_COST.get(ids[k].split("[", 1)[0], 1))
@@ -121,4 +136,6 @@ def check_in_workers(
         raise RuntimeError(
             f"a worker process of `--jobs {jobs}` died (out of memory or killed): {exc}; "
             "run with --jobs 1 to check in this process") from exc
+    finally:
+        _WORKER.clear()
     return [r for r in results if r is not None], hists

@@ -66,7 +66,9 @@ class Reporter:
         if self.tty:
             cols = (TextColumn("{task.description}"), BarColumn(),
                     TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(), TimeRemainingColumn())
-            self.bar = Progress(*cols, console=Console(file=self.stream), transient=True)
+            # no refresh thread: the bar is redrawn at each report, and `--jobs` may fork
+            # workers only from a process without threads (certify.conditions.parallel)
+            self.bar = Progress(*cols, console=Console(file=self.stream), transient=True, auto_refresh=False)
             self.bar.__enter__()
             self.task = self.bar.add_task("checking", total=None)
         return self
@@ -86,7 +88,7 @@ class Reporter:
         self.state = (text or "finishing", int(done), int(total))
         if self.bar is not None:
             desc = escape(f"checking {text}") if text else "done"
-            self.bar.update(self.task, total=total, completed=done, description=desc)
+            self.bar.update(self.task, total=total, completed=done, description=desc, refresh=True)
         elif now - self.last >= self.every:
             self.line()
 
