@@ -37,6 +37,7 @@ in ``Int(S)``.  :func:`check_certified_zero` recomputes all of it; no float deci
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 from collections.abc import Sequence
@@ -154,6 +155,21 @@ def _xi_inside(model) -> bool:
     return all(constant_sign(model.numeric(b.h).xreplace(vals)) == 1 for b in model.barriers)
 
 
+def _per_model(fn):
+    """``fn(model, *key)`` derived once per model: models are immutable, so the prover and the
+    in-process re-check of ``certify check`` share one derivation (``certify verify`` derives its
+    own from the stored model text)."""
+    @functools.wraps(fn)
+    def cached(model, *key):
+        memo = model.__dict__.setdefault("_sliding_targets", {})
+        k = (fn.__name__, *key)
+        if k not in memo:
+            memo[k] = fn(model, *key)
+        return memo[k]
+    return cached
+
+
+@_per_model
 def nonvanishing_target(model, kind: str, subsystem: str) -> NonvanishingTarget | str:
     """The cover target of ``kind[subsystem]`` (module docstring), or why it is not attempted."""
     terms = model.derived.sliding.get(subsystem)
@@ -297,6 +313,18 @@ class TermwiseTarget:
                 "vacuously")
 
 
+def _times_power(t: sp.Expr, h: sp.Expr, m: int) -> sp.Expr:
+    """``t·h^m``, simplified: exactly the other factors when ``t`` is written ``c·h^(−m)``
+    (the usual ``κ/h``; sympy builds the product that way), else by ``cancel``."""
+    c, factors = t.as_coeff_mul()
+    if sp.Pow(h, -m) in factors:
+        rest = list(factors)
+        rest.remove(sp.Pow(h, -m))
+        return sp.Mul(c, *rest)
+    return sp.cancel(sp.together(t * h**m))
+
+
+@_per_model
 def termwise_target(model, subsystem: str) -> TermwiseTarget | str:
     """The termwise target of ``sliding.manifold[subsystem]``, or why it does not apply."""
     terms = model.derived.sliding.get(subsystem)
@@ -310,7 +338,7 @@ def termwise_target(model, subsystem: str) -> TermwiseTarget | str:
             if not (h.free_symbols and h.free_symbols <= t.free_symbols):
                 continue
             for m in range(1, 5):
-                c = sp.cancel(sp.together(t * h**m))
+                c = _times_power(t, h, m)
                 if not c.free_symbols and constant_sign(c) == 1:
                     hit = (t, name, m)
                     break
