@@ -59,19 +59,32 @@ def initial_history(model: Model, perturb: np.ndarray | None = None) -> Callable
     ``perturb`` (B, n) adds a constant offset per history (Monte-Carlo batches).
     """
     exprs = [sp.sympify(e) for sub in model.subsystems for e in sub.initial]
-    # one compiled function per distinct expression (a family's ξ is a handful of them)
-    distinct: dict[sp.Expr, int] = {}
-    which = np.array([distinct.setdefault(e, len(distinct)) for e in exprs], dtype=np.intp)
-    fns = [sp.lambdify([THETA], e.evalf(17), modules="numpy") for e in distinct]
-    off = np.zeros((1, len(exprs))) if perturb is None else np.asarray(perturb, dtype=float)
+    return _InitialHistory(exprs, None if perturb is None else np.asarray(perturb, dtype=float))
 
-    def history(theta: np.ndarray) -> np.ndarray:
+
+class _InitialHistory:
+    """The callable of :func:`initial_history`; it pickles (a simulation's result travels from
+    a worker process of ``certify report`` with its trajectory's history), the compiled
+    functions are rebuilt after unpickling."""
+
+    def __init__(self, exprs: list[sp.Expr], perturb: np.ndarray | None):
+        # one compiled function per distinct expression (a family's ξ is a handful of them)
+        distinct: dict[sp.Expr, int] = {}
+        self.which = np.array([distinct.setdefault(e, len(distinct)) for e in exprs], dtype=np.intp)
+        self.distinct = list(distinct)
+        self.off = np.zeros((1, len(exprs))) if perturb is None else perturb
+        self._fns: list | None = None
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_fns"} | {"_fns": None}
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        if self._fns is None:
+            self._fns = [sp.lambdify([THETA], e.evalf(17), modules="numpy") for e in self.distinct]
         theta = np.asarray(theta, dtype=float)
         base = np.stack([np.broadcast_to(np.asarray(f(theta), dtype=float), theta.shape)
-                         for f in fns])[which]  # (n, K)
-        return base[None, :, :] + off[:, :, None]
-
-    return history
+                         for f in self._fns])[self.which]  # (n, K)
+        return base[None, :, :] + self.off[:, :, None]
 
 
 @dataclass(frozen=True)

@@ -162,7 +162,7 @@ def test_histograms_during_the_check_are_the_report_histograms(cache):
     model = load_model(ROOT / "tests" / "data" / "obstacle.toml")
     settings = CheckSettings(samples=400, seed=2)
     plain = check_model(model, settings)
-    fused, margins, notes = check_with_histograms(model, settings, 200)
+    fused, margins, notes, _ = check_with_histograms(model, settings, 200)
     assert json.dumps(fused.to_json()) == json.dumps(plain.to_json())
     again, notes2 = margin_samples(model, CheckSettings(samples=200, seed=2))
     assert notes == notes2 and margins.keys() == again.keys()

@@ -105,3 +105,40 @@ def test_robots_two_workers_identical(tmp_path):
               "--json", str(out)])
         outs.append(out.read_text())
     assert outs[0] == outs[1]
+
+
+def test_tasks_beside_the_conditions_give_the_in_process_results():
+    # the report's simulations run by the workers during the check: the same trajectories as
+    # in this process, and the same check document
+    from certify.conditions.registry import check_with_histograms
+    from certify.simulate import simulate
+
+    m = load_model(MODELS / "delay_margin.toml")
+    s = CheckSettings(samples=300, seed=2)
+    names = list(m.simulation.controllers)
+    tasks = [(simulate, (name,)) for name in names]
+    one = check_with_histograms(m, s, 50, tasks=tasks)
+    two = check_with_histograms(load_model(MODELS / "delay_margin.toml"), s, 50, jobs=2, tasks=tasks)
+    assert json.dumps(_doc(one[0]), sort_keys=True) == json.dumps(_doc(two[0]), sort_keys=True)
+    assert len(two[3]) == len(names) > 0
+    for (a, _), (b, wall) in zip(one[3], two[3]):
+        assert a.controller == b.controller and wall > 0
+        assert np.array_equal(a.trajectory.x, b.trajectory.x)
+        assert np.array_equal(a.trajectory.u, b.trajectory.u)
+        assert np.array_equal(a.trajectory.at([-0.25]), b.trajectory.at([-0.25]))  # the history pickled
+
+
+def test_workers_are_forked_only_without_other_threads():
+    import threading
+
+    import certify.conditions.parallel as par
+
+    assert par._start_method() == ("fork" if threading.active_count() == 1 else "spawn")
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert par._start_method() == "spawn"
+    finally:
+        stop.set()
+        t.join()

@@ -24,9 +24,11 @@ import multiprocessing
 import os
 import pickle
 import threading
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +44,9 @@ __all__ = ["auto_jobs", "check_in_workers"]
 MIN_CONDITIONS_FOR_AUTO = 12
 
 _WORKER: dict = {}
+
+#: ``(fn, args)``: ``fn(model, *args)`` run by a worker beside the conditions (:func:`check_in_workers`)
+Task = tuple[Callable[..., Any], tuple]
 
 #: rough relative cost of checking one condition of a kind (the robots, 2026-12): the pool is
 #: fed the dearest first, so that no long condition starts last while the other worker idles
@@ -94,19 +99,31 @@ def _check(k: int, histogram: int | None) -> tuple[ConditionResult, tuple[np.nda
     return res, hist
 
 
+def _task(fn: Callable[..., Any], args: tuple) -> tuple[Any, float]:
+    """``fn(model, *args)`` in this worker, and its wall seconds."""
+    t0 = time.perf_counter()
+    out = fn(_WORKER["model"], *args)
+    return out, time.perf_counter() - t0
+
+
 def check_in_workers(
     model: Model,
     settings: CheckSettings,
     jobs: int,
     progress: Callable[[str, int, int], None] | None = None,
     histogram: int | None = None,
-) -> tuple[list[ConditionResult], list[tuple[np.ndarray | None, str] | None]]:
-    """Every condition of ``model`` checked by ``jobs`` spawned processes, in registry order.
+    tasks: Sequence[Task] = (),
+) -> tuple[list[ConditionResult], list[tuple[np.ndarray | None, str] | None], list[tuple[Any, float]]]:
+    """Every condition of ``model`` checked by ``jobs`` worker processes, in registry order.
 
     Each condition is built (derived, compiled) only in the worker that checks it.
     ``histogram = n``: each worker also draws the report's ``n`` histogram margins of the
     condition it just checked (:func:`~certify.conditions.base.histogram_margins`), with the
-    condition it built; returned beside the results (``None`` entries without it)."""
+    condition it built; returned beside the results (``None`` entries without it).
+    ``tasks``: other work on the same model, ``fn(model, *args)`` (module-level ``fn``, picklable
+    result) — the report's simulations — fed to the pool first, so the workers' cores are
+    busy while the parent would otherwise run them alone after the check; returned third, as
+    ``(result, wall seconds)`` in the order given."""
     if jobs < 2:
         raise UsageError(f"jobs={jobs!r}: worker processes need jobs ≥ 2")
     ids = [i for i, _ in condition_factories(model)]
@@ -121,6 +138,7 @@ def check_in_workers(
     try:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init,
                                  initargs=(blob, settings)) as pool:
+            side = [pool.submit(_task, fn, args) for fn, args in tasks]
             pending = {pool.submit(_check, k, histogram): k for k in order}
             done_n = 0
             while pending:
@@ -132,10 +150,11 @@ def check_in_workers(
                     if progress is not None:
                         running = next(iter(sorted(pending.values())), None)
                         progress(ids[running] if running is not None else ids[k], done_n, len(ids))
+            extra = [fut.result() for fut in side]
     except BrokenProcessPool as exc:
         raise RuntimeError(
             f"a worker process of `--jobs {jobs}` died (out of memory or killed): {exc}; "
             "run with --jobs 1 to check in this process") from exc
     finally:
         _WORKER.clear()
-    return [r for r in results if r is not None], hists
+    return [r for r in results if r is not None], hists, extra

@@ -40,6 +40,7 @@ be read back from disk) and merges the claims into the results, DESIGN.md §2:
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -100,7 +101,7 @@ def check_model(
         raise ValueError("proof_out needs prove=True")
     if jobs < 1:
         raise ValueError(f"jobs={jobs!r} must be a positive integer")
-    results, _, conds = _check_all(model, settings, progress, jobs, None, keep=prove)
+    results, _, conds, _ = _check_all(model, settings, progress, jobs, None, keep=prove)
     if prove and not conds:
         conds = conditions_for(model)
     return _report(model, settings, progress, results, conds, prove, proof_out, overrides)
@@ -108,16 +109,20 @@ def check_model(
 
 def check_with_histograms(
     model: Model, settings: CheckSettings, n: int, *, jobs: int = 1, progress: ProgressFn | None = None,
-) -> tuple[CheckReport, dict[str, np.ndarray], dict[str, str]]:
+    tasks: Sequence[parallel.Task] = (),
+) -> tuple[CheckReport, dict[str, np.ndarray], dict[str, str], list[tuple[Any, float]]]:
     """:func:`check_model` (without proofs) and the report's margin histograms in one pass.
 
     Each condition's ``n`` histogram margins (:func:`~certify.conditions.base.histogram_margins`)
     are drawn right after its check, in the process that checked it and with the condition it
     built — not by building every condition a second time.  The report is the same as
-    :func:`check_model`'s; returns ``(report, margins per id, notes per id)``."""
+    :func:`check_model`'s.  ``tasks``, ``fn(model, *args)`` each (the report's simulations), run
+    beside the conditions (:func:`~certify.conditions.parallel.check_in_workers`; after them
+    with ``jobs = 1``).  Returns ``(report, margins per id, notes per id, [(task result, wall
+    seconds)])``."""
     if jobs < 1:
         raise ValueError(f"jobs={jobs!r} must be a positive integer")
-    results, hists, _ = _check_all(model, settings, progress, jobs, n)
+    results, hists, _, extra = _check_all(model, settings, progress, jobs, n, tasks=tasks)
     margins: dict[str, np.ndarray] = {}
     notes: dict[str, str] = {}
     for res, (m, why) in zip(results, hists):
@@ -125,20 +130,21 @@ def check_with_histograms(
             margins[res.id] = m
         else:
             notes[res.id] = why
-    return _report(model, settings, progress, results, [], False, None, None), margins, notes
+    return _report(model, settings, progress, results, [], False, None, None), margins, notes, extra
 
 
 def _check_all(model: Model, settings: CheckSettings, progress: ProgressFn | None, jobs: int,
-               histogram: int | None, keep: bool = False
-               ) -> tuple[list[ConditionResult], list, list[Condition]]:
-    """Every condition's result, histogram margins when ``histogram`` is a count, and (``keep``,
-    in-process only) the conditions built."""
+               histogram: int | None, keep: bool = False, tasks: Sequence[parallel.Task] = ()
+               ) -> tuple[list[ConditionResult], list, list[Condition], list[tuple[Any, float]]]:
+    """Every condition's result, histogram margins when ``histogram`` is a count, (``keep``,
+    in-process only) the conditions built, and the ``tasks``' results with their wall seconds."""
     if jobs >= 2:
-        if histogram is None:
-            results, hists = parallel.check_in_workers(model, settings, jobs, progress)
+        if histogram is None and not tasks:
+            results, hists, extra = parallel.check_in_workers(model, settings, jobs, progress)
         else:
-            results, hists = parallel.check_in_workers(model, settings, jobs, progress, histogram=histogram)
-        return results, hists, []
+            results, hists, extra = parallel.check_in_workers(model, settings, jobs, progress,
+                                                              histogram=histogram, tasks=tasks)
+        return results, hists, [], extra
     results: list[ConditionResult] = []
     hists: list = []
     kept: list[Condition] = []
@@ -151,7 +157,11 @@ def _check_all(model: Model, settings: CheckSettings, progress: ProgressFn | Non
         hists.append(None if histogram is None else histogram_margins(cond, settings, histogram))
         if keep:
             kept.append(cond)
-    return results, hists, kept
+    extra = []
+    for fn, args in tasks:
+        t0 = time.perf_counter()
+        extra.append((fn(model, *args), time.perf_counter() - t0))
+    return results, hists, kept, extra
 
 
 def _report(model: Model, settings: CheckSettings, progress: ProgressFn | None,

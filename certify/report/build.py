@@ -240,11 +240,20 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     fused: tuple[dict[str, np.ndarray], dict[str, str]] | None = None
     if check is None and histograms and not model.families and workers is None and scheduler is None:
         # the check certify check runs on a model without families (certify.check's choice),
-        # with each condition's histogram drawn where it was checked
-        check, *hist = check_with_histograms(model, settings, min(settings.samples, HISTOGRAM_SAMPLES),
-                                             jobs=jobs)
-        fused = (hist[0], hist[1])
-        timings["check + histograms"] = time.perf_counter() - t0
+        # with each condition's histogram drawn where it was checked and, with workers, the
+        # simulations run by them beside the conditions
+        beside = simulations is None and skipped is None and jobs >= 2
+        tasks = [(run_simulation, (name,)) for name in model.simulation.controllers] if beside else []
+        check, margins_, notes_, ran = check_with_histograms(
+            model, settings, min(settings.samples, HISTOGRAM_SAMPLES), jobs=jobs, tasks=tasks)
+        fused = (margins_, notes_)
+        if beside:
+            timings["check + histograms + simulations"] = time.perf_counter() - t0
+            simulations = [sim for sim, _ in ran]
+            for name, (_, wall) in zip(model.simulation.controllers, ran):
+                timings[f"simulation {name} (in a worker, during the check)"] = wall
+        else:
+            timings["check + histograms"] = time.perf_counter() - t0
     elif check is None:
         check = check_for_report(model, settings, jobs=jobs, workers=workers, scheduler=scheduler)
         timings["check"] = time.perf_counter() - t0
