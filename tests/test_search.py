@@ -126,3 +126,32 @@ def test_fuzz_finds_dscp_failure_with_limit_evidence():
     assert "ray_norm_r" in d.result.counterexample.extra
     dec = next(o for o in rep.outcomes if o.id == "mclf.decrease[s1]")
     assert dec.result is None  # (5) holds there (equality only at x = 0)
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_gradients_over_the_read_coordinates_only_give_the_same_search(hold):
+    # the robots' mclf.decrease[r1] reads 8 of 12 states' histories: the other coordinates'
+    # forward differences are exactly 0, so leaving them out must not change a bit of the result
+    from certify.conditions.base import CheckSettings, relative_margin
+    from certify.conditions.groups import condition_factories
+    from certify.search.optimize import HistoryParametrisation
+
+    m = load_model("models/robots.toml")
+    cond = dict(condition_factories(m))["mclf.decrease[r1]"]()
+    feats = list(cond.ev.features)
+    st = CheckSettings()
+
+    def objective(h):
+        mm, ss, _ = cond.evaluate(h)
+        return relative_margin(mm, ss, st)
+
+    starts = sample_histories(m, 2, np.random.default_rng(3))
+    kw = dict(iterations=8, hold_current=hold)
+    full = minimize_margin(m, objective, starts, rng=np.random.default_rng(4), **kw)
+    part = minimize_margin(m, objective, starts, rng=np.random.default_rng(4), features=feats, **kw)
+    assert np.array_equal(full[1], part[1])
+    assert np.array_equal(full[0].left, part[0].left) and np.array_equal(full[0].right, part[0].right)
+    lo, hi = (np.full(len(m.states), -1.0), np.full(len(m.states), 1.0))
+    par = HistoryParametrisation(starts.edges, len(m.states), (-0.5, 0.0), "constant", lo, hi, hold)
+    live = par.live(m, feats)
+    assert 0 < live.sum() < par.dim  # the thetas' pieces are not read

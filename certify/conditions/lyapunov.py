@@ -311,7 +311,8 @@ class DecreaseCondition(_LyapunovCondition):
             if cur_only:
                 # on {b_i = 0} with b_i a function of φ(0) only, holding φ(0) keeps the
                 # search on the set while the rest of the history moves
-                engine: Engine = Minimize(model, box, hold_current=self.constraint is not None)
+                engine: Engine = Minimize(model, box, hold_current=self.constraint is not None,
+                                          features=tuple(self.ev.features))
                 self._search_used = "certify.search.optimize.minimize_margin"
             else:
                 engine = Evolution(box, repair=repair)

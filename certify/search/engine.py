@@ -44,11 +44,13 @@ class Minimize:
     model: Model
     box: tuple[np.ndarray, np.ndarray] | None = None
     hold_current: bool = False
+    #: the feature symbols the objective reads, if known (``minimize_margin``'s ``features``)
+    features: tuple | None = None
 
     def run(self, objective: Callable[[History], np.ndarray], starts: History, iterations: int,
             rng: np.random.Generator | None) -> tuple[History, np.ndarray]:
         return minimize_margin(self.model, objective, starts, self.box, iterations=iterations, rng=rng,
-                               hold_current=self.hold_current)
+                               hold_current=self.hold_current, features=self.features)
 
 
 @dataclass(frozen=True)

@@ -25,15 +25,17 @@ Moving ``φ(0)`` onto a set ``{c = 0}`` (or ``c = target``) is
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize as so
+import sympy as sp
 
 from certify.errors import UsageError
+from certify.model.features import DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model
-from certify.numeric.history import History, region_box
+from certify.numeric.history import History, integral_spec, region_box
 
 __all__ = ["HistoryParametrisation", "minimize_margin"]
 
@@ -114,6 +116,39 @@ class HistoryParametrisation:
         return History(self.edges, left, right, points)
 
 
+    def live(self, model: Model, features: Sequence[sp.Symbol]) -> np.ndarray:
+        """``(dim,)`` mask of the coordinates that can change any of ``features`` (feature
+        symbols of ``model``): a point value at its instant, the pieces of a state a delayed value
+        falls back on, the pieces of the states an integral reads; over-approximated (a state's
+        pieces whole), never under."""
+        P, n, free = self.pieces, self.n, self.free_instants
+        per = P * (2 if self.shape == "linear" else 1)
+        mask = np.zeros(self.dim, dtype=bool)
+        col = {s: j for j, s in enumerate(model.state_symbols)}
+        by_name = {s: j for j, s in enumerate(model.states)}
+
+        def point(j: int, t: float) -> bool:
+            for k, u in enumerate(free):
+                if abs(u - t) <= 1e-12 * max(1.0, abs(t)):
+                    mask[n * per + k * n + j] = True
+                    return True
+            return self.hold_current and t == 0.0  # φ(0) is held: nothing in z moves it
+
+        for sym in features:
+            f = model.features.feature(sym)
+            if isinstance(f, StateFeature | DelayFeature):
+                j = by_name[f.state]
+                if not point(j, 0.0 if isinstance(f, StateFeature) else -float(f.tau)):
+                    mask[j * per:(j + 1) * per] = True
+            elif isinstance(f, IntegralFeature | DoubleIntegralFeature):
+                for s in sp.sympify(integral_spec(f)[0]).free_symbols:
+                    if s in col:
+                        mask[col[s] * per:(col[s] + 1) * per] = True
+            else:
+                mask[:] = True
+        return mask
+
+
 def _safe(m: np.ndarray) -> np.ndarray:
     """Non-finite margins (undefined, outside the domain) are never a descent target."""
     m = np.asarray(m, dtype=float)
@@ -131,6 +166,7 @@ def minimize_margin(
     shape: str = "constant",
     hold_current: bool = False,
     method: str = "auto",
+    features: Sequence[sp.Symbol] | None = None,
 ) -> tuple[History, np.ndarray]:
     """Minimise ``margin_fn`` locally from each history in ``starts``.
 
@@ -162,6 +198,10 @@ def minimize_margin(
     method:
         ``"L-BFGS-B"`` (forward-difference gradients in one batched call),
         ``"Nelder-Mead"`` (bounded), or ``"auto"``: Nelder–Mead for ``dim ≤ 6``.
+    features:
+        The feature symbols ``margin_fn`` reads, if known: a coordinate none of them depends
+        on (:meth:`HistoryParametrisation.live`) has a forward difference of exactly 0, so it
+        is not evaluated (a robot's margin reads two of the robots' twelve states' pieces).
 
     Returns
     -------
@@ -187,6 +227,7 @@ def minimize_margin(
     held_all = starts.value_at(0.0)
     start_m = np.asarray(margin_fn(starts), dtype=float)
     meth = method if method != "auto" else ("Nelder-Mead" if par.dim <= 6 else "L-BFGS-B")
+    live = np.flatnonzero(par.live(model, features)) if features is not None else np.arange(par.dim)
     out_z = Z0.copy()
     out_m = np.full(starts.batch, np.nan)
     for s in range(starts.batch):
@@ -196,15 +237,17 @@ def minimize_margin(
             return float(_safe(margin_fn(par.decode(z[None], held)))[0])
 
         def fgrad(z: np.ndarray, held=held) -> tuple[float, np.ndarray]:
-            # Forward differences, stepping away from the nearer bound, in one batch.
-            h = np.where(z + step <= bhi, step, -step)
-            Z = np.repeat(z[None], par.dim + 1, axis=0)
-            Z[np.arange(1, par.dim + 1), np.arange(par.dim)] += h
-            m = _safe(margin_fn(par.decode(Z, np.repeat(held, par.dim + 1, axis=0))))
+            # Forward differences, stepping away from the nearer bound, in one batch (the
+            # coordinates the margin reads; the others' differences are 0).
+            h = np.where(z + step <= bhi, step, -step)[live]
+            Z = np.repeat(z[None], live.size + 1, axis=0)
+            Z[np.arange(1, live.size + 1), live] += h
+            m = _safe(margin_fn(par.decode(Z, np.repeat(held, live.size + 1, axis=0))))
             f0 = m[0]
+            g = np.zeros(par.dim)
             if not np.isfinite(f0):
-                return 1e300, np.zeros(par.dim)
-            g = np.where(np.isfinite(m[1:]), (m[1:] - f0) / h, 0.0)
+                return 1e300, g
+            g[live] = np.where(np.isfinite(m[1:]), (m[1:] - f0) / h, 0.0)
             return float(f0), g
 
         z0 = Z0[s].copy()
