@@ -1,16 +1,20 @@
 """The main job's wall times: ``certify check models/robots.toml`` and ``certify report``, baseline
-against the current checkout, in one run, and the documents compared byte for byte.
+against the current checkout, in one run, and the documents compared.
 
 Wall and CPU seconds (the process and its worker processes) are printed: on a shared machine
 the CPU figure moves less with the load.  Each command runs in a fresh process from each
-checkout, in turns (baseline, current with an
-empty code cache, current again with the cache it just filled), so the load of a shared machine
-falls on all alike.  ``certify report`` prints its stage times (check, simulations, histograms,
-findings, rendering) on stderr; they are parsed and printed per run.  The documents must be
-byte-identical to the baseline's except timing: the ``certify check --json`` document (without
-its ``timing`` key), and the report's ``result.json`` (without ``wall_s``), ``index.html`` and
-``summary.md`` (with the simulations' wall-time cells blanked).  A difference is printed and the
-script exits with status 1.
+checkout, in turns (baseline, current with an empty code cache, current again with the cache it
+just filled, and current with ``--jobs 1``: no worker processes, the slower path), so the load of
+a shared machine falls on all alike.  ``certify report`` prints its stage times on stderr; they
+are parsed and printed per run.
+
+The current checkout's documents must be byte-identical to each other except timing — fast
+paths (workers, the code cache, the simulations run beside the check) against the slower ones:
+the ``certify check --json`` document (without its ``timing`` key), and the report's
+``result.json`` (without ``wall_s``), ``index.html`` and ``summary.md`` (with the simulations'
+wall-time cells blanked).  Against the baseline only the verdicts must agree (a faster check may
+word its evidence differently: a proof instead of a projection); the conditions whose documents
+differ are counted.  A failure is printed and the script exits with status 1.
 
 Run: python benchmarks/main_job.py [--baseline PATH | --baseline-rev REV] [--skip-report]
 (default: a temporary worktree of the revision below).
@@ -30,8 +34,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: main before the code cache and the fused check + histograms
-DEFAULT_BASELINE = "5138f5f"
+#: main at the start of the session that put proofs before projections and forked the workers
+DEFAULT_BASELINE = "d5b5d51"
 MODEL = "models/robots.toml"
 
 
@@ -87,6 +91,33 @@ def _report_docs(out: Path) -> dict[str, str]:
             "index.html": html, "summary.md": md}
 
 
+def _verdicts(doc: dict) -> dict[str, str]:
+    return {c["id"]: c["status"] for c in doc["conditions"]}
+
+
+def _compare_checks(docs: dict[str, str]) -> bool:
+    """The current paths byte for byte against each other; the baseline by verdicts (module
+    docstring).  Prints what it finds; False on a failure."""
+    ok = True
+    ref = docs["current, --jobs 1"]
+    for name, text in docs.items():
+        if name != "baseline" and text != ref:
+            ok = False
+            print(f"DIFFERENT check document: {name} (against the current --jobs 1 document)")
+    if ok:
+        print("current check documents byte-identical on every path (timing dropped)")
+    base = {c["id"]: c for c in json.loads(docs["baseline"])["conditions"]}
+    cur = {c["id"]: c for c in json.loads(ref)["conditions"]}
+    if {k: c["status"] for k, c in base.items()} != {k: c["status"] for k, c in cur.items()}:
+        ok = False
+        print("DIFFERENT verdicts: baseline against current")
+    else:
+        n = sum(json.dumps(base[k], sort_keys=True) != json.dumps(cur[k], sort_keys=True) for k in cur)
+        print(f"baseline: every verdict the same; {n} of {len(cur)} condition documents word their "
+              "evidence differently")
+    return ok
+
+
 def _load() -> str:
     try:
         return " ".join(f"{v:.2f}" for v in os.getloadavg())
@@ -110,40 +141,41 @@ def main() -> None:
                             args.baseline_rev], check=True, capture_output=True)
         try:
             c1 = {"CERTIFY_CACHE_DIR": str(tmp / "c1")}
-            runs = [("baseline", base, {}), ("current, empty cache", ROOT, c1),
-                    ("current, warm cache", ROOT, c1)]
+            runs = [("baseline", base, {}, []), ("current, empty cache", ROOT, c1, []),
+                    ("current, warm cache", ROOT, c1, []), ("current, --jobs 1", ROOT, c1, ["--jobs", "1"])]
             print(f"# certify check {MODEL} (default --jobs auto); load average at start {_load()}")
             docs = {}
-            for k, (name, co, env) in enumerate(runs):
+            for k, (name, co, env, extra) in enumerate(runs):
                 out = tmp / f"check{k}.json"
-                wall, cpu, _ = _run(co, ["check", MODEL, "--json", str(out)], env)
+                wall, cpu, _ = _run(co, ["check", MODEL, "--json", str(out), *extra], env)
                 docs[name] = _check_doc(out)
                 print(f"{name:22s} check  {wall:7.1f} s wall, {cpu:7.1f} s CPU   (load {_load()})",
                       flush=True)
-            for name in docs:
-                if docs[name] != docs["baseline"]:
-                    ok = False
-                    print(f"DIFFERENT check document: {name}")
-            if ok:
-                print("check documents byte-identical (timing dropped)")
+            ok &= _compare_checks(docs)
             if not args.skip_report:
-                runs[1] = ("current, empty cache", ROOT, {"CERTIFY_CACHE_DIR": str(tmp / "c2")})
-                runs[2] = ("current, warm cache", ROOT, {"CERTIFY_CACHE_DIR": str(tmp / "c2")})
+                c2 = {"CERTIFY_CACHE_DIR": str(tmp / "c2")}
+                runs = [(n, co, c2 if co == ROOT else env, extra) for n, co, env, extra in runs]
                 print(f"# certify report (the robots shipped in the package); load average {_load()}")
                 pages = {}
-                for k, (name, co, env) in enumerate(runs):
+                for k, (name, co, env, extra) in enumerate(runs):
                     out = tmp / f"report{k}"
-                    wall, cpu, err = _run(co, ["report", "--out", str(out)], env)
+                    wall, cpu, err = _run(co, ["report", "--out", str(out), *extra], env)
                     pages[name] = _report_docs(out)
                     print(f"{name:22s} report {wall:7.1f} s wall, {cpu:7.1f} s CPU   "
                           f"stages: {_stages(err)}   (load {_load()})", flush=True)
+                ref = pages["current, --jobs 1"]
+                same = True
                 for name, files in pages.items():
                     for f, text in files.items():
-                        if text != pages["baseline"][f]:
-                            ok = False
-                            print(f"DIFFERENT report {f}: {name}")
-                if ok:
-                    print("report documents byte-identical (wall times blanked)")
+                        if name != "baseline" and text != ref[f]:
+                            same = ok = False
+                            print(f"DIFFERENT report {f}: {name} (against the current --jobs 1 report)")
+                if same:
+                    print("current report documents byte-identical on every path (wall times blanked)")
+                verdicts = [_verdicts(json.loads(p["result.json"])) for p in (pages["baseline"], ref)]
+                if verdicts[0] != verdicts[1]:
+                    ok = False
+                    print("DIFFERENT verdicts in the report: baseline against current")
         finally:
             if made:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)],

@@ -64,7 +64,7 @@ def _writers_outside_the_helper() -> list[str]:
     """``json.dump``/``json.dumps`` calls in certify/ whose result is written somewhere."""
     # in-memory uses: canonical forms for comparison and hashing, a parse-back of what a file
     # would hold, and text inside an HTML page
-    allowed = {("conditions/barrier.py", "dumps"), ("conditions/registry.py", "dumps"),
+    allowed = {("conditions/inprocess.py", "dumps"), ("conditions/registry.py", "dumps"),
                ("prove/certificate.py", "dumps"), ("prove/emptiness.py", "dumps"),
                ("report/html.py", "dumps"), ("prove/interval.py", "dumps"),
                ("prove/proof_file.py", "dumps")}  # a placeholder string only, see dumps_proof
