@@ -21,12 +21,13 @@
 from __future__ import annotations
 
 import weakref
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 from functools import partial
 
 import numpy as np
 import scipy.integrate as si
+import scipy.optimize as so
 import sympy as sp
 
 from certify.conditions import catalogue
@@ -38,7 +39,7 @@ from certify.conditions.barrier import (
 )
 from certify.conditions.base import CheckSettings, Condition, ConditionResult, history_counterexample
 from certify.conditions.inprocess import InProcessProof, attempt, proof_evidence
-from certify.conditions.reeval import reevaluate
+from certify.conditions.reeval import point_variables, reevaluate
 from certify.model.features import (
     THETA,
     DelayFeature,
@@ -48,7 +49,15 @@ from certify.model.features import (
 )
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, concat_histories, evaluate_features
+from certify.numeric.history import History, concat_histories, evaluate_features, integral_spec
+from certify.search.feature_space import (
+    FS_ITERATIONS,
+    branches,
+    feature_space_text,
+    guarded_search,
+    merge_evidence,
+    unsearched_verdict,
+)
 from certify.search.project import Constraint, project
 
 __all__ = ["SlidingBoundary", "SlidingManifold", "SlidingRegularity", "conditions",
@@ -100,6 +109,12 @@ class _SlidingCondition(SampledCondition):
         out = self.evh(evaluate_features(self.model, hist, self.evh.features))
         return np.stack([np.broadcast_to(out[k], (hist.batch,)) for k in self.hs], axis=1)
 
+    def projectable(self, exprs: Sequence[sp.Expr]) -> bool:
+        """Whether ``{exprs = 0}`` can be reached by moving ``φ(0)`` (:func:`project` moves the
+        current states only): some expression reads a current state."""
+        states = set(self.model.state_symbols)
+        return any(self.model.numeric(e).free_symbols & states for e in exprs)
+
     def in_S(self, hist: History, tol: float = 1e-12) -> np.ndarray:
         h = self.h_values(hist)
         ok = np.all(np.isfinite(h) & (h >= -tol * (1 + np.abs(h))), axis=1)
@@ -112,9 +127,13 @@ class _SlidingCondition(SampledCondition):
     def s_samples(self, n: int, rng: np.random.Generator) -> History:
         """``n`` samples of ``S`` in ``Int(S)`` (some near ``∂S``) plus ``n/4`` on ``∂S``, split
         evenly over the pieces ``h_k = 0`` (was ``n/4`` per piece: ``5n`` for 20 barriers)."""
-        inner = interior_samples(self.model, n, rng)
+        names = [k for k in self.hs if self.projectable([self.hs[k]])]
+        # the near-∂S share of interior_samples moves φ(0) to h_k = d for every barrier: a
+        # barrier whose h reads no current state cannot be reached so, and S is then sampled
+        # without that share (its pieces of ∂S are searched in feature space by (17))
+        inner = interior_samples(self.model, n, rng,
+                                 **({} if len(names) == len(self.hs) else {"near_fraction": 0.0}))
         parts = [inner]
-        names = list(self.hs)
         on = inner[: max(n // 4, 1)]
         for name, idx in zip(names, np.array_split(np.arange(on.batch), max(len(names), 1))):
             if not idx.size:
@@ -190,7 +209,7 @@ class SlidingBoundary(_SlidingCondition):
         out = np.zeros(B, dtype=bool)
         for jj, name in enumerate(names):  # one batched Newton per barrier
             sel = np.nonzero(j == jj)[0]
-            if not sel.size:
+            if not sel.size or not self.projectable([self.hs[name]]):
                 continue
             seq = hist[np.repeat(sel, D)]
             pr = project(self.model, Constraint.build(self.model, [self.hs[name]]), seq,
@@ -213,6 +232,8 @@ class SlidingBoundary(_SlidingCondition):
         """Each batch projected onto its piece ``h = 0`` of ``∂S``, kept where it converged in ``S``."""
         parts = []
         for h, hist in pieces:
+            if not self.projectable([h]):
+                continue  # not reachable by moving φ(0): check() says this piece was not sampled
             p = project(self.model, Constraint.build(self.model, [h]), hist)
             keep = p.converged & self.in_S(p.history)
             if keep.any():
@@ -259,6 +280,11 @@ class SlidingBoundary(_SlidingCondition):
                     "+inf by the limit |U| → ∞ (increasing along h = 1e-2 … 1e-12)")
         if self._xi_outside():
             msg += "; note: ξ is not in Int(S) (Thm. 3 assumes it is)"
+        unreached = [k for k, h in self.hs.items() if not self.projectable([h])]
+        if unreached and res.status == "passed":
+            return replace(res, status="inconclusive", message=(
+                f"inconclusive: the pieces h = 0 of ∂S for {', '.join(unreached)} were not sampled (their h "
+                f"reads no current state, and ∂S is reached by moving φ(0)); on the other pieces: {msg}"))
         return replace(res, message=msg)
 
     def _xi_outside(self) -> bool:
@@ -282,25 +308,42 @@ class SlidingManifold(_SlidingCondition):
     #: robots, where nothing is there to find).  Otherwise the check runs exactly as without it.
     PROBE = 1000
 
+    #: Gauss–Newton steps of the float refinement of a joint-root candidate onto ``{U_i = 0 = h_j}``
+    #: before the 40-digit Newton: at a zero of order m Gauss–Newton is linear (factor (m−1)/m a
+    #: step), so a 6th-order zero needs ~200 steps from 0.05 away to reach float round-off
+    REFINE_STEPS = 300
+    #: 40-digit Newton rounds of :func:`reevaluate` (60 steps each) on a candidate, each from where
+    #: the last stopped: a high-order zero converges linearly at 40 digits too
+    NEWTON_ROUNDS = 3
+    #: candidates (lowest float ‖(U, h_j)‖ first, at most ``LOOSE``) refined at 40 digits
+    CONFIRM = 3
+    LOOSE = 1e-3
+    #: a candidate with ``‖(U, h_j)‖ ≤ NEAR`` (floats, absolute) that 40 digits do not confirm
+    #: leaves (17) undecided: a passed would rest on the search missing it
+    NEAR = 1e-8
+    #: with at most this many barriers each ``h_j`` is also searched on its own
+    PER_BARRIER = 4
+
     def check(self, settings: CheckSettings) -> ConditionResult:
         model, U = self.model, self.terms.U
         base = self.shared_s_samples(settings)
         if not self.hs:
             return self._result("passed", base.batch, None, "no barriers: S is the whole space "
                                 "and Int(S) = S, so (17) holds")
-        if base.batch > self.PROBE:
+        on_U = self.projectable([U])
+        if base.batch > self.PROBE and on_U:
             p = project(model, Constraint.build(model, [U]), base[: self.PROBE],
                         max_iter=self.PROJECTION_STEPS)
             if not (p.converged & self.in_S(p.history)).any():
                 proof = self._nonvanishing()
                 if proof.holds:
                     return self._proved(proof, base)
-        p = project(model, Constraint.build(model, [U]), base, max_iter=self.PROJECTION_STEPS)
-        roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
-        roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
+        roots = self._roots(base) if on_U else base[:0]
         # joint roots U = 0 = h_j, from the samples and from the roots found
-        names = list(self.hs)
-        for name in names:
+        slow: list[tuple[str, History]] = []
+        for name in self.hs:
+            if not self.projectable([U, self.hs[name]]):
+                continue  # not reachable by moving φ(0): the feature-space search covers it
             start = concat_histories([base[: min(base.batch, 400)], roots]) if roots.batch else base
             q = project(model, Constraint.build(model, [U, self.hs[name]]), start,
                         max_iter=self.PROJECTION_STEPS)
@@ -309,29 +352,248 @@ class SlidingManifold(_SlidingCondition):
                 r = reevaluate(model, self.hs[name], sp.Integer(1), q.history[int(idx)], settings,
                                constraint=[U], variables=self._vars(U))
                 if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25:
-                    hist = r.history
-                    ce = history_counterexample(model, hist, 0.0, r.hp_margin, r.features,
-                                                {"U_residual": r.constraint_residual, "barrier": name,
-                                                 "detail": r.detail}, per_piece=GRID)
-                    return self._result(
-                        "falsified", base.batch, 0.0,
-                        f"U = 0 on ∂S: at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
-                        f"U = 0 (Newton at 40 digits, residual {r.constraint_residual:.1e}) and "
-                        f"h[{name}] = {r.hp_margin:.1e}, so the sliding set is not inside Int(S)",
-                        {"violation": True}, ce)
+                    return self._joint_falsified(name, r, base.batch)
+            # rows still moving after the budget (Gauss–Newton is linear at a high-order zero)
+            # are refined further with the feature-space candidates
+            res = np.where(~q.converged & self.in_S(q.history, tol=1e-6) & np.isfinite(q.residual),
+                           q.residual, np.inf)
+            slow += [(name, q.history[int(k)]) for k in np.argsort(res)[:2] if res[k] <= self.LOOSE]
+        hit, fs, near = self._joint_search(slow, settings)
+        if hit is not None:
+            return hit
+        text = feature_space_text(fs) + (
+            f"; {near} candidate(s) with ‖(U, h_j)‖ ≤ {self.NEAR:g} on ∂S were not confirmed by Newton at "
+            "40 digits" if near else "")
         if roots.batch == 0:
-            return self._result("passed", base.batch, None,
-                                f"no root of U found in S from {base.batch} starts "
-                                f"(≤ {self.PROJECTION_STEPS} Gauss–Newton steps each): the set "
-                                "{U = 0} ∩ S appears empty, (17) holds vacuously on this evidence")
-        h = self.h_values(roots).min(axis=1)
-        i = int(np.argmin(h))
-        status = "passed" if h[i] > 1e-8 else "inconclusive"
-        return self._result(status, base.batch, float(h[i]),
-                            f"{roots.batch} roots of U found in S; min_j h_j there = {h[i]:.6g} at "
-                            f"φ(0) = {np.array2string(roots.value_at(0.0)[i], precision=6)}"
-                            + ("" if status == "passed" else " (too close to ∂S to decide)"),
-                            {"roots": int(roots.batch)})
+            status, msg = "passed", (f"no root of U found in S from {base.batch} starts "
+                                     f"(≤ {self.PROJECTION_STEPS} Gauss–Newton steps each){text}: the set "
+                                     "{U = 0} ∩ S appears empty, (17) holds vacuously on this evidence")
+            if not on_U:
+                status, msg = "passed", ("U reads no current state, so no start was projected onto {U = 0}; "
+                                         f"no joint root of U = 0 = h_j found{text}")
+            worst, extra = None, {}
+        else:
+            h = self.h_values(roots).min(axis=1)
+            i = int(np.argmin(h))
+            status = "passed" if h[i] > 1e-8 else "inconclusive"
+            worst, extra = float(h[i]), {"roots": int(roots.batch)}
+            msg = (f"{roots.batch} roots of U found in S; min_j h_j there = {h[i]:.6g} at "
+                   f"φ(0) = {np.array2string(roots.value_at(0.0)[i], precision=6)}"
+                   + ("" if status == "passed" else " (too close to ∂S to decide)") + text)
+        if near and status == "passed":
+            status, msg = "inconclusive", f"inconclusive: a near-root of U on ∂S was not confirmed; {msg}"
+        status, msg = unsearched_verdict(status, msg, fs)
+        return self._result(status, base.batch, worst, msg, {**extra, "feature_space": fs})
+
+    def _roots(self, base: History) -> History:
+        """The starts projected onto ``{U = 0}`` that converged in S."""
+        p = project(self.model, Constraint.build(self.model, [self.terms.U]), base,
+                    max_iter=self.PROJECTION_STEPS)
+        roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
+        return roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
+
+    def _joint_falsified(self, name: str, r, drawn: int, h_value: float | None = None) -> ConditionResult:
+        """(17) falsified at a joint root of ``U = 0 = h_j`` confirmed at 40 digits (``h_value``:
+        ``h_j`` there when it was part of the Newton system, else the re-evaluated margin is)."""
+        hist = r.history
+        ce = history_counterexample(self.model, hist, 0.0, r.hp_margin, r.features,
+                                    {"U_residual": r.constraint_residual, "barrier": name,
+                                     "detail": r.detail}, per_piece=GRID)
+        return self._result(
+            "falsified", drawn, 0.0,
+            f"U = 0 on ∂S: at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
+            f"U = 0 (Newton at 40 digits, residual {r.constraint_residual:.1e}) and "
+            + (f"h[{name}] = {r.hp_margin:.1e}" if h_value is None else
+               f"h[{name}] = 0 jointly (|U| = {abs(r.hp_margin):.1e} there at 40 digits)")
+            + ", so the sliding set is not inside Int(S)",
+            {"violation": True}, ce)
+
+    # ------------------------------------------------------------------ joint roots in feature space
+    def _searches(self) -> list[tuple[str, sp.Expr, tuple[sp.Expr, ...]]]:
+        """``(label, objective, positive)`` of the feature-space searches for ``U = 0 = h_j``.
+
+        ``U² + (min_j h_j)²`` vanishes exactly on ``{U = 0} ∩ ∂S`` (``min_j h_j = 0`` is every
+        ``h_j ≥ 0`` with one of them 0), so one search covers every piece of ∂S and its corners;
+        with few barriers each ``U² + h_j²`` is searched too, the other ``h_k`` kept ``> 0``."""
+        U, hs = self.terms.U, self.hs
+        lowest = sp.Min(*hs.values()) if len(hs) > 1 else next(iter(hs.values()))
+        out = [("∂S", U**2 + lowest**2, ())]
+        if 1 < len(hs) <= self.PER_BARRIER:
+            out += [(k, U**2 + h**2, tuple(g for j, g in hs.items() if j != k)) for k, h in hs.items()]
+        return out
+
+    def _joint_search(self, slow: list[tuple[str, History]], settings: CheckSettings
+                      ) -> tuple[ConditionResult | None, dict, int]:
+        """Joint roots of ``U = 0 = h_j`` searched over the achievable feature set (point values
+        at every instant and integrals, :func:`certify.search.feature_space.guarded_search`) —
+        projection moves ``φ(0)`` only, so it cannot reach a root that needs an integral or a
+        delayed value elsewhere — together with the projection rows in ``slow``.  Candidates are
+        refined in floats, then confirmed by Newton at 40 digits; ``(falsified, evidence, number of
+        near-roots not confirmed)``."""
+        model = self.model
+        cands: list[tuple[str, History]] = list(slow)
+        names, evidence = list(self.hs), []
+        for label, objective, positive in self._searches():
+            hist, ev = guarded_search(model, objective, sp.Integer(1),
+                                      settings.rng(f"{self.id}/joint-roots/{label}"), positive=positive,
+                                      starts=settings.search_starts,
+                                      iterations=min(FS_ITERATIONS, settings.search_iterations))
+            evidence.append(ev)
+            for k in range(hist.batch if hist is not None else 0):
+                one = hist[k]
+                name = label if label in self.hs else names[int(np.argmin(np.abs(self.h_values(one)[0])))]
+                cands += [(name, v) for v in self._variants(name, one)]
+        scored = []
+        for name, h in cands:
+            h = self._refine_float(self.terms.U, name, h)
+            scored.append((self._joint_residual(name, h), name, h))
+        scored.sort(key=lambda t: t[0])
+        near = 0
+        for res, name, h in scored[: self.CONFIRM]:
+            if not res <= self.LOOSE:
+                break
+            r, moved = self._confirm(name, h, settings)
+            if r is not None:
+                return (self._joint_falsified(name, r, settings.samples, 0.0), merge_evidence(evidence), 0)
+            near += int(min(res, self._joint_residual(name, moved)) <= self.NEAR)
+        return None, merge_evidence(evidence), near
+
+    def _joint_residual(self, name: str, hist: History) -> float:
+        """``‖(U, h_j)‖`` in floats at one history (``inf`` outside S or the region)."""
+        ev = self._evU()
+        U = float(np.asarray(ev(evaluate_features(self.model, hist, ev.features))["U"]).ravel()[0]) \
+            if ev.features else float(np.asarray(ev({})["U"]).ravel()[0])
+        h = float(self.h_values(hist)[0, list(self.hs).index(name)])
+        ok = bool(self.in_S(hist, tol=1e-6)[0]) and self._points_in_box(hist)
+        r = float(np.hypot(U, h))
+        return r if ok and np.isfinite(r) else np.inf
+
+    def _evU(self):
+        ev = getattr(self, "_ev_U", None)
+        if ev is None:
+            ev = self._ev_U = compile_quantities({"U": self.terms.U}, self.model.values,
+                                                 self.model.features.symbols())
+        return ev
+
+    def _points_in_box(self, hist: History) -> bool:
+        """Every point value of the history in the region (a Newton step may move a delayed one out)."""
+        lo, hi = self.box
+        return all(bool(np.all((v >= lo) & (v <= hi))) for v in hist.points.values())
+
+    def _refine_float(self, f: sp.Expr, name: str, hist: History) -> History:
+        """Gauss–Newton on ``φ(0)`` onto ``{f = 0 = h_j}`` for :attr:`REFINE_STEPS` steps, kept
+        whether or not it converged (the 40-digit Newton decides)."""
+        cons = [f, self.hs[name]]
+        if not self.projectable(cons):
+            return hist
+        return project(self.model, Constraint.build(self.model, cons), hist,
+                       max_iter=self.REFINE_STEPS, box=self.box).history
+
+    def _factors(self) -> list[sp.Expr]:
+        """``U`` and, when its numerator factors or has a repeated factor, each real factor:
+        a zero of a factor where the denominator is finite is a zero of ``U``, and a factor has
+        a zero of lower order (``((x−1)² + y²)³``: Newton on ``U`` is linear with factor 5/6, and
+        its Jacobian falls below the 40-digit cut long before ``h_j`` is 10^-25)."""
+        out = getattr(self, "_U_factors", None)
+        if out is None:
+            U = self.terms.U
+            out = [U]
+            if sp.count_ops(self.model.numeric(U)) <= 400:  # factoring a large U costs more than it finds
+                try:
+                    out += [b[0] for b in branches(self.model, [U]) if b != (U,)]
+                except (sp.PolynomialError, ValueError, TypeError, NotImplementedError):
+                    pass
+            self._U_factors = out
+        return out
+
+    def _confirm(self, name: str, hist: History, settings: CheckSettings):
+        """Newton at 40 digits onto ``{f = 0 = h_j}`` for ``f`` = ``U`` or a factor of it
+        (:meth:`_factors`), in every point value the two read (current and delayed: a PC
+        history's point values are free), :attr:`NEWTON_ROUNDS` rounds; the re-evaluation of ``U``
+        when Newton converged and ``U`` is 0 to 10^-25 at 40 digits on a history of S in the region,
+        else ``None`` — and the history where the last attempt stopped."""
+        moved = hist
+        for f in self._factors():
+            start = hist if f is self.terms.U else self._refine_float(f, name, hist)
+            cons = [f, self.hs[name]]
+            variables = point_variables(self.model, cons)
+            if not variables:
+                continue
+            cur = start
+            for _ in range(self.NEWTON_ROUNDS):
+                r = reevaluate(self.model, self.terms.U, sp.Integer(1), cur, settings, constraint=cons,
+                               variables=variables)
+                cur = r.history
+                if r.constraint_residual is not None:
+                    break
+            moved = cur
+            if (r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25
+                    and bool(self.in_S(cur)[0]) and self._points_in_box(cur)):
+                return r, cur
+        return None, moved
+
+    def _variants(self, name: str, hist: History) -> list[History]:
+        """The realized history and histories constant on ``[−Δ, 0)``: one with the same
+        integrals (the values of the states the integrands read solved by least squares), one
+        polished by least squares on ``(U, h_j)`` in those values and the point values, and the
+        polished one with its values rounded to the grids ``2^−k``.  The 40-digit Newton moves
+        point values only, so where ``U`` vanishes only at an integral value (``(∫x − 1.5)²``) the
+        history must meet it exactly: the search meets it to its step, a constant 1.5 exactly."""
+        model = self.model
+        feats = model.features
+        exprs = [self.terms.U, *self.hs.values()]
+        used = set().union(*(model.numeric(e).free_symbols for e in exprs))
+        ints = [x for x in feats.symbols() if x in used
+                and isinstance(feats.feature(x), IntegralFeature | DoubleIntegralFeature)]
+        read = set().union(set(), *(model.numeric(integral_spec(feats.feature(x))[0]).free_symbols
+                                    for x in ints))
+        cols = [j for j, v in enumerate(model.state_symbols) if v in read]
+        if not cols:
+            return [hist]
+        lo, hi = (np.asarray(b, float) for b in self.box)
+        n, keys = lo.size, sorted(hist.points)
+        centre = (lo + hi) / 2
+        k_h = list(self.hs).index(name)
+        ev = self._evU()
+
+        def build(z: np.ndarray) -> History:
+            x = centre.copy()
+            x[cols] = z[: len(cols)]
+            arr = np.broadcast_to(x[None, :, None], (1, n, 1))
+            pts = {t: z[len(cols) + i * n: len(cols) + (i + 1) * n][None, :] for i, t in enumerate(keys)}
+            return History(np.array([float(hist.edges[0]), 0.0]), arr, arr.copy(), pts)
+
+        def integrals(z: np.ndarray) -> np.ndarray:
+            return evaluate_features(model, build(z), ints)[:, 0]
+
+        def joint(z: np.ndarray) -> np.ndarray:
+            h = build(z)
+            U = np.asarray(ev(evaluate_features(model, h, ev.features))["U"], float).ravel()[:1]
+            out = np.array([U[0] if U.size else np.nan, self.h_values(h)[0, k_h]])
+            return np.where(np.isfinite(out), out, 1e6)
+
+        target = evaluate_features(model, hist, ints)[:, 0]
+        p0 = np.concatenate([hist.points[t][0] for t in keys]) if keys else np.zeros(0)
+        zlo = np.concatenate([lo[cols], np.tile(lo, len(keys))])
+        zhi = np.concatenate([hi[cols], np.tile(hi, len(keys))])
+        out = [hist]
+        try:
+            fit = so.least_squares(lambda v: integrals(np.concatenate([v, p0])) - target, centre[cols],
+                                   bounds=(lo[cols], hi[cols]), xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                                   max_nfev=100).x
+            z0 = np.clip(np.concatenate([fit, p0]), zlo, zhi)
+            z = so.least_squares(joint, z0, bounds=(zlo, zhi), xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                                 max_nfev=200).x
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return out
+        seen: set[tuple[float, ...]] = set()
+        for cand in [z0, z] + [np.concatenate([np.clip(np.round(z[: len(cols)] * 2.0**k) / 2.0**k,
+                                                        lo[cols], hi[cols]), z[len(cols):]])
+                               for k in (1, 2, 4, 8, 16, 24, 32)]:
+            if tuple(cand) not in seen:
+                seen.add(tuple(cand))
+                out.append(build(cand))
+        return out
 
     def _nonvanishing(self) -> InProcessProof:
         """``{U_i = 0} ∩ S ∩ region = ∅`` by the prover of ``certify prove``, re-verified."""
@@ -358,10 +620,7 @@ class SlidingManifold(_SlidingCondition):
 
     def _roots_text(self, base: History) -> str:
         """What projecting every start onto ``{U = 0}`` finds in S, in words."""
-        p = project(self.model, Constraint.build(self.model, [self.terms.U]), base,
-                    max_iter=self.PROJECTION_STEPS)
-        roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
-        roots = roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
+        roots = self._roots(base)
         if not roots.batch:
             return (f"no root of U found in S from {base.batch} starts (≤ {self.PROJECTION_STEPS} "
                     "Gauss–Newton steps each): the set {U = 0} ∩ S appears empty, (17) holds vacuously on "
