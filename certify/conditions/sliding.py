@@ -281,7 +281,7 @@ class SlidingBoundary(_SlidingCondition):
         if self._xi_outside():
             msg += "; note: ξ is not in Int(S) (Thm. 3 assumes it is)"
         unreached = [k for k, h in self.hs.items() if not self.projectable([h])]
-        if unreached and res.status == "passed":
+        if unreached and res.status in ("passed", "inconclusive"):
             return replace(res, status="inconclusive", message=(
                 f"inconclusive: the pieces h = 0 of ∂S for {', '.join(unreached)} were not sampled (their h "
                 f"reads no current state, and ∂S is reached by moving φ(0)); on the other pieces: {msg}"))
