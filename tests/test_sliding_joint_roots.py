@@ -68,3 +68,14 @@ def test_true_models_keep_their_verdicts():
     r = {c.kind: c.check(FAST) for c in conditions(load_model("tests/data/sliding_good.toml"))}
     assert r["sliding.manifold"].status == "passed"
     assert "feature-space search" in r["sliding.manifold"].message
+
+
+def test_a_proved_set_runs_no_feature_space_search(monkeypatch):
+    import certify.conditions.sliding as sliding
+
+    def boom(*a, **k):
+        raise AssertionError("the feature-space search ran although the exact argument settled (17)")
+
+    monkeypatch.setattr(sliding, "guarded_search", boom)
+    _, r = _manifold("vac_termwise")
+    assert r.status == "proved"
