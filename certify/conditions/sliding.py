@@ -353,12 +353,15 @@ class SlidingManifold(_SlidingCondition):
                                constraint=[U], variables=self._vars(U))
                 if r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25:
                     return self._joint_falsified(name, r, base.batch)
+            # Newton on U alone keeps h_j at its float value (~1e-17): the joint Newton below
+            # puts both at 0 in every point value they read
+            slow += [(name, q.history[int(k)]) for k in cand[:2]]
             # rows still moving after the budget (Gauss–Newton is linear at a high-order zero)
             # are refined further with the feature-space candidates
             res = np.where(~q.converged & self.in_S(q.history, tol=1e-6) & np.isfinite(q.residual),
                            q.residual, np.inf)
             slow += [(name, q.history[int(k)]) for k in np.argsort(res)[:2] if res[k] <= self.LOOSE]
-        hit, fs, near = self._joint_search(slow, settings)
+        hit, fs, near = self._joint_search(slow, settings, base.batch)
         if hit is not None:
             return hit
         text = feature_space_text(fs) + (
@@ -422,19 +425,21 @@ class SlidingManifold(_SlidingCondition):
             out += [(k, U**2 + h**2, tuple(g for j, g in hs.items() if j != k)) for k, h in hs.items()]
         return out
 
-    def _joint_search(self, slow: list[tuple[str, History]], settings: CheckSettings
+    def _joint_search(self, slow: list[tuple[str, History]], settings: CheckSettings, drawn: int
                       ) -> tuple[ConditionResult | None, dict, int]:
-        """Joint roots of ``U = 0 = h_j`` searched over the achievable feature set (point values
-        at every instant and integrals, :func:`certify.search.feature_space.guarded_search`) —
-        projection moves ``φ(0)`` only, so it cannot reach a root that needs an integral or a
-        delayed value elsewhere — together with the projection rows in ``slow``.  Candidates are
-        refined in floats, then confirmed by Newton at 40 digits; ``(falsified, evidence, number of
-        near-roots not confirmed)``."""
-        model = self.model
-        cands: list[tuple[str, History]] = list(slow)
+        """Joint roots of ``U = 0 = h_j``: first the projection rows in ``slow``, then a search over
+        the achievable feature set (point values at every instant and integrals,
+        :func:`certify.search.feature_space.guarded_search`) — projection moves ``φ(0)`` only, so
+        it cannot reach a root that needs an integral or a delayed value elsewhere.  Candidates
+        are refined in floats, then confirmed by Newton at 40 digits; ``(falsified, evidence of
+        the search (``{}`` when the rows settled it), near-roots not confirmed)``."""
+        hit, near = self._confirm_best(slow, settings, drawn)
+        if hit is not None:
+            return hit, {}, 0
+        cands: list[tuple[str, History]] = []
         names, evidence = list(self.hs), []
         for label, objective, positive in self._searches():
-            hist, ev = guarded_search(model, objective, sp.Integer(1),
+            hist, ev = guarded_search(self.model, objective, sp.Integer(1),
                                       settings.rng(f"{self.id}/joint-roots/{label}"), positive=positive,
                                       starts=settings.search_starts,
                                       iterations=min(FS_ITERATIONS, settings.search_iterations))
@@ -443,6 +448,14 @@ class SlidingManifold(_SlidingCondition):
                 one = hist[k]
                 name = label if label in self.hs else names[int(np.argmin(np.abs(self.h_values(one)[0])))]
                 cands += [(name, v) for v in self._variants(name, one)]
+        hit, more = self._confirm_best(cands, settings, drawn)
+        return hit, merge_evidence(evidence), (0 if hit is not None else near + more)
+
+    def _confirm_best(self, cands: list[tuple[str, History]], settings: CheckSettings, drawn: int
+                      ) -> tuple[ConditionResult | None, int]:
+        """The :attr:`CONFIRM` candidates of lowest float ``‖(U, h_j)‖`` after :meth:`_refine_float`
+        (at most :attr:`LOOSE`) tried by :meth:`_confirm`: falsified at the first confirmed, and
+        how many near-roots (``≤ NEAR``) were not confirmed."""
         scored = []
         for name, h in cands:
             h = self._refine_float(self.terms.U, name, h)
@@ -454,9 +467,9 @@ class SlidingManifold(_SlidingCondition):
                 break
             r, moved = self._confirm(name, h, settings)
             if r is not None:
-                return (self._joint_falsified(name, r, settings.samples, 0.0), merge_evidence(evidence), 0)
+                return self._joint_falsified(name, r, drawn, 0.0), 0
             near += int(min(res, self._joint_residual(name, moved)) <= self.NEAR)
-        return None, merge_evidence(evidence), near
+        return None, near
 
     def _joint_residual(self, name: str, hist: History) -> float:
         """``‖(U, h_j)‖`` in floats at one history (``inf`` outside S or the region)."""
@@ -512,25 +525,32 @@ class SlidingManifold(_SlidingCondition):
         history's point values are free), :attr:`NEWTON_ROUNDS` rounds; the re-evaluation of ``U``
         when Newton converged and ``U`` is 0 to 10^-25 at 40 digits on a history of S in the region,
         else ``None`` — and the history where the last attempt stopped."""
-        moved = hist
-        for f in self._factors():
-            start = hist if f is self.terms.U else self._refine_float(f, name, hist)
-            cons = [f, self.hs[name]]
-            variables = point_variables(self.model, cons)
-            if not variables:
-                continue
-            cur = start
-            for _ in range(self.NEWTON_ROUNDS):
-                r = reevaluate(self.model, self.terms.U, sp.Integer(1), cur, settings, constraint=cons,
-                               variables=variables)
-                cur = r.history
-                if r.constraint_residual is not None:
-                    break
-            moved = cur
-            if (r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25
-                    and bool(self.in_S(cur)[0]) and self._points_in_box(cur)):
-                return r, cur
-        return None, moved
+        r, moved = self._confirm_on(self.terms.U, name, hist, settings)
+        # the factors (factoring costs) only when U itself is not confirmed
+        for f in self._factors()[1:] if r is None else ():
+            r, _ = self._confirm_on(f, name, hist, settings)
+            if r is not None:
+                return r, r.history
+        return (r, r.history) if r is not None else (None, moved)
+
+    def _confirm_on(self, f: sp.Expr, name: str, hist: History, settings: CheckSettings):
+        """:meth:`_confirm` with one ``f``: ``(re-evaluation or None, where Newton stopped)``."""
+        start = hist if f is self.terms.U else self._refine_float(f, name, hist)
+        cons = [f, self.hs[name]]
+        variables = point_variables(self.model, cons)
+        if not variables:
+            return None, start
+        cur = start
+        for _ in range(self.NEWTON_ROUNDS):
+            r = reevaluate(self.model, self.terms.U, sp.Integer(1), cur, settings, constraint=cons,
+                           variables=variables)
+            cur = r.history
+            if r.constraint_residual is not None:
+                break
+        if (r.constraint_residual is not None and abs(r.hp_margin) <= 1e-25
+                and bool(self.in_S(cur)[0]) and self._points_in_box(cur)):
+            return r, cur
+        return None, cur
 
     def _variants(self, name: str, hist: History) -> list[History]:
         """The realized history and histories constant on ``[−Δ, 0)``: one with the same
