@@ -79,3 +79,10 @@ def test_a_proved_set_runs_no_feature_space_search(monkeypatch):
     monkeypatch.setattr(sliding, "guarded_search", boom)
     _, r = _manifold("vac_termwise")
     assert r.status == "proved"
+
+
+def test_a_joint_root_no_float_history_meets_is_inconclusive_not_passed():
+    # ∫x = √2 is reached by PC histories but by none with float values to 40 digits
+    _, r = _manifold("int_irrational")
+    assert r.status == "inconclusive", r.message
+    assert "not confirmed by Newton at 40 digits" in r.message

@@ -364,29 +364,32 @@ class SlidingManifold(_SlidingCondition):
         hit, fs, near = self._joint_search(slow, settings, base.batch)
         if hit is not None:
             return hit
-        text = feature_space_text(fs) + (
-            f"; {near} candidate(s) with ‖(U, h_j)‖ ≤ {self.NEAR:g} on ∂S were not confirmed by Newton at "
-            "40 digits" if near else "")
+        text = feature_space_text(fs) if fs else ""
         if roots.batch == 0:
             status, msg = "passed", (f"no root of U found in S from {base.batch} starts "
                                      f"(≤ {self.PROJECTION_STEPS} Gauss–Newton steps each){text}: the set "
                                      "{U = 0} ∩ S appears empty, (17) holds vacuously on this evidence")
             if not on_U:
-                status, msg = "passed", ("U reads no current state, so no start was projected onto {U = 0}; "
-                                         f"no joint root of U = 0 = h_j found{text}")
+                msg = ("U reads no current state, so no start was projected onto {U = 0}; no joint root "
+                       f"of U = 0 = h_j found{text}")
             worst, extra = None, {}
         else:
             h = self.h_values(roots).min(axis=1)
             i = int(np.argmin(h))
             status = "passed" if h[i] > 1e-8 else "inconclusive"
             worst, extra = float(h[i]), {"roots": int(roots.batch)}
-            msg = (f"{roots.batch} roots of U found in S; min_j h_j there = {h[i]:.6g} at "
-                   f"φ(0) = {np.array2string(roots.value_at(0.0)[i], precision=6)}"
-                   + ("" if status == "passed" else " (too close to ∂S to decide)") + text)
-        if near and status == "passed":
-            status, msg = "inconclusive", f"inconclusive: a near-root of U on ∂S was not confirmed; {msg}"
+            found = (f"{roots.batch} roots of U found in S; min_j h_j there = {h[i]:.6g} at "
+                     f"φ(0) = {np.array2string(roots.value_at(0.0)[i], precision=6)}")
+            msg = found + ("" if status == "passed" else " (too close to ∂S to decide)") + text
+        if near:
+            # the search came within NEAR of a joint root it could not confirm: not a pass
+            status, msg = "inconclusive", (
+                f"inconclusive: {near} candidate(s) on ∂S with ‖(U, h_j)‖ ≤ {self.NEAR:g} in floats were not "
+                f"confirmed by Newton at 40 digits, so U may vanish on ∂S there (joint roots searched by "
+                f"projection{text}); {found if roots.batch else 'no root of U found in S by projection'}")
         status, msg = unsearched_verdict(status, msg, fs)
-        return self._result(status, base.batch, worst, msg, {**extra, "feature_space": fs})
+        extra.update({"feature_space": fs} if fs else {})
+        return self._result(status, base.batch, worst, msg, extra)
 
     def _roots(self, base: History) -> History:
         """The starts projected onto ``{U = 0}`` that converged in S."""
