@@ -10,9 +10,15 @@
   (never a pass).
 * ``sliding.manifold[i]`` (eq. (17)): ``{φ ∈ S : U_i(φ) = 0} ⊂ Int(S)``.  Roots of
   ``U_i`` are found by projection from samples of ``S``; ``min_j h_j`` is checked there,
-  and joint roots of ``U_i = 0 = h_j`` are searched directly.  A joint root confirmed at
-  40 digits (Newton refinement in mpmath, :mod:`certify.conditions.reeval`) falsifies.
-  When no root is found the result says the set appears empty.
+  and joint roots of ``U_i = 0 = h_j`` are searched directly: by projecting ``φ(0)``, and
+  over the achievable feature set (:mod:`certify.search.feature_space`: point values at every
+  instant and integrals, which moving ``φ(0)`` cannot change), minimising
+  ``U_i² + (min_j h_j)²``.  A joint root confirmed at 40 digits (Newton in mpmath on
+  ``{U_i = 0 = h_j}``, or on a factor of ``U_i`` for a zero of high order,
+  :mod:`certify.conditions.reeval`) falsifies; a near-root that 40 digits do not confirm
+  leaves (17) inconclusive.  When no root is found the result says the set appears empty.
+  Barriers whose ``h_j`` reads no current state cannot be reached by projection: S is
+  sampled without its near-∂S share for them and (16) says their pieces were not sampled.
 * ``sliding.regularity[i]``: ``G_i(φ) ≠ 0`` on ``S`` so (15) is defined.  Roots of
   ``G_i`` are searched by projection, from the first 1,000 samples and then (when they give
   no root confirmed at 40 digits) from all of them; ``‖G_i‖ / (‖H_i‖‖g_i‖)`` is reported.
