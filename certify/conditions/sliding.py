@@ -346,7 +346,7 @@ class SlidingManifold(_SlidingCondition):
                     return self._proved(proof, base)
         roots = self._roots(base) if on_U else base[:0]
         # joint roots U = 0 = h_j, from the samples and from the roots found
-        slow: list[tuple[str, History]] = []
+        slow: list[tuple[float, str, History]] = []
         for name in self.hs:
             if not self.projectable([U, self.hs[name]]):
                 continue  # not reachable by moving φ(0): the feature-space search covers it
@@ -361,13 +361,16 @@ class SlidingManifold(_SlidingCondition):
                     return self._joint_falsified(name, r, base.batch)
             # Newton on U alone keeps h_j at its float value (~1e-17): the joint Newton below
             # puts both at 0 in every point value they read
-            slow += [(name, q.history[int(k)]) for k in cand[:2]]
+            slow += [(float(q.residual[k]), name, q.history[int(k)]) for k in cand[:2]]
             # rows still moving after the budget (Gauss–Newton is linear at a high-order zero)
             # are refined further with the feature-space candidates
             res = np.where(~q.converged & self.in_S(q.history, tol=1e-6) & np.isfinite(q.residual),
                            q.residual, np.inf)
-            slow += [(name, q.history[int(k)]) for k in np.argsort(res)[:2] if res[k] <= self.LOOSE]
-        hit, fs, near = self._joint_search(slow, settings, base.batch)
+            slow += [(float(res[k]), name, q.history[int(k)]) for k in np.argsort(res)[:2]
+                     if res[k] <= self.LOOSE]
+        # the rows nearest the joint sets only: each is refined and may be re-evaluated
+        slow = sorted(slow, key=lambda t: t[0])[: 2 * self.CONFIRM]
+        hit, fs, near = self._joint_search([(n, h) for _, n, h in slow], settings, base.batch)
         if hit is not None:
             return hit
         text = feature_space_text(fs) if fs else ""
