@@ -55,6 +55,8 @@ def test_polynomial_degree_picks_an_exact_rule():
     assert reeval._theta_degree(THETA**3 * x**4, [x, y]) == 7
     assert reeval._theta_degree(sp.exp(THETA) * x, [x, y]) is None
     assert reeval._theta_degree(sp.sin(x), [x, y]) is None
+    assert reeval._theta_degree(1 / (1 + x), [x, y]) is None and reeval._theta_degree(x**0.5, [x, y]) is None
+    assert reeval._theta_degree((x + y + THETA + 1) ** 60, [x, y]) == 60  # a bound, not expanded
     with mpmath.workdps(40):
         assert [len(reeval._gl_rule(d)) for d in (5, 11, 23)] == [3, 6, 12]
         assert reeval._gl_rule(24) is None

@@ -131,7 +131,9 @@ def test_fuzz_finds_dscp_failure_with_limit_evidence():
 @pytest.mark.parametrize("hold", [False, True])
 def test_gradients_over_the_read_coordinates_only_give_the_same_search(hold):
     # the robots' mclf.decrease[r1] reads 8 of 12 states' histories: the other coordinates'
-    # forward differences are exactly 0, so leaving them out must not change a bit of the result
+    # forward differences are 0, so leaving them out does not change a bit of the result here.
+    # (Elsewhere a row's features can move by an ulp with its place in the batch; the full
+    # gradient turned that into ~1e-9 entries for unread coordinates, now exactly 0.)
     from certify.conditions.base import CheckSettings, relative_margin
     from certify.conditions.groups import condition_factories
     from certify.search.optimize import HistoryParametrisation

@@ -86,3 +86,21 @@ def test_a_joint_root_no_float_history_meets_is_inconclusive_not_passed():
     _, r = _manifold("int_irrational")
     assert r.status == "inconclusive", r.message
     assert "not confirmed by Newton at 40 digits" in r.message
+
+
+@pytest.mark.parametrize("name", ["h_delay", "h_delay0", "h_delay_recip", "h_integral"])
+def test_the_whole_check_of_a_barrier_reading_no_current_state_does_not_crash(name, tmp_path):
+    # every condition kind, through the command line (the barrier and Lyapunov checkers used to
+    # raise "the constraint does not depend on any current state")
+    import json
+
+    from certify.cli import main
+
+    out = tmp_path / "r.json"
+    code = main(["check", DIR + name + ".toml", "--samples", "600", "--quiet", "--jobs", "1",
+                 "--json", str(out)])
+    assert code in (0, 1)
+    doc = {c["id"]: c for c in json.loads(out.read_text())["conditions"]}
+    if name in ("h_delay0", "h_delay_recip"):  # V1 = x − 0.3, g = 1: b_i ≡ 1
+        dec = doc["mclf.decrease[s1]"]
+        assert dec["status"] == "inconclusive" and "nonzero constant" in dec["message"]

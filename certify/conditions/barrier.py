@@ -151,13 +151,15 @@ class InteriorDraw:
         parts = [self.far]
         if n_near and pool.batch:
             names = list(hs)
+            states = set(model.state_symbols)
             src = pool[rng.integers(0, pool.batch, n_near)]
             which = rng.integers(0, len(names), n_near)
             hscale = np.array([np.median(np.abs(self.vals[f"h[{k}]"][self.ok])) for k in names])
             d = 10.0 ** rng.uniform(*LOG_DIST, n_near) * hscale[which]
             for j, name in enumerate(names):
                 sel = np.nonzero(which == j)[0]
-                if not sel.size:
+                # an h that reads no current state: moving φ(0) cannot bring it to d
+                if not sel.size or not model.numeric(hs[name]).free_symbols & states:
                     continue
                 span = float(np.max(np.asarray(box[1]) - np.asarray(box[0])))
                 pr = project(model, Constraint.build(model, [hs[name]]), src[sel], targets=d[sel, None],
@@ -650,6 +652,8 @@ class BarrierBounds(_BarrierCondition):
         d = 10.0 ** -np.arange(1, 11)
         ratios, finals = [], []
         h_expr = self.terms.h
+        if not self.model.numeric(h_expr).free_symbols & set(self.model.state_symbols):
+            starts = starts[:0]  # moving φ(0) cannot bring such an h to d: inconclusive below
         for i in range(min(starts.batch, 8)):
             seq = starts[np.full(d.size, i)]
             pr = project(self.model, Constraint.build(self.model, [h_expr]), seq, targets=d[:, None],

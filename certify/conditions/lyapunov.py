@@ -193,7 +193,21 @@ class DecreaseCondition(_LyapunovCondition):
         self.scale_expr = lt.scale + extra_scale
         self.ev = compile_quantities({"m": self.m_expr, "scale": self.scale_expr}, model.values,
                                      model.features.symbols())
-        self.constraint = Constraint.build(model, self.constraint_exprs) if self.constraint_exprs else None
+        states = set(model.state_symbols)
+        #: why {b_i = 0} cannot be reached by moving φ(0) (b_i reads no current state), or None
+        self.unreachable: str | None = None
+        if self.constraint_exprs and not any(model.numeric(e).free_symbols & states
+                                             for e in self.constraint_exprs):
+            consts = [model.numeric(e) for e in self.constraint_exprs]
+            self.unreachable = (
+                f"b_i = ({', '.join(map(str, consts))}) is a nonzero constant: {{b_i = 0}} is empty, so with "
+                "U_i = R^m inf_u(a_i + b_i u) = −∞ at every history and (5) holds trivially — an exact "
+                "observation the checker states but has no certificate for"
+                if all(not c.free_symbols for c in consts) else
+                "b_i reads no current state, so projection (which moves φ(0)) cannot reach {b_i = 0}; "
+                "the set is not sampled")
+        self.constraint = (Constraint.build(model, self.constraint_exprs)
+                           if self.constraint_exprs and self.unreachable is None else None)
 
     def evaluate(self, hist: History, nodes: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(margin, scale, features)`` on a batch (no projection)."""
@@ -255,6 +269,9 @@ class DecreaseCondition(_LyapunovCondition):
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         model = self.model
+        if self.unreachable is not None:
+            return self._result("inconclusive", 0, None, f"inconclusive: {self.unreachable}", None,
+                                {"domain": self.domain})
         rng = settings.rng(self.id)
         self._fs_evidence: dict | None = None
         box = region_box(model)

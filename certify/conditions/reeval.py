@@ -92,12 +92,28 @@ _GL: dict[tuple[int, int], list] = {}
 
 
 def _theta_degree(q: sp.Expr, syms: Sequence[sp.Symbol]) -> int | None:
-    """Total degree of ``q`` as a polynomial in the states it reads and θ, else None: on a
-    linear piece of the history that bounds its degree in θ."""
-    try:
-        return sp.Poly(q, *syms, THETA).total_degree()
-    except sp.PolynomialError:
+    """An upper bound of the total degree of ``q`` as a polynomial in the states it reads and θ,
+    else None (not visibly a polynomial): on a linear piece of the history that bounds its degree
+    in θ.  Read off the expression tree (a sum: the largest; a product: the sum; an integer
+    power: times it), without expanding — ``(x + y + 1)**60`` costs nothing."""
+    gens = {*syms, THETA}
+
+    def deg(e: sp.Expr) -> int | None:
+        if e in gens:
+            return 1
+        if not (e.free_symbols & gens):
+            return 0
+        if isinstance(e, sp.Add | sp.Mul):
+            parts = [deg(a) for a in e.args]
+            if any(d is None for d in parts):
+                return None
+            return max(parts) if isinstance(e, sp.Add) else sum(parts)
+        if isinstance(e, sp.Pow) and e.exp.is_Integer and e.exp >= 0:
+            d = deg(e.base)
+            return None if d is None else d * int(e.exp)
         return None
+
+    return deg(sp.sympify(q))
 
 
 def _integral_mp(model: Model, hist: History, q: sp.Expr, a: float, b: float) -> mpmath.mpf:
