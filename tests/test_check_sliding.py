@@ -11,6 +11,25 @@ from certify.model.loader import load_model
 FAST = CheckSettings(samples=300, search_starts=6, search_iterations=60)
 
 
+def _one_state(U: str, V1: str = "x**2", g: str = "1", barrier: str = "w"):
+    """x' = −x + g u on [−2, 2] with the wall h = 1 − x, B1 = 1/(1 − x), and the sliding functional U."""
+    from certify.model.system import (
+        BarrierSpec,
+        LyapunovSpec,
+        ModelSpec,
+        SlidingSpec,
+        SubsystemSpec,
+        build_model,
+    )
+
+    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [[g]],
+                                              region=[[-2, 2]], initial=["0.5"])],
+                     lyapunov=[LyapunovSpec("s1", V1)],
+                     barriers=[BarrierSpec(barrier, "s1", "1 - x", "1/(1 - x)")],
+                     sliding=[SlidingSpec("s1", U)])
+    return build_model(spec)
+
+
 def _check(path, overrides=None):
     m = load_model(path, overrides=overrides or {})
     return {c.kind: c.check(FAST) for c in conditions(m)}
@@ -41,62 +60,16 @@ def test_bad_model_fails_at_known_points():
 
 def test_regularity_fails_where_g_vanishes():
     # g = x: G = x/h² = 0 at x = 0 although H ≠ 0.
-    from certify.model.system import (
-        BarrierSpec,
-        LyapunovSpec,
-        ModelSpec,
-        SlidingSpec,
-        SubsystemSpec,
-        build_model,
-    )
-
-    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["x"]],
-                                              region=[[-2, 2]], initial=["0.5"])],
-                     lyapunov=[LyapunovSpec("s1", "x**2")],
-                     barriers=[BarrierSpec("wall", "s1", "1 - x", "1/(1 - x)")],
-                     sliding=[SlidingSpec("s1", "wall - 1")])
-    r = {c.kind: c.check(FAST) for c in conditions(build_model(spec))}
+    r = {c.kind: c.check(FAST) for c in conditions(_one_state("wall - 1", g="x", barrier="wall"))}
     assert r["sliding.regularity"].status == "falsified"
     assert r["sliding.regularity"].counterexample.points["0.0"]["x"] == pytest.approx(0, abs=1e-12)
     assert r["sliding.manifold"].status == "passed"
 
 
 def test_empty_zero_set_is_stated():
-    from certify.model.system import (
-        BarrierSpec,
-        LyapunovSpec,
-        ModelSpec,
-        SlidingSpec,
-        SubsystemSpec,
-        build_model,
-    )
-
-    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["1"]],
-                                              region=[[-2, 2]], initial=["0.5"])],
-                     lyapunov=[LyapunovSpec("s1", "x**2")],
-                     barriers=[BarrierSpec("wall", "s1", "1 - x", "1/(1 - x)")],
-                     sliding=[SlidingSpec("s1", "V + wall")])
-    r = {c.kind: c.check(FAST) for c in conditions(build_model(spec))}
+    r = {c.kind: c.check(FAST) for c in conditions(_one_state("V + wall", barrier="wall"))}
     assert r["sliding.manifold"].status == "passed"
     assert "appears empty" in r["sliding.manifold"].message
-
-
-def _no_root_model():
-    from certify.model.system import (
-        BarrierSpec,
-        LyapunovSpec,
-        ModelSpec,
-        SlidingSpec,
-        SubsystemSpec,
-        build_model,
-    )
-
-    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["1"]],
-                                              region=[[-2, 2]], initial=["0.5"])],
-                     lyapunov=[LyapunovSpec("s1", "x**2")],
-                     barriers=[BarrierSpec("wall", "s1", "1 - x", "1/(1 - x)")],
-                     sliding=[SlidingSpec("s1", "V + wall")])
-    return build_model(spec)
 
 
 def _manifold(model, settings=FAST):
@@ -110,7 +83,7 @@ def test_probe_then_exact_argument_proves_an_empty_zero_set(monkeypatch):
     from certify.conditions.sliding import SlidingManifold
 
     monkeypatch.setattr(SlidingManifold, "PROBE", 100)
-    r = _manifold(_no_root_model())
+    r = _manifold(_one_state("V + wall", barrier="wall"))
     assert r.status == "proved" and r.samples == 100
     pf = r.evidence["proof"]
     assert pf["method"] == "termwise_positive" and pf["reverified"] and pf["in_process"]
@@ -125,7 +98,7 @@ def test_without_a_reverified_proof_the_check_is_the_plain_one(monkeypatch, outc
     from certify.conditions import sliding
     from certify.conditions.inprocess import InProcessProof
 
-    model = _no_root_model()
+    model = _one_state("V + wall", barrier="wall")
     monkeypatch.setattr(sliding.SlidingManifold, "PROBE", 10**9)
     plain = _manifold(model)
     monkeypatch.setattr(sliding.SlidingManifold, "PROBE", 100)
@@ -149,29 +122,11 @@ def test_probe_that_finds_roots_leaves_the_document_alone(monkeypatch):
     assert SlidingManifold(m, "s1").check(FAST) == plain and not called
 
 
-def _g_vanishes_model():
-    from certify.model.system import (
-        BarrierSpec,
-        LyapunovSpec,
-        ModelSpec,
-        SlidingSpec,
-        SubsystemSpec,
-        build_model,
-    )
-
-    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["x"]],
-                                              region=[[-2, 2]], initial=["0.5"])],
-                     lyapunov=[LyapunovSpec("s1", "x**2")],
-                     barriers=[BarrierSpec("wall", "s1", "1 - x", "1/(1 - x)")],
-                     sliding=[SlidingSpec("s1", "wall - 1")])
-    return build_model(spec)
-
-
 def test_regularity_zero_found_among_the_first_starts_settles_it(monkeypatch):
     from certify.conditions.sliding import SlidingRegularity
 
     monkeypatch.setattr(SlidingRegularity, "PROBE", 50)
-    r = SlidingRegularity(_g_vanishes_model(), "s1").check(FAST)
+    r = SlidingRegularity(_one_state("wall - 1", g="x", barrier="wall"), "s1").check(FAST)
     assert r.status == "falsified" and r.samples == 50
     assert r.counterexample.points["0.0"]["x"] == pytest.approx(0, abs=1e-12)
 
@@ -181,7 +136,7 @@ def test_regularity_zero_the_first_starts_miss_is_found_by_all(monkeypatch):
     # with the document of the check without the probe
     from certify.conditions import sliding
 
-    model = _g_vanishes_model()
+    model = _one_state("wall - 1", g="x", barrier="wall")
     monkeypatch.setattr(sliding.SlidingRegularity, "PROBE", 10**9)
     plain = sliding.SlidingRegularity(model, "s1").check(FAST)
     monkeypatch.setattr(sliding.SlidingRegularity, "PROBE", 50)
@@ -196,24 +151,6 @@ def test_regularity_zero_the_first_starts_miss_is_found_by_all(monkeypatch):
     r = sliding.SlidingRegularity(model, "s1").check(FAST)
     assert calls[0] == 50 and calls[1] > 50
     assert r.status == "falsified" and r == plain
-
-
-def _one_state(U: str, V1: str = "x**2"):
-    from certify.model.system import (
-        BarrierSpec,
-        LyapunovSpec,
-        ModelSpec,
-        SlidingSpec,
-        SubsystemSpec,
-        build_model,
-    )
-
-    spec = ModelSpec("s", 1.0, [SubsystemSpec("s1", ["x"], ["-x"], ["u"], [["1"]],
-                                              region=[[-2, 2]], initial=["0.5"])],
-                     lyapunov=[LyapunovSpec("s1", V1)],
-                     barriers=[BarrierSpec("w", "s1", "1 - x", "1/(1 - x)")],
-                     sliding=[SlidingSpec("s1", U)])
-    return build_model(spec)
 
 
 def test_a_prover_that_cannot_run_leaves_the_plain_check(monkeypatch):
