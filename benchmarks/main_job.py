@@ -12,9 +12,10 @@ The current checkout's documents must be byte-identical to each other except tim
 paths (workers, the code cache, the simulations run beside the check) against the slower ones:
 the ``certify check --json`` document (without its ``timing`` key), and the report's
 ``result.json`` (without ``wall_s``), ``index.html`` and ``summary.md`` (with the simulations'
-wall-time cells blanked).  Against the baseline only the verdicts must agree (a faster check may
-word its evidence differently: a proof instead of a projection); the conditions whose documents
-differ are counted.  A failure is printed and the script exits with status 1.
+wall-time cells blanked).  Against the baseline only the verdicts must agree, or a ``passed``
+become ``proved`` (a faster check may settle by an exact argument what it sampled before, and
+word its evidence differently); the conditions whose documents differ are counted.  A failure
+is printed and the script exits with status 1.
 
 Run: python benchmarks/main_job.py [--baseline PATH | --baseline-rev REV] [--skip-report]
 (default: a temporary worktree of the revision below).
@@ -27,6 +28,7 @@ import json
 import os
 import re
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -91,10 +93,6 @@ def _report_docs(out: Path) -> dict[str, str]:
             "index.html": html, "summary.md": md}
 
 
-def _verdicts(doc: dict) -> dict[str, str]:
-    return {c["id"]: c["status"] for c in doc["conditions"]}
-
-
 def _compare_checks(docs: dict[str, str]) -> bool:
     """The current paths byte for byte against each other; the baseline by verdicts (module
     docstring).  Prints what it finds; False on a failure."""
@@ -108,14 +106,24 @@ def _compare_checks(docs: dict[str, str]) -> bool:
         print("current check documents byte-identical on every path (timing dropped)")
     base = {c["id"]: c for c in json.loads(docs["baseline"])["conditions"]}
     cur = {c["id"]: c for c in json.loads(ref)["conditions"]}
-    if {k: c["status"] for k, c in base.items()} != {k: c["status"] for k, c in cur.items()}:
-        ok = False
-        print("DIFFERENT verdicts: baseline against current")
-    else:
-        n = sum(json.dumps(base[k], sort_keys=True) != json.dumps(cur[k], sort_keys=True) for k in cur)
-        print(f"baseline: every verdict the same; {n} of {len(cur)} condition documents word their "
-              "evidence differently")
-    return ok
+    return _compare_verdicts(base, cur) and ok
+
+
+def _compare_verdicts(base: dict[str, dict], cur: dict[str, dict]) -> bool:
+    """The baseline's verdicts against the current ones: the same, or ``passed`` become ``proved``
+    (an exact argument now settles what sampling did); anything else is a failure."""
+    changed = {k: (base[k]["status"], cur[k]["status"]) for k in cur
+               if k not in base or base[k]["status"] != cur[k]["status"]}
+    changed |= {k: (base[k]["status"], None) for k in base if k not in cur}
+    up = sorted(k for k, (b, c) in changed.items() if (b, c) == ("passed", "proved"))
+    bad = {k: v for k, v in changed.items() if k not in up}
+    for k, (b, c) in sorted(bad.items()):
+        print(f"DIFFERENT verdict {k}: {b} (baseline) -> {c}")
+    n = sum(json.dumps(base[k], sort_keys=True) != json.dumps(cur[k], sort_keys=True)
+            for k in cur if k in base)
+    print(f"baseline: {len(cur) - len(changed)} of {len(cur)} verdicts the same, {len(up)} passed -> proved"
+          f"{' (' + ', '.join(up) + ')' if up else ''}; {n} condition documents differ in their words")
+    return not bad
 
 
 def _load() -> str:
@@ -157,10 +165,11 @@ def main() -> None:
                 runs = [(n, co, c2 if co == ROOT else env, extra) for n, co, env, extra in runs]
                 print(f"# certify report (the robots shipped in the package); load average {_load()}")
                 pages = {}
-                for k, (name, co, env, extra) in enumerate(runs):
-                    out = tmp / f"report{k}"
+                for name, co, env, extra in runs:
+                    out = tmp / "report"  # one path for all: the page prints the command line
                     wall, cpu, err = _run(co, ["report", "--out", str(out), *extra], env)
                     pages[name] = _report_docs(out)
+                    shutil.rmtree(out)
                     print(f"{name:22s} report {wall:7.1f} s wall, {cpu:7.1f} s CPU   "
                           f"stages: {_stages(err)}   (load {_load()})", flush=True)
                 ref = pages["current, --jobs 1"]
@@ -172,10 +181,9 @@ def main() -> None:
                             print(f"DIFFERENT report {f}: {name} (against the current --jobs 1 report)")
                 if same:
                     print("current report documents byte-identical on every path (wall times blanked)")
-                verdicts = [_verdicts(json.loads(p["result.json"])) for p in (pages["baseline"], ref)]
-                if verdicts[0] != verdicts[1]:
-                    ok = False
-                    print("DIFFERENT verdicts in the report: baseline against current")
+                base_c, cur_c = ({c["id"]: c for c in json.loads(p["result.json"])["conditions"]}
+                                 for p in (pages["baseline"], ref))
+                ok &= _compare_verdicts(base_c, cur_c)
         finally:
             if made:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)],
