@@ -69,7 +69,7 @@ def test_robots_page_reads_well(robots):
     assert "effort 7.098" in page
     # proved rows do not end on what sampling alone could not show
     row = page.split("<td>mcbf.decrease[r1_o1]</td>", 1)[1].split("</tr>", 1)[0]
-    assert "before the proof settled it" in row and row.index("proved: ") < row.index("cannot show it")
+    assert "before the proof settled it" in row and row.index("proved: ") < row.index("none reached it")
 
 
 def test_summary_mirrors_theorems_and_findings(robots):
