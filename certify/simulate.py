@@ -76,7 +76,7 @@ class _InitialHistory:
         self._fns: list | None = None
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_fns"} | {"_fns": None}
+        return {**self.__dict__, "_fns": None}
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         if self._fns is None:

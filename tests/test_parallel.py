@@ -33,9 +33,9 @@ def test_two_workers_give_the_in_process_document(monkeypatch):
     calls: list[int] = []
     real = par.check_in_workers
 
-    def spy(model, settings, jobs, progress=None):  # the workers really ran
+    def spy(model, settings, jobs, progress=None, **kw):  # the workers really ran
         calls.append(jobs)
-        return real(model, settings, jobs, progress)
+        return real(model, settings, jobs, progress, **kw)
 
     monkeypatch.setattr(par, "check_in_workers", spy)
     m = load_model(MODELS / "platoon.toml")

@@ -151,7 +151,6 @@ class InteriorDraw:
         parts = [self.far]
         if n_near and pool.batch:
             names = list(hs)
-            states = set(model.state_symbols)
             src = pool[rng.integers(0, pool.batch, n_near)]
             which = rng.integers(0, len(names), n_near)
             hscale = np.array([np.median(np.abs(self.vals[f"h[{k}]"][self.ok])) for k in names])
@@ -159,7 +158,7 @@ class InteriorDraw:
             for j, name in enumerate(names):
                 sel = np.nonzero(which == j)[0]
                 # an h that reads no current state: moving φ(0) cannot bring it to d
-                if not sel.size or not model.numeric(hs[name]).free_symbols & states:
+                if not sel.size or not Constraint.reachable(model, [hs[name]]):
                     continue
                 span = float(np.max(np.asarray(box[1]) - np.asarray(box[0])))
                 pr = project(model, Constraint.build(model, [hs[name]]), src[sel], targets=d[sel, None],
@@ -652,7 +651,7 @@ class BarrierBounds(_BarrierCondition):
         d = 10.0 ** -np.arange(1, 11)
         ratios, finals = [], []
         h_expr = self.terms.h
-        if not self.model.numeric(h_expr).free_symbols & set(self.model.state_symbols):
+        if not Constraint.reachable(self.model, [h_expr]):
             starts = starts[:0]  # moving φ(0) cannot bring such an h to d: inconclusive below
         for i in range(min(starts.batch, 8)):
             seq = starts[np.full(d.size, i)]

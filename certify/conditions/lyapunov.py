@@ -193,11 +193,9 @@ class DecreaseCondition(_LyapunovCondition):
         self.scale_expr = lt.scale + extra_scale
         self.ev = compile_quantities({"m": self.m_expr, "scale": self.scale_expr}, model.values,
                                      model.features.symbols())
-        states = set(model.state_symbols)
         #: why {b_i = 0} cannot be reached by moving φ(0) (b_i reads no current state), or None
         self.unreachable: str | None = None
-        if self.constraint_exprs and not any(model.numeric(e).free_symbols & states
-                                             for e in self.constraint_exprs):
+        if self.constraint_exprs and not Constraint.reachable(model, self.constraint_exprs):
             consts = [model.numeric(e) for e in self.constraint_exprs]
             self.unreachable = (
                 f"b_i = ({', '.join(map(str, consts))}) is a nonzero constant: {{b_i = 0}} is empty, so with "
@@ -283,6 +281,9 @@ class DecreaseCondition(_LyapunovCondition):
         nonzero = self.in_domain(hist)
         valid = nonzero
         nan = valid & ~np.isfinite(m)
+        samples = int(valid.sum())
+        finite = valid & np.isfinite(m)
+        worst = float(m[finite].min()) if finite.any() else None
         names = [str(s) for s in self.ev.features]
         rel = np.where(valid & np.isfinite(m), relative_margin(m, scale, settings), np.inf)
         cands: list[_Candidate] = []
@@ -301,10 +302,9 @@ class DecreaseCondition(_LyapunovCondition):
             hit, early_unconfirmed = confirm_first(first, lambda c: self._attempt(c, settings))
             if hit is not None:
                 c, re, cex = hit
-                n_valid = int(valid.sum())
-                return self._falsified(re, cex, n_valid, c.margin,
+                return self._falsified(re, cex, samples, c.margin,
                                        " at a sampled history (no local search ran)",
-                                       {"domain": self.domain, "samples": n_valid, "search_starts": 0})
+                                       {"domain": self.domain, "samples": samples, "search_starts": 0})
         if settings.search and hist.batch:
             starts = hist[np.argsort(rel)[: settings.search_starts]]
             searched = starts.batch
@@ -346,19 +346,13 @@ class DecreaseCondition(_LyapunovCondition):
             early_unconfirmed += more
             if hit is not None:
                 c, re, cex = hit
-                n_valid = int(valid.sum())
-                fin = valid & np.isfinite(m)
-                worst = min(c.margin, float(m[fin].min())) if fin.any() else c.margin
-                return self._falsified(re, cex, n_valid, worst,
+                return self._falsified(re, cex, samples, c.margin if worst is None else min(c.margin, worst),
                                        " (found by the local search; the feature-space search did not run)",
-                                       {"domain": self.domain, "samples": n_valid, "search_starts": searched,
+                                       {"domain": self.domain, "samples": samples, "search_starts": searched,
                                         "feature_space": "not run: a local-search violation re-evaluated"})
             cands += local
             cands += self._feature_space(settings)
             cands.sort(key=lambda c: c.margin)
-        samples = int(valid.sum())
-        finite = valid & np.isfinite(m)
-        worst = float(m[finite].min()) if finite.any() else None
         kw = int(np.argmin(np.where(finite, m, np.inf))) if finite.any() else None
         where = f" at {where_text(names, F[:, kw])}" if kw is not None else ""
         hit, later = confirm_first([c for c in cands if id(c) not in tried][:6],

@@ -99,11 +99,16 @@ def _check(k: int, histogram: int | None) -> tuple[ConditionResult, tuple[np.nda
     return res, hist
 
 
-def _task(fn: Callable[..., Any], args: tuple) -> tuple[Any, float]:
-    """``fn(model, *args)`` in this worker, and its wall seconds."""
+def run_task(model: Model, task: Task) -> tuple[Any, float]:
+    """``fn(model, *args)`` of ``task = (fn, args)``, and its wall seconds."""
+    fn, args = task
     t0 = time.perf_counter()
-    out = fn(_WORKER["model"], *args)
+    out = fn(model, *args)
     return out, time.perf_counter() - t0
+
+
+def _task(task: Task) -> tuple[Any, float]:
+    return run_task(_WORKER["model"], task)
 
 
 def check_in_workers(
@@ -138,7 +143,7 @@ def check_in_workers(
     try:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init,
                                  initargs=(blob, settings)) as pool:
-            side = [pool.submit(_task, fn, args) for fn, args in tasks]
+            side = [pool.submit(_task, task) for task in tasks]
             pending = {pool.submit(_check, k, histogram): k for k in order}
             done_n = 0
             while pending:

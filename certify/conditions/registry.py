@@ -40,7 +40,6 @@ be read back from disk) and merges the claims into the results, DESIGN.md §2:
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -139,11 +138,8 @@ def _check_all(model: Model, settings: CheckSettings, progress: ProgressFn | Non
     """Every condition's result, histogram margins when ``histogram`` is a count, (``keep``,
     in-process only) the conditions built, and the ``tasks``' results with their wall seconds."""
     if jobs >= 2:
-        if histogram is None and not tasks:
-            results, hists, extra = parallel.check_in_workers(model, settings, jobs, progress)
-        else:
-            results, hists, extra = parallel.check_in_workers(model, settings, jobs, progress,
-                                                              histogram=histogram, tasks=tasks)
+        results, hists, extra = parallel.check_in_workers(model, settings, jobs, progress,
+                                                          histogram=histogram, tasks=tasks)
         return results, hists, [], extra
     results: list[ConditionResult] = []
     hists: list = []
@@ -157,11 +153,7 @@ def _check_all(model: Model, settings: CheckSettings, progress: ProgressFn | Non
         hists.append(None if histogram is None else histogram_margins(cond, settings, histogram))
         if keep:
             kept.append(cond)
-    extra = []
-    for fn, args in tasks:
-        t0 = time.perf_counter()
-        extra.append((fn(model, *args), time.perf_counter() - t0))
-    return results, hists, kept, extra
+    return results, hists, kept, [parallel.run_task(model, task) for task in tasks]
 
 
 def _report(model: Model, settings: CheckSettings, progress: ProgressFn | None,

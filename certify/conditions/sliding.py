@@ -116,10 +116,8 @@ class _SlidingCondition(SampledCondition):
         return np.stack([np.broadcast_to(out[k], (hist.batch,)) for k in self.hs], axis=1)
 
     def projectable(self, exprs: Sequence[sp.Expr]) -> bool:
-        """Whether ``{exprs = 0}`` can be reached by moving ``φ(0)`` (:func:`project` moves the
-        current states only): some expression reads a current state."""
-        states = set(self.model.state_symbols)
-        return any(self.model.numeric(e).free_symbols & states for e in exprs)
+        """Whether ``{exprs = 0}`` can be reached by moving ``φ(0)`` (:meth:`Constraint.reachable`)."""
+        return Constraint.reachable(self.model, exprs)
 
     def in_S(self, hist: History, tol: float = 1e-12) -> np.ndarray:
         h = self.h_values(hist)
@@ -407,9 +405,10 @@ class SlidingManifold(_SlidingCondition):
         roots = p.history[np.nonzero(p.converged)[0]] if p.converged.any() else base[:0]
         return roots[np.nonzero(self.in_S(roots))[0]] if roots.batch else roots
 
-    def _joint_falsified(self, name: str, r, drawn: int, h_value: float | None = None) -> ConditionResult:
-        """(17) falsified at a joint root of ``U = 0 = h_j`` confirmed at 40 digits (``h_value``:
-        ``h_j`` there when it was part of the Newton system, else the re-evaluated margin is)."""
+    def _joint_falsified(self, name: str, r, drawn: int, joint: bool = False) -> ConditionResult:
+        """(17) falsified at a joint root of ``U = 0 = h_j`` confirmed at 40 digits (``joint``:
+        ``h_j`` was part of the Newton system, so it is 0 there; else the re-evaluated margin is
+        ``h_j``)."""
         hist = r.history
         ce = history_counterexample(self.model, hist, 0.0, r.hp_margin, r.features,
                                     {"U_residual": r.constraint_residual, "barrier": name,
@@ -418,7 +417,7 @@ class SlidingManifold(_SlidingCondition):
             "falsified", drawn, 0.0,
             f"U = 0 on ∂S: at φ(0) = {np.array2string(hist.value_at(0.0)[0], precision=8)} "
             f"U = 0 (Newton at 40 digits, residual {r.constraint_residual:.1e}) and "
-            + (f"h[{name}] = {r.hp_margin:.1e}" if h_value is None else
+            + (f"h[{name}] = {r.hp_margin:.1e}" if not joint else
                f"h[{name}] = 0 jointly (|U| = {abs(r.hp_margin):.1e} there at 40 digits)")
             + ", so the sliding set is not inside Int(S)",
             {"violation": True}, ce)
@@ -479,7 +478,7 @@ class SlidingManifold(_SlidingCondition):
                 break
             r, moved = self._confirm(name, h, settings)
             if r is not None:
-                return self._joint_falsified(name, r, drawn, 0.0), 0
+                return self._joint_falsified(name, r, drawn, joint=True), 0
             near += int(min(res, self._joint_residual(name, moved)) <= self.NEAR)
         return None, near
 
@@ -680,7 +679,7 @@ class SlidingRegularity(SlidingManifold):
         Hg = sp.sqrt(sum((e**2 for e in t.H), sp.Integer(0))) * sp.sqrt(
             sum((e**2 for e in t.g), sp.Integer(0)))
         cons = list(t.G)
-        if any(model.numeric(c).free_symbols & set(model.state_symbols) for c in cons):
+        if self.projectable(cons):
             # a confirmed zero settles (15) as undefined: the first PROBE starts are tried
             # first, the whole sample only when they confirm none
             for starts in ([base[: self.PROBE]] if base.batch > self.PROBE else []) + [base]:

@@ -513,10 +513,9 @@ RULES: tuple[Rule, ...] = (
     Rule("regularity.critical_point", "sliding.regularity", _critical, _critical_cause, _CRITICAL_FIX),
     Rule("regularity.null_direction", "sliding.regularity", lambda f: f.get("H_g_norm") is not None,
          _null_cause, _NULL_FIX),
-    Rule("manifold.vacuous", "sliding.manifold", lambda f: "vacuous" in f.get("message", ""), _vacuous_cause,
-         _VACUOUS_FIX, status="passed"),
-    Rule("manifold.vacuous", "sliding.manifold", lambda f: "vacuous" in f.get("message", ""),
-         _vacuous_proved_cause, _VACUOUS_FIX, status="proved"),
+    *(Rule("manifold.vacuous", "sliding.manifold", lambda f: "vacuous" in f.get("message", ""), cause,
+           _VACUOUS_FIX, status=status)
+      for status, cause in (("passed", _vacuous_cause), ("proved", _vacuous_proved_cause))),
     # Def. 6(iii) reads the same small-gain evidence as Def. 4(iii), on η and χ
     *(Rule(f"{prefix}.{key}", kind, test, cause, fix) for prefix, kind in (
         ("small_gain", "mclf.small_gain"), ("barrier_small_gain", "mcbf.small_gain"))

@@ -115,7 +115,6 @@ class HistoryParametrisation:
             points[0.0] = np.broadcast_to(np.asarray(held, float), (B, n)).copy()
         return History(self.edges, left, right, points)
 
-
     def live(self, model: Model, features: Sequence[sp.Symbol]) -> np.ndarray:
         """``(dim,)`` mask of the coordinates that can change any of ``features`` (feature
         symbols of ``model``): a point value at its instant, the pieces of a state a delayed value
@@ -201,7 +200,8 @@ def minimize_margin(
     features:
         The feature symbols ``margin_fn`` reads, if known: a coordinate none of them depends
         on (:meth:`HistoryParametrisation.live`) has a forward difference of exactly 0, so it
-        is not evaluated (a robot's margin reads two of the robots' twelve states' pieces).
+        is not evaluated (a robot's (5) reads the positions of all four robots, not their angles:
+        136 of 204 coordinates).
 
     Returns
     -------

@@ -66,6 +66,13 @@ class Constraint:
     evaluator: Evaluator = field(repr=False)
     state_index: tuple[int, ...]  # model-order index of each variable
 
+    @staticmethod
+    def reachable(model: Model, exprs: Sequence[sp.Expr]) -> bool:
+        """Whether projection can move a history onto ``{exprs = 0}``: it moves the current
+        states only, so some expression must read one (else :meth:`build` refuses)."""
+        states = set(model.state_symbols)
+        return any(_substituted(model, sp.sympify(e)).free_symbols & states for e in exprs)
+
     @classmethod
     def build(
         cls, model: Model, exprs: Sequence[sp.Expr], variables: Sequence[sp.Symbol] | None = None
