@@ -9,7 +9,8 @@ recomputed two more ways that share nothing with the search but the history itse
 2. **higher precision** — every feature recomputed with mpmath at ``dps`` digits
    (default 40): point values read from the history's linear pieces, integrals by
    ``mpmath.quad`` on each linear piece of the history, and the *sympy* margin expression
-   evaluated with exact parameter values at that precision.
+   evaluated with exact parameter values at that precision (an arb enclosure, which must be
+   narrow, where arb knows every head; sympy's Floats otherwise).
 
 Optionally the history is first moved exactly onto a constraint set (``{b_i = 0}``) by
 Newton's method at ``dps`` digits on the current state, so a counterexample "on the set"
@@ -21,12 +22,14 @@ The violation must exceed the stated tolerance ``abs_tol + rel_tol · scale``
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import mpmath
 import numpy as np
 import sympy as sp
+from flint import arb, ctx, fmpz
 
 from certify.conditions.base import CheckSettings
 from certify.errors import UsageError
@@ -40,6 +43,7 @@ from certify.model.features import (
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities
 from certify.numeric.history import History, evaluate_features
+from certify.prove._arb_eval import Compiled, compile_interval
 
 __all__ = ["Reevaluation", "history_features_mp", "reevaluate"]
 
@@ -172,7 +176,51 @@ def history_features_mp(
     return out
 
 
+@functools.lru_cache(maxsize=1024)
+def _arb_function(expr: sp.Expr, values: frozenset) -> tuple[tuple[sp.Symbol, ...], Compiled] | None:
+    """``expr`` with the parameter ``values`` (exact) compiled for arb, or None for a head the
+    arb evaluator lacks (:mod:`certify.prove._arb_eval`)."""
+    e = sp.sympify(expr).xreplace(dict(values))
+    syms = tuple(sorted(e.free_symbols, key=sp.default_sort_key))
+    try:
+        return syms, compile_interval(e, syms)
+    except UsageError:
+        return None
+
+
+def _to_arb(v: mpmath.mpf) -> arb:
+    """The exact arb of a finite mpf (binary: exact at the caller's precision, which has the bits)."""
+    sign, man, exp, _ = v._mpf_
+    return arb(fmpz(-int(man) if sign else int(man))) * arb(2) ** int(exp)
+
+
 def _eval_mp(expr: sp.Expr, model: Model, vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> mpmath.mpf:
+    """``expr`` at the features ``vals`` to ``dps`` digits; nan where it is undefined, not real,
+    or not finite.
+
+    With arb where it knows every head: exact parameter values, a rigorous enclosure at
+    ``dps + 10`` digits, and nan unless the enclosure is narrower than ``10^{-dps/2}`` of the
+    value (a cancellation is never reported as digits).  Otherwise sympy substitutes the
+    values as ``dps + 5``-digit Floats and evaluates."""
+    compiled = _arb_function(expr, frozenset(model.values.items()))
+    if compiled is not None:
+        syms, fn = compiled
+        if not all(s in vals and mpmath.isfinite(vals[s]) for s in syms):
+            return mpmath.mpf("nan")
+        # enough bits for the digits asked and for every input's mantissa (read exactly)
+        bits = max([int((dps + 10) * 3.33) + 8] + [int(vals[s]._mpf_[1]).bit_length() + 8 for s in syms])
+        with ctx.workprec(bits):
+            points = [_to_arb(vals[s]) for s in syms]
+            out = fn([(x, x) for x in points])
+            if out is None:
+                return mpmath.mpf("nan")
+            lo, hi = out
+            mid = (lo + hi) / 2
+            if not hi - lo <= (abs(mid) + 1) * arb(10) ** (-(dps // 2)):
+                return mpmath.mpf("nan")
+            man, exp = mid.mid().man_exp()
+        with mpmath.workdps(dps):
+            return +mpmath.mpf((int(man), int(exp)))
     e = sp.sympify(expr).xreplace(model.values)
     subs = {s: sp.Float(mpmath.nstr(v, dps + 5, strip_zeros=False), dps + 5) for s, v in vals.items()
             if s in e.free_symbols}

@@ -324,6 +324,21 @@ def _times_power(t: sp.Expr, h: sp.Expr, m: int) -> sp.Expr:
     return sp.cancel(sp.together(t * h**m))
 
 
+def _reciprocal_candidates(t: sp.Expr, hs: dict[str, sp.Expr]) -> list[tuple[str, sp.Expr, int]]:
+    """The ``(barrier, h, m)`` for which ``t·h^m`` may be a constant: those ``t`` is written
+    ``c·h^(−m)`` with (the usual ``κ/h``), else every barrier whose variables ``t`` reads — unless
+    ``t``'s numerator in lowest terms reads a variable (``t = c/h^m`` has a constant one: the
+    quadratic terms of V are no candidates, and sympy's ``cancel`` of each is not run)."""
+    factors = t.as_coeff_mul()[1]
+    direct = [(name, h, m) for name, h in hs.items() for m in range(1, 5) if sp.Pow(h, -m) in factors]
+    if direct:
+        return direct
+    if sp.fraction(sp.cancel(sp.together(t)))[0].free_symbols:
+        return []
+    return [(name, h, m) for name, h in hs.items() if h.free_symbols and h.free_symbols <= t.free_symbols
+            for m in range(1, 5)]
+
+
 @_per_model
 def termwise_target(model, subsystem: str) -> TermwiseTarget | str:
     """The termwise target of ``sliding.manifold[subsystem]``, or why it does not apply."""
@@ -334,15 +349,10 @@ def termwise_target(model, subsystem: str) -> TermwiseTarget | str:
     recip, others = [], []
     for t in sp.Add.make_args(model.numeric(terms.U)):
         hit = None
-        for name, h in hs.items():
-            if not (h.free_symbols and h.free_symbols <= t.free_symbols):
-                continue
-            for m in range(1, 5):
-                c = _times_power(t, h, m)
-                if not c.free_symbols and constant_sign(c) == 1:
-                    hit = (t, name, m)
-                    break
-            if hit:
+        for name, h, m in _reciprocal_candidates(t, hs):
+            c = _times_power(t, h, m)
+            if not c.free_symbols and constant_sign(c) == 1:
+                hit = (t, name, m)
                 break
         if hit:
             recip.append(hit)

@@ -1,0 +1,62 @@
+"""The 40-digit evaluation of the re-evaluation (certify.conditions.reeval._eval_mp): arb's
+enclosure where it knows every head, sympy's Floats otherwise, against sympy's evalf."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import mpmath
+import sympy as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from certify.conditions.reeval import _arb_function, _eval_mp
+
+x, y, k = sp.symbols("x y k")
+MODEL = SimpleNamespace(values={k: sp.Rational(7, 3)})
+
+EXPRS = [
+    k * x ** 2 - 2 * x * y + sp.sqrt(1 + y ** 2),
+    sp.sin(x) * sp.cos(y) / (2 + x ** 2) + sp.exp(-k * y),
+    sp.Abs(x - y) + sp.Max(x, y) - sp.Min(x, 0) + sp.atan2(y, 3 + x),
+    sp.log(1 + x ** 2) * sp.tanh(y) + (1 + y ** 2) ** sp.Rational(-3, 2),
+]
+
+reals = st.floats(-3, 3, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(i=st.integers(0, len(EXPRS) - 1), a=reals, b=reals)
+def test_agrees_with_sympy_to_the_digits_asked(i, a, b):
+    e = EXPRS[i]
+    assert _arb_function(e, frozenset(MODEL.values.items())) is not None  # the arb path
+    with mpmath.workdps(40):
+        vals = {x: mpmath.mpf(a) / 7, y: mpmath.mpf(b) / 3}
+        got = _eval_mp(e, MODEL, vals, 40)
+        ref = sp.N(e.xreplace(MODEL.values).xreplace({x: sp.Rational(a) / 7, y: sp.Rational(b) / 3}), 60)
+        assert abs(got - mpmath.mpf(str(ref))) <= mpmath.mpf(10) ** -36 * (1 + abs(got))
+
+
+def test_undefined_and_missing_values_are_nan():
+    with mpmath.workdps(40):
+        one = {x: mpmath.mpf(1), y: mpmath.mpf(-1)}
+        assert mpmath.isnan(_eval_mp(sp.sqrt(y), MODEL, one, 40))  # not real
+        assert mpmath.isnan(_eval_mp(1 / (x - 1), MODEL, one, 40))  # division by 0
+        assert mpmath.isnan(_eval_mp(sp.log(x - 1), MODEL, one, 40))
+        assert mpmath.isnan(_eval_mp(x + y + sp.Symbol("z"), MODEL, one, 40))  # no value for z
+        assert mpmath.isnan(_eval_mp(x, MODEL, {x: mpmath.mpf("inf")}, 40))
+
+
+def test_a_head_arb_lacks_goes_through_sympy():
+    e = sp.Piecewise((x, x > 0), (-2 * x, True)) + sp.floor(y)
+    assert _arb_function(e, frozenset(MODEL.values.items())) is None
+    with mpmath.workdps(40):
+        assert _eval_mp(e, MODEL, {x: mpmath.mpf(-1), y: mpmath.mpf("2.5")}, 40) == 4
+
+
+def test_exact_zero_keeps_its_sign_digits():
+    """On the constraint set a residual is ~0: reported as the tiny number it is, not as nan."""
+    with mpmath.workdps(40):
+        third = mpmath.mpf(1) / 3
+        r = _eval_mp(3 * x - 1, MODEL, {x: third}, 40)
+        assert abs(r) < mpmath.mpf(10) ** -38
