@@ -157,3 +157,24 @@ def test_gradients_over_the_read_coordinates_only_give_the_same_search(hold):
     par = HistoryParametrisation(starts.edges, len(m.states), (-0.5, 0.0), "constant", lo, hi, hold)
     live = par.live(m, feats)
     assert 0 < live.sum() < par.dim  # the thetas' pieces are not read
+
+
+def test_optimiser_stops_where_told_and_returns_the_other_starts_as_they_were():
+    m = load_model("models/scalar_delay.toml", overrides={"a": 0.9, "c": 0.9})
+    fn = _lyap_margin(m)
+    starts = sample_histories(m, 4, np.random.default_rng(0), family="constant")
+    full = minimize_margin(m, fn, starts, iterations=100, rng=np.random.default_rng(3))
+    seen: list[tuple[int, float]] = []
+
+    def never(s, end, margin):
+        seen.append((s, margin))
+        assert end.batch == 1 and margin == fn(end)[0]
+        return False
+
+    same = minimize_margin(m, fn, starts, iterations=100, rng=np.random.default_rng(3), stop=never)
+    assert [s for s, _ in seen] == [0, 1, 2, 3] and np.array_equal(same[1], full[1])
+    early = minimize_margin(m, fn, starts, iterations=100, rng=np.random.default_rng(3),
+                            stop=lambda s, end, margin: s == 1)
+    assert np.array_equal(early[1][:2], full[1][:2])  # the starts run are as in the full search
+    assert np.array_equal(early[1][2:], fn(starts)[2:])  # the others are the starts themselves
+    assert np.array_equal(early[0].left[2:], starts.left[2:])

@@ -325,19 +325,48 @@ class DecreaseCondition(_LyapunovCondition):
             cur_only = self.constraint is None or all(
                 s in set(model.state_symbols)
                 for e in self.constraint_exprs for s in model.numeric(e).free_symbols)
+            settled: list = []
+            attempted: dict[int, str] = {}
+
+            def settle(k: int, h: History, value: float) -> bool:
+                # a start's end point that violates (5) and re-evaluates settles it, as a sampled
+                # one does: the other starts could only find a worse one (the message says so)
+                if not np.isfinite(value):  # outside the domain: the objective says so
+                    return False
+                hm, hs, _ = self.evaluate(h, settings.nodes)
+                if not (np.isfinite(hm[0]) and violations(hm, hs, settings)[0]):
+                    return False
+                hit, detail = self._attempt(_Candidate(h, float(hm[0])), settings)
+                if hit is None:
+                    attempted[k] = detail
+                    return False
+                settled.append((k, hit))
+                return True
+
             if cur_only:
                 # on {b_i = 0} with b_i a function of φ(0) only, holding φ(0) keeps the
                 # search on the set while the rest of the history moves
                 engine: Engine = Minimize(model, box, hold_current=self.constraint is not None,
-                                          features=tuple(self.ev.features))
+                                          features=tuple(self.ev.features), stop=settle)
                 self._search_used = "certify.search.optimize.minimize_margin"
             else:
                 engine = Evolution(box, repair=repair)
                 self._search_used = "lyapunov.local_search (projection after every step)"
             best, bval = falsify(objective, starts, engine, iterations=settings.search_iterations, rng=rng)
+            early_unconfirmed += attempted.values()
+            if settled:
+                k, (c, re, cex) = settled[0]
+                return self._falsified(
+                    re, cex, samples, c.margin if worst is None else min(c.margin, worst),
+                    f" (found by the local search from start {k + 1} of {searched}; the other starts and "
+                    "the feature-space search did not run)",
+                    {"domain": self.domain, "samples": samples, "search_starts": searched,
+                     "search_starts_run": k + 1,
+                     "feature_space": "not run: a local-search violation re-evaluated"})
             bm, bs, _ = self.evaluate(best, settings.nodes)
             local = [_Candidate(best[int(k)], float(bm[k])) for k in np.argsort(bval)
-                     if np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]]
+                     if int(k) not in attempted
+                     and np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]]
             # a local-search violation that re-evaluates settles it as a sampled one does:
             # the feature-space search could only find a worse one (the message says it did not run)
             first = sorted([c for c in cands if id(c) not in tried] + local, key=lambda c: c.margin)[:6]

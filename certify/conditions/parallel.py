@@ -50,8 +50,8 @@ Task = tuple[Callable[..., Any], tuple]
 
 #: rough relative cost of checking one condition of a kind (the robots, 2026-12): the pool is
 #: fed the dearest first, so that no long condition starts last while the other worker idles
-_COST = {"sliding.manifold": 9, "mclf.decrease": 6, "mcbf.decrease": 5, "sliding.regularity": 4,
-         "dscp": 3}
+_COST = {"mclf.decrease": 13, "dscp": 11, "sliding.regularity": 5, "mcbf.decrease": 4,
+         "sliding.manifold": 3, "mclf.bounds": 2, "sliding.boundary": 2}
 
 
 def auto_jobs(model: Model) -> int:

@@ -46,11 +46,13 @@ class Minimize:
     hold_current: bool = False
     #: the feature symbols the objective reads, if known (``minimize_margin``'s ``features``)
     features: tuple | None = None
+    #: ``stop(start, end, value)``: end the search after this start (``minimize_margin``'s ``stop``)
+    stop: Callable[[int, History, float], bool] | None = None
 
     def run(self, objective: Callable[[History], np.ndarray], starts: History, iterations: int,
             rng: np.random.Generator | None) -> tuple[History, np.ndarray]:
         return minimize_margin(self.model, objective, starts, self.box, iterations=iterations, rng=rng,
-                               hold_current=self.hold_current, features=self.features)
+                               hold_current=self.hold_current, features=self.features, stop=self.stop)
 
 
 @dataclass(frozen=True)

@@ -166,6 +166,7 @@ def minimize_margin(
     hold_current: bool = False,
     method: str = "auto",
     features: Sequence[sp.Symbol] | None = None,
+    stop: Callable[[int, History, float], bool] | None = None,
 ) -> tuple[History, np.ndarray]:
     """Minimise ``margin_fn`` locally from each history in ``starts``.
 
@@ -202,6 +203,10 @@ def minimize_margin(
         on (:meth:`HistoryParametrisation.live`) has a forward difference of exactly 0, so it
         is not evaluated (a robot's (5) reads the positions of all four robots, not their angles:
         136 of 204 coordinates).
+    stop:
+        ``stop(s, end, margin)`` after start ``s`` (in order), with its end point (one history)
+        and margin: ``True`` ends the search there (the caller has what it searched for, e.g. a
+        violation it confirmed); the starts not run are returned as they were.
 
     Returns
     -------
@@ -230,6 +235,7 @@ def minimize_margin(
     live = np.flatnonzero(par.live(model, features)) if features is not None else np.arange(par.dim)
     out_z = Z0.copy()
     out_m = np.full(starts.batch, np.nan)
+    ran = starts.batch
     for s in range(starts.batch):
         held = held_all[s:s + 1]
 
@@ -263,11 +269,15 @@ def minimize_margin(
                                                       "fatol": 1e-14})
         z = np.clip(res.x, blo, bhi)
         out_z[s] = z
-        out_m[s] = np.asarray(margin_fn(par.decode(z[None], held)), dtype=float)[0]
+        end = par.decode(z[None], held)
+        out_m[s] = np.asarray(margin_fn(end), dtype=float)[0]
+        if stop is not None and stop(s, end, float(out_m[s])):
+            ran = s + 1
+            break
     best = par.decode(out_z, held_all)
     # Keep a start that is better than where the optimiser ended (the encoding may
-    # have averaged its pieces).
-    keep_start = _safe(start_m) < _safe(out_m)
+    # have averaged its pieces), and every start not run.
+    keep_start = (_safe(start_m) < _safe(out_m)) | (np.arange(starts.batch) >= ran)
     if np.any(keep_start):
         left = np.where(keep_start[:, None, None], starts.left, best.left)
         right = np.where(keep_start[:, None, None], starts.right, best.right)
