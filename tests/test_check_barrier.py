@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,21 @@ def test_same_seed_same_result():
     a = _check(DELAY, {"eta": 0.01})["mcbf.decrease[wall]"]
     b = _check(DELAY, {"eta": 0.01})["mcbf.decrease[wall]"]
     assert a.to_json() == b.to_json()
+
+
+def test_no_histogram_is_drawn_of_a_domain_the_check_proved_empty():
+    """The robots' {L_gB1 = 0} ∩ Int(S) is empty (an interval cover proves it): the report's
+    histogram says so instead of projecting 2000 fresh histories to find none."""
+    from certify.conditions.base import histogram_margins
+    from certify.conditions.groups import condition_factories
+
+    m = load_model("models/robots.toml")
+    cond = dict(condition_factories(m))["mcbf.decrease[r1_o1]"]()
+    st = CheckSettings()
+    res = cond.check(st)
+    assert res.status == "proved"
+    assert histogram_margins(cond, st, 500, res) == (None, cond.histogram_note(res))
+    assert "empty (proved" in cond.histogram_note(res)
+    margins, why = histogram_margins(cond, st, 500)  # without the check's result: sampled
+    assert margins is None and "no history of its domain was found in 500 draws" in why
+    assert cond.histogram_note(replace(res, status="passed")) is None

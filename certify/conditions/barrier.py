@@ -502,6 +502,13 @@ class BarrierDecrease(_BarrierCondition):
             return self._prove_empty(res, proof if proof is not None else self._emptiness())
         return res
 
+    def histogram_note(self, result: ConditionResult) -> str | None:
+        """Why the report draws no histogram of (8) when the check proved its domain empty."""
+        if self.unbounded_bite and result.status == "proved" and "proof" in result.evidence:
+            return ("its domain {L_gB1 = 0} ∩ Int(S) ∩ region is empty (proved by the interval cover "
+                    "of the check): no history to draw")
+        return None
+
     def _probe_result(self, settings: CheckSettings) -> ConditionResult:
         """What sampling saw when the probe alone ran: :attr:`PROBE` histories of Int(S) projected,
         none on the set; the sample itself not drawn."""

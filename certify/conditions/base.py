@@ -338,15 +338,22 @@ class CheckReport:
         return _display.markdown(self)
 
 
-def histogram_margins(cond: Condition, settings: CheckSettings, n: int) -> tuple[np.ndarray | None, str]:
+def histogram_margins(cond: Condition, settings: CheckSettings, n: int,
+                      result: ConditionResult | None = None) -> tuple[np.ndarray | None, str]:
     """Normalised margins ``m/(1+|scale|)`` of ``cond`` on ``n`` fresh histories of its domain,
     for the report's histograms; ``(None, why not)`` when there are none.
+
+    ``result``, the condition's check: a condition whose ``histogram_note(result)`` says why
+    there is nothing to draw (a domain its check proved empty) is not re-sampled.
 
     Only conditions that expose ``domain_samples``, ``prepare`` and ``margin`` (the margin
     protocol of :class:`MarginCondition`, implemented by the barrier and sliding groups) can be
     re-sampled.  The stream is ``settings.rng(id + "/report")``: deterministic and independent of
     the check's, so it does not matter whether the check ran first in the same process."""
     dom, mar, prep = (getattr(cond, k, None) for k in ("domain_samples", "margin", "prepare"))
+    note = getattr(cond, "histogram_note", None)
+    if result is not None and note is not None and (why := note(result)):
+        return None, why
     try:
         if dom is None or mar is None or prep is None:
             raise NotImplementedError

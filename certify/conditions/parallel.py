@@ -95,7 +95,7 @@ def _condition(k: int) -> Condition:
 def _check(k: int, histogram: int | None) -> tuple[ConditionResult, tuple[np.ndarray | None, str] | None]:
     cond = _condition(k)
     res = cond.check(_WORKER["settings"])
-    hist = None if histogram is None else histogram_margins(cond, _WORKER["settings"], histogram)
+    hist = None if histogram is None else histogram_margins(cond, _WORKER["settings"], histogram, res)
     return res, hist
 
 

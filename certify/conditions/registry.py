@@ -150,7 +150,7 @@ def _check_all(model: Model, settings: CheckSettings, progress: ProgressFn | Non
             progress(cid, k, len(facts))
         cond = build()
         results.append(cond.check(settings))
-        hists.append(None if histogram is None else histogram_margins(cond, settings, histogram))
+        hists.append(None if histogram is None else histogram_margins(cond, settings, histogram, results[-1]))
         if keep:
             kept.append(cond)
     return results, hists, kept, [parallel.run_task(model, task) for task in tasks]
