@@ -24,7 +24,14 @@ __version__ = "0.1.0"
 
 import importlib
 import importlib.util
+import os
 from typing import TYPE_CHECKING, Any
+
+# sympy's expression cache holds 1000 entries by default: a model's derivation, compilation and
+# proofs rebuild the same large expressions and evict each other (the robots' check spends 7 %
+# of its time re-deriving them). Read by sympy at its import, which certify defers; a caller's
+# own setting wins.
+os.environ.setdefault("SYMPY_CACHE_SIZE", "50000")
 
 from certify.errors import CertifyError, ModelError, ProofFileError, UsageError
 
