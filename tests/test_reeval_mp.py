@@ -60,3 +60,11 @@ def test_exact_zero_keeps_its_sign_digits():
         third = mpmath.mpf(1) / 3
         r = _eval_mp(3 * x - 1, MODEL, {x: third}, 40)
         assert abs(r) < mpmath.mpf(10) ** -38
+
+
+def test_a_parameter_at_a_domain_edge_is_read_exactly():
+    """k = 1/3 is no binary number: its enclosure makes 3k − 1 straddle 0, where the exact value
+    is 0 and √(3k − 1)·x is defined — the sympy path, with k exact, says so."""
+    edge = SimpleNamespace(values={k: sp.Rational(1, 3)})
+    with mpmath.workdps(40):
+        assert _eval_mp(sp.sqrt(3 * k - 1) * x + x, edge, {x: mpmath.mpf(2)}, 40) == 2

@@ -177,13 +177,17 @@ def history_features_mp(
 
 
 @functools.lru_cache(maxsize=1024)
-def _arb_function(expr: sp.Expr, values: frozenset) -> tuple[tuple[sp.Symbol, ...], Compiled] | None:
-    """``expr`` with the parameter ``values`` (exact) compiled for arb, or None for a head the
-    arb evaluator lacks (:mod:`certify.prove._arb_eval`)."""
-    e = sp.sympify(expr).xreplace(dict(values))
-    syms = tuple(sorted(e.free_symbols, key=sp.default_sort_key))
+def _arb_function(expr: sp.Expr, values: frozenset) -> tuple[tuple[sp.Symbol, ...], tuple, Compiled] | None:
+    """``expr`` compiled for arb over its features and then its parameters (their exact ``values``
+    enter as enclosures at call time, so the large expression is not rebuilt by substitution), or
+    None for a head the arb evaluator lacks (:mod:`certify.prove._arb_eval`)."""
+    e = sp.sympify(expr)
+    given = dict(values)
+    params = tuple(sorted((s for s in e.free_symbols if s in given), key=sp.default_sort_key))
+    syms = tuple(sorted(e.free_symbols - set(params), key=sp.default_sort_key))
     try:
-        return syms, compile_interval(e, syms)
+        consts = tuple(compile_interval(sp.sympify(given[p]), []) for p in params)
+        return syms, consts, compile_interval(e, syms + params)
     except UsageError:
         return None
 
@@ -200,27 +204,30 @@ def _eval_mp(expr: sp.Expr, model: Model, vals: dict[sp.Symbol, mpmath.mpf], dps
 
     With arb where it knows every head: exact parameter values, a rigorous enclosure at
     ``dps + 10`` digits, and nan unless the enclosure is narrower than ``10^{-dps/2}`` of the
-    value (a cancellation is never reported as digits).  Otherwise sympy substitutes the
-    values as ``dps + 5``-digit Floats and evaluates."""
+    value (a cancellation is never reported as digits).  Otherwise — and where an enclosure is
+    undefined, which a parameter read as an enclosure can cause at a domain's edge (``√(3k − 1)``
+    at ``k = 1/3``) — sympy substitutes the exact parameters and the values as ``dps + 5``-digit
+    Floats and evaluates."""
     compiled = _arb_function(expr, frozenset(model.values.items()))
     if compiled is not None:
-        syms, fn = compiled
+        syms, consts, fn = compiled
         if not all(s in vals and mpmath.isfinite(vals[s]) for s in syms):
             return mpmath.mpf("nan")
         # enough bits for the digits asked and for every input's mantissa (read exactly)
         bits = max([int((dps + 10) * 3.33) + 8] + [int(vals[s]._mpf_[1]).bit_length() + 8 for s in syms])
         with ctx.workprec(bits):
             points = [_to_arb(vals[s]) for s in syms]
-            out = fn([(x, x) for x in points])
-            if out is None:
-                return mpmath.mpf("nan")
-            lo, hi = out
-            mid = (lo + hi) / 2
-            if not hi - lo <= (abs(mid) + 1) * arb(10) ** (-(dps // 2)):
-                return mpmath.mpf("nan")
-            man, exp = mid.mid().man_exp()
-        with mpmath.workdps(dps):
-            return +mpmath.mpf((int(man), int(exp)))
+            params = [c([]) for c in consts]
+            out = None if None in params else fn([(x, x) for x in points] + params)
+            if out is not None:
+                lo, hi = out
+                mid = (lo + hi) / 2
+                if not hi - lo <= (abs(mid) + 1) * arb(10) ** (-(dps // 2)):
+                    return mpmath.mpf("nan")
+                man, exp = mid.mid().man_exp()
+        if out is not None:
+            with mpmath.workdps(dps):
+                return +mpmath.mpf((int(man), int(exp)))
     e = sp.sympify(expr).xreplace(model.values)
     subs = {s: sp.Float(mpmath.nstr(v, dps + 5, strip_zeros=False), dps + 5) for s, v in vals.items()
             if s in e.free_symbols}
