@@ -17,13 +17,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy as sp
+from hypothesis import given
+from hypothesis import settings as hsettings
+from hypothesis import strategies as hst
 
 from certify.cli import main
 from certify.conditions.barrier import BarrierDecrease
 from certify.conditions.base import CheckSettings
 from certify.model.loader import load_model, loads_model
 from certify.prove import ProofFile, verify_claim, verify_proof, write_proof
-from certify.prove.emptiness import emptiness_target, prove_barrier_decrease
+from certify.prove.emptiness import emptiness_target, prove_barrier_decrease, pythagorean
+from certify.prove.interval import prove_positive
 from certify.prove.proof_file import Claim, NotAttempted, parse_proof
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -333,3 +337,48 @@ def test_stored_enclosures_are_short_outward_decimals(proved_doc):
     lo, hi = leaf["enclosure"]["lo"], leaf["enclosure"]["hi"]
     assert set(leaf["enclosure"]) == {"lo", "hi"} and len(lo) <= 14 and len(hi) <= 14
     assert 0 < Fraction(lo) < Fraction(hi)
+
+
+# ---- sin² + cos² = 1 before the cover, and variables the cover does not split
+_px, _py, _th, _ph = sp.symbols("px py th ph")
+
+
+def _rotated_sum(cx, cy) -> sp.Expr:
+    """The robots' Σ_j N_j²: (p − c) read in three directions 120° apart, turned by θ."""
+    dirs = [(sp.cos(_th + k * 2 * sp.pi / 3), sp.sin(_th + k * 2 * sp.pi / 3)) for k in range(3)]
+    return sp.Add(*[(16 * ((_px - cx) * u + (_py - cy) * v)) ** 2 for u, v in dirs])
+
+
+@hsettings(max_examples=20, deadline=None)
+@given(cx=hst.fractions(-2, 2, max_denominator=50), cy=hst.fractions(-2, 2, max_denominator=50),
+       x=hst.floats(-3, 3), y=hst.floats(-3, 3), t=hst.floats(-3, 3))
+def test_pythagorean_is_the_same_function_and_drops_the_angle(cx, cy, x, y, t):
+    e = sp.expand_trig(_rotated_sum(sp.Rational(cx), sp.Rational(cy)))
+    r = pythagorean(e)
+    assert _th not in r.free_symbols  # 384((p_x − c_x)² + (p_y − c_y)²)
+    at = {_px: x, _py: y, _th: t}
+    assert abs(float(e.xreplace(at)) - float(r.xreplace(at))) <= 1e-9 * (1 + abs(float(r.xreplace(at))))
+
+
+def test_pythagorean_leaves_what_it_cannot_improve():
+    keep = [sp.sin(_th) * _px + _py, sp.sin(_th) ** 2 + _px / sp.cos(_th),  # still reads θ / not polynomial
+            (sp.sin(_th) ** 2 + sp.cos(_th) ** 2) * (_px ** 2 + _px * _py + 1)]  # a cross term
+    for e in keep:
+        assert pythagorean(e) == e
+    e = (sp.sin(_th) ** 2 + sp.cos(_th) ** 2) * (3 * _px ** 2 - 6 * _px + 2 * _py ** 2 + 5)
+    assert sp.expand(pythagorean(e) - (3 * (_px - 1) ** 2 + 2 * _py ** 2 + 2)) == 0
+    assert pythagorean(e).count(_px) == 1  # completed: p_x once, not p_x² and p_x apart
+
+
+def test_a_variable_the_margin_does_not_read_is_not_split():
+    box = {_px: (-2, 2), _py: (-2, 2), _ph: (-3, 3)}
+    proof = prove_positive(_px ** 2 + _py ** 2, box, constraint=_px ** 2 + _py ** 2 - sp.Rational(1, 4))
+    assert proof.proved
+
+    def splits(node):
+        if "split" in node:
+            yield node["split"]["var"]
+            for c in node["children"]:
+                yield from splits(c)
+    used = set(splits(proof.tree))
+    assert used and "ph" not in used

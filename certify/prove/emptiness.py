@@ -23,6 +23,12 @@ When it *is* empty, (8) holds trivially on the whole domain, and this module pro
    only the barrier's own ``h_k`` restricts it).  If ``L_gB1`` reads delayed values or
    integrals, ``region`` is the lifted feature box (:func:`certify.prove.lift.lift`), which
    contains every feature vector of a history with values in the region.
+   Where ``sin a`` and ``cos a`` enter ``E`` polynomially, ``E`` is replaced by its remainder
+   modulo ``sin² a + cos² a − 1`` (:func:`pythagorean`) when that reads fewer variables and is
+   a form or a sum of exactly completed squares — an identity of functions in exact
+   arithmetic.  The robots' ``Σ_j N_j²`` is ``c((p_x − c_x)² + (p_y − c_y)²)`` for every
+   heading θ: a cover of the sum as written needs hundreds of boxes to see the cancellation,
+   of the remainder about twenty (the heading, no longer read, is not split).
 2. **Rigorous cover.**  :func:`certify.prove.interval.prove_positive` with the constraint
    ``h_k ≥ 0``: every leaf of an exact rational split tree of the box has an arb enclosure
    of ``E`` with lower bound > 0, or an arb enclosure of ``h_k`` with upper bound < 0
@@ -225,6 +231,7 @@ def _derive_target(model, name: str) -> EmptinessTarget | str:
     if all(sp.expand(n) == 0 for n in nums):
         return "L_gB1 ≡ 0: (8) bites on all of Int(S), nothing to show empty"
     expr = sp.Add(*[n**2 for n in nums if sp.expand(n) != 0]) * sp.Mul(*[f**2 for f in unguarded])
+    expr = pythagorean(expr)
     h = model.numeric(bt.h)
     try:
         lifted = lift(model, [*nums, h, *unguarded])
@@ -232,6 +239,67 @@ def _derive_target(model, name: str) -> EmptinessTarget | str:
         return f"the features of L_gB1 cannot be lifted to a box: {exc}"
     return EmptinessTarget(name, bt.subsystem, entries, tuple(nums), tuple(dens), tuple(guarded),
                            tuple(unguarded), expr, h, lifted)
+
+
+def pythagorean(expr: sp.Expr) -> sp.Expr:
+    """``expr`` with ``sin² a + cos² a = 1`` applied for every argument ``a`` of its sines and
+    cosines, if that reads fewer variables and is a form or a sum of completed squares
+    (:func:`_interval_friendly`); else ``expr`` unchanged.
+
+    ``sin a``, ``cos a`` become symbols ``s_a``, ``c_a`` (``expr`` must then be a polynomial in
+    them), and the remainder of the expansion modulo ``s_a² + c_a² − 1`` (lex order, ``s_a``
+    first: no ``s_a²`` is left) is taken with exact coefficients; substituted back, it differs
+    from ``expr`` by a multiple of ``sin² a + cos² a − 1 = 0``, so the two are the same
+    function."""
+    args = sorted({t.args[0] for t in expr.atoms(sp.sin, sp.cos)}, key=sp.default_sort_key)
+    if not args:
+        return expr
+    rep: dict[sp.Expr, sp.Symbol] = {}
+    back: dict[sp.Symbol, sp.Expr] = {}
+    gens: list[sp.Symbol] = []
+    ideal: list[sp.Expr] = []
+    for a in args:
+        sa, ca = sp.Dummy("s"), sp.Dummy("c")
+        rep[sp.sin(a)], rep[sp.cos(a)] = sa, ca
+        back[sa], back[ca] = sp.sin(a), sp.cos(a)
+        gens += [sa, ca]
+        ideal.append(sa**2 + ca**2 - 1)
+    e = sp.expand(expr.xreplace(rep))
+    if not e.is_polynomial(*gens):
+        return expr
+    try:
+        _, r = sp.reduced(e, ideal, *gens)
+    except (sp.PolynomialError, sp.GeneratorsNeeded):
+        return expr
+    out = sp.sympify(r).xreplace(back)
+    if len(out.free_symbols) >= len(expr.free_symbols):
+        return expr
+    # an expanded polynomial encloses badly (x² and x vary independently on a box): kept only
+    # as a form or a sum of squares with exactly completed centres, else the sum as written
+    return _interval_friendly(out) or expr
+
+
+def _interval_friendly(e: sp.Expr) -> sp.Expr | None:
+    """``e`` as ``Σ_i a_i (x_i − c_i)² + d`` (exact: a quadratic without cross terms, each square
+    completed) or as itself when it is a homogeneous polynomial; None otherwise."""
+    xs = sorted(e.free_symbols, key=sp.default_sort_key)
+    if not xs or not e.is_polynomial(*xs):
+        return None
+    p = sp.Poly(e, *xs)
+    if p.is_homogeneous:
+        return e
+    if p.total_degree() != 2 or any(sum(1 for k in m if k) > 1 for m in p.monoms()):
+        return None
+    out, rest = sp.Integer(0), sp.expand(e)
+    for x in xs:
+        a, b = p.coeff_monomial(x**2), p.coeff_monomial(x)
+        if a == 0:
+            return None
+        c = -b / (2 * a)
+        out += a * (x - c) ** 2
+        rest -= a * (x - c) ** 2
+    rest = sp.expand(rest)
+    return out + rest if not rest.free_symbols else None
 
 
 def _statement(t: EmptinessTarget) -> str:

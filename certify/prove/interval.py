@@ -292,7 +292,11 @@ def _search(expr, symbols, root, enc: Encloser, ball, exclude_json, excl, nonneg
             genc: Encloser | None = None, constraint: sympy.Expr | None = None,
             stop_at_undecided: bool = False, dive: bool = False) -> IntervalProof:
     t0 = time.perf_counter()
-    root_w = [hi - lo for lo, hi in root]
+    # a variable neither the margin nor the constraint reads never changes an enclosure:
+    # it is not split, and "small" is judged on the others
+    read = expr.free_symbols | (constraint.free_symbols if constraint is not None else set())
+    live = [i for i, s in enumerate(symbols) if s in read] or list(range(len(symbols)))
+    root_w = [hi - lo if i in live else fmpq(0) for i, (lo, hi) in enumerate(root)]
     min_w = [w * mw for w in root_w]
     norm = excl.norm if excl is not None else "inf"
     tree: dict[str, Any] = {}
@@ -358,7 +362,7 @@ def _search(expr, symbols, root, enc: Encloser, ball, exclude_json, excl, nonneg
                 continue
             if cen is not None:
                 best = (max(nat[0], cen[0]), min(nat[1], cen[1]))
-        small = all(hi - lo <= w for (lo, hi), w in zip(bx, min_w))
+        small = all(hi - lo <= w for i, ((lo, hi), w) in enumerate(zip(bx, min_w)) if i in live)
         if (best is not None and best[1] < 0) or small:
             found = _find_counterexample(enc, bx, ball, norm, genc)
             if found is not None:
