@@ -262,11 +262,17 @@ def _min_norm_step(Jv: mpmath.matrix, cv: mpmath.matrix, dps: int) -> mpmath.mat
     return step
 
 
+@functools.lru_cache(maxsize=256)
+def _jacobian(cs: tuple[sp.Expr, ...], variables: tuple[sp.Symbol, ...]) -> list[list[sp.Expr]]:
+    """``∂c/∂v`` of a constraint set (derived once: Newton runs on it for every candidate)."""
+    return [[sp.diff(c, v) for v in variables] for c in cs]
+
+
 def _refine_mp(model: Model, constraint: Sequence[sp.Expr], variables: Sequence[sp.Symbol],
                vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> float | None:
     """Newton (minimum-norm) on the point-value variables at ``dps`` digits; returns ‖c‖ or None."""
     cs = [sp.sympify(c).xreplace(model.values) for c in constraint]
-    J = [[sp.diff(c, v) for v in variables] for c in cs]
+    J = _jacobian(tuple(cs), tuple(variables))
     res = None
     for _ in range(60):
         cv = mpmath.matrix([_eval_mp(c, model, vals, dps) for c in cs])
