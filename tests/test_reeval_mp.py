@@ -68,3 +68,23 @@ def test_a_parameter_at_a_domain_edge_is_read_exactly():
     edge = SimpleNamespace(values={k: sp.Rational(1, 3)})
     with mpmath.workdps(40):
         assert _eval_mp(sp.sqrt(3 * k - 1) * x + x, edge, {x: mpmath.mpf(2)}, 40) == 2
+
+
+def test_cancellation_is_nan_not_digits_and_a_tiny_straddle_is_zero():
+    """(x + B)² − B² − 2Bx is x² = 1e-24 here, lost in a 30-digit cancellation: the enclosure is
+    wider than the value, so the sign is unknown — nan, never a number with the wrong sign."""
+    B = sp.Integer(10) ** 15
+    with mpmath.workdps(40):
+        vals = {x: mpmath.mpf("1e-12")}
+        assert mpmath.isnan(_eval_mp((x + B) ** 2 - B ** 2 - 2 * B * x, MODEL, vals, 40))
+        # sin² + cos² − 1 encloses 0 within ~1e-50 either way: 0 to 40 digits (a residual)
+        assert _eval_mp(sp.sin(x) ** 2 + sp.cos(x) ** 2 - 1, MODEL, {x: mpmath.mpf(1)}, 40) == 0
+        third = mpmath.mpf(1) / 3  # 3x − 1 is the exact, tiny, positive 5.7e-42: reported as such
+        assert 0 < _eval_mp(3 * x - 1, MODEL, {x: third}, 40) < mpmath.mpf(10) ** -41
+
+
+def test_overflow_and_unbuildable_values_are_nan():
+    huge = SimpleNamespace(values={k: sp.Rational(7, 3)})
+    with mpmath.workdps(40):
+        assert mpmath.isnan(_eval_mp(sp.exp(x), huge, {x: mpmath.mpf("1e257")}, 40))
+        assert mpmath.isnan(_eval_mp(sp.Min(y, sp.asin(k)), huge, {y: mpmath.mpf(1)}, 40))

@@ -109,3 +109,42 @@ def test_compose_is_the_substitution(coeffs, l1, l2):
     irrational = [(sp.sqrt(2), lin[0][1], lin[0][2]), lin[1]]  # the sympy fallback
     rep[a] = sp.sqrt(2) + lin[0][1] * _MU + lin[0][2] * THETA * _MU
     assert sp.expand(_compose(P, irrational).as_expr() - P.as_expr().xreplace(rep)) == 0
+
+
+_RAY_MODEL = '''format = "certify/1"
+[model]
+name = "ray"
+delay_bound = 1.0
+[[subsystem]]
+name = "s1"
+states = ["x"]
+inputs = ["u"]
+f = ["{f}"]
+g = [["x"]]
+region = [[-1.0, 1.0]]
+[[lyapunov]]
+subsystem = "s1"
+V1 = "x**2"
+rho = "s"
+'''
+
+
+@pytest.mark.parametrize("f", ["x + x*sqrt(x**2 + delay(x, 0.5)**2)",  # √ of a feature sum that is 0 at x*
+                               "x + x**2*sin(x)/(x + delay(x, 0.5))"])  # 0·0⁻¹ through the features
+def test_ray_bound_falls_back_to_the_closed_form_where_the_features_are_not_analytic(f):
+    """Composed through the features these are not analytic at μ = 0; along the ray μ cancels
+    (√(μ²d²) = μ|d|, x²/(x + y) = μ·c): the bound must still be found, and hold."""
+    import numpy as np
+
+    from certify.conditions.ray_bound import ray_bound
+    from certify.conditions.registry import conditions_for
+    from certify.model.loader import loads_model
+    from certify.numeric.history import History
+
+    m = loads_model(_RAY_MODEL.format(f=f))
+    c = next(c for c in conditions_for(m) if c.id.startswith("dscp"))
+    v = np.array([[0.3, 0.5, 0.7]])
+    h = History(np.linspace(-1.0, 0.0, 3), v[None, :, :-1], v[None, :, 1:])
+    rb = ray_bound(m, c.a, c.bnorm, h)
+    assert rb is not None and rb.status == "bounded" and rb.order_a == 2
+    assert 0 < rb.epsilon <= rb.limit == pytest.approx(1.5)

@@ -151,12 +151,30 @@ class _Ray:
         non-analytic head (``|·|``, min, max), which the ray may remove (``|μd| = μ|d|`` for
         ``μ ≥ 0``), over ``μ`` on its closed form instead (:class:`SeriesUnsupported` if it
         stays)."""
+        closed: list = []
+
+        def on_closed_form(at: arb, n: int) -> list[arb] | None:
+            if not closed:  # SeriesUnsupported if a non-analytic head stays
+                closed.append(compile_series(self._derivatives(expr)[0], [_MU]))
+            return closed[0].coefficients([arb_series([at, arb(1)], prec=n)])
+
         try:
             f = compile_series(expr, self.symbols)
-            return lambda at, n: f.coefficients(self.inputs(at, n))
         except SeriesUnsupported:
-            g = compile_series(self._derivatives(expr)[0], [_MU])
-            return lambda at, n: g.coefficients([arb_series([at, arb(1)], prec=n)])
+            return on_closed_form
+
+        def composed(at: arb, n: int) -> list[arb] | None:
+            out = f.coefficients(self.inputs(at, n))
+            if out is not None:
+                return out
+            # not analytic through the features (√ of a feature that is 0 at μ = 0, 0·0⁻¹) may
+            # still be along the ray, where the closed form has cancelled μ
+            try:
+                return on_closed_form(at, n)
+            except SeriesUnsupported:
+                return None
+
+        return composed
 
     def _derivatives(self, expr: sp.Expr) -> list[sp.Expr]:
         return self._closed.setdefault(expr, [expr.xreplace(self.subs)])
@@ -165,7 +183,9 @@ class _Ray:
         """Whether the ``k``-th Taylor coefficient of ``expr`` along the ray at ``μ = 0`` is
         exactly 0 (sympy, at the exact point)."""
         if k == 0:
-            return _zero_at(expr, frozenset(self.at_zero.items()))
+            z = _zero_at(expr, frozenset(self.at_zero.items()))
+            if z is not None:
+                return z
         ds = self._derivatives(expr)
         while len(ds) <= k:
             ds.append(sp.diff(ds[-1], _MU))
@@ -174,10 +194,13 @@ class _Ray:
 
 
 @functools.lru_cache(maxsize=64)
-def _zero_at(expr: sp.Expr, point: frozenset) -> bool:
+def _zero_at(expr: sp.Expr, point: frozenset) -> bool | None:
     """``expr`` at the features' exact values ``point`` is exactly 0 (the same for every ray:
-    at ``μ = 0`` each ray is the equilibrium history)."""
+    at ``μ = 0`` each ray is the equilibrium history); None where it is undefined there (0/0:
+    the closed form along the ray decides)."""
     v = expr.xreplace(dict(point))
+    if v.has(sp.nan, sp.zoo, sp.oo, -sp.oo):
+        return None
     return v == 0 or sp.expand(v) == 0
 
 
@@ -265,8 +288,9 @@ def ray_bound(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayBou
     if not (dev > 0 and math.isfinite(dev)):
         return None
     kappa = sp.Rational(2) ** math.frexp(dev)[1]
-    old = ctx.prec
-    ctx.prec = _PREC
+    old, cap = ctx.prec, ctx.cap
+    # the series must be as long as asked: arb_series stops at flint's global cap
+    ctx.prec, ctx.cap = _PREC, max(cap, 2 * _MAX_ORDER + 4)
     try:
         an, b2 = model.numeric(a), sp.expand(model.numeric(bnorm) ** 2)
         ray = _Ray(model, [an, b2], hist, kappa)
@@ -274,7 +298,7 @@ def ray_bound(model: Model, a: sp.Expr, bnorm: sp.Expr, hist: History) -> RayBou
     except (_NotDecided, SeriesUnsupported, sp.PolynomialError, TypeError, ValueError, ZeroDivisionError):
         return None
     finally:
-        ctx.prec = old
+        ctx.prec, ctx.cap = old, cap
 
 
 def _bound(ray: _Ray, an: sp.Expr, b2: sp.Expr, kappa: float) -> RayBound | None:

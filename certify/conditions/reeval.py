@@ -177,12 +177,14 @@ def history_features_mp(
 
 
 @functools.lru_cache(maxsize=1024)
-def _arb_function(expr: sp.Expr, values: frozenset) -> tuple[tuple[sp.Symbol, ...], tuple, Compiled] | None:
-    """``expr`` compiled for arb over its features and then its parameters (their exact ``values``
-    enter as enclosures at call time, so the large expression is not rebuilt by substitution), or
-    None for a head the arb evaluator lacks (:mod:`certify.prove._arb_eval`)."""
-    e = sp.sympify(expr)
+def _arb_function(expr: sp.Expr, values: frozenset, exact: bool = False
+                  ) -> tuple[tuple[sp.Symbol, ...], tuple, Compiled] | None:
+    """``expr`` compiled for arb over its features and then its parameters, whose exact ``values``
+    enter as enclosures at call time (the large expression is not rebuilt by substitution); with
+    ``exact``, the values substituted into it instead.  None for a head the arb evaluator lacks
+    (:mod:`certify.prove._arb_eval`)."""
     given = dict(values)
+    e = sp.sympify(expr).xreplace(given) if exact else sp.sympify(expr)
     params = tuple(sorted((s for s in e.free_symbols if s in given), key=sp.default_sort_key))
     syms = tuple(sorted(e.free_symbols - set(params), key=sp.default_sort_key))
     try:
@@ -198,42 +200,66 @@ def _to_arb(v: mpmath.mpf) -> arb:
     return arb(fmpz(-int(man) if sign else int(man))) * arb(2) ** int(exp)
 
 
+_NAN = mpmath.mpf("nan")
+
+
+def _arb_value(compiled: tuple[tuple[sp.Symbol, ...], tuple, Compiled], vals: dict[sp.Symbol, mpmath.mpf],
+               dps: int) -> mpmath.mpf | None:
+    """The arb evaluation of :func:`_eval_mp`; None where the enclosure is undefined."""
+    syms, consts, fn = compiled
+    if not all(s in vals and mpmath.isfinite(vals[s]) for s in syms):
+        return _NAN
+    # enough bits for the digits asked and for every input's mantissa (read exactly)
+    bits = max([int((dps + 10) * 3.33) + 8] + [int(vals[s]._mpf_[1]).bit_length() + 8 for s in syms])
+    with ctx.workprec(bits):
+        params = [c([]) for c in consts]
+        if None in params:
+            return None
+        out = fn([(x, x) for x in (_to_arb(vals[s]) for s in syms)] + params)
+        if out is None:
+            return None
+        lo, hi = out
+        if lo <= 0 <= hi:
+            # the sign is not known: zero to dps digits (a residual on a constraint set), or nan
+            return mpmath.mpf(0) if max(-lo, hi) <= arb(10) ** (-dps) else _NAN
+        mid = (lo + hi) / 2
+        if not hi - lo <= abs(mid) * arb(10) ** (-(dps // 2)):
+            return _NAN  # a cancellation is never reported as digits
+        man, exp = mid.mid().man_exp()
+    with mpmath.workdps(dps):
+        return +mpmath.mpf((int(man), int(exp)))
+
+
 def _eval_mp(expr: sp.Expr, model: Model, vals: dict[sp.Symbol, mpmath.mpf], dps: int) -> mpmath.mpf:
     """``expr`` at the features ``vals`` to ``dps`` digits; nan where it is undefined, not real,
     or not finite.
 
     With arb where it knows every head: exact parameter values, a rigorous enclosure at
-    ``dps + 10`` digits, and nan unless the enclosure is narrower than ``10^{-dps/2}`` of the
-    value (a cancellation is never reported as digits).  Otherwise — and where an enclosure is
-    undefined, which a parameter read as an enclosure can cause at a domain's edge (``√(3k − 1)``
-    at ``k = 1/3``) — sympy substitutes the exact parameters and the values as ``dps + 5``-digit
-    Floats and evaluates."""
-    compiled = _arb_function(expr, frozenset(model.values.items()))
-    if compiled is not None:
-        syms, consts, fn = compiled
-        if not all(s in vals and mpmath.isfinite(vals[s]) for s in syms):
-            return mpmath.mpf("nan")
-        # enough bits for the digits asked and for every input's mantissa (read exactly)
-        bits = max([int((dps + 10) * 3.33) + 8] + [int(vals[s]._mpf_[1]).bit_length() + 8 for s in syms])
-        with ctx.workprec(bits):
-            points = [_to_arb(vals[s]) for s in syms]
-            params = [c([]) for c in consts]
-            out = None if None in params else fn([(x, x) for x in points] + params)
-            if out is not None:
-                lo, hi = out
-                mid = (lo + hi) / 2
-                if not hi - lo <= (abs(mid) + 1) * arb(10) ** (-(dps // 2)):
-                    return mpmath.mpf("nan")
-                man, exp = mid.mid().man_exp()
-        if out is not None:
-            with mpmath.workdps(dps):
-                return +mpmath.mpf((int(man), int(exp)))
-    e = sp.sympify(expr).xreplace(model.values)
-    subs = {s: sp.Float(mpmath.nstr(v, dps + 5, strip_zeros=False), dps + 5) for s, v in vals.items()
-            if s in e.free_symbols}
-    r = e.xreplace(subs).evalf(dps)
+    ``dps + 10`` digits; nan unless the enclosure pins down ``dps/2`` digits of the value (a
+    cancellation is never reported as digits), 0 if it lies within ``10^{-dps}`` of 0 (a residual
+    on a constraint set).  The parameters enter as enclosures; where that leaves the enclosure
+    undefined — at a domain's edge, ``√(3k − 1)`` at ``k = 1/3`` — they are substituted exactly
+    and arb evaluates again (undefined then: nan).  Only for a head arb lacks does sympy
+    substitute the values as ``dps + 5``-digit Floats and evaluate."""
+    key = frozenset(model.values.items())
+    try:  # (sympy refuses to build some undefined values, e.g. Min(y, asin(7/3)))
+        for exact in (False, True):
+            compiled = _arb_function(expr, key, exact)
+            if compiled is None:
+                break
+            v = _arb_value(compiled, vals, dps)
+            if v is not None:
+                return v
+        else:
+            return _NAN
+        e = sp.sympify(expr).xreplace(model.values)
+        subs = {s: sp.Float(mpmath.nstr(v, dps + 5, strip_zeros=False), dps + 5) for s, v in vals.items()
+                if s in e.free_symbols}
+        r = e.xreplace(subs).evalf(dps)
+    except (ArithmeticError, ValueError, TypeError):
+        return _NAN
     if not r.is_number or r.has(sp.nan, sp.zoo, sp.oo, -sp.oo) or not r.is_real:
-        return mpmath.mpf("nan")
+        return _NAN
     return mpmath.mpf(str(r))
 
 

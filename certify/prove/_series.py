@@ -167,6 +167,8 @@ class Series:
         if out is None:
             return None
         n = inputs[0].prec if inputs else 1
+        if out.prec < n:  # cut by flint's global cap: the missing terms are not known to be 0
+            return None
         c = list(out.coeffs())[:n]
         return c + [arb(0)] * (n - len(c))
 
