@@ -88,3 +88,14 @@ def test_overflow_and_unbuildable_values_are_nan():
     with mpmath.workdps(40):
         assert mpmath.isnan(_eval_mp(sp.exp(x), huge, {x: mpmath.mpf("1e257")}, 40))
         assert mpmath.isnan(_eval_mp(sp.Min(y, sp.asin(k)), huge, {y: mpmath.mpf(1)}, 40))
+
+
+def test_a_tiny_residual_is_its_value_not_nan():
+    """Newton onto a constraint set stops at residuals ~1e-45: sin at the 40-digit π is ~1e-41,
+    known to ~1e-53 — far better than 10⁻⁴⁰ absolutely, if not to 20 digits relatively."""
+    with mpmath.workdps(40):
+        pi40 = +mpmath.pi
+        v = _eval_mp(sp.sin(x), MODEL, {x: pi40}, 40)
+        with mpmath.workdps(80):
+            ref = mpmath.sin(pi40)
+        assert mpmath.isfinite(v) and abs(v - ref) < mpmath.mpf(10) ** -50

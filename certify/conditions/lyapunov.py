@@ -124,6 +124,13 @@ def _with_instant_points(model: Model, hist: History) -> History:
     return History(hist.edges, hist.left, hist.right, pts)
 
 
+def _same(a: History, b: History) -> bool:
+    """Two single histories are the same (pieces and point values)."""
+    return (np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)
+            and a.points.keys() == b.points.keys()
+            and all(np.array_equal(a.points[t], b.points[t]) for t in a.points))
+
+
 @dataclass(frozen=True)
 class _Candidate:
     hist: History
@@ -326,19 +333,21 @@ class DecreaseCondition(_LyapunovCondition):
                 s in set(model.state_symbols)
                 for e in self.constraint_exprs for s in model.numeric(e).free_symbols)
             settled: list = []
-            attempted: dict[int, str] = {}
+            attempted: dict[int, tuple[str, History]] = {}
 
             def settle(k: int, h: History, value: float) -> bool:
                 # a start's end point that violates (5) and re-evaluates settles it, as a sampled
                 # one does: the other starts could only find a worse one (the message says so)
                 if not np.isfinite(value):  # outside the domain: the objective says so
                     return False
+                if len(attempted) >= 6:  # as many 40-digit attempts as after the search
+                    return False
                 hm, hs, _ = self.evaluate(h, settings.nodes)
                 if not (np.isfinite(hm[0]) and violations(hm, hs, settings)[0]):
                     return False
                 hit, detail = self._attempt(_Candidate(h, float(hm[0])), settings)
                 if hit is None:
-                    attempted[k] = detail
+                    attempted[k] = (detail, h)
                     return False
                 settled.append((k, hit))
                 return True
@@ -353,19 +362,21 @@ class DecreaseCondition(_LyapunovCondition):
                 engine = Evolution(box, repair=repair)
                 self._search_used = "lyapunov.local_search (projection after every step)"
             best, bval = falsify(objective, starts, engine, iterations=settings.search_iterations, rng=rng)
-            early_unconfirmed += attempted.values()
+            early_unconfirmed += [detail for detail, _ in attempted.values()]
             if settled:
                 k, (c, re, cex) = settled[0]
+                others = "the other starts and " if k + 1 < searched else ""
                 return self._falsified(
                     re, cex, samples, c.margin if worst is None else min(c.margin, worst),
-                    f" (found by the local search from start {k + 1} of {searched}; the other starts and "
+                    f" (found by the local search from start {k + 1} of {searched}; {others}"
                     "the feature-space search did not run)",
                     {"domain": self.domain, "samples": samples, "search_starts": searched,
                      "search_starts_run": k + 1,
                      "feature_space": "not run: a local-search violation re-evaluated"})
             bm, bs, _ = self.evaluate(best, settings.nodes)
+            # (a start kept because it beat its end point was not attempted: it stays a candidate)
             local = [_Candidate(best[int(k)], float(bm[k])) for k in np.argsort(bval)
-                     if int(k) not in attempted
+                     if not (int(k) in attempted and _same(best[int(k)], attempted[int(k)][1]))
                      and np.isfinite(bm[k]) and violations(bm[k:k + 1], bs[k:k + 1], settings)[0]]
             # a local-search violation that re-evaluates settles it as a sampled one does:
             # the feature-space search could only find a worse one (the message says it did not run)

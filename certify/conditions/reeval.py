@@ -219,11 +219,12 @@ def _arb_value(compiled: tuple[tuple[sp.Symbol, ...], tuple, Compiled], vals: di
         if out is None:
             return None
         lo, hi = out
+        tiny = arb(10) ** (-dps)
         if lo <= 0 <= hi:
             # the sign is not known: zero to dps digits (a residual on a constraint set), or nan
-            return mpmath.mpf(0) if max(-lo, hi) <= arb(10) ** (-dps) else _NAN
+            return mpmath.mpf(0) if hi - lo <= tiny else _NAN
         mid = (lo + hi) / 2
-        if not hi - lo <= abs(mid) * arb(10) ** (-(dps // 2)):
+        if not (hi - lo <= tiny or hi - lo <= abs(mid) * arb(10) ** (-(dps // 2))):
             return _NAN  # a cancellation is never reported as digits
         man, exp = mid.mid().man_exp()
     with mpmath.workdps(dps):
@@ -235,10 +236,11 @@ def _eval_mp(expr: sp.Expr, model: Model, vals: dict[sp.Symbol, mpmath.mpf], dps
     or not finite.
 
     With arb where it knows every head: exact parameter values, a rigorous enclosure at
-    ``dps + 10`` digits; nan unless the enclosure pins down ``dps/2`` digits of the value (a
-    cancellation is never reported as digits), 0 if it lies within ``10^{-dps}`` of 0 (a residual
-    on a constraint set).  The parameters enter as enclosures; where that leaves the enclosure
-    undefined — at a domain's edge, ``√(3k − 1)`` at ``k = 1/3`` — they are substituted exactly
+    ``dps + 10`` digits; its midpoint if the enclosure excludes 0 and is narrower than
+    ``10^{-dps}`` or than ``10^{-dps/2}`` of the value, 0 if it holds 0 within ``10^{-dps}`` (a
+    residual on a constraint set), and nan otherwise (a cancellation is never reported as
+    digits, nor a sign that is not known).  The parameters enter as enclosures; where that leaves
+    the enclosure undefined — at a domain's edge, ``√(3k − 1)`` at ``k = 1/3`` — they are substituted exactly
     and arb evaluates again (undefined then: nan).  Only for a head arb lacks does sympy
     substitute the values as ``dps + 5``-digit Floats and evaluate."""
     key = frozenset(model.values.items())
