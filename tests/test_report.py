@@ -143,7 +143,7 @@ def test_input_norms_follow_the_trajectory():
     import numpy as np
 
     from certify.model.loader import loads_model
-    from certify.report.html import _per_sub
+    from certify.report.closed_loop import _per_sub
     from certify.simulate import simulate
 
     model = loads_model(TINY)

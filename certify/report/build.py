@@ -54,10 +54,12 @@ from certify.conditions.registry import check_with_histograms, conditions_for
 from certify.errors import UsageError
 from certify.model.loader import load_model
 from certify.model.system import Model
+from certify.report.closed_loop import ControllerPart, simulate_and_draw
 from certify.report.compare import Comparison, compare, parameter_values
 from certify.report.document import read_check
+from certify.report.figures import FigurePool, rc_state
 from certify.report.findings import Finding, findings
-from certify.report.html import render_html, render_markdown
+from certify.report.html import figures_ahead, render_html, render_markdown
 from certify.report.theorems import TheoremVerdict, theorem_verdicts
 from certify.simulate import simulate as run_simulation
 
@@ -99,6 +101,9 @@ class ReportData:
     findings: list[Finding] = field(default_factory=list)
     #: the check of the model this one was repaired from (:mod:`certify.report.compare`)
     before: Comparison | None = None
+    #: the closed-loop section's part of each run, drawn where the run was (parallel to
+    #: ``simulations``; empty: drawn with the page, :mod:`certify.report.closed_loop`)
+    closed_loop: list[ControllerPart] = field(default_factory=list)
 
 
 def default_model_path() -> Path:
@@ -238,20 +243,24 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     fused: tuple[dict[str, np.ndarray], dict[str, str]] | None = None
+    drawn: list[ControllerPart] = []
     if check is None and histograms and not model.families and workers is None and scheduler is None:
         # the check certify check runs on a model without families (certify.check's choice),
         # with each condition's histogram drawn where it was checked and, with workers, the
-        # simulations run by them beside the conditions
+        # simulations run by them beside the conditions, each run's figures drawn right after it
         beside = simulations is None and skipped is None and jobs >= 2
-        tasks = [(run_simulation, (name,)) for name in model.simulation.controllers] if beside else []
+        rc = rc_state()
+        tasks = ([(simulate_and_draw, (name, rc)) for name in model.simulation.controllers] if beside
+                 else [])
         check, margins_, notes_, ran = check_with_histograms(
             model, settings, min(settings.samples, HISTOGRAM_SAMPLES), jobs=jobs, tasks=tasks)
         fused = (margins_, notes_)
         if beside:
             timings["check + histograms + simulations"] = time.perf_counter() - t0
-            simulations = [sim for sim, _ in ran]
+            simulations = [sim for (sim, _), _ in ran]
+            drawn = [part for (_, part), _ in ran]
             for name, (_, wall) in zip(model.simulation.controllers, ran):
-                timings[f"simulation {name} (in a worker, during the check)"] = wall
+                timings[f"simulation {name} and its figures (in a worker, during the check)"] = wall
         else:
             timings["check + histograms"] = time.perf_counter() - t0
     elif check is None:
@@ -272,22 +281,27 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
         timings["histograms"] = time.perf_counter() - t1
     else:
         margins, notes = {}, {"every condition": "histograms were not requested (histograms=False)"}
-    t1 = time.perf_counter()
-    data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions(),
-                      simulation_skipped=skipped, timings=timings,
-                      theorems=theorem_verdicts(check.conditions), findings=findings(check.conditions, model),
-                      before=None if before is None else compare(before[1], check, before[0], before[2],
-                                                                 parameter_values(model)))
-    timings["findings"] = time.perf_counter() - t1
     out.mkdir(parents=True, exist_ok=True)
-    t1 = time.perf_counter()
-    # result.json: the check's document with the theorem verdicts and findings beside it
-    check = replace(check, extra={**dict(check.extra), "theorems": [v.to_json() for v in data.theorems],
-                                  "findings": [f.to_json() for f in data.findings]})
-    (out / "result.json").write_text(
-        strict_json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
-                          indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    (out / "index.html").write_text(render_html(data), encoding="utf-8")
+    data = ReportData(model, check, list(simulations), settings, command, margins, notes, versions(),
+                      simulation_skipped=skipped, timings=timings, closed_loop=drawn)
+    with FigurePool(jobs) as figures:
+        t1 = time.perf_counter()
+        # the workers draw the figures that need no findings while this process writes them
+        figures.ahead(lambda draw: figures_ahead(data, draw))
+        data.theorems = theorem_verdicts(check.conditions)
+        data.findings = findings(check.conditions, model)
+        if before is not None:
+            data.before = compare(before[1], check, before[0], before[2], parameter_values(model))
+        timings["findings"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        # result.json: the check's document with the theorem verdicts and findings beside it
+        check = replace(check, extra={**dict(check.extra), "theorems": [v.to_json() for v in data.theorems],
+                                      "findings": [f.to_json() for f in data.findings]})
+        (out / "result.json").write_text(
+            strict_json.dumps(result_document(check, data.simulations, skipped, model.simulation.controllers),
+                              indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+        page = figures.fill(render_html(data, figures.draw))
+    (out / "index.html").write_text(page, encoding="utf-8")
     (out / "summary.md").write_text(render_markdown(data), encoding="utf-8")
     # (after the page: it lists the stages before it, `run` prints them all)
     timings["rendering"] = time.perf_counter() - t1

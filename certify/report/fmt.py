@@ -8,12 +8,13 @@ as formatted tuples so no Python repr reaches the page.
 
 from __future__ import annotations
 
+import html
 import math
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-__all__ = ["num", "tidy", "vector"]
+__all__ = ["capped", "esc", "fig", "num", "page_num", "tidy", "vector"]
 
 #: a numpy array printed inside a message: [ 1.2  -3.4e-05 …] over one or more lines
 _NUM = r"-?(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?"
@@ -48,3 +49,24 @@ def vector(values: Sequence[Any] | Mapping[str, Any], digits: int = 4, cap: int 
 def tidy(text: str, digits: int = 4) -> str:
     """``text`` with every printed numpy vector rewritten by :func:`vector`."""
     return _ARRAY.sub(lambda m: vector([float(s) for s in m.group(1).split()], digits, cap=12), text)
+
+
+def esc(x: Any) -> str:
+    """``str(x)`` escaped for HTML text and attribute values."""
+    return html.escape(str(x), quote=True)
+
+
+def page_num(x: Any) -> str:
+    """:func:`num`, but a bool as ``True``/``False`` (the page's tables of simulation results)."""
+    return str(x) if isinstance(x, bool) else num(x)
+
+
+def fig(svg: str, caption: str) -> str:
+    """A ``<figure>`` of an inline ``<svg>`` and its caption (escaped)."""
+    return f"<figure>{svg}<figcaption>{esc(caption)}</figcaption></figure>"
+
+
+def capped(ids: Sequence[str], cap: int) -> str:
+    """The first ``cap`` of ``ids``, comma separated, and ``… and K more`` beyond."""
+    more = f" … and {len(ids) - cap} more" if len(ids) > cap else ""
+    return ", ".join(ids[:cap]) + more

@@ -24,7 +24,6 @@ plots they always had.
 
 from __future__ import annotations
 
-import html
 import json
 import math
 from typing import Any
@@ -33,8 +32,13 @@ import numpy as np
 
 from certify.conditions.base import STATUSES
 from certify.report import plots
+from certify.report.closed_loop import MAX_CURVES, WORST_SHOWN, closed_loop
 from certify.report.compare import before_after_markdown, before_after_section
-from certify.report.fmt import num as _fmt_num
+from certify.report.figures import Draw, now
+from certify.report.fmt import capped as _capped
+from certify.report.fmt import esc as _e
+from certify.report.fmt import fig as _fig
+from certify.report.fmt import page_num as _num
 from certify.report.fmt import tidy
 from certify.report.limits import MAX_TABLE_ROWS
 from certify.report.sections import (
@@ -51,7 +55,8 @@ from certify.report.sections import (
     verdict_rows,
 )
 
-__all__ = ["LIST_CAP", "MAX_CURVES", "SECTION_CAP", "WORST_SHOWN", "render_html", "render_markdown"]
+__all__ = ["LIST_CAP", "MAX_CURVES", "SECTION_CAP", "WORST_SHOWN", "figures_ahead", "render_html",
+           "render_markdown"]
 
 #: above MAX_TABLE_ROWS conditions: at most this many conditions not proved or passed listed
 #: individually (falsified first), and this many of them with a section of their own
@@ -59,9 +64,6 @@ LIST_CAP = 100
 SECTION_CAP = 20
 #: at most this many ids in the headline's falsified/inconclusive lines
 HEADLINE_CAP = 20
-#: above this many subsystems a closed-loop plot is a band over all plus the worst few
-MAX_CURVES = 12
-WORST_SHOWN = 5
 #: above this many DSCP conditions, one envelope figure instead of one figure each
 DSCP_FIGURES = 12
 
@@ -89,18 +91,6 @@ padding:0 .5em}.card h3{margin:.3em 0;font-size:100%}table.small td,table.small 
 """
 
 
-def _e(x: Any) -> str:
-    return html.escape(str(x), quote=True)
-
-
-def _num(x: Any) -> str:
-    return str(x) if isinstance(x, bool) else _fmt_num(x)
-
-
-def _fig(svg: str, caption: str) -> str:
-    return f"<figure>{svg}<figcaption>{_e(caption)}</figcaption></figure>"
-
-
 def _many(check) -> bool:
     return len(check.conditions) > MAX_TABLE_ROWS
 
@@ -113,11 +103,6 @@ def _not_ok(check) -> list:
 def _not_ok_of(conds) -> list:
     return ([c for c in conds if c.status == "falsified"]
             + [c for c in conds if c.status == "inconclusive"])
-
-
-def _capped(ids: list[str], cap: int) -> str:
-    more = f" … and {len(ids) - cap} more" if len(ids) > cap else ""
-    return ", ".join(ids[:cap]) + more
 
 
 def _kinds(check) -> dict[str, dict[str, Any]]:
@@ -208,59 +193,12 @@ def _verdicts(data) -> str:
     return "\n".join(out)
 
 
-def _per_sub(sim, model) -> dict[str, Any]:
-    """Per-subsystem paths, input norms, path length, turning and per-step input change."""
-    # Samples after a stopped history are NaN by design; nan-aware reductions handle them.
-    with np.errstate(invalid="ignore"):
-        return _per_sub_values(sim, model)
-
-
-def _per_sub_values(sim, model) -> dict[str, Any]:
-    x = sim.trajectory.x[0]
-    u = sim.trajectory.u[0]
-    st = {s: k for k, s in enumerate(sim.states)}
-    ip = {s: k for k, s in enumerate(sim.inputs)}
-    out: dict[str, Any] = {}
-    for sub in model.subsystems:
-        d: dict[str, Any] = {}
-        # SimulationResult names inputs "<subsystem>.<input>"; a missing name is a bug, not zero input.
-        cols = [ip[f"{sub.name}.{n}"] for n in sub.inputs]
-        un = np.linalg.norm(u[:, cols], axis=1) if cols else np.zeros(len(x))
-        d["unorm"] = un
-        d["du"] = float(np.nanmean(np.abs(np.diff(u[:, cols], axis=0)))) if cols and len(u) > 1 else 0.0
-        if len(sub.output) == 2:
-            xy = x[:, [st[sub.output[0]], st[sub.output[1]]]]
-            xy_f = xy[np.all(np.isfinite(xy), axis=1)]
-            seg = np.diff(xy_f, axis=0)
-            lens = np.linalg.norm(seg, axis=1)
-            d["xy"] = xy
-            d["length"] = float(lens.sum())
-            seg = seg[lens > 1e-9]
-            ang = np.arctan2(seg[:, 1], seg[:, 0])
-            turn = np.abs(np.angle(np.exp(1j * np.diff(ang)))) if len(ang) > 1 else np.zeros(0)
-            d["turning"] = float(turn.sum())
-        out[sub.name] = d
-    return out
-
-
-def _targets(model) -> dict[str, tuple[float, float]]:
-    out = {}
-    for sub in model.subsystems:
-        if len(sub.output) != 2:
-            continue
-        idx = [sub.states.index(o) for o in sub.output if o in sub.states]
-        if len(idx) == 2:
-            eq = [float(model.numeric(e)) for e in sub.equilibrium]
-            out[sub.name] = (eq[idx[0]], eq[idx[1]])
-    return out
-
-
-def _condition_sections(data) -> str:
+def _condition_sections(data, draw: Draw = now) -> str:
     out = []
     bad = _not_ok(data.check) if _many(data.check) else _shown(data.check)
     shown = _shown(data.check)
     if shown:
-        out.append(counterexample_cards(shown, data.model, data.findings))
+        out.append(counterexample_cards(shown, data.model, data.findings, draw))
     if len(bad) > len(shown):
         rest = bad[len(shown):]
         rf = sum(1 for c in rest if c.status == "falsified")
@@ -317,7 +255,7 @@ def _curve(c) -> tuple[list, list] | None:
     return (list(ev["deltas"]), list(ev["sup_r"])) if "deltas" in ev and "sup_r" in ev else None
 
 
-def _dscp_envelope(conds) -> str:
+def _dscp_envelope(conds, draw: Draw = now) -> str:
     """Many DSCP conditions: per δ the largest sup r_i over all of them, and the others not passed."""
     out = []
     groups: dict[tuple[float, ...], list] = {}
@@ -338,14 +276,15 @@ def _dscp_envelope(conds) -> str:
         counts = ", ".join(f"{s}: {sum(1 for c in cs if c.status == s)}" for s in STATUSES)
         curve = (list(deltas), [None if np.isnan(v) else float(v) for v in env])
         title = f"dscp: max over {len(cs)} subsystems"
-        out.append(_fig(plots.dscp_plot({f"max over {len(cs)}": curve}, title),
+        out.append(_fig(draw(plots.dscp_plot, {f"max over {len(cs)}": curve}, title),
                         f"{len(cs)} DSCP conditions ({counts}): for each δ the largest sup r_i over all "
                         f"of them (undefined if any is); at the smallest δ the worst is {worst.id}. "
                         "Conditions not passed are drawn one by one below."))
     extra = [c for c in _not_ok_of(conds) if _curve(c) is not None]
     if extra:
         shown = extra[:WORST_SHOWN]
-        out.append(_fig(plots.dscp_plot({c.id: _curve(c) for c in shown}, "dscp: conditions not passed"),
+        svg = draw(plots.dscp_plot, {c.id: _curve(c) for c in shown}, "dscp: conditions not passed")
+        out.append(_fig(svg,
                         f"{len(shown)} DSCP conditions not passed: {', '.join(c.id for c in shown)}."))
     if len(extra) > WORST_SHOWN:
         out.append(f"<p>… and {len(extra) - WORST_SHOWN} more DSCP conditions not passed (verdict table, "
@@ -356,16 +295,16 @@ def _dscp_envelope(conds) -> str:
     return f'<div class="row">{"".join(out)}</div>'
 
 
-def _dscp(check) -> str:
+def _dscp(check, draw: Draw = now) -> str:
     """Every DSCP curve on one axes (Def. 5 asks each to tend to 0 as δ → 0)."""
     conds = [c for c in check.conditions if c.kind == "dscp"]
     if len(conds) > DSCP_FIGURES:
-        return _dscp_envelope(conds)
+        return _dscp_envelope(conds, draw)
     curves = {c.id: _curve(c) for c in conds if _curve(c) is not None}
     out = []
     if curves:
         verdicts = ", ".join(f"{c.id} {c.status}" for c in conds if c.id in curves)
-        out.append(_fig(plots.dscp_plot(curves, "DSCP: sup r_i over the shell of radius δ"),
+        out.append(_fig(draw(plots.dscp_plot, curves, "DSCP: sup r_i over the shell of radius δ"),
                         f"Def. 5 needs each curve to tend to 0 as δ → 0 ({verdicts}). r_i is an effort "
                         "(≥ 0), not a margin: the verdict table shows it as such."))
     for c in conds:
@@ -378,7 +317,7 @@ def _dscp(check) -> str:
 HISTOGRAM_CURVES = 8
 
 
-def _histograms(data) -> str:
+def _histograms(data, draw: Draw = now) -> str:
     """One figure per condition kind whose margins vary; constant margins and notes in words."""
     figs, constant = [], {}
     by_kind: dict[str, list] = {}
@@ -400,7 +339,7 @@ def _histograms(data) -> str:
             counts.append(f"{c.id}: {v.size} histories, NaN {int(np.sum(np.isnan(v)))}, "
                           f"+∞ {int(np.sum(np.isinf(v)))} (holds by argument), verdict {c.status}")
         more = f" … and {len(cs) - len(drawn)} more (not drawn)." if len(cs) > len(drawn) else ""
-        figs.append(_fig(plots.histogram_plot(series, f"{kind}: normalised margins"),
+        figs.append(_fig(draw(plots.histogram_plot, series, f"{kind}: normalised margins"),
                          "; ".join(counts) + "." + more))
     lines = [f"<li>{_e(kind)} ({len(ids)}: {_e(_capped([i for i, _ in ids], 6))}): the margin is {_e(val)} "
              f"on every one of the {ids[0][1]} histories drawn — no spread to show</li>"
@@ -413,187 +352,6 @@ def _histograms(data) -> str:
         f"<p>No histogram for:</p><ul>{''.join(lines)}</ul>" if lines else "")
 
 
-def _worst_final(sim, names) -> list[str]:
-    """``names`` ordered worst first by final distance to the equilibrium (NaN = stopped: worst)."""
-    fd = sim.final_distance()
-    order = {k: i for i, k in enumerate(names)}
-
-    def key(k):
-        v = fd.get(k)
-        if v is None:
-            return (2, 0.0, order[k])  # no equilibrium to reach (no MCLF): last
-        return (0, 0.0, order[k]) if math.isnan(v) else (1, -v, order[k])
-
-    return sorted(names, key=key)
-
-
-def _lowest(series) -> list[str]:
-    """Series names ordered by their minimum over time (NaN-only last)."""
-    def low(k):
-        y = np.asarray(series[k], dtype=float)
-        return float(np.nanmin(y)) if np.any(np.isfinite(y)) else math.inf
-
-    return sorted(series, key=low)
-
-
-def _series_fig(t, series, ylabel: str, title: str, caption: str, worst: list[str], why: str,
-                logy: bool = False, zero_line: bool = False) -> str:
-    """One curve per subsystem, or above MAX_CURVES a band over all and the worst few."""
-    if len(series) <= MAX_CURVES:
-        return _fig(plots.time_plot(t, series, ylabel, title, logy=logy, zero_line=zero_line), caption)
-    shown = {k: series[k] for k in worst[:WORST_SHOWN]}
-    svg = plots.band_plot(t, np.stack([np.asarray(v, dtype=float) for v in series.values()]), shown,
-                          ylabel, title, logy=logy, zero_line=zero_line)
-    return _fig(svg, f"{caption} {len(series)} subsystems: light grey = min–max over all of them, "
-                     f"grey = 5–95 %, dashed = median; drawn one by one: the {len(shown)} {why} "
-                     f"({', '.join(shown)}).")
-
-
-def _final_distances(fd: dict[str, float], worst: list[str]) -> str:
-    if len(fd) <= MAX_CURVES:
-        return ", ".join(f"{k}: {_num(v)}" for k, v in fd.items())
-    vals = np.array(list(fd.values()), dtype=float)
-    top = ", ".join(f"{k}: {_num(fd[k])}" for k in worst[:WORST_SHOWN] if k in fd)
-    nan = int(np.sum(np.isnan(vals)))
-    med = _num(float(np.nanmedian(vals))) if nan < vals.size else "—"
-    return (f"{len(fd)} subsystems, median {med}" + (f", {nan} NaN (stopped)" if nan else "")
-            + f"; the largest: {top} (all in result.json)")
-
-
-#: a closed-loop diagnosis lists at most this many subsystems (those farthest from their target)
-DIAGNOSIS_ROWS = 12
-
-
-def _diagnosis(sim) -> str:
-    """The simulator's diagnosis per subsystem (:meth:`SimulationResult.diagnosis`): reached or
-    not, the distance, the leading cause and every observation, folded."""
-    diag = sim.diagnosis()
-    if not diag:
-        return ""
-    names = sorted(diag, key=lambda k: -float(diag[k].get("distance") or 0.0))
-    reached = [k for k in names if diag[k].get("reached")]
-    rows = []
-    for k in [k for k in names if not diag[k].get("reached")][:DIAGNOSIS_ROWS]:
-        d = diag[k]
-        obs = "".join(f"<li>{_e(x)}</li>" for x in d.get("findings", []))
-        n_obs = len(d.get("findings", []))
-        more = f"<details><summary>{n_obs} observations</summary><ul>{obs}</ul></details>"
-        rows.append(f'<tr class="falsified"><td>{_e(k)}</td><td>no</td><td>{_e(_num(d.get("distance")))}</td>'
-                    f"<td>{_e(d.get('cause', '—'))}{more if obs else ''}</td></tr>")
-    if reached:
-        dist = ", ".join(f"{k} {_num(diag[k].get('distance'))}" for k in reached[:DIAGNOSIS_ROWS])
-        rows.append(f'<tr class="passed"><td>{_e(_capped(reached, DIAGNOSIS_ROWS))}</td><td>yes</td>'
-                    f"<td>{_e(dist)}</td><td>within the reach tolerance at t_final</td></tr>")
-    hidden = len(names) - len(reached) - min(len(names) - len(reached), DIAGNOSIS_ROWS)
-    tail = f"<p><small>… and {hidden} more not reached (result.json).</small></p>" if hidden > 0 else ""
-    return ('<table class="small diagnosis"><tr><th>subsystem</th><th>reached</th><th>final distance</th>'
-            "<th>the simulator's diagnosis</th></tr>" + "".join(rows) + "</table>" + tail)
-
-
-def _status_words(status: Any) -> str:
-    """A run's stop status: one word, or one per history of a batch (counted)."""
-    if isinstance(status, list | tuple):
-        counts: dict[str, int] = {}
-        for x in status:
-            counts[str(x)] = counts.get(str(x), 0) + 1
-        return ", ".join(f"{k} ×{n}" if n > 1 else k for k, n in counts.items())
-    return str(status)
-
-
-def _controllers(data) -> tuple[str, str]:
-    model = data.model
-    planes, rest, rows = [], [], []
-    skipped: list[str] = []
-    from certify.control.controllers import STATUS_NAMES
-
-    for sim in data.simulations:
-        per = _per_sub(sim, model)
-        s = sim.summary()
-        t = sim.t
-        name = sim.controller
-        worst = _worst_final(sim, list(per))
-        paths = {k: d["xy"] for k, d in per.items() if "xy" in d}
-        if paths and len(paths) == len(per):
-            # (obstacles and targets only when there is a plane to draw: O(N) sympy work)
-            discs, skipped = plots.disc_obstacles(model)
-            targets = _targets(model)
-            labels = ("p_x", "p_y")
-            caption = f"{name}: paths (dots = start, crosses = target, grey discs = obstacles)."
-            if len(paths) > MAX_CURVES:
-                keep = worst[:WORST_SHOWN]
-                paths = {k: paths[k] for k in keep}
-                caption += (f" Drawn: the {len(keep)} of {len(per)} subsystems farthest from their "
-                            f"target at the end ({', '.join(keep)}).")
-            planes.append(_fig(plots.plane_plot(paths, targets, discs, f"controller {name}", labels),
-                               caption))
-        V = {k[2:-1]: v[0] for k, v in sim.monitors.items() if k.startswith("V[")}
-        hs = {b.name: sim.monitors[f"h[{b.name}]"][0] for b in model.barriers
-              if f"h[{b.name}]" in sim.monitors}
-        minh: dict[str, np.ndarray] = {}
-        for sub in model.subsystems:
-            mine = [hs[b.name] for b in model.barriers if b.subsystem == sub.name and b.name in hs]
-            if mine:
-                minh[sub.name] = np.min(np.stack(mine), axis=0)
-        far = "farthest from their equilibrium at the end"
-        figs = []
-        if V:
-            figs.append(_series_fig(t, V, "V_i", f"{name}: V_i(t)", "Lyapunov functionals.",
-                                    [k for k in worst if k in V], far, logy=True))
-        if minh and len(minh) <= MAX_CURVES:
-            # one panel per subsystem: in a symmetric scene the curves coincide on one axes
-            svg = plots.multiples_plot(t, minh, "min_k h_k", f"{name}: min_k h_k(t)", zero_line=True)
-            figs.append(_fig(svg, "Safety, one panel per subsystem: below the red line = inside an "
-                                  "obstacle."))
-        elif minh:
-            figs.append(_series_fig(t, minh, "min_k h_k", f"{name}: min_k h_k(t)",
-                                    "Safety: below the red line = inside an obstacle.", _lowest(minh),
-                                    "closest to an obstacle (lowest min_k h_k over time)", zero_line=True))
-        figs.append(_series_fig(t, {k: d["unorm"] for k, d in per.items()}, "‖u_i‖",
-                                f"{name}: ‖u_i(t)‖", "Input size per subsystem.", worst, far))
-        figs.append(_fig(plots.status_plot(t, sim.trajectory.control_status[0], STATUS_NAMES,
-                                           f"{name}: controller/QP status"),
-                         "steps per status: " + (", ".join(f"{k} {v}" for k, v in
-                                                          dict(s.get("controller_status") or {}).items())
-                                                 or "none recorded")))
-        rest.append(f"<h3>controller {_e(name)}</h3>{_diagnosis(sim)}"
-                    f"<div class=\"row\">{''.join(figs)}</div>")
-        steps = max(int(s["steps"]), 1)
-        fd = _final_distances(s["final_distance"], worst)
-        length = sum(d.get("length", 0.0) for d in per.values())
-        turning = sum(d.get("turning", 0.0) for d in per.values())
-        du = float(np.mean([d["du"] for d in per.values()]))
-        rows.append(
-            f"<tr><td>{_e(name)}</td><td>{_e(s['safe'])}</td><td>{_e(_num(s['min_h']))}</td>"
-            f"<td>{_e(s['reached'])}</td><td>{_e(fd)}</td>"
-            f"<td>{_e(_num(s['max_input']))}</td><td>{_e(_num(du))}</td><td>{_e(_num(length))}</td>"
-            f"<td>{_e(_num(turning))}</td><td>{_e(s['steps'])}</td><td>{_e(_num(s['wall_s']))}</td>"
-            f"<td>{_e(_num(1e3 * float(s['wall_s']) / steps))}</td>"
-            f"<td>{_e(_status_words(s.get('status')))}</td></tr>")
-    if data.simulation_skipped:
-        names = ", ".join(model.simulation.controllers)
-        table = (f'<p id="simulation-skipped"><b>Closed loop not simulated.</b> '
-                 f"{_e(data.simulation_skipped)}. Controllers named in [simulation] controllers: "
-                 f"{_e(names)}.</p>")
-    elif rows:
-        table = ("<table><tr><th>controller</th><th>safe</th><th>min h</th><th>reached</th>"
-                 "<th>final distance</th>"
-                 "<th>max |u|</th><th>mean |Δu| per step (smoothness of input)</th><th>total path length</th>"
-                 "<th>total turning [rad] (smoothness of path)</th><th>steps</th><th>wall [s]</th>"
-                 "<th>ms per step</th><th>stop status</th></tr>" + "".join(rows) + "</table>")
-    else:
-        table = "<p>The model names no controllers in [simulation] controllers: nothing simulated.</p>"
-    body = ""
-    if planes:
-        body += f'<div class="row">{"".join(planes)}</div>'
-        if skipped:
-            body += ("<p>Barriers not drawn (h is not a circle in the output plane): "
-                     f"{_e(', '.join(skipped))}</p>")
-    elif data.simulations:
-        body += "<p>No plane plot: the subsystems do not all have two output coordinates.</p>"
-    body += "".join(rest)
-    return table, body
-
-
 def _margins_intro(data) -> str:
     if data.model.families:
         return ("<p>This model has families (<code>count = N</code> tables): its report draws no margin "
@@ -603,8 +361,18 @@ def _margins_intro(data) -> str:
             "terms involved.</p>")
 
 
-def render_html(data) -> str:
-    """The full page."""
+def figures_ahead(data, draw: Draw) -> None:
+    """Ask ``draw`` for every figure of the page (none depends on the findings: the closed-loop
+    runs, the DSCP curves, the counterexample histories, the margin histograms), without
+    writing the page (:meth:`certify.report.figures.FigurePool.ahead`)."""
+    closed_loop(data, draw)
+    _dscp(data.check, draw)
+    _condition_sections(data, draw)
+    _histograms(data, draw)
+
+
+def render_html(data, draw: Draw = now) -> str:
+    """The full page; its figures drawn by ``draw`` (:mod:`certify.report.figures`)."""
     m, check = data.model, data.check
     summ = check.summary
     counts = ", ".join(f"{k}: {v}" for k, v in summ.items())
@@ -618,7 +386,7 @@ def render_html(data) -> str:
                    if inconc else ""))
     legend = " ".join(f'<span class="{k}" title="{_e(v)}">&nbsp;{k}&nbsp;</span> {_e(v)}.'
                       for k, v in _MEANING.items())
-    ctable, cbody = _controllers(data)
+    ctable, cbody = closed_loop(data, draw)
     vers = "".join(f"<tr><td>{_e(k)}</td><td>{_e(v)}</td></tr>" for k, v in data.versions.items())
     linked = _linked(check)
     return f"""<!DOCTYPE html>
@@ -632,14 +400,14 @@ def render_html(data) -> str:
 {headline}<p><small>{legend}</small></p>
 {_verdicts(data)}
 <h2 id="counterexamples">Falsified and inconclusive conditions</h2>
-{_condition_sections(data)}
+{_condition_sections(data, draw)}
 <h2 id="small-gain">Small-gain certificate</h2>
 {_small_gain(check)}
 <h2 id="dscp">DSCP curve r(δ)</h2>
-{_dscp(check)}{spectrum_section(m)}{margin_section(m)}
+{_dscp(check, draw)}{spectrum_section(m)}{margin_section(m)}
 <h2 id="margins">Margins over the samples</h2>
 {_margins_intro(data)}
-{_histograms(data)}
+{_histograms(data, draw)}
 <h2 id="closed-loop">Closed loop</h2>
 {ctable}
 {cbody}

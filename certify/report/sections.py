@@ -24,6 +24,7 @@ from typing import Any
 
 from certify.conditions.base import STATUSES
 from certify.report import plots
+from certify.report.figures import Draw, now
 from certify.report.findings import Finding
 from certify.report.fmt import num, tidy, vector
 from certify.report.spectrum_section import (
@@ -283,7 +284,7 @@ def _deviation(c, model, states: dict) -> tuple[dict, dict, str]:
     return ({k: [float(x) - shift[k] for x in v] for k, v in states.items()}, shift, "φ(θ) − x*")
 
 
-def _card(c, model, units: Mapping[str, str], finding: Finding | None, first: bool) -> str:
+def _card(c, model, units: Mapping[str, str], finding: Finding | None, first: bool, draw: Draw) -> str:
     ce = c.counterexample
     out = [f'<section id="c-{_e(c.id)}" class="card"><h3 class="{_e(c.status)}">{_e(c.id)} — {_e(c.status)} '
            f"<small>({_e(c.ref)})</small></h3>"]
@@ -304,7 +305,7 @@ def _card(c, model, units: Mapping[str, str], finding: Finding | None, first: bo
         drawn = "" if len(states) == len(ce.states) else (
             f" The {len(states)} states of {_subject_subsystem(c, model)} (of {len(ce.states)}; all in "
             "result.json).")
-        svg = plots.counterexample_plot(ce.theta, states, c.id, units, points=points, ylabel=ylabel)
+        svg = draw(plots.counterexample_plot, ce.theta, states, c.id, units, points=points, ylabel=ylabel)
         out.append(f'<div class="row">{_figures(c)}{_points_table(ce, list(states))}</div>')
         out.append(f"<figure>{svg}<figcaption>{ylabel} on θ ∈ [−Δ, 0]; dots: the point values the "
                    f"features read.{_e(drawn)}</figcaption></figure>")
@@ -315,8 +316,8 @@ def _card(c, model, units: Mapping[str, str], finding: Finding | None, first: bo
     return "".join(out)
 
 
-def counterexample_cards(conditions: Sequence[Any], model, found: Sequence[Finding]) -> str:
-    """Cards of the conditions given, side by side per condition kind."""
+def counterexample_cards(conditions: Sequence[Any], model, found: Sequence[Finding], draw: Draw = now) -> str:
+    """Cards of the conditions given, side by side per condition kind (figures drawn by ``draw``)."""
     by_id = {i: f for f in found for i in f.ids}
     units = _units(model)
     groups: dict[str, list[str]] = {}
@@ -326,7 +327,7 @@ def counterexample_cards(conditions: Sequence[Any], model, found: Sequence[Findi
         first = f is not None and f.key not in seen
         if f is not None:
             seen.add(f.key)
-        groups.setdefault(c.kind, []).append(_card(c, model, units, f, first))
+        groups.setdefault(c.kind, []).append(_card(c, model, units, f, first, draw))
     return "".join(f'<div class="cards">{"".join(cards)}</div>' for cards in groups.values())
 
 

@@ -1,0 +1,102 @@
+"""The page's figures are the same bytes whichever process draws them: this one, the forked
+figure workers (:class:`certify.report.figures.FigurePool`), or the check's worker that ran
+the simulation (:func:`certify.report.closed_loop.simulate_and_draw`)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+import pytest
+from test_report import TINY
+
+from certify.conditions.base import CheckSettings
+from certify.model.loader import load_model, loads_model
+from certify.report import plots
+from certify.report.build import build_report
+from certify.report.closed_loop import controller_part, simulate_and_draw
+from certify.report.document import read_check
+from certify.report.figures import FigurePool, draw_with, rc_state
+from certify.report.fmt import page_num
+from certify.simulate import simulate
+
+ROOT = Path(__file__).parent.parent
+
+
+def _docs(out: Path) -> dict[str, str]:
+    """The three files, the simulations' wall times blanked (as benchmarks/main_job.py does)."""
+    res = json.loads((out / "result.json").read_text())
+    page, md = (out / "index.html").read_text(), (out / "summary.md").read_text()
+    for s in res["simulations"]:
+        w, steps = float(s.pop("wall_s")), max(int(s["steps"]), 1)
+        wall, ms = page_num(w), page_num(1e3 * w / steps)
+        page = page.replace(f"<td>{wall}</td><td>{ms}</td>", "<td>W</td><td>M</td>")
+        md = md.replace(f"| {wall} | {ms} |", "| W | M |")
+    return {"result.json": json.dumps(res, sort_keys=True), "index.html": page, "summary.md": md}
+
+
+def test_robots_page_drawn_by_workers_is_the_page_drawn_here(tmp_path):
+    """Every counterexample card and the DSCP curves of the robots, drawn by two forked workers
+    while the findings are written, against the same page drawn in this process."""
+    model = load_model(str(ROOT / "models" / "robots.toml"), {})
+    check = read_check(ROOT / "reports" / "robots" / "result.json")
+    pages = []
+    for jobs in (1, 2):
+        out = tmp_path / f"jobs{jobs}"
+        build_report(model, out, CheckSettings(samples=2000, seed=0), "certify report (test)", check=check,
+                     simulations=[], histograms=False, jobs=jobs)
+        pages.append(_docs(out))
+    assert pages[0]["index.html"].count("<svg") >= 10
+    assert "\x00" not in pages[1]["index.html"]  # every token filled
+    assert pages[0] == pages[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_run():
+    model = loads_model(TINY)
+    return model, simulate(model, "qp")
+
+
+def test_closed_loop_part_drawn_in_workers_or_beside_the_check(tiny_run):
+    model, sim = tiny_run
+    here = controller_part(sim, model)
+    with FigurePool(2) as pool:
+        assert pool.parallel
+        part = controller_part(sim, model, pool.draw)
+        assert "\x00" in part.body
+        filled = [pool.fill(x) for x in (part.plane, part.body)]
+    assert filled == [here.plane, here.body] and part.row == here.row
+    # the check's worker: simulates and draws under the asker's settings (the run's own wall
+    # time aside, the same part)
+    again, drawn = simulate_and_draw(model, "qp", rc_state())
+    assert drawn.plane == here.plane
+    assert drawn.body == controller_part(again, model).body
+
+
+def test_a_figure_is_drawn_with_the_settings_of_the_process_that_asked():
+    """A process whose matplotlib settings differ (a spawned worker starts from the defaults; a
+    library caller may have set a style) still draws the asker's bytes."""
+    args = ({"a": ([1.0, 0.1, 0.01], [1.0, 0.01, 0.001])}, "dscp")
+    mine, rc = plots.dscp_plot(*args), rc_state()
+    with matplotlib.rc_context({"font.size": 13.0, "axes.edgecolor": "red"}):
+        assert plots.dscp_plot(*args) != mine  # (the settings do change the bytes)
+        assert draw_with(rc, plots.dscp_plot, args, {}) == mine
+    assert draw_with(rc, plots.dscp_plot, args, {}) == mine
+
+
+def test_report_with_workers_is_the_report_with_jobs_1(tmp_path):
+    """The whole report: check, histograms and the simulation with its figures in the check's
+    workers, the other figures in the figure workers — against ``jobs = 1`` (all in this
+    process)."""
+    src = tmp_path / "tiny.toml"
+    src.write_text(TINY)
+    model = load_model(str(src), {})
+    docs = []
+    for jobs in (2, 1):
+        out = tmp_path / f"jobs{jobs}"
+        data = build_report(model, out, CheckSettings(samples=20, seed=3, search_iterations=20),
+                            "certify report (test)", jobs=jobs)
+        assert bool(data.closed_loop) == (jobs == 2)  # drawn beside the check, or with the page
+        docs.append(_docs(out))
+    assert docs[0] == docs[1]
