@@ -4,10 +4,12 @@ the simulation (:func:`certify.report.closed_loop.simulate_and_draw`)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 import pytest
 from test_report import TINY
 
@@ -100,3 +102,39 @@ def test_report_with_workers_is_the_report_with_jobs_1(tmp_path):
         assert bool(data.closed_loop) == (jobs == 2)  # drawn beside the check, or with the page
         docs.append(_docs(out))
     assert docs[0] == docs[1]
+
+
+def _thin_by_bucket(t, y, n):
+    """:func:`plots.thin` bucket by bucket, as its docstring reads."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if t.size <= n:
+        return t, y
+    edges = np.linspace(0, t.size, n // 2 + 1).astype(int)
+    keep: list[int] = []
+    for a, b in itertools.pairwise(edges):
+        seg = y[a:b]
+        if not np.any(np.isfinite(seg)):
+            keep.append(a)
+            continue
+        keep.extend(sorted({a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))}))
+    idx = np.array(keep)
+    return t[idx], y[idx]
+
+
+def test_thin_keeps_each_buckets_extremes():
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        size, n = int(rng.integers(1, 4000)), int(rng.integers(3, 1000))
+        y = rng.normal(size=size)
+        if trial % 3 == 0:
+            y = np.round(y)  # ties: the first of equal extremes
+        if trial % 4 == 0:
+            y[rng.random(size) < 0.3] = np.nan
+        if trial % 5 == 0:
+            y[rng.random(size) < 0.1] = np.inf
+            y[rng.random(size) < 0.1] = -np.inf
+        if trial % 7 == 0:
+            y[: size // 2] = np.nan  # buckets without a finite value
+        t = 0.1 * np.arange(size)
+        for got, want in zip(plots.thin(t, y, n), _thin_by_bucket(t, y, n)):
+            assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)

@@ -21,7 +21,6 @@ coordinates.  The centre and radius are read off the polynomial's coefficients
 from __future__ import annotations
 
 import io
-import itertools
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -69,20 +68,28 @@ def _dashed(k: int) -> dict:
 
 
 def thin(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """At most ``n`` points of the curve ``(t, y)``: per bucket its minimum and maximum, in order."""
+    """At most ``n`` points of the curve ``(t, y)``: per bucket its minimum and maximum, in order.
+
+    NaN is ignored within a bucket (``nanargmin``'s rule: the first of equal extremes); a bucket
+    without a finite value keeps its first point."""
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     if t.size <= n:
         return t, y
     edges = np.linspace(0, t.size, n // 2 + 1).astype(int)
-    keep: list[int] = []
-    for a, b in itertools.pairwise(edges):
-        seg = y[a:b]
-        if not np.any(np.isfinite(seg)):
-            keep.append(a)
-            continue
-        i, j = a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))
-        keep.extend(sorted({i, j}))
-    idx = np.array(keep)
+    starts, sizes = edges[:-1], np.diff(edges)  # every bucket has ≥ 2 points (t.size > n)
+    # the buckets as rows, padded at the end with what neither extreme can pick
+    cols = np.arange(int(sizes.max()))
+    inside = cols[None, :] < sizes[:, None]
+    rows = np.where(inside, starts[:, None] + cols[None, :], 0)
+    seg = np.where(inside, y[rows], np.nan)
+    finite = np.isfinite(seg).any(axis=1)
+    i = starts + np.argmin(np.where(np.isnan(seg), np.inf, seg), axis=1)
+    j = starts + np.argmax(np.where(np.isnan(seg), -np.inf, seg), axis=1)
+    lo = np.where(finite, np.minimum(i, j), starts)
+    hi = np.maximum(i, j)
+    both = np.stack([lo, hi], axis=1)
+    keep = np.stack([np.ones_like(finite), finite & (i != j)], axis=1)
+    idx = both[keep]
     return t[idx], y[idx]
 
 
