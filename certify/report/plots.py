@@ -33,6 +33,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import sympy as sp
+from matplotlib.figure import Figure
 
 __all__ = [
     "Disc",
@@ -111,8 +112,9 @@ class Disc:
 def _figure(w: float = 4.6, h: float = 2.6):
     plt.rcParams["svg.hashsalt"] = HASHSALT
     plt.rcParams["svg.fonttype"] = "none"
-    fig, ax = plt.subplots(figsize=(w, h), dpi=100)
-    return fig, ax
+    # (a Figure of its own, not pyplot's: nothing to register and close, the same drawing)
+    fig = Figure(figsize=(w, h), dpi=100)
+    return fig, fig.subplots()
 
 
 def to_svg(fig) -> str:
@@ -335,8 +337,8 @@ def multiples_plot(t: np.ndarray, series: Mapping[str, np.ndarray], ylabel: str,
     n = max(len(series), 1)
     cols = 2 if n > 1 else 1
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.0, 0.5 + 1.1 * rows), dpi=100, sharex=True,
-                             squeeze=False)
+    fig = Figure(figsize=(5.0, 0.5 + 1.1 * rows), dpi=100)
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     for k, (name, y) in enumerate(series.items()):
         ax = axes[k // cols][k % cols]
         ax.plot(*thin(t, np.asarray(y, dtype=float)), lw=1.1, color=_COLORS[k % len(_COLORS)])
