@@ -23,6 +23,12 @@ stacked, so its cost grows as N (ring, none + sontag, 1000 steps: ≈ 17 s at N 
 local check — and the page and result.json (``simulations_skipped``) say so;
 ``--simulate yes`` runs them anyway.
 
+With ``jobs ≥ 2`` the page's figures are drawn by forked worker processes while this process
+writes the findings and the page around them (:class:`~certify.report.figures.FigurePool`), and
+each simulation's figures by the check's worker that ran it, right after it
+(:func:`~certify.report.closed_loop.simulate_and_draw`): the same bytes as ``jobs = 1``, where
+everything is drawn here.
+
 Without a model the paper's robots example shipped in the package (``certify/data/robots.toml``,
 :func:`default_model_path`) is used.  Same seed ⇒ same ``result.json`` except the timing fields
 (``wall_s``, and ``timing`` for family models).
@@ -249,9 +255,8 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
         # with each condition's histogram drawn where it was checked and, with workers, the
         # simulations run by them beside the conditions, each run's figures drawn right after it
         beside = simulations is None and skipped is None and jobs >= 2
-        rc = rc_state()
-        tasks = ([(simulate_and_draw, (name, rc)) for name in model.simulation.controllers] if beside
-                 else [])
+        tasks = ([(simulate_and_draw, (name, rc_state())) for name in model.simulation.controllers]
+                 if beside else [])
         check, margins_, notes_, ran = check_with_histograms(
             model, settings, min(settings.samples, HISTOGRAM_SAMPLES), jobs=jobs, tasks=tasks)
         fused = (margins_, notes_)
@@ -286,7 +291,8 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
                       simulation_skipped=skipped, timings=timings, closed_loop=drawn)
     with FigurePool(jobs) as figures:
         t1 = time.perf_counter()
-        # the workers draw the figures that need no findings while this process writes them
+        # the workers start on the page's figures (none needs the findings) while this
+        # process writes the findings
         figures.ahead(lambda draw: figures_ahead(data, draw))
         data.theorems = theorem_verdicts(check.conditions)
         data.findings = findings(check.conditions, model)
