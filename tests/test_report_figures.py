@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import threading
 from pathlib import Path
 
 import matplotlib
@@ -138,3 +139,18 @@ def test_thin_keeps_each_buckets_extremes():
         t = 0.1 * np.arange(size)
         for got, want in zip(plots.thin(t, y, n), _thin_by_bucket(t, y, n)):
             assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+
+
+def test_figures_are_drawn_here_while_another_thread_runs():
+    """Forking beside a running thread can deadlock: the pool then draws in this process."""
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        with FigurePool(2) as pool:
+            assert not pool.parallel
+            svg = pool.draw(plots.dscp_plot, {"a": ([1.0, 0.1], [1.0, 0.01])}, "dscp")
+    finally:
+        stop.set()
+        t.join()
+    assert svg.startswith("<svg") and pool.fill(svg) == svg
