@@ -21,7 +21,6 @@ coordinates.  The centre and radius are read off the polynomial's coefficients
 from __future__ import annotations
 
 import io
-import itertools
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -34,6 +33,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import sympy as sp
+from matplotlib.figure import Figure
 
 __all__ = [
     "Disc",
@@ -69,20 +69,28 @@ def _dashed(k: int) -> dict:
 
 
 def thin(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """At most ``n`` points of the curve ``(t, y)``: per bucket its minimum and maximum, in order."""
+    """At most ``n`` points of the curve ``(t, y)``: per bucket its minimum and maximum, in order.
+
+    NaN is ignored within a bucket (``nanargmin``'s rule: the first of equal extremes); a bucket
+    without a finite value keeps its first point."""
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     if t.size <= n:
         return t, y
     edges = np.linspace(0, t.size, n // 2 + 1).astype(int)
-    keep: list[int] = []
-    for a, b in itertools.pairwise(edges):
-        seg = y[a:b]
-        if not np.any(np.isfinite(seg)):
-            keep.append(a)
-            continue
-        i, j = a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))
-        keep.extend(sorted({i, j}))
-    idx = np.array(keep)
+    starts, sizes = edges[:-1], np.diff(edges)  # every bucket has ≥ 2 points (t.size > n)
+    # the buckets as rows, padded at the end with what neither extreme can pick
+    cols = np.arange(int(sizes.max()))
+    inside = cols[None, :] < sizes[:, None]
+    rows = np.where(inside, starts[:, None] + cols[None, :], 0)
+    seg = np.where(inside, y[rows], np.nan)
+    finite = np.isfinite(seg).any(axis=1)
+    i = starts + np.argmin(np.where(np.isnan(seg), np.inf, seg), axis=1)
+    j = starts + np.argmax(np.where(np.isnan(seg), -np.inf, seg), axis=1)
+    lo = np.where(finite, np.minimum(i, j), starts)
+    hi = np.maximum(i, j)
+    both = np.stack([lo, hi], axis=1)
+    keep = np.stack([np.ones_like(finite), finite & (i != j)], axis=1)
+    idx = both[keep]
     return t[idx], y[idx]
 
 
@@ -104,8 +112,9 @@ class Disc:
 def _figure(w: float = 4.6, h: float = 2.6):
     plt.rcParams["svg.hashsalt"] = HASHSALT
     plt.rcParams["svg.fonttype"] = "none"
-    fig, ax = plt.subplots(figsize=(w, h), dpi=100)
-    return fig, ax
+    # (a Figure of its own, not pyplot's: nothing to register and close, the same drawing)
+    fig = Figure(figsize=(w, h), dpi=100)
+    return fig, fig.subplots()
 
 
 def to_svg(fig) -> str:
@@ -328,8 +337,8 @@ def multiples_plot(t: np.ndarray, series: Mapping[str, np.ndarray], ylabel: str,
     n = max(len(series), 1)
     cols = 2 if n > 1 else 1
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.0, 0.5 + 1.1 * rows), dpi=100, sharex=True,
-                             squeeze=False)
+    fig = Figure(figsize=(5.0, 0.5 + 1.1 * rows), dpi=100)
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     for k, (name, y) in enumerate(series.items()):
         ax = axes[k // cols][k % cols]
         ax.plot(*thin(t, np.asarray(y, dtype=float)), lw=1.1, color=_COLORS[k % len(_COLORS)])
