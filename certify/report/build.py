@@ -131,8 +131,10 @@ def versions() -> dict[str, str]:
     return out
 
 
-def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """Normalised margins ``m/(1+|scale|)`` on a fresh sample per sampled condition.
+def margin_samples(model, settings: CheckSettings, check: CheckReport | None = None
+                   ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Normalised margins ``m/(1+|scale|)`` on a fresh sample per sampled condition (``check``:
+    its results, so that a domain the check proved empty is not re-sampled either).
 
     Only conditions that expose ``domain_samples`` and ``margin`` (the barrier and sliding
     groups) can be re-sampled; the others get a note saying why there is no histogram.
@@ -155,8 +157,9 @@ def margin_samples(model, settings: CheckSettings) -> tuple[dict[str, np.ndarray
     n = min(settings.samples, HISTOGRAM_SAMPLES)
     margins: dict[str, np.ndarray] = {}
     notes: dict[str, str] = {}
+    results = {} if check is None else {c.id: c for c in check.conditions}
     for cond in conditions_for(model):
-        m, why = histogram_margins(cond, settings, n)
+        m, why = histogram_margins(cond, settings, n, results.get(cond.id))
         if m is not None:
             margins[cond.id] = m
         else:
@@ -282,7 +285,7 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
     if fused is not None:
         margins, notes = fused
     elif histograms:
-        margins, notes = margin_samples(model, settings)
+        margins, notes = margin_samples(model, settings, check)
         timings["histograms"] = time.perf_counter() - t1
     else:
         margins, notes = {}, {"every condition": "histograms were not requested (histograms=False)"}
