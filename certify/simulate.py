@@ -677,8 +677,6 @@ def simulate(
     def monitor(t, x, xd, aux, u):
         if mon_call is None:
             return {}
-        if last_mon[0] is x:
-            return last_mon[1]
         vals = mon_call(_source(x, xd, aux))
         out: dict = {}
         if v_names:
@@ -694,10 +692,13 @@ def simulate(
         return out
 
     def stop(t, x, xd, aux, u):
-        if not bars:
-            return np.zeros(x.shape[0], dtype=bool)
-        vals = monitor(t, x, xd, aux, u)
-        return np.any(vals[h_names] < 0, axis=1)
+        # h_k reads the current states only: the monitors' own compiled function gives it
+        # bit for bit as recorded, whether or not the integral features (aux) are known yet
+        if last_mon[0] is x:
+            h = last_mon[1][h_names]
+        else:
+            h = mon_call(_source(x, xd, aux))["h"]  # type: ignore[misc]
+        return np.any(h < 0, axis=1)
 
     hist = history if history is not None else initial_history(model, perturb)
     problem = DDEProblem(
@@ -706,6 +707,7 @@ def simulate(
         control=control if m else None, monitor=monitor if mon else None,
         stop=stop if bars else None,
         integrals_in_rhs=dyn_integrals, integrals_in_control=ctrl_integrals,
+        integrals_in_stop=False, deferred_monitor=True,
     )
     settings = SolverSettings(method=method, h=step, sample_period=sample_period,
                               stop_on_unsafe=stop_on_unsafe)

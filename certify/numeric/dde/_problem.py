@@ -128,6 +128,14 @@ class DDEProblem:
       ``control`` never reads ``aux`` (e.g. only the monitors read the ``V_i2``
       integrals of a certificate): the quadrature is then skipped at Runge–Kutta
       stages where nobody reads it, and ``aux`` is NaN there.  Nodes always have them.
+    * ``integrals_in_stop``: set ``False`` when ``stop`` never reads ``aux``.
+    * ``deferred_monitor``: call ``monitor`` after a fixed-step RK4 run instead of at every
+      node — once per node, in order, with the arguments it would have had.  When neither
+      ``rhs``, ``control`` nor ``stop`` reads the integral features, they are computed after
+      the run too (``certify.numeric.dde._deferred``: the same numbers).  A monitor must then
+      not be needed by ``stop``.  A deferred value that is not finite where its member was
+      running means the run would have stopped that member there: the run is repeated
+      with the monitor at every node, so the result is always that of the undeferred run.
     """
 
     n: int
@@ -143,6 +151,8 @@ class DDEProblem:
     stop: StopFn | None = None
     integrals_in_rhs: bool = True
     integrals_in_control: bool = True
+    integrals_in_stop: bool = True
+    deferred_monitor: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.n, (int, np.integer)) or self.n < 1:
@@ -158,7 +168,8 @@ class DDEProblem:
                 raise UsageError(f"{name}={v!r} must be callable or None")
         if self.m > 0 and self.control is None:
             raise UsageError(f"m={self.m} inputs but control=None: pass a controller or set m=0")
-        for name in ("integrals_in_rhs", "integrals_in_control"):
+        for name in ("integrals_in_rhs", "integrals_in_control", "integrals_in_stop",
+                     "deferred_monitor"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise UsageError(f"{name}={getattr(self, name)!r} must be True or False")
         delays = tuple(positive_finite("delay", d) for d in self.delays)

@@ -16,7 +16,13 @@ from numpy.typing import NDArray
 
 from certify.errors import UsageError
 from certify.numeric.dde._hermite import hermite
-from certify.numeric.dde._problem import DDEProblem, FloatArray, IntegralSpec, SolverSettings
+from certify.numeric.dde._problem import (
+    DDEProblem,
+    FloatArray,
+    IntegralGroup,
+    IntegralSpec,
+    SolverSettings,
+)
 from certify.numeric.dde._solution import Solution
 
 __all__ = ["Quadrature"]
@@ -196,17 +202,7 @@ class Quadrature:
             if win is None:
                 out[:, idx] = 0.0
                 continue
-            xs, theta, w = win
-            step = idx.size if g.q_rows is None else max(1, self.GROUP_CHUNK // (sol.B * theta.size))
-            for r0 in range(0, idx.size, step):
-                sl = slice(r0, min(r0 + step, idx.size))
-                qv = np.asarray(g.q(xs, theta) if step >= idx.size else g.q_rows(xs, theta, sl),
-                                dtype=float)
-                want = (sol.B, sl.stop - sl.start, theta.size)
-                if qv.shape != want:
-                    raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
-                                     f"(B, members, K) = {want}")
-                out[:, idx[sl]] = (qv * w).sum(axis=2)  # per member: the same row sums
+            self.group_sums(g, idx, win, out)
         for i in self._singles:
             spec = self.specs[i]
             key = (spec.a, spec.b)
@@ -214,6 +210,22 @@ class Quadrature:
                 wins[key] = self.window(spec.a, spec.b, t, z, fine)
             out[:, i] = self.quad(spec, t, z, window=wins[key])
         return out
+
+    def group_sums(self, g: IntegralGroup, idx: NDArray, win: tuple[FloatArray, FloatArray, FloatArray],
+                   out: FloatArray) -> None:
+        """``out[:, idx]`` = the integrals of group ``g`` on window ``win`` ``(xs, θ, w)``."""
+        xs, theta, w = win
+        B = xs.shape[0]
+        step = idx.size if g.q_rows is None else max(1, self.GROUP_CHUNK // (B * theta.size))
+        for r0 in range(0, idx.size, step):
+            sl = slice(r0, min(r0 + step, idx.size))
+            qv = np.asarray(g.q(xs, theta) if step >= idx.size else g.q_rows(xs, theta, sl),
+                            dtype=float)
+            want = (B, sl.stop - sl.start, theta.size)
+            if qv.shape != want:
+                raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
+                                 f"(B, members, K) = {want}")
+            out[:, idx[sl]] = (qv * w).sum(axis=2)  # per member: the same row sums
 
     def leibniz(self, t: float, z: FloatArray, side: str) -> FloatArray:
         """ẏ of the augmented states ``y = ∫_a^b q``: ``q(x(t+b)) − q(x(t+a))``, ``(B, k)``."""

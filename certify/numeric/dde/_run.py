@@ -12,6 +12,7 @@ what happened and when; its later samples are NaN.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -21,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from certify.errors import UsageError
+from certify.numeric.dde._deferred import node_integrals
 from certify.numeric.dde._grid import StepPlan, segment_grid
 from certify.numeric.dde._lookup import LookupPlan
 from certify.numeric.dde._problem import DDEProblem, FloatArray, SolverSettings, positive_finite
@@ -74,6 +76,10 @@ class _Run:
         self.quad = Quadrature(p, settings, self.sol, self.steps.h)
         self.n_evals = 0
         self._plan: LookupPlan | None = None  # fixed-step RK4: delayed values in blocks
+        # monitors (and, when nothing else reads them, the integral features) after the run
+        self.defer = bool(p.deferred_monitor and p.monitor is not None and settings.method == "rk4")
+        self.defer_aux = bool(self.defer and self.k and not self.augmented and not (
+            p.integrals_in_rhs or p.integrals_in_control or p.integrals_in_stop))
 
     # ---------------------------------------------------------------- features & rhs
     def _features(
@@ -89,7 +95,7 @@ class _Run:
                 xd[i] = point(t - d, side, t, z)
         if self.augmented:
             aux = z[:, self.n :]
-        elif self.k and need_aux:
+        elif self.k and need_aux and not self.defer_aux:
             aux = self.quad.integrals(t, z)
         elif self.k:
             # nobody reads them at this stage (DDEProblem.integrals_in_rhs=False and the
@@ -121,8 +127,8 @@ class _Run:
         pl = self._plan
         if feats is not None:
             xd, aux = feats
-        elif self.k == 0 and pl is not None and pl.e0 <= event < pl.e1:
-            xd, aux = pl.buf[event - pl.e0], self.aux_empty  # (the planned fast path)
+        elif (self.k == 0 or self.defer_aux) and pl is not None and pl.e0 <= event < pl.e1:
+            xd, aux = pl.buf[event - pl.e0], self.aux_nan  # (the planned fast path)
         else:
             need_aux = (node or self.p.integrals_in_rhs
                         or (evaluate_control and self.p.integrals_in_control))
@@ -193,35 +199,16 @@ class _Run:
         sol.FL[i] = fr if (i == 0 or not jump) else f_left
         sol.U[i] = u
         sol.CS[i] = st
-        if self.k:
+        if self.k and not self.defer_aux:
             sol.AUX[i] = aux
         x = z[:, : self.n]
         if self.m and not np.isfinite(u).all():
             bad_u = ~np.all(np.isfinite(u), axis=1)
             self._kill(bad_u, t, f"controller returned a non-finite input at t={t:.10g}")
-        if self.p.monitor is not None:
-            mon = self.p.monitor(t, x, xd, aux, u)
-            for name, val in mon.items():
-                if isinstance(name, tuple):  # a block of len(name) monitors, (B, k)
-                    v = np.asarray(val, dtype=np.float64)
-                    if v.shape != (self.B, len(name)):
-                        raise UsageError(f"monitor block of {len(name)} names returned shape "
-                                         f"{v.shape}; expected {(self.B, len(name))}")
-                    if name not in sol.MON:
-                        sol.MON[name] = np.full((sol.cap, self.B, len(name)), np.nan)
-                    sol.MON[name][i] = v
-                    if not np.isfinite(v).all():
-                        bad = ~np.isfinite(v)
-                        for k in np.unique(np.argmax(bad, axis=1)[bad.any(axis=1)]):
-                            self._kill(bad.any(axis=1) & (np.argmax(bad, axis=1) == k), t,
-                                       f"monitor {name[k]!r} is not finite at t={t:.10g}")
-                    continue
-                v = _batch(val, np.float64, self.B)
-                if name not in sol.MON:
-                    sol.MON[name] = np.full((sol.cap, self.B), np.nan)
-                sol.MON[name][i] = v
-                if not np.isfinite(v).all():  # (a per-name mask op was 30 % of a node)
-                    self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
+        if self.defer:
+            self.XD[i] = xd  # the monitor's delayed values, for the call after the run
+        elif self.p.monitor is not None:
+            self._record(i, t, self.p.monitor(t, x, xd, aux, u))
         if self.p.stop is not None:
             viol = _batch(self.p.stop(t, x, xd, aux, u), np.bool_, self.B)
             if not viol.any():
@@ -233,6 +220,39 @@ class _Run:
                 for b in np.nonzero(viol & ~self.flagged_unsafe)[0]:
                     self.notes[b] = f"first unsafe at t={t:.10g}"
                 self.flagged_unsafe |= viol
+
+    def _record(self, i: int, t: float, mon, kill: bool = True) -> NDArray[np.bool_]:
+        """Store node ``i``'s monitor values; ``kill``: stop the members with a non-finite
+        one.  Returns which members had one."""
+        sol = self.sol
+        bad_any = np.zeros(self.B, dtype=bool)
+        for name, val in mon.items():
+            if isinstance(name, tuple):  # a block of len(name) monitors, (B, k)
+                v = np.asarray(val, dtype=np.float64)
+                if v.shape != (self.B, len(name)):
+                    raise UsageError(f"monitor block of {len(name)} names returned shape "
+                                     f"{v.shape}; expected {(self.B, len(name))}")
+                if name not in sol.MON:
+                    sol.MON[name] = np.full((sol.cap, self.B, len(name)), np.nan)
+                sol.MON[name][i] = v
+                if not np.isfinite(v).all():
+                    bad = ~np.isfinite(v)
+                    bad_any |= bad.any(axis=1)
+                    if not kill:
+                        continue
+                    for k in np.unique(np.argmax(bad, axis=1)[bad.any(axis=1)]):
+                        self._kill(bad.any(axis=1) & (np.argmax(bad, axis=1) == k), t,
+                                   f"monitor {name[k]!r} is not finite at t={t:.10g}")
+                continue
+            v = _batch(val, np.float64, self.B)
+            if name not in sol.MON:
+                sol.MON[name] = np.full((sol.cap, self.B), np.nan)
+            sol.MON[name][i] = v
+            if not np.isfinite(v).all():  # (a per-name mask op was 30 % of a node)
+                bad_any |= ~np.isfinite(v)
+                if kill:
+                    self._kill(~np.isfinite(v), t, f"monitor {name!r} is not finite at t={t:.10g}")
+        return bad_any
 
     def _check_state(self, z_new: FloatArray, z_old: FloatArray, t: float) -> FloatArray:
         """Stop members whose new state is non-finite or too large; freeze them."""
@@ -301,6 +321,10 @@ class _Run:
                     f"{grid.size - 1} steps exceed max_steps={self.s.max_steps}: raise it or h"
                 )
             sol.alloc(grid.size)
+            if self.defer:
+                self.XD = np.empty((grid.size, self.delays.size, B, self.n))
+            if self.defer_aux:
+                self.KS = np.empty((grid.size, 3, B, self.nz))
             self._plan = self._make_plan(grid)
             self.node_flags = self.steps.node_flags(grid)
         else:
@@ -318,7 +342,29 @@ class _Run:
                 n_rej = self._run_fixed(grid)
             else:
                 n_rej = self._run_adaptive()
+            if self.defer and not self._deferred():
+                # a monitor would have stopped a member: the run with monitors at every node
+                again = dataclasses.replace(self.p, deferred_monitor=False)
+                return _Run(again, self.t_final, self.s).run()
         return self._result(time.perf_counter() - t0, n_rej)
+
+    def _deferred(self) -> bool:
+        """The integral features (if deferred) and the monitors of every node, after the run;
+        False if a monitor is not finite where its member was still running."""
+        sol = self.sol
+        N = sol.N
+        if self.defer_aux:
+            sol.AUX[:N] = node_integrals(self.quad, self.KS)
+        n = self.n
+        # a member stopped at node j: its monitors from j on were never checked by the run
+        last = np.where(self.dead, self.stop_index, N - 1)
+        for i in range(N):
+            mon = self.p.monitor(float(sol.T[i]), sol.Z[i][:, :n], self.XD[i], sol.AUX[i],  # type: ignore[misc]
+                                 sol.U[i])
+            bad = self._record(i, float(sol.T[i]), mon, kill=False)
+            if bad.any() and bool(np.any(bad & (i <= last))):
+                return False
+        return True
 
     def _make_plan(self, grid: FloatArray) -> LookupPlan | None:
         """The delayed values of a fixed-step run, planned (None: read pointwise)."""
@@ -341,10 +387,10 @@ class _Run:
             return deriv(t, z, side, event=event)[0]
 
         plan = self._plan
-        if self.k or plan is None or (self.m and self.Ts is not None):
+        if (self.k and not self.defer_aux) or plan is None or (self.m and self.Ts is not None):
             return general
         rhs, control = self.p.rhs, self.p.control
-        m, aux = self.m, self.aux_empty
+        m, aux = self.m, (self.aux_nan if self.k else self.aux_empty)
         u0 = self.u0
         shape, ushape = (self.B, self.n), (self.B, self.m)
 
@@ -394,6 +440,9 @@ class _Run:
             z1 *= h / 6
             z1 += z
             z1 = self._check_state(z1, z, t1)
+            if self.defer_aux:
+                ks = self.KS[i]  # stages 2-4: the step's dense output, for node_integrals
+                ks[0], ks[1], ks[2] = k2, k3, k4
             if dense:
                 sol.dense = rk4_dense(t, h, z, [k1, k2, k3, k4])
             self._node(z1, t1, None)
