@@ -511,6 +511,8 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
 def _source(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> np.ndarray:
     """States, delayed states and integrals as one ``(rows, B)`` array (see :func:`_feature_plan`)."""
     B = x.shape[0]
+    if B == 1:  # the same rows, from three flat copies
+        return np.concatenate((x.ravel(), xd.ravel(), aux.ravel()))[:, None]
     return np.concatenate([x.T, xd.transpose(0, 2, 1).reshape(-1, B), aux.T], axis=0)
 
 

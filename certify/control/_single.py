@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from certify.model.system import Model
-from certify.numeric.compile import Evaluator, StackedEvaluator, evaluator
+from certify.numeric.compile import Evaluator, StackedEvaluator, evaluator, scalar_function
 
 __all__ = ["FlatOutputs", "single_evaluator", "single_stacked"]
 
@@ -32,6 +32,29 @@ def _layout(ev: Evaluator) -> tuple[list[tuple[str, int, int, tuple[int, int] | 
         out.append((name, pos, k, shape))
         pos += k
     return out, pos
+
+
+class _OneHistory:
+    """A compiled function at one history ``F (features,)``: its outputs as one ``(total,)``
+    array.  The generated code runs on Python floats (:func:`scalar_function`: the numbers
+    it gives on numpy scalars, bit for bit); where that raises (numpy would have given inf
+    or NaN) or there is no float version, on numpy float64 scalars as :class:`Evaluator`
+    calls it for one history."""
+
+    def __init__(self, fn: Any, total: int):
+        self.fn, self.total = fn, total
+        self.floats = scalar_function(fn)
+
+    def __call__(self, F: np.ndarray) -> np.ndarray:
+        if self.floats is not None:
+            try:
+                arr = np.array(self.floats(*F.tolist()), dtype=float)
+            except (ArithmeticError, ValueError, TypeError):
+                pass
+            else:
+                if arr.shape == (self.total,):
+                    return arr
+        return _flat(self.fn, F, self.total)
 
 
 def _flat(fn: Any, F: np.ndarray, total: int) -> np.ndarray:
@@ -56,17 +79,17 @@ class FlatOutputs:
         layout, self.total = _layout(ev)
         self.offsets = {name: (pos, k) for name, pos, k, _ in layout}
         self.n_features = len(ev.features)
-        self._fn = ev.compiled
+        self._one = _OneHistory(ev.compiled, self.total)
 
     def __call__(self, F: np.ndarray) -> np.ndarray:
         """``F (features,)`` float64 → ``(total,)``."""
-        return _flat(self._fn, F, self.total)
+        return self._one(F)
 
 
 def single_evaluator(ev: Evaluator) -> Callable[[np.ndarray], dict[str, np.ndarray]]:
     """``ev`` as a call on ``F (features, B)``, lean for ``B = 1`` (same outputs, same bits)."""
     layout, total = _layout(ev)
-    fn = ev.compiled
+    one = _OneHistory(ev.compiled, total)
     views = []
     for name, pos, k, shape in layout:
         if shape is None:
@@ -81,7 +104,7 @@ def single_evaluator(ev: Evaluator) -> Callable[[np.ndarray], dict[str, np.ndarr
     def call(F: np.ndarray) -> dict[str, np.ndarray]:
         if F.ndim != 2 or F.shape[1] != 1 or F.shape[0] != len(ev.features) or F.dtype != np.float64:
             return ev(F)
-        arr = _flat(fn, F[:, 0], total)
+        arr = one(F[:, 0])
         out: dict[str, np.ndarray] = {}
         for name, sl, shape in views:
             if sl is None:
@@ -125,12 +148,16 @@ def single_stacked(model: Model, stacked: StackedEvaluator,
         q, o = name[: name.index("[")], name[name.index("[") + 1 : -1]
         sel[q][stacked.columns[q][o]] = np.arange(off, off + k)
     gathers = tuple(sel.items())
-    fn = ev.compiled
+    one = _OneHistory(ev.compiled, total)
 
     def call(src: np.ndarray) -> dict[str, np.ndarray]:
-        if src.ndim != 2 or src.shape[1] != 1 or (checked and src.shape[0] != nf):
+        """``src (rows, B)``, or one history's ``(rows,)``."""
+        if src.ndim == 1:
+            arr = one(src[idx])
+        elif src.ndim != 2 or src.shape[1] != 1 or (checked and src.shape[0] != nf):
             return bound(src)
-        arr = _flat(fn, src[idx, 0], total)
+        else:
+            arr = one(src[idx, 0])
         return {q: arr[s][None, :] for q, s in gathers}
 
     return call

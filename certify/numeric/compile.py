@@ -16,8 +16,11 @@ Quantity names (see :func:`quantities`): ``a[i]``, ``b[i]`` (row), ``V[i]``,
 
 from __future__ import annotations
 
+import ast
 import functools
 import linecache
+import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -30,7 +33,7 @@ from certify.model.system import Model
 from certify.numeric import codecache
 
 __all__ = ["Evaluator", "StackedEvaluator", "compile_lazily", "compile_quantities", "evaluator",
-           "integrand_function", "lambdify_numpy", "quantities", "structure"]
+           "integrand_function", "lambdify_numpy", "quantities", "scalar_function", "structure"]
 
 
 #: quantity prefix -> attribute of the derived terms (LyapunovTerms, BarrierTerms, SlidingTerms)
@@ -222,15 +225,95 @@ def _cached_function(key: str | None, generate, meta: dict | None = None):
     if hit is not None:
         source, imports, stored, _ = hit
         fn = _from_source(source, imports)
-        fn = _real_valued(fn) if stored.get("complex") else fn
+        fn = _real_valued(fn) if stored.get("complex") else _keep_source(fn, source, imports)
     else:
         raw, source, imports, cplx = generate()
         fn = _real_valued(raw) if cplx else raw
         if source is not None:
             codecache.store(key, source, imports, {"complex": cplx, **(meta or {})}, _FUNCNAME)
+            if not cplx:
+                fn = _keep_source(fn, source, imports)
     if key is not None:
         codecache.remember(_FUNCTIONS, key, fn)
     return fn
+
+
+def _keep_source(fn, source: str, imports: Sequence[str]):
+    """``fn`` with the code it was executed from, for :func:`scalar_function`."""
+    fn.__certify_code__ = (source, tuple(imports))
+    return fn
+
+
+#: numpy functions generated code may call, and their ``math`` twins
+_SCALAR_TWINS: dict[str, Callable[..., float]] = {
+    "sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "tan": math.tan, "exp": math.exp,
+    "log": math.log, "arcsin": math.asin, "arccos": math.acos, "arctan": math.atan,
+    "arctan2": math.atan2, "sinh": math.sinh, "cosh": math.cosh, "tanh": math.tanh,
+    "log1p": math.log1p, "expm1": math.expm1,
+}
+#: ``**`` with an integer exponent (the printer writes negative ones as ``(-2.0)``): a float
+#: base gives a float (or raises), never a complex number
+_INT_POWER = re.compile(r"\*\*\s*(?:\d+(?:\.0)?(?![\d.])|\(-\d+(?:\.0)?\))")
+
+
+@functools.cache
+def _scalar_twin(name: str) -> Callable[..., float]:
+    """``math``'s function for numpy's ``name`` if the two agree bit for bit on a probe of
+    values (both call the platform's libm on a float64 scalar where numpy has no SIMD
+    loop), else numpy's own function (exact, merely slower)."""
+    npf = getattr(np, name)
+    mf = _SCALAR_TWINS[name]
+    probe = [float(v) for v in np.concatenate([np.linspace(-7.0, 7.0, 211), np.geomspace(1e-6, 1e3, 60)])]
+    args = [(v, w) for v in probe[::7] for w in probe[::11]] if name == "arctan2" else [(v,) for v in probe]
+    for a in args:
+        try:
+            with np.errstate(all="ignore"):
+                want = float(npf(*a))
+            got = mf(*a)
+        except (ArithmeticError, ValueError):
+            continue
+        if not (want == got or (math.isnan(want) and math.isnan(got))):
+            return npf
+    return mf
+
+
+def scalar_function(fn) -> Callable[..., list] | None:
+    """The code ``fn`` runs, on Python floats: ``fn``'s numbers for one history, faster.
+
+    Called with Python floats, the generated straight-line code computes what ``fn``
+    computes on numpy float64 scalars — the same IEEE operations in the same order (``+``,
+    ``*``, ``/``, integer powers, and each function through its ``math`` twin where the two
+    agree, :func:`_scalar_twin`) — at a fraction of numpy's per-operation cost.  Where
+    numpy would return inf or NaN the floats raise instead (``ArithmeticError``,
+    ``ValueError``, ``TypeError``): callers catch those and call ``fn``.  ``None`` when
+    the code calls something else (``select``, ``amax``, …), has a non-integer power (a
+    negative base would give a complex number, not NaN) or may be complex-valued.
+    """
+    code = getattr(fn, "__certify_code__", None)
+    if code is None:
+        return None
+    source, _imports = code
+    if source.count("**") != len(_INT_POWER.findall(source)):
+        return None
+    tree = ast.parse(source)
+    bound = {a.arg for node in ast.walk(tree) if isinstance(node, ast.arguments) for a in node.args}
+    bound |= {t.id for node in ast.walk(tree) if isinstance(node, ast.Assign) for t in node.targets
+              if isinstance(t, ast.Name)}
+    base = _base_namespace()
+    ns: dict = {}
+    for name in {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)} - bound:
+        obj = base.get(name)
+        if isinstance(obj, float):
+            ns[name] = obj  # pi, e, inf, nan
+        elif name in _SCALAR_TWINS:
+            ns[name] = _scalar_twin(name)
+        elif name == "abs":
+            ns[name] = abs
+        else:
+            return None  # select, amax, ... or a name the code does not define
+    local: dict = {}
+    exec(compile(source, "<certify-scalar-code>", "exec"), ns, local)
+    return local[_FUNCNAME]
 
 
 def _may_be_complex(body) -> bool:
@@ -339,7 +422,7 @@ def _evaluator_from_entry(hit, feature_order: Sequence[sp.Symbol]) -> Evaluator 
                                    and all(isinstance(v, int) and v >= 0 for v in sh)) for sh in shapes)):
         return None
     fn = _from_source(source, imports)
-    fn = _real_valued(fn) if meta.get("complex") else fn
+    fn = _real_valued(fn) if meta.get("complex") else _keep_source(fn, source, imports)
     return Evaluator(tuple(names), tuple(order[k] for k in idx),
                      tuple(None if sh is None else (sh[0], sh[1]) for sh in shapes), fn)
 

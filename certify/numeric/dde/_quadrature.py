@@ -49,6 +49,7 @@ class Quadrature:
         gx, gw = np.polynomial.legendre.leggauss(settings.quad_nodes)
         self.gx, self.gw = gx, gw
         self._node_cache: tuple[FloatArray, NDArray] | None = None  # see stored_values
+        self._lean: dict[tuple[float, float], list] | None = None  # see lean_integrals
 
     def start(self, augmented: bool) -> None:
         """Size the kept quadrature nodes once the batch is known (large networks only)."""
@@ -58,6 +59,13 @@ class Quadrature:
             span = max((s.b - s.a for s in self.specs), default=0.0)
             R = 2 * math.ceil(span / self.h + 1e-9) + 8
             self._node_cache = (np.empty((R, self.gx.size, B, n)), np.full(R, -1))
+        self._lean = None
+        if (self.k and not augmented and B == 1 and B * n < self.NODE_CACHE_MIN
+                and not self._groups and all(s.theta_free for s in self.specs)):
+            # window -> [its integrals, kept products (intervals, members, nodes), intervals done]
+            self._lean = {}
+            for i, spec in enumerate(self.specs):
+                self._lean.setdefault((spec.a, spec.b), [[], None, 0])[0].append(i)
 
     def gl(self, edges: FloatArray) -> tuple[FloatArray, FloatArray, NDArray]:
         """Gauss nodes/weights on each piece [edges[i], edges[i+1]] (+ piece index)."""
@@ -192,6 +200,10 @@ class Quadrature:
         An :class:`IntegralGroup` is one integrand call and one row-sum for all its
         members (the same products and sums per member as :meth:`quad`)."""
         sol = self.sol
+        if self._lean is not None and not fine:
+            lean = self.lean_integrals(t, z)
+            if lean is not None:
+                return lean
         wins: dict[tuple[float, float], Any] = {}
         out = np.empty((sol.B, self.k))
         for g, idx in self._groups:
@@ -209,6 +221,83 @@ class Quadrature:
             if key not in wins:
                 wins[key] = self.window(spec.a, spec.b, t, z, fine)
             out[:, i] = self.quad(spec, t, z, window=wins[key])
+        return out
+
+    def lean_integrals(self, t: float, z: FloatArray) -> FloatArray | None:
+        """:meth:`integrals` for one history and θ-free integrands, or None (then the
+        general path runs).
+
+        The window's whole stored intervals are the same pieces at every stage that covers
+        them — the same Gauss nodes, Hermite values, integrand values and weights — so their
+        products ``q·w`` are computed once per interval and kept; a stage computes its
+        first and last stored pieces and the extrapolated one and sums each integral's
+        products in the order :meth:`window` lays them out.  The same numbers, bit for bit:
+        every product is the same elementwise operation, and one history's sum is one
+        contiguous row sum of the same values in the same order.
+        """
+        sol = self.sol
+        N = sol.N
+        if N < 2:
+            return None
+        T = sol.T
+        tn = float(T[N - 1])
+        n, g = sol.n, self.gx.size
+        gx, gw = self.gx, self.gw
+        out = np.empty((1, self.k))
+        for (a, b), entry in self._lean.items():  # type: ignore[union-attr]
+            members, kept, done = entry
+            lo, hi = t + a, t + b
+            b2 = min(hi, tn)
+            if lo < 0 or not b2 > lo:
+                return None  # the history part, or a window inside one step: general path
+            Ts = T[:N]
+            j0 = int(Ts.searchsorted(lo, side="right")) - 1
+            j1 = int(Ts.searchsorted(b2, side="left"))
+            if j1 - j0 < 2:
+                return None
+            # intervals j0+1 .. j1-2 are whole pieces: their products, kept
+            if kept is None or kept.shape[0] < sol.cap:
+                grown = np.empty((sol.cap, len(members), g))
+                if kept is not None:
+                    grown[:done] = kept[:done]
+                kept = entry[1] = grown
+            need = j1 - 1
+            if need > done:
+                k = np.arange(done, need)
+                t0, t1 = T[k], T[k + 1]
+                mid, half = 0.5 * (t0 + t1), 0.5 * (t1 - t0)
+                nodes = (mid[:, None] + half[:, None] * gx[None, :]).ravel()
+                w = (half[:, None] * gw[None, :]).ravel()
+                xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(k, g), nodes)[:, :, :n]
+                xs = xs.transpose(1, 2, 0)
+                for r, i in enumerate(members):
+                    qv = np.asarray(self.specs[i].q(xs, nodes), dtype=float)
+                    kept[done:need, r] = (qv[0] * w).reshape(k.size, g)
+                entry[2] = done = need
+            # the first and the last stored piece, and the step beyond the last node
+            t_first, t_last = float(T[j0 + 1]), float(T[j1 - 1])
+            ends = ((lo, t_first), (t_last, b2))
+            mids = [0.5 * (p + q) for p, q in ends]
+            halves = [0.5 * (q - p) for p, q in ends]
+            nodes = np.concatenate([m + h * gx for m, h in zip(mids, halves)])
+            w = np.concatenate([h * gw for h in halves])
+            xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(np.array([j0, j1 - 1]), g),
+                         nodes)[:, :, :n]
+            extra = hi > tn + sol.tol
+            if extra:
+                mid_e, half_e = 0.5 * (tn + hi), 0.5 * (hi - tn)
+                e_nodes = mid_e + half_e * gx
+                xs = np.concatenate([xs, sol.extrap(e_nodes)[:, :, :n]])
+                w = np.concatenate([w, half_e * gw])
+                nodes = np.concatenate([nodes, e_nodes])
+            xs = xs.transpose(1, 2, 0)
+            new = np.stack([np.asarray(self.specs[i].q(xs, nodes), dtype=float)[0] * w
+                            for i in members])  # (members, 2g [+ g])
+            mid_part = kept[j0 + 1:j1 - 1].transpose(1, 0, 2).reshape(len(members), -1)
+            parts = [new[:, :g], mid_part, new[:, g:2 * g]]
+            if extra:
+                parts.append(new[:, 2 * g:])
+            out[0, members] = np.concatenate(parts, axis=1).sum(axis=1)
         return out
 
     def group_sums(self, g: IntegralGroup, idx: NDArray, win: tuple[FloatArray, FloatArray, FloatArray],
