@@ -491,11 +491,13 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
             names.append(str(sym))
             plan.append(("i", len(specs) - 1, 0))
     integrals: list[IntegralSpec | None] = [None] * len(specs)
-    groups = []
+    groups, batches = [], []
     for a, b, fn, cols, positions in _integrand_groups(model, specs):
         if len(positions) >= min_group:
             gq = _group_q(fn, cols)
             groups.append(IntegralGroup(gq, a, b, tuple(positions), q_rows=gq))
+        elif len(positions) > 1:  # evaluated together for one history, summed one by one
+            batches.append(IntegralGroup(_group_q(fn, cols), a, b, tuple(positions)))
         for r, k in enumerate(positions):
             # the member alone (the engine's reference path, and the augmented method)
             one = _group_q(fn, cols[r:r + 1])
@@ -505,7 +507,7 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
     base = {"x": 0, "d": n, "i": n + nd * n}
     rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)
                      for kind, i, j in plan], dtype=np.intp)
-    return tuple(delays), tuple(integrals), tuple(groups), plan, rows
+    return tuple(delays), tuple(integrals), tuple(groups), tuple(batches), plan, rows
 
 
 def _source(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> np.ndarray:
@@ -614,7 +616,7 @@ def simulate(
     order = model.features.symbols()
     need = set(dyn.features) | set(ctrl.features) | (set(mon.features) if mon else set())
     symbols = [s for s in order if s in need]
-    delays, integrals, groups, plan, rows = _feature_plan(model, symbols, min_group)
+    delays, integrals, groups, batches, plan, rows = _feature_plan(model, symbols, min_group)
     pos = {s: k for k, s in enumerate(symbols)}
     # one gather per consumer: each reads exactly its feature rows of the source array
     rows_ctrl = rows[[pos[s] for s in ctrl.features]] if ctrl.features else rows[:0]
@@ -665,7 +667,8 @@ def simulate(
     last_u: dict[str, np.ndarray] = {}
 
     def control(t, x, xd, aux):
-        res = ctrl(_source(x, xd, aux)[rows_ctrl], last_u.get("u"))
+        src = _source(x, xd, aux)[rows_ctrl] if rows_ctrl.size else np.empty((0, x.shape[0]))
+        res = ctrl(src, last_u.get("u"))
         last_u["u"] = res.u
         return res.u, res.status.astype(np.int64)
 
@@ -705,7 +708,7 @@ def simulate(
     hist = history if history is not None else initial_history(model, perturb)
     problem = DDEProblem(
         n=n, rhs=rhs, history=hist, delays=delays, integrals=integrals,
-        integral_groups=groups, m=m,
+        integral_groups=groups, integral_batches=batches, m=m,
         control=control if m else None, monitor=monitor if mon else None,
         stop=stop if bars else None,
         integrals_in_rhs=dyn_integrals, integrals_in_control=ctrl_integrals,

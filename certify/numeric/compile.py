@@ -292,6 +292,13 @@ def scalar_function(fn) -> Callable[..., list] | None:
     code = getattr(fn, "__certify_code__", None)
     if code is None:
         return None
+    if "__certify_scalar__" not in fn.__dict__:
+        fn.__certify_scalar__ = _scalar_version(code)
+    return fn.__certify_scalar__
+
+
+def _scalar_version(code: tuple[str, tuple[str, ...]]) -> Callable[..., list] | None:
+    """:func:`scalar_function` of the code ``(source, imports)``."""
     source, _imports = code
     if source.count("**") != len(_INT_POWER.findall(source)):
         return None

@@ -122,6 +122,10 @@ class DDEProblem:
       network's ``V_i``, without a Python step per name and node).
     * ``integral_groups``: :class:`IntegralGroup` s evaluating some of ``integrals`` in
       one pass each (disjoint; the rest are evaluated one by one).
+    * ``integral_batches``: further :class:`IntegralGroup` s over integrals that are not in
+      ``integral_groups``, used only to *evaluate* their integrands together where one
+      history is integrated (:meth:`Quadrature.lean_integrals`); each integral keeps its
+      own row sum, so a batch of any size changes no number.
     * ``stop(t, x, xd, aux, u) -> (B,) bool``: "safety violated" (e.g. ``min h < 0``);
       ends that member with status ``unsafe at t=…``.
     * ``integrals_in_rhs`` / ``integrals_in_control``: set ``False`` when ``rhs`` /
@@ -145,6 +149,7 @@ class DDEProblem:
     history_jumps: tuple[float, ...] = ()
     integrals: tuple[IntegralSpec, ...] = ()
     integral_groups: tuple[IntegralGroup, ...] = ()
+    integral_batches: tuple[IntegralGroup, ...] = ()
     m: int = 0
     control: ControlFn | None = None
     monitor: MonitorFn | None = None
@@ -192,6 +197,19 @@ class DDEProblem:
                                      f"[{integrals[i].a}, {integrals[i].b}]")
                 seen.add(i)
         object.__setattr__(self, "integral_groups", groups)
+        batches = tuple(self.integral_batches)
+        for g in batches:
+            if not isinstance(g, IntegralGroup):
+                raise UsageError(f"integral_batches must be IntegralGroup instances, got {g!r}")
+            for i in g.index:
+                if not 0 <= i < len(integrals) or i in seen:
+                    raise UsageError(f"integral_batches index {i} is out of range, in a group or "
+                                     "in two batches")
+                if (integrals[i].a, integrals[i].b) != (g.a, g.b):
+                    raise UsageError(f"IntegralGroup over [{g.a}, {g.b}] holds integral {i} over "
+                                     f"[{integrals[i].a}, {integrals[i].b}]")
+                seen.add(i)
+        object.__setattr__(self, "integral_batches", batches)
         jumps = tuple(sorted({float(j) for j in self.history_jumps}))
         lo = -self.max_delay
         for j in jumps:

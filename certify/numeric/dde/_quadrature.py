@@ -44,6 +44,7 @@ class Quadrature:
         # integral groups (index arrays) and the integrals evaluated one by one
         self._groups = [(g, np.asarray(g.index, dtype=np.intp)) for g in problem.integral_groups
                         if g.index]
+        self._batches = tuple(problem.integral_batches)
         grouped = {i for g in problem.integral_groups for i in g.index}
         self._singles = [i for i in range(self.k) if i not in grouped]
         gx, gw = np.polynomial.legendre.leggauss(settings.quad_nodes)
@@ -62,10 +63,21 @@ class Quadrature:
         self._lean = None
         if (self.k and not augmented and B == 1 and B * n < self.NODE_CACHE_MIN
                 and not self._groups and all(s.theta_free for s in self.specs)):
-            # window -> [its integrals, kept products (intervals, members, nodes), intervals done]
+            # window -> [its integrals, how they are evaluated, kept products (intervals,
+            # integrals, nodes), intervals done]
             self._lean = {}
             for i, spec in enumerate(self.specs):
-                self._lean.setdefault((spec.a, spec.b), [[], None, 0])[0].append(i)
+                self._lean.setdefault((spec.a, spec.b), [[], [], None, 0])[0].append(i)
+            for members, evals, _, _ in self._lean.values():
+                row = {i: r for r, i in enumerate(members)}
+                left = set(members)
+                for bt in self._batches:
+                    if bt.index and bt.index[0] in row:
+                        evals.append((bt, bt.q, np.array([row[i] for i in bt.index], dtype=np.intp)))
+                        left -= set(bt.index)
+                evals.extend((None, self.specs[i].q, row[i]) for i in members if i in left)
+                if len(evals) == 1 and np.array_equal(evals[0][2], np.arange(len(members))):
+                    evals[0] = (evals[0][0], evals[0][1], None)  # one batch, in member order
 
     def gl(self, edges: FloatArray) -> tuple[FloatArray, FloatArray, NDArray]:
         """Gauss nodes/weights on each piece [edges[i], edges[i+1]] (+ piece index)."""
@@ -230,10 +242,13 @@ class Quadrature:
         The window's whole stored intervals are the same pieces at every stage that covers
         them — the same Gauss nodes, Hermite values, integrand values and weights — so their
         products ``q·w`` are computed once per interval and kept; a stage computes its
-        first and last stored pieces and the extrapolated one and sums each integral's
-        products in the order :meth:`window` lays them out.  The same numbers, bit for bit:
-        every product is the same elementwise operation, and one history's sum is one
-        contiguous row sum of the same values in the same order.
+        partial first piece (and a partial last one) and the extrapolated one, in one
+        Hermite call where the extrapolation is Hermite too, evaluates the integrands there
+        (an ``integral_batches`` group in one call), and sums each integral's products in
+        the order :meth:`window` lays them out.  The same numbers, bit for bit: every
+        product is the same elementwise operation, and one history's integral is one row
+        sum of the same values in the same order (numpy's pairwise sum of a single row does
+        not depend on its memory layout).
         """
         sol = self.sol
         N = sol.N
@@ -245,7 +260,7 @@ class Quadrature:
         gx, gw = self.gx, self.gw
         out = np.empty((1, self.k))
         for (a, b), entry in self._lean.items():  # type: ignore[union-attr]
-            members, kept, done = entry
+            members, evals, kept, done = entry
             lo, hi = t + a, t + b
             b2 = min(hi, tn)
             if lo < 0 or not b2 > lo:
@@ -255,49 +270,59 @@ class Quadrature:
             j1 = int(Ts.searchsorted(b2, side="left"))
             if j1 - j0 < 2:
                 return None
-            # intervals j0+1 .. j1-2 are whole pieces: their products, kept
+            last_whole = b2 == float(T[j1])
+            k_end = j1 if last_whole else j1 - 1  # kept intervals j0+1 .. k_end-1
             if kept is None or kept.shape[0] < sol.cap:
                 grown = np.empty((sol.cap, len(members), g))
                 if kept is not None:
                     grown[:done] = kept[:done]
-                kept = entry[1] = grown
-            need = j1 - 1
-            if need > done:
-                k = np.arange(done, need)
+                kept = entry[2] = grown
+            if k_end > done:
+                k = np.arange(done, k_end)
                 t0, t1 = T[k], T[k + 1]
                 mid, half = 0.5 * (t0 + t1), 0.5 * (t1 - t0)
                 nodes = (mid[:, None] + half[:, None] * gx[None, :]).ravel()
                 w = (half[:, None] * gw[None, :]).ravel()
                 xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(k, g), nodes)[:, :, :n]
-                xs = xs.transpose(1, 2, 0)
-                for r, i in enumerate(members):
-                    qv = np.asarray(self.specs[i].q(xs, nodes), dtype=float)
-                    kept[done:need, r] = (qv[0] * w).reshape(k.size, g)
-                entry[2] = done = need
-            # the first and the last stored piece, and the step beyond the last node
-            t_first, t_last = float(T[j0 + 1]), float(T[j1 - 1])
-            ends = ((lo, t_first), (t_last, b2))
-            mids = [0.5 * (p + q) for p, q in ends]
-            halves = [0.5 * (q - p) for p, q in ends]
-            nodes = np.concatenate([m + h * gx for m, h in zip(mids, halves)])
-            w = np.concatenate([h * gw for h in halves])
-            xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(np.array([j0, j1 - 1]), g),
-                         nodes)[:, :, :n]
+                qv = self._lean_q(evals, len(members), xs.transpose(1, 2, 0), nodes)
+                kept[done:k_end] = (qv * w).reshape(len(members), k.size, g).transpose(1, 0, 2)
+                entry[3] = done = k_end
+            # the fresh pieces: the first, a partial last one, the step beyond the last node
+            t_first = float(T[j0 + 1])
+            ends = [(lo, t_first)] + ([] if last_whole else [(float(T[j1 - 1]), b2)])
+            js = [j0] + ([] if last_whole else [j1 - 1])
             extra = hi > tn + sol.tol
             if extra:
-                mid_e, half_e = 0.5 * (tn + hi), 0.5 * (hi - tn)
-                e_nodes = mid_e + half_e * gx
-                xs = np.concatenate([xs, sol.extrap(e_nodes)[:, :, :n]])
-                w = np.concatenate([w, half_e * gw])
-                nodes = np.concatenate([nodes, e_nodes])
-            xs = xs.transpose(1, 2, 0)
-            new = np.stack([np.asarray(self.specs[i].q(xs, nodes), dtype=float)[0] * w
-                            for i in members])  # (members, 2g [+ g])
-            mid_part = kept[j0 + 1:j1 - 1].transpose(1, 0, 2).reshape(len(members), -1)
-            parts = [new[:, :g], mid_part, new[:, g:2 * g]]
+                ends.append((tn, hi))
+            halves = [0.5 * (q - p) for p, q in ends]
+            nodes = np.concatenate([0.5 * (p + q) + h * gx for (p, q), h in zip(ends, halves)])
+            w = np.concatenate([h * gw for h in halves])
+            m_st = g * len(js)
+            if extra and sol.dense is None and N >= 2 and not sol.is_break[N - 1]:
+                js.append(N - 2)  # Solution.extrap's Hermite piece: one call with the others
+                xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(np.array(js), g), nodes)[:, :, :n]
+            else:
+                xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(np.array(js), g), nodes[:m_st])
+                if extra:
+                    xs = np.concatenate([xs, sol.extrap(nodes[m_st:])])
+                xs = xs[:, :, :n]
+            new = self._lean_q(evals, len(members), xs.transpose(1, 2, 0), nodes) * w
+            parts = [new[:, :g], kept[j0 + 1:k_end].transpose(1, 0, 2).reshape(len(members), -1)]
+            if not last_whole:
+                parts.append(new[:, g:2 * g])
             if extra:
-                parts.append(new[:, 2 * g:])
+                parts.append(new[:, m_st:])
             out[0, members] = np.concatenate(parts, axis=1).sum(axis=1)
+        return out
+
+    def _lean_q(self, evals: list, size: int, xs: FloatArray, theta: FloatArray) -> FloatArray:
+        """The integrands of one window's integrals at one history's ``xs (1, n, K)``: ``(size, K)``."""
+        if evals[0][2] is None:
+            return np.asarray(evals[0][1](xs, theta), dtype=float)[0]  # one batch: all of them
+        out = np.empty((size, theta.size))
+        for batch, q, rows in evals:
+            v = np.asarray(q(xs, theta), dtype=float)
+            out[rows] = v[0] if batch is not None else v
         return out
 
     def group_sums(self, g: IntegralGroup, idx: NDArray, win: tuple[FloatArray, FloatArray, FloatArray],
