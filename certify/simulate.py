@@ -463,6 +463,33 @@ def _group_q(fn, cols: np.ndarray, sl: slice | None = None):
     return q
 
 
+def _batch_q(model: Model, exprs: Sequence[sp.Expr]):
+    """``q(xs (B, n, K), θ (K,)) → (B, len(exprs), K)``: several integrands compiled together.
+
+    Each output is its integrand's expression with the parameters substituted, compiled by
+    :func:`lambdify_numpy` as :func:`_integrand_groups` compiles it alone (the same
+    elementwise operations on the same values: the same numbers).
+    """
+    index = {s: k for k, s in enumerate(model.state_symbols)}
+    body = [sp.sympify(q).xreplace(model.values) for q in exprs]
+    free = set().union(*(q.free_symbols for q in body))
+    leaves = [s for s in model.state_symbols if s in free]
+    fn = lambdify_numpy([*leaves, THETA], body, dummify=True)
+    cols = [index[s] for s in leaves]
+    k = len(body)
+
+    def q(xs, theta):
+        B, K = xs.shape[0], theta.size
+        with np.errstate(all="ignore"):
+            vals = fn(*(xs[:, c, :] for c in cols), theta[None, :])
+        out = np.empty((B, k, K))
+        for r, v in enumerate(vals):
+            out[:, r, :] = v
+        return out
+
+    return q
+
+
 def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
     """Delays and integrals the engine must supply, and each feature's source row.
 
@@ -491,18 +518,23 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
             names.append(str(sym))
             plan.append(("i", len(specs) - 1, 0))
     integrals: list[IntegralSpec | None] = [None] * len(specs)
-    groups, batches = [], []
+    groups: list[IntegralGroup] = []
+    lone: dict[tuple[float, float], list[int]] = {}
     for a, b, fn, cols, positions in _integrand_groups(model, specs):
         if len(positions) >= min_group:
             gq = _group_q(fn, cols)
             groups.append(IntegralGroup(gq, a, b, tuple(positions), q_rows=gq))
-        elif len(positions) > 1:  # evaluated together for one history, summed one by one
-            batches.append(IntegralGroup(_group_q(fn, cols), a, b, tuple(positions)))
+        else:
+            lone.setdefault((a, b), []).extend(positions)
         for r, k in enumerate(positions):
             # the member alone (the engine's reference path, and the augmented method)
             one = _group_q(fn, cols[r:r + 1])
             integrals[k] = IntegralSpec(lambda xs, th, one=one: one(xs, th)[:, 0], a, b,
                                         name=names[k], theta_free=THETA not in specs[k][0].free_symbols)
+    # the other integrals of a window: one compiled function of all their integrands, to
+    # evaluate them together for one history (each keeps its own sum: no number changes)
+    batches = tuple(IntegralGroup(_batch_q(model, [specs[k][0] for k in pos]), a, b, tuple(pos))
+                    for (a, b), pos in lone.items() if len(pos) > 1)
     nd = len(delays)
     base = {"x": 0, "d": n, "i": n + nd * n}
     rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)
