@@ -35,6 +35,9 @@ class Quadrature:
     GROUP_CHUNK = 1 << 16
     #: states × batch from which interpolated quadrature nodes are kept (below: recomputed)
     NODE_CACHE_MIN = 512
+    #: one history's integrals from kept interval products (:meth:`lean_integrals`); False
+    #: runs the general path everywhere (the tests compare the two)
+    LEAN = True
 
     def __init__(self, problem: DDEProblem, settings: SolverSettings, sol: Solution, h: float):
         self.sol = sol
@@ -61,7 +64,7 @@ class Quadrature:
             R = 2 * math.ceil(span / self.h + 1e-9) + 8
             self._node_cache = (np.empty((R, self.gx.size, B, n)), np.full(R, -1))
         self._lean = None
-        if (self.k and not augmented and B == 1 and B * n < self.NODE_CACHE_MIN
+        if (self.LEAN and self.k and not augmented and B == 1 and B * n < self.NODE_CACHE_MIN
                 and not self._groups and all(s.theta_free for s in self.specs)):
             # window -> [its integrals, how they are evaluated, kept products (intervals,
             # integrals, nodes), intervals done]
