@@ -280,36 +280,38 @@ class Quadrature:
                 if kept is not None:
                     grown[:done] = kept[:done]
                 kept = entry[2] = grown
-            if k_end > done:
-                k = np.arange(done, k_end)
-                t0, t1 = T[k], T[k + 1]
-                mid, half = 0.5 * (t0 + t1), 0.5 * (t1 - t0)
-                nodes = (mid[:, None] + half[:, None] * gx[None, :]).ravel()
-                w = (half[:, None] * gw[None, :]).ravel()
-                xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(k, g), nodes)[:, :, :n]
-                qv = self._lean_q(evals, len(members), xs.transpose(1, 2, 0), nodes)
-                kept[done:k_end] = (qv * w).reshape(len(members), k.size, g).transpose(1, 0, 2)
-                entry[3] = done = k_end
-            # the fresh pieces: the first, a partial last one, the step beyond the last node
-            t_first = float(T[j0 + 1])
-            ends = [(lo, t_first)] + ([] if last_whole else [(float(T[j1 - 1]), b2)])
+            # intervals kept from now on (one per step, typically) and the fresh pieces — the
+            # first, a partial last one, the step beyond the last node — in one Hermite call
+            # (with the extrapolation where that is Hermite too) and one integrand call
+            k = np.arange(done, max(done, k_end))
+            t0, t1 = T[k], T[k + 1]
+            mid, half = 0.5 * (t0 + t1), 0.5 * (t1 - t0)
+            ends = [(lo, float(T[j0 + 1]))] + ([] if last_whole else [(float(T[j1 - 1]), b2)])
             js = [j0] + ([] if last_whole else [j1 - 1])
             extra = hi > tn + sol.tol
             if extra:
                 ends.append((tn, hi))
             halves = [0.5 * (q - p) for p, q in ends]
-            nodes = np.concatenate([0.5 * (p + q) + h * gx for (p, q), h in zip(ends, halves)])
-            w = np.concatenate([h * gw for h in halves])
-            m_st = g * len(js)
-            if extra and sol.dense is None and N >= 2 and not sol.is_break[N - 1]:
-                js.append(N - 2)  # Solution.extrap's Hermite piece: one call with the others
-                xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(np.array(js), g), nodes)[:, :, :n]
+            nodes = np.concatenate([(mid[:, None] + half[:, None] * gx[None, :]).ravel(),
+                                    *(0.5 * (p + q) + h * gx for (p, q), h in zip(ends, halves))])
+            w = np.concatenate([(half[:, None] * gw[None, :]).ravel(), *(h * gw for h in halves)])
+            m_k, m_st = g * k.size, g * (k.size + len(js))
+            j_all = np.concatenate([np.repeat(k, g), np.repeat(np.array(js), g)])
+            if extra and sol.dense is None and not sol.is_break[N - 1]:
+                # Solution.extrap's Hermite piece of the last interval, with the others
+                j_all = np.concatenate([j_all, np.full(g, N - 2)])
+                xs = hermite(T, sol.Z, sol.FR, sol.FL, j_all, nodes)[:, :, :n]
             else:
-                xs = hermite(T, sol.Z, sol.FR, sol.FL, np.repeat(np.array(js), g), nodes[:m_st])
+                xs = hermite(T, sol.Z, sol.FR, sol.FL, j_all, nodes[:m_st])
                 if extra:
                     xs = np.concatenate([xs, sol.extrap(nodes[m_st:])])
                 xs = xs[:, :, :n]
-            new = self._lean_q(evals, len(members), xs.transpose(1, 2, 0), nodes) * w
+            prod = self._lean_q(evals, len(members), xs.transpose(1, 2, 0), nodes) * w
+            if k.size:
+                kept[done:k_end] = prod[:, :m_k].reshape(len(members), k.size, g).transpose(1, 0, 2)
+                entry[3] = done = k_end
+            new = prod[:, m_k:]
+            m_st -= m_k
             parts = [new[:, :g], kept[j0 + 1:k_end].transpose(1, 0, 2).reshape(len(members), -1)]
             if not last_whole:
                 parts.append(new[:, g:2 * g])
