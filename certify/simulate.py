@@ -679,8 +679,32 @@ def simulate(
     ctrl_integrals = any(kind == "i" for kind, _, _ in (plan[pos[s]] for s in ctrl.features))
 
     last_dyn: list = [None, None, None, None]  # (x, xd, aux, values) of the last call
+    # one history: f and each g u group straight from the compiled function's flat outputs
+    flat = getattr(dyn_call, "flat", None)
+    if flat is not None:
+        f_at = flat.columns["f"]
+        gu_one = [(xc, flat.columns["g"][gc].reshape(1, len(xc), ni, mi), uc)
+                  for ni, mi, xc, gc, uc in gu]
+        whole = (len(gu_one) == 1 and np.array_equal(gu_one[0][0].ravel(), np.arange(n)))
+
+    def rhs_one(t, x, xd, aux, u):
+        if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
+            arr = last_dyn[3]
+        else:
+            arr = flat(np.concatenate((x.ravel(), xd.ravel(), aux.ravel())))
+            last_dyn[:] = [x.copy(), xd, aux, arr]
+        f = arr[f_at][None, :]
+        if whole:  # every state driven, in order: ẋ = f + g u in one piece
+            xc, g_at, uc = gu_one[0]
+            return f + np.einsum("bsnm,bsm->bsn", arr[g_at], u[:, uc]).reshape(1, n)
+        out = f.copy()
+        for xc, g_at, uc in gu_one:
+            out[:, xc] = f[:, xc] + np.einsum("bsnm,bsm->bsn", arr[g_at], u[:, uc])
+        return out
 
     def rhs(t, x, xd, aux, u):
+        if flat is not None and x.shape[0] == 1:
+            return rhs_one(t, x, xd, aux, u)
         # At a sample node the engine asks for ẋ from both sides with the same features
         # and only u differs (the held input, then the new one): f and g are reused.
         if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):

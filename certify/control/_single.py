@@ -160,4 +160,11 @@ def single_stacked(model: Model, stacked: StackedEvaluator,
             arr = one(src[idx, 0])
         return {q: arr[s][None, :] for q, s in gathers}
 
+    def flat(src1: np.ndarray) -> np.ndarray:
+        """One history's flat outputs from its source ``(rows,)``; ``flat.columns[q]`` are
+        quantity ``q``'s positions in them (what ``call`` gathers)."""
+        return one(src1[idx])
+
+    flat.columns = dict(sel)  # type: ignore[attr-defined]
+    call.flat = flat  # type: ignore[attr-defined]
     return call
