@@ -12,7 +12,11 @@ load of other jobs on shared cores falls on both alike).
 System: paper Section V, eq. (18), under a fixed linear feedback through the inverse
 input map (``_robots_reference.py``), t ∈ [0, 20], Δ = τ = 0.5, linear histories.
 The same robots through certify's model-file path (``models/robots.toml``, its own
-controllers) are timed separately, so the cost of that path is visible.
+controllers) are timed separately, so the cost of that path is visible: each row a fresh
+process (its import, load and build printed), its integration timed once and then again
+in that process (best wall and best CPU of the repeats); the aims compare the best wall
+with the standalone run's best wall, and print the CPU ratio beside it (CPU time is the
+figure that other jobs on shared cores distort least).
 
 jitcdde is given what a jitcdde user would write for an all-to-all coupling: the
 delayed positions as ``helpers`` (computed once per evaluation) with
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -185,18 +190,32 @@ t2 = time.perf_counter()
 kw = json.loads(sys.argv[2])
 res = simulate(model, **kw)
 t3 = time.perf_counter()
+# the integration again (same process, compiled code cached): best wall and CPU of the repeats
+import certify.simulate as cs
+cpus = []
+def timed(*a, _run=cs.integrate, **k):
+    c0 = time.thread_time()
+    out = _run(*a, **k)
+    cpus.append(time.thread_time() - c0)
+    return out
+cs.integrate = timed
+walls = [res.wall_s]
+for _ in range(int(sys.argv[3])):
+    walls.append(simulate(model, **kw).wall_s)
 s = res.summary()
 print(json.dumps({"import": t1 - t0, "load": t2 - t1, "simulate": t3 - t2,
-                  "integrate": res.wall_s, "steps": s["steps"], "status": s["status"],
+                  "integrate": res.wall_s, "integrate_best": min(walls),
+                  "integrate_cpu_best": min(cpus) if cpus else None,
+                  "steps": s["steps"], "status": s["status"],
                   "safe": s["safe"], "min_h": s["min_h"], "reached": s["reached"],
                   "final_distance": s["final_distance"], "rhs_evals": res.trajectory.n_rhs_evals}))
 """
 
 
-def model_file_row(label, **kw):
+def model_file_row(label, repeats=2, **kw):
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _MODEL_ROW, os.path.join(ROOT, "models", "robots.toml"),
-                           json.dumps(kw)], capture_output=True, text=True, cwd=ROOT,
+                           json.dumps(kw), str(repeats)], capture_output=True, text=True, cwd=ROOT,
                           env={**os.environ, "PYTHONPATH": ROOT})
     total = time.perf_counter() - t0
     if proc.returncode != 0:
@@ -209,6 +228,9 @@ def model_file_row(label, **kw):
           f"{build:.2f} (derived terms, compiled evaluators, controller) + integrate "
           f"{d['integrate']:.2f} + exit; {d['steps']} steps, {d['rhs_evals']} rhs evals; "
           f"status {d['status']}")
+    if d["integrate_cpu_best"] is not None:
+        print(f"      integrated again in the same process: best wall {d['integrate_best']:.3f} s, "
+              f"best CPU {d['integrate_cpu_best']:.3f} s")
     dist = ", ".join(f"{k} {v:.3f}" for k, v in d["final_distance"].items())
     print(f"      safe {d['safe']} (min h {d['min_h']:.3g}); final distance {dist}")
     d["process"] = total
@@ -383,17 +405,30 @@ def main() -> None:
                                 controller="sontag", t_final=20.0, step=0.05, sample_period=0,
                                 stop_on_unsafe=False)
         qp = model_file_row("controller qp (the reports' run: model defaults t=25, h=0.01, "
-                            "QP every 10 ms, zero-order hold)", controller="qp")
+                            "QP every 10 ms, zero-order hold)", repeats=1 if args.quick else 2,
+                            controller="qp")
+        # the standalone default run's CPU, now (the rows' CPU is compared with it)
+        cpu_def = math.inf
+        for _ in range(3 * repeats):
+            c0 = time.thread_time()
+            run_certify(r, x0, v, h=h_def)
+            cpu_def = min(cpu_def, time.thread_time() - c0)
+        print(f"  standalone certify default run, now: best CPU {cpu_def * 1e3:.1f} ms "
+              f"(best wall of the interleaved runs above {w_def * 1e3:.1f} ms)")
         for name, d in (("none", none), ("sontag", sontag)):
             if d:
-                ratio = d["integrate"] / w_def
-                print(f"  model-file path ({name}) / standalone certify default run: "
-                      f"integrate {ratio:.1f}x, whole process {d['process'] / w_def:.0f}x")
+                ratio = d["integrate_best"] / w_def
+                cpu_ratio = d["integrate_cpu_best"] / cpu_def
+                print(f"  model-file path ({name}) / standalone certify default run: integrate "
+                      f"{d['integrate'] / w_def:.1f}x (first run), {ratio:.1f}x (best wall), "
+                      f"{cpu_ratio:.1f}x (best CPU); whole process {d['process'] / w_def:.0f}x")
                 aims.append((f"model-file path ({name}) integrates within 2x of the standalone "
-                             "default run", ratio, ratio <= 2.0, f"{ratio:.1f}x"))
+                             "default run (best wall; CPU)", ratio, ratio <= 2.0,
+                             f"{ratio:.1f}x; CPU {cpu_ratio:.1f}x"))
         if qp:
-            aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s", qp["integrate"],
-                         qp["integrate"] <= 1.5, f"{qp['integrate']:.2f} s"))
+            aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s (best wall; CPU)",
+                         qp["integrate_best"], qp["integrate_best"] <= 1.5,
+                         f"{qp['integrate_best']:.2f} s; CPU {qp['integrate_cpu_best']:.2f} s"))
 
     print(f"\n== aims (this run; {load_text()}; total {time.perf_counter() - t_start:.0f} s) ==")
     for text, _, ok, shown in aims:
