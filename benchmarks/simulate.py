@@ -1,7 +1,7 @@
 """Simulator benchmark: certify's DDE engine vs jitcdde vs ddeint on the robots.
 
 Run: ``python benchmarks/simulate.py [--quick] [--no-100] [--no-model-file]
-[--flag-study]``.  Everything is measured in this one run and printed side by side:
+[--flag-study] [--model-file-only]``.  Everything is measured in this one run and printed side by side:
 wall times (jitcdde's compile reported separately and also included "end to end"),
 and for each solver the maximum error over the time grid against a fine reference —
 not the error at t_final, which the contracting closed loop makes misleadingly
@@ -258,11 +258,75 @@ def flag_study(r100, x0c, vc, ref_c):
               f"err {maxerr(out[None], ref_c):.1e}   ({load_text()})")
 
 
+def print_aims(aims, t_start) -> None:
+    print(f"\n== aims (this run; {load_text()}; total {time.perf_counter() - t_start:.0f} s) ==")
+    for text, _, ok, shown in aims:
+        print(f"  [{'MET' if ok else 'NOT MET'}] {text}: {shown}")
+
+
+def model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims) -> None:
+    """The robots through models/robots.toml, each controller a fresh process; their aims."""
+    print(f"\n== the same 4 robots through certify's model-file path (models/robots.toml), "
+          f"each row a fresh process ({load_text()}) ==")
+    print("  (its own controllers, not the linear feedback above; monitors V_i, B_k, h_k and "
+          "the four V_i2 integrals recorded at every step)")
+    none = model_file_row("controller none (u = 0), t=20, h=0.05, continuous",
+                          controller="none", t_final=20.0, step=0.05, sample_period=0)
+    sontag = model_file_row("controller sontag (eq. (6), fixed feedback), t=20, h=0.05, "
+                            "continuous, not stopped when unsafe",
+                            controller="sontag", t_final=20.0, step=0.05, sample_period=0,
+                            stop_on_unsafe=False)
+    qp = model_file_row("controller qp (the reports' run: model defaults t=25, h=0.01, "
+                        "QP every 10 ms, zero-order hold)", repeats=1 if args.quick else 2,
+                        controller="qp")
+    # the standalone default run's CPU, now (the rows' CPU is compared with it)
+    cpu_def = math.inf
+    for _ in range(3 * repeats):
+        c0 = time.thread_time()
+        run_certify(r, x0, v, h=h_def)
+        cpu_def = min(cpu_def, time.thread_time() - c0)
+    print(f"  standalone certify default run, now: best CPU {cpu_def * 1e3:.1f} ms "
+          f"(best wall of the interleaved runs above {w_def * 1e3:.1f} ms)")
+    for name, d in (("none", none), ("sontag", sontag)):
+        if d:
+            ratio = d["integrate_best"] / w_def
+            cpu_ratio = d["integrate_cpu_best"] / cpu_def
+            print(f"  model-file path ({name}) / standalone certify default run: integrate "
+                  f"{d['integrate'] / w_def:.1f}x (first run), {ratio:.1f}x (best wall), "
+                  f"{cpu_ratio:.1f}x (best CPU); whole process {d['process'] / w_def:.0f}x")
+            aims.append((f"model-file path ({name}) integrates within 2x of the standalone "
+                         "default run (best wall; CPU)", ratio, ratio <= 2.0,
+                         f"{ratio:.1f}x; CPU {cpu_ratio:.1f}x"))
+    if qp:
+        aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s (best wall; CPU)",
+                     qp["integrate_best"], qp["integrate_best"] <= 1.5,
+                     f"{qp['integrate_best']:.2f} s; CPU {qp['integrate_cpu_best']:.2f} s"))
+
+
+
+def model_file_main(args, repeats) -> None:
+    """``--model-file-only``: the standalone default run (best of 3·repeats) and the rows."""
+    print(f"start: {time.strftime('%Y-%m-%d %H:%M:%S')}, {load_text()}; t in [0, {T_FINAL}]; "
+          f"Python {platform.python_version()}, numpy {np.__version__}")
+    t_start = time.perf_counter()
+    r = R.Robots(p=4)
+    x0, v = R.initial_histories(r, 1, seed=0)
+    h_def = integrate(certify_problem(r, x0, v), 0.5).t[1]
+    w_def, _ = best_of(lambda: run_certify(r, x0, v, h=h_def), 3 * repeats)
+    line(f"certify rk4 h={h_def:.3g} (default), standalone, best of {3 * repeats}", w_def)
+    aims: list = []
+    model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims)
+    print_aims(aims, t_start)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="batch of 100, fewer repeats")
     ap.add_argument("--no-100", action="store_true", help="skip the 100-robot case")
     ap.add_argument("--no-model-file", action="store_true", help="skip the models/robots.toml rows")
+    ap.add_argument("--model-file-only", action="store_true",
+                    help="only the standalone default run and the models/robots.toml rows "
+                         "(no jitcdde or ddeint needed)")
     ap.add_argument("--flag-study", action="store_true",
                     help="also compare jitcdde formulations, chunking and compiler flags (+2-3 min)")
     args = ap.parse_args()
@@ -270,10 +334,14 @@ def main() -> None:
     repeats = 2 if args.quick else 5
     nbatch = 100 if args.quick else 1000
     os.environ.setdefault("CC", "gcc")
+    if args.model_file_only:
+        model_file_main(args, repeats)
+        return
     try:
         import jitcdde
     except ImportError:
-        sys.exit("benchmarks/simulate.py compares against jitcdde: pip install -e '.[bench]' first")
+        sys.exit("benchmarks/simulate.py compares against jitcdde: pip install -e '.[bench]' first "
+                 "(or run --model-file-only)")
 
     gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout.split("\n")[0]
     print(f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
@@ -394,45 +462,9 @@ def main() -> None:
             flag_study(r100, x0c, vc, ref_c)
 
     if not args.no_model_file:
-        print(f"\n== the same 4 robots through certify's model-file path (models/robots.toml), "
-              f"each row a fresh process ({load_text()}) ==")
-        print("  (its own controllers, not the linear feedback above; monitors V_i, B_k, h_k and "
-              "the four V_i2 integrals recorded at every step)")
-        none = model_file_row("controller none (u = 0), t=20, h=0.05, continuous",
-                              controller="none", t_final=20.0, step=0.05, sample_period=0)
-        sontag = model_file_row("controller sontag (eq. (6), fixed feedback), t=20, h=0.05, "
-                                "continuous, not stopped when unsafe",
-                                controller="sontag", t_final=20.0, step=0.05, sample_period=0,
-                                stop_on_unsafe=False)
-        qp = model_file_row("controller qp (the reports' run: model defaults t=25, h=0.01, "
-                            "QP every 10 ms, zero-order hold)", repeats=1 if args.quick else 2,
-                            controller="qp")
-        # the standalone default run's CPU, now (the rows' CPU is compared with it)
-        cpu_def = math.inf
-        for _ in range(3 * repeats):
-            c0 = time.thread_time()
-            run_certify(r, x0, v, h=h_def)
-            cpu_def = min(cpu_def, time.thread_time() - c0)
-        print(f"  standalone certify default run, now: best CPU {cpu_def * 1e3:.1f} ms "
-              f"(best wall of the interleaved runs above {w_def * 1e3:.1f} ms)")
-        for name, d in (("none", none), ("sontag", sontag)):
-            if d:
-                ratio = d["integrate_best"] / w_def
-                cpu_ratio = d["integrate_cpu_best"] / cpu_def
-                print(f"  model-file path ({name}) / standalone certify default run: integrate "
-                      f"{d['integrate'] / w_def:.1f}x (first run), {ratio:.1f}x (best wall), "
-                      f"{cpu_ratio:.1f}x (best CPU); whole process {d['process'] / w_def:.0f}x")
-                aims.append((f"model-file path ({name}) integrates within 2x of the standalone "
-                             "default run (best wall; CPU)", ratio, ratio <= 2.0,
-                             f"{ratio:.1f}x; CPU {cpu_ratio:.1f}x"))
-        if qp:
-            aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s (best wall; CPU)",
-                         qp["integrate_best"], qp["integrate_best"] <= 1.5,
-                         f"{qp['integrate_best']:.2f} s; CPU {qp['integrate_cpu_best']:.2f} s"))
+        model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims)
 
-    print(f"\n== aims (this run; {load_text()}; total {time.perf_counter() - t_start:.0f} s) ==")
-    for text, _, ok, shown in aims:
-        print(f"  [{'MET' if ok else 'NOT MET'}] {text}: {shown}")
+    print_aims(aims, t_start)
 
 
 if __name__ == "__main__":
