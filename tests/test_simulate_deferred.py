@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import certify.numeric.dde._run as run_module
 import certify.simulate as simulate_module
 from certify.control._single import _OneHistory
 from certify.model.loader import load_model
@@ -187,3 +188,26 @@ def test_scalar_code_where_numpy_gives_inf_or_nan():
             got = one(np.array(F))
             want = np.array([float(v) for v in fn(*np.array(F))])
             assert np.array_equal(got, want, equal_nan=True), F
+
+
+def test_a_run_too_large_to_keep_is_monitored_node_by_node(monkeypatch):
+    problem = _problem(_monitor, batch=2)
+    settings = SolverSettings(h=0.05)
+    evals, seen = [0], []
+
+    def rhs(t, x, xd, aux, u):
+        evals[0] += 1
+        return problem.rhs(t, x, xd, aux, u)
+
+    def monitor(t, x, xd, aux, u):
+        seen.append(evals[0])
+        return _monitor(t, x, xd, aux, u)
+
+    monkeypatch.setattr(run_module._Run, "DEFER_MAX_VALUES", 0)
+    big = integrate(dataclasses.replace(problem, rhs=rhs, monitor=monitor), 2.0, settings)
+    assert len(set(seen)) == len(seen)  # called during the run, between right-hand sides
+    _same(big, _reference(problem, 2.0, settings, monkeypatch))
+    seen.clear()
+    monkeypatch.setattr(run_module._Run, "DEFER_MAX_VALUES", 1 << 23)
+    integrate(dataclasses.replace(problem, rhs=rhs, monitor=monitor), 2.0, settings)
+    assert len(set(seen)) == 1  # after the run

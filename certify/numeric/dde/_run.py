@@ -45,11 +45,17 @@ def _batch(v: Any, dtype: type, B: int) -> np.ndarray:
 class _Run:
     """One call of :func:`integrate`: the stepper over a :class:`Solution`.
 
+    ``DEFER_MAX_VALUES``: the most values a run keeps for deferred monitors and integral
+    features (every node's delayed values and RK4 stages); beyond it they are computed node
+    by node.
+
     It owns the right-hand side, the controller and the per-member status; the stored
     nodes and the values between them are the :class:`Solution`'s, the integral
     features the :class:`Quadrature`'s, the step and the nodes it must hit the
     :class:`StepPlan`'s.
     """
+
+    DEFER_MAX_VALUES = 1 << 23
 
     def __init__(self, problem: DDEProblem, t_final: float, settings: SolverSettings):
         self.p = problem
@@ -321,6 +327,9 @@ class _Run:
                     f"{grid.size - 1} steps exceed max_steps={self.s.max_steps}: raise it or h"
                 )
             sol.alloc(grid.size)
+            kept = grid.size * B * (self.delays.size * self.n + (3 * self.nz if self.defer_aux else 0))
+            if kept > self.DEFER_MAX_VALUES:  # a large network: node by node, as it fits
+                self.defer = self.defer_aux = False
             if self.defer:
                 self.XD = np.empty((grid.size, self.delays.size, B, self.n))
             if self.defer_aux:
