@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from certify.errors import UsageError
 from certify.numeric.dde._hermite import hermite
+from certify.numeric.dde._lean import LeanWindows
 from certify.numeric.dde._problem import (
     DDEProblem,
     FloatArray,
@@ -53,7 +54,7 @@ class Quadrature:
         gx, gw = np.polynomial.legendre.leggauss(settings.quad_nodes)
         self.gx, self.gw = gx, gw
         self._node_cache: tuple[FloatArray, NDArray] | None = None  # see stored_values
-        self._lean: dict[tuple[float, float], list] | None = None  # see lean_integrals
+        self._lean: LeanWindows | None = None  # see lean_integrals
 
     def start(self, augmented: bool) -> None:
         """Size the kept quadrature nodes once the batch is known (large networks only)."""
@@ -66,21 +67,11 @@ class Quadrature:
         self._lean = None
         if (self.LEAN and self.k and not augmented and B == 1 and B * n < self.NODE_CACHE_MIN
                 and not self._groups and all(s.theta_free for s in self.specs)):
-            # window -> [its integrals, how they are evaluated, kept products (intervals,
-            # integrals, nodes), intervals done]
-            self._lean = {}
+            windows: dict[tuple[float, float], list[int]] = {}
             for i, spec in enumerate(self.specs):
-                self._lean.setdefault((spec.a, spec.b), [[], [], None, 0])[0].append(i)
-            for members, evals, _, _ in self._lean.values():
-                row = {i: r for r, i in enumerate(members)}
-                left = set(members)
-                for bt in self._batches:
-                    if bt.index and bt.index[0] in row:
-                        evals.append((bt, bt.q, np.array([row[i] for i in bt.index], dtype=np.intp)))
-                        left -= set(bt.index)
-                evals.extend((None, self.specs[i].q, row[i]) for i in members if i in left)
-                if len(evals) == 1 and np.array_equal(evals[0][2], np.arange(len(members))):
-                    evals[0] = (evals[0][0], evals[0][1], None)  # one batch, in member order
+                windows.setdefault((spec.a, spec.b), []).append(i)
+            self._lean = LeanWindows(self.sol, self.gx, self.gw, self.k, windows, self.specs,
+                                     self._batches)
 
     def gl(self, edges: FloatArray) -> tuple[FloatArray, FloatArray, NDArray]:
         """Gauss nodes/weights on each piece [edges[i], edges[i+1]] (+ piece index)."""
@@ -239,96 +230,9 @@ class Quadrature:
         return out
 
     def lean_integrals(self, t: float, z: FloatArray) -> FloatArray | None:
-        """:meth:`integrals` for one history and θ-free integrands, or None (then the
-        general path runs).
-
-        The window's whole stored intervals are the same pieces at every stage that covers
-        them — the same Gauss nodes, Hermite values, integrand values and weights — so their
-        products ``q·w`` are computed once per interval and kept; a stage computes its
-        partial first piece (and a partial last one) and the extrapolated one, in one
-        Hermite call where the extrapolation is Hermite too, evaluates the integrands there
-        (an ``integral_batches`` group in one call), and sums each integral's products in
-        the order :meth:`window` lays them out.  The same numbers, bit for bit: every
-        product is the same elementwise operation, and one history's integral is one row
-        sum of the same values in the same order (numpy's pairwise sum of a single row does
-        not depend on its memory layout).
-        """
-        sol = self.sol
-        N = sol.N
-        if N < 2:
-            return None
-        T = sol.T
-        tn = float(T[N - 1])
-        n, g = sol.n, self.gx.size
-        gx, gw = self.gx, self.gw
-        out = np.empty((1, self.k))
-        for (a, b), entry in self._lean.items():  # type: ignore[union-attr]
-            members, evals, kept, done = entry
-            lo, hi = t + a, t + b
-            b2 = min(hi, tn)
-            if lo < 0 or not b2 > lo:
-                return None  # the history part, or a window inside one step: general path
-            Ts = T[:N]
-            j0 = int(Ts.searchsorted(lo, side="right")) - 1
-            j1 = int(Ts.searchsorted(b2, side="left"))
-            if j1 - j0 < 2:
-                return None
-            last_whole = b2 == float(T[j1])
-            k_end = j1 if last_whole else j1 - 1  # kept intervals j0+1 .. k_end-1
-            if kept is None or kept.shape[0] < sol.cap:
-                grown = np.empty((sol.cap, len(members), g))
-                if kept is not None:
-                    grown[:done] = kept[:done]
-                kept = entry[2] = grown
-            # intervals kept from now on (one per step, typically) and the fresh pieces — the
-            # first, a partial last one, the step beyond the last node — in one Hermite call
-            # (with the extrapolation where that is Hermite too) and one integrand call
-            k = np.arange(done, max(done, k_end))
-            t0, t1 = T[k], T[k + 1]
-            mid, half = 0.5 * (t0 + t1), 0.5 * (t1 - t0)
-            ends = [(lo, float(T[j0 + 1]))] + ([] if last_whole else [(float(T[j1 - 1]), b2)])
-            js = [j0] + ([] if last_whole else [j1 - 1])
-            extra = hi > tn + sol.tol
-            if extra:
-                ends.append((tn, hi))
-            halves = [0.5 * (q - p) for p, q in ends]
-            nodes = np.concatenate([(mid[:, None] + half[:, None] * gx[None, :]).ravel(),
-                                    *(0.5 * (p + q) + h * gx for (p, q), h in zip(ends, halves))])
-            w = np.concatenate([(half[:, None] * gw[None, :]).ravel(), *(h * gw for h in halves)])
-            m_k, m_st = g * k.size, g * (k.size + len(js))
-            j_all = np.concatenate([np.repeat(k, g), np.repeat(np.array(js), g)])
-            if extra and sol.dense is None and not sol.is_break[N - 1]:
-                # Solution.extrap's Hermite piece of the last interval, with the others
-                j_all = np.concatenate([j_all, np.full(g, N - 2)])
-                xs = hermite(T, sol.Z, sol.FR, sol.FL, j_all, nodes)[:, :, :n]
-            else:
-                xs = hermite(T, sol.Z, sol.FR, sol.FL, j_all, nodes[:m_st])
-                if extra:
-                    xs = np.concatenate([xs, sol.extrap(nodes[m_st:])])
-                xs = xs[:, :, :n]
-            prod = self._lean_q(evals, len(members), xs.transpose(1, 2, 0), nodes) * w
-            if k.size:
-                kept[done:k_end] = prod[:, :m_k].reshape(len(members), k.size, g).transpose(1, 0, 2)
-                entry[3] = done = k_end
-            new = prod[:, m_k:]
-            m_st -= m_k
-            parts = [new[:, :g], kept[j0 + 1:k_end].transpose(1, 0, 2).reshape(len(members), -1)]
-            if not last_whole:
-                parts.append(new[:, g:2 * g])
-            if extra:
-                parts.append(new[:, m_st:])
-            out[0, members] = np.concatenate(parts, axis=1).sum(axis=1)
-        return out
-
-    def _lean_q(self, evals: list, size: int, xs: FloatArray, theta: FloatArray) -> FloatArray:
-        """The integrands of one window's integrals at one history's ``xs (1, n, K)``: ``(size, K)``."""
-        if evals[0][2] is None:
-            return np.asarray(evals[0][1](xs, theta), dtype=float)[0]  # one batch: all of them
-        out = np.empty((size, theta.size))
-        for batch, q, rows in evals:
-            v = np.asarray(q(xs, theta), dtype=float)
-            out[rows] = v[0] if batch is not None else v
-        return out
+        """:meth:`integrals` for one history and θ-free integrands (:class:`LeanWindows`:
+        products kept per stored interval, the same numbers), or None: the general path."""
+        return None if self._lean is None else self._lean(t)
 
     def group_sums(self, g: IntegralGroup, idx: NDArray, win: tuple[FloatArray, FloatArray, FloatArray],
                    out: FloatArray) -> None:
