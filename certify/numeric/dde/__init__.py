@@ -37,7 +37,9 @@ The package, one concern a module: ``_problem`` (the problem and the settings),
 ``_grid`` (the step and the nodes it must hit), ``_tableaux`` (Runge–Kutta
 coefficients and dense outputs), ``_hermite`` and ``_solution`` (the stored nodes and
 the dense solution), ``_lookup`` (planned delayed values), ``_quadrature`` (integral
-features), ``_run`` (the stepper and :func:`integrate`), ``_trajectory`` (the result).
+features; ``_lean``: one history's, from products kept per stored interval), ``_deferred``
+(monitors and integral features after a fixed-step run), ``_run`` (the stepper and
+:func:`integrate`), ``_trajectory`` (the result).
 """
 
 from certify.numeric.dde._problem import (
