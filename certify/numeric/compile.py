@@ -263,8 +263,10 @@ def _scalar_twin(name: str) -> Callable[..., float]:
     loop), else numpy's own function (exact, merely slower)."""
     npf = getattr(np, name)
     mf = _SCALAR_TWINS[name]
-    probe = [float(v) for v in np.concatenate([np.linspace(-7.0, 7.0, 211), np.geomspace(1e-6, 1e3, 60)])]
-    args = [(v, w) for v in probe[::7] for w in probe[::11]] if name == "arctan2" else [(v,) for v in probe]
+    rng = np.random.default_rng(0)
+    probe = np.concatenate([np.linspace(-7.0, 7.0, 211), np.geomspace(1e-6, 1e3, 60),
+                            rng.standard_normal(2000) * 10.0 ** rng.uniform(-4, 3, 2000)]).tolist()
+    args = [(v, w) for v in probe[::40] for w in probe[::41]] if name == "arctan2" else [(v,) for v in probe]
     for a in args:
         try:
             with np.errstate(all="ignore"):
