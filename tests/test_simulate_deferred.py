@@ -211,3 +211,20 @@ def test_a_run_too_large_to_keep_is_monitored_node_by_node(monkeypatch):
     monkeypatch.setattr(run_module._Run, "DEFER_MAX_VALUES", 1 << 23)
     integrate(dataclasses.replace(problem, rhs=rhs, monitor=monitor), 2.0, settings)
     assert len(set(seen)) == 1  # after the run
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 4])
+def test_sontag_row_in_floats_equals_sontag_input(m):
+    from certify.control.sontag import sontag_input, sontag_row, sontag_row_exact
+
+    assert sontag_row_exact(m)  # on this numpy: the float row is used for the robots (m = 3)
+    rng = np.random.default_rng(m)
+    a = rng.standard_normal(3000) * 10.0 ** rng.integers(-8, 8, 3000)
+    b = rng.standard_normal((3000, m)) * 10.0 ** rng.integers(-8, 8, (3000, m))
+    b[::11] = 0.0
+    b[::5, -1] = 0.0
+    org = rng.random(3000) < 0.05
+    with np.errstate(all="ignore"):
+        want = sontag_input(a, b, at_origin=org)
+    got = np.array([sontag_row(float(a[i]), b[i].tolist(), bool(org[i])) for i in range(3000)])
+    assert np.array_equal(got.reshape(want.shape), want)

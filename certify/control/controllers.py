@@ -24,7 +24,13 @@ from certify.control._single import FlatOutputs, single_evaluator
 from certify.control.inputs import input_slices
 from certify.control.qp import QPSettings, SafetyFilter, StatusLog
 from certify.control.sliding_mode import SATURATED, SINGULAR, SlidingModeController
-from certify.control.sontag import SontagController, sontag_input, sontag_inputs
+from certify.control.sontag import (
+    SontagController,
+    sontag_input,
+    sontag_inputs,
+    sontag_row,
+    sontag_row_exact,
+)
 from certify.errors import UsageError
 from certify.model.system import Model
 from certify.numeric.compile import StackedEvaluator, evaluator, structure
@@ -207,13 +213,26 @@ class QPModelController(Controller):
             u_nom = np.zeros((len(u_idx), filt.m))
             if nom.size:
                 # eq. (6) row by row, as sontag_input per subsystem (sontag_inputs: same bits)
-                u_nom[nom] = sontag_inputs(arr[a_idx][None, :], arr[b_idx][None, :, :],
-                                           at_origin=(arr[v_idx] == 0)[None, :])[0]
+                u_nom[nom] = self._nominal(filt.m, arr, a_idx, b_idx, v_idx)
             prev = None if u_prev is None else u_prev[0, u_idx]
             uu, st = self._solve_group(filt, u_nom, arr[A_idx], arr[q_idx], prev)
             u[0, u_idx] = uu
             status = np.maximum(status, st.max(initial=0))
         return ControlOutput(u, status)
+
+    @staticmethod
+    def _nominal(m: int, arr: np.ndarray, a_idx: np.ndarray, b_idx: np.ndarray,
+                 v_idx: np.ndarray) -> np.ndarray:
+        """Eq. (6) for a group's rows of one history: in Python floats where that gives
+        :func:`sontag_input`'s bits (:func:`sontag_row_exact`), else by :func:`sontag_inputs`."""
+        if sontag_row_exact(m):
+            a, b, v = arr[a_idx].tolist(), arr[b_idx].tolist(), arr[v_idx].tolist()
+            try:
+                return np.array([sontag_row(ai, bi, vi == 0) for ai, bi, vi in zip(a, b, v)])
+            except (ArithmeticError, ValueError):
+                pass
+        return sontag_inputs(arr[a_idx][None, :], arr[b_idx][None, :, :],
+                             at_origin=(arr[v_idx] == 0)[None, :])[0]
 
     def __call__(self, F, u_prev=None):
         B = F.shape[1]

@@ -15,6 +15,8 @@ occurs: ``β = 0`` takes the ``otherwise`` branch.
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -25,7 +27,8 @@ from certify.model.system import Model
 from certify.numeric.compile import StackedEvaluator, evaluator
 from certify.numeric.history import History, evaluate_features
 
-__all__ = ["SontagController", "sontag_gain", "sontag_input", "sontag_inputs"]
+__all__ = ["SontagController", "sontag_gain", "sontag_input", "sontag_inputs", "sontag_row",
+           "sontag_row_exact"]
 
 
 def sontag_gain(a: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -71,6 +74,51 @@ def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = No
     # zero component would be NaN (and a RuntimeWarning) where eq. (6) gives 0
     direction = np.where(live[:, None], direction, 0.0)
     return np.multiply(-mag[:, None], direction, out=np.zeros_like(direction), where=direction != 0)
+
+
+def sontag_row(a: float, b: list[float], at_origin: bool) -> list[float]:
+    """:func:`sontag_input` for one row in Python floats: the same IEEE operations in the
+    same order (``np.where`` picks a branch: only that branch is computed; ``‖𝔟‖²`` summed
+    as numpy's ``einsum`` sums a row — even and odd terms apart, then together — which
+    :func:`sontag_row_exact` checks before this is used)."""
+    m = len(b)
+    big = max(abs(x) for x in b) if m else 0.0
+    live = big > 0
+    safe = big if live else 1.0
+    sq = [(x / safe) * (x / safe) for x in b]
+    ss = sum(sq[0::2]) + sum(sq[1::2]) if m > 1 else (sq[0] if m else 0.0)
+    nb = safe * math.sqrt(ss)
+    r = float(np.hypot(a, nb * nb))
+    den = nb if live else 1.0
+    if a > 0:
+        mag = (a + r) / den
+    else:
+        ra = r - a
+        mag = nb * (nb / (ra if ra > 0 else 1.0)) * nb
+    if not live or at_origin:
+        mag = 0.0
+    neg = -mag
+    return [neg * (x / den) if live and x != 0 else 0.0 for x in b]
+
+
+@functools.cache
+def sontag_row_exact(m: int) -> bool:
+    """Whether :func:`sontag_row` gives :func:`sontag_input`'s bits for input dimension
+    ``m`` on this numpy (a probe of 400 rows over 12 decades, zeros and the origin)."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal(400) * 10.0 ** rng.integers(-6, 6, 400)
+    b = rng.standard_normal((400, m)) * 10.0 ** rng.integers(-6, 6, (400, m))
+    b[::17] = 0.0
+    b[::7, 0] = 0.0
+    org = np.zeros(400, dtype=bool)
+    org[::23] = True
+    with np.errstate(all="ignore"):
+        want = sontag_input(a, b, at_origin=org)
+        try:
+            got = np.array([sontag_row(float(a[i]), b[i].tolist(), bool(org[i])) for i in range(400)])
+        except (ArithmeticError, ValueError):
+            return False
+    return bool(np.array_equal(got.reshape(want.shape), want))
 
 
 def sontag_inputs(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = None) -> np.ndarray:
@@ -135,6 +183,9 @@ class SontagController:
                       dtype=np.intp).reshape(len(names), m))
             for m, names in by_m.items()]
         self._ev_full = None
+        # one history, in Python floats where that is exact here (sontag_row_exact)
+        self._rows = ([(ac.tolist(), bc.tolist(), uc.tolist()) for _m, ac, bc, uc in self._groups]
+                      if all(sontag_row_exact(m) for m, *_ in self._groups) else None)
 
     @property
     def _ev(self):
@@ -151,6 +202,10 @@ class SontagController:
         """Eq. (6) from stacked ``a``, ``b``, ``V`` (:class:`StackedEvaluator` output): ``(B, m)``."""
         a, b, V = vals["a"], vals["b"], vals["V"]
         B = a.shape[0]
+        if B == 1 and self._rows is not None:
+            one = self._one_row(a[0].tolist(), b[0].tolist(), V[0].tolist())
+            if one is not None:
+                return one
         u = np.zeros((B, self.m))
         for _m, ac, bc, uc in self._groups:
             # φ = 0 (V_i = 0 at the equilibrium) takes the "otherwise" branch of (6).
@@ -158,6 +213,20 @@ class SontagController:
         if self._box is not None:
             u = np.clip(u, *self._box)
         return u
+
+    def _one_row(self, a: list[float], b: list[float], V: list[float]) -> np.ndarray | None:
+        """:meth:`inputs` for one history by :func:`sontag_row` (None: numpy must do it)."""
+        u = [0.0] * self.m
+        try:
+            for ac, bc, uc in self._rows:  # type: ignore[union-attr]
+                for i, bj, uj in zip(ac, bc, uc):
+                    row = sontag_row(a[i], [b[j] for j in bj], V[i] == 0)
+                    for j, v in zip(uj, row):
+                        u[j] = v
+        except (ArithmeticError, ValueError):
+            return None
+        out = np.array([u])
+        return np.clip(out, *self._box) if self._box is not None else out
 
     def stacked(self, F: np.ndarray | Mapping) -> np.ndarray:
         """The model's input vector ``(B, Σ m_i)`` (zero for subsystems without (6))."""
