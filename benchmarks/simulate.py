@@ -212,7 +212,7 @@ print(json.dumps({"import": t1 - t0, "load": t2 - t1, "simulate": t3 - t2,
 """
 
 
-def model_file_row(label, repeats=2, **kw):
+def model_file_row(label, repeats=5, **kw):
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _MODEL_ROW, os.path.join(ROOT, "models", "robots.toml"),
                            json.dumps(kw), str(repeats)], capture_output=True, text=True, cwd=ROOT,
