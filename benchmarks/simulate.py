@@ -1,7 +1,7 @@
 """Simulator benchmark: certify's DDE engine vs jitcdde vs ddeint on the robots.
 
 Run: ``python benchmarks/simulate.py [--quick] [--no-100] [--no-model-file]
-[--flag-study]``.  Everything is measured in this one run and printed side by side:
+[--flag-study] [--model-file-only]``.  Everything is measured in this one run and printed side by side:
 wall times (jitcdde's compile reported separately and also included "end to end"),
 and for each solver the maximum error over the time grid against a fine reference —
 not the error at t_final, which the contracting closed loop makes misleadingly
@@ -12,7 +12,11 @@ load of other jobs on shared cores falls on both alike).
 System: paper Section V, eq. (18), under a fixed linear feedback through the inverse
 input map (``_robots_reference.py``), t ∈ [0, 20], Δ = τ = 0.5, linear histories.
 The same robots through certify's model-file path (``models/robots.toml``, its own
-controllers) are timed separately, so the cost of that path is visible.
+controllers) are timed separately, so the cost of that path is visible: each row a fresh
+process (its import, load and build printed), its integration timed once and then again
+in that process (best wall and best CPU of the repeats); the aims compare the best wall
+with the standalone run's best wall, and print the CPU ratio beside it (CPU time is the
+figure that other jobs on shared cores distort least).
 
 jitcdde is given what a jitcdde user would write for an all-to-all coupling: the
 delayed positions as ``helpers`` (computed once per evaluation) with
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -185,18 +190,32 @@ t2 = time.perf_counter()
 kw = json.loads(sys.argv[2])
 res = simulate(model, **kw)
 t3 = time.perf_counter()
+# the integration again (same process, compiled code cached): best wall and CPU of the repeats
+import certify.simulate as cs
+cpus = []
+def timed(*a, _run=cs.integrate, **k):
+    c0 = time.thread_time()
+    out = _run(*a, **k)
+    cpus.append(time.thread_time() - c0)
+    return out
+cs.integrate = timed
+walls = [res.wall_s]
+for _ in range(int(sys.argv[3])):
+    walls.append(simulate(model, **kw).wall_s)
 s = res.summary()
 print(json.dumps({"import": t1 - t0, "load": t2 - t1, "simulate": t3 - t2,
-                  "integrate": res.wall_s, "steps": s["steps"], "status": s["status"],
+                  "integrate": res.wall_s, "integrate_best": min(walls),
+                  "integrate_cpu_best": min(cpus) if cpus else None,
+                  "steps": s["steps"], "status": s["status"],
                   "safe": s["safe"], "min_h": s["min_h"], "reached": s["reached"],
                   "final_distance": s["final_distance"], "rhs_evals": res.trajectory.n_rhs_evals}))
 """
 
 
-def model_file_row(label, **kw):
+def model_file_row(label, repeats=5, **kw):
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _MODEL_ROW, os.path.join(ROOT, "models", "robots.toml"),
-                           json.dumps(kw)], capture_output=True, text=True, cwd=ROOT,
+                           json.dumps(kw), str(repeats)], capture_output=True, text=True, cwd=ROOT,
                           env={**os.environ, "PYTHONPATH": ROOT})
     total = time.perf_counter() - t0
     if proc.returncode != 0:
@@ -209,6 +228,9 @@ def model_file_row(label, **kw):
           f"{build:.2f} (derived terms, compiled evaluators, controller) + integrate "
           f"{d['integrate']:.2f} + exit; {d['steps']} steps, {d['rhs_evals']} rhs evals; "
           f"status {d['status']}")
+    if d["integrate_cpu_best"] is not None:
+        print(f"      integrated again in the same process: best wall {d['integrate_best']:.3f} s, "
+              f"best CPU {d['integrate_cpu_best']:.3f} s")
     dist = ", ".join(f"{k} {v:.3f}" for k, v in d["final_distance"].items())
     print(f"      safe {d['safe']} (min h {d['min_h']:.3g}); final distance {dist}")
     d["process"] = total
@@ -236,11 +258,75 @@ def flag_study(r100, x0c, vc, ref_c):
               f"err {maxerr(out[None], ref_c):.1e}   ({load_text()})")
 
 
+def print_aims(aims, t_start) -> None:
+    print(f"\n== aims (this run; {load_text()}; total {time.perf_counter() - t_start:.0f} s) ==")
+    for text, _, ok, shown in aims:
+        print(f"  [{'MET' if ok else 'NOT MET'}] {text}: {shown}")
+
+
+def model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims) -> None:
+    """The robots through models/robots.toml, each controller a fresh process; their aims."""
+    print(f"\n== the same 4 robots through certify's model-file path (models/robots.toml), "
+          f"each row a fresh process ({load_text()}) ==")
+    print("  (its own controllers, not the linear feedback above; monitors V_i, B_k, h_k and "
+          "the four V_i2 integrals recorded at every step)")
+    none = model_file_row("controller none (u = 0), t=20, h=0.05, continuous",
+                          controller="none", t_final=20.0, step=0.05, sample_period=0)
+    sontag = model_file_row("controller sontag (eq. (6), fixed feedback), t=20, h=0.05, "
+                            "continuous, not stopped when unsafe",
+                            controller="sontag", t_final=20.0, step=0.05, sample_period=0,
+                            stop_on_unsafe=False)
+    qp = model_file_row("controller qp (the reports' run: model defaults t=25, h=0.01, "
+                        "QP every 10 ms, zero-order hold)", repeats=1 if args.quick else 2,
+                        controller="qp")
+    # the standalone default run's CPU, now (the rows' CPU is compared with it)
+    cpu_def = math.inf
+    for _ in range(3 * repeats):
+        c0 = time.thread_time()
+        run_certify(r, x0, v, h=h_def)
+        cpu_def = min(cpu_def, time.thread_time() - c0)
+    print(f"  standalone certify default run, now: best CPU {cpu_def * 1e3:.1f} ms "
+          f"(best wall of the interleaved runs above {w_def * 1e3:.1f} ms)")
+    for name, d in (("none", none), ("sontag", sontag)):
+        if d:
+            ratio = d["integrate_best"] / w_def
+            cpu_ratio = d["integrate_cpu_best"] / cpu_def
+            print(f"  model-file path ({name}) / standalone certify default run: integrate "
+                  f"{d['integrate'] / w_def:.1f}x (first run), {ratio:.1f}x (best wall), "
+                  f"{cpu_ratio:.1f}x (best CPU); whole process {d['process'] / w_def:.0f}x")
+            aims.append((f"model-file path ({name}) integrates within 2x of the standalone "
+                         "default run (best wall; CPU)", ratio, ratio <= 2.0,
+                         f"{ratio:.1f}x; CPU {cpu_ratio:.1f}x"))
+    if qp:
+        aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s (best wall; CPU)",
+                     qp["integrate_best"], qp["integrate_best"] <= 1.5,
+                     f"{qp['integrate_best']:.2f} s; CPU {qp['integrate_cpu_best']:.2f} s"))
+
+
+
+def model_file_main(args, repeats) -> None:
+    """``--model-file-only``: the standalone default run (best of 3·repeats) and the rows."""
+    print(f"start: {time.strftime('%Y-%m-%d %H:%M:%S')}, {load_text()}; t in [0, {T_FINAL}]; "
+          f"Python {platform.python_version()}, numpy {np.__version__}")
+    t_start = time.perf_counter()
+    r = R.Robots(p=4)
+    x0, v = R.initial_histories(r, 1, seed=0)
+    h_def = integrate(certify_problem(r, x0, v), 0.5).t[1]
+    w_def, _ = best_of(lambda: run_certify(r, x0, v, h=h_def), 3 * repeats)
+    line(f"certify rk4 h={h_def:.3g} (default), standalone, best of {3 * repeats}", w_def)
+    aims: list = []
+    model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims)
+    print_aims(aims, t_start)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="batch of 100, fewer repeats")
     ap.add_argument("--no-100", action="store_true", help="skip the 100-robot case")
     ap.add_argument("--no-model-file", action="store_true", help="skip the models/robots.toml rows")
+    ap.add_argument("--model-file-only", action="store_true",
+                    help="only the standalone default run and the models/robots.toml rows "
+                         "(no jitcdde or ddeint needed)")
     ap.add_argument("--flag-study", action="store_true",
                     help="also compare jitcdde formulations, chunking and compiler flags (+2-3 min)")
     args = ap.parse_args()
@@ -248,10 +334,14 @@ def main() -> None:
     repeats = 2 if args.quick else 5
     nbatch = 100 if args.quick else 1000
     os.environ.setdefault("CC", "gcc")
+    if args.model_file_only:
+        model_file_main(args, repeats)
+        return
     try:
         import jitcdde
     except ImportError:
-        sys.exit("benchmarks/simulate.py compares against jitcdde: pip install -e '.[bench]' first")
+        sys.exit("benchmarks/simulate.py compares against jitcdde: pip install -e '.[bench]' first "
+                 "(or run --model-file-only)")
 
     gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout.split("\n")[0]
     print(f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
@@ -372,32 +462,9 @@ def main() -> None:
             flag_study(r100, x0c, vc, ref_c)
 
     if not args.no_model_file:
-        print(f"\n== the same 4 robots through certify's model-file path (models/robots.toml), "
-              f"each row a fresh process ({load_text()}) ==")
-        print("  (its own controllers, not the linear feedback above; monitors V_i, B_k, h_k and "
-              "the four V_i2 integrals recorded at every step)")
-        none = model_file_row("controller none (u = 0), t=20, h=0.05, continuous",
-                              controller="none", t_final=20.0, step=0.05, sample_period=0)
-        sontag = model_file_row("controller sontag (eq. (6), fixed feedback), t=20, h=0.05, "
-                                "continuous, not stopped when unsafe",
-                                controller="sontag", t_final=20.0, step=0.05, sample_period=0,
-                                stop_on_unsafe=False)
-        qp = model_file_row("controller qp (the reports' run: model defaults t=25, h=0.01, "
-                            "QP every 10 ms, zero-order hold)", controller="qp")
-        for name, d in (("none", none), ("sontag", sontag)):
-            if d:
-                ratio = d["integrate"] / w_def
-                print(f"  model-file path ({name}) / standalone certify default run: "
-                      f"integrate {ratio:.1f}x, whole process {d['process'] / w_def:.0f}x")
-                aims.append((f"model-file path ({name}) integrates within 2x of the standalone "
-                             "default run", ratio, ratio <= 2.0, f"{ratio:.1f}x"))
-        if qp:
-            aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s", qp["integrate"],
-                         qp["integrate"] <= 1.5, f"{qp['integrate']:.2f} s"))
+        model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims)
 
-    print(f"\n== aims (this run; {load_text()}; total {time.perf_counter() - t_start:.0f} s) ==")
-    for text, _, ok, shown in aims:
-        print(f"  [{'MET' if ok else 'NOT MET'}] {text}: {shown}")
+    print_aims(aims, t_start)
 
 
 if __name__ == "__main__":

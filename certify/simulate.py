@@ -463,6 +463,33 @@ def _group_q(fn, cols: np.ndarray, sl: slice | None = None):
     return q
 
 
+def _batch_q(model: Model, exprs: Sequence[sp.Expr]):
+    """``q(xs (B, n, K), θ (K,)) → (B, len(exprs), K)``: several integrands compiled together.
+
+    Each output is its integrand's expression with the parameters substituted, compiled by
+    :func:`lambdify_numpy` as :func:`_integrand_groups` compiles it alone (the same
+    elementwise operations on the same values: the same numbers).
+    """
+    index = {s: k for k, s in enumerate(model.state_symbols)}
+    body = [sp.sympify(q).xreplace(model.values) for q in exprs]
+    free = set().union(*(q.free_symbols for q in body))
+    leaves = [s for s in model.state_symbols if s in free]
+    fn = lambdify_numpy([*leaves, THETA], body, dummify=True)
+    cols = [index[s] for s in leaves]
+    k = len(body)
+
+    def q(xs, theta):
+        B, K = xs.shape[0], theta.size
+        with np.errstate(all="ignore"):
+            vals = fn(*(xs[:, c, :] for c in cols), theta[None, :])
+        out = np.empty((B, k, K))
+        for r, v in enumerate(vals):
+            out[:, r, :] = v
+        return out
+
+    return q
+
+
 def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
     """Delays and integrals the engine must supply, and each feature's source row.
 
@@ -491,26 +518,35 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
             names.append(str(sym))
             plan.append(("i", len(specs) - 1, 0))
     integrals: list[IntegralSpec | None] = [None] * len(specs)
-    groups = []
+    groups: list[IntegralGroup] = []
+    lone: dict[tuple[float, float], list[int]] = {}
     for a, b, fn, cols, positions in _integrand_groups(model, specs):
         if len(positions) >= min_group:
             gq = _group_q(fn, cols)
             groups.append(IntegralGroup(gq, a, b, tuple(positions), q_rows=gq))
+        else:
+            lone.setdefault((a, b), []).extend(positions)
         for r, k in enumerate(positions):
             # the member alone (the engine's reference path, and the augmented method)
             one = _group_q(fn, cols[r:r + 1])
             integrals[k] = IntegralSpec(lambda xs, th, one=one: one(xs, th)[:, 0], a, b,
                                         name=names[k], theta_free=THETA not in specs[k][0].free_symbols)
+    # the other integrals of a window: one compiled function of all their integrands, to
+    # evaluate them together for one history (each keeps its own sum: no number changes)
+    batches = tuple(IntegralGroup(_batch_q(model, [specs[k][0] for k in pos]), a, b, tuple(pos))
+                    for (a, b), pos in lone.items() if len(pos) > 1)
     nd = len(delays)
     base = {"x": 0, "d": n, "i": n + nd * n}
     rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)
                      for kind, i, j in plan], dtype=np.intp)
-    return tuple(delays), tuple(integrals), tuple(groups), plan, rows
+    return tuple(delays), tuple(integrals), tuple(groups), tuple(batches), plan, rows
 
 
 def _source(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> np.ndarray:
     """States, delayed states and integrals as one ``(rows, B)`` array (see :func:`_feature_plan`)."""
     B = x.shape[0]
+    if B == 1:  # the same rows, from three flat copies
+        return np.concatenate((x.ravel(), xd.ravel(), aux.ravel()))[:, None]
     return np.concatenate([x.T, xd.transpose(0, 2, 1).reshape(-1, B), aux.T], axis=0)
 
 
@@ -612,7 +648,7 @@ def simulate(
     order = model.features.symbols()
     need = set(dyn.features) | set(ctrl.features) | (set(mon.features) if mon else set())
     symbols = [s for s in order if s in need]
-    delays, integrals, groups, plan, rows = _feature_plan(model, symbols, min_group)
+    delays, integrals, groups, batches, plan, rows = _feature_plan(model, symbols, min_group)
     pos = {s: k for k, s in enumerate(symbols)}
     # one gather per consumer: each reads exactly its feature rows of the source array
     rows_ctrl = rows[[pos[s] for s in ctrl.features]] if ctrl.features else rows[:0]
@@ -643,8 +679,32 @@ def simulate(
     ctrl_integrals = any(kind == "i" for kind, _, _ in (plan[pos[s]] for s in ctrl.features))
 
     last_dyn: list = [None, None, None, None]  # (x, xd, aux, values) of the last call
+    # one history: f and each g u group straight from the compiled function's flat outputs
+    flat = getattr(dyn_call, "flat", None)
+    if flat is not None:
+        f_at = flat.columns["f"]
+        gu_one = [(xc, flat.columns["g"][gc].reshape(1, len(xc), ni, mi), uc)
+                  for ni, mi, xc, gc, uc in gu]
+        whole = (len(gu_one) == 1 and np.array_equal(gu_one[0][0].ravel(), np.arange(n)))
+
+    def rhs_one(t, x, xd, aux, u):
+        if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
+            arr = last_dyn[3]
+        else:
+            arr = flat(np.concatenate((x.ravel(), xd.ravel(), aux.ravel())))
+            last_dyn[:] = [x.copy(), xd, aux, arr]
+        f = arr[f_at][None, :]
+        if whole:  # every state driven, in order: ẋ = f + g u in one piece
+            xc, g_at, uc = gu_one[0]
+            return f + np.einsum("bsnm,bsm->bsn", arr[g_at], u[:, uc]).reshape(1, n)
+        out = f.copy()
+        for xc, g_at, uc in gu_one:
+            out[:, xc] = f[:, xc] + np.einsum("bsnm,bsm->bsn", arr[g_at], u[:, uc])
+        return out
 
     def rhs(t, x, xd, aux, u):
+        if flat is not None and x.shape[0] == 1:
+            return rhs_one(t, x, xd, aux, u)
         # At a sample node the engine asks for ẋ from both sides with the same features
         # and only u differs (the held input, then the new one): f and g are reused.
         if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
@@ -663,7 +723,8 @@ def simulate(
     last_u: dict[str, np.ndarray] = {}
 
     def control(t, x, xd, aux):
-        res = ctrl(_source(x, xd, aux)[rows_ctrl], last_u.get("u"))
+        src = _source(x, xd, aux)[rows_ctrl] if rows_ctrl.size else np.empty((0, x.shape[0]))
+        res = ctrl(src, last_u.get("u"))
         last_u["u"] = res.u
         return res.u, res.status.astype(np.int64)
 
@@ -677,8 +738,6 @@ def simulate(
     def monitor(t, x, xd, aux, u):
         if mon_call is None:
             return {}
-        if last_mon[0] is x:
-            return last_mon[1]
         vals = mon_call(_source(x, xd, aux))
         out: dict = {}
         if v_names:
@@ -694,18 +753,22 @@ def simulate(
         return out
 
     def stop(t, x, xd, aux, u):
-        if not bars:
-            return np.zeros(x.shape[0], dtype=bool)
-        vals = monitor(t, x, xd, aux, u)
-        return np.any(vals[h_names] < 0, axis=1)
+        # h_k reads the current states only: the monitors' own compiled function gives it
+        # bit for bit as recorded, whether or not the integral features (aux) are known yet
+        if last_mon[0] is x:
+            h = last_mon[1][h_names]
+        else:
+            h = mon_call(_source(x, xd, aux))["h"]  # type: ignore[misc]
+        return np.any(h < 0, axis=1)
 
     hist = history if history is not None else initial_history(model, perturb)
     problem = DDEProblem(
         n=n, rhs=rhs, history=hist, delays=delays, integrals=integrals,
-        integral_groups=groups, m=m,
+        integral_groups=groups, integral_batches=batches, m=m,
         control=control if m else None, monitor=monitor if mon else None,
         stop=stop if bars else None,
         integrals_in_rhs=dyn_integrals, integrals_in_control=ctrl_integrals,
+        integrals_in_stop=False, deferred_monitor=True,
     )
     settings = SolverSettings(method=method, h=step, sample_period=sample_period,
                               stop_on_unsafe=stop_on_unsafe)

@@ -122,12 +122,24 @@ class DDEProblem:
       network's ``V_i``, without a Python step per name and node).
     * ``integral_groups``: :class:`IntegralGroup` s evaluating some of ``integrals`` in
       one pass each (disjoint; the rest are evaluated one by one).
+    * ``integral_batches``: further :class:`IntegralGroup` s over integrals that are not in
+      ``integral_groups``, used only to *evaluate* their integrands together where one
+      history is integrated (:meth:`Quadrature.lean_integrals`); each integral keeps its
+      own row sum, so a batch of any size changes no number.
     * ``stop(t, x, xd, aux, u) -> (B,) bool``: "safety violated" (e.g. ``min h < 0``);
       ends that member with status ``unsafe at t=…``.
     * ``integrals_in_rhs`` / ``integrals_in_control``: set ``False`` when ``rhs`` /
       ``control`` never reads ``aux`` (e.g. only the monitors read the ``V_i2``
       integrals of a certificate): the quadrature is then skipped at Runge–Kutta
       stages where nobody reads it, and ``aux`` is NaN there.  Nodes always have them.
+    * ``integrals_in_stop``: set ``False`` when ``stop`` never reads ``aux``.
+    * ``deferred_monitor``: call ``monitor`` after a fixed-step RK4 run instead of at every
+      node — once per node, in order, with the arguments it would have had.  When neither
+      ``rhs``, ``control`` nor ``stop`` reads the integral features, they are computed after
+      the run too (``certify.numeric.dde._deferred``: the same numbers).  A monitor must then
+      not be needed by ``stop``.  A deferred value that is not finite where its member was
+      running means the run would have stopped that member there: the run is repeated
+      with the monitor at every node, so the result is always that of the undeferred run.
     """
 
     n: int
@@ -137,12 +149,15 @@ class DDEProblem:
     history_jumps: tuple[float, ...] = ()
     integrals: tuple[IntegralSpec, ...] = ()
     integral_groups: tuple[IntegralGroup, ...] = ()
+    integral_batches: tuple[IntegralGroup, ...] = ()
     m: int = 0
     control: ControlFn | None = None
     monitor: MonitorFn | None = None
     stop: StopFn | None = None
     integrals_in_rhs: bool = True
     integrals_in_control: bool = True
+    integrals_in_stop: bool = True
+    deferred_monitor: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.n, (int, np.integer)) or self.n < 1:
@@ -158,7 +173,8 @@ class DDEProblem:
                 raise UsageError(f"{name}={v!r} must be callable or None")
         if self.m > 0 and self.control is None:
             raise UsageError(f"m={self.m} inputs but control=None: pass a controller or set m=0")
-        for name in ("integrals_in_rhs", "integrals_in_control"):
+        for name in ("integrals_in_rhs", "integrals_in_control", "integrals_in_stop",
+                     "deferred_monitor"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise UsageError(f"{name}={getattr(self, name)!r} must be True or False")
         delays = tuple(positive_finite("delay", d) for d in self.delays)
@@ -181,6 +197,19 @@ class DDEProblem:
                                      f"[{integrals[i].a}, {integrals[i].b}]")
                 seen.add(i)
         object.__setattr__(self, "integral_groups", groups)
+        batches = tuple(self.integral_batches)
+        for g in batches:
+            if not isinstance(g, IntegralGroup):
+                raise UsageError(f"integral_batches must be IntegralGroup instances, got {g!r}")
+            for i in g.index:
+                if not 0 <= i < len(integrals) or i in seen:
+                    raise UsageError(f"integral_batches index {i} is out of range, in a group or "
+                                     "in two batches")
+                if (integrals[i].a, integrals[i].b) != (g.a, g.b):
+                    raise UsageError(f"IntegralGroup over [{g.a}, {g.b}] holds integral {i} over "
+                                     f"[{integrals[i].a}, {integrals[i].b}]")
+                seen.add(i)
+        object.__setattr__(self, "integral_batches", batches)
         jumps = tuple(sorted({float(j) for j in self.history_jumps}))
         lo = -self.max_delay
         for j in jumps:

@@ -16,7 +16,14 @@ from numpy.typing import NDArray
 
 from certify.errors import UsageError
 from certify.numeric.dde._hermite import hermite
-from certify.numeric.dde._problem import DDEProblem, FloatArray, IntegralSpec, SolverSettings
+from certify.numeric.dde._lean import LeanWindows
+from certify.numeric.dde._problem import (
+    DDEProblem,
+    FloatArray,
+    IntegralGroup,
+    IntegralSpec,
+    SolverSettings,
+)
 from certify.numeric.dde._solution import Solution
 
 __all__ = ["Quadrature"]
@@ -29,6 +36,9 @@ class Quadrature:
     GROUP_CHUNK = 1 << 16
     #: states × batch from which interpolated quadrature nodes are kept (below: recomputed)
     NODE_CACHE_MIN = 512
+    #: one history's integrals from kept interval products (:meth:`lean_integrals`); False
+    #: runs the general path everywhere (the tests compare the two)
+    LEAN = True
 
     def __init__(self, problem: DDEProblem, settings: SolverSettings, sol: Solution, h: float):
         self.sol = sol
@@ -38,11 +48,13 @@ class Quadrature:
         # integral groups (index arrays) and the integrals evaluated one by one
         self._groups = [(g, np.asarray(g.index, dtype=np.intp)) for g in problem.integral_groups
                         if g.index]
+        self._batches = tuple(problem.integral_batches)
         grouped = {i for g in problem.integral_groups for i in g.index}
         self._singles = [i for i in range(self.k) if i not in grouped]
         gx, gw = np.polynomial.legendre.leggauss(settings.quad_nodes)
         self.gx, self.gw = gx, gw
         self._node_cache: tuple[FloatArray, NDArray] | None = None  # see stored_values
+        self._lean: LeanWindows | None = None  # see lean_integrals
 
     def start(self, augmented: bool) -> None:
         """Size the kept quadrature nodes once the batch is known (large networks only)."""
@@ -52,6 +64,14 @@ class Quadrature:
             span = max((s.b - s.a for s in self.specs), default=0.0)
             R = 2 * math.ceil(span / self.h + 1e-9) + 8
             self._node_cache = (np.empty((R, self.gx.size, B, n)), np.full(R, -1))
+        self._lean = None
+        if (self.LEAN and self.k and not augmented and B == 1 and B * n < self.NODE_CACHE_MIN
+                and not self._groups and all(s.theta_free for s in self.specs)):
+            windows: dict[tuple[float, float], list[int]] = {}
+            for i, spec in enumerate(self.specs):
+                windows.setdefault((spec.a, spec.b), []).append(i)
+            self._lean = LeanWindows(self.sol, self.gx, self.gw, self.k, windows, self.specs,
+                                     self._batches)
 
     def gl(self, edges: FloatArray) -> tuple[FloatArray, FloatArray, NDArray]:
         """Gauss nodes/weights on each piece [edges[i], edges[i+1]] (+ piece index)."""
@@ -186,6 +206,10 @@ class Quadrature:
         An :class:`IntegralGroup` is one integrand call and one row-sum for all its
         members (the same products and sums per member as :meth:`quad`)."""
         sol = self.sol
+        if self._lean is not None and not fine:
+            lean = self.lean_integrals(t, z)
+            if lean is not None:
+                return lean
         wins: dict[tuple[float, float], Any] = {}
         out = np.empty((sol.B, self.k))
         for g, idx in self._groups:
@@ -196,17 +220,7 @@ class Quadrature:
             if win is None:
                 out[:, idx] = 0.0
                 continue
-            xs, theta, w = win
-            step = idx.size if g.q_rows is None else max(1, self.GROUP_CHUNK // (sol.B * theta.size))
-            for r0 in range(0, idx.size, step):
-                sl = slice(r0, min(r0 + step, idx.size))
-                qv = np.asarray(g.q(xs, theta) if step >= idx.size else g.q_rows(xs, theta, sl),
-                                dtype=float)
-                want = (sol.B, sl.stop - sl.start, theta.size)
-                if qv.shape != want:
-                    raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
-                                     f"(B, members, K) = {want}")
-                out[:, idx[sl]] = (qv * w).sum(axis=2)  # per member: the same row sums
+            self.group_sums(g, idx, win, out)
         for i in self._singles:
             spec = self.specs[i]
             key = (spec.a, spec.b)
@@ -214,6 +228,27 @@ class Quadrature:
                 wins[key] = self.window(spec.a, spec.b, t, z, fine)
             out[:, i] = self.quad(spec, t, z, window=wins[key])
         return out
+
+    def lean_integrals(self, t: float, z: FloatArray) -> FloatArray | None:
+        """:meth:`integrals` for one history and θ-free integrands (:class:`LeanWindows`:
+        products kept per stored interval, the same numbers), or None: the general path."""
+        return None if self._lean is None else self._lean(t)
+
+    def group_sums(self, g: IntegralGroup, idx: NDArray, win: tuple[FloatArray, FloatArray, FloatArray],
+                   out: FloatArray) -> None:
+        """``out[:, idx]`` = the integrals of group ``g`` on window ``win`` ``(xs, θ, w)``."""
+        xs, theta, w = win
+        B = xs.shape[0]
+        step = idx.size if g.q_rows is None else max(1, self.GROUP_CHUNK // (B * theta.size))
+        for r0 in range(0, idx.size, step):
+            sl = slice(r0, min(r0 + step, idx.size))
+            qv = np.asarray(g.q(xs, theta) if step >= idx.size else g.q_rows(xs, theta, sl),
+                            dtype=float)
+            want = (B, sl.stop - sl.start, theta.size)
+            if qv.shape != want:
+                raise UsageError(f"IntegralGroup.q returned shape {qv.shape}; expected "
+                                 f"(B, members, K) = {want}")
+            out[:, idx[sl]] = (qv * w).sum(axis=2)  # per member: the same row sums
 
     def leibniz(self, t: float, z: FloatArray, side: str) -> FloatArray:
         """ẏ of the augmented states ``y = ∫_a^b q``: ``q(x(t+b)) − q(x(t+a))``, ``(B, k)``."""
