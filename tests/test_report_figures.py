@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -27,6 +30,20 @@ from certify.simulate import simulate
 ROOT = Path(__file__).parent.parent
 
 
+@pytest.fixture
+def in_workers(request) -> bool:
+    """Whether this test already ran, and passed, in a fresh process: a process with another
+    thread alive (the suite's dask tests leave some) never forks figure workers, so a test of
+    the workers' bytes is re-run where they are forked; ``True`` tells the body to stop."""
+    if threading.active_count() == 1 or os.environ.get("CERTIFY_FIGURES_FRESH"):
+        return False
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", request.node.nodeid],
+                       cwd=ROOT, env={**os.environ, "CERTIFY_FIGURES_FRESH": "1"}, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    return True
+
+
 def _docs(out: Path) -> dict[str, str]:
     """The three files, the simulations' wall times blanked (as benchmarks/main_job.py does)."""
     res = json.loads((out / "result.json").read_text())
@@ -39,9 +56,11 @@ def _docs(out: Path) -> dict[str, str]:
     return {"result.json": json.dumps(res, sort_keys=True), "index.html": page, "summary.md": md}
 
 
-def test_robots_page_drawn_by_workers_is_the_page_drawn_here(tmp_path):
+def test_robots_page_drawn_by_workers_is_the_page_drawn_here(tmp_path, in_workers):
     """Every counterexample card and the DSCP curves of the robots, drawn by two forked workers
     while the findings are written, against the same page drawn in this process."""
+    if in_workers:
+        return
     model = load_model(str(ROOT / "models" / "robots.toml"), {})
     check = read_check(ROOT / "reports" / "robots" / "result.json")
     pages = []
@@ -61,7 +80,9 @@ def tiny_run():
     return model, simulate(model, "qp")
 
 
-def test_closed_loop_part_drawn_in_workers_or_beside_the_check(tiny_run):
+def test_closed_loop_part_drawn_in_workers_or_beside_the_check(tiny_run, in_workers):
+    if in_workers:
+        return
     model, sim = tiny_run
     here = controller_part(sim, model)
     with FigurePool(2) as pool:
@@ -88,10 +109,12 @@ def test_a_figure_is_drawn_with_the_settings_of_the_process_that_asked():
     assert draw_with(rc, plots.dscp_plot, args, {}) == mine
 
 
-def test_report_with_workers_is_the_report_with_jobs_1(tmp_path):
+def test_report_with_workers_is_the_report_with_jobs_1(tmp_path, in_workers):
     """The whole report: check, histograms and the simulation with its figures in the check's
     workers, the other figures in the figure workers — against ``jobs = 1`` (all in this
     process)."""
+    if in_workers:
+        return
     src = tmp_path / "tiny.toml"
     src.write_text(TINY)
     model = load_model(str(src), {})
