@@ -21,6 +21,7 @@ from certify.control.qp import (
     StatusLog,
     kkt_residuals,
 )
+from certify.control.qp._settings import APPLIED, STATUSES
 from certify.errors import UsageError
 
 KKT_TOL = 1e-8
@@ -479,3 +480,25 @@ def test_status_log_records_every_call():
     assert np.all(log.seconds > 0)
     log.clear()
     assert len(log) == 0 and log.summary()["worst_call"] is None
+
+
+@HYP
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(2, 6), st.booleans())
+def test_arrays_without_duals_are_the_batch(seed, m, k, box):
+    """The controller's one-history path (``_solve_arrays(duals=False)``: codes, no λ, ν) gives
+    solve_batch's inputs and statuses bit for bit, infeasible problems included, and logs alike."""
+    rng = np.random.default_rng(seed)
+    probs = [make_infeasible(seed + i, m, k, box) if rng.random() < 0.3
+             else make_problem(seed + i, m, k, box, i % 3, i % 2 == 0) for i in range(6)]
+    lo, hi = probs[0][3], probs[0][4]
+    U = np.array([p[0] for p in probs])
+    A = np.array([p[1] for p in probs])
+    b = np.array([p[2] for p in probs])
+    f1, f2 = SafetyFilter(m, k, lo, hi), SafetyFilter(m, k, lo, hi)
+    batch = f1.solve_batch(U, A, b)
+    u, code, applied, viol, *_ = f2._solve_arrays(U, A, b, None, 0.0, duals=False)
+    np.testing.assert_array_equal(batch.u, u)
+    assert [STATUSES[c] for c in code] == list(batch.status)
+    assert [APPLIED[c] for c in applied] == list(batch.applied)
+    np.testing.assert_array_equal(batch.violation, viol)
+    assert len(f1.log) == len(f2.log) == 6

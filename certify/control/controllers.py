@@ -14,6 +14,7 @@ an actuator would), 5 non-finite controller terms (the previous input was held).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -23,6 +24,7 @@ import sympy as sp
 from certify.control._single import FlatOutputs, single_evaluator
 from certify.control.inputs import input_slices
 from certify.control.qp import QPSettings, SafetyFilter, StatusLog
+from certify.control.qp._settings import STATUSES
 from certify.control.sliding_mode import SATURATED, SINGULAR, SlidingModeController
 from certify.control.sontag import (
     SontagController,
@@ -43,6 +45,9 @@ OK, QP_INFEASIBLE, QP_FALLBACK, SLIDING_SINGULAR, SLIDING_SATURATED, NONFINITE =
 STATUS_NAMES = {OK: "ok", QP_INFEASIBLE: "qp-infeasible", QP_FALLBACK: "qp-fallback",
                 SLIDING_SINGULAR: "sliding-singular", SLIDING_SATURATED: "saturated",
                 NONFINITE: "non-finite"}
+#: the filter's status codes (:data:`~certify.control.qp._settings.STATUSES`) as controller statuses
+_QP_STATUS = np.array([{"optimal": OK, "infeasible": QP_INFEASIBLE, "fallback": QP_FALLBACK}[x]
+                       for x in STATUSES], dtype=np.int8)
 
 
 @dataclass(frozen=True)
@@ -189,6 +194,11 @@ class QPModelController(Controller):
 
     def _solve_group(self, filt: SafetyFilter, u_nom, A, b, prev):
         """The group's stacked QPs: (applied u, status); non-finite data hold the previous input."""
+        if np.isfinite(u_nom).all() and np.isfinite(A).all() and np.isfinite(b).all():
+            # the rule: the filter's arrays as they are, its status codes mapped
+            t0 = time.perf_counter()
+            U, code, *_ = filt._solve_arrays(u_nom, A, b, prev, t0, duals=False)
+            return U, _QP_STATUS[code]
         good = (np.all(np.isfinite(u_nom), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
                 & np.all(np.isfinite(b), axis=1))
         uu = np.zeros((len(good), filt.m)) if prev is None else prev.copy()

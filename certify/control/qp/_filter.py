@@ -397,9 +397,28 @@ class SafetyFilter:
         u_nom = np.asarray(u_nom, dtype=float)
         if u_nom.ndim != 2:
             raise UsageError(f"u_nom has shape {u_nom.shape}, expected (B, {self.m})")
-        n, m, k = u_nom.shape[0], self.m, self.k
-        u_nom, A, b, u_prev = self._coerce(u_nom, A, b, u_prev, (n,))
+        u_nom, A, b, u_prev = self._coerce(u_nom, A, b, u_prev, (u_nom.shape[0],))
         self._require_finite(u_nom, A, b)
+        U, st, ap, viol, lam, nu, iters = self._solve_arrays(u_nom, A, b, u_prev, t0)
+        table_s, table_a = np.array(STATUSES, dtype=object), np.array(APPLIED, dtype=object)
+        return QPResult(
+            readonly(U),
+            readonly(table_s[st]),
+            readonly(table_a[ap]),
+            readonly(viol),
+            readonly(lam),
+            readonly(nu),
+            readonly(iters),
+            self.solver_name,
+        )
+
+    def _solve_arrays(self, u_nom: np.ndarray, A: np.ndarray, b: np.ndarray, u_prev: np.ndarray | None,
+                      t0: float, duals: bool = True) -> tuple[np.ndarray, ...]:
+        """:meth:`solve_batch` on arrays already of the right dtype, shape and finite (its callers
+        check them): ``(u, status code, applied code, violation, λ, ν, iterations)`` per problem,
+        recorded in :attr:`log`; ``t0`` the clock at the call.  ``duals=False``: λ and ν of the
+        QP's solutions are not read out (left unset; a caller that applies ``u`` only)."""
+        n, m, k = u_nom.shape[0], self.m, self.k
         U = np.empty((n, m))
         lam = np.empty((n, k))
         nu = np.empty((n, m))
@@ -419,7 +438,8 @@ class SafetyFilter:
                 flag, iters[i] = solve(u_nom[i], A[i], b[i])
                 if flag == 1:
                     U[i] = direct.x
-                    LAM[i] = direct.lam
+                    if duals:
+                        LAM[i] = direct.lam
                     ok[i] = True
             U[~ok] = 0.0
             self._clip(U)
@@ -428,9 +448,10 @@ class SafetyFilter:
             rmax = r.max(axis=1)
             good = ok & (rmax <= self._tol)
             viol[good] = np.maximum(rmax[good], 0.0)
-            LAM *= 2.0
-            lam[good] = LAM[good, nb:]
-            nu[good] = LAM[good, :nb] if nb else 0.0
+            if duals:
+                LAM *= 2.0
+                lam[good] = LAM[good, nb:]
+                nu[good] = LAM[good, :nb] if nb else 0.0
             # Rows within the scaled tolerance of _feasible are re-judged one by one.
             for i in np.flatnonzero(ok & ~good).tolist():
                 feasible, v = self._feasible(A[i], b[i], U[i])
@@ -448,14 +469,4 @@ class SafetyFilter:
                 res = self._one(u_nom[i], A[i], b[i], up)
             U[i], st[i], ap[i], viol[i], lam[i], nu[i], iters[i] = res
         self.log._record_batch(st, ap, viol, (_clock() - t0) / max(n, 1))
-        table_s, table_a = np.array(STATUSES, dtype=object), np.array(APPLIED, dtype=object)
-        return QPResult(
-            readonly(U),
-            readonly(table_s[st]),
-            readonly(table_a[ap]),
-            readonly(viol),
-            readonly(lam),
-            readonly(nu),
-            readonly(iters),
-            self.solver_name,
-        )
+        return U, st, ap, viol, lam, nu, iters
