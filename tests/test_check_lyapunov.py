@@ -184,3 +184,16 @@ def test_nan_margin_on_positive_measure_is_inconclusive_exit_3(tmp_path):
     assert "NaN" in next(c["message"] for c in doc["conditions"] if c["id"] == "mclf.decrease[s1]")
     assert st["mclf.bounds[s1]"] == "passed" and st["mclf.small_gain"] == "proved"
     assert doc["summary"]["falsified"] == 0 and code == 3
+
+
+def test_robots_decrease_is_confirmed_on_its_rank_deficient_set():
+    """The robots' {b_i = 0} is p_i = q_i (3 equations of rank 2): the 40-digit Newton onto it
+    ends at residuals ~1e-50, which the re-evaluation must read as the tiny numbers they are —
+    a nan there leaves (5) inconclusive instead of falsified."""
+    from certify.conditions.groups import condition_factories
+
+    m = load_model("models/robots.toml")
+    res = dict(condition_factories(m))["mclf.decrease[r1]"]().check(CheckSettings())
+    assert res.status == "falsified", res.message
+    assert "moved onto the constraint set at 40 digits" in res.message
+    assert res.counterexample is not None
