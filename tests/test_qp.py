@@ -345,9 +345,8 @@ def test_non_finite_u_prev_raises():
         f.solve([0.0, 0.0], [[1.0, 0.0]], [1.0], u_prev=[np.nan, 0.0])
 
 
-@HYP
-@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(2, 6), st.booleans())
-def test_batch_equals_one_by_one(seed, m, k, box):
+def _mixed_batch(seed: int, m: int, k: int, box: bool):
+    """Six problems, about 30 % infeasible, sharing the filter's box: ``(u_nom, A, b, lo, hi)``."""
     rng = np.random.default_rng(seed)
     probs = [
         make_infeasible(seed + i, m, k, box)
@@ -355,14 +354,17 @@ def test_batch_equals_one_by_one(seed, m, k, box):
         else make_problem(seed + i, m, k, box, i % 3, i % 2 == 0)
         for i in range(6)
     ]
-    lo, hi = probs[0][3], probs[0][4]
-    # all problems of one batch share the filter's box
-    U = np.array([p[0] for p in probs])
-    A = np.array([p[1] for p in probs])
-    b = np.array([p[2] for p in probs])
+    return (np.array([p[0] for p in probs]), np.array([p[1] for p in probs]),
+            np.array([p[2] for p in probs]), probs[0][3], probs[0][4])
+
+
+@HYP
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(2, 6), st.booleans())
+def test_batch_equals_one_by_one(seed, m, k, box):
+    U, A, b, lo, hi = _mixed_batch(seed, m, k, box)
     f1, f2 = SafetyFilter(m, k, lo, hi), SafetyFilter(m, k, lo, hi)
     batch = f1.solve_batch(U, A, b)
-    for i in range(len(probs)):
+    for i in range(len(U)):
         one = f2.solve(U[i], A[i], b[i])
         np.testing.assert_array_equal(batch.u[i], one.u)
         assert batch.status[i] == one.status and batch.applied[i] == one.applied
@@ -487,13 +489,7 @@ def test_status_log_records_every_call():
 def test_arrays_without_duals_are_the_batch(seed, m, k, box):
     """The controller's one-history path (``_solve_arrays(duals=False)``: codes, no λ, ν) gives
     solve_batch's inputs and statuses bit for bit, infeasible problems included, and logs alike."""
-    rng = np.random.default_rng(seed)
-    probs = [make_infeasible(seed + i, m, k, box) if rng.random() < 0.3
-             else make_problem(seed + i, m, k, box, i % 3, i % 2 == 0) for i in range(6)]
-    lo, hi = probs[0][3], probs[0][4]
-    U = np.array([p[0] for p in probs])
-    A = np.array([p[1] for p in probs])
-    b = np.array([p[2] for p in probs])
+    U, A, b, lo, hi = _mixed_batch(seed, m, k, box)
     f1, f2 = SafetyFilter(m, k, lo, hi), SafetyFilter(m, k, lo, hi)
     batch = f1.solve_batch(U, A, b)
     u, code, applied, viol, *_ = f2._solve_arrays(U, A, b, None, 0.0, duals=False)

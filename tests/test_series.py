@@ -5,14 +5,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import sympy as sp
 from flint import arb, arb_series, ctx
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from certify.conditions.ray_bound import _MU, _compose
+from certify.conditions.ray_bound import _MU, _compose, ray_bound
+from certify.conditions.registry import conditions_for
 from certify.model.features import THETA
+from certify.model.loader import loads_model
+from certify.numeric.history import History
 from certify.prove._series import SeriesUnsupported, compile_series
 
 x, y = sp.symbols("x y")
@@ -134,13 +138,6 @@ rho = "s"
 def test_ray_bound_falls_back_to_the_closed_form_where_the_features_are_not_analytic(f):
     """Composed through the features these are not analytic at μ = 0; along the ray μ cancels
     (√(μ²d²) = μ|d|, x²/(x + y) = μ·c): the bound must still be found, and hold."""
-    import numpy as np
-
-    from certify.conditions.ray_bound import ray_bound
-    from certify.conditions.registry import conditions_for
-    from certify.model.loader import loads_model
-    from certify.numeric.history import History
-
     m = loads_model(_RAY_MODEL.format(f=f))
     c = next(c for c in conditions_for(m) if c.id.startswith("dscp"))
     v = np.array([[0.3, 0.5, 0.7]])

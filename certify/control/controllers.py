@@ -193,11 +193,12 @@ class QPModelController(Controller):
         return np.array(nom, dtype=np.intp), a_idx, b_idx, v_idx, A_idx, q_idx, u_idx
 
     def _solve_group(self, filt: SafetyFilter, u_nom, A, b, prev):
-        """The group's stacked QPs: (applied u, status); non-finite data hold the previous input."""
-        if np.isfinite(u_nom).all() and np.isfinite(A).all() and np.isfinite(b).all():
-            # the rule: the filter's arrays as they are, its status codes mapped
-            t0 = time.perf_counter()
-            U, code, *_ = filt._solve_arrays(u_nom, A, b, prev, t0, duals=False)
+        """The group's stacked QPs: (applied u, status); non-finite data hold the previous input.
+
+        The filter's core (the arrays of :meth:`SafetyFilter.solve_batch`, integer status codes, no
+        duals): the rows passed are finite float arrays of the filter's shapes."""
+        if np.isfinite(u_nom).all() and np.isfinite(A).all() and np.isfinite(b).all():  # the rule
+            U, code, *_ = filt._solve_arrays(u_nom, A, b, prev, time.perf_counter(), duals=False)
             return U, _QP_STATUS[code]
         good = (np.all(np.isfinite(u_nom), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
                 & np.all(np.isfinite(b), axis=1))
@@ -205,11 +206,11 @@ class QPModelController(Controller):
         st = np.zeros(len(good), dtype=np.int8)
         st[~good] = NONFINITE  # the previous input (or 0) is held
         if np.any(good):
-            res = filt.solve_batch(u_nom[good], A[good], b[good],
-                                   None if prev is None else prev[good])
-            uu[good] = res.u
-            st[good] = np.where(res.status == "infeasible", QP_INFEASIBLE,
-                                np.where(res.status == "fallback", QP_FALLBACK, OK))
+            U, code, *_ = filt._solve_arrays(u_nom[good], A[good], b[good],
+                                             None if prev is None else prev[good], time.perf_counter(),
+                                             duals=False)
+            uu[good] = U
+            st[good] = _QP_STATUS[code]
         return uu, st
 
     def _call_one(self, F: np.ndarray, u_prev: np.ndarray | None) -> ControlOutput:

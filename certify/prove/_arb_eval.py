@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from fractions import Fraction
+from typing import Any
 
 import sympy
 from flint import arb, ctx, fmpq
@@ -30,6 +31,7 @@ __all__ = [
     "SMOOTH_HEADS",
     "Compiled",
     "Interval",
+    "Program",
     "arb_evaluator",
     "compile_interval",
     "exact_to_fmpq",
@@ -332,23 +334,21 @@ SUPPORTED = ("+ − × ÷, integer and rational powers, sqrt, "
 # --------------------------------------------------------------------------- compiler
 
 
-class Compiled:
+class Program:
     """A flat instruction list over registers; registers 0..n-1 hold the inputs.
 
     Built by one walk of the sympy tree with common sub-expressions shared (equal sympy
-    nodes map to one register).  Call with a sequence of intervals, one per symbol.
+    nodes map to one register); a subclass compiles each new node (``_walk_new``) and says
+    what the registers hold when called.  Constants are kept as values, materialised at call
+    time so that the working precision of the call applies to π and e.
     """
 
-    __slots__ = ("_const_cache", "_consts", "_nreg", "_out", "_steps", "n_inputs", "smooth")
+    __slots__ = ("_consts", "_nreg", "_out", "_steps", "n_inputs")
 
     def __init__(self, expr: sympy.Expr, symbols: Sequence[sympy.Symbol]):
         self.n_inputs = len(symbols)
-        self._steps: list[tuple[int, Callable[..., Interval | None], tuple[int, ...]]] = []
-        # constants are rationals or named constants, materialised at call time so that
-        # the working precision of the call applies to π and e.
+        self._steps: list[tuple[int, Callable[..., Any], tuple[int, ...]]] = []
         self._consts: list[tuple[int, object]] = []
-        self._const_cache: dict[int, list[tuple[int, Interval]] | None] = {}
-        self.smooth = True
         memo: dict[sympy.Basic, int] = {s: i for i, s in enumerate(symbols)}
         self._nreg = self.n_inputs
         self._out = self._walk(sympy.sympify(expr), memo)
@@ -362,7 +362,7 @@ class Compiled:
         self._consts.append((r, value))
         return r
 
-    def _emit(self, fn: Callable[..., Interval | None], args: tuple[int, ...]) -> int:
+    def _emit(self, fn: Callable[..., Any], args: tuple[int, ...]) -> int:
         assert len(args) in (1, 2), "operations are unary or binary"
         r = self._new()
         self._steps.append((r, fn, args))
@@ -374,6 +374,21 @@ class Compiled:
         r = self._walk_new(e, memo)
         memo[e] = r
         return r
+
+    def _walk_new(self, e: sympy.Basic, memo: dict[sympy.Basic, int]) -> int:
+        raise NotImplementedError
+
+
+class Compiled(Program):
+    """The interval program of ``expr`` (:class:`Program`): call with a sequence of intervals,
+    one per symbol."""
+
+    __slots__ = ("_const_cache", "smooth")
+
+    def __init__(self, expr: sympy.Expr, symbols: Sequence[sympy.Symbol]):
+        self._const_cache: dict[int, list[tuple[int, Interval]] | None] = {}
+        self.smooth = True
+        super().__init__(expr, symbols)
 
     def _walk_new(self, e: sympy.Basic, memo: dict[sympy.Basic, int]) -> int:
         if isinstance(e, sympy.Symbol):

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 import sympy
 from flint import arb, arb_series, fmpq
 
-from certify.prove._arb_eval import _float_to_fmpq
+from certify.prove._arb_eval import Program, _float_to_fmpq
 
 __all__ = ["Series", "SeriesUnsupported", "compile_series"]
 
@@ -73,45 +73,19 @@ def _rpow(p: int, q: int) -> Callable[[arb_series], arb_series]:
     return lambda s: (s.log() * arb(fmpq(p, q))).exp()
 
 
-class Series:
-    """``expr`` compiled over ``symbols``; call with one ``arb_series`` per symbol, all of the
-    same length ``n``, to get the expression's series of length ``n`` (or ``None``, see the
-    module docstring).  The working precision is flint's ``ctx.prec`` at call time."""
+class Series(Program):
+    """``expr`` compiled over ``symbols`` (:class:`~certify.prove._arb_eval.Program`); call with
+    one ``arb_series`` per symbol, all of the same length ``n``, to get the expression's series
+    of length ``n`` (or ``None``, see the module docstring).  The working precision is flint's
+    ``ctx.prec`` at call time."""
 
-    __slots__ = ("_consts", "_nreg", "_out", "_steps", "n_inputs")
-
-    def __init__(self, expr: sympy.Expr, symbols: Sequence[sympy.Symbol]):
-        self.n_inputs = len(symbols)
-        self._steps: list[tuple[int, Callable[..., arb_series], tuple[int, ...]]] = []
-        self._consts: list[tuple[int, object]] = []
-        self._nreg = self.n_inputs
-        memo: dict[sympy.Basic, int] = {s: i for i, s in enumerate(symbols)}
-        self._out = self._walk(sympy.sympify(expr), memo)
-
-    def _new(self) -> int:
-        self._nreg += 1
-        return self._nreg - 1
-
-    def _const(self, value: object) -> int:
-        r = self._new()
-        self._consts.append((r, value))
-        return r
-
-    def _emit(self, fn: Callable[..., arb_series], *args: int) -> int:
-        r = self._new()
-        self._steps.append((r, fn, args))
-        return r
-
-    def _walk(self, e: sympy.Basic, memo: dict[sympy.Basic, int]) -> int:
-        if e not in memo:
-            memo[e] = self._walk_new(e, memo)
-        return memo[e]
+    __slots__ = ()
 
     def _fold(self, op: Callable[..., arb_series], args: tuple, memo: dict[sympy.Basic, int]) -> int:
         regs = [self._walk(a, memo) for a in args]
         r = regs[0]
         for a in regs[1:]:
-            r = self._emit(op, r, a)
+            r = self._emit(op, (r, a))
         return r
 
     def _walk_new(self, e: sympy.Basic, memo: dict[sympy.Basic, int]) -> int:
@@ -135,15 +109,15 @@ class Series:
             if isinstance(ex, sympy.Float) and (q := _float_to_fmpq(ex)) is not None:
                 ex = sympy.Rational(int(q.p), int(q.q))
             if isinstance(ex, sympy.Integer):
-                return self._emit(lambda s, n=int(ex): s ** n, self._walk(base, memo))
+                return self._emit(lambda s, n=int(ex): s ** n, (self._walk(base, memo),))
             if isinstance(ex, sympy.Rational):
-                return self._emit(_rpow(int(ex.p), int(ex.q)), self._walk(base, memo))
+                return self._emit(_rpow(int(ex.p), int(ex.q)), (self._walk(base, memo),))
             if base is sympy.E:
-                return self._emit(arb_series.exp, self._walk(ex, memo))
+                return self._emit(arb_series.exp, (self._walk(ex, memo),))
             return self._walk(sympy.exp(ex * sympy.log(base), evaluate=False), memo)
         fn = _UNARY.get(type(e))
         if fn is not None and len(e.args) == 1:
-            return self._emit(fn, self._walk(e.args[0], memo))
+            return self._emit(fn, (self._walk(e.args[0], memo),))
         raise SeriesUnsupported(f"{type(e).__name__} is not expanded in Taylor series ({e})")
 
     def __call__(self, inputs: Sequence[arb_series]) -> arb_series | None:
