@@ -35,7 +35,14 @@ import _robots_reference as R
 import numpy as np
 
 from certify.control.sontag import sontag_inputs
-from certify.numeric.dde import DDEProblem, IntegralGroup, IntegralSpec, SolverSettings, integrate
+from certify.numeric.dde import (
+    DDEProblem,
+    IntegralGroup,
+    IntegralSpec,
+    SolverSettings,
+    Trajectory,
+    integrate,
+)
 
 __all__ = ["J_INV_T", "ROBOTS", "SIGMA", "START", "TARGETS", "P", "a_b", "closed_loop",
            "control", "problem", "run"]
@@ -57,12 +64,10 @@ J_INV_T = np.array([[0.0, _S3, -_S3], [-2.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0],
 _TQ = TARGETS.view(np.complex128)[:, 0]  # q_i as px + i py, (4,)
 #: 𝔟ᵀ = 2 (R_w J⁻ᵀ)_{1:2}ᵀ (R(θ)ᵀ e): real and imaginary part of the rotated e times these rows
 _B_ROWS = 2.0 * RW * J_INV_T[:2]
-#: the robots of :mod:`_robots_reference` with this model's parameters (coupling, input map)
+#: the robots of :mod:`_robots_reference` with this model's parameters: its coupling f and its
+#: input map (the same R_w, L; J⁻ᵀ by numpy's inverse, equal to this one to rounding — a test)
 ROBOTS = R.Robots(p=P, k=K, eps=EPS, tau=TAU, targets=TARGETS,
                   starts=START.reshape(P, 3)[:, :2].copy())
-# the reference's input map must be this one: same R_w, L and J⁻ᵀ to rounding
-assert RW == R.RHO_W and L_BODY == R.L_BODY
-assert np.allclose(J_INV_T, R.J_INV_T, rtol=0, atol=1e-14)
 
 
 def _errors(x: np.ndarray, xd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -143,7 +148,8 @@ def problem(x0: np.ndarray = START, v: np.ndarray | None = None) -> DDEProblem:
                       m=3 * P, control=control, integrals_in_rhs=False, integrals_in_control=True)
 
 
-def run(t_final: float = 20.0, h: float = 0.05, x0: np.ndarray = START, v: np.ndarray | None = None):
+def run(t_final: float = 20.0, h: float = 0.05, x0: np.ndarray = START,
+        v: np.ndarray | None = None) -> Trajectory:
     """The integrated closed loop (:class:`certify.numeric.dde.Trajectory`)."""
     return integrate(problem(x0, v), t_final, SolverSettings(h=h))
 

@@ -91,6 +91,7 @@ def _close_while_calm(tr, ref) -> None:
 
 def test_input_map_and_parameters_are_the_model_files(model):
     assert np.allclose(S.J_INV_T, np.linalg.inv(R.J).T, rtol=0, atol=1e-15)
+    assert (R.RHO_W, R.L_BODY) == (S.RW, S.L_BODY)  # the reference's input map, used for ẋ
     par = {name: float(model.values[sym]) for name, sym in model.parameters.items()}
     assert (par["k"], par["eps"], par["tau"], par["Rw"], par["L"]) == (S.K, S.EPS, S.TAU, S.RW, S.L_BODY)
     assert [par[f"sigma{i}"] for i in range(1, 5)] == S.SIGMA.tolist()
