@@ -47,6 +47,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import _robots_reference as R
+import _robots_sontag
 
 from certify.numeric.dde import DDEProblem, SolverSettings, integrate
 
@@ -287,6 +288,16 @@ def model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims) -> None:
         cpu_def = min(cpu_def, time.thread_time() - c0)
     print(f"  standalone certify default run, now: best CPU {cpu_def * 1e3:.1f} ms "
           f"(best wall of the interleaved runs above {w_def * 1e3:.1f} ms)")
+    # the like-for-like reference of the sontag row: the same closed loop (4 integrals and
+    # eq. (6) at every stage) written by hand in numpy on the same engine (_robots_sontag)
+    w_son, cpu_son = math.inf, math.inf
+    for _ in range(repeats):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        _robots_sontag.run(T_FINAL, 0.05)
+        w_son = min(w_son, time.perf_counter() - t0)
+        cpu_son = min(cpu_son, time.thread_time() - c0)
+    print(f"  hand-written numpy Sontag closed loop (benchmarks/_robots_sontag.py), same engine: "
+          f"best wall {w_son * 1e3:.1f} ms, best CPU {cpu_son * 1e3:.1f} ms")
     for name, d in (("none", none), ("sontag", sontag)):
         if d:
             ratio = d["integrate_best"] / w_def
@@ -297,6 +308,13 @@ def model_file_rows(args, repeats, r, x0, v, h_def, w_def, aims) -> None:
             aims.append((f"model-file path ({name}) integrates within 2x of the standalone "
                          "default run (best wall; CPU)", ratio, ratio <= 2.0,
                          f"{ratio:.1f}x; CPU {cpu_ratio:.1f}x"))
+    if sontag:
+        ratio = sontag["integrate_best"] / w_son
+        print(f"  model-file path (sontag) / hand-written Sontag: {ratio:.2f}x (best wall), "
+              f"{sontag['integrate_cpu_best'] / cpu_son:.2f}x (best CPU)")
+        aims.append(("like for like: model-file path (sontag) within 2x of the hand-written "
+                     "Sontag loop (best wall; not the issue's aim, which is the row before)",
+                     ratio, ratio <= 2.0, f"{ratio:.2f}x"))
     if qp:
         aims.append(("the reports' QP run (2500 steps) integrates in <= 1.5 s (best wall; CPU)",
                      qp["integrate_best"], qp["integrate_best"] <= 1.5,

@@ -15,6 +15,7 @@ The module can be called: ``certify.simulate(model, "qp")`` is :func:`simulate`.
 
 from __future__ import annotations
 
+import operator
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ from certify.model.features import (
     StateFeature,
 )
 from certify.model.system import Model
-from certify.numeric.compile import StackedEvaluator, lambdify_numpy, structure
+from certify.numeric.compile import StackedEvaluator, elementwise_function, lambdify_numpy, structure
 from certify.numeric.dde import (
     DDEProblem,
     IntegralGroup,
@@ -463,8 +464,21 @@ def _group_q(fn, cols: np.ndarray, sl: slice | None = None):
     return q
 
 
+def _node_q(fn, cols: Sequence[int]):
+    """``fn``'s integrand(s) at one node ``(x (n,) Python floats, θ)``, bit for bit as on
+    arrays (:func:`elementwise_function`), or None where it has no float version."""
+    twin = elementwise_function(fn)
+    if twin is None:
+        return None
+    if len(cols) < 2:  # (itemgetter of one index returns the item, not a tuple)
+        return lambda x, th: twin(*(x[c] for c in cols), th)
+    get = operator.itemgetter(*cols)
+    return lambda x, th: twin(*get(x), th)
+
+
 def _batch_q(model: Model, exprs: Sequence[sp.Expr]):
-    """``q(xs (B, n, K), θ (K,)) → (B, len(exprs), K)``: several integrands compiled together.
+    """``q(xs (B, n, K), θ (K,)) → (B, len(exprs), K)``: several integrands compiled together,
+    and the same at one node on floats (``q.node_q``, :func:`_node_q`).
 
     Each output is its integrand's expression with the parameters substituted, compiled by
     :func:`lambdify_numpy` as :func:`_integrand_groups` compiles it alone (the same
@@ -487,6 +501,7 @@ def _batch_q(model: Model, exprs: Sequence[sp.Expr]):
             out[:, r, :] = v
         return out
 
+    q.node_q = _node_q(fn, cols)  # type: ignore[attr-defined]
     return q
 
 
@@ -530,11 +545,16 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
             # the member alone (the engine's reference path, and the augmented method)
             one = _group_q(fn, cols[r:r + 1])
             integrals[k] = IntegralSpec(lambda xs, th, one=one: one(xs, th)[:, 0], a, b,
-                                        name=names[k], theta_free=THETA not in specs[k][0].free_symbols)
+                                        name=names[k], theta_free=THETA not in specs[k][0].free_symbols,
+                                        node_q=_node_q(fn, cols[r].tolist()))
     # the other integrals of a window: one compiled function of all their integrands, to
     # evaluate them together for one history (each keeps its own sum: no number changes)
-    batches = tuple(IntegralGroup(_batch_q(model, [specs[k][0] for k in pos]), a, b, tuple(pos))
-                    for (a, b), pos in lone.items() if len(pos) > 1)
+    batches = []
+    for (a, b), pos in lone.items():
+        if len(pos) > 1:
+            bq = _batch_q(model, [specs[k][0] for k in pos])
+            batches.append(IntegralGroup(bq, a, b, tuple(pos), node_q=bq.node_q))
+    batches = tuple(batches)
     nd = len(delays)
     base = {"x": 0, "d": n, "i": n + nd * n}
     rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)
@@ -722,7 +742,15 @@ def simulate(
 
     last_u: dict[str, np.ndarray] = {}
 
+    pick_ctrl = rows_ctrl.tolist()
+
     def control(t, x, xd, aux):
+        if x.shape[0] == 1:
+            src1 = x.ravel().tolist() + xd.ravel().tolist() + aux.ravel().tolist()  # _source's rows
+            one = ctrl.one([src1[i] for i in pick_ctrl], last_u.get("u"))
+            if one is not None:
+                last_u["u"] = one[0]
+                return one
         src = _source(x, xd, aux)[rows_ctrl] if rows_ctrl.size else np.empty((0, x.shape[0]))
         res = ctrl(src, last_u.get("u"))
         last_u["u"] = res.u

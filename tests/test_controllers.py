@@ -156,3 +156,35 @@ def test_sliding_reports_singular_G_instead_of_nan():
     out = ctrl.on_history(hist)
     assert out.status["r"][0] == SINGULAR
     assert np.all(np.isfinite(out.u["r"]))
+
+
+@pytest.mark.parametrize("a, b", [(np.nan, [1.0, 2.0]), (1.0, [np.nan, 0.0]), (-np.inf, [1.0, 0.5]),
+                                  (0.3, [np.inf, 1.0]), (np.nan, [0.0, 0.0])])
+def test_formula_of_a_non_finite_term_is_not_a_number(a, b):
+    # A NaN 𝔞 would otherwise give a finite input (the branch test a > 0 is False) and a NaN
+    # 𝔟 the input 0 ("otherwise"): both would be recorded as a healthy controller.
+    from certify.control.sontag import sontag_row
+
+    with np.errstate(all="ignore"):
+        u = sontag_input(np.array([a, 0.5]), np.array([b, [1.0, -1.0]]))
+    assert np.isnan(u[0]).all() and np.isfinite(u[1]).all()
+    assert all(np.isnan(sontag_row(a, list(b), False)))
+
+
+def test_controller_holds_the_input_where_the_terms_are_not_finite():
+    # a NaN position of robot 1: its 𝔟_1 is NaN (and 𝔞_1); eq. (6) gave u_1 = 0 "ok" before
+    from pathlib import Path
+
+    from certify.control.controllers import NONFINITE, make_controller
+    from certify.model.loader import load_model
+
+    ctrl = make_controller(load_model(Path(__file__).resolve().parents[1] / "models" / "robots.toml"),
+                           "sontag")
+    F = np.random.default_rng(0).uniform(-2, 2, (len(ctrl.features), 2))
+    F[0, 0] = np.nan
+    prev = np.full((2, ctrl.m), 0.25)
+    with np.errstate(all="ignore"):
+        out = ctrl(F, prev)
+    assert out.status.tolist() == [NONFINITE, 0]
+    assert np.array_equal(out.u[0], prev[0]) and np.isfinite(out.u[1]).all()
+    assert ctrl.one(F[:, 0].tolist(), prev[:1]) is None  # the batch call decides

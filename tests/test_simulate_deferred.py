@@ -5,7 +5,9 @@
 * one history's integral features from kept interval products and batched integrands
   (``Quadrature.lean_integrals``) against the general quadrature;
 * the one-history calls of compiled code on Python floats (``scalar_function``) against
-  the same code on numpy scalars.
+  the same code on numpy scalars, integrands on floats (``elementwise_function``,
+  ``IntegralSpec.node_q``) against numpy arrays, and a controller's one-history call
+  (``Controller.one``) against its batch call.
 
 Every comparison is ``np.array_equal`` (bit for bit), on the robots (``none``, ``sontag``
 stopped when unsafe and not, zero-order hold, a perturbed batch) and on small problems
@@ -20,12 +22,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 import certify.numeric.dde._run as run_module
 import certify.simulate as simulate_module
 from certify.control._single import _OneHistory
+from certify.control.controllers import SontagModelController, make_controller
 from certify.model.loader import load_model
-from certify.numeric.compile import evaluator, lambdify_numpy, scalar_function
+from certify.numeric.compile import elementwise_function, evaluator, lambdify_numpy, scalar_function
 from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, integrate
 from certify.numeric.dde._quadrature import Quadrature
 
@@ -228,3 +233,104 @@ def test_sontag_row_in_floats_equals_sontag_input(m):
         want = sontag_input(a, b, at_origin=org)
     got = np.array([sontag_row(float(a[i]), b[i].tolist(), bool(org[i])) for i in range(3000)])
     assert np.array_equal(got.reshape(want.shape), want)
+
+
+# ------------------------------------------------------------------ integrands on floats
+def _expressions():
+    """Random integrands of x, y: + − × ÷, integer powers (numpy's fast paths 2 and −1
+    among them), sqrt and abs."""
+    sp = lambdify_numpy.__globals__["sp"]
+    x, y = sp.symbols("x y")
+    leaf = st.sampled_from([x, y, x - sp.Float(0.75), y + sp.Float(1.299), sp.Float(3 / 7)])
+    return st.recursive(leaf, lambda e: st.one_of(
+        st.tuples(e, e).map(lambda p: p[0] + p[1]),
+        st.tuples(e, e).map(lambda p: p[0] * p[1]),
+        st.tuples(e, e).map(lambda p: p[0] - p[1]),
+        st.tuples(e, e).map(lambda p: p[0] / p[1]),
+        st.tuples(e, st.sampled_from([2, 3, -1, -2, 4])).map(lambda p: p[0] ** p[1]),
+        e.map(sp.sqrt), e.map(sp.Abs)), max_leaves=8), (x, y)
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_elementwise_code_equals_numpy_arrays(data):
+    exprs, (x, y) = _expressions()
+    body = data.draw(st.lists(exprs, min_size=1, max_size=3))
+    fn = lambdify_numpy([x, y], body)
+    twin = elementwise_function(fn)
+    # sympy folds sqrt(e)**3 into e**1.5, which has no float version (None: numpy runs it)
+    assume(twin is not None)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**16)))
+    xs = rng.standard_normal(200) * 10.0 ** rng.integers(-3, 4, 200)
+    ys = rng.standard_normal(200) * 10.0 ** rng.integers(-3, 4, 200)
+    with np.errstate(all="ignore"):
+        want = [np.broadcast_to(np.asarray(v, dtype=float), xs.shape) for v in fn(xs, ys)]
+    for k in range(xs.size):
+        try:
+            got = twin(float(xs[k]), float(ys[k]))
+        except (ArithmeticError, ValueError, TypeError):
+            continue  # numpy's inf or NaN: the caller takes the numpy path
+        for r, v in enumerate(got):
+            assert np.array_equal(float(v), want[r][k], equal_nan=True), (body[r], xs[k], ys[k])
+
+
+def test_elementwise_code_squares_as_numpy_arrays_do():
+    sp = lambdify_numpy.__globals__["sp"]
+    x = sp.Symbol("x")
+    fn = lambdify_numpy([x], [(x - sp.Float(0.75)) ** 2, x ** (-1)])
+    rng = np.random.default_rng(5)
+    v = rng.standard_normal(100_000) * 10.0 ** rng.uniform(-5, 5, 100_000)
+    want = np.array(fn(v))
+    pow_ = np.array([scalar_function(fn)(w) for w in v.tolist()]).T  # pow(), as numpy scalars
+    twin = np.array([elementwise_function(fn)(w) for w in v.tolist()]).T
+    assert np.array_equal(twin, want)
+    assert not np.array_equal(pow_, want)  # pow(v, 2) is not always v*v: the rewrite matters
+    assert elementwise_function(lambdify_numpy([x], [sp.sin(x)])) is None  # SIMD sin may differ
+
+
+def _theta_free_problem(node_q) -> DDEProblem:
+    specs = (IntegralSpec(lambda xs, th: xs[:, 1, :] ** 2, -0.7, 0.0, theta_free=True,
+                          node_q=node_q[0]),
+             IntegralSpec(lambda xs, th: xs[:, 0, :] * xs[:, 1, :], -0.3, -0.1, theta_free=True,
+                          node_q=node_q[1]))
+    x0 = np.array([[0.5, 1.5]])
+    return DDEProblem(
+        n=2, history=lambda th: x0[:, :, None] * np.cos(th)[None, None, :], delays=(0.4,),
+        integrals=specs, m=2, rhs=lambda t, x, xd, aux, u: -xd[0] - 0.3 * u,
+        control=lambda t, x, xd, aux: (x + aux, 0),
+        monitor=lambda t, x, xd, aux, u: {("I0", "I1"): aux.copy()},
+        integrals_in_control=True, deferred_monitor=True)
+
+
+def test_integrands_on_floats_are_used_and_change_no_number(monkeypatch):
+    settings = SolverSettings(h=0.05)
+    exact = (lambda x, th: x[1] * x[1], lambda x, th: x[0] * x[1])
+    fast = integrate(_theta_free_problem(exact), 3.0, settings)
+    _same(fast, _reference(_theta_free_problem(exact), 3.0, settings, monkeypatch))
+    _same(fast, integrate(_theta_free_problem((None, None)), 3.0, settings))  # numpy integrands
+    # a float version that is wrong shows up: the floats are what the run used
+    wrong = integrate(_theta_free_problem((exact[0], lambda x, th: 2 * x[0] * x[1])), 3.0, settings)
+    assert not np.array_equal(wrong.x, fast.x)
+
+
+# ------------------------------------------------------------------ controllers on floats
+@pytest.mark.parametrize("name", ["none", "sontag"])
+def test_controller_for_one_history_equals_the_batch_call(robots, name):
+    ctrl = make_controller(robots, name)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        F = rng.uniform(-2, 2, len(ctrl.features))
+        one = ctrl.one(F.tolist())
+        assert one is not None
+        batch = ctrl(F[:, None])
+        assert np.array_equal(one[0], batch.u) and one[1] == int(batch.status[0])
+    if ctrl.features:
+        F[0] = math.nan  # numpy's NaN: the batch call holds the input and says so
+        assert ctrl.one(F.tolist()) is None
+
+
+def test_robots_sontag_for_one_history_is_bit_for_bit(robots, monkeypatch):
+    kw = dict(controller="sontag", t_final=3.0, step=0.05, sample_period=0, stop_on_unsafe=False)
+    fast = simulate_module.simulate(robots, **kw).trajectory
+    monkeypatch.setattr(SontagModelController, "one", lambda self, F1, u_prev=None: None)
+    _same(fast, simulate_module.simulate(robots, **kw).trajectory)

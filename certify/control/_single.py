@@ -165,6 +165,24 @@ def single_stacked(model: Model, stacked: StackedEvaluator,
         quantity ``q``'s positions in them (what ``call`` gathers)."""
         return one(src1[idx])
 
+    ident = bool(np.array_equal(idx, np.arange(len(idx))))
+    pick = idx.tolist()
+
+    def floats(src1: list) -> list | None:
+        """``flat``'s outputs as Python floats from the source as a list of floats, or
+        None where the float code cannot give them (``flat`` then: numpy's inf or NaN)."""
+        fn = one.floats
+        if fn is None:
+            return None
+        try:
+            out = fn(*(src1 if ident and len(src1) == len(pick) else [src1[i] for i in pick]))
+        except (ArithmeticError, ValueError, TypeError):
+            return None
+        if len(out) != total:
+            return None
+        return [float(v) for v in out]  # a constant output may be a Python int
+
     flat.columns = dict(sel)  # type: ignore[attr-defined]
+    flat.floats = floats  # type: ignore[attr-defined]
     call.flat = flat  # type: ignore[attr-defined]
     return call

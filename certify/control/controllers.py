@@ -14,6 +14,7 @@ an actuator would), 5 non-finite controller terms (the previous input was held).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -95,6 +96,13 @@ class Controller:
         B = F.shape[1] if F.ndim == 2 else 1
         return ControlOutput(np.zeros((B, self.m)), np.zeros(B, dtype=np.int8))
 
+    def one(self, F1: list, u_prev: np.ndarray | None = None) -> tuple[np.ndarray, int] | None:
+        """``self(F)`` for one history given as a list of floats: ``(u (1, m), status)``,
+        the same numbers, or None where the batch call must do it."""
+        if type(self).__call__ is Controller.__call__:  # the open loop: u = 0
+            return np.zeros((1, self.m)), OK
+        return None
+
     def _stack(self, parts: Mapping[str, np.ndarray], B: int) -> np.ndarray:
         u = np.zeros((B, self.m))
         for name, val in parts.items():
@@ -120,6 +128,15 @@ class SontagModelController(Controller):
             status[bad] = NONFINITE
         # (6) ignores input bounds; the actuator does not, and the record says so.
         return self._saturate(u, status)
+
+    def one(self, F1, u_prev=None):
+        u = self.inner.one(F1)
+        if u is None or not all(map(math.isfinite, u)):
+            return None  # the batch call holds the previous input and says so
+        if self.bounded:
+            out = self._saturate(np.array([u]), np.zeros(1, dtype=np.int8))
+            return out.u, int(out.status[0])
+        return np.array([u]), OK
 
 
 class QPModelController(Controller):

@@ -3,7 +3,8 @@
     u_i = κ_i(𝔞_i, 𝔟_iᵀ) = −(𝔞_i + sqrt(𝔞_i² + ‖𝔟_i‖⁴)) / ‖𝔟_i‖² · 𝔟_iᵀ   if φ ≠ 0 and 𝔟_i ≠ 0,
     u_i = 0                                                              otherwise,
 
-with 𝔞_i, 𝔟_i of Theorem 1 (``a[i]``, ``b[i]`` of the compiled evaluator).  Along
+with 𝔞_i, 𝔟_i of Theorem 1 (``a[i]``, ``b[i]`` of the compiled evaluator); where one
+of them is not finite, neither is u_i (NaN: the caller holds its previous input).  Along
 its outputs ``𝔞_i + 𝔟_i u_i = −sqrt(𝔞_i² + ‖𝔟_i‖⁴) ≤ 0``, which is the closed-loop
 decrease (7).
 
@@ -73,7 +74,13 @@ def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = No
     # only where a direction component is nonzero: an overflowed magnitude (inf) times an exact
     # zero component would be NaN (and a RuntimeWarning) where eq. (6) gives 0
     direction = np.where(live[:, None], direction, 0.0)
-    return np.multiply(-mag[:, None], direction, out=np.zeros_like(direction), where=direction != 0)
+    u = np.multiply(-mag[:, None], direction, out=np.zeros_like(direction), where=direction != 0)
+    # (6) of an 𝔞 or 𝔟 that is not a number is not a number either (its formula alone
+    # would turn a NaN 𝔞 into a finite input, and a NaN 𝔟 into u = 0)
+    undefined = ~(np.isfinite(a) & np.all(np.isfinite(b), axis=1))
+    if undefined.any():
+        u[undefined] = np.nan
+    return u
 
 
 def sontag_row(a: float, b: list[float], at_origin: bool) -> list[float]:
@@ -82,6 +89,8 @@ def sontag_row(a: float, b: list[float], at_origin: bool) -> list[float]:
     as numpy's ``einsum`` sums a row — even and odd terms apart, then together — which
     :func:`sontag_row_exact` checks before this is used)."""
     m = len(b)
+    if not (math.isfinite(a) and all(map(math.isfinite, b))):
+        return [math.nan] * m  # as sontag_input: (6) of a non-finite 𝔞 or 𝔟
     big = max(abs(x) for x in b) if m else 0.0
     live = big > 0
     safe = big if live else 1.0
@@ -186,6 +195,32 @@ class SontagController:
         # one history, in Python floats where that is exact here (sontag_row_exact)
         self._rows = ([(ac.tolist(), bc.tolist(), uc.tolist()) for _m, ac, bc, uc in self._groups]
                       if all(sontag_row_exact(m) for m, *_ in self._groups) else None)
+        # the same per subsystem, as positions in the lean call's flat outputs (:meth:`one`)
+        flat = getattr(self._st_call, "flat", None)
+        self._one_plan = None
+        if self._rows is not None and flat is not None:
+            at = {q: c.tolist() for q, c in flat.columns.items()}
+            self._one_plan = [(at["a"][i], [at["b"][j] for j in bj], at["V"][i], uj)
+                              for ac, bc, uc in self._rows for i, bj, uj in zip(ac, bc, uc)]
+
+    def one(self, F1: list) -> list | None:
+        """:meth:`stacked` for one history given as a list of floats (its features), on
+        Python floats throughout: the same numbers (the float code and :func:`sontag_row`),
+        or None where numpy must do it (no float code, an inf or NaN, a box to clip)."""
+        if self._one_plan is None or self._box is not None:
+            return None
+        vals = self._st_call.flat.floats(F1)
+        if vals is None:
+            return None
+        u = [0.0] * self.m
+        try:
+            for pa, pb, pv, uc in self._one_plan:
+                row = sontag_row(vals[pa], [vals[p] for p in pb], vals[pv] == 0)
+                for j, v in zip(uc, row):
+                    u[j] = v
+        except (ArithmeticError, ValueError):
+            return None
+        return u
 
     @property
     def _ev(self):

@@ -32,8 +32,19 @@ from certify.model.features import THETA
 from certify.model.system import Model
 from certify.numeric import codecache
 
-__all__ = ["Evaluator", "StackedEvaluator", "compile_lazily", "compile_quantities", "evaluator",
-           "integrand_function", "lambdify_numpy", "quantities", "scalar_function", "structure"]
+__all__ = [
+    "Evaluator",
+    "StackedEvaluator",
+    "compile_lazily",
+    "compile_quantities",
+    "elementwise_function",
+    "evaluator",
+    "integrand_function",
+    "lambdify_numpy",
+    "quantities",
+    "scalar_function",
+    "structure",
+]
 
 
 #: quantity prefix -> attribute of the derived terms (LyapunovTerms, BarrierTerms, SlidingTerms)
@@ -299,8 +310,65 @@ def scalar_function(fn) -> Callable[..., list] | None:
     return fn.__certify_scalar__
 
 
-def _scalar_version(code: tuple[str, tuple[str, ...]]) -> Callable[..., list] | None:
-    """:func:`scalar_function` of the code ``(source, imports)``."""
+def elementwise_function(fn) -> Callable[..., list] | None:
+    """The code ``fn`` runs, on Python floats: ``fn``'s numbers on float64 *arrays*, element
+    by element (an integrand at one quadrature node, where the reference path evaluates
+    all nodes as one array).
+
+    On arrays numpy computes ``v**2`` as ``v*v`` and ``v**-1`` as ``1/v`` (its fast paths
+    for those exponents), where a float64 scalar and a Python float call ``pow``: the two
+    differ in the last bit for about one square in a thousand.  So here those powers are
+    written as the product and the quotient, other integer powers stay ``pow`` (as numpy's
+    array loop), and only ``+``, ``-``, ``*``, ``/``, ``sqrt`` and ``abs`` are allowed
+    (IEEE correctly rounded on both sides; numpy's SIMD loops for ``sin``, ``exp``, … need
+    not agree with ``math``'s): ``None`` otherwise.  Where numpy would divide by zero the
+    floats raise (``ArithmeticError``, ``ValueError``, ``TypeError``).
+    """
+    code = getattr(fn, "__certify_code__", None)
+    if code is None:
+        return None
+    if "__certify_elementwise__" not in fn.__dict__:
+        fn.__certify_elementwise__ = _scalar_version(code, elementwise=True)
+    return fn.__certify_elementwise__
+
+
+class _ArrayPowers(ast.NodeTransformer):
+    """``b**2`` → ``b*b`` and ``b**-1`` → ``1.0/b``: numpy's array fast paths (``b``
+    evaluated once: a name as it is, an expression through an assignment expression)."""
+
+    def __init__(self) -> None:
+        self.k = 0
+
+    def _once(self, b: ast.expr) -> tuple[ast.expr, ast.expr]:
+        if isinstance(b, ast.Name | ast.Constant):
+            return b, b
+        self.k += 1
+        name = f"_pw{self.k}"
+        return ast.NamedExpr(ast.Name(name, ast.Store()), b), ast.Name(name, ast.Load())
+
+    def visit_BinOp(self, node: ast.BinOp) -> ast.AST:
+        self.generic_visit(node)
+        if isinstance(node.op, ast.Pow):
+            e = node.right
+            if (isinstance(e, ast.UnaryOp) and isinstance(e.op, ast.USub)
+                    and isinstance(e.operand, ast.Constant)):
+                value = -e.operand.value
+            elif isinstance(e, ast.Constant):
+                value = e.value
+            else:
+                return node
+            if isinstance(value, int | float) and value == 2:
+                first, again = self._once(node.left)
+                return ast.copy_location(ast.BinOp(first, ast.Mult(), again), node)
+            if isinstance(value, int | float) and value == -1:
+                return ast.copy_location(ast.BinOp(ast.Constant(1.0), ast.Div(), node.left), node)
+        return node
+
+
+def _scalar_version(code: tuple[str, tuple[str, ...]],
+                    elementwise: bool = False) -> Callable[..., list] | None:
+    """:func:`scalar_function` (or, ``elementwise``, :func:`elementwise_function`) of the
+    code ``(source, imports)``."""
     source, _imports = code
     if source.count("**") != len(_INT_POWER.findall(source)):
         return None
@@ -314,14 +382,18 @@ def _scalar_version(code: tuple[str, tuple[str, ...]]) -> Callable[..., list] | 
         obj = base.get(name)
         if isinstance(obj, float):
             ns[name] = obj  # pi, e, inf, nan
+        elif elementwise and name not in ("sqrt", "abs"):
+            return None
         elif name in _SCALAR_TWINS:
-            ns[name] = _scalar_twin(name)
+            ns[name] = math.sqrt if elementwise else _scalar_twin(name)
         elif name == "abs":
             ns[name] = abs
         else:
             return None  # select, amax, ... or a name the code does not define
+    if elementwise:
+        tree = ast.fix_missing_locations(_ArrayPowers().visit(tree))
     local: dict = {}
-    exec(compile(source, "<certify-scalar-code>", "exec"), ns, local)
+    exec(compile(tree, "<certify-scalar-code>", "exec"), ns, local)
     return local[_FUNCNAME]
 
 

@@ -59,10 +59,16 @@ class IntegralSpec:
     b: float
     name: str = ""
     theta_free: bool = False
+    #: optional ``node_q(x, θ) → float``: ``q`` at one node from its ``n`` state values as
+    #: Python floats, *bit for bit* what ``q`` gives there on arrays (it may raise where
+    #: ``q`` would give inf or NaN); one history's integrals then skip numpy per stage
+    node_q: Callable[[list, float], float] | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.q):
             raise UsageError(f"IntegralSpec.q={self.q!r} must be callable q(xs, theta)")
+        if self.node_q is not None and not callable(self.node_q):
+            raise UsageError(f"IntegralSpec.node_q={self.node_q!r} must be callable or None")
         a, b = float(self.a), float(self.b)
         if not (math.isfinite(a) and math.isfinite(b) and a < b <= 0.0):
             raise UsageError(
@@ -92,12 +98,17 @@ class IntegralGroup:
     #: slice) alone, so that a large group is evaluated in cache-sized chunks (the
     #: temporaries of 10⁴ members × 150 nodes cost more than the arithmetic)
     q_rows: Callable[[FloatArray, FloatArray, slice], FloatArray] | None = None
+    #: optional ``node_q(x, θ) → list``: the members' integrands at one node, as
+    #: :attr:`IntegralSpec.node_q` (bit for bit what ``q`` gives there on arrays)
+    node_q: Callable[[list, float], list] | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.q):
             raise UsageError(f"IntegralGroup.q={self.q!r} must be callable q(xs, theta)")
-        if self.q_rows is not None and not callable(self.q_rows):
-            raise UsageError(f"IntegralGroup.q_rows={self.q_rows!r} must be callable or None")
+        for name in ("q_rows", "node_q"):
+            v = getattr(self, name)
+            if v is not None and not callable(v):
+                raise UsageError(f"IntegralGroup.{name}={v!r} must be callable or None")
         object.__setattr__(self, "a", float(self.a))
         object.__setattr__(self, "b", float(self.b))
         object.__setattr__(self, "index", tuple(int(i) for i in self.index))
