@@ -708,11 +708,14 @@ def simulate(
         whole = (len(gu_one) == 1 and np.array_equal(gu_one[0][0].ravel(), np.arange(n)))
 
     def rhs_one(t, x, xd, aux, u):
-        if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
+        xl = x.ravel().tolist()  # (a list compares as np.array_equal does: 0.0 == -0.0, NaN ≠ NaN)
+        if xd is last_dyn[1] and aux is last_dyn[2] and xl == last_dyn[0]:
             arr = last_dyn[3]
         else:
-            arr = flat(np.concatenate((x.ravel(), xd.ravel(), aux.ravel())))
-            last_dyn[:] = [x.copy(), xd, aux, arr]
+            src1 = xl + xd.ravel().tolist() + aux.ravel().tolist()  # _source's rows
+            got = flat.floats(src1)
+            arr = flat(np.array(src1)) if got is None else np.array(got, dtype=float)
+            last_dyn[:] = [xl, xd, aux, arr]
         f = arr[f_at][None, :]
         if whole:  # every state driven, in order: ẋ = f + g u in one piece
             xc, g_at, uc = gu_one[0]
@@ -727,7 +730,8 @@ def simulate(
             return rhs_one(t, x, xd, aux, u)
         # At a sample node the engine asks for ẋ from both sides with the same features
         # and only u differs (the held input, then the new one): f and g are reused.
-        if xd is last_dyn[1] and aux is last_dyn[2] and np.array_equal(x, last_dyn[0]):
+        if (xd is last_dyn[1] and aux is last_dyn[2] and isinstance(last_dyn[0], np.ndarray)
+                and np.array_equal(x, last_dyn[0])):
             vals = last_dyn[3]
         else:
             vals = dyn_call(_source(x, xd, aux))

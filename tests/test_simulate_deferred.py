@@ -334,3 +334,16 @@ def test_robots_sontag_for_one_history_is_bit_for_bit(robots, monkeypatch):
     fast = simulate_module.simulate(robots, **kw).trajectory
     monkeypatch.setattr(SontagModelController, "one", lambda self, F1, u_prev=None: None)
     _same(fast, simulate_module.simulate(robots, **kw).trajectory)
+
+
+def test_rk4_dense_output_on_floats_equals_the_arrays():
+    from certify.numeric.dde._tableaux import rk4_dense
+
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        t0, h = float(rng.uniform(0, 50)), float(10.0 ** rng.uniform(-4, -0.5))
+        z0 = rng.standard_normal((1, 7)) * 10.0 ** rng.integers(-3, 3)
+        ks = [rng.standard_normal((1, 7)) * 10.0 ** rng.integers(-3, 3) for _ in range(4)]
+        dense = rk4_dense(t0, h, z0, ks)
+        s = t0 + h * rng.random(5)
+        assert np.array_equal(np.array(dense.floats(s.tolist())), dense(s)[:, 0, :])

@@ -178,9 +178,7 @@ def single_stacked(model: Model, stacked: StackedEvaluator,
             out = fn(*(src1 if ident and len(src1) == len(pick) else [src1[i] for i in pick]))
         except (ArithmeticError, ValueError, TypeError):
             return None
-        if len(out) != total:
-            return None
-        return [float(v) for v in out]  # a constant output may be a Python int
+        return out if len(out) == total else None  # (a constant output may be a Python int)
 
     flat.columns = dict(sel)  # type: ignore[attr-defined]
     flat.floats = floats  # type: ignore[attr-defined]

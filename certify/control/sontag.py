@@ -212,6 +212,7 @@ class SontagController:
         vals = self._st_call.flat.floats(F1)
         if vals is None:
             return None
+        vals = [float(v) for v in vals]  # a constant output may be a Python int
         u = [0.0] * self.m
         try:
             for pa, pb, pv, uc in self._one_plan:

@@ -441,24 +441,33 @@ class SafetyFilter:
                     if duals:
                         LAM[i] = direct.lam
                     ok[i] = True
-            U[~ok] = 0.0
+            all_ok = bool(ok.all())
+            if not all_ok:
+                U[~ok] = 0.0
             self._clip(U)
             # Stacked matmul: the same rounding as A[i].dot(U[i]) in solve() (einsum is not).
             r = (A @ U[:, :, None])[:, :, 0] - b
             rmax = r.max(axis=1)
             good = ok & (rmax <= self._tol)
-            viol[good] = np.maximum(rmax[good], 0.0)
-            if duals:
-                LAM *= 2.0
-                lam[good] = LAM[good, nb:]
-                nu[good] = LAM[good, :nb] if nb else 0.0
-            # Rows within the scaled tolerance of _feasible are re-judged one by one.
-            for i in np.flatnonzero(ok & ~good).tolist():
-                feasible, v = self._feasible(A[i], b[i], U[i])
-                if feasible:
-                    good[i], viol[i], lam[i] = True, v, LAM[i, nb:]
-                    nu[i] = LAM[i, :nb] if nb else 0.0
-            todo = np.flatnonzero(~good).tolist()
+            if all_ok and good.all():  # (the common case: no row to re-judge or fall back)
+                viol = np.maximum(rmax, 0.0)
+                if duals:
+                    LAM *= 2.0
+                    lam[:] = LAM[:, nb:]
+                    nu[:] = LAM[:, :nb] if nb else 0.0
+            else:
+                viol[good] = np.maximum(rmax[good], 0.0)
+                if duals:
+                    LAM *= 2.0
+                    lam[good] = LAM[good, nb:]
+                    nu[good] = LAM[good, :nb] if nb else 0.0
+                # Rows within the scaled tolerance of _feasible are re-judged one by one.
+                for i in np.flatnonzero(ok & ~good).tolist():
+                    feasible, v = self._feasible(A[i], b[i], U[i])
+                    if feasible:
+                        good[i], viol[i], lam[i] = True, v, LAM[i, nb:]
+                        nu[i] = LAM[i, :nb] if nb else 0.0
+                todo = np.flatnonzero(~good).tolist()
         else:
             todo = list(range(n))
         for i in todo:

@@ -214,14 +214,21 @@ class LeanWindows:
         m_h = len(js)
         w4 = np.array(hw).reshape(4, m_h, 1, 1)
         xs = hermite_apply(sol.Z, sol.FR, sol.FL, np.array(js, dtype=np.intp), tuple(w4))
-        if extra and not herm_extra:
-            xs = np.concatenate([xs, sol.extrap(np.array(nodes[m_h:]))])
+        n = sol.n
+        stepped = extra and not herm_extra  # the step's own continuous extension
         prod = None
         if win.floats is not None:
-            prod = self._q_floats(win.floats, xs[:, 0, :sol.n].tolist(), nodes, weights)
+            xl = xs[:, 0, :n].tolist()
+            if stepped:
+                on_floats = getattr(sol.dense, "floats", None)  # the same operations as extrap's
+                xl += ([row[:n] for row in on_floats(nodes[m_h:])] if on_floats is not None
+                       else sol.extrap(np.array(nodes[m_h:]))[:, 0, :n].tolist())
+            prod = self._q_floats(win.floats, xl, nodes, weights)
+        if prod is None and stepped:
+            xs = np.concatenate([xs, sol.extrap(np.array(nodes[m_h:]))])
         if prod is None:
             node_arr = np.array(nodes)
-            prod = self._q(win.evals, size, xs[:, :, :sol.n].transpose(1, 2, 0), node_arr) \
+            prod = self._q(win.evals, size, xs[:, :, :n].transpose(1, 2, 0), node_arr) \
                 * np.array(weights)
         if m_k:
             kept[:, g * done:g * k_end] = prod[:, :m_k]

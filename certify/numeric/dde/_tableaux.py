@@ -57,6 +57,23 @@ def rk4_dense(
         b4 = -0.5 * th**2 + (2 / 3) * th**3
         return z0[None] + h * (b1 * ks[0][None] + b23 * (ks[1] + ks[2])[None] + b4 * ks[3][None])
 
+    def floats(s: list[float]) -> list[list[float]]:
+        """``dense(s)[:, 0, :]`` on Python floats, operation for operation (an array's
+        ``th**2`` is ``th*th``, its ``th**3`` is ``pow``): batch member 0's values."""
+        z, k0, k4 = z0[0].tolist(), ks[0][0].tolist(), ks[3][0].tolist()
+        k23 = (ks[1][0] + ks[2][0]).tolist()
+        rows = []
+        for si in s:
+            th = (si - t0) / h
+            th2, th3 = th * th, th**3
+            b1 = th - 1.5 * th2 + (2 / 3) * th3
+            b23 = th2 - (2 / 3) * th3
+            b4 = -0.5 * th2 + (2 / 3) * th3
+            rows.append([zc + h * (b1 * c0 + b23 * c23 + b4 * c4)
+                         for zc, c0, c23, c4 in zip(z, k0, k23, k4)])
+        return rows
+
+    dense.floats = floats  # type: ignore[attr-defined]
     return dense
 
 
