@@ -1,0 +1,303 @@
+"""The simulator's one-history fast paths against the paths they replace (a review).
+
+Failing tests are findings: a fast path that gives another number or another status
+than the general path, or a formula that no longer gives the paper's eq. (6).  Passing
+tests pin edge cases the fast paths were checked on (bit for bit, ``np.array_equal``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import certify.simulate as simulate_module
+from certify.control.controllers import (
+    NONFINITE,
+    OK,
+    ControlOutput,
+    SontagModelController,
+    make_controller,
+)
+from certify.control.sontag import sontag_input, sontag_row
+from certify.model.loader import loads_model
+from certify.numeric.compile import elementwise_function, lambdify_numpy
+from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, integrate
+from certify.numeric.dde._quadrature import Quadrature
+
+ROOT = Path(__file__).resolve().parents[1]
+sp = lambdify_numpy.__globals__["sp"]
+
+
+def _same(a, b) -> None:
+    """Two trajectories, every array and the statuses, bit for bit."""
+    assert a.status == b.status
+    for name in ("t", "x", "dxdt", "u", "control_status", "aux", "stop_time"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.monitors.keys() == b.monitors.keys()
+    for k in a.monitors:
+        assert np.array_equal(a.monitors[k], b.monitors[k], equal_nan=True), k
+
+
+def _reference(problem: DDEProblem, t_final, settings, monkeypatch):
+    """The same problem through the general paths (no lean windows, no batches, no deferral)."""
+    plain = dataclasses.replace(problem, deferred_monitor=False, integral_batches=())
+    with monkeypatch.context() as m:
+        m.setattr(Quadrature, "LEAN", False)
+        return integrate(plain, t_final, settings)
+
+
+def _both(monkeypatch, seen: list):
+    """``simulate``'s integrate, run on both paths (the fast result is returned)."""
+
+    def both(problem, t_final, settings=None):
+        fast = integrate(problem, t_final, settings)
+        seen.append((fast, _reference(problem, t_final, settings, monkeypatch)))
+        return fast
+
+    monkeypatch.setattr(simulate_module, "integrate", both)
+
+
+# ------------------------------------------------------------ 1. elementwise_function
+# (28 + √129)² is a constant sympy leaves unevaluated.  On arrays numpy evaluates such an
+# argument-free subexpression on *scalars* (np.float64 ** 2 calls pow()), not with the
+# array fast path v*v; the rewrite makes it c*c, which differs from pow(c, 2) in the
+# last bit (c = 28 + √129: pow gives ...0055**2 = 1549.0377347296307, c*c ...305).
+CONST = (28 + sp.sqrt(129)) ** 2
+
+
+def test_elementwise_constant_square_is_what_numpy_arrays_give():
+    x = sp.Symbol("x")
+    fn = lambdify_numpy([x], [x * CONST, x / (1 + x ** 2 * CONST)])
+    twin = elementwise_function(fn)
+    assert twin is not None
+    v = np.array([1.0, 0.5, 3.0, -7.25])
+    want = [np.asarray(r, dtype=float) for r in fn(v)]
+    got = [np.array([twin(float(w))[r] for w in v]) for r in range(2)]
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+SCALAR_DELAY = open(ROOT / "models" / "scalar_delay.toml", encoding="utf-8").read()
+
+
+def _scalar_delay(integrand: str) -> str:
+    """scalar_delay with input (k = 1), ρ(V) = V/2 (so 𝔞 reads the integral) and ``integrand``."""
+    text = SCALAR_DELAY.replace('V2 = "c*integral(x**2, -tau, 0)"',
+                                  f'V2 = "c*integral({integrand}, -tau, 0)"')
+    return text.replace("r = 0.0", "r = 0.5").replace("k = 0.0", "k = 1.0")
+
+
+def test_lean_integrals_of_a_constant_square_match_the_general_path(monkeypatch):
+    # the same through the simulator: the one-history integrals on floats (node_q) differ
+    # from the general quadrature on numpy arrays in the recorded integral features
+    model = loads_model(_scalar_delay("x**2/(1 + (28 + sqrt(129))**2*x**2)"))
+    kw = dict(controller="sontag", t_final=3.0, step=0.05, sample_period=0)
+    seen: list = []
+    _both(monkeypatch, seen)
+    with monkeypatch.context() as m:  # without the float integrands: the same bits
+        m.setattr(simulate_module, "_node_q", lambda fn, cols: None)
+        simulate_module.simulate(model, **kw)
+    _same(*seen.pop())
+    simulate_module.simulate(model, **kw)
+    _same(*seen.pop())
+
+
+# ------------------------------------------------------------ 3. Controller.one
+class _Halved(SontagModelController):
+    """A user's controller: eq. (6) at half gain (its own ``__call__``)."""
+
+    def __call__(self, F, u_prev=None):
+        out = super().__call__(F, u_prev)
+        return ControlOutput(0.5 * out.u, out.status)
+
+
+def test_a_subclass_call_is_what_one_gives():
+    robots = ROOT / "models" / "robots.toml"
+    from certify.model.loader import load_model
+
+    ctrl = _Halved(load_model(robots))
+    F = np.random.default_rng(3).uniform(-2, 2, len(ctrl.features))
+    one = ctrl.one(F.tolist())
+    batch = ctrl(F[:, None])
+    assert one is None or (np.array_equal(one[0], batch.u) and one[1] == int(batch.status[0]))
+
+
+def test_simulate_runs_a_subclass_call():
+    from certify.model.loader import load_model
+
+    model = load_model(ROOT / "models" / "robots.toml")
+    kw = dict(t_final=0.5, step=0.05, sample_period=0, stop_on_unsafe=False)
+    run = simulate_module.simulate(model, controller=_Halved(model), **kw).trajectory
+    plain = simulate_module.simulate(model, controller="sontag", **kw).trajectory
+    # the recorded input is the subclass's: half of eq. (6) at the first node
+    assert np.array_equal(run.u[0, 0], 0.5 * plain.u[0, 0])
+
+
+# ------------------------------------------------------------ 4. (6) of non-finite terms
+# V1 = sqrt(x² + x⁴) ~ |x| at 0: 𝔟 = ∂V1/∂x = (x + 2x³)/sqrt(x² + x⁴) is 0/0 = NaN at x = 0,
+# where V = 0.  Eq. (6) gives u = 0 there ("otherwise": φ = 0) whatever 𝔞, 𝔟 are.
+CUSP = """
+format = "certify/1"
+[model]
+name = "cusp"
+delay_bound = 1.0
+[[subsystem]]
+name = "s1"
+states = ["x"]
+inputs = ["u"]
+f = ["-x"]
+g = [["1"]]
+region = [[-2.0, 2.0]]
+initial = ["0"]
+[[lyapunov]]
+subsystem = "s1"
+V1 = "sqrt(x**2 + x**4)"
+[[barrier]]
+name = "wall"
+subsystem = "s1"
+h = "0.5 - x"
+B1 = "1/(0.5 - x)"
+eta = "s"
+"""
+
+
+def test_eq6_at_the_origin_is_zero_whatever_the_terms():
+    with np.errstate(all="ignore"):
+        u = sontag_input(np.array([np.nan, 1.0]), np.array([[np.nan], [np.nan]]),
+                         at_origin=np.array([True, True]))
+    assert np.array_equal(u, np.zeros((2, 1)))
+    assert sontag_row(np.nan, [np.nan], True) == [0.0]
+
+
+def test_sontag_at_the_origin_of_a_cusp_is_zero_and_ok():
+    ctrl = make_controller(loads_model(CUSP), "sontag")
+    with np.errstate(all="ignore"):
+        out = ctrl(np.zeros((1, 1)), np.array([[100.0]]))
+    assert out.status.tolist() == [OK] and out.u.tolist() == [[0.0]]
+
+
+def test_qp_filter_still_enforces_the_barrier_when_the_nominal_is_undefined():
+    # at x = 0: LgB1 = 4, qp_b = 0.5, so the filter must apply u ≤ 1/8; the held input
+    # 100 (from the previous call) is applied unfiltered instead (status non-finite)
+    ctrl = make_controller(loads_model(CUSP), "qp")
+    F = np.zeros((1, 1))
+    with np.errstate(all="ignore"):
+        out = ctrl(F, np.array([[100.0]]))
+        vals = ctrl._ev(F)
+    lhs = float(vals["LgB1[wall]"][0, 0] * out.u[0, 0])
+    assert lhs <= float(vals["qp_b[wall]"][0]) + 1e-9, (out, vals)
+
+
+def test_held_nonfinite_status_is_recorded_either_path():
+    # where 𝔞, 𝔟 are NaN the one-history call hands over to the batch call: same u, status
+    ctrl = make_controller(loads_model(CUSP), "sontag")
+    assert ctrl.one([0.0], np.array([[0.25]])) is None
+    with np.errstate(all="ignore"):
+        out = ctrl(np.zeros((1, 1)), np.array([[0.25]]))
+    assert out.status.tolist() in ([NONFINITE], [OK])
+
+
+# ------------------------------------------------------------ 2. LeanWindows (pins)
+WINDOWS = """
+format = "certify/1"
+[model]
+name = "windows"
+delay_bound = 1.0
+[parameters]
+r = 0.5
+[[subsystem]]
+name = "s1"
+states = ["x", "y"]
+inputs = ["u"]
+f = ["-x + 0.5*delay(y, 0.6)", "-y + 0.3*x"]
+g = [["1"], ["0.2"]]
+region = [[-2.0, 2.0], [-2.0, 2.0]]
+initial = ["1 + 0.2*theta", "-0.5"]
+[[lyapunov]]
+subsystem = "s1"
+V1 = "x**2 + y**2"
+V2 = "{V2}"
+rho = "r*s"
+""".replace("{V2}", " + ".join((
+    "integral(x**2 + y**2, -1, 0)", "0.5*integral((x - y)**2, -0.6, -0.2)",
+    "0.3*integral(x*y/(1 + x**2), -0.35, -0.05)", "0.1*integral(abs(x)*sqrt(1 + y**2), -0.35, -0.05)")))
+
+
+@pytest.mark.parametrize("kw", [
+    dict(step=0.05, sample_period=0, method="rk4"),
+    dict(step=0.03, sample_period=0.09, method="rk4"),
+    dict(step=0.05, sample_period=0, method="adaptive"),
+    dict(step=0.005, sample_period=0, method="adaptive"),
+    dict(step=0.02, sample_period=0.1, method="adaptive"),
+], ids=["rk4", "rk4 zero-order hold", "adaptive", "adaptive, Solution.alloc grows", "adaptive, hold"])
+def test_lean_windows_on_several_windows_match_the_general_path(kw, monkeypatch):
+    # windows [t−1, t], [t−0.6, t−0.2] and [t−0.35, t−0.05] (b < 0: partial last pieces),
+    # one batch of two integrands, the controller reading all of them at every stage
+    model = loads_model(WINDOWS)
+    lean = Quadrature.lean_integrals
+    used: list = []
+
+    def counted(self, t, z):
+        out = lean(self, t, z)
+        used.append(out is not None)
+        return out
+
+    monkeypatch.setattr(Quadrature, "lean_integrals", counted)
+    seen: list = []
+    _both(monkeypatch, seen)
+    run = simulate_module.simulate(model, controller="sontag", t_final=6.0, **kw)
+    assert sum(used) > len(used) // 2
+    fast, ref = seen[0]
+    _same(fast, ref)
+    if kw["step"] == 0.005:
+        assert run.trajectory.n_steps > 1024  # past the adaptive run's first capacity
+    if kw == dict(step=0.05, sample_period=0, method="adaptive"):
+        assert run.trajectory.n_rejected > 0  # rejected steps' stages asked for windows too
+
+
+def _jump_problem(node_q, *, jump: bool, batch: int = 1) -> DDEProblem:
+    """ẋ = −x(t−0.4) − 0.3 u, u = x + I: θ-free integrals over [−0.7, 0] and [−0.3, −0.1]
+    (history with a jump at −0.25), their float versions ``node_q``."""
+    specs = (IntegralSpec(lambda xs, th: xs[:, 1, :] ** 2, -0.7, 0.0, theta_free=True,
+                          node_q=node_q[0]),
+             IntegralSpec(lambda xs, th: xs[:, 0, :] / xs[:, 1, :], -0.3, -0.1, theta_free=True,
+                          node_q=node_q[1]))
+    x0 = np.linspace(0.5, 1.5, 2 * batch).reshape(batch, 2)
+
+    def history(th):
+        h = x0[:, :, None] * np.cos(th)[None, None, :]
+        return np.where(th[None, None, :] < -0.25, 0.5 * h, h) if jump else h
+
+    return DDEProblem(
+        n=2, history=history, delays=(0.4,), integrals=specs, m=2,
+        history_jumps=(-0.25,) if jump else (),
+        rhs=lambda t, x, xd, aux, u: -xd[0] - 0.3 * u,
+        control=lambda t, x, xd, aux: (x + aux, 0),
+        monitor=lambda t, x, xd, aux, u: {("I0", "I1"): aux.copy()},
+        integrals_in_control=True, deferred_monitor=True)
+
+
+def _raising_ratio(x, th):
+    """x0/x1 on floats, raising (as a float version may, where numpy gives inf) now and then."""
+    if 0.4 < x[0] < 0.41:
+        raise ZeroDivisionError
+    return x[0] / x[1]
+
+
+@pytest.mark.parametrize("jump", [False, True])
+@pytest.mark.parametrize("method", ["rk4", "adaptive"])
+def test_lean_floats_with_jumps_and_fallbacks_match_the_general_path(jump, method, monkeypatch):
+    settings = SolverSettings(h=0.05, method=method)
+    exact = (lambda x, th: x[1] * x[1], _raising_ratio)
+    fast = integrate(_jump_problem(exact, jump=jump), 3.0, settings)
+    _same(fast, _reference(_jump_problem(exact, jump=jump), 3.0, settings, monkeypatch))
+
+
+def test_batch_of_two_is_not_lean_and_matches(monkeypatch):
+    settings = SolverSettings(h=0.05)
+    wrong = (lambda x, th: 2.0 * x[1] * x[1], lambda x, th: 0.0)  # would show if used
+    fast = integrate(_jump_problem(wrong, jump=True, batch=2), 2.0, settings)
+    _same(fast, _reference(_jump_problem((None, None), jump=True, batch=2), 2.0, settings,
+                           monkeypatch))
