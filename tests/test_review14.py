@@ -178,11 +178,13 @@ def test_sontag_at_the_origin_of_a_cusp_is_zero_and_ok():
     assert out.status.tolist() == [OK] and out.u.tolist() == [[0.0]]
 
 
-def test_qp_filter_still_enforces_the_barrier_when_the_nominal_is_undefined():
+@pytest.mark.parametrize("x", [0.0, 0.2])
+def test_qp_filter_still_enforces_the_barrier_when_the_nominal_is_undefined(x):
     # at x = 0: LgB1 = 4, qp_b = 0.5, so the filter must apply u ≤ 1/8; the held input
-    # 100 (from the previous call) is applied unfiltered instead (status non-finite)
-    ctrl = make_controller(loads_model(CUSP), "qp")
-    F = np.zeros((1, 1))
+    # 100 (from the previous call) is applied unfiltered instead (status non-finite).
+    # Off the origin (x = 0.2) the same: the barrier rows are finite, only (6) is not.
+    ctrl = make_controller(loads_model(CUSP if x == 0 else OFF_CUSP), "qp")
+    F = np.full((1, 1), x)
     with np.errstate(all="ignore"):
         out = ctrl(F, np.array([[100.0]]))
         vals = ctrl._ev(F)
@@ -190,13 +192,19 @@ def test_qp_filter_still_enforces_the_barrier_when_the_nominal_is_undefined():
     assert lhs <= float(vals["qp_b[wall]"][0]) + 1e-9, (out, vals)
 
 
-def test_held_nonfinite_status_is_recorded_either_path():
-    # where 𝔞, 𝔟 are NaN the one-history call hands over to the batch call: same u, status
-    ctrl = make_controller(loads_model(CUSP), "sontag")
-    assert ctrl.one([0.0], np.array([[0.25]])) is None
+# the same cusp away from the origin: 𝔟 is NaN at x = 0.2, where V = 0.04 > 0
+OFF_CUSP = CUSP.replace('V1 = "sqrt(x**2 + x**4)"', 'V1 = "x**2 + sqrt((x - 0.2)**2 + (x - 0.2)**4)"')
+
+
+def test_off_the_origin_undefined_terms_hold_the_input_on_both_paths():
+    # the intended change: one() hands over, the batch call holds the input and says so
+    ctrl = make_controller(loads_model(OFF_CUSP), "sontag")
+    assert ctrl.one([0.2], np.array([[0.25]])) is None
     with np.errstate(all="ignore"):
-        out = ctrl(np.zeros((1, 1)), np.array([[0.25]]))
-    assert out.status.tolist() in ([NONFINITE], [OK])
+        out = ctrl(np.full((1, 1), 0.2), np.array([[0.25]]))
+    assert out.status.tolist() == [NONFINITE] and out.u.tolist() == [[0.25]]
+    ok = ctrl.one([0.3], np.array([[0.25]]))
+    assert ok is not None and ok[1] == OK and np.array_equal(ok[0], ctrl(np.full((1, 1), 0.3)).u)
 
 
 # ------------------------------------------------------------ 2. LeanWindows (pins)
@@ -301,3 +309,94 @@ def test_batch_of_two_is_not_lean_and_matches(monkeypatch):
     fast = integrate(_jump_problem(wrong, jump=True, batch=2), 2.0, settings)
     _same(fast, _reference(_jump_problem((None, None), jump=True, batch=2), 2.0, settings,
                            monkeypatch))
+
+
+# ------------------------------------------------------------ 3. Controller.one (pins)
+MIXED = """
+format = "certify/1"
+[model]
+name = "mixed"
+delay_bound = 0.5
+[[subsystem]]
+name = "s1"
+states = ["x1", "x2"]
+inputs = ["u1", "u2"]
+f = ["-x1 + delay(x2, 0.5)", "x1*x2 - x2"]
+g = [["1", "0"], ["0.5", "x1"]]
+input_bounds = [[-0.04, 0.03], [-0.1, 0.1]]
+region = [[-2.0, 2.0], [-2.0, 2.0]]
+initial = ["0.9", "-0.7"]
+[[subsystem]]
+name = "s2"
+states = ["y"]
+inputs = ["v"]
+f = ["-y + x1"]
+g = [["1"]]
+input_bounds = [[-0.1, 0.1]]
+region = [[-2.0, 2.0]]
+initial = ["0.3"]
+[[subsystem]]
+name = "s3"
+states = ["z"]
+f = ["-z + 0.1*y"]
+region = [[-2.0, 2.0]]
+initial = ["0.2"]
+[[lyapunov]]
+subsystem = "s1"
+V1 = "x1**2 + x2**2/(1 + x1**2)"
+V2 = "integral(x2**2, -0.5, 0)"
+rho = "0.1*s"
+[[lyapunov]]
+subsystem = "s3"
+V1 = "z**2"
+"""
+
+
+def test_sontag_one_equals_the_batch_call_with_bounds_and_undriven_subsystems():
+    ctrl = make_controller(loads_model(MIXED), "sontag")
+    assert ctrl.bounded and ctrl.m == 3
+    rng = np.random.default_rng(7)
+    prev = np.array([[0.01, -0.02, 0.03]])
+    special = [0.0, -0.0, 1e-300, 1e300, np.inf, -np.inf, np.nan]
+    n_one = n_sat = 0
+    for k in range(600):
+        F = rng.uniform(-2, 2, len(ctrl.features)) * 10.0 ** rng.integers(-4, 3)
+        if k % 5 == 0:
+            F[rng.integers(len(F))] = special[k // 5 % len(special)]
+        one = ctrl.one(F.tolist(), prev)
+        with np.errstate(all="ignore"):
+            batch = ctrl(F[:, None], prev)
+        if one is None:
+            continue
+        n_one += 1
+        n_sat += one[1] != OK
+        assert np.array_equal(one[0], batch.u) and one[1] == int(batch.status[0]), F
+    assert n_one > 400 and n_sat > 50
+
+
+def test_sontag_run_with_bounds_is_bit_for_bit_without_one(monkeypatch):
+    model = loads_model(MIXED)
+    kw = dict(controller="sontag", t_final=3.0, step=0.05, sample_period=0)
+    fast = simulate_module.simulate(model, **kw).trajectory
+    monkeypatch.setattr(SontagModelController, "one", lambda self, F1, u_prev=None: None)
+    slow = simulate_module.simulate(model, **kw).trajectory
+    _same(fast, slow)
+    assert (fast.control_status == 4).any()  # saturated somewhere
+
+
+@pytest.mark.parametrize("name", ["none", "qp", "sliding"])
+def test_other_controllers_hand_one_history_to_their_call(name):
+    model = load_model_robots()
+    ctrl = make_controller(model, name)
+    F = np.random.default_rng(0).uniform(-2, 2, len(ctrl.features))
+    one = ctrl.one(F.tolist())
+    if name == "none":
+        assert one is not None and np.array_equal(one[0], ctrl(F[:, None]).u) and one[1] == OK
+    else:
+        assert one is None
+
+
+def load_model_robots():
+    from certify.model.loader import load_model
+
+    return load_model(ROOT / "models" / "robots.toml")
