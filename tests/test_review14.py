@@ -22,13 +22,18 @@ from certify.control.controllers import (
     make_controller,
 )
 from certify.control.sontag import sontag_input, sontag_row
-from certify.model.loader import loads_model
+from certify.model.loader import load_model, loads_model
 from certify.numeric.compile import elementwise_function, lambdify_numpy
 from certify.numeric.dde import DDEProblem, IntegralSpec, SolverSettings, integrate
 from certify.numeric.dde._quadrature import Quadrature
 
 ROOT = Path(__file__).resolve().parents[1]
 sp = lambdify_numpy.__globals__["sp"]
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return load_model(ROOT / "models" / "robots.toml")
 
 
 def _same(a, b) -> None:
@@ -61,10 +66,12 @@ def _both(monkeypatch, seen: list):
 
 
 # ------------------------------------------------------------ 1. elementwise_function
-# (28 + √129)² is a constant sympy leaves unevaluated.  On arrays numpy evaluates such an
-# argument-free subexpression on *scalars* (np.float64 ** 2 calls pow()), not with the
-# array fast path v*v; the rewrite makes it c*c, which differs from pow(c, 2) in the
-# last bit (c = 28 + √129: pow gives ...0055**2 = 1549.0377347296307, c*c ...305).
+# FINDING: (28 + √129)² is a constant sympy leaves unevaluated.  On arrays numpy evaluates
+# such an argument-free subexpression on *scalars* (np.float64 ** 2 calls pow()), not with
+# the array fast path v*v; the rewrite makes it c*c, which differs from pow(c, 2) in the
+# last bit (c = 39.35781669160055: c**2 = 1549.0377347296308, c*c = 1549.0377347296305).
+# Fix: _ArrayPowers rewrites a power only where its base reads an argument (directly or
+# through an earlier cse assignment that does); an argument-free base keeps ``**``.
 CONST = (28 + sp.sqrt(129)) ** 2
 
 
@@ -105,6 +112,9 @@ def test_lean_integrals_of_a_constant_square_match_the_general_path(monkeypatch)
 
 
 # ------------------------------------------------------------ 3. Controller.one
+# FINDING: SontagModelController.one ignores a subclass's __call__ (the simulator then runs
+# eq. (6), not the user's controller).  Fix: in SontagModelController.one, first
+# ``if type(self).__call__ is not SontagModelController.__call__: return None``.
 class _Halved(SontagModelController):
     """A user's controller: eq. (6) at half gain (its own ``__call__``)."""
 
@@ -113,21 +123,16 @@ class _Halved(SontagModelController):
         return ControlOutput(0.5 * out.u, out.status)
 
 
-def test_a_subclass_call_is_what_one_gives():
-    robots = ROOT / "models" / "robots.toml"
-    from certify.model.loader import load_model
-
-    ctrl = _Halved(load_model(robots))
+def test_a_subclass_call_is_what_one_gives(robots):
+    ctrl = _Halved(robots)
     F = np.random.default_rng(3).uniform(-2, 2, len(ctrl.features))
     one = ctrl.one(F.tolist())
     batch = ctrl(F[:, None])
     assert one is None or (np.array_equal(one[0], batch.u) and one[1] == int(batch.status[0]))
 
 
-def test_simulate_runs_a_subclass_call():
-    from certify.model.loader import load_model
-
-    model = load_model(ROOT / "models" / "robots.toml")
+def test_simulate_runs_a_subclass_call(robots):
+    model = robots
     kw = dict(t_final=0.5, step=0.05, sample_period=0, stop_on_unsafe=False)
     run = simulate_module.simulate(model, controller=_Halved(model), **kw).trajectory
     plain = simulate_module.simulate(model, controller="sontag", **kw).trajectory
@@ -138,6 +143,14 @@ def test_simulate_runs_a_subclass_call():
 # ------------------------------------------------------------ 4. (6) of non-finite terms
 # V1 = sqrt(x² + x⁴) ~ |x| at 0: 𝔟 = ∂V1/∂x = (x + 2x³)/sqrt(x² + x⁴) is 0/0 = NaN at x = 0,
 # where V = 0.  Eq. (6) gives u = 0 there ("otherwise": φ = 0) whatever 𝔞, 𝔟 are.
+# FINDING: sontag_input/sontag_row now give NaN there, so the run holds the previous input
+# with status non-finite (before: u = 0, ok).  Fix: in sontag_input, after
+# ``u[undefined] = np.nan`` also ``u[undefined & at_origin] = 0.0`` (at_origin given); in
+# sontag_row ``return [0.0 if at_origin else math.nan] * m``.
+# FINDING: QPModelController._solve_group holds the previous input *unfiltered* where only
+# the nominal (6) is NaN and the barrier rows are finite (before: nominal 0 or a number,
+# then filtered).  Fix: rows with finite A, b are solved with the held input as nominal
+# (``u_nom = np.where(nom_ok[:, None], u_nom, held)``), status non-finite for ~nom_ok.
 CUSP = """
 format = "certify/1"
 [model]
@@ -190,6 +203,14 @@ def test_qp_filter_still_enforces_the_barrier_when_the_nominal_is_undefined(x):
         vals = ctrl._ev(F)
     lhs = float(vals["LgB1[wall]"][0, 0] * out.u[0, 0])
     assert lhs <= float(vals["qp_b[wall]"][0]) + 1e-9, (out, vals)
+
+
+@pytest.mark.parametrize("controller", ["sontag", "qp"])
+def test_a_run_resting_at_the_equilibrium_of_a_cusp_is_ok(controller):
+    # ξ = 0 = x*: (6) is u = 0 at every step; recorded now as "non-finite" at every step
+    run = simulate_module.simulate(loads_model(CUSP), controller=controller, t_final=1.0,
+                                   step=0.05, sample_period=0)
+    assert run.summary()["controller_status"] == {"ok": 21}
 
 
 # the same cusp away from the origin: 𝔟 is NaN at x = 0.2, where V = 0.04 > 0
@@ -385,18 +406,11 @@ def test_sontag_run_with_bounds_is_bit_for_bit_without_one(monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["none", "qp", "sliding"])
-def test_other_controllers_hand_one_history_to_their_call(name):
-    model = load_model_robots()
-    ctrl = make_controller(model, name)
+def test_other_controllers_hand_one_history_to_their_call(name, robots):
+    ctrl = make_controller(robots, name)
     F = np.random.default_rng(0).uniform(-2, 2, len(ctrl.features))
     one = ctrl.one(F.tolist())
     if name == "none":
         assert one is not None and np.array_equal(one[0], ctrl(F[:, None]).u) and one[1] == OK
     else:
         assert one is None
-
-
-def load_model_robots():
-    from certify.model.loader import load_model
-
-    return load_model(ROOT / "models" / "robots.toml")
