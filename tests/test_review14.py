@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_simulate_deferred import _problem, _reference, _same
 
 import certify.simulate as simulate_module
 from certify.control.controllers import (
@@ -34,24 +35,6 @@ sp = lambdify_numpy.__globals__["sp"]
 @pytest.fixture(scope="module")
 def robots():
     return load_model(ROOT / "models" / "robots.toml")
-
-
-def _same(a, b) -> None:
-    """Two trajectories, every array and the statuses, bit for bit."""
-    assert a.status == b.status
-    for name in ("t", "x", "dxdt", "u", "control_status", "aux", "stop_time"):
-        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
-    assert a.monitors.keys() == b.monitors.keys()
-    for k in a.monitors:
-        assert np.array_equal(a.monitors[k], b.monitors[k], equal_nan=True), k
-
-
-def _reference(problem: DDEProblem, t_final, settings, monkeypatch):
-    """The same problem through the general paths (no lean windows, no batches, no deferral)."""
-    plain = dataclasses.replace(problem, deferred_monitor=False, integral_batches=())
-    with monkeypatch.context() as m:
-        m.setattr(Quadrature, "LEAN", False)
-        return integrate(plain, t_final, settings)
 
 
 def _both(monkeypatch, seen: list):
@@ -287,25 +270,15 @@ def test_lean_windows_on_several_windows_match_the_general_path(kw, monkeypatch)
 
 
 def _jump_problem(node_q, *, jump: bool, batch: int = 1) -> DDEProblem:
-    """ẋ = −x(t−0.4) − 0.3 u, u = x + I: θ-free integrals over [−0.7, 0] and [−0.3, −0.1]
-    (history with a jump at −0.25), their float versions ``node_q``."""
+    """test_simulate_deferred's problem (history jump at −0.25) with θ-free integrals over
+    [−0.7, 0] and [−0.3, −0.1], their float versions ``node_q``, read by u = x + I."""
     specs = (IntegralSpec(lambda xs, th: xs[:, 1, :] ** 2, -0.7, 0.0, theta_free=True,
                           node_q=node_q[0]),
              IntegralSpec(lambda xs, th: xs[:, 0, :] / xs[:, 1, :], -0.3, -0.1, theta_free=True,
                           node_q=node_q[1]))
-    x0 = np.linspace(0.5, 1.5, 2 * batch).reshape(batch, 2)
-
-    def history(th):
-        h = x0[:, :, None] * np.cos(th)[None, None, :]
-        return np.where(th[None, None, :] < -0.25, 0.5 * h, h) if jump else h
-
-    return DDEProblem(
-        n=2, history=history, delays=(0.4,), integrals=specs, m=2,
-        history_jumps=(-0.25,) if jump else (),
-        rhs=lambda t, x, xd, aux, u: -xd[0] - 0.3 * u,
-        control=lambda t, x, xd, aux: (x + aux, 0),
-        monitor=lambda t, x, xd, aux, u: {("I0", "I1"): aux.copy()},
-        integrals_in_control=True, deferred_monitor=True)
+    return dataclasses.replace(
+        _problem(lambda t, x, xd, aux, u: {("I0", "I1"): aux.copy()}, batch=batch, jump=jump),
+        integrals=specs, integrals_in_control=True, control=lambda t, x, xd, aux: (x + aux, 0))
 
 
 def _raising_ratio(x, th):
