@@ -94,12 +94,13 @@ class Controller:
 
     def __call__(self, F: np.ndarray, u_prev: np.ndarray | None = None) -> ControlOutput:
         B = F.shape[1] if F.ndim == 2 else 1
-        return ControlOutput(np.zeros((B, self.m)), np.zeros(B, dtype=np.int8))
+        # u = 0 as the actuator can apply it (a box that excludes 0 clips it, and says so)
+        return self._saturate(np.zeros((B, self.m)), np.zeros(B, dtype=np.int8))
 
     def one(self, F1: list, u_prev: np.ndarray | None = None) -> tuple[np.ndarray, int] | None:
         """``self(F)`` for one history given as a list of floats: ``(u (1, m), status)``,
         the same numbers, or None where the batch call must do it."""
-        if type(self).__call__ is Controller.__call__:  # the open loop: u = 0
+        if type(self).__call__ is Controller.__call__ and not self.bounded:  # the open loop: u = 0
             return np.zeros((1, self.m)), OK
         return None
 
@@ -130,6 +131,8 @@ class SontagModelController(Controller):
         return self._saturate(u, status)
 
     def one(self, F1, u_prev=None):
+        if type(self).__call__ is not SontagModelController.__call__:
+            return None  # a subclass's own call is what the run must use
         u = self.inner.one(F1)
         if u is None or not all(map(math.isfinite, u)):
             return None  # the batch call holds the previous input and says so
@@ -217,17 +220,20 @@ class QPModelController(Controller):
         if np.isfinite(u_nom).all() and np.isfinite(A).all() and np.isfinite(b).all():  # the rule
             U, code, *_ = filt._solve_arrays(u_nom, A, b, prev, time.perf_counter(), duals=False)
             return U, _QP_STATUS[code]
-        good = (np.all(np.isfinite(u_nom), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
-                & np.all(np.isfinite(b), axis=1))
-        uu = np.zeros((len(good), filt.m)) if prev is None else prev.copy()
-        st = np.zeros(len(good), dtype=np.int8)
-        st[~good] = NONFINITE  # the previous input (or 0) is held
+        held = np.zeros((len(u_nom), filt.m)) if prev is None else prev.copy()
+        nom_ok = np.all(np.isfinite(u_nom), axis=1)
+        # finite constraints are enforced whatever the nominal: an undefined nominal is
+        # replaced by the held input (or 0), and filtered like any other
+        good = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(b), axis=1)
+        uu = held.copy()
+        st = np.full(len(good), NONFINITE, dtype=np.int8)  # the held input, unfiltered
         if np.any(good):
-            U, code, *_ = filt._solve_arrays(u_nom[good], A[good], b[good],
+            nominal = np.where(nom_ok[:, None], u_nom, held)
+            U, code, *_ = filt._solve_arrays(nominal[good], A[good], b[good],
                                              None if prev is None else prev[good], time.perf_counter(),
                                              duals=False)
             uu[good] = U
-            st[good] = _QP_STATUS[code]
+            st[good] = np.where(nom_ok[good], _QP_STATUS[code], NONFINITE)
         return uu, st
 
     def _call_one(self, F: np.ndarray, u_prev: np.ndarray | None) -> ControlOutput:

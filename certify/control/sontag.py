@@ -4,7 +4,8 @@
     u_i = 0                                                              otherwise,
 
 with 𝔞_i, 𝔟_i of Theorem 1 (``a[i]``, ``b[i]`` of the compiled evaluator); where one
-of them is not finite, neither is u_i (NaN: the caller holds its previous input).  Along
+of them is not finite and φ ≠ 0, neither is u_i (NaN: the caller holds its previous
+input).  Along
 its outputs ``𝔞_i + 𝔟_i u_i = −sqrt(𝔞_i² + ‖𝔟_i‖⁴) ≤ 0``, which is the closed-loop
 decrease (7).
 
@@ -78,6 +79,8 @@ def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = No
     # (6) of an 𝔞 or 𝔟 that is not a number is not a number either (its formula alone
     # would turn a NaN 𝔞 into a finite input, and a NaN 𝔟 into u = 0)
     undefined = ~(np.isfinite(a) & np.all(np.isfinite(b), axis=1))
+    if at_origin is not None:
+        undefined &= ~np.asarray(at_origin, dtype=bool)  # φ = 0: u = 0 whatever the terms
     if undefined.any():
         u[undefined] = np.nan
     return u
@@ -90,7 +93,8 @@ def sontag_row(a: float, b: list[float], at_origin: bool) -> list[float]:
     :func:`sontag_row_exact` checks before this is used)."""
     m = len(b)
     if not (math.isfinite(a) and all(map(math.isfinite, b))):
-        return [math.nan] * m  # as sontag_input: (6) of a non-finite 𝔞 or 𝔟
+        # as sontag_input: (6) of a non-finite 𝔞 or 𝔟, except at φ = 0 where u = 0
+        return [0.0 if at_origin else math.nan] * m
     big = max(abs(x) for x in b) if m else 0.0
     live = big > 0
     safe = big if live else 1.0
@@ -198,6 +202,9 @@ class SontagController:
         # the same per subsystem, as positions in the lean call's flat outputs (:meth:`one`)
         flat = getattr(self._st_call, "flat", None)
         self._one_plan = None
+        # a subclass with its own formula is called as it is, never bypassed by the floats
+        self._own_formula = (type(self).stacked is SontagController.stacked
+                             and type(self).inputs is SontagController.inputs)
         if self._rows is not None and flat is not None:
             at = {q: c.tolist() for q, c in flat.columns.items()}
             self._one_plan = [(at["a"][i], [at["b"][j] for j in bj], at["V"][i], uj)
@@ -207,7 +214,7 @@ class SontagController:
         """:meth:`stacked` for one history given as a list of floats (its features), on
         Python floats throughout: the same numbers (the float code and :func:`sontag_row`),
         or None where numpy must do it (no float code, an inf or NaN, a box to clip)."""
-        if self._one_plan is None or self._box is not None:
+        if self._one_plan is None or self._box is not None or not self._own_formula:
             return None
         vals = self._st_call.flat.floats(F1)
         if vals is None:

@@ -31,6 +31,7 @@ from sympy.printing.numpy import NumPyPrinter
 from certify.model.features import THETA
 from certify.model.system import Model
 from certify.numeric import codecache
+from certify.numeric._floats import array_powers_are_pow
 
 __all__ = [
     "Evaluator",
@@ -333,11 +334,28 @@ def elementwise_function(fn) -> Callable[..., list] | None:
 
 
 class _ArrayPowers(ast.NodeTransformer):
-    """``b**2`` → ``b*b`` and ``b**-1`` → ``1.0/b``: numpy's array fast paths (``b``
-    evaluated once: a name as it is, an expression through an assignment expression)."""
+    """``b**2`` → ``b*b`` and ``b**-1`` → ``1.0/b`` where ``b`` reads an argument (an array
+    on numpy's side, whose fast paths those are; a constant base is a scalar there, whose
+    ``**`` is ``pow`` as here).  ``b`` is evaluated once: a name as it is, an expression
+    through an assignment expression."""
 
     def __init__(self) -> None:
         self.k = 0
+        self.live: set[str] = set()  # the arguments and the names assigned from them
+
+    def _reads(self, e: ast.AST) -> bool:
+        return any(isinstance(n, ast.Name) and n.id in self.live for n in ast.walk(e))
+
+    def visit_FunctionDef(self, node: ast.FunctionDef) -> ast.AST:
+        self.live = {a.arg for a in node.args.args}
+        self.generic_visit(node)
+        return node
+
+    def visit_Assign(self, node: ast.Assign) -> ast.AST:
+        self.generic_visit(node)
+        if self._reads(node.value):
+            self.live |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+        return node
 
     def _once(self, b: ast.expr) -> tuple[ast.expr, ast.expr]:
         if isinstance(b, ast.Name | ast.Constant):
@@ -348,7 +366,7 @@ class _ArrayPowers(ast.NodeTransformer):
 
     def visit_BinOp(self, node: ast.BinOp) -> ast.AST:
         self.generic_visit(node)
-        if isinstance(node.op, ast.Pow):
+        if isinstance(node.op, ast.Pow) and self._reads(node.left):
             e = node.right
             if (isinstance(e, ast.UnaryOp) and isinstance(e.op, ast.USub)
                     and isinstance(e.operand, ast.Constant)):
@@ -391,6 +409,9 @@ def _scalar_version(code: tuple[str, tuple[str, ...]],
         else:
             return None  # select, amax, ... or a name the code does not define
     if elementwise:
+        exps = {float(e.strip("*() ")) for e in _INT_POWER.findall(source)}
+        if exps - {2.0, -1.0} and not array_powers_are_pow():
+            return None  # numpy's array power is not pow here: no float version
         tree = ast.fix_missing_locations(_ArrayPowers().visit(tree))
     local: dict = {}
     exec(compile(tree, "<certify-scalar-code>", "exec"), ns, local)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from certify.numeric._floats import array_powers_are_pow
 from certify.numeric.dde._problem import FloatArray
 
 __all__ = ["DP5", "DP5_DENSE", "RK4", "dp5_dense", "rk4_dense"]
@@ -73,7 +74,8 @@ def rk4_dense(
                          for zc, c0, c23, c4 in zip(z, k0, k23, k4)])
         return rows
 
-    dense.floats = floats  # type: ignore[attr-defined]
+    if array_powers_are_pow():  # th**3 on an array is pow here, as on a float
+        dense.floats = floats  # type: ignore[attr-defined]
     return dense
 
 

@@ -1,8 +1,9 @@
-"""The simulator's one-history fast paths against the paths they replace (a review).
+"""Edge cases of the simulator's one-history fast paths, against the paths they replace.
 
-Failing tests are findings: a fast path that gives another number or another status
-than the general path, or a formula that no longer gives the paper's eq. (6).  Passing
-tests pin edge cases the fast paths were checked on (bit for bit, ``np.array_equal``).
+Constant bases of squares, a user's controller subclass, eq. (6) where 𝔞 or 𝔟 is not a
+number (at and off φ = 0), the QP filter with an undefined nominal, and the integral
+caches under adaptive steps, holds, jumps and several windows: the same numbers
+(``np.array_equal``) and statuses as the general path, and the paper's eq. (6).
 """
 
 from __future__ import annotations
@@ -49,12 +50,11 @@ def _both(monkeypatch, seen: list):
 
 
 # ------------------------------------------------------------ 1. elementwise_function
-# FINDING: (28 + √129)² is a constant sympy leaves unevaluated.  On arrays numpy evaluates
-# such an argument-free subexpression on *scalars* (np.float64 ** 2 calls pow()), not with
-# the array fast path v*v; the rewrite makes it c*c, which differs from pow(c, 2) in the
-# last bit (c = 39.35781669160055: c**2 = 1549.0377347296308, c*c = 1549.0377347296305).
-# Fix: _ArrayPowers rewrites a power only where its base reads an argument (directly or
-# through an earlier cse assignment that does); an argument-free base keeps ``**``.
+# (28 + √129)² is a constant sympy leaves unevaluated.  On arrays numpy evaluates such an
+# argument-free subexpression on *scalars* (np.float64 ** 2 calls pow()), not with the
+# array fast path v*v; pow(c, 2) and c*c differ in the last bit (c = 39.35781669160055:
+# c**2 = 1549.0377347296308, c*c = 1549.0377347296305), so only a base that reads an
+# argument may become a product.
 CONST = (28 + sp.sqrt(129)) ** 2
 
 
@@ -95,9 +95,7 @@ def test_lean_integrals_of_a_constant_square_match_the_general_path(monkeypatch)
 
 
 # ------------------------------------------------------------ 3. Controller.one
-# FINDING: SontagModelController.one ignores a subclass's __call__ (the simulator then runs
-# eq. (6), not the user's controller).  Fix: in SontagModelController.one, first
-# ``if type(self).__call__ is not SontagModelController.__call__: return None``.
+# A subclass's own __call__ is the controller the simulator must run, not the floats of (6).
 class _Halved(SontagModelController):
     """A user's controller: eq. (6) at half gain (its own ``__call__``)."""
 
@@ -126,14 +124,9 @@ def test_simulate_runs_a_subclass_call(robots):
 # ------------------------------------------------------------ 4. (6) of non-finite terms
 # V1 = sqrt(x² + x⁴) ~ |x| at 0: 𝔟 = ∂V1/∂x = (x + 2x³)/sqrt(x² + x⁴) is 0/0 = NaN at x = 0,
 # where V = 0.  Eq. (6) gives u = 0 there ("otherwise": φ = 0) whatever 𝔞, 𝔟 are.
-# FINDING: sontag_input/sontag_row now give NaN there, so the run holds the previous input
-# with status non-finite (before: u = 0, ok).  Fix: in sontag_input, after
-# ``u[undefined] = np.nan`` also ``u[undefined & at_origin] = 0.0`` (at_origin given); in
-# sontag_row ``return [0.0 if at_origin else math.nan] * m``.
-# FINDING: QPModelController._solve_group holds the previous input *unfiltered* where only
-# the nominal (6) is NaN and the barrier rows are finite (before: nominal 0 or a number,
-# then filtered).  Fix: rows with finite A, b are solved with the held input as nominal
-# (``u_nom = np.where(nom_ok[:, None], u_nom, held)``), status non-finite for ~nom_ok.
+# Off φ = 0 such terms make u NaN (the run holds its input and says so); at φ = 0 the
+# "otherwise" branch gives u = 0 and the run is ok.  The QP filter enforces finite barrier
+# rows even where its nominal is undefined (the held input is filtered instead).
 CUSP = """
 format = "certify/1"
 [model]
