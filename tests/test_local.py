@@ -16,7 +16,14 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from certify.conditions import lyapunov, rules, small_gain
+from certify.conditions import (
+    _lyapunov_bounds,
+    _lyapunov_decrease,
+    _lyapunov_dscp,
+    lyapunov,
+    rules,
+    small_gain,
+)
 from certify.conditions.base import CheckSettings
 from certify.conditions.implied import dscp_from_decrease
 from certify.conditions.local import LOCAL_KINDS, check_family_local, structures
@@ -212,7 +219,8 @@ def test_verdict_rules_are_the_full_checkers_functions():
     for name in ("dscp_effort", "dscp_surrogate", "dscp_verdict", "dscp_epsilon_margin", "dscp_curve_text",
                  "dscp_samples_per_shell", "bounds_checks", "bounds_check_scale", "bounds_radial_growth",
                  "bounds_equilibrium_fails", "bounds_strata", "bounds_sphere_points", "relative_margin"):
-        assert getattr(rules, name) is getattr(lyapunov, name, getattr(rules, name)), name
+        for checker in (lyapunov, _lyapunov_bounds, _lyapunov_decrease, _lyapunov_dscp):
+            assert getattr(rules, name) is getattr(checker, name, getattr(rules, name)), name
         assert not any(hasattr(m, name) for m in (bounds, decrease, dscp)), name
     assert not any(hasattr(m, "_effort") or hasattr(m, "_surrogate") for m in (bounds, decrease, dscp))
     # known answers of the curve rule (Def. 5): falls by 10³ and not rising at the end — passed;

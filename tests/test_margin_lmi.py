@@ -148,7 +148,8 @@ def _hayes_stable(a: float, b: float, tau: float) -> tuple[bool, float]:
         return False, b - a
     if a >= abs(b):
         return True, a - abs(b)
-    star = math.acos(a / b) / math.sqrt(b * b - a * a)
+    # √(b² − a²) as √(|b| − a)·√(|b| + a): b² underflows to 0 for |b| < 1e-162
+    star = math.acos(a / b) / (math.sqrt(abs(b) - a) * math.sqrt(abs(b) + a))
     return tau < star, abs(tau - star) / star
 
 
