@@ -248,6 +248,16 @@ def test_qp_held_zero_is_clipped_to_the_box_where_the_barrier_rows_are_undefined
     assert (out2.u >= 0.5).all(), out2
 
 
+def test_a_qp_run_starting_where_the_barrier_rows_are_undefined_stays_in_the_box():
+    # the same finding through simulate: ξ = 0, the first call has no previous input, so
+    # u = 0 is applied (and then held) for the whole run; max_input 0 outside [0.5, 1]
+    model = loads_model(BOX.replace('initial = ["0.3"]', 'initial = ["0"]'))
+    with np.errstate(all="ignore"):
+        run = simulate_module.simulate(model, "qp", t_final=0.2, step=0.05, sample_period=0)
+    assert run.summary()["controller_status"] == {"non-finite": 5}
+    assert (run.trajectory.u >= 0.5).all(), run.trajectory.u
+
+
 def test_qp_held_previous_input_is_applied_unfiltered_where_the_rows_are_undefined():
     # as before the change: the previous input held as it is, status non-finite
     ctrl = make_controller(loads_model(BOX), "qp")
@@ -377,6 +387,18 @@ def test_sontag_at_an_origin_with_infinite_b_does_not_depend_on_the_batch_size()
         two = ctrl(np.zeros((2, 2)), prev)
     assert one.u.tolist() == [[0.0]] and one.status.tolist() == [OK]
     assert np.array_equal(two.u[:1], one.u) and two.status[:1].tolist() == [OK], two
+
+
+def test_a_run_at_an_origin_with_infinite_b_records_the_same_status_in_a_batch():
+    # the same through simulate: the first node's status of one history and of a batch of two
+    # copies of it (g u = inf·0 then stops both runs: non-finite state)
+    model = loads_model(SING)
+    kw = dict(t_final=0.2, step=0.05, sample_period=0)
+    with np.errstate(all="ignore"):
+        one = simulate_module.simulate(model, "sontag", **kw).trajectory
+        two = simulate_module.simulate(model, "sontag", perturb=np.zeros((2, 2)), **kw).trajectory
+    assert one.control_status[:, 0].tolist() == [OK]  # (members, nodes)
+    assert two.control_status[:, 0].tolist() == [OK, OK], two.control_status
 
 
 def test_qp_at_an_origin_with_infinite_b_does_not_depend_on_the_batch_size():
