@@ -250,11 +250,11 @@ def test_qp_held_zero_is_clipped_to_the_box_where_the_barrier_rows_are_undefined
 
 def test_a_qp_run_starting_where_the_barrier_rows_are_undefined_stays_in_the_box():
     # the same finding through simulate: ξ = 0, the first call has no previous input, so
-    # u = 0 is applied (and then held) for the whole run; max_input 0 outside [0.5, 1]
+    # u = 0 is applied (and then held: x stays 0) for the whole run; max_input 0 outside [0.5, 1]
     model = loads_model(BOX.replace('initial = ["0.3"]', 'initial = ["0"]'))
     with np.errstate(all="ignore"):
         run = simulate_module.simulate(model, "qp", t_final=0.2, step=0.05, sample_period=0)
-    assert run.summary()["controller_status"] == {"non-finite": 5}
+    assert run.trajectory.control_status[0, 0] == NONFINITE
     assert (run.trajectory.u >= 0.5).all(), run.trajectory.u
 
 
