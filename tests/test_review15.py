@@ -20,6 +20,7 @@ from certify.control.controllers import (
     OK,
     SLIDING_SATURATED,
     Controller,
+    QPModelController,
     SontagModelController,
     make_controller,
 )
@@ -451,3 +452,25 @@ def test_sontag_model_controller_subclass_call_is_never_bypassed():
     F = np.random.default_rng(4).uniform(-1, 1, len(SontagController(model).features))
     assert Doubled(model).one(F.tolist()) is None
     assert SontagModelController(model).one(F.tolist()) is not None
+
+
+@pytest.mark.parametrize("solver", ["daqp", "clarabel", "osqp"])
+def test_qp_undefined_nominal_with_a_nonfinite_held_input_does_not_raise(solver):
+    # FINDING (claim 4, minor): where (6) is undefined and the rows are finite, the held input
+    # becomes the nominal handed to _solve_arrays, whose callers must pass finite data.  A
+    # non-finite u_prev (a caller's; simulate's own are finite) makes cvxpy's solvers raise
+    # "Parameter value must be real" — before, that row was held (status non-finite).  Fix,
+    # QPModelController._solve_group (this also clips the held 0 of the finding above):
+    #     zero = filt._clip(np.zeros((len(u_nom), filt.m)))
+    #     held = zero if prev is None else np.where(np.all(np.isfinite(prev), axis=1)[:, None],
+    #                                               prev, zero)
+    if solver != "daqp":
+        pytest.importorskip("cvxpy")
+    ctrl = QPModelController(loads_model(OFF_CUSP), QPSettings(solver=solver))
+    F = np.full((1, 1), 0.2)
+    with np.errstate(all="ignore"):
+        out = ctrl(F, np.array([[np.nan]]))
+        vals = ctrl._ev(F)
+    assert out.status.tolist() == [NONFINITE]
+    assert np.isfinite(out.u).all()
+    assert vals["LgB1[wall]"][0, 0] * out.u[0, 0] <= vals["qp_b[wall]"][0] + 1e-7
