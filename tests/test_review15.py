@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 from test_simulate_deferred import _same
+from test_simulate_edges import CUSP, OFF_CUSP, WINDOWS
 
 import certify.simulate as simulate_module
 from certify.control.controllers import (
@@ -80,31 +81,8 @@ def test_rk4_dense_has_no_floats_where_array_powers_are_not_pow(monkeypatch):
 
 
 # ------------------------------------------------------------ 2. rhs_one's cache
-WINDOWS_HOLD = """
-format = "certify/1"
-[model]
-name = "windows"
-delay_bound = 1.0
-[parameters]
-r = 0.5
-[simulation]
-t_final = 3.0
-step = 0.03
-sample_period = 0.09
-[[subsystem]]
-name = "s1"
-states = ["x", "y"]
-inputs = ["u"]
-f = ["-x + 0.5*delay(y, 0.6)", "-y + 0.3*x*abs(x)"]
-g = [["1"], ["0.2 + y**2"]]
-region = [[-2.0, 2.0], [-2.0, 2.0]]
-initial = ["1 + 0.2*theta", "-0.5"]
-[[lyapunov]]
-subsystem = "s1"
-V1 = "x**2 + y**2"
-V2 = "integral(x**2 + y**2, -1, 0) + 0.5*integral((x - y)**2, -0.6, -0.2)"
-rho = "r*s"
-"""
+# test_simulate_edges' WINDOWS (three windows, one delay) under a zero-order hold
+HOLD = dict(t_final=3.0, step=0.03, sample_period=0.09)
 
 
 def _no_floats(monkeypatch):
@@ -124,7 +102,8 @@ def _no_floats(monkeypatch):
 @pytest.mark.parametrize("kw", [dict(method="rk4"), dict(method="adaptive"),
                                 dict(method="rk4", sample_period=0)])
 def test_rhs_one_floats_and_its_numpy_fallback_give_the_same_run(kw, monkeypatch):
-    model = loads_model(WINDOWS_HOLD)
+    model = loads_model(WINDOWS)
+    kw = {**HOLD, **kw}
     fast = simulate_module.simulate(model, controller="sontag", **kw).trajectory
     with monkeypatch.context() as m:
         _no_floats(m)
@@ -136,7 +115,7 @@ def test_the_engine_never_rewrites_features_it_hands_over_again(monkeypatch):
     # rhs_one (and rhs) reuse f and g when xd and aux are the objects of the last call and x
     # compares equal: sound only if the engine never writes into an xd/aux it passes again.
     # Recorded at every call: an object passed again holds what it held.
-    model = loads_model(WINDOWS_HOLD)
+    model = loads_model(WINDOWS)
     real = simulate_module.DDEProblem
     seen: dict = {}
     hits = [0]
@@ -157,7 +136,7 @@ def test_the_engine_never_rewrites_features_it_hands_over_again(monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(simulate_module, "DDEProblem", problem)
-    simulate_module.simulate(model, controller="sontag", t_final=1.5)
+    simulate_module.simulate(model, controller="sontag", **{**HOLD, "t_final": 1.5})
     assert hits[0] > 0
 
 
@@ -206,30 +185,9 @@ def test_all_feasible_fast_path_equals_the_general_branch(duals, box):
 # ------------------------------------------------------------ 4. QPModelController, open loop
 # x = 0: B1 = 1/(0.5 − x) + sqrt(x² + x⁴) has ∂B1/∂x = NaN, so the barrier row is not
 # finite; the input box [0.5, 1] excludes 0.
-BOX = """
-format = "certify/1"
-[model]
-name = "box"
-delay_bound = 1.0
-[[subsystem]]
-name = "s1"
-states = ["x"]
-inputs = ["u"]
-f = ["-x"]
-g = [["1"]]
-input_bounds = [[0.5, 1.0]]
-region = [[-2.0, 2.0]]
-initial = ["0.3"]
-[[lyapunov]]
-subsystem = "s1"
-V1 = "x**2"
-[[barrier]]
-name = "wall"
-subsystem = "s1"
-h = "0.5 - x"
-B1 = "1/(0.5 - x) + sqrt(x**2 + x**4)"
-eta = "s"
-"""
+BOX = (CUSP.replace('V1 = "sqrt(x**2 + x**4)"', 'V1 = "x**2"')
+       .replace('B1 = "1/(0.5 - x)"', 'B1 = "1/(0.5 - x) + sqrt(x**2 + x**4)"')
+       .replace('g = [["1"]]', 'g = [["1"]]\ninput_bounds = [[0.5, 1.0]]'))
 
 
 def test_qp_held_zero_is_clipped_to_the_box_where_the_barrier_rows_are_undefined():
@@ -252,10 +210,10 @@ def test_qp_held_zero_is_clipped_to_the_box_where_the_barrier_rows_are_undefined
 def test_a_qp_run_starting_where_the_barrier_rows_are_undefined_stays_in_the_box():
     # the same finding through simulate: ξ = 0, the first call has no previous input, so
     # u = 0 is applied (and then held: x stays 0) for the whole run; max_input 0 outside [0.5, 1]
-    model = loads_model(BOX.replace('initial = ["0.3"]', 'initial = ["0"]'))
+    model = loads_model(BOX)
     with np.errstate(all="ignore"):
         run = simulate_module.simulate(model, "qp", t_final=0.2, step=0.05, sample_period=0)
-    assert run.trajectory.control_status[0, 0] == NONFINITE
+    assert run.trajectory.x[0, 0, 0] == 0.0 and run.trajectory.control_status[0, 0] == NONFINITE
     assert (run.trajectory.u >= 0.5).all(), run.trajectory.u
 
 
@@ -269,54 +227,12 @@ def test_qp_held_previous_input_is_applied_unfiltered_where_the_rows_are_undefin
 
 # 𝔟 = 2x·(1/x³) + 2y = 2/x² + 2y is inf at the origin, where V = 0; the barrier on y has
 # finite rows there (LgB1 = 4, qp_b = 0.5).
-SING = """
-format = "certify/1"
-[model]
-name = "sing"
-delay_bound = 1.0
-[[subsystem]]
-name = "s1"
-states = ["x", "y"]
-inputs = ["u"]
-f = ["-x", "-y"]
-g = [["1/x**3"], ["1"]]
-region = [[-2.0, 2.0], [-2.0, 2.0]]
-initial = ["0", "0"]
-[[lyapunov]]
-subsystem = "s1"
-V1 = "x**2 + y**2"
-[[barrier]]
-name = "wall"
-subsystem = "s1"
-h = "0.5 - y"
-B1 = "1/(0.5 - y)"
-eta = "s"
-"""
-
-# the cusp of test_simulate_edges off the origin: 𝔟 NaN at x = 0.2 (V > 0), LgB1 = 1/0.09
-OFF_CUSP = """
-format = "certify/1"
-[model]
-name = "cusp"
-delay_bound = 1.0
-[[subsystem]]
-name = "s1"
-states = ["x"]
-inputs = ["u"]
-f = ["-x"]
-g = [["1"]]
-region = [[-2.0, 2.0]]
-initial = ["0"]
-[[lyapunov]]
-subsystem = "s1"
-V1 = "x**2 + sqrt((x - 0.2)**2 + (x - 0.2)**4)"
-[[barrier]]
-name = "wall"
-subsystem = "s1"
-h = "0.5 - x"
-B1 = "1/(0.5 - x)"
-eta = "s"
-"""
+SING = (CUSP.replace('states = ["x"]', 'states = ["x", "y"]').replace('f = ["-x"]', 'f = ["-x", "-y"]')
+        .replace('g = [["1"]]', 'g = [["1/x**3"], ["1"]]')
+        .replace('region = [[-2.0, 2.0]]', 'region = [[-2.0, 2.0], [-2.0, 2.0]]')
+        .replace('initial = ["0"]', 'initial = ["0", "0"]')
+        .replace('V1 = "sqrt(x**2 + x**4)"', 'V1 = "x**2 + y**2"')
+        .replace('h = "0.5 - x"', 'h = "0.5 - y"').replace('B1 = "1/(0.5 - x)"', 'B1 = "1/(0.5 - y)"'))
 
 
 @pytest.mark.parametrize("held", [None, 0.01, 100.0, np.nan])
@@ -429,7 +345,7 @@ class _OwnStacked(SontagController):
 
 @pytest.mark.parametrize("cls", [_OwnInputs, _OwnStacked])
 def test_sontag_subclass_formula_is_never_bypassed(cls):
-    model = loads_model(WINDOWS_HOLD)
+    model = loads_model(WINDOWS)
     inner = cls(model)
     F = np.random.default_rng(2).uniform(-1, 1, len(inner.features))
     assert inner.one(F.tolist()) is None
@@ -448,7 +364,7 @@ def test_sontag_model_controller_subclass_call_is_never_bypassed():
             out = super().__call__(F, u_prev)
             return type(out)(2.0 * out.u, out.status)
 
-    model = loads_model(WINDOWS_HOLD)
+    model = loads_model(WINDOWS)
     F = np.random.default_rng(4).uniform(-1, 1, len(SontagController(model).features))
     assert Doubled(model).one(F.tolist()) is None
     assert SontagModelController(model).one(F.tolist()) is not None
