@@ -118,16 +118,16 @@ def test_the_engine_never_rewrites_features_it_hands_over_again(monkeypatch):
     model = loads_model(WINDOWS)
     real = simulate_module.DDEProblem
     seen: dict = {}
-    hits = [0]
+    hits = [0, 0]  # xd, aux passed again
 
     def problem(*a, **k):
         rhs = k["rhs"]
 
         def watched(t, x, xd, aux, u):
-            for arr in (xd, aux):
+            for j, arr in enumerate((xd, aux)):
                 key = id(arr)
                 if key in seen and seen[key][0] is arr:
-                    hits[0] += 1
+                    hits[j] += 1
                     assert np.array_equal(seen[key][1], arr, equal_nan=True), t
                 seen[key] = (arr, arr.copy())
             return rhs(t, x, xd, aux, u)
@@ -137,7 +137,7 @@ def test_the_engine_never_rewrites_features_it_hands_over_again(monkeypatch):
 
     monkeypatch.setattr(simulate_module, "DDEProblem", problem)
     simulate_module.simulate(model, controller="sontag", **{**HOLD, "t_final": 1.5})
-    assert hits[0] > 0
+    assert hits[0] > 0, hits  # (the features a sample node's two derivatives share)
 
 
 # ------------------------------------------------------------ 3. _solve_arrays' fast path
