@@ -390,3 +390,15 @@ def test_qp_undefined_nominal_with_a_nonfinite_held_input_does_not_raise(solver)
     assert out.status.tolist() == [NONFINITE]
     assert np.isfinite(out.u).all()
     assert vals["LgB1[wall]"][0, 0] * out.u[0, 0] <= vals["qp_b[wall]"][0] + 1e-7
+
+
+def test_qp_undefined_nominal_and_an_infeasible_qp_is_non_finite_and_logged_infeasible():
+    # the box [0.5, 1] against u ≤ qp_b/LgB1 ≈ 0.227 at x = 0.2: no input meets both.  The
+    # history's one code is the worst, non-finite; the filter's log keeps "infeasible" and
+    # the least-violation input (inside the box) is what is applied.
+    model = loads_model(OFF_CUSP.replace('g = [["1"]]', 'g = [["1"]]\ninput_bounds = [[0.5, 1.0]]'))
+    ctrl = make_controller(model, "qp")
+    with np.errstate(all="ignore"):
+        out = ctrl(np.full((1, 1), 0.2), np.array([[0.7]]))
+    assert out.status.tolist() == [NONFINITE] and out.u.tolist() == [[0.5]]
+    assert ctrl.log.statuses[-1] == "infeasible" and ctrl.log.applied[-1] == "least-violation"
