@@ -169,8 +169,8 @@ def test_sontag_at_the_origin_of_a_cusp_is_zero_and_ok():
 
 @pytest.mark.parametrize("x", [0.0, 0.2])
 def test_qp_filter_still_enforces_the_barrier_when_the_nominal_is_undefined(x):
-    # at x = 0: LgB1 = 4, qp_b = 0.5, so the filter must apply u ≤ 1/8; the held input
-    # 100 (from the previous call) is applied unfiltered instead (status non-finite).
+    # at x = 0: LgB1 = 4, qp_b = 0.5, so the filter must apply u ≤ 1/8 even though (6) is
+    # undefined there: the held input 100 (from the previous call) is filtered, not applied.
     # Off the origin (x = 0.2) the same: the barrier rows are finite, only (6) is not.
     ctrl = make_controller(loads_model(CUSP if x == 0 else OFF_CUSP), "qp")
     F = np.full((1, 1), x)

@@ -9,7 +9,8 @@ status code.  Names: ``none`` (open loop, u = 0), ``sontag`` (Theorem 1, eq. (6)
 Status codes (worst over the subsystems of a history): 0 ok, 1 QP infeasible, 2 QP
 fallback (solver failed), 3 sliding law singular (‖G_i‖ tiny), 4 saturated (the
 output was clipped to the model's ``input_bounds`` — every controller's output is, as
-an actuator would), 5 non-finite controller terms (the previous input was held).
+an actuator would), 5 non-finite controller terms (the previous input, or 0 clipped to
+the box, was held; the QP filter still filters it where its barrier rows are finite).
 """
 
 from __future__ import annotations
@@ -213,14 +214,19 @@ class QPModelController(Controller):
         return np.array(nom, dtype=np.intp), a_idx, b_idx, v_idx, A_idx, q_idx, u_idx
 
     def _solve_group(self, filt: SafetyFilter, u_nom, A, b, prev):
-        """The group's stacked QPs: (applied u, status); non-finite data hold the previous input.
+        """The group's stacked QPs: (applied u, status).  A non-finite nominal is replaced by the
+        held input (the previous one, or 0 clipped to the box), which is filtered where the
+        barrier rows are finite and applied as it is where they are not; status non-finite.
 
         The filter's core (the arrays of :meth:`SafetyFilter.solve_batch`, integer status codes, no
         duals): the rows passed are finite float arrays of the filter's shapes."""
         if np.isfinite(u_nom).all() and np.isfinite(A).all() and np.isfinite(b).all():  # the rule
             U, code, *_ = filt._solve_arrays(u_nom, A, b, prev, time.perf_counter(), duals=False)
             return U, _QP_STATUS[code]
-        held = np.zeros((len(u_nom), filt.m)) if prev is None else prev.copy()
+        # the held input: the previous one where it is finite, else 0 clipped to the box
+        zero = np.zeros((len(u_nom), filt.m))
+        filt._clip(zero)
+        held = zero if prev is None else np.where(np.all(np.isfinite(prev), axis=1)[:, None], prev, zero)
         nom_ok = np.all(np.isfinite(u_nom), axis=1)
         # finite constraints are enforced whatever the nominal: an undefined nominal is
         # replaced by the held input (or 0), and filtered like any other

@@ -79,10 +79,11 @@ def sontag_input(a: np.ndarray, b: np.ndarray, at_origin: np.ndarray | None = No
     # (6) of an 𝔞 or 𝔟 that is not a number is not a number either (its formula alone
     # would turn a NaN 𝔞 into a finite input, and a NaN 𝔟 into u = 0)
     undefined = ~(np.isfinite(a) & np.all(np.isfinite(b), axis=1))
-    if at_origin is not None:
-        undefined &= ~np.asarray(at_origin, dtype=bool)  # φ = 0: u = 0 whatever the terms
     if undefined.any():
         u[undefined] = np.nan
+        if at_origin is not None:
+            org = np.asarray(at_origin, dtype=bool)
+            u[undefined & org] = 0.0  # φ = 0: u = 0 whatever the terms (as sontag_row)
     return u
 
 

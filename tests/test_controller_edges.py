@@ -1,9 +1,7 @@
-"""Review of the one-history paths: RK4's dense output on floats, the simulator's cached
+"""Edges of the one-history paths: RK4's dense output on floats, the simulator's cached
 ``f``/``g``, the QP filter's all-feasible fast path, the QP controller where its nominal or
-its barrier rows are undefined, the open loop's input box, and eq. (6) at φ = 0.
-
-Each failing test names its finding and the fix it proposes; the others pin what was
-checked and found right.
+its barrier rows are undefined, the open loop's input box, and eq. (6) at φ = 0 — each
+against the batch or general path it stands for.
 """
 
 from __future__ import annotations
@@ -191,11 +189,8 @@ BOX = (CUSP.replace('V1 = "sqrt(x**2 + x**4)"', 'V1 = "x**2"')
 
 
 def test_qp_held_zero_is_clipped_to_the_box_where_the_barrier_rows_are_undefined():
-    # FINDING (claim 4): with no previous input the QP controller applies u = 0 unfiltered
-    # where A or b is not finite, outside the input box [0.5, 1] — every other controller
-    # (the open loop now too, Sontag's held 0) clips it.  Fix, QPModelController._solve_group:
-    #     held = filt._clip(np.zeros((len(u_nom), filt.m))) if prev is None else prev.copy()
-    # (status stays non-finite).
+    # With no previous input the held input is 0 clipped to the box, as every controller's
+    # output is (status non-finite): never an input outside the actuator's limits.
     ctrl = make_controller(loads_model(BOX), "qp")
     with np.errstate(all="ignore"):
         vals = ctrl._ev(np.zeros((1, 1)))
@@ -268,14 +263,8 @@ def test_open_loop_is_clipped_to_the_box_and_one_defers():
 
 # ------------------------------------------------------------ 5. eq. (6) at φ = 0
 def test_eq6_at_the_origin_with_an_infinite_b_is_zero():
-    # FINDING (claim 5): at φ = 0 sontag_input gives NaN for an infinite component of 𝔟
-    # (b/‖b‖ = inf/NaN is NaN, and −0·NaN = NaN), where sontag_row (and the docstring: u = 0
-    # at φ = 0 "whatever the terms") give 0.  Fix, sontag_input, in place of the two lines
-    # after ``undefined = ...``:
-    #     if at_origin is not None:
-    #         org = np.asarray(at_origin, dtype=bool)
-    #         u[undefined & org] = 0.0  # φ = 0: u = 0 whatever the terms (as sontag_row)
-    #         undefined &= ~org
+    # At φ = 0 eq. (6) is u = 0 whatever the terms, an infinite component of 𝔟 included
+    # (b/‖b‖ would be NaN there, and −0·NaN is NaN).
     with np.errstate(all="ignore"):
         u = sontag_input(np.array([1.0, 0.0]), np.array([[np.inf, 1.0], [-np.inf, 0.0]]),
                          at_origin=np.array([True, True]))
@@ -284,9 +273,8 @@ def test_eq6_at_the_origin_with_an_infinite_b_is_zero():
 
 
 def test_eq6_at_the_origin_of_undefined_terms_is_the_bits_of_sontag_row():
-    # FINDING (claim 5, bits): with a NaN or infinite 𝔞 (𝔟 finite) at φ = 0 sontag_input
-    # gives −0.0 where 𝔟 > 0 (−0 · 𝔟/‖𝔟‖), sontag_row +0.0: the one-history row and the
-    # batch differ in the sign of zero.  The same fix (u[undefined & org] = 0.0) makes both +0.
+    # With a NaN or infinite 𝔞 (𝔟 finite) at φ = 0, the batch formula and the row formula
+    # give the same bits (+0, not −0).
     with np.errstate(all="ignore"):
         for a in (np.nan, np.inf):
             u = sontag_input(np.array([a]), np.array([[1.0, -2.0]]), at_origin=np.array([True]))
@@ -294,9 +282,8 @@ def test_eq6_at_the_origin_of_undefined_terms_is_the_bits_of_sontag_row():
 
 
 def test_sontag_at_an_origin_with_infinite_b_does_not_depend_on_the_batch_size():
-    # FINDING (claim 5): one history (SontagController.inputs → _one_row → sontag_row) gives
-    # u = 0, status ok; the same history in a batch of two (sontag_inputs) NaN → the held
-    # input, status non-finite.  Fix: as test_eq6_at_the_origin_with_an_infinite_b_is_zero.
+    # One history (the floats of sontag_row) and a batch (sontag_input) agree at such an
+    # origin: the same input, the same status.
     ctrl = make_controller(loads_model(SING), "sontag")
     prev = np.array([[0.3], [0.3]])
     with np.errstate(all="ignore"):
@@ -319,9 +306,7 @@ def test_a_run_at_an_origin_with_infinite_b_records_the_same_status_in_a_batch()
 
 
 def test_qp_at_an_origin_with_infinite_b_does_not_depend_on_the_batch_size():
-    # FINDING (claim 5, through (11)): QPModelController._nominal (one history: sontag_row)
-    # gives the nominal 0, status ok; __call__ for B = 2 (sontag_input) NaN → the held input
-    # filtered, status non-finite.  Fix: as test_eq6_at_the_origin_with_an_infinite_b_is_zero.
+    # The QP's nominal at such an origin: the same for one history and a batch.
     ctrl = make_controller(loads_model(SING), "qp")
     prev = np.array([[0.1], [0.1]])
     with np.errstate(all="ignore"):
@@ -372,14 +357,8 @@ def test_sontag_model_controller_subclass_call_is_never_bypassed():
 
 @pytest.mark.parametrize("solver", ["daqp", "clarabel", "osqp"])
 def test_qp_undefined_nominal_with_a_nonfinite_held_input_does_not_raise(solver):
-    # FINDING (claim 4, minor): where (6) is undefined and the rows are finite, the held input
-    # becomes the nominal handed to _solve_arrays, whose callers must pass finite data.  A
-    # non-finite u_prev (a caller's; simulate's own are finite) makes cvxpy's solvers raise
-    # "Parameter value must be real" — before, that row was held (status non-finite).  Fix,
-    # QPModelController._solve_group (this also clips the held 0 of the finding above):
-    #     zero = filt._clip(np.zeros((len(u_nom), filt.m)))
-    #     held = zero if prev is None else np.where(np.all(np.isfinite(prev), axis=1)[:, None],
-    #                                               prev, zero)
+    # A non-finite previous input is never passed on as the nominal (cvxpy's solvers raise
+    # on it): 0 clipped to the box stands in for it.
     if solver != "daqp":
         pytest.importorskip("cvxpy")
     ctrl = QPModelController(loads_model(OFF_CUSP), QPSettings(solver=solver))
