@@ -16,7 +16,9 @@ controllers) are timed separately, so the cost of that path is visible: each row
 process (its import, load and build printed), its integration timed once and then again
 in that process (best wall and best CPU of the repeats); the aims compare the best wall
 with the standalone run's best wall, and print the CPU ratio beside it (CPU time is the
-figure that other jobs on shared cores distort least).
+figure that other jobs on shared cores distort least).  The ``sontag`` row has a like-for-like
+reference too: the same Sontag closed loop written by hand in numpy on the same engine
+(``_robots_sontag.py``), timed in the same run.
 
 jitcdde is given what a jitcdde user would write for an all-to-all coupling: the
 delayed positions as ``helpers`` (computed once per evaluation) with
