@@ -100,7 +100,15 @@ def sontag_row(a: float, b: list[float], at_origin: bool) -> list[float]:
     live = big > 0
     safe = big if live else 1.0
     sq = [(x / safe) * (x / safe) for x in b]
-    ss = sum(sq[0::2]) + sum(sq[1::2]) if m > 1 else (sq[0] if m else 0.0)
+    if m > 1:  # (plain left-to-right sums: the builtin sum compensates on Python ≥ 3.12)
+        even = odd = 0.0
+        for v in sq[0::2]:
+            even += v
+        for v in sq[1::2]:
+            odd += v
+        ss = even + odd
+    else:
+        ss = sq[0] if m else 0.0
     nb = safe * math.sqrt(ss)
     r = float(np.hypot(a, nb * nb))
     den = nb if live else 1.0
