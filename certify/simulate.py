@@ -478,7 +478,7 @@ def _node_q(fn, cols: Sequence[int]):
 
 def _batch_q(model: Model, exprs: Sequence[sp.Expr]):
     """``q(xs (B, n, K), θ (K,)) → (B, len(exprs), K)``: several integrands compiled together,
-    and the same at one node on floats (``q.node_q``, :func:`_node_q`).
+    and the same at one node on floats (:func:`_node_q`): ``(q, node_q)``.
 
     Each output is its integrand's expression with the parameters substituted, compiled by
     :func:`lambdify_numpy` as :func:`_integrand_groups` compiles it alone (the same
@@ -501,8 +501,7 @@ def _batch_q(model: Model, exprs: Sequence[sp.Expr]):
             out[:, r, :] = v
         return out
 
-    q.node_q = _node_q(fn, cols)  # type: ignore[attr-defined]
-    return q
+    return q, _node_q(fn, cols)
 
 
 def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
@@ -552,9 +551,8 @@ def _feature_plan(model: Model, symbols: Sequence[sp.Symbol], min_group: int):
     batches = []
     for (a, b), pos in lone.items():
         if len(pos) > 1:
-            bq = _batch_q(model, [specs[k][0] for k in pos])
-            batches.append(IntegralGroup(bq, a, b, tuple(pos), node_q=bq.node_q))
-    batches = tuple(batches)
+            bq, node_q = _batch_q(model, [specs[k][0] for k in pos])
+            batches.append(IntegralGroup(bq, a, b, tuple(pos), node_q=node_q))
     nd = len(delays)
     base = {"x": 0, "d": n, "i": n + nd * n}
     rows = np.array([base[kind] + (i * n + j if kind == "d" else i if kind == "i" else j)
@@ -568,6 +566,11 @@ def _source(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> np.ndarray:
     if B == 1:  # the same rows, from three flat copies
         return np.concatenate((x.ravel(), xd.ravel(), aux.ravel()))[:, None]
     return np.concatenate([x.T, xd.transpose(0, 2, 1).reshape(-1, B), aux.T], axis=0)
+
+
+def _source_list(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> list:
+    """:func:`_source` of one history as a list of Python floats (its rows, in order)."""
+    return x.ravel().tolist() + xd.ravel().tolist() + aux.ravel().tolist()
 
 
 def _check_arguments(model: object, controller: object, t_final: object, step: object,
@@ -712,7 +715,7 @@ def simulate(
         if xd is last_dyn[1] and aux is last_dyn[2] and xl == last_dyn[0]:
             arr = last_dyn[3]
         else:
-            src1 = xl + xd.ravel().tolist() + aux.ravel().tolist()  # _source's rows
+            src1 = _source_list(x, xd, aux)
             got = flat.floats(src1)
             arr = flat(np.array(src1)) if got is None else np.array(got, dtype=float)
             last_dyn[:] = [xl, xd, aux, arr]
@@ -750,7 +753,7 @@ def simulate(
 
     def control(t, x, xd, aux):
         if x.shape[0] == 1:
-            src1 = x.ravel().tolist() + xd.ravel().tolist() + aux.ravel().tolist()  # _source's rows
+            src1 = _source_list(x, xd, aux)
             one = ctrl.one([src1[i] for i in pick_ctrl], last_u.get("u"))
             if one is not None:
                 last_u["u"] = one[0]

@@ -208,36 +208,27 @@ class SontagController:
         # one history, in Python floats where that is exact here (sontag_row_exact)
         self._rows = ([(ac.tolist(), bc.tolist(), uc.tolist()) for _m, ac, bc, uc in self._groups]
                       if all(sontag_row_exact(m) for m, *_ in self._groups) else None)
-        # the same per subsystem, as positions in the lean call's flat outputs (:meth:`one`)
+        # where a, b, V sit in the lean call's flat outputs (:meth:`one`)
         flat = getattr(self._st_call, "flat", None)
-        self._one_plan = None
+        self._flat_at = (None if flat is None else
+                         tuple(flat.columns[q].tolist() for q in ("a", "b", "V")))
         # a subclass with its own formula is called as it is, never bypassed by the floats
         self._own_formula = (type(self).stacked is SontagController.stacked
                              and type(self).inputs is SontagController.inputs)
-        if self._rows is not None and flat is not None:
-            at = {q: c.tolist() for q, c in flat.columns.items()}
-            self._one_plan = [(at["a"][i], [at["b"][j] for j in bj], at["V"][i], uj)
-                              for ac, bc, uc in self._rows for i, bj, uj in zip(ac, bc, uc)]
 
     def one(self, F1: list) -> list | None:
         """:meth:`stacked` for one history given as a list of floats (its features), on
         Python floats throughout: the same numbers (the float code and :func:`sontag_row`),
         or None where numpy must do it (no float code, an inf or NaN, a box to clip)."""
-        if self._one_plan is None or self._box is not None or not self._own_formula:
+        if self._rows is None or self._flat_at is None or self._box is not None \
+                or not self._own_formula:
             return None
         vals = self._st_call.flat.floats(F1)
         if vals is None:
             return None
-        vals = [float(v) for v in vals]  # a constant output may be a Python int
-        u = [0.0] * self.m
-        try:
-            for pa, pb, pv, uc in self._one_plan:
-                row = sontag_row(vals[pa], [vals[p] for p in pb], vals[pv] == 0)
-                for j, v in zip(uc, row):
-                    u[j] = v
-        except (ArithmeticError, ValueError):
-            return None
-        return u
+        # (float(): a constant output may be a Python int)
+        a, b, V = ([float(vals[p]) for p in at] for at in self._flat_at)
+        return self._row_inputs(a, b, V)
 
     @property
     def _ev(self):
@@ -268,6 +259,15 @@ class SontagController:
 
     def _one_row(self, a: list[float], b: list[float], V: list[float]) -> np.ndarray | None:
         """:meth:`inputs` for one history by :func:`sontag_row` (None: numpy must do it)."""
+        u = self._row_inputs(a, b, V)
+        if u is None:
+            return None
+        out = np.array([u])
+        return np.clip(out, *self._box) if self._box is not None else out
+
+    def _row_inputs(self, a: list[float], b: list[float], V: list[float]) -> list[float] | None:
+        """The input vector of one history from its stacked ``a``, ``b``, ``V`` (lists) by
+        :func:`sontag_row`, unclipped; None where a float operation raised."""
         u = [0.0] * self.m
         try:
             for ac, bc, uc in self._rows:  # type: ignore[union-attr]
@@ -277,8 +277,7 @@ class SontagController:
                         u[j] = v
         except (ArithmeticError, ValueError):
             return None
-        out = np.array([u])
-        return np.clip(out, *self._box) if self._box is not None else out
+        return u
 
     def stacked(self, F: np.ndarray | Mapping) -> np.ndarray:
         """The model's input vector ``(B, Σ m_i)`` (zero for subsystems without (6))."""

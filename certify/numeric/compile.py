@@ -303,12 +303,7 @@ def scalar_function(fn) -> Callable[..., list] | None:
     the code calls something else (``select``, ``amax``, …), has a non-integer power (a
     negative base would give a complex number, not NaN) or may be complex-valued.
     """
-    code = getattr(fn, "__certify_code__", None)
-    if code is None:
-        return None
-    if "__certify_scalar__" not in fn.__dict__:
-        fn.__certify_scalar__ = _scalar_version(code)
-    return fn.__certify_scalar__
+    return _float_version(fn, elementwise=False)
 
 
 def elementwise_function(fn) -> Callable[..., list] | None:
@@ -325,12 +320,18 @@ def elementwise_function(fn) -> Callable[..., list] | None:
     not agree with ``math``'s): ``None`` otherwise.  Where numpy would divide by zero the
     floats raise (``ArithmeticError``, ``ValueError``, ``TypeError``).
     """
+    return _float_version(fn, elementwise=True)
+
+
+def _float_version(fn, elementwise: bool) -> Callable[..., list] | None:
+    """:func:`_scalar_version` of ``fn``'s kept source, made once per function."""
     code = getattr(fn, "__certify_code__", None)
     if code is None:
         return None
-    if "__certify_elementwise__" not in fn.__dict__:
-        fn.__certify_elementwise__ = _scalar_version(code, elementwise=True)
-    return fn.__certify_elementwise__
+    attr = "__certify_elementwise__" if elementwise else "__certify_scalar__"
+    if attr not in fn.__dict__:
+        setattr(fn, attr, _scalar_version(code, elementwise=elementwise))
+    return fn.__dict__[attr]
 
 
 class _ArrayPowers(ast.NodeTransformer):

@@ -449,18 +449,16 @@ class SafetyFilter:
             r = (A @ U[:, :, None])[:, :, 0] - b
             rmax = r.max(axis=1)
             good = ok & (rmax <= self._tol)
-            if all_ok and good.all():  # (the common case: no row to re-judge or fall back)
+            all_good = all_ok and bool(good.all())  # (the common case: nothing to re-judge)
+            if all_good:
                 viol = np.maximum(rmax, 0.0)
-                if duals:
-                    LAM *= 2.0
-                    lam[:] = LAM[:, nb:]
-                    nu[:] = LAM[:, :nb] if nb else 0.0
             else:
                 viol[good] = np.maximum(rmax[good], 0.0)
-                if duals:
-                    LAM *= 2.0
-                    lam[good] = LAM[good, nb:]
-                    nu[good] = LAM[good, :nb] if nb else 0.0
+            if duals:
+                LAM *= 2.0
+                lam[good] = LAM[good, nb:]
+                nu[good] = LAM[good, :nb] if nb else 0.0
+            if not all_good:
                 # Rows within the scaled tolerance of _feasible are re-judged one by one.
                 for i in np.flatnonzero(ok & ~good).tolist():
                     feasible, v = self._feasible(A[i], b[i], U[i])

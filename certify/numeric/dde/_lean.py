@@ -68,18 +68,17 @@ class LeanWindows:
             row = {i: r for r, i in enumerate(members)}
             left = set(members)
             evals: list = []
-            floats: list | None = []
+            floats: list = []  # (node_q or None, rows), as evals
             for bt in batches:
                 if bt.index and bt.index[0] in row:
                     rows = [row[i] for i in bt.index]
                     evals.append((True, bt.q, np.array(rows, dtype=np.intp)))
-                    floats = None if floats is None or bt.node_q is None else [*floats, (bt.node_q, rows)]
+                    floats.append((bt.node_q, rows))
                     left -= set(bt.index)
             for i in members:
                 if i in left:
                     evals.append((False, specs[i].q, row[i]))
-                    nq = specs[i].node_q
-                    floats = None if floats is None or nq is None else [*floats, (nq, row[i])]
+                    floats.append((specs[i].node_q, row[i]))
             if len(evals) == 1 and np.array_equal(evals[0][2], np.arange(len(members))):
                 evals[0] = (True, evals[0][1], None)  # one batch, in member order
             self.windows.append(_Window(a, b, members, evals,
@@ -96,9 +95,10 @@ class LeanWindows:
         return out
 
     @staticmethod
-    def _node_function(floats: list | None, size: int):
-        """``f(x, θ) → [q of every member]`` at one node from the float versions, or None."""
-        if floats is None:
+    def _node_function(floats: list, size: int):
+        """``f(x, θ) → [q of every member]`` at one node from the float versions, or None
+        where one of them has none."""
+        if any(nq is None for nq, _ in floats):
             return None
         if len(floats) == 1 and floats[0][1] == list(range(size)):
             return floats[0][0]  # one batch, in member order
