@@ -12,6 +12,7 @@ The public API is the names in ``__all__``::
     proof = certify.prove(model)
     assert certify.verify(proof).ok
     run = certify.simulate(model, "sontag")
+    assert certify.step_check(model, "sontag").same_verdict  # the same run at half the step
     certify.write_report(model, "certify-report/scalar_delay")
 
 Everything else (``certify.conditions``, ``certify.numeric``, …) is the library's inside and
@@ -39,6 +40,8 @@ if TYPE_CHECKING:
     from certify import strategies as strategies
     from certify._api import check as check
     from certify._api import verify as verify
+    from certify._step_check import StepCheck as StepCheck
+    from certify._step_check import step_check as step_check
     from certify.conditions.base import CheckReport as CheckReport
     from certify.conditions.base import CheckSettings as CheckSettings
     from certify.conditions.base import ConditionResult as ConditionResult
@@ -78,6 +81,7 @@ __all__ = [
     "ProofFileError",
     "SimulationResult",
     "SlidingSpec",
+    "StepCheck",
     "SubsystemSpec",
     "SynthesisResult",
     "UsageError",
@@ -91,6 +95,7 @@ __all__ = [
     "prove",
     "sample_histories",
     "simulate",
+    "step_check",
     "strategies",
     "synthesize",
     "verify",
@@ -110,6 +115,7 @@ _LAZY_MODULES = {
     "certify.conditions.base": ("CheckReport", "CheckSettings", "ConditionResult", "Counterexample"),
     "certify.report.build": ("write_report",),
     "certify.simulate": ("SimulationResult",),
+    "certify._step_check": ("StepCheck", "step_check"),
     "certify.synth": ("SynthesisResult", "synthesize"),
 }
 _LAZY = {name: module for module, names in _LAZY_MODULES.items() for name in names}

@@ -1,11 +1,12 @@
-"""``certify simulate MODEL [--controller none|sontag|qp|sliding] [--out run.csv] [--json PATH]``.
+"""``certify simulate MODEL [--controller NAME] [--out run.csv] [--json PATH] [--step-check]``.
 
 :func:`certify.simulate` of the closed loop, eq. (1), and a summary: safe (min ``h``),
 reached, final distances, max ``|u|``, the controller's status and, for a subsystem that did
 not reach its target, why.  Exit code 0 when the run finished safe and no subsystem diverged,
 1 when it blew up, left the safe set or diverged — some subsystem's V_i grew over the final
 stretch of the run, or it was moving away from its target there (:func:`diverging`): the
-closed loop is not converging on the simulated horizon — 2 on bad input (checked before the
+closed loop is not converging on the simulated horizon, or (``--step-check``) the same run at
+half the step disagrees on safe, reached or how it ended — 2 on bad input (checked before the
 run, output file names included).
 """
 
@@ -19,6 +20,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from certify import _json as strict_json
+from certify._step_check import step_check
 from certify.cli.args import add_model_arguments, load_from_args, out_dir_exists
 from certify.errors import UsageError
 from certify.simulate import REACH_TOLERANCE, simulate
@@ -40,6 +42,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write the trajectory: .csv (t, states, inputs, V_i, h_k of the first history) "
                         "or .npz (everything)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--step-check", action="store_true",
+                   help="run again at half the step and compare (the state's change, safe, reached, "
+                        "how the run ended, the final distances); exit 1 when the two runs disagree "
+                        "on safe, reached or how they ended (rk4 only; about 3x the time)")
 
 
 def diverging(summary: dict[str, Any]) -> dict[str, str]:
@@ -75,8 +81,17 @@ def run(args: argparse.Namespace) -> int:
         out_dir_exists("--out", args.out)
     if args.json:
         out_dir_exists("--json", args.json)
-    res = simulate(model, name, t_final=args.t_final, step=args.step,
-                   sample_period=args.sample_period, method=args.method)
+    if args.step_check and args.method != "rk4":
+        raise UsageError("--step-check compares fixed-step runs: use --method rk4 (the adaptive "
+                         "method controls its own error)")
+    check = None
+    if args.step_check:
+        check = step_check(model, name, t_final=args.t_final, step=args.step,
+                           sample_period=args.sample_period)
+        res = check.coarse
+    else:
+        res = simulate(model, name, t_final=args.t_final, step=args.step,
+                       sample_period=args.sample_period, method=args.method)
     summ = res.summary()
     con = Console()
     con.print(f"[bold]{model.name}[/bold] under [bold]{name}[/bold]: status {summ['status']}, "
@@ -97,6 +112,12 @@ def run(args: argparse.Namespace) -> int:
     for sub, why in diverged.items():
         con.print(f"[bold red]{escape(sub)} diverges[/bold red]: {escape(why)} — the closed loop is not "
                   "converging on this horizon", highlight=False)
+    if check is not None:
+        style = "bold" if check.same_verdict else "bold red"
+        con.print(f"[{style}]step check[/{style}] (the same run at h = {check.half_step:.3g}):")
+        for f in check.findings():
+            con.print(f"  - {escape(f)}", highlight=False)
+        summ["step_check"] = check.summary()
     if args.out:
         res.write(args.out)
         what = "t, states, inputs, V_i, h_k of the first history" if args.out.endswith(".csv") \
@@ -106,5 +127,6 @@ def run(args: argparse.Namespace) -> int:
         with open(args.json, "w", encoding="utf-8") as fh:
             strict_json.dump(summ, fh, indent=2, default=float)
         con.print(f"summary written to {escape(args.json)}", highlight=False)
-    ok = res.trajectory.ok and (summ["safe"] is not False) and not diverged
+    ok = (res.trajectory.ok and (summ["safe"] is not False) and not diverged
+          and (check is None or check.same_verdict))
     return 0 if ok else 1

@@ -554,6 +554,7 @@ class _Run:
             n_rejected=n_rej,
             n_rhs_evals=self.n_evals,
             wall_time=wall,
+            h=float(self.steps.h),
             _x_tm=Z,
             _fr_tm=FR,
             _fl_tm=FL,

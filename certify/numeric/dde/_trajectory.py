@@ -25,7 +25,7 @@ class Trajectory:
     ``(B, N)``, ``aux`` ``(B, N, k)`` the integral features, ``monitors`` name →
     ``(B, N)``.  Samples after a member stopped are NaN (status −1).  ``status[b]`` is
     ``"ok"`` or says what stopped member ``b`` and when; ``stop_time[b]`` is that time
-    (NaN if ok).  Call :meth:`at` for the dense (Hermite) solution.
+    (NaN if ok); ``h`` the step.  Call :meth:`at` for the dense (Hermite) solution.
     """
 
     t: FloatArray
@@ -41,6 +41,8 @@ class Trajectory:
     n_rejected: int
     n_rhs_evals: int
     wall_time: float
+    #: the fixed step (rk4) or the largest step allowed (adaptive) the run used
+    h: float
     # time-major (N, B, n) storage behind the (B, N, n) views above, used by `at`
     _x_tm: FloatArray = field(repr=False)
     _fr_tm: FloatArray = field(repr=False)
