@@ -12,7 +12,7 @@ reaches its targets, how it ends, and how close to the targets it gets.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -36,7 +36,8 @@ def _kind(status: str) -> str:
 class StepCheck:
     """A run at step ``h`` and the same run at ``h/2`` (:func:`step_check`).
 
-    ``state_change`` is the largest ``|x_h − x_{h/2}|`` over the coarse run's nodes, its
+    ``coarse`` is the run at ``h`` (its ``step_check`` field holds :meth:`summary`), ``fine`` the
+    run at ``h/2``.  ``state_change`` is the largest ``|x_h − x_{h/2}|`` over the coarse run's nodes, its
     histories and states (NaN when no node of the two runs could be compared), at time
     ``at_time`` in subsystem ``where``; ``per_subsystem`` and ``barrier_change`` (``|Δh_k|``)
     the same per subsystem and per barrier.  Nodes are compared up to ``compared_until``,
@@ -233,4 +234,6 @@ def step_check(
         a, b = vc[:, keep][:, same], vf[:, j[same]]
         ok = np.isfinite(a) & np.isfinite(b)
         bar[name[2:-1]] = float(np.max(np.abs(a - b)[ok])) if np.any(ok) else math.nan
-    return StepCheck(coarse, fine, h, h / 2, state_change, at_time, where, per_sub, bar, until)
+    sc = StepCheck(coarse, fine, h, h / 2, state_change, at_time, where, per_sub, bar, until)
+    # the coarse run is the one reported; it carries what its half-step twin said of it
+    return replace(sc, coarse=replace(coarse, step_check=sc.summary()))

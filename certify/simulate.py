@@ -107,6 +107,8 @@ class SimulationResult:
     input_limits: dict[str, tuple] = field(default_factory=dict, repr=False)
     #: barrier -> the subsystem it belongs to (for naming who entered which unsafe set)
     barrier_owner: dict[str, str] = field(default_factory=dict, repr=False)
+    #: the same run at half the step, when one was made (:meth:`certify.StepCheck.summary`)
+    step_check: dict[str, Any] | None = field(default=None, repr=False)
 
     @property
     def t(self) -> np.ndarray:
@@ -165,6 +167,7 @@ class SimulationResult:
             "status": st[0] if len(st) == 1 else list(st),
             "controller_status": self.status_counts(),
             "diagnosis": self.diagnosis(),
+            **({} if self.step_check is None else {"step_check": self.step_check}),
         }
 
     def diagnosis(self) -> dict[str, dict[str, Any]]:

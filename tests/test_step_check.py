@@ -147,3 +147,19 @@ def test_cli_step_check_adaptive_is_a_usage_error(capsys):
     rc = main(["simulate", "models/scalar_delay.toml", "--method", "adaptive", "--step-check"])
     assert rc == 2
     assert "--method rk4" in capsys.readouterr().err
+
+
+def test_report_carries_the_step_check(tmp_path):
+    """The report's run is step-checked: its row, its section, result.json and summary.md say
+    that the planted stiff run is not resolved by its step."""
+    model = loads_model(STIFF.replace('step = 0.05\n', 'step = 0.05\ncontrollers = ["none"]\n'))
+    certify.write_report(model, tmp_path, certify.CheckSettings(samples=200, seed=0))
+    doc = json.loads((tmp_path / "result.json").read_text(encoding="utf-8"))
+    (run,) = doc["simulations"]
+    assert run["step_check"]["same_verdict"] is False
+    assert run["step_check"]["half_step"] == 0.025
+    assert run["step_check"]["findings"][0].startswith("the step does not resolve this run")
+    page = (tmp_path / "index.html").read_text(encoding="utf-8")
+    assert '<td class="falsified">NOT resolved: the verdict differs at h = 0.025</td>' in page
+    assert "The same run at half the step" in page
+    assert "**not resolved**: the step does not resolve this run" in (tmp_path / "summary.md").read_text()

@@ -117,7 +117,6 @@ def run(args: argparse.Namespace) -> int:
         con.print(f"[{style}]step check[/{style}] (the same run at h = {check.half_step:.3g}):")
         for f in check.findings():
             con.print(f"  - {escape(f)}", highlight=False)
-        summ["step_check"] = check.summary()
     if args.out:
         res.write(args.out)
         what = "t, states, inputs, V_i, h_k of the first history" if args.out.endswith(".csv") \

@@ -60,14 +60,13 @@ from certify.conditions.registry import check_with_histograms, conditions_for
 from certify.errors import UsageError
 from certify.model.loader import load_model
 from certify.model.system import Model
-from certify.report.closed_loop import ControllerPart, simulate_and_draw
+from certify.report.closed_loop import ControllerPart, run_checked, simulate_and_draw
 from certify.report.compare import Comparison, compare, parameter_values
 from certify.report.document import read_check
 from certify.report.figures import FigurePool, rc_state
 from certify.report.findings import Finding, findings
 from certify.report.html import figures_ahead, render_html, render_markdown
 from certify.report.theorems import TheoremVerdict, theorem_verdicts
-from certify.simulate import simulate as run_simulation
 
 __all__ = ["SIMULATE_AUTO_MAX_SUBSYSTEMS", "ReportData", "build_report", "check_for_report",
            "default_model_path", "margin_samples", "result_document", "simulation_skip_reason", "versions",
@@ -228,6 +227,10 @@ def result_document(check: CheckReport, simulations: Sequence[Any],
         entry = {k: s[k] for k in keys}
         entry["controller_status"] = s.get("controller_status", {})
         entry["status"] = s.get("status")
+        if "step_check" in s:
+            sc = s["step_check"]
+            entry["step_check"] = {k: sc[k] for k in ("step", "half_step", "same_verdict", "state_change",
+                                                      "at_time", "where", "findings")}
         doc["simulations"].append(_jsonable(entry))
     if skipped is not None:
         doc["simulations_skipped"] = {"controllers": list(controllers), "reason": skipped}
@@ -279,7 +282,7 @@ def build_report(model, out: Path, settings: CheckSettings, command: str,
         if skipped is None:
             for name in model.simulation.controllers:
                 t1 = time.perf_counter()
-                simulations.append(run_simulation(model, name))
+                simulations.append(run_checked(model, name))
                 timings[f"simulation {name}"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     if fused is not None:

@@ -4,7 +4,8 @@ put together by :func:`closed_loop`.
 Per controller run (eq. (6), (11) or (15) in the loop, :func:`certify.simulate.simulate`): the
 paths in the plane with the obstacles read from the barriers, ``V_i(t)``, ``min_k h_k(t)``, the
 input size and the controller's status against time, the simulator's diagnosis per subsystem,
-and a row of the summary table.  A part depends only on its run and the model, so it can be
+what the same run at half the step says of it (:func:`certify.step_check`), and a row of the
+summary table.  A part depends only on its run and the model, so it can be
 drawn in the worker process that ran the simulation, right after it (:func:`simulate_and_draw`,
 the report's task beside the check) — the same bytes as drawn with the page.
 
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from certify._step_check import step_check
 from certify.control.controllers import STATUS_NAMES
 from certify.report import plots
 from certify.report.figures import Draw, draw_with, now
@@ -27,7 +29,6 @@ from certify.report.fmt import capped as _capped
 from certify.report.fmt import esc as _e
 from certify.report.fmt import fig as _fig
 from certify.report.fmt import page_num as _num
-from certify.simulate import simulate
 
 __all__ = ["DIAGNOSIS_ROWS", "MAX_CURVES", "WORST_SHOWN", "ControllerPart", "closed_loop", "controller_part",
            "simulate_and_draw"]
@@ -161,6 +162,27 @@ def _diagnosis(sim) -> str:
             "<th>the simulator's diagnosis</th></tr>" + "".join(rows) + "</table>" + tail)
 
 
+def _step_words(sim) -> tuple[str, str, bool]:
+    """The summary cell, the section's paragraph and whether the step resolved the run, from
+    the run's half-step check (its ``step_check``; ("not made", "", True) without one)."""
+    sc = getattr(sim, "step_check", None)
+    if not sc:
+        return "not made", "", True
+    ok = bool(sc["same_verdict"])
+    cell = (f"same verdict at h = {_num(sc['half_step'])}; state change ≤ {_num(sc['state_change'])}" if ok
+            else f"NOT resolved: the verdict differs at h = {_num(sc['half_step'])}")
+    items = "".join(f"<li>{_e(f)}</li>" for f in sc["findings"])
+    para = (f'<p class="step-check"><b>The same run at half the step</b> (h = {_e(_num(sc["step"]))} '
+            f"→ {_e(_num(sc['half_step']))}):</p><ul>{items}</ul>")
+    return cell, para, ok
+
+
+def run_checked(model, controller: str):
+    """The report's run of ``controller``: :func:`certify.simulate` at the model's step, with the
+    same run at half the step compared (:func:`certify.step_check`) and carried in its record."""
+    return step_check(model, controller).coarse
+
+
 def _status_words(status: Any) -> str:
     """A run's stop status: one word, or one per history of a batch (counted)."""
     if isinstance(status, list | tuple):
@@ -236,7 +258,9 @@ def controller_part(sim, model, draw: Draw = now) -> ControllerPart:
                      "steps per status: " + (", ".join(f"{k} {v}" for k, v in
                                                       dict(s.get("controller_status") or {}).items())
                                              or "none recorded")))
-    body = (f"<h3>controller {_e(name)}</h3>{_diagnosis(sim)}"
+    step_cell, step_para, step_ok = _step_words(sim)
+    step_class = "" if step_ok else ' class="falsified"'
+    body = (f"<h3>controller {_e(name)}</h3>{_diagnosis(sim)}{step_para}"
             f"<div class=\"row\">{''.join(figs)}</div>")
     steps = max(int(s["steps"]), 1)
     fd = _final_distances(s["final_distance"], worst)
@@ -248,15 +272,16 @@ def controller_part(sim, model, draw: Draw = now) -> ControllerPart:
            f"<td>{_e(_num(s['max_input']))}</td><td>{_e(_num(du))}</td><td>{_e(_num(length))}</td>"
            f"<td>{_e(_num(turning))}</td><td>{_e(s['steps'])}</td><td>{_e(_num(s['wall_s']))}</td>"
            f"<td>{_e(_num(1e3 * float(s['wall_s']) / steps))}</td>"
-           f"<td>{_e(_status_words(s.get('status')))}</td></tr>")
+           f"<td>{_e(_status_words(s.get('status')))}</td>"
+           f"<td{step_class}>{_e(step_cell)}</td></tr>")
     return ControllerPart(name, plane, tuple(skipped), body, row)
 
 
 def simulate_and_draw(model, controller: str, rc: dict[str, Any]) -> tuple[Any, ControllerPart]:
-    """The run of ``controller`` (:func:`certify.simulate.simulate`) and its part, drawn here
+    """The run of ``controller`` (:func:`run_checked`) and its part, drawn here
     under the matplotlib settings ``rc`` of the process that asked
     (:func:`~certify.report.figures.rc_state`): a task for the check's workers."""
-    sim = simulate(model, controller)
+    sim = run_checked(model, controller)
     return sim, controller_part(sim, model, lambda plot, *a, **kw: draw_with(rc, plot, a, kw))
 
 
@@ -275,7 +300,8 @@ def closed_loop(data, draw: Draw = now) -> tuple[str, str]:
                  "<th>final distance</th>"
                  "<th>max |u|</th><th>mean |Δu| per step (smoothness of input)</th><th>total path length</th>"
                  "<th>total turning [rad] (smoothness of path)</th><th>steps</th><th>wall [s]</th>"
-                 "<th>ms per step</th><th>stop status</th></tr>" + "".join(p.row for p in parts) + "</table>")
+                 "<th>ms per step</th><th>stop status</th><th>at half the step</th></tr>"
+                 + "".join(p.row for p in parts) + "</table>")
     else:
         table = "<p>The model names no controllers in [simulation] controllers: nothing simulated.</p>"
     body = ""

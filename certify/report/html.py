@@ -467,12 +467,18 @@ def render_markdown(data) -> str:
     if data.simulation_skipped:
         lines += ["", f"Closed loop not simulated: {cell(data.simulation_skipped)}."]
     if data.simulations:
-        lines += ["", "| controller | safe | min h | reached | max input | steps | wall [s] | ms/step |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["", "| controller | safe | min h | reached | max input | steps | wall [s] | ms/step "
+                  "| at half the step |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for sim in data.simulations:
             s = sim.summary()
             ms = 1e3 * float(s["wall_s"]) / max(int(s["steps"]), 1)
+            sc = s.get("step_check")
+            half = ("not made" if not sc else
+                    f"same verdict, state change ≤ {_num(sc['state_change'])}" if sc["same_verdict"]
+                    else "**not resolved**: " + cell(sc["findings"][0]))
             lines.append(f"| {s['controller']} | {s['safe']} | {_num(s['min_h'])} | {s['reached']} | "
-                         f"{_num(s['max_input'])} | {s['steps']} | {_num(s['wall_s'])} | {_num(ms)} |")
+                         f"{_num(s['max_input'])} | {s['steps']} | {_num(s['wall_s'])} | {_num(ms)} "
+                         f"| {half} |")
     lines += ["", "Reproduce:", "", "```", data.command, "```", ""]
     return "\n".join(lines)
