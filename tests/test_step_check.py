@@ -163,3 +163,15 @@ def test_report_carries_the_step_check(tmp_path):
     assert '<td class="falsified">NOT resolved: the verdict differs at h = 0.025</td>' in page
     assert "The same run at half the step" in page
     assert "**not resolved**: the step does not resolve this run" in (tmp_path / "summary.md").read_text()
+
+
+def test_report_says_why_a_large_network_is_not_step_checked(monkeypatch):
+    """Above the report's bound the run is made once, and its record says why and how to check."""
+    from certify.report import closed_loop
+
+    monkeypatch.setattr(closed_loop, "STEP_CHECK_MAX_SUBSYSTEMS", 0)
+    sim = closed_loop.run_checked(load_model("models/scalar_delay.toml"), "sontag")
+    assert sim.step_check["made"] is False
+    assert "certify simulate --step-check" in sim.step_check["why"]
+    cell, para, ok = closed_loop._step_words(sim)
+    assert cell == "not made" and ok and "made: 1 subsystem (" in para

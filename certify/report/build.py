@@ -229,8 +229,9 @@ def result_document(check: CheckReport, simulations: Sequence[Any],
         entry["status"] = s.get("status")
         if "step_check" in s:
             sc = s["step_check"]
-            entry["step_check"] = {k: sc[k] for k in ("step", "half_step", "same_verdict", "state_change",
-                                                      "at_time", "where", "findings")}
+            entry["step_check"] = dict(sc) if not sc.get("made", True) else {
+                k: sc[k] for k in ("step", "half_step", "same_verdict", "state_change", "at_time", "where",
+                                   "findings")}
         doc["simulations"].append(_jsonable(entry))
     if skipped is not None:
         doc["simulations_skipped"] = {"controllers": list(controllers), "reason": skipped}

@@ -16,7 +16,7 @@ Above :data:`MAX_CURVES` subsystems the plots draw a band over all of them and t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -29,6 +29,7 @@ from certify.report.fmt import capped as _capped
 from certify.report.fmt import esc as _e
 from certify.report.fmt import fig as _fig
 from certify.report.fmt import page_num as _num
+from certify.simulate import simulate
 
 __all__ = ["DIAGNOSIS_ROWS", "MAX_CURVES", "WORST_SHOWN", "ControllerPart", "closed_loop", "controller_part",
            "simulate_and_draw"]
@@ -168,6 +169,8 @@ def _step_words(sim) -> tuple[str, str, bool]:
     sc = getattr(sim, "step_check", None)
     if not sc:
         return "not made", "", True
+    if not sc.get("made", True):
+        return "not made", f'<p class="step-check">{_e(sc["why"])}</p>', True
     ok = bool(sc["same_verdict"])
     cell = (f"same verdict at h = {_num(sc['half_step'])}; state change ≤ {_num(sc['state_change'])}" if ok
             else f"NOT resolved: the verdict differs at h = {_num(sc['half_step'])}")
@@ -177,9 +180,22 @@ def _step_words(sim) -> tuple[str, str, bool]:
     return cell, para, ok
 
 
+#: the report step-checks runs of at most this many subsystems: the half-step run costs twice
+#: the run itself, and a network's runs are what its report waits for
+STEP_CHECK_MAX_SUBSYSTEMS = 200
+
+
 def run_checked(model, controller: str):
     """The report's run of ``controller``: :func:`certify.simulate` at the model's step, with the
-    same run at half the step compared (:func:`certify.step_check`) and carried in its record."""
+    same run at half the step compared (:func:`certify.step_check`) and carried in its record —
+    up to :data:`STEP_CHECK_MAX_SUBSYSTEMS` subsystems; above, the record says why not."""
+    n = len(model.subsystems)
+    if n > STEP_CHECK_MAX_SUBSYSTEMS:
+        why = (f"The same run at half the step was not made: {n} subsystem{'s' * (n != 1)} (the report "
+               "makes it up "
+               f"to {STEP_CHECK_MAX_SUBSYSTEMS}, as it doubles the run's cost); "
+               "certify simulate --step-check makes it.")
+        return replace(simulate(model, controller), step_check={"made": False, "why": why})
     return step_check(model, controller).coarse
 
 

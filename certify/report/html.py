@@ -474,7 +474,7 @@ def render_markdown(data) -> str:
             s = sim.summary()
             ms = 1e3 * float(s["wall_s"]) / max(int(s["steps"]), 1)
             sc = s.get("step_check")
-            half = ("not made" if not sc else
+            half = ("not made" if not sc or not sc.get("made", True) else
                     f"same verdict, state change ≤ {_num(sc['state_change'])}" if sc["same_verdict"]
                     else "**not resolved**: " + cell(sc["findings"][0]))
             lines.append(f"| {s['controller']} | {s['safe']} | {_num(s['min_h'])} | {s['reached']} | "
