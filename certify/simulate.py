@@ -576,8 +576,9 @@ def _source_list(x: np.ndarray, xd: np.ndarray, aux: np.ndarray) -> list:
     return x.ravel().tolist() + xd.ravel().tolist() + aux.ravel().tolist()
 
 
-def _check_arguments(model: object, controller: object, t_final: object, step: object,
-                     sample_period: object, method: object) -> None:
+def _check_arguments(model: Model, controller: object, t_final: object, step: object,
+                     sample_period: object, method: object, perturb: object = None,
+                     stack_min: object = None) -> None:
     """:func:`simulate`'s arguments, each named with its value when it is wrong."""
     if not isinstance(model, Model):
         raise UsageError(f"model={model!r} must be a Model (certify.load_model or certify.loads_model)")
@@ -592,6 +593,20 @@ def _check_arguments(model: object, controller: object, t_final: object, step: o
             raise UsageError(f"{name}={v!r} must be a {'non-negative' if zero_ok else 'positive'} number")
     if method not in ("rk4", "adaptive"):
         raise UsageError(f"method={method!r} must be 'rk4' or 'adaptive'")
+    if perturb is not None:
+        try:
+            arr = np.asarray(perturb, dtype=float)
+        except (TypeError, ValueError):
+            raise UsageError(f"perturb={perturb!r} must be a (B, n) array of numbers") from None
+        n = len(model.states)
+        if arr.ndim != 2 or arr.shape[1] != n or arr.shape[0] < 1:
+            raise UsageError(f"perturb has shape {arr.shape}; it must be (B, {n}): one offset of the "
+                             f"{n} states per history")
+        if not np.all(np.isfinite(arr)):
+            raise UsageError("perturb has non-finite entries: every offset must be a finite number")
+    if stack_min is not None and (isinstance(stack_min, bool) or not isinstance(stack_min, int | np.integer)
+                                  or stack_min < 1):
+        raise UsageError(f"stack_min={stack_min!r} must be a positive integer")
 
 
 def simulate(
@@ -646,7 +661,16 @@ def simulate(
     >>> run.summary()["reached"]
     True
     """
-    _check_arguments(model, controller, t_final, step, sample_period, method)
+    return _closed_loop(model, controller, t_final=t_final, step=step, sample_period=sample_period,
+                        method=method, perturb=perturb, history=history, stop_on_unsafe=stop_on_unsafe,
+                        stack_min=stack_min)
+
+
+def _closed_loop(model, controller, *, t_final, step, sample_period, method, perturb, history,
+                 stop_on_unsafe, stack_min, substeps: int = 1) -> SimulationResult:
+    """:func:`simulate`, each step of its grid cut into ``substeps`` equal ones (the step check's
+    twin run: its nodes contain the run's)."""
+    _check_arguments(model, controller, t_final, step, sample_period, method, perturb, stack_min)
     sim = model.simulation
     t_final = sim.t_final if t_final is None else t_final
     step = sim.step if step is None else step
@@ -809,7 +833,7 @@ def simulate(
         integrals_in_stop=False, deferred_monitor=True,
     )
     settings = SolverSettings(method=method, h=step, sample_period=sample_period,
-                              stop_on_unsafe=stop_on_unsafe)
+                              stop_on_unsafe=stop_on_unsafe, substeps=substeps)
     t0 = time.perf_counter()
     traj = integrate(problem, t_final, settings)
     wall = time.perf_counter() - t0

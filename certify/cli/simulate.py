@@ -43,9 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or .npz (everything)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON")
     p.add_argument("--step-check", action="store_true",
-                   help="run again at half the step and compare (the state's change, safe, reached, "
-                        "how the run ended, the final distances); exit 1 when the two runs disagree "
-                        "on safe, reached or how they ended (rk4 only; about 3x the time)")
+                   help="run again with every step halved and compare (the state's change, safe, "
+                        "reached, how the run ended, the final distances); exit 1 when the step does "
+                        "not resolve the run: the two disagree on safe, reached or how they ended, or "
+                        "the state moves by more than 10%% of its size (rk4 only; about 3x the time)")
 
 
 def diverging(summary: dict[str, Any]) -> dict[str, str]:
@@ -113,8 +114,9 @@ def run(args: argparse.Namespace) -> int:
         con.print(f"[bold red]{escape(sub)} diverges[/bold red]: {escape(why)} — the closed loop is not "
                   "converging on this horizon", highlight=False)
     if check is not None:
-        style = "bold" if check.same_verdict else "bold red"
-        con.print(f"[{style}]step check[/{style}] (the same run at h = {check.half_step:.3g}):")
+        style = "bold" if check.resolved else "bold red"
+        con.print(f"[{style}]step check[/{style}] (the same run with every step halved, h = "
+                  f"{check.half_step:.3g}):")
         for f in check.findings():
             con.print(f"  - {escape(f)}", highlight=False)
     if args.out:
@@ -127,5 +129,5 @@ def run(args: argparse.Namespace) -> int:
             strict_json.dump(summ, fh, indent=2, default=float)
         con.print(f"summary written to {escape(args.json)}", highlight=False)
     ok = (res.trajectory.ok and (summ["safe"] is not False) and not diverged
-          and (check is None or check.same_verdict))
+          and (check is None or check.resolved))
     return 0 if ok else 1

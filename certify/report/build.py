@@ -230,7 +230,8 @@ def result_document(check: CheckReport, simulations: Sequence[Any],
         if "step_check" in s:
             sc = s["step_check"]
             entry["step_check"] = dict(sc) if not sc.get("made", True) else {
-                k: sc[k] for k in ("step", "half_step", "same_verdict", "state_change", "at_time", "where",
+                k: sc[k] for k in ("step", "half_step", "resolved", "same_verdict", "disagreements",
+                                   "state_change", "relative_change", "at_time", "where", "compared_until",
                                    "findings")}
         doc["simulations"].append(_jsonable(entry))
     if skipped is not None:

@@ -171,12 +171,12 @@ def _step_words(sim) -> tuple[str, str, bool]:
         return "not made", "", True
     if not sc.get("made", True):
         return "not made", f'<p class="step-check">{_e(sc["why"])}</p>', True
-    ok = bool(sc["same_verdict"])
-    cell = (f"same verdict at h = {_num(sc['half_step'])}; state change ≤ {_num(sc['state_change'])}" if ok
-            else f"NOT resolved: the verdict differs at h = {_num(sc['half_step'])}")
+    ok = bool(sc["resolved"])
+    cell = (f"resolved at h = {_num(sc['half_step'])}; state change ≤ {_num(sc['state_change'])}" if ok
+            else f"NOT resolved at h = {_num(sc['half_step'])}: {sc['findings'][0]}")
     items = "".join(f"<li>{_e(f)}</li>" for f in sc["findings"])
-    para = (f'<p class="step-check"><b>The same run at half the step</b> (h = {_e(_num(sc["step"]))} '
-            f"→ {_e(_num(sc['half_step']))}):</p><ul>{items}</ul>")
+    para = (f'<p class="step-check"><b>The same run with every step halved</b> (h = '
+            f'{_e(_num(sc["step"]))} → {_e(_num(sc["half_step"]))}):</p><ul>{items}</ul>')
     return cell, para, ok
 
 

@@ -475,7 +475,7 @@ def render_markdown(data) -> str:
             ms = 1e3 * float(s["wall_s"]) / max(int(s["steps"]), 1)
             sc = s.get("step_check")
             half = ("not made" if not sc or not sc.get("made", True) else
-                    f"same verdict, state change ≤ {_num(sc['state_change'])}" if sc["same_verdict"]
+                    f"resolved, state change ≤ {_num(sc['state_change'])}" if sc["resolved"]
                     else "**not resolved**: " + cell(sc["findings"][0]))
             lines.append(f"| {s['controller']} | {s['safe']} | {_num(s['min_h'])} | {s['reached']} | "
                          f"{_num(s['max_input'])} | {s['steps']} | {_num(s['wall_s'])} | {_num(ms)} "

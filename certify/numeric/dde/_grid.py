@@ -68,12 +68,16 @@ def propagated_breakpoints(
     return _unique_sorted(found, tol)
 
 
-def segment_grid(breakpoints: Iterable[float], t_final: float, h_max: float) -> np.ndarray:
+def segment_grid(breakpoints: Iterable[float], t_final: float, h_max: float,
+                 substeps: int = 1) -> np.ndarray:
     """Nodes 0 = t_0 < … < t_N = t_final containing every breakpoint.
 
     Each segment between consecutive breakpoints is cut into the fewest equal
     steps no longer than ``h_max``; when ``h_max`` divides the delays and the
-    breakpoints are multiples of them this is exactly the uniform grid.
+    breakpoints are multiples of them this is exactly the uniform grid.  With
+    ``substeps = s`` each of those steps is cut into ``s`` equal ones: the nodes
+    contain the nodes for ``s = 1`` bit for bit (``(hi−lo)·(s·i)/(s·k)`` rounds as
+    ``(hi−lo)·i/k`` does for ``s`` a power of two).
     """
     tol = _tol(t_final)
     pts = _unique_sorted(
@@ -81,7 +85,7 @@ def segment_grid(breakpoints: Iterable[float], t_final: float, h_max: float) -> 
     )
     pieces = []
     for lo, hi in pairwise(pts):
-        k = max(1, int(np.ceil((hi - lo) / h_max - 1e-9)))
+        k = substeps * max(1, int(np.ceil((hi - lo) / h_max - 1e-9)))
         # lo + (hi-lo)*i/k keeps both ends exact, unlike cumulative sums of h.
         pieces.append(lo + (hi - lo) * np.arange(k) / k)
     pieces.append(np.array([float(t_final)]))

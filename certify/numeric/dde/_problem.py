@@ -255,6 +255,8 @@ class SolverSettings:
     * ``quad_nodes``: Gauss–Legendre nodes per stored interval for integral terms.
     * ``integral_method``: ``"quadrature"`` or ``"augmented"`` (θ-free integrands only).
     * ``stop_on_unsafe``: end a member when ``stop`` says so (otherwise only record).
+    * ``substeps`` (rk4): every step of the grid of ``h`` cut into this many equal steps, so the
+      run's nodes contain every node of the run with ``substeps=1`` (the step-halving check).
     """
 
     method: Literal["rk4", "adaptive"] = "rk4"
@@ -268,6 +270,7 @@ class SolverSettings:
     integral_method: Literal["quadrature", "augmented"] = "quadrature"
     stop_on_unsafe: bool = True
     max_steps: int = 5_000_000
+    substeps: int = 1
 
     def __post_init__(self) -> None:
         if self.method not in ("rk4", "adaptive"):
@@ -283,7 +286,10 @@ class SolverSettings:
         positive_finite("rtol", self.rtol)
         positive_finite("atol", self.atol)
         positive_finite("max_norm", self.max_norm)
-        for name in ("discontinuity_order", "quad_nodes", "max_steps"):
+        for name in ("discontinuity_order", "quad_nodes", "max_steps", "substeps"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise UsageError(f"{name}={v!r} must be a positive integer")
+        if self.substeps != 1 and self.method != "rk4":
+            raise UsageError(f"substeps={self.substeps!r} cuts the fixed steps of method='rk4'; "
+                             "the adaptive method chooses its own")

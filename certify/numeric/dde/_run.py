@@ -79,7 +79,8 @@ class _Run:
         self.Ts = self.steps.Ts
         self.sol = Solution(p.history, self.n, self.nz, self.m, self.k, self.tol,
                             np.asarray(p.history_jumps, dtype=float))
-        self.quad = Quadrature(p, settings, self.sol, self.steps.h)
+        # (the quadrature's pieces follow the steps actually taken)
+        self.quad = Quadrature(p, settings, self.sol, self.steps.h / settings.substeps)
         self.n_evals = 0
         self._plan: LookupPlan | None = None  # fixed-step RK4: delayed values in blocks
         # monitors (and, when nothing else reads them, the integral features) after the run
@@ -321,7 +322,11 @@ class _Run:
         self.aux_empty = np.zeros((B, 0))
 
         if self.s.method == "rk4":
-            grid = segment_grid(self.steps.breaks, self.t_final, self.steps.h)
+            # (before the grid is built: a tiny h would make it, or its step count, overflow)
+            if not self.t_final / self.steps.h * self.s.substeps <= self.s.max_steps:
+                raise UsageError(f"about {self.t_final / self.steps.h * self.s.substeps:.3g} steps exceed "
+                                 f"max_steps={self.s.max_steps}: raise it or h")
+            grid = segment_grid(self.steps.breaks, self.t_final, self.steps.h, self.s.substeps)
             if grid.size - 1 > self.s.max_steps:
                 raise UsageError(
                     f"{grid.size - 1} steps exceed max_steps={self.s.max_steps}: raise it or h"
@@ -554,7 +559,7 @@ class _Run:
             n_rejected=n_rej,
             n_rhs_evals=self.n_evals,
             wall_time=wall,
-            h=float(self.steps.h),
+            h=float(self.steps.h) / self.s.substeps,
             _x_tm=Z,
             _fr_tm=FR,
             _fl_tm=FL,
