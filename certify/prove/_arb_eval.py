@@ -30,6 +30,7 @@ from certify.errors import UsageError
 __all__ = [
     "SMOOTH_HEADS",
     "Compiled",
+    "EnclosureError",
     "Interval",
     "Program",
     "arb_evaluator",
@@ -39,6 +40,19 @@ __all__ = [
     "point_interval",
     "to_fmpq",
 ]
+
+
+
+class EnclosureError(UsageError):
+    """An expression the interval compiler or arb cannot enclose (a function head it does not
+    support, or an enclosure that comes out undefined or unbounded).
+
+    A limit of the prover, not bad input: the provers turn it into a ``not_proved`` claim of
+    the condition they were attempting (:mod:`certify.prove.model`), and the check's verdicts
+    stand.  A :class:`UsageError` still, so callers of :func:`compile_interval` that catch
+    that keep working.
+    """
+
 
 Interval = tuple[arb, arb]
 """``(lo, hi)``: exact arb points with ``lo <= hi``; the real numbers between them."""
@@ -506,15 +520,24 @@ class Compiled(Program):
         return regs[self._out]
 
 
+#: heads the functional calculus produces by differentiating Min/Max/Abs/sign, not typed by users
+_DERIVED_HEADS = {"Heaviside": "Min/Max", "sign": "Abs", "DiracDelta": "Heaviside or sign"}
+
+
 def _unsupported(e: sympy.Basic, what: str) -> Exception:
-    return UsageError(f"cannot enclose {e!r}: {what} is not supported; supported are "
-                      f"{SUPPORTED}. Rewrite the margin with these or extend _arb_eval.")
+    if isinstance(e, sympy.Symbol):  # the caller's box does not name it: a usage error
+        return UsageError(f"cannot enclose {e!r}: {what} is not supported; supported are {SUPPORTED}")
+    origin = _DERIVED_HEADS.get(type(e).__name__)
+    why = f" (it comes from differentiating {origin})" if origin else ""
+    return EnclosureError(f"cannot enclose {e!r} in interval arithmetic: {what} is not "
+                          f"supported{why}; supported are {SUPPORTED}")
 
 
 def compile_interval(expr: sympy.Expr, symbols: Sequence[sympy.Symbol]) -> Compiled:
     """Compile ``expr`` over ``symbols`` into an interval function (see :class:`Compiled`).
 
-    Raises ``UsageError`` for unsupported heads or free symbols not in ``symbols``.
+    Raises :class:`EnclosureError` (a ``UsageError``) for unsupported heads, ``UsageError``
+    for free symbols not in ``symbols``.
     """
     return Compiled(expr, tuple(symbols))
 

@@ -29,6 +29,7 @@ from certify._json import canonical
 from certify.conditions import catalogue
 from certify.errors import CertifyError, ProofFileError, UsageError
 from certify.model.loader import loads_model
+from certify.prove._arb_eval import EnclosureError
 from certify.prove.bounds import check_lyapunov_bounds, check_reciprocal
 from certify.prove.classes import METHOD as CLASS_METHOD
 from certify.prove.classes import check_classes
@@ -409,6 +410,8 @@ def verify_claim(model, c: Claim) -> ClaimCheck:
         check = _CEX_DISPATCH.get(c.method, _check_sg_cex)
         try:
             ok, why = check(model, c)
+        except EnclosureError as exc:  # well-formed, but the re-check cannot enclose it: not shown
+            return ClaimCheck(c.id, c.verdict, False, f"does not re-check: {exc}")
         except (ProofFileError, UsageError, KeyError, TypeError, ValueError) as exc:
             raise ProofFileError(f"claim {c.id}: malformed counterexample: {exc!r}") from None
         return ClaimCheck(c.id, c.verdict, bool(ok), why)
@@ -418,6 +421,8 @@ def verify_claim(model, c: Claim) -> ClaimCheck:
         ok, why = _DISPATCH[c.method](model, c)
     except ProofFileError as exc:  # malformed, not merely wrong: exit code 2
         raise ProofFileError(f"claim {c.id}: {exc}") from None
+    except EnclosureError as exc:  # the re-check meets an expression it cannot enclose: not proved
+        return ClaimCheck(c.id, c.verdict, False, f"does not re-check: {exc}")
     except (UsageError, KeyError, TypeError, ValueError) as exc:
         raise ProofFileError(f"claim {c.id}: malformed certificate: {exc!r}") from None
     return ClaimCheck(c.id, c.verdict, bool(ok), why)

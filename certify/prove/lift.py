@@ -47,7 +47,7 @@ from certify.model.features import (
 from certify.model.parts import S
 from certify.model.system import Model
 from certify.numeric.history import History
-from certify.prove._arb_eval import compile_interval, exact_to_fmpq, rational_interval
+from certify.prove._arb_eval import EnclosureError, compile_interval, exact_to_fmpq, rational_interval
 from certify.prove.exact import format_fraction
 
 __all__ = [
@@ -93,8 +93,9 @@ def enclose(expr: sp.Expr, box: Sequence[tuple[sp.Symbol, Fraction, Fraction]],
 
     The box is cut into a uniform grid (at most ``_MAX_PIECES`` cells) and the hull of the
     arb interval extensions on the cells is taken; the endpoints are exact arb points, so
-    converting them to rationals loses nothing.  Raises :class:`UsageError` if ``expr`` is
-    undefined (or unbounded) somewhere on the box.
+    converting them to rationals loses nothing.  Raises :class:`EnclosureError` (a
+    ``UsageError``) if the enclosure is undefined or unbounded on a cell, or ``expr`` has a head
+    the interval compiler does not support: a limit of the prover, not bad input.
     """
     syms = [s for s, _, _ in box]
     comp = compile_interval(expr, syms)
@@ -109,15 +110,28 @@ def enclose(expr: sp.Expr, box: Sequence[tuple[sp.Symbol, Fraction, Fraction]],
             ivs = [rational_interval(_f(cuts[d][c]), _f(cuts[d][c + 1])) for d, c in enumerate(cell)]
             out = comp(ivs)
             if out is None:
-                raise UsageError(
-                    f"{expr} is undefined or unbounded somewhere on the box "
-                    f"{[(str(s), str(lo), str(hi)) for s, lo, hi in box]}; shrink the model's region"
-                )
+                raise EnclosureError(_undefined(expr, box))
             lo, hi = exact_to_fmpq(out[0]), exact_to_fmpq(out[1])
             lo_best = lo if lo_best is None or lo < lo_best else lo_best
             hi_best = hi if hi_best is None or hi > hi_best else hi_best
     assert lo_best is not None and hi_best is not None
     return _round_out(_q(lo_best), _q(hi_best))
+
+
+def _undefined(expr: sp.Expr, box: Sequence[tuple[sp.Symbol, Fraction, Fraction]]) -> str:
+    """Why :func:`enclose` gave up on ``expr``: a limit of interval arithmetic, which cannot
+    tell an expression undefined on the box from one it over-estimates (or, for a constant,
+    one it cannot resolve at the working precision)."""
+    text = str(expr)
+    text = text if len(text) <= 300 else text[:297] + "..."
+    if not box:
+        return (f"cannot enclose the constant {text} in interval arithmetic: its arb enclosure at "
+                f"{PREC} bits is undefined or unbounded (cancellation or overflow, e.g. 1 - tanh of "
+                "a large argument rounds to 0 under a log)")
+    where = ", ".join(f"{s} in [{format_fraction(lo)}, {format_fraction(hi)}]" for s, lo, hi in box)
+    return (f"cannot enclose {text} in interval arithmetic on {where}: its arb enclosure is "
+            "undefined or unbounded on part of the box (the expression may be undefined there, or "
+            "interval arithmetic over-estimates it)")
 
 
 def _round_out(lo: Fraction, hi: Fraction, den: int = 10**6) -> tuple[Fraction, Fraction]:

@@ -27,7 +27,12 @@ conditions are attempted, and how (DESIGN.md §1–§2):
 * Theorem 3 (:mod:`certify.prove.sliding`): regularity by a cover of ``G_i``'s numerators or a
   Krawczyk-certified zero (falsified), (17) termwise or by a cover, (16) by blow-up at ``∂S``.
 
-Everything else is listed under ``not_attempted`` with the reason.
+Everything else is listed under ``not_attempted`` with the reason.  A prover that meets an
+expression interval arithmetic cannot enclose (:class:`~certify.prove._arb_eval.EnclosureError`:
+``Heaviside`` from differentiating ``Min``/``Max``, a constant arb cannot resolve at its
+precision) gives that condition a ``not_proved`` claim with the reason — a limit of the prover,
+not bad input, so ``certify check --prove`` keeps every verdict; bad input is refused when the
+model is loaded.
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ from certify._public import need_bool, need_instance, need_path
 from certify.conditions import catalogue
 from certify.errors import UsageError
 from certify.model.system import Model
+from certify.prove._arb_eval import EnclosureError
 from certify.prove.bounds import prove_lyapunov_bounds, prove_reciprocal_bounds
 from certify.prove.certificate import Claim, NotAttempted, ProofFile, _identity, write_proof
 from certify.prove.classes import FamilyClass, class_json, class_model, family_classes, member_claim
@@ -62,6 +68,7 @@ from certify.prove.lift import (
 )
 from certify.prove.lifted import METHOD as LIFTED
 from certify.prove.lifted import prove_lifted_decrease
+from certify.prove.sliding import KINDS as SLIDING_KINDS
 from certify.prove.sliding import prove_sliding
 from certify.prove.small_gain import solve_small_gain
 from certify.prove.sos import SOSCertificate, prove_nonnegative
@@ -77,6 +84,29 @@ MAX_BOXES = 200_000
 def _claim(kind: str, subject: str, **kw: Any) -> Claim:
     return Claim(id=catalogue.condition_id(kind, subject), kind=kind, subject=subject,
                  ref=catalogue.ref(kind), **kw)
+
+
+def _not_enclosable(cid: str, exc: EnclosureError, t0: float) -> Claim:
+    """The ``not_proved`` claim of a condition whose prover met an expression it cannot enclose.
+
+    Not bad input (the model loaded, and the checker samples it): interval arithmetic cannot
+    enclose a head it does not support (``Heaviside`` from differentiating ``Min``/``Max``) or a
+    value it cannot resolve, so the condition is simply not proved, with the reason; the check's
+    verdicts stand.  No certificate, so it can never read as proved (verify skips it)."""
+    kind, _, rest = cid.partition("[")
+    subject = rest[:-1] if rest.endswith("]") else ""
+    return _claim(kind, subject, method="none", verdict="not_proved", statement="", region={},
+                  certificate=None, reason=f"not proved: {exc}", seconds=time.perf_counter() - t0)
+
+
+def _attempt(cid: str, fn: Callable[..., Any], *args: Any, **kw: Any) -> Any:
+    """``fn(*args, **kw)``, or the ``not_proved`` claim of ``cid`` if it meets an expression it
+    cannot enclose (:func:`_not_enclosable`); every other error propagates."""
+    t0 = time.perf_counter()
+    try:
+        return fn(*args, **kw)
+    except EnclosureError as exc:
+        return _not_enclosable(cid, exc, t0)
 
 
 def _small_gain(model, kind: str) -> Claim | NotAttempted:
@@ -107,6 +137,8 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
     t0 = time.perf_counter()
     try:
         target = decrease_target(model, subsystem)
+    except EnclosureError as exc:
+        return _not_enclosable(cid, exc, t0)
     except UsageError as exc:
         return NotAttempted(cid, f"the margin cannot be lifted: {exc}")
     if isinstance(target, str):
@@ -169,8 +201,12 @@ def _decrease(model, subsystem: str) -> Claim | NotAttempted:
 
 
 def _lifted(model, subsystem: str, t0: float) -> Claim | str:
-    """``mclf.decrease[subsystem]`` by the lifted bound (:mod:`certify.prove.lifted`), or why not."""
-    res = prove_lifted_decrease(model, subsystem)
+    """``mclf.decrease[subsystem]`` by the lifted bound (:mod:`certify.prove.lifted`), or why not
+    (an expression it cannot enclose is a reason, so the other attempts' reasons are kept)."""
+    try:
+        res = prove_lifted_decrease(model, subsystem)
+    except EnclosureError as exc:
+        return str(exc)
     if isinstance(res, str):
         return res
     region, cert, stmt = res
@@ -275,27 +311,33 @@ def _barrier_decrease(model, name: str) -> Claim | NotAttempted:
     return prove_barrier_decrease(model, name)
 
 
+def _sliding_one(model, subject: str, kind: str) -> Claim | NotAttempted:
+    cid = catalogue.condition_id(kind, subject)
+    return next(iter(prove_sliding(model, subject, kinds=(kind,))),
+                NotAttempted(cid, "no sliding functional for this subsystem"))
+
+
 def prove_condition(model, cid: str) -> Claim | NotAttempted:
     """Attempt one condition by id (``mclf.decrease[s1]``, ``mclf.small_gain``,
     ``mcbf.bounds[r1_o1]``, ``mcbf.decrease[r1_o1]``, ``mcbf.small_gain``); anything else
-    is not attempted."""
+    is not attempted.  A prover that meets an expression it cannot enclose gives a
+    ``not_proved`` claim with the reason (:func:`_not_enclosable`), not an error."""
     kind, _, rest = cid.partition("[")
     subject = rest[:-1] if rest.endswith("]") else ""
     if kind in ("mclf.small_gain", "mcbf.small_gain") and not rest:
-        return _small_gain(model, kind)
+        return _attempt(cid, _small_gain, model, kind)
     if kind == "mclf.decrease" and subject:
-        return _decrease(model, subject)
+        return _attempt(cid, _decrease, model, subject)
     if kind == "mcbf.bounds" and subject:
-        return _barrier_bounds(model, subject)
+        return _attempt(cid, _barrier_bounds, model, subject)
     if kind == "mclf.bounds" and subject:
-        return prove_lyapunov_bounds(model, subject)
+        return _attempt(cid, prove_lyapunov_bounds, model, subject)
     if kind == "dscp" and subject:
-        return _dscp(model, subject)
+        return _attempt(cid, _dscp, model, subject)
     if kind.startswith("sliding.") and subject:
-        return next((r for r in prove_sliding(model, subject, kinds=(kind,))),
-                    NotAttempted(cid, "no sliding functional for this subsystem"))
+        return _attempt(cid, _sliding_one, model, subject, kind)
     if kind == "mcbf.decrease" and subject:
-        return _barrier_decrease(model, subject)
+        return _attempt(cid, _barrier_decrease, model, subject)
     return NotAttempted(cid, "no prover for this condition")
 
 
@@ -326,30 +368,34 @@ def prove_model(model, *, overrides: Mapping[str, int | float] | None = None,
     for ly in model.lyapunov:
         for kind, one in (("mclf.bounds", prove_lyapunov_bounds), ("mclf.decrease", _decrease),
                           ("dscp", _dscp)):
-            fc, k = fam.get(catalogue.condition_id(kind, ly.subsystem), (None, 0))
+            cid = catalogue.condition_id(kind, ly.subsystem)
+            fc, k = fam.get(cid, (None, 0))
             if fc is None:
-                add(one(model, ly.subsystem))
+                add(_attempt(cid, one, model, ly.subsystem))
                 continue
             if fc.name not in done:
                 cm, subject = class_model(model, fc)
-                done[fc.name] = (fc, subject, one(cm, subject))
+                done[fc.name] = (fc, subject,
+                                 _attempt(catalogue.condition_id(kind, subject), one, cm, subject))
                 shown = done[fc.name][2]
                 if progress is not None and isinstance(shown, Claim):  # the line names the class
                     progress(replace(shown, reason=f"[{fc.name}, {len(fc.members)} members] {shown.reason}"))
             _, subject, cert = done[fc.name]
             add(member_claim(fc, k, subject, cert), show=False)
-    add(_small_gain(model, "mclf.small_gain"))
+    # every prover through _attempt: one that cannot enclose an expression loses its own claim only
+    add(_attempt("mclf.small_gain", _small_gain, model, "mclf.small_gain"))
     for bar in model.barriers:
         if barriers:
-            add(_barrier_bounds(model, bar.name))
+            add(_attempt(f"mcbf.bounds[{bar.name}]", _barrier_bounds, model, bar.name))
         else:
             skipped.append(NotAttempted(f"mcbf.bounds[{bar.name}]", "skipped (--no-barriers)"))
-        add(_barrier_decrease(model, bar.name))
+        add(_attempt(f"mcbf.decrease[{bar.name}]", _barrier_decrease, model, bar.name))
     if model.barriers:
-        add(_small_gain(model, "mcbf.small_gain"))
+        add(_attempt("mcbf.small_gain", _small_gain, model, "mcbf.small_gain"))
     for sl in model.sliding:
-        for r in prove_sliding(model, sl.subsystem):
-            add(r)
+        for kind in SLIDING_KINDS:
+            add(_attempt(catalogue.condition_id(kind, sl.subsystem), _sliding_one, model, sl.subsystem,
+                         kind))
     if model.text is None:
         raise UsageError("prove_model needs a model loaded from text (loads_model/load_model): "
                          "its text is stored in the proof")
