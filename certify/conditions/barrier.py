@@ -29,6 +29,16 @@ barriers ``B = 1/h`` make the terms of eq. (8) blow up like ``1/h²`` exactly th
   drawn.  Otherwise the whole sample is drawn and projected, exactly as without the probe.
 * No input (or ``L_{g_i}B1 ≡ 0``): the margin is ``rhs − L_f B1 − D⁺B2`` everywhere.
 
+Besides the random sample, (8) is evaluated on constant histories at structured points of the
+region box (:func:`box_lattice`: vertices, edge midpoints, face centres, centre over the states
+the margin reads; moved onto ``{L_gB1 = 0}`` like the samples when ``U_i = R^m``).  They are
+drawn from no stream, so every seed has them: a violation confined to a small neighbourhood of
+a corner (where a bounded input's exact infimum and the dynamics are both extreme) was found or
+missed by the seed, and the local search is flat away from it.  The message says they were used.
+The message of a pass also says what the feature-space search covered and at what θ resolution
+(:func:`~certify.search.feature_space.feature_space_text`): a window of θ narrower than its
+cells is not resolved, and the pass claims no more than that.
+
 A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| + |Σχ| +
 |inf term|)`` and only after :func:`certify.conditions.reeval.reevaluate` confirms it.
 """
@@ -36,6 +46,7 @@ A violation counts only beyond ``abs_tol + rel_tol·(|L_fB1| + |D⁺B2| + |η| +
 from __future__ import annotations
 
 import copy
+import itertools
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -65,12 +76,22 @@ from certify.conditions.verdict import (
     finite_scale,
     violations,
 )
+from certify.model.features import DelayFeature, DoubleIntegralFeature, IntegralFeature, StateFeature
 from certify.model.system import Model, S
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, concat_histories, evaluate_features, region_box, sample_histories
+from certify.numeric.history import (
+    History,
+    concat_histories,
+    default_edges,
+    evaluate_features,
+    integral_spec,
+    region_box,
+    sample_histories,
+)
 from certify.search.engine import Minimize, falsify
 from certify.search.feature_space import (
     FS_ITERATIONS,
+    feature_space_text,
     guarded_search,
     has_integrals,
     merge_evidence,
@@ -78,8 +99,9 @@ from certify.search.feature_space import (
 )
 from certify.search.project import Constraint, project
 
-__all__ = ["GRID", "BarrierBounds", "BarrierDecrease", "InteriorDraw", "SampledCondition",
-           "conditions", "in_box", "interior_samples", "shared_interior_samples"]
+__all__ = ["GRID", "LATTICE_FULL", "LATTICE_VERTICES", "BarrierBounds", "BarrierDecrease", "InteriorDraw",
+           "SampledCondition", "box_lattice", "conditions", "in_box", "interior_samples", "read_states",
+           "shared_interior_samples"]
 
 #: Log-spaced distances to ``∂S`` used for near-boundary samples and limit checks.
 LOG_DIST = (-8.0, 0.0)
@@ -174,6 +196,74 @@ class InteriorDraw:
         return concat_histories(parts)
 
 
+#: the structured histories of :func:`box_lattice`: a full 3-level lattice up to this many
+#: points; beyond it the vertices (up to :data:`LATTICE_VERTICES` of them), the face centres
+#: and the centre
+LATTICE_FULL = 243
+LATTICE_VERTICES = 256
+
+
+def read_states(model: Model, symbols) -> list[int]:
+    """Indices (model order) of the states the feature ``symbols`` read: the state of a point
+    value, the states of an integrand."""
+    index = {name: k for k, name in enumerate(model.states)}
+    out: set[int] = set()
+    for sym in symbols:
+        feat = model.features.feature(sym)
+        if isinstance(feat, StateFeature | DelayFeature):
+            out.add(index[feat.state])
+        elif isinstance(feat, IntegralFeature | DoubleIntegralFeature):
+            q = sp.sympify(integral_spec(feat)[0]).xreplace(model.values)
+            out |= {index[str(x)] for x in q.free_symbols if str(x) in index}
+    return sorted(out)
+
+
+def box_lattice(model: Model, states: list[int], box: tuple[np.ndarray, np.ndarray] | None = None
+                ) -> tuple[History, str]:
+    """Constant histories at structured points of the region box, seed-independent, and what
+    they are: every point of ``{lo, centre, hi}^d`` over the ``d`` states read (the vertices,
+    edge midpoints, face centres and centre) when there are at most :data:`LATTICE_FULL`;
+    otherwise the vertices (all, or :data:`LATTICE_VERTICES` of them from a fixed stream),
+    the ``2d`` face centres and the centre.  The other states sit at the centre.
+
+    A violation confined to a small neighbourhood of a corner or a face of the region (e.g.
+    where a bounded input's exact infimum and the dynamics are both extreme) is a thin set
+    for the random sample (hit or missed by the seed) and flat for the local search away
+    from it; these points put a history there on every seed."""
+    lo, hi = region_box(model) if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
+    mid = (lo + hi) / 2
+    d = len(states)
+    if d == 0:
+        pts, what = mid[None, :], "the centre of the region box"
+    else:
+        levels = [(lo[j], mid[j], hi[j]) for j in states]
+        if 3 ** d <= LATTICE_FULL:
+            grid = np.array(list(itertools.product(*levels)))
+            what = ("the points of {lo, centre, hi}^d of the region box (vertices, edge midpoints, "
+                    "face centres, centre)")
+        else:
+            if 2 ** d <= LATTICE_VERTICES:
+                verts = np.array(list(itertools.product(*[(a, b) for a, _, b in levels])))
+                vtext = f"its {2 ** d} vertices"
+            else:
+                bits = np.random.default_rng(0).integers(0, 2, (LATTICE_VERTICES, d)).astype(bool)
+                verts = np.where(bits, hi[states], lo[states])
+                vtext = f"{LATTICE_VERTICES} of its 2^{d} vertices (a fixed choice)"
+            faces = np.repeat(mid[states][None, :], 2 * d, axis=0)
+            faces[np.arange(d), np.arange(d)] = lo[states]
+            faces[d + np.arange(d), np.arange(d)] = hi[states]
+            grid = np.concatenate([verts, faces, mid[states][None, :]])
+            what = f"{vtext}, its {2 * d} face centres and its centre"
+        pts = np.repeat(mid[None, :], grid.shape[0], axis=0)
+        pts[:, states] = grid
+        pts = np.unique(pts, axis=0)
+        what += f", d = {d} state{'s' if d != 1 else ''} the margin reads"
+    e = default_edges(model)
+    vals = np.repeat(pts[:, :, None], e.size - 1, axis=2)
+    inst = [float(t) for t in model.features.instants()]
+    return History(e, vals, vals.copy(), {t: pts.copy() for t in inst}), what
+
+
 #: :func:`shared_interior_samples` results per (model, seed, n) — see there.
 _SHARED: dict[tuple[int, int, int], tuple[weakref.ref, History]] = {}
 
@@ -258,19 +348,24 @@ class SampledCondition(MarginCondition):
                 searched = best.batch
                 hist = concat_histories([hist, best])
                 m, s = np.concatenate([m, bm]), np.concatenate([s, bs])
-        fs = None
+        fs, fs_found = None, 0
         if settings.search and hist.batch:
             extra, fs = self.feature_space_candidates(settings)
             if extra is not None and extra.batch:
                 em, es = self.margin(extra, nodes=settings.nodes)
+                fs_found = extra.batch
                 searched += extra.batch
                 hist = concat_histories([hist, extra])
                 m, s = np.concatenate([m, em]), np.concatenate([s, es])
-        res = self.decide(hist, m, s, settings, searched)
+        # the message says what the feature-space search covered (θ resolution included): a
+        # window narrower than its cells is not searched, and a pass must not read as if it were
+        res = self.decide(hist, m, s, settings, searched, fs_found=fs_found,
+                          search_text=feature_space_text(fs) if fs is not None else "")
         if fs is None:
             return res
         status, message = unsearched_verdict(res.status, res.message, fs)
-        return replace(res, status=status, message=message, evidence={**res.evidence, "feature_space": fs})
+        return replace(res, status=status, message=message,
+                       evidence={**res.evidence, "feature_space": fs, "feature_space_candidates": fs_found})
 
     def feature_space_candidates(self, settings: CheckSettings) -> tuple[History | None, dict | None]:
         """Histories from the search over the achievable feature set, already in the domain,
@@ -283,11 +378,14 @@ class SampledCondition(MarginCondition):
         return region_box(self.model)
 
     def decide(self, hist: History, m: np.ndarray, s: np.ndarray, settings: CheckSettings,
-               searched: int) -> ConditionResult:
+               searched: int, *, fs_found: int = 0, search_text: str = "") -> ConditionResult:
         """The verdict of :mod:`certify.conditions.verdict` on the margins of ``hist``.
 
         ``+inf`` is a margin that holds by an argument (outside the domain, or off the set
         the condition bites on); ``−inf`` with a non-finite scale is undefined, like NaN.
+        ``searched``: the trailing rows of ``hist`` that are search results, of which the last
+        ``fs_found`` came from the feature-space search; ``search_text`` says what that search
+        covered (:func:`~certify.search.feature_space.feature_space_text`).
         """
         total = hist.batch
         nan = np.isnan(m) | (np.isinf(m) & (m < 0) & ~np.isfinite(s))
@@ -306,7 +404,10 @@ class SampledCondition(MarginCondition):
         if worst is not None:
             at = hist.value_at(0.0)[int(np.nanargmin(np.where(np.isfinite(m), m, np.inf)))]
             where = f" at φ(0) = {np.array2string(at, precision=4)}"
-        passed = (f"no violation in {total - searched} samples and {searched} local searches; "
+        local = searched - fs_found
+        found = (f", {local} local searches and {fs_found} feature-space candidate"
+                 f"{'s' if fs_found != 1 else ''}" if fs_found else f" and {local} local searches")
+        passed = (f"no violation in {total - searched} samples{found}{search_text}; "
                   + ("margin +inf on every sample (holds by the argument stated)" if worst is None
                      else f"worst margin {worst:.6g}{where}"))
         status, message = decide(
@@ -396,6 +497,10 @@ class BarrierDecrease(_BarrierCondition):
     #: sample is drawn and projected as without the probe, so such a condition gets the same
     #: samples and the same document; the probe costs ≈ 5 % of the check once more.
     PROBE = 1000
+    #: ``(histories kept, what they are)`` of :func:`box_lattice` in the last check (None before
+    #: the sample is drawn)
+    _lattice_used: tuple[int, str] | None = None
+    _lattice_what: str = ""
 
     def __init__(self, model: Model, name: str):
         super().__init__(model, name)
@@ -448,6 +553,28 @@ class BarrierDecrease(_BarrierCondition):
     def domain_samples(self, n: int, rng: np.random.Generator) -> History:
         return self._onto_set(interior_samples(self.model, n, rng))
 
+    def _domain(self, settings: CheckSettings, rng: np.random.Generator) -> History:
+        """The random sample (:meth:`domain_samples`, the stream ``rng``) followed by the
+        structured histories of :func:`box_lattice` in the domain (moved onto ``{L_gB1 = 0}``
+        like the samples when ``U_i = R^m``): seed-independent, drawn from no stream, so the
+        random part is the one drawn without them.  (The input box needs no such points: its
+        infimum in (8) is exact, ``Σ_r min(A_r lo_r, A_r hi_r)``.)"""
+        hist = self.domain_samples(settings.samples, rng)
+        lat = self._lattice()
+        self._lattice_used = (lat.batch, self._lattice_what)
+        if not lat.batch:
+            return hist
+        return concat_histories([hist, lat]) if hist.batch else lat
+
+    def _lattice(self) -> History:
+        """:func:`box_lattice` over the states (8) reads, kept in the domain."""
+        lat, self._lattice_what = box_lattice(self.model, read_states(self.model, self.ev.features), self.box)
+        if self.unbounded_bite:
+            return self._onto_set(lat)
+        out = self.ev(evaluate_features(self.model, lat, self.ev.features))
+        keep = self._interior_mask(out, lat.batch)
+        return lat[np.nonzero(keep)[0]] if keep.any() else lat[:0]
+
     def _onto_set(self, hist: History) -> History:
         if self.unbounded_bite and hist.batch:
             hist = self.prepare(hist)
@@ -481,10 +608,19 @@ class BarrierDecrease(_BarrierCondition):
         note = (" (U_i = R^m: checked on {L_gB1 = 0}, reached by projection; elsewhere "
                 "inf_u = −∞)" if self.unbounded_bite else
                 " (exact infimum over the input box)" if self.bounds is not None else "")
-        return replace(res, message=res.message + note)
+        used = self._lattice_used
+        ev = res.evidence
+        if used is not None and res.status != "falsified":
+            kept, what = used
+            where = "moved onto {L_gB1 = 0} and " if self.unbounded_bite else ""
+            note += (f"; the samples include {kept} constant histories at {what} ({where}kept in Int(S)), "
+                     "the same on every seed")
+            ev = {**ev, "structured_samples": {"histories": kept, "points": what}}
+        return replace(res, message=res.message + note, evidence=ev)
 
     def check(self, settings: CheckSettings) -> ConditionResult:
         """Eq. (8) on the samples; with ``U_i = R^m`` the probe schedule of :attr:`PROBE`."""
+        self._lattice_used = None  # set by _domain when the sample is drawn
         if not self.unbounded_bite:
             return self._noted(super().check(settings))
         rng = settings.rng(self.id)
