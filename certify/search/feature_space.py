@@ -19,7 +19,11 @@ convex combinations of extreme points, each a bang-bang history — and
 :meth:`FeatureSpace.realize` turns a combination into *one* PC history by interleaving
 the extreme histories on sub-cells (Lyapunov's theorem made concrete), refining the
 interleaving until the history's features match the target.  Narrow windows of θ where
-a weight dips are resolved by the grid (its resolution is stated), not by luck.
+a weight dips are resolved by the grid (its resolution is stated), not by luck: cells are
+split where an integrand varies across them, and halve geometrically towards every cut
+(θ = 0, −Δ, integration limits, kinks, feature instants) down to ~10⁻⁹·Δ, so a window next
+to a cut — a smooth combined weight Σ c_m F_m that changes sign just inside ``[a_m, b_m]``,
+e.g. ``r(θ + 1) − 1 > 0`` only for ``θ > 1/r − 1`` — holds whole cells however narrow it is.
 
 The realized history is an ordinary history: callers evaluate and re-evaluate it
 independently like any sampled one, so a "falsified" found here needs no trust in this
@@ -56,6 +60,8 @@ _FLAT_CELLS = 64
 _SPREAD = 0.02
 #: integrand evaluations one refinement round may hold (candidates × cells × nodes)
 _MAX_EVALS = 20_000_000
+#: the shortest difference step of the Frank–Wolfe gradient, in units of 10⁻⁶ of a span
+_MIN_STEP = 1e-6
 #: a realized history with more pieces is not re-evaluated (40 digits integrate every piece)
 MAX_REALIZED_PIECES = 2_000
 
@@ -92,6 +98,31 @@ def _breakpoints(q: sp.Expr, lo: float) -> set[float]:
             if r.is_real and lo <= float(r) <= 0.0:
                 out.add(float(r))
     return out
+
+
+#: the geometric cells at a cut stop at this width (times max(1, Δ)): twice the tolerance
+#: of :func:`_merge_close`, so none of their edges is merged away
+_GRADED_FLOOR = 2e-9
+
+
+def _graded_edges(cuts: set[float], delta: float, width: float) -> np.ndarray:
+    """Edges of cells of widths ``width/2, width/4, …`` down to ``_GRADED_FLOOR·max(1, Δ)`` on both
+    sides of every cut, inside ``[-Δ, 0]``.  A window of θ next to a cut (a weight that changes
+    sign at ``θ = 0``, at an integration limit, a kink or a feature instant) of any width down to
+    the floor then holds whole cells, at least half of its width: it is resolved, not averaged
+    into the cell around it.  About ``2·log2(width/floor)`` edges per cut (~34 for 2048 cells)."""
+    floor = _GRADED_FLOOR * max(1.0, delta)
+    widths: list[float] = []
+    w = width / 2
+    while w >= floor:
+        widths.append(w)
+        w /= 2
+    if not widths:
+        return np.zeros(0)
+    ws = np.asarray(widths)
+    t = np.asarray(sorted(cuts), float)
+    e = np.concatenate([(t[:, None] - ws[None, :]).ravel(), (t[:, None] + ws[None, :]).ravel()])
+    return e[(e > -delta) & (e < 0.0)]
 
 
 def _merge_close(e: np.ndarray, delta: float, keep: set[float]) -> np.ndarray:
@@ -132,8 +163,9 @@ class FeatureSpace:
     ``symbols`` are feature symbols of ``model`` (point values and single or double
     integrals; default: all of them); ``box`` the values histories take (default: the
     region box, every state in model order); ``cells`` θ-cells of equal width on ``[-Δ, 0]``
-    (split further at every integration limit and feature instant) set the resolution of
-    narrow windows.
+    (split further at every integration limit, kink and feature instant, with cells halving
+    in width towards each of these cuts, :func:`_graded_edges`) set the resolution of narrow
+    windows.
     """
 
     def __init__(self, model: Model, symbols: Sequence[sp.Symbol] | None = None, *, cells: int = 2048,
@@ -168,15 +200,24 @@ class FeatureSpace:
                 raise TypeError(feat)
         self.k = len(integrals)
         delta = float(model.delta)
-        if not any(THETA in q.free_symbols for q in kinks):
+        flat = not any(THETA in q.free_symbols for q in kinks)
+        if flat:
             # no weight varies in θ: every cell of an interval contributes alike, so a few cells
             # (and mixing, which Frank–Wolfe and the interleaving do) reach the same set
             cells, refine = min(cells, _FLAT_CELLS), 0
         cuts = {-delta, 0.0} | {a for *_, a, _ in integrals} | {b for *_, b in integrals}
         cuts |= {t for q in kinks for t in _breakpoints(q, -delta)}
         cuts |= {t for _, t in self.point_of}
-        self.edges = _merge_close(np.concatenate([np.linspace(-delta, 0.0, cells + 1),
-                                                  np.clip(sorted(cuts), -delta, 0.0)]), delta, cuts)
+        cuts = {float(np.clip(t, -delta, 0.0)) for t in cuts}
+        graded = np.zeros(0) if flat else _graded_edges(cuts, delta, delta / cells)
+        self.edges = _merge_close(np.concatenate([np.linspace(-delta, 0.0, cells + 1), sorted(cuts), graded]),
+                                  delta, cuts)
+        #: the edges of the geometric cells at the cuts (the other initial edges are the uniform
+        #: grid and the cuts; edges outside this set and the initial ones came from refinement)
+        self._graded_edges = np.setdiff1d(self.edges, np.concatenate([np.linspace(-delta, 0.0, cells + 1),
+                                                                       sorted(cuts)]))
+        self._initial_edges = self.edges.copy()
+        self.graded_cuts = len(cuts) if graded.size else 0
         #: the states the integrands read (the others do not move any integral)
         self.states = sorted({index[s] for _, sts, *_ in integrals for s in sts})
         self.candidates = self._candidates(lattice, max_candidates, rng or np.random.default_rng(0))
@@ -192,10 +233,26 @@ class FeatureSpace:
         """The widest θ-cell: windows narrower than this are averaged, not resolved."""
         return float(np.diff(self.edges).max())
 
+    def _graded_cells(self) -> np.ndarray:
+        """Which θ-cells are geometric cells at a cut (cells of the initial grid with an edge of
+        the grading; refinement splits a cell into cells with a new edge, which are not)."""
+        e0, e1 = self.edges[:-1], self.edges[1:]
+        initial = np.isin(e0, self._initial_edges) & np.isin(e1, self._initial_edges)
+        return initial & (np.isin(e0, self._graded_edges) | np.isin(e1, self._graded_edges))
+
     @property
     def finest(self) -> float:
-        """The narrowest θ-cell (where refinement resolved a window)."""
-        return float(np.diff(self.edges).min())
+        """The narrowest θ-cell apart from the geometric cells at the cuts (where refinement
+        resolved a window, or a cut lies close to an edge of the grid)."""
+        w = np.diff(self.edges)[~self._graded_cells()]
+        return float(w.min()) if w.size else self.resolution
+
+    @property
+    def graded(self) -> float | None:
+        """The narrowest geometric cell at the cuts (``None``: no grading): a window next to a
+        cut at least about this wide holds whole cells (half its width or more)."""
+        g = self._graded_cells()
+        return float(np.diff(self.edges)[g].min()) if g.any() else None
 
     def _refine(self) -> bool:
         """Split cells across which some integrand varies by more than _SPREAD of its range."""
@@ -329,11 +386,20 @@ class FeatureSpace:
             np.zeros(0)
         gammas = np.array([0.0, 1 / 64, 1 / 16, 1 / 4, 1 / 2, 1.0])
         etas = np.array([0.0, 1e-3, 1e-2, 1e-1, 0.5])
+        # the difference step per start, in units of 1e-6 of the spans: a start that stalls
+        # tries again with steps 10³ and 10⁶ times shorter.  A relative margin bends on the
+        # scale where its terms reach the floor abs_tol/rel_tol, which near a vertex of the
+        # set (I = 0) can be far below 10⁻⁶ of the span; a step across the bend skews the
+        # gradient's direction, and with it where the oracle's combined weight changes sign
+        # (a window of θ as narrow as the skew is then missed)
+        hstep = np.ones(S)
+        eye = np.eye(P + k)
         for _ in range(iterations):
             # central differences in every coordinate, all starts in one batch
-            h = np.concatenate([1e-6 * pspan, 1e-6 * ispan])
+            h = hstep[:, None] * np.concatenate([1e-6 * pspan, 1e-6 * ispan])[None, :]  # (S, P + k)
             base = np.concatenate([p, integ], axis=1)  # (S, P + k)
-            pert = np.concatenate([base[:, None, :] + np.diag(h)[None], base[:, None, :] - np.diag(h)[None]],
+            step = eye[None] * h[:, :, None]  # (S, P + k, P + k)
+            pert = np.concatenate([base[:, None, :] + step, base[:, None, :] - step],
                                   axis=1).reshape(-1, P + k)
             vals = value(pert[:, :P], pert[:, P:]).reshape(S, 2, P + k)
             with np.errstate(invalid="ignore"):  # ∞ − ∞ next to the domain's edge: no gradient there
@@ -350,8 +416,9 @@ class FeatureSpace:
             best = np.argmin(tv, axis=1)
             with np.errstate(invalid="ignore"):
                 improved = tv[np.arange(S), best] < cur - 1e-15 * np.maximum(1.0, np.abs(cur))
-            if not improved.any():
+            if not improved.any() and (hstep <= _MIN_STEP).all():
                 break
+            hstep = np.where(improved, hstep, np.maximum(hstep * 1e-3, _MIN_STEP))
             for s in np.flatnonzero(improved):
                 g = np.tile(gammas, etas.size)[best[s]]
                 p[s] = tp[s, best[s]]
@@ -417,8 +484,10 @@ class FeatureSpace:
             change = np.any(choices[:, 1:] != choices[:, :-1], axis=0)
             # refined cells stay pieces of their own: there an integrand varies within a coarse
             # cell, and a long piece across it would be integrated by a few Gauss nodes only
+            # (the geometric cells at the cuts are narrow only so that a window next to a cut
+            # lines up with cells: they merge into runs like the cells of the grid)
             width = np.diff(self.edges)
-            fine = width < 0.5 * width.max()
+            fine = (width < 0.5 * width.max()) & ~self._graded_cells()
             change |= fine[1:] | fine[:-1]
             starts = np.concatenate([[0], np.flatnonzero(change) + 1])
         else:
@@ -596,7 +665,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
     bs = branches(model, constraint) if constraint else [()]
     found: list[tuple[float, History]] = []
     evidence: dict = {"branches": [], "skipped": []}
-    resolution = finest = None
+    resolution = finest = graded = None
     for br in bs:
         used = set(base_syms).union(*(model.numeric(f).free_symbols for f in br)) if br else set(base_syms)
         syms = [x for x in feats.symbols() if x in used]
@@ -607,7 +676,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
             evidence["skipped"].append(f"{label}: no factor solvable for a point value")
             continue
         fs = FeatureSpace(model, syms, rng=rng, box=box)
-        resolution, finest = fs.resolution, fs.finest
+        resolution, finest, graded = fs.resolution, fs.finest, fs.graded
         on = _OnBranch(model, fs, m, s, sol, pos)
         objective = on.objective
         res = fs.minimise(objective, rng, starts=starts, iterations=iterations)
@@ -634,6 +703,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
         found.append((res.margin, hist))
     evidence["resolution"] = resolution
     evidence["finest_cell"] = finest
+    evidence["graded_cell"] = graded
     # one branch is the whole set, which the sampled projection searches too; with several,
     # projection lands on some of them only, so a branch not searched here is not searched at all
     evidence["unsearched_branches"] = len(evidence["skipped"]) if len(bs) > 1 else 0
@@ -708,8 +778,12 @@ def merge_evidence(evidence: Sequence[dict]) -> dict:
                 out[key] = out.get(key, 0) + e[key]
     res = [e["resolution"] for e in evidence if e.get("resolution") is not None]
     fin = [e["finest_cell"] for e in evidence if e.get("finest_cell") is not None]
+    gr = [e["graded_cell"] for e in evidence if e.get("graded_cell") is not None]
     out["resolution"] = max(res) if res else None
     out["finest_cell"] = min(fin) if fin else None
+    # every search grades the cells at its cuts: the widest of their narrowest cells is what
+    # all of them resolve; one that did not grade (no weight varies in θ) has no windows
+    out["graded_cell"] = max(gr) if gr else None
     return out
 
 
@@ -761,7 +835,11 @@ def feature_space_text(evidence: dict) -> str:
         on += f" ({n} searches)"
     text = f" + a feature-space search on {on}"
     if res is not None:
-        text += f" (θ-cells ≤ {res:.2g} wide, ≥ {evidence.get('finest_cell', res):.2g} where a weight varies)"
+        text += f" (θ-cells ≤ {res:.2g} wide, ≥ {evidence.get('finest_cell', res):.2g} where a weight varies"
+        if evidence.get("graded_cell") is not None:
+            text += (f", halving down to {evidence['graded_cell']:.2g} towards every cut (θ = 0, −Δ, the "
+                     "integration limits, kinks, feature instants), so a window next to a cut is resolved")
+        text += ")"
     if skipped:
         text += f"; not searched in feature space: {'; '.join(skipped)}"
     return text
