@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from fractions import Fraction
 
 import numpy as np
 import sympy as sp
@@ -23,12 +24,66 @@ from certify.conditions.rules import (
     dscp_verdict,
     fmt,
 )
+from certify.model.features import DelayFeature, StateFeature
 from certify.model.system import Model
 from certify.numeric.compile import compile_quantities
-from certify.numeric.history import History, default_edges, evaluate_features, sample_histories, scaled_about
+from certify.numeric.history import (
+    History,
+    concat_histories,
+    default_edges,
+    evaluate_features,
+    sample_histories,
+    scaled_about,
+)
 from certify.search.engine import Evolution, falsify
+from certify.search.project import Constraint, project
 
 __all__ = ["DSCPCondition"]
+
+#: at most this many zero sets of sub-expressions of ``b_i`` are projected onto per shell
+_MAX_SETS = 8
+#: histories projected onto each set per shell
+_PROJ_PER_SET = 128
+
+
+def _zero_set_exprs(model: Model, bs: list[sp.Expr]) -> list[sp.Expr]:
+    """Sub-expressions of ``b_i`` whose zero sets are where ``|b_i|`` can be small: ``b_i``'s
+    components, their factors, the arguments of ``Abs`` and the bases of powers (recursively),
+    each reading a current state (projection moves ``φ(0)``) and not constant."""
+    out: list[sp.Expr] = []
+    seen: set[sp.Expr] = set()
+
+    def cand(e: sp.Expr) -> None:
+        e = sp.sympify(e)
+        if e.is_Symbol or e.is_number or e in seen or -e in seen:
+            return
+        try:
+            if not Constraint.reachable(model, [e]):
+                return
+        except Exception:  # a set we cannot read is just not sampled
+            return
+        seen.add(e)
+        out.append(e)
+
+    def visit(e: sp.Expr) -> None:
+        if not e.free_symbols:
+            return
+        if isinstance(e, sp.Abs):
+            cand(e.args[0])
+        elif e.is_Pow:
+            cand(e.base)
+        elif e.is_Mul:
+            for f in e.args:
+                cand(f)
+        for arg in e.args:
+            visit(arg)
+
+    for b in bs:
+        b = model.numeric(b)
+        cand(b)
+        visit(b)
+    out.sort(key=sp.count_ops)
+    return out[:_MAX_SETS]
 
 
 class DSCPCondition(LyapunovCondition):
@@ -56,6 +111,130 @@ class DSCPCondition(LyapunovCondition):
         self.bnorm = sp.sqrt(sum((lt.LgV1[0, k] ** 2 for k in range(lt.LgV1.shape[1])), sp.Integer(0)))
         self.ev = compile_quantities({"a": lt.a, "bn": self.bnorm, "scale": lt.scale}, model.values,
                                      model.features.symbols())
+        # where |b_i| is small: the zero sets of b_i's sub-expressions (random shell samples
+        # never land on such thin sets; DSCP fails there first), projected onto per shell
+        self.zero_sets: list[tuple[sp.Expr, Constraint]] = []
+        for e in _zero_set_exprs(model, [lt.LgV1[0, k] for k in range(lt.LgV1.shape[1])]):
+            try:
+                self.zero_sets.append((e, Constraint.build(model, [e])))
+            except Exception:  # a set that cannot be compiled is not sampled
+                continue
+        self._linear = [x for x in (self._linear_form(e) for e, _ in self.zero_sets) if x is not None]
+
+    def _linear_form(self, e: sp.Expr):
+        """``(e, [(feature symbol, coefficient, state index, θ)], moving index)`` where ``e`` is
+        linear in point values of the deviation from ``x*`` with rational coefficients (a cone about
+        ``x*``, so the ray of a history on it stays on it), else None."""
+        model = self.model
+        feats = model.features
+        syms = sorted(e.free_symbols, key=str)
+        if not syms:
+            return None
+        index = {st: j for j, st in enumerate(model.states)}
+        centre = [model.numeric(c) for sub in model.subsystems for c in sub.equilibrium]
+        rows = []
+        try:
+            for x in syms:
+                f = feats.feature(x)
+                if not isinstance(f, StateFeature | DelayFeature):
+                    return None
+                rows.append((x, index[f.state], 0.0 if isinstance(f, StateFeature) else -float(f.tau)))
+            poly = sp.Poly(e, *syms)
+            if poly.total_degree() != 1:
+                return None
+            at_centre = e.xreplace({x: centre[j] for x, j, _ in rows})
+            if sp.simplify(at_centre) != 0:
+                return None
+            coefs = [poly.coeff_monomial(x) for x in syms]
+            if not all(isinstance(c, sp.Rational) for c in coefs):
+                return None
+        except Exception:  # an expression sympy cannot read as a polynomial is not linear
+            return None
+        moving = [k for k, (x, j, th) in enumerate(rows) if th == 0.0 and coefs[k] != 0]
+        if not moving:
+            return None
+        cen = [Fraction(int(sp.Rational(c).p), int(sp.Rational(c).q)) if sp.Rational(c) == c else None
+               for c in centre]
+        terms = [(x, Fraction(int(c.p), int(c.q)), j, th) for (x, j, th), c in zip(rows, coefs)]
+        return e, terms, moving[0], cen
+
+    def _snap(self, h: History) -> History | None:
+        """``h`` (one history) moved by ~10⁻⁶ relatively so that it lies *exactly* (as the rationals
+        its floats are) on a linear zero set of a sub-expression of ``b_i`` that it is near — the
+        ray of a float point merely near the set leaves it (its limit is that of a generic ray).
+        None where no set applies or the snapped values are not exact floats."""
+        best = None
+        for e, terms, mv, cen in self._linear:
+            if any(cen[j] is None for _, _, j, _ in terms):
+                continue
+            dev = [float(h.value_at(th)[0, j]) - float(cen[j]) for _, _, j, th in terms]
+            alpha = terms[mv][1]
+            resid = abs(sum(float(c) * d for (_, c, _, _), d in zip(terms, dev)))
+            size = max(abs(d) for d in dev) or 1.0
+            if best is not None and resid / size >= best[0]:
+                continue
+            others = [k for k in range(len(terms)) if k != mv]
+            Q = 1
+            for k in others:
+                Q = Q * terms[k][1].denominator // np.gcd(Q, terms[k][1].denominator)
+            K = abs(alpha.numerator) * Q
+            big = max([abs(dev[k]) for k in others] + [abs(dev[mv]) * float(abs(alpha))])
+            if big == 0.0:
+                continue
+            s = Fraction(2) ** (int(np.floor(np.log2(big))) - 24)
+            newdev = {}
+            for k in others:
+                n = round(Fraction(dev[k]) / (K * s))
+                newdev[k] = K * n * s
+            newdev[mv] = -sum(terms[k][1] * newdev[k] for k in others) / alpha
+            vals = {k: cen[terms[k][2]] + v for k, v in newdev.items()}
+            if any(Fraction(float(v)) != v for v in vals.values()):
+                continue
+            pts = {k: v.copy() for k, v in h.points.items()}
+            ok = True
+            for k, v in vals.items():
+                _, _, j, th = terms[k]
+                key = next((t for t in pts if abs(t - th) <= 1e-12 * max(1.0, abs(th))), None)
+                if key is None:
+                    ok = False
+                    break
+                pts[key][0, j] = float(v)
+            if not ok:
+                continue
+            hs = History(h.edges, h.left, h.right, pts)
+            exact = e.xreplace({x: sp.Rational(float(hs.value_at(th)[0, j])) for x, _, j, th in terms})
+            if exact != 0:
+                continue
+            best = (resid / size, hs)
+        return None if best is None else best[1]
+
+    def _projected(self, hist: History, lo: float, hi: float) -> History | None:
+        """Histories of the shell ``[lo, hi]`` moved onto the zero sets of :attr:`zero_sets`
+        (Gauss–Newton on ``φ(0)``, rescaled into the shell, projected again); converged rows in
+        the shell only."""
+        got = []
+        for _, con in self.zero_sets:
+            h = hist
+            try:
+                for _ in range(2):
+                    pr = project(self.model, con, h, max_iter=100)
+                    h = pr.history[np.nonzero(pr.converged)[0]]
+                    if not h.batch:
+                        break
+                    h = self._shell(h, lo, hi)
+                if not h.batch:
+                    continue
+                pr = project(self.model, con, h, max_iter=100)
+            except Exception:  # a projection that fails samples nothing
+                continue
+            h = pr.history
+            nrm = deviation_norm_of(self.model, h, self.model.states, self.x_star)
+            keep = np.nonzero(pr.converged & (nrm >= lo * (1 - 1e-6)) & (nrm <= hi * (1 + 1e-6)))[0]
+            if keep.size:
+                got.append(h[keep])
+        if not got:
+            return None
+        return concat_histories(got)
 
     def effort(self, hist: History, settings: CheckSettings) -> np.ndarray:
         """``r_i`` on a batch (``+inf`` where ``b_i = 0 < a_i``; NaN stays NaN)."""
@@ -149,6 +328,7 @@ class DSCPCondition(LyapunovCondition):
         unit = (self.x_star - 1.0, self.x_star + 1.0)
         per = dscp_samples_per_shell(settings)
         curve, worst_h, nan_total, total = [], [], 0, 0
+        proj_best: list[tuple[float, History, int]] = []
         iters = max(1, settings.search_iterations // 4) if settings.search else 0
         for d in DSCP_DELTAS:
             base = with_instant_points(model, sample_histories(model, per, rng, box=unit,
@@ -160,11 +340,26 @@ class DSCPCondition(LyapunovCondition):
             total += per
             rr = np.where(np.isnan(r), -np.inf, r)
             best_h, best_r = hist[[int(np.argmax(rr))]], float(rr.max())
+            # the thin sets where |b_i| is small: shell histories projected onto the zero sets
+            # of b_i's sub-expressions (the shell's sup is taken over them too)
+            proj = self._projected(hist[: min(per, _PROJ_PER_SET)], d / 10, d) if self.zero_sets else None
+            if proj is not None and proj.batch:
+                pr_r = self.effort(proj, settings)
+                nan_total += int(np.isnan(pr_r).sum())
+                total += proj.batch
+                pr_rr = np.where(np.isnan(pr_r), -np.inf, pr_r)
+                k = int(np.argmax(pr_rr))
+                proj_best.append((float(pr_rr[k]), proj[[k]], len(curve)))
+                if pr_rr[k] > best_r:
+                    best_h, best_r = proj[[k]], float(pr_rr[k])
             if iters:
                 # search on a smooth surrogate of r_i (defined also where a_i ≤ 0, and = relative
-                # a_i where b_i ≡ 0), then score the end points with r_i itself
-                surrogate = self._surrogate(hist, settings)
-                starts = hist[np.argsort(-surrogate)[: max(1, settings.search_starts // 4)]]
+                # a_i where b_i ≡ 0), then score the end points with r_i itself; started from the
+                # projected histories too
+                pool = hist if proj is None or not proj.batch else concat_histories([hist, proj])
+                surrogate = self._surrogate(pool, settings)
+                surrogate = np.where(np.isnan(surrogate), -np.inf, surrogate)
+                starts = pool[np.argsort(-surrogate)[: max(1, settings.search_starts // 4)]]
                 span = (self.x_star - 2 * d, self.x_star + 2 * d)
                 sh, _ = falsify(lambda h: -self._surrogate(h, settings), starts,
                                 Evolution(span, repair=lambda h, d=d: self._shell(h, d / 10, d)),
@@ -186,16 +381,39 @@ class DSCPCondition(LyapunovCondition):
         verdict = dscp_verdict(curve)
         # falsified only along a family where the limit is shown (Def. 5 is a limit statement);
         # a curve that passes is still followed along its worst ray: it may bend below 10⁻⁸
-        fam = dscp_family(model, self.a, self.bnorm, self.terms.scale,
-                          worst_h[::-1][:1 if verdict.status == "passed" else 3], settings)
+        # the rays followed: the worst histories of the last three shells and the worst projected
+        # ones (snapped exactly onto a linear zero set where one applies: the ray of a point merely
+        # near the set leaves it), worst first — never only a ray that is not the worst found
+        n = len(DSCP_DELTAS)
+        cands = [(curve[n - 1 - k], worst_h[n - 1 - k], n - 1 - k) for k in range(3)]
+        for rv, h, shell in proj_best:
+            if shell >= n - 4:
+                snapped = self._snap(h)
+                if snapped is not None:
+                    cands.append((rv, snapped, shell))
+        # worst first (+inf before any finite value), the smaller shell first among equals
+        cands.sort(key=lambda t: (-(t[0] if not np.isnan(t[0]) else -np.inf), -t[2]))
+        cands = cands[:6]
+        fam_h = [h for _, h, _ in cands]
+        fam = dscp_family(model, self.a, self.bnorm, self.terms.scale, fam_h, settings)
         ev["rays"] = fam.reason
+        # a sup that is +inf (b_i = 0 < a_i) or non-finite on some shell is never a pass: smaller
+        # shells that read 0 may read it under the tolerance
+        nonfinite = [DSCP_DELTAS[k] for k, c in enumerate(curve) if not np.isfinite(c)]
+        if verdict.status == "passed" and nonfinite and not fam.falsified:
+            return self._result("inconclusive", total, None,
+                                f"inconclusive: sup r(δ) = {txt} reads +inf (b_i = 0 < a_i, or both below "
+                                "the tolerance) on the shells δ = "
+                                f"{', '.join(f'{x:.0e}' for x in nonfinite)}; "
+                                f"smaller shells reading less is no limit (along the rays: {fam.reason})",
+                                None, ev)
         if verdict.status == "passed" and not fam.falsified and not fam.blocked:
             return self._result("passed", total, -float(curve[-1]),
                                 f"passed: sup r_i over shells ‖φ‖∈[δ/10,δ] falls towards 0 at the rate "
                                 f"of a pass ({total} histories, {iters} search steps per shell): {txt}; "
                                 f"along the worst ray: {fam.reason}", None, ev)
         if fam.falsified:
-            re, k = fam.reevaluation, len(DSCP_DELTAS) - 1 - (fam.index or 0)
+            re, k = fam.reevaluation, cands[fam.index or 0][2]
             assert re is not None
             cex = history_counterexample(model, re.history, curve[k], re.hp_margin, re.features,
                                          {"reevaluation": re.detail, "epsilon": fam.epsilon, "sup_r": curve,
