@@ -122,3 +122,16 @@ def test_resolution_text_names_the_graded_cells():
     text = feature_space_text({"branches": ["(no constraint)"], "skipped": [], "resolution": fs.resolution,
                                "finest_cell": fs.finest, "graded_cell": fs.graded})
     assert "θ-cells ≤ 0.00049 wide" in text and "halving down to 3.7e-09 towards every cut" in text
+    assert "the search can represent a window next to a cut" in text  # representable, not found
+
+
+def test_a_kink_sympy_cannot_solve_is_named_not_claimed():
+    """g = θ + 0.5 + 0.01 sin 10θ has a root sympy cannot solve for: no cut there, and the
+    message says so instead of claiming every kink is graded."""
+    w = "exp(2*theta) - 1e4*min(1e-6, max(0, theta + 0.5 + 0.01*sin(10*theta)))"
+    fs = FeatureSpace(_window_model(f"integral(({w})*x**2, -1, 0)"), None)
+    assert fs.unsolved_kinks and any("sin(10*theta)" in k for k in fs.unsolved_kinks)
+    text = feature_space_text({"branches": ["(no constraint)"], "skipped": [], "resolution": fs.resolution,
+                               "finest_cell": fs.finest, "graded_cell": fs.graded,
+                               "unsolved_kinks": fs.unsolved_kinks})
+    assert "kinks of a weight not solved for, so no cuts" in text

@@ -64,17 +64,20 @@ _MAX_EVALS = 20_000_000
 _MIN_STEP = 1e-6
 #: a realized history with more pieces is not re-evaluated (40 digits integrate every piece)
 MAX_REALIZED_PIECES = 2_000
+#: a realized history whose integrals miss the target by more (of the range) did not realize it
+_REALIZE_TOL = 1e-6
 
 
 #: kinks of a weight solved for per integrand (more are ignored: the refinement still applies)
 _MAX_KINKS = 64
 
 
-def _breakpoints(q: sp.Expr, lo: float) -> set[float]:
+def _breakpoints(q: sp.Expr, lo: float, unsolved: list[str] | None = None) -> set[float]:
     """The θ in ``[lo, 0]`` where a weight of ``q`` has a kink or a jump: zeros of the arguments
     of ``Abs``, ``Heaviside``, ``sign`` and of the differences of ``Max``/``Min`` arguments that
     depend on θ alone.  As cuts of the grid, a window narrower than a cell lines up with cells
-    (its sides are resolved exactly instead of averaged)."""
+    (its sides are resolved exactly instead of averaged).  Kink arguments sympy cannot solve,
+    and those beyond :data:`_MAX_KINKS`, are appended to ``unsolved`` (they are no cuts)."""
     theta = next((x for x in q.free_symbols if x.name == "theta"), None)
     if theta is None:
         return set()
@@ -85,6 +88,8 @@ def _breakpoints(q: sp.Expr, lo: float) -> set[float]:
         elif isinstance(node, sp.Max | sp.Min):
             args += [x - y for x, y in itertools.combinations(node.args, 2)]
         if len(args) > _MAX_KINKS:
+            if unsolved is not None:
+                unsolved.append(f"kinks beyond the first {_MAX_KINKS}")
             break
     out: set[float] = set()
     for g in args:
@@ -93,6 +98,8 @@ def _breakpoints(q: sp.Expr, lo: float) -> set[float]:
         try:
             roots = sp.solve(sp.Eq(g, 0), theta)
         except (NotImplementedError, ValueError, TypeError):
+            if unsolved is not None:
+                unsolved.append(f"{sp.sstr(g)} = 0")
             continue
         for r in roots:
             if r.is_real and lo <= float(r) <= 0.0:
@@ -206,7 +213,10 @@ class FeatureSpace:
             # (and mixing, which Frank–Wolfe and the interleaving do) reach the same set
             cells, refine = min(cells, _FLAT_CELLS), 0
         cuts = {-delta, 0.0} | {a for *_, a, _ in integrals} | {b for *_, b in integrals}
-        cuts |= {t for q in kinks for t in _breakpoints(q, -delta)}
+        #: kinks of a weight that are no cuts (sympy could not solve for them): their windows
+        #: are only as resolved as the cells they fall in
+        self.unsolved_kinks: list[str] = []
+        cuts |= {t for q in kinks for t in _breakpoints(q, -delta, self.unsolved_kinks)}
         cuts |= {t for _, t in self.point_of}
         cuts = {float(np.clip(t, -delta, 0.0)) for t in cuts}
         graded = np.zeros(0) if flat else _graded_edges(cuts, delta, delta / cells)
@@ -472,6 +482,8 @@ class FeatureSpace:
             got = evaluate_features(self.model, hist, [self.symbols[r] for r in self.integral_rows], nodes=8)
             span = np.array([max(self.support(e) + self.support(-e), 1e-300) for e in np.eye(self.k)])
             err = np.max(np.abs(got[:, 0] - result.integrals) / span)
+            #: how far the last realized history's integrals are from the target (of the range)
+            self.realized_error = float(err)
             if err <= rel_tol or 2 * (hist.edges.size - 1) > max_pieces:
                 return hist
             reps *= 2
@@ -666,6 +678,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
     found: list[tuple[float, History]] = []
     evidence: dict = {"branches": [], "skipped": []}
     resolution = finest = graded = None
+    unsolved: list[str] = []
     for br in bs:
         used = set(base_syms).union(*(model.numeric(f).free_symbols for f in br)) if br else set(base_syms)
         syms = [x for x in feats.symbols() if x in used]
@@ -677,6 +690,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
             continue
         fs = FeatureSpace(model, syms, rng=rng, box=box)
         resolution, finest, graded = fs.resolution, fs.finest, fs.graded
+        unsolved += [k for k in fs.unsolved_kinks if k not in unsolved]
         on = _OnBranch(model, fs, m, s, sol, pos)
         objective = on.objective
         res = fs.minimise(objective, rng, starts=starts, iterations=iterations)
@@ -690,7 +704,7 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
         F2, _ = on.complete(fs.features(res.points[None, :], res.integrals[None, :]))
         pts = F2[fs.point_rows, 0]
         hist = fs.realize(SearchResult(pts, res.weights, res.atoms, res.integrals, res.margin),
-                          max_pieces=MAX_REALIZED_PIECES)
+                          rel_tol=_REALIZE_TOL, max_pieces=MAX_REALIZED_PIECES)
         if hist.edges.size - 1 > MAX_REALIZED_PIECES:
             evidence["skipped"].append(f"{label}: the minimiser (relative margin {res.margin:.3g}) needs "
                                        f"{hist.edges.size - 1} pieces, more than the {MAX_REALIZED_PIECES} "
@@ -698,12 +712,19 @@ def search_feature_space(model: Model, margin_expr: sp.Expr, scale_expr: sp.Expr
             if res.margin < 0:  # a violation found and not re-evaluable: not a pass either way
                 evidence["unrealized"] = evidence.get("unrealized", 0) + 1
             continue
+        if res.margin < 0 and getattr(fs, "realized_error", 0.0) > _REALIZE_TOL:
+            # the history missed its target: its own evaluation still counts, but if it passes,
+            # the violation the search found was not re-evaluated, and a pass must not say so
+            evidence["skipped"].append(f"{label}: the minimiser (relative margin {res.margin:.3g}) was "
+                                       f"realized only to {fs.realized_error:.2g} of the feature range")
+            evidence["unrealized"] = evidence.get("unrealized", 0) + 1
         if domain is not None and not bool(domain(hist)[0]):
             continue
         found.append((res.margin, hist))
     evidence["resolution"] = resolution
     evidence["finest_cell"] = finest
     evidence["graded_cell"] = graded
+    evidence["unsolved_kinks"] = unsolved
     # one branch is the whole set, which the sampled projection searches too; with several,
     # projection lands on some of them only, so a branch not searched here is not searched at all
     evidence["unsearched_branches"] = len(evidence["skipped"]) if len(bs) > 1 else 0
@@ -784,6 +805,7 @@ def merge_evidence(evidence: Sequence[dict]) -> dict:
     # every search grades the cells at its cuts: the widest of their narrowest cells is what
     # all of them resolve; one that did not grade (no weight varies in θ) has no windows
     out["graded_cell"] = max(gr) if gr else None
+    out["unsolved_kinks"] = sorted({k for e in evidence for k in e.get("unsolved_kinks", [])})
     return out
 
 
@@ -838,8 +860,13 @@ def feature_space_text(evidence: dict) -> str:
         text += f" (θ-cells ≤ {res:.2g} wide, ≥ {evidence.get('finest_cell', res):.2g} where a weight varies"
         if evidence.get("graded_cell") is not None:
             text += (f", halving down to {evidence['graded_cell']:.2g} towards every cut (θ = 0, −Δ, the "
-                     "integration limits, kinks, feature instants), so a window next to a cut is resolved")
+                     "integration limits, the kinks solved for, feature instants), so the search can "
+                     "represent a window next to a cut")
         text += ")"
+        if evidence.get("unsolved_kinks"):
+            text += ("; kinks of a weight not solved for, so no cuts: "
+                     f"{'; '.join(evidence['unsolved_kinks'])} (a window next to them is only as "
+                     "resolved as its cell)")
     if skipped:
         text += f"; not searched in feature space: {'; '.join(skipped)}"
     return text
