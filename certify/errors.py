@@ -8,7 +8,7 @@ message on stderr and exit code 2.
 
 from __future__ import annotations
 
-__all__ = ["CertifyError", "ModelError", "ProofFileError", "UsageError"]
+__all__ = ["CertifyError", "ModelError", "ProofFileError", "ResourceError", "UsageError"]
 
 
 class CertifyError(Exception):
@@ -34,3 +34,7 @@ class UsageError(CertifyError, ValueError):
 
 class ProofFileError(CertifyError, ValueError):
     """A proof file is malformed (not: a proof that fails to check)."""
+
+
+class ResourceError(CertifyError, RuntimeError):
+    """The machine ran out of what a command needs (memory; a worker process was killed)."""

@@ -121,6 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CertifyError as exc:
         print(f"certify: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print("certify: error: out of memory (a very sharp term of the model, e.g. exp(-1e8*...), can "
+              "make sympy's algebra or the arrays explode); try --jobs 1, fewer --samples, or a "
+              "smoother model", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("certify: interrupted", file=sys.stderr)
         return 130

@@ -258,6 +258,20 @@ class Condition(ABC):
         """Decide the condition with evidence (see the module docstring for the words)."""
 
 
+def check_guarded(cond: Condition, settings: CheckSettings) -> ConditionResult:
+    """``cond.check(settings)``, or *inconclusive* with the reason if it runs out of memory: a
+    term as sharp as ``exp(−1e8·…)`` can make a search's algebra (sympy's factoring) or arrays
+    explode, and one such condition must not end the check of all the others."""
+    try:
+        return cond.check(settings)
+    except MemoryError:
+        return ConditionResult(
+            cond.id, cond.kind, cond.ref, cond.subject, "inconclusive", 0, None,
+            "inconclusive: the check of this condition ran out of memory (a very sharp term of the "
+            "model, e.g. exp(-1e8*...), can make its search's algebra or arrays explode); nothing "
+            "was decided", evidence={"error": "MemoryError"}, subject_kind=cond.subject_kind)
+
+
 class MarginCondition(Condition):
     """A condition read as a margin ``m(φ) ≥ 0`` on a domain of histories (DESIGN.md §1).
 

@@ -33,9 +33,15 @@ from typing import Any
 import numpy as np
 
 from certify.conditions import catalogue
-from certify.conditions.base import CheckSettings, Condition, ConditionResult, histogram_margins
+from certify.conditions.base import (
+    CheckSettings,
+    Condition,
+    ConditionResult,
+    check_guarded,
+    histogram_margins,
+)
 from certify.conditions.groups import condition_factories
-from certify.errors import UsageError
+from certify.errors import ResourceError, UsageError
 from certify.model.system import Model
 
 __all__ = ["auto_jobs", "check_in_workers"]
@@ -94,7 +100,7 @@ def _condition(k: int) -> Condition:
 
 def _check(k: int, histogram: int | None) -> tuple[ConditionResult, tuple[np.ndarray | None, str] | None]:
     cond = _condition(k)
-    res = cond.check(_WORKER["settings"])
+    res = check_guarded(cond, _WORKER["settings"])
     hist = None if histogram is None else histogram_margins(cond, _WORKER["settings"], histogram, res)
     return res, hist
 
@@ -157,7 +163,7 @@ def check_in_workers(
                         progress(ids[running] if running is not None else ids[k], done_n, len(ids))
             extra = [fut.result() for fut in side]
     except BrokenProcessPool as exc:
-        raise RuntimeError(
+        raise ResourceError(
             f"a worker process of `--jobs {jobs}` died (out of memory or killed): {exc}; "
             "run with --jobs 1 to check in this process") from exc
     finally:

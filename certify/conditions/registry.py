@@ -55,6 +55,7 @@ from certify.conditions.base import (
     Condition,
     ConditionResult,
     MarginCondition,
+    check_guarded,
     histogram_margins,
     history_counterexample,
 )
@@ -149,7 +150,7 @@ def _check_all(model: Model, settings: CheckSettings, progress: ProgressFn | Non
         if progress is not None:
             progress(cid, k, len(facts))
         cond = build()
-        results.append(cond.check(settings))
+        results.append(check_guarded(cond, settings))
         hists.append(None if histogram is None else histogram_margins(cond, settings, histogram, results[-1]))
         if keep:
             kept.append(cond)
