@@ -135,3 +135,14 @@ def test_a_kink_sympy_cannot_solve_is_named_not_claimed():
                                "finest_cell": fs.finest, "graded_cell": fs.graded,
                                "unsolved_kinks": fs.unsolved_kinks})
     assert "kinks of a weight not solved for, so no cuts" in text
+
+
+@pytest.mark.slow
+def test_a_ramp_1e8_wide_at_a_kink_is_falsified():
+    """A weight whose min/max ramp is 1e-8 wide (tests/data/thin/decrease_ramp_1e-8.toml): its
+    kinks are cuts, the graded cells beside them resolve the ramp (it passed before)."""
+    from pathlib import Path
+
+    model = certify.load_model(Path(__file__).parent / "data" / "thin" / "decrease_ramp_1e-8.toml")
+    report = certify.check(model, certify.CheckSettings(samples=1000, seed=0))
+    assert {c.id: c.status for c in report.conditions}["mclf.decrease[s1]"] == "falsified"
