@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sympy as sp
 
 import certify
 from certify.search.feature_space import FeatureSpace, feature_space_text
@@ -125,24 +126,39 @@ def test_resolution_text_names_the_graded_cells():
     assert "the search can represent a window next to a cut" in text  # representable, not found
 
 
-def test_a_kink_sympy_cannot_solve_is_named_not_claimed():
-    """g = θ + 0.5 + 0.01 sin 10θ has a root sympy cannot solve for: no cut there, and the
-    message says so instead of claiming every kink is graded."""
+def test_a_transcendental_kink_is_a_cut():
+    """g = θ + 0.5 + 0.01 sin 10θ has a root sympy cannot solve for: it is bracketed where g
+    changes sign, and the cut sits on it to the float."""
     w = "exp(2*theta) - 1e4*min(1e-6, max(0, theta + 0.5 + 0.01*sin(10*theta)))"
     fs = FeatureSpace(_window_model(f"integral(({w})*x**2, -1, 0)"), None)
-    assert fs.unsolved_kinks and any("sin(10*theta)" in k for k in fs.unsolved_kinks)
-    text = feature_space_text({"branches": ["(no constraint)"], "skipped": [], "resolution": fs.resolution,
-                               "finest_cell": fs.finest, "graded_cell": fs.graded,
-                               "unsolved_kinks": fs.unsolved_kinks})
-    assert "kinks of a weight not solved for, so no cuts" in text
+    assert not fs.unsolved_kinks
+    g = fs.edges + 0.5 + 0.01 * np.sin(10 * fs.edges)
+    assert np.min(np.abs(g)) < 1e-15
+
+
+def test_a_kink_that_cannot_be_placed_is_named_not_claimed():
+    """A kink argument undefined on part of [−Δ, 0] (√ of a negative number) is no cut, and
+    the message says so instead of claiming every kink is graded."""
+    from certify.search.feature_space import _breakpoints
+
+    theta = sp.Symbol("theta", real=True)
+    unsolved: list[str] = []
+    assert _breakpoints(sp.Max(0, sp.sqrt(theta + sp.Rational(1, 2)) - sp.Rational(1, 10)), -1.0,
+                        unsolved) == set()
+    assert unsolved == ["1/10 - sqrt(theta + 1/2) = 0"]
+    text = feature_space_text({"branches": ["(no constraint)"], "skipped": [], "resolution": 1e-3,
+                               "finest_cell": 1e-3, "graded_cell": 1e-9, "unsolved_kinks": unsolved})
+    assert "kinks of a weight not solved for, so no cuts: 1/10 - sqrt(theta + 1/2) = 0" in text
 
 
 @pytest.mark.slow
-def test_a_ramp_1e8_wide_at_a_kink_is_falsified():
-    """A weight whose min/max ramp is 1e-8 wide (tests/data/thin/decrease_ramp_1e-8.toml): its
-    kinks are cuts, the graded cells beside them resolve the ramp (it passed before)."""
+@pytest.mark.parametrize("name", ["decrease_ramp_1e-8", "decrease_transcendental_kink"])
+def test_a_window_at_a_kink_is_falsified(name):
+    """A weight whose min/max ramp is 1e-8 wide, and one whose kink sympy cannot solve for
+    (tests/data/thin/): the kinks are cuts, the graded cells beside them resolve the window
+    (both passed before)."""
     from pathlib import Path
 
-    model = certify.load_model(Path(__file__).parent / "data" / "thin" / "decrease_ramp_1e-8.toml")
+    model = certify.load_model(Path(__file__).parent / "data" / "thin" / f"{name}.toml")
     report = certify.check(model, certify.CheckSettings(samples=1000, seed=0))
     assert {c.id: c.status for c in report.conditions}["mclf.decrease[s1]"] == "falsified"

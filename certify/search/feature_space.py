@@ -95,6 +95,14 @@ def _breakpoints(q: sp.Expr, lo: float, unsolved: list[str] | None = None) -> se
     for g in args:
         if g.free_symbols != {theta}:
             continue
+        if not g.is_rational_function(theta):
+            # sympy's solve is slow on transcendental equations (tens of seconds) and often gives
+            # up: their roots are bracketed numerically where g changes sign on a fine grid
+            found = _sign_changes(g, theta, lo)
+            if found is None and unsolved is not None:
+                unsolved.append(f"{sp.sstr(g)} = 0")
+            out |= found or set()
+            continue
         try:
             roots = sp.solve(sp.Eq(g, 0), theta)
         except (NotImplementedError, ValueError, TypeError):
@@ -104,6 +112,39 @@ def _breakpoints(q: sp.Expr, lo: float, unsolved: list[str] | None = None) -> se
         for r in roots:
             if r.is_real and lo <= float(r) <= 0.0:
                 out.add(float(r))
+    return out
+
+
+#: grid points on [lo, 0] where a transcendental kink argument is scanned for sign changes
+_KINK_SCAN = 4097
+
+
+def _sign_changes(g: sp.Expr, theta: sp.Symbol, lo: float) -> set[float] | None:
+    """The roots of ``g(θ)`` on ``[lo, 0]`` where it changes sign between points of a fine grid,
+    each refined by bisection to the float; None if ``g`` cannot be evaluated there (a root
+    without a sign change — a double root — is not found: the refinement still applies)."""
+    try:
+        fn = sp.lambdify(theta, g, "numpy")
+        t = np.linspace(lo, 0.0, _KINK_SCAN)
+        with np.errstate(all="ignore"):
+            v = np.broadcast_to(np.asarray(fn(t), dtype=float), t.shape)
+    except (TypeError, ValueError, NameError, ZeroDivisionError):
+        return None
+    if not np.all(np.isfinite(v)):
+        return None
+    out = {float(x) for x in t[v == 0.0]}
+    for k in np.flatnonzero(np.sign(v[:-1]) * np.sign(v[1:]) < 0):
+        a, b, fa = float(t[k]), float(t[k + 1]), float(v[k])
+        for _ in range(60):
+            m = 0.5 * (a + b)
+            fm = float(fn(m))
+            if fm == 0.0 or not np.isfinite(fm):
+                break
+            if (fm < 0) == (fa < 0):
+                a, fa = m, fm
+            else:
+                b = m
+        out.add(0.5 * (a + b))
     return out
 
 
