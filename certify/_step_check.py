@@ -52,15 +52,9 @@ def _safe_per_history(sim: SimulationResult) -> list[bool | None]:
 
 def _reached_per_history(sim: SimulationResult) -> list[dict[str, bool]]:
     """Each history's subsystems within :data:`REACH_TOLERANCE` of their targets at the end."""
-    x = sim.trajectory.x[:, -1, :]
-    out = []
-    for b in range(x.shape[0]):
-        row = {}
-        for name, idx in sim.output_index.items():
-            d = float(np.linalg.norm(x[b, idx] - sim.targets[name]))
-            row[name] = bool(math.isfinite(d) and d <= REACH_TOLERANCE)
-        out.append(row)
-    return out
+    ends = {name: d.tolist() for name, d in sim.end_distances().items()}
+    return [{name: bool(math.isfinite(d[b]) and d[b] <= REACH_TOLERANCE) for name, d in ends.items()}
+            for b in range(sim.trajectory.x.shape[0])]
 
 
 @dataclass(frozen=True)

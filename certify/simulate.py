@@ -129,14 +129,16 @@ class SimulationResult:
             return None
         return bool(self.min_h >= 0 and not any("unsafe" in s for s in self.trajectory.status))
 
+    def end_distances(self) -> dict[str, np.ndarray]:
+        """Distance of each subsystem's output to its equilibrium at t_final, per history (B,)."""
+        x = self.trajectory.x[:, -1, :]
+        return {name: np.linalg.norm(x[:, idx] - self.targets[name][None, :], axis=1)
+                for name, idx in self.output_index.items()}
+
     def final_distance(self) -> dict[str, float]:
         """Distance of each subsystem's output to its equilibrium at t_final (worst over the batch)."""
-        x = self.trajectory.x[:, -1, :]
-        out = {}
-        for name, idx in self.output_index.items():
-            d = np.linalg.norm(x[:, idx] - self.targets[name][None, :], axis=1)
-            out[name] = float(np.max(d)) if np.all(np.isfinite(d)) else float("nan")
-        return out
+        return {name: float(np.max(d)) if np.all(np.isfinite(d)) else float("nan")
+                for name, d in self.end_distances().items()}
 
     @property
     def reached(self) -> bool:

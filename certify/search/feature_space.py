@@ -121,7 +121,7 @@ _KINK_SCAN = 4097
 
 def _sign_changes(g: sp.Expr, theta: sp.Symbol, lo: float) -> set[float] | None:
     """The roots of ``g(θ)`` on ``[lo, 0]`` where it changes sign between points of a fine grid,
-    each refined by bisection to the float; None if ``g`` cannot be evaluated there (a root
+    each refined by Brent's method to the float; None if ``g`` cannot be evaluated there (a root
     without a sign change — a double root — is not found: the refinement still applies)."""
     try:
         fn = sp.lambdify(theta, g, "numpy")
@@ -132,19 +132,11 @@ def _sign_changes(g: sp.Expr, theta: sp.Symbol, lo: float) -> set[float] | None:
         return None
     if not np.all(np.isfinite(v)):
         return None
+    from scipy.optimize import brentq  # scipy loads only for a transcendental kink
+
     out = {float(x) for x in t[v == 0.0]}
     for k in np.flatnonzero(np.sign(v[:-1]) * np.sign(v[1:]) < 0):
-        a, b, fa = float(t[k]), float(t[k + 1]), float(v[k])
-        for _ in range(60):
-            m = 0.5 * (a + b)
-            fm = float(fn(m))
-            if fm == 0.0 or not np.isfinite(fm):
-                break
-            if (fm < 0) == (fa < 0):
-                a, fa = m, fm
-            else:
-                b = m
-        out.add(0.5 * (a + b))
+        out.add(float(brentq(lambda th: float(fn(th)), float(t[k]), float(t[k + 1]), xtol=1e-300)))
     return out
 
 
